@@ -1,0 +1,160 @@
+"""The in-memory character every loader produces and every step consumes.
+
+Coordinates: all positions are in the **source asset's own world space and units** at rest pose
+(node / xform transforms applied). Nothing is rescaled or re-oriented, so what we report (sphere
+centre, radius) can be used directly in the source file. The asset's up axis is carried as
+``Character.world_up`` and plays the thesis's ``Y``.
+
+UVs: stored in **image convention** — u to the right, v downwards, (0, 0) the top-left texel of the
+texture (glTF's convention). USD ``st`` (v up) is converted on load and back on write.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ParameterError
+
+
+@dataclass
+class Material:
+    """A surface material as far as the preview needs it.
+
+    Attributes:
+        name: material name in the source (glTF material name or USD prim path).
+        base_color: linear RGB, shape (3,), float.
+    """
+
+    name: str
+    base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+
+
+@dataclass
+class MeshPart:
+    """One triangle mesh of the character (a glTF primitive or a USD Mesh prim).
+
+    Attributes:
+        name: readable name (glTF node/mesh name or USD prim name), used for detection.
+        path: where it lives in the source: a USD prim path, or ``/node/.../mesh[prim]`` for glTF.
+        vertices: shape (V, 3), float64, world space of the source asset.
+        faces: shape (F, 3), int32 or int64, indices into ``vertices``, counter-clockwise.
+        uvs: shape (V, 2), float64, image-convention UV, or None when the source has none.
+        normals: shape (V, 3), float64, world space, unit, or None (then computed from faces).
+        material: index into ``Character.materials`` or -1.
+        usd_path: prim path of this part in USD (the source's, or the converted geometry's).
+        corner_index: shape (F, 3), int64, index of each triangle corner into the source's
+            face-varying corner list (USD faceVertexIndices order), or None when the source's
+            corners are the triangles themselves (glTF). Lets us write a face-varying primvar back.
+        corner_count: number of corners in the source mesh (len of faceVertexIndices), or 0.
+        extra_uvs: other UV sets by primvar name (e.g. ``kirikomi:st``), each (V, 2), image convention.
+    """
+
+    name: str
+    path: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    material: int = -1
+    usd_path: str = ""
+    corner_index: np.ndarray | None = None
+    corner_count: int = 0
+    extra_uvs: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)
+        self.faces = np.asarray(self.faces, dtype=np.int64).reshape(-1, 3)
+        if self.uvs is not None:
+            self.uvs = np.asarray(self.uvs, dtype=np.float64).reshape(-1, 2)
+            if len(self.uvs) != len(self.vertices):
+                raise ParameterError(f"mesh '{self.path}': {len(self.uvs)} UVs for {len(self.vertices)} vertices")
+        if self.normals is not None:
+            self.normals = np.asarray(self.normals, dtype=np.float64).reshape(-1, 3)
+        if len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(self.vertices)):
+            raise ParameterError(f"mesh '{self.path}': face index out of range [0, {len(self.vertices)})")
+
+    @property
+    def used_vertices(self) -> np.ndarray:
+        """Vertices referenced by faces, shape (U, 3): a shared vertex buffer must not inflate bounds."""
+        if len(self.faces) == 0:
+            return self.vertices[:0]
+        return self.vertices[np.unique(self.faces)]
+
+    def vertex_normals(self) -> np.ndarray:
+        """Unit vertex normals, shape (V, 3), float64, world space (area-weighted when not given)."""
+        if self.normals is not None and len(self.normals) == len(self.vertices):
+            n = self.normals.copy()
+        else:
+            tri = self.vertices[self.faces]
+            face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            n = np.zeros_like(self.vertices)
+            for k in range(3):
+                np.add.at(n, self.faces[:, k], face_n)
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+@dataclass
+class HeadHint:
+    """What the source says about the head, before any fitting.
+
+    Attributes:
+        joint_position: the head joint / bone position, shape (3,), world space, or None.
+        joint_name: its node or prim name.
+        up: head-up A from the source conventions, shape (3,), world space.
+        forward: facing B from the source conventions, shape (3,), world space.
+    """
+
+    joint_position: np.ndarray | None = None
+    joint_name: str = ""
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    forward: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+
+
+@dataclass
+class Character:
+    """A loaded character asset.
+
+    Attributes:
+        source: path of the file it came from.
+        format: loader name (``gltf``, ``usd``).
+        parts: the triangle meshes.
+        materials: materials referenced by ``MeshPart.material``.
+        world_up: the asset's up axis, shape (3,), world space (the thesis's Y).
+        meters_per_unit: length of one world unit in metres (1 for glTF).
+        head_hint: head joint and facing from the source conventions.
+        usd_root: the prim path a USD layer should reference (USD sources), or "".
+    """
+
+    source: str
+    format: str
+    parts: list[MeshPart]
+    materials: list[Material]
+    world_up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    meters_per_unit: float = 1.0
+    head_hint: HeadHint = field(default_factory=HeadHint)
+    usd_root: str = ""
+
+    def material_name(self, part: MeshPart) -> str:
+        return self.materials[part.material].name if 0 <= part.material < len(self.materials) else ""
+
+    def part(self, name_or_path: str) -> MeshPart:
+        for p in self.parts:
+            if name_or_path in (p.name, p.path, p.usd_path):
+                return p
+        raise ParameterError(f"{self.source}: no mesh named '{name_or_path}'; meshes: "
+                             + ", ".join(p.name for p in self.parts))
+
+    @property
+    def face_count(self) -> int:
+        return int(sum(len(p.faces) for p in self.parts))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounds of every used vertex, two arrays of shape (3,), world space."""
+        pts = [p.used_vertices for p in self.parts if len(p.faces)]
+        if not pts:
+            raise ParameterError(f"{self.source}: the character has no triangles")
+        allv = np.concatenate(pts)
+        return allv.min(axis=0), allv.max(axis=0)

@@ -1,0 +1,33 @@
+"""Exceptions raised by the library.
+
+The library never prints and never exits; the CLI maps these to messages and exit codes:
+``KirikomiError`` subclasses that describe bad input exit with 2.
+"""
+
+from __future__ import annotations
+
+
+class KirikomiError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+    exit_code = 2
+
+
+class InputError(KirikomiError):
+    """An input file is missing, unreadable, of an unknown format, or its content is unusable."""
+
+
+class ParameterError(KirikomiError, ValueError):
+    """A highlight, render or command parameter is out of range or inconsistent."""
+
+
+class CameraError(ParameterError):
+    """A camera cannot see the head as the method needs (at the head, zero up vector, ...)."""
+
+
+class DetectionError(KirikomiError):
+    """The head or the hair could not be found on a character."""
+
+
+class DependencyError(KirikomiError):
+    """An optional dependency needed for the requested work is not installed."""

@@ -1,0 +1,303 @@
+"""The kirikomi (cut-in) band of the 2013 thesis, eqs. (2.1)-(2.9), as pure vectorized numpy.
+
+Everything the thesis computes lives here and nowhere else; the renderer, the baker and the validator
+call these functions. Symbols follow the thesis (see ``../shared/METHOD.md``):
+
+==========  ================================================================================
+symbol      meaning
+==========  ================================================================================
+N           unit outward normal of the highlight sphere at the point seen through a pixel
+A           the character's head-up vector (unit)
+B           the character's forward / facing vector (unit, orthogonal to A)
+G = A x B   the character's side vector (its left, for a right-handed frame)
+O, P        camera position, character (head) position
+E           (P - O) / |P - O|, direction from the camera to the character
+C, H        the camera's up vector and forward vector
+Y           world up (the thesis writes (0, 1, 0); we take the asset's up axis)
+e           ``width``: maximum vertical width of the band, in units of A.N
+h           ``offset``: band position along A, in units of A.N
+i, j        ``upper_limit`` / ``lower_limit`` of the band position
+n           ``cut``: where the cut-in ends
+r           ``profile_length``: how much length the band keeps when seen from the side
+==========  ================================================================================
+
+Per view, ``f`` (2.2), ``F`` (2.6) and ``m`` (2.9) are constants; per pixel only N varies. The band
+test (2.1) is written as a signed distance ``s = e*g/2 - |A.N - f|`` (inside where ``s > 0``), which
+lets a renderer anti-alias the edge from the screen-space derivative of ``s``.
+
+Where the thesis leaves a case open, this module decides:
+
+* ``F = E x A`` is used unnormalised, as printed: when the camera looks along A it shrinks to zero,
+  ``l`` tends to 1/2 everywhere and the band becomes an even ring. That limit is continuous.
+* ``K/|K|`` (2.9) has no limit when the camera looks along A. We use ``K.B / max(|K|, delta)``, which
+  equals the thesis for ``|K| >= delta`` and tends continuously to 0 (the side-view length) as
+  ``|K| -> 0``; ``delta = KB_DEGENERATE_DELTA``.
+* ``width_mode='paper'`` keeps (2.9) as printed (the back view as short as the side view);
+  ``'mirrored'`` uses ``min(1 - |K^.B|, 1 - r)`` so the back is as long as the front.
+* ``cut_side='right'`` is the thesis (the band is widest at the screen-right edge of the head);
+  ``'left'`` flips ``F`` so a mirrored design cuts in from the other side.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import ParameterError
+
+#: Below this length of K (eq. 2.8, the camera forward projected on the head's horizontal plane)
+#: K^.B is blended towards 0 so the band length stays continuous when looking along A.
+KB_DEGENERATE_DELTA = 1e-2
+
+WIDTH_MODES = ("paper", "mirrored")
+CUT_SIDES = ("right", "left")
+KNOWN_EFFECTS = ("base", "highlight", "mask")
+
+#: Thesis symbols accepted as aliases of the parameter names.
+ALIASES = {
+    "e": "width",
+    "h": "offset",
+    "i": "upper_limit",
+    "j": "lower_limit",
+    "n": "cut",
+    "r": "profile_length",
+}
+
+
+def _srgb_to_linear(c: float) -> float:
+    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+
+
+@dataclass(frozen=True)
+class HighlightParams:
+    """One validated set of band parameters plus the effects a scene calls for.
+
+    Numbers are in units of ``A.N`` (the sine of the latitude on the highlight sphere), so they do not
+    depend on the character's size. ``color`` is linear RGB in [0, 1]; text colours ``#rrggbb`` are
+    read as sRGB and converted.
+    """
+
+    width: float = 0.30
+    offset: float = 0.45
+    upper_limit: float = 0.70
+    lower_limit: float = 0.20
+    cut: float = 0.05
+    profile_length: float = 0.5
+    color: tuple[float, float, float] = (0.62, 0.74, 1.0)
+    opacity: float = 0.8
+    width_mode: str = "paper"
+    cut_side: str = "right"
+    effects: tuple[str, ...] = field(default=KNOWN_EFFECTS)
+
+    def __post_init__(self) -> None:
+        for name in ("width", "offset", "upper_limit", "lower_limit", "cut", "profile_length", "opacity"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+                raise ParameterError(f"parameter '{name}' must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.width < 0:
+            raise ParameterError(f"parameter 'width' (e) must be >= 0, got {self.width}")
+        for name in ("upper_limit", "lower_limit"):
+            if not -1.0 <= getattr(self, name) <= 1.0:
+                raise ParameterError(f"parameter '{name}' must lie in [-1, 1] (it bounds A.N), "
+                                     f"got {getattr(self, name)}")
+        if self.upper_limit < self.lower_limit:
+            raise ParameterError(f"parameter 'upper_limit' (i = {self.upper_limit}) must be >= "
+                                 f"'lower_limit' (j = {self.lower_limit})")
+        if not -1.0 <= self.cut <= 2.0:
+            raise ParameterError(f"parameter 'cut' (n) must lie in [-1, 2], got {self.cut}")
+        if not 0.0 <= self.profile_length <= 1.0:
+            raise ParameterError(f"parameter 'profile_length' (r) must lie in [0, 1], got {self.profile_length}")
+        if not 0.0 <= self.opacity <= 1.0:
+            raise ParameterError(f"parameter 'opacity' must lie in [0, 1], got {self.opacity}")
+        color = tuple(self.color) if not isinstance(self.color, str) else self.color
+        if isinstance(color, str) or len(color) != 3:
+            raise ParameterError(f"parameter 'color' must be three numbers (linear RGB), got {self.color!r}")
+        for c in color:
+            if not isinstance(c, (int, float)) or not math.isfinite(c) or not 0.0 <= c <= 1.0:
+                raise ParameterError(f"parameter 'color' components must lie in [0, 1], got {self.color!r}")
+        object.__setattr__(self, "color", tuple(float(c) for c in color))
+        if self.width_mode not in WIDTH_MODES:
+            raise ParameterError(f"parameter 'width_mode' must be one of {', '.join(WIDTH_MODES)}; "
+                                 f"got {self.width_mode!r}")
+        if self.cut_side not in CUT_SIDES:
+            raise ParameterError(f"parameter 'cut_side' must be one of {', '.join(CUT_SIDES)}; "
+                                 f"got {self.cut_side!r}")
+        effects = (self.effects,) if isinstance(self.effects, str) else tuple(self.effects)
+        object.__setattr__(self, "effects", effects)
+        for effect in effects:
+            if not isinstance(effect, str) or not effect:
+                raise ParameterError(f"parameter 'effects' must list effect names, got {self.effects!r}")
+
+    # -- conversions -------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict with the canonical parameter names."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["color"] = list(self.color)
+        out["effects"] = list(self.effects)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], base: HighlightParams | None = None) -> HighlightParams:
+        """Build from a dict of names or thesis symbols, on top of ``base`` (defaults if None)."""
+        known = {f.name for f in fields(cls)}
+        updates: dict[str, Any] = {}
+        for key, value in values.items():
+            name = ALIASES.get(key, key)
+            if name not in known:
+                raise ParameterError(f"unknown parameter '{key}'; known: {', '.join(sorted(known))} "
+                                     f"(aliases {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")
+            if name in updates:
+                raise ParameterError(f"parameter '{name}' given twice (once as an alias)")
+            if name == "color":
+                value = parse_color(value)
+            updates[name] = value
+        return replace(base or cls(), **updates)
+
+
+def parse_color(value: Any) -> tuple[float, float, float]:
+    """Colour from ``[r, g, b]`` (linear), ``"r,g,b"`` (linear) or ``"#rrggbb"`` (sRGB, converted)."""
+    if isinstance(value, str):
+        text = value.strip()
+        if text.startswith("#"):
+            if len(text) != 7:
+                raise ParameterError(f"parameter 'color': '{value}' is not #rrggbb")
+            try:
+                srgb = [int(text[k:k + 2], 16) / 255.0 for k in (1, 3, 5)]
+            except ValueError as exc:
+                raise ParameterError(f"parameter 'color': '{value}' is not #rrggbb") from exc
+            return tuple(_srgb_to_linear(c) for c in srgb)  # type: ignore[return-value]
+        try:
+            parts = [float(p) for p in text.split(",")]
+        except ValueError as exc:
+            raise ParameterError(f"parameter 'color': '{value}' is not r,g,b or #rrggbb") from exc
+        value = parts
+    try:
+        rgb = tuple(float(c) for c in value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"parameter 'color' must be three numbers, got {value!r}") from exc
+    if len(rgb) != 3:
+        raise ParameterError(f"parameter 'color' must be three numbers, got {value!r}")
+    return rgb  # type: ignore[return-value]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Per-view terms
+# ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ViewTerms:
+    """The band's per-view constants.
+
+    Attributes:
+        f: band centre along A, eq. (2.2), in units of A.N.
+        cut_direction: ``F = E x A`` (eq. 2.6), shape (3,), float64, world space; negated for
+            ``cut_side='left'``. Not normalised, as printed.
+        m: the length term of eq. (2.9) (after the width mode), a scalar.
+        k: the camera-pitch term of eq. (2.4), kept for reports.
+        kb: ``K^.B`` as used in (2.9) (blended near the degenerate view), kept for reports.
+    """
+
+    f: float
+    cut_direction: np.ndarray
+    m: float
+    k: float
+    kb: float
+
+
+def _vec(v: Any, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ParameterError(f"'{name}' must be three finite numbers, got {v!r}")
+    return a
+
+
+def view_terms(
+    params: HighlightParams,
+    head_up: Any,
+    head_forward: Any,
+    world_up: Any,
+    camera_position: Any,
+    head_position: Any,
+    camera_up: Any,
+    camera_forward: Any,
+) -> ViewTerms:
+    """Eqs. (2.2)-(2.9) for one view.
+
+    Args:
+        params: the band parameters.
+        head_up: A, shape (3,), world space, unit.
+        head_forward: B, shape (3,), world space, unit and orthogonal to A (see ``HeadFrame``).
+        world_up: Y, shape (3,), world space, unit.
+        camera_position: O, shape (3,), world space.
+        head_position: P, shape (3,), world space (the sphere centre).
+        camera_up: C, shape (3,), world space, any non-zero length.
+        camera_forward: H, shape (3,), world space, any non-zero length.
+    """
+    A = _vec(head_up, "head_up")
+    B = _vec(head_forward, "head_forward")
+    Y = _vec(world_up, "world_up")
+    C = _vec(camera_up, "camera_up")
+    H = _vec(camera_forward, "camera_forward")
+    eye_to_head = _vec(head_position, "head_position") - _vec(camera_position, "camera_position")
+
+    c2 = float(C @ C)
+    if c2 == 0.0:
+        raise ParameterError("camera up vector C is zero: eq. (2.3) divides by |C|^2")
+    dist = float(np.linalg.norm(eye_to_head))
+    if dist == 0.0:
+        raise ParameterError("camera position O equals the head position P: E = (P - O)/|P - O| is undefined")
+
+    D = (B @ C) / c2 * C  # (2.3)
+    k = float(D @ Y)  # (2.4)
+    f = max(min(params.offset + k, params.upper_limit), params.lower_limit)  # (2.2)
+
+    E = eye_to_head / dist
+    F = np.cross(E, A)  # (2.6), unnormalised as printed
+    if params.cut_side == "left":
+        F = -F
+
+    G = np.cross(A, B)
+    K = (H @ B) / (B @ B) * B + (H @ G) / (G @ G) * G  # (2.8)
+    kb = float(K @ B) / max(float(np.linalg.norm(K)), KB_DEGENERATE_DELTA)
+    if params.width_mode == "paper":
+        m = min(kb + 1.0, 1.0 - params.profile_length)  # (2.9) as printed
+    else:
+        m = min(1.0 - abs(kb), 1.0 - params.profile_length)  # back view as long as the front
+    return ViewTerms(f=float(f), cut_direction=F, m=float(m), k=k, kb=kb)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Per-pixel band
+# ---------------------------------------------------------------------------------------------------
+def band_signed_distance(
+    normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms, params: HighlightParams
+) -> np.ndarray:
+    """Signed distance to the band edge, eqs. (2.1), (2.5), (2.7), in units of A.N.
+
+    Args:
+        normals: N, shape (3, ...) (component axis first), float32 or float64, world space, unit.
+        head_up: A, shape (3,), world space, unit.
+        terms: the view's constants from :func:`view_terms`.
+        params: the band parameters (``width`` and ``cut`` are used).
+
+    Returns:
+        ``s = e*g/2 - |A.N - f|``, shape ``normals.shape[1:]``, dtype of ``normals``; the sphere point
+        is inside the band where ``s > 0`` (eq. 2.1 is strict). Where ``g <= 0`` (past the cut) ``s``
+        is negative whatever A.N is.
+    """
+    dtype = normals.dtype
+    A = np.asarray(head_up, dtype=dtype)
+    F = np.asarray(terms.cut_direction, dtype=dtype)
+    d = np.tensordot(A, normals, axes=(0, 0))  # A.N
+    l = (np.tensordot(F, normals, axes=(0, 0)) + 1) * dtype.type(0.5)  # (2.7)
+    g = np.minimum(l - dtype.type(terms.m + params.cut), dtype.type(1.0))  # (2.5)
+    return g * dtype.type(params.width * 0.5) - np.abs(d - dtype.type(terms.f))  # (2.1)
+
+
+def band_inside(normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms,
+                params: HighlightParams) -> np.ndarray:
+    """The thesis's hard test (2.1): bool array, shape ``normals.shape[1:]``."""
+    return band_signed_distance(normals, head_up, terms, params) > 0

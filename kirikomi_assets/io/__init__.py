@@ -1,0 +1,43 @@
+"""Readers and writers per format, chosen by the file's content (not only its extension)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .. import plugins
+from ..character import Character
+from ..errors import InputError
+
+
+def identify(path: str | os.PathLike) -> str:
+    """Name of the loader plugin that reads ``path``, judged by its first bytes.
+
+    Raises:
+        InputError: the file is missing, unreadable, or no loader recognises its content.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if not path.is_file():
+        raise InputError(f"{path}: not a file")
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(512)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot be read ({exc.strerror})") from exc
+    if not head:
+        raise InputError(f"{path}: the file is empty")
+    for name, loader in plugins.load_all("loaders").items():
+        # the content decides: a .glb renamed to .usda is still read as glTF
+        if loader.identify(head, path):
+            return name
+    known = sorted({ext for ld in plugins.load_all("loaders").values() for ext in ld.extensions})
+    raise InputError(f"{path}: content is not a format kirikomi reads ({', '.join(known)}); "
+                     f"a file of another kind renamed?")
+
+
+def load(path: str | os.PathLike) -> Character:
+    """Load any supported character asset into a :class:`Character`."""
+    name = identify(path)
+    return plugins.load("loaders", name).load(Path(path))

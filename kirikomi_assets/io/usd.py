@@ -1,0 +1,256 @@
+"""USD (.usd, .usda, .usdc, .usdz) reader and geometry writer.
+
+Reading composes the stage, walks every ``UsdGeom.Mesh`` that is not hidden, applies its full
+local-to-world transform at the default time, fan-triangulates polygons, reads ``primvars:st`` (any
+interpolation; face-varying UVs unweld the vertices) and converts ``st`` (v up) to image UVs
+(v down). ``upAxis`` and ``metersPerUnit`` come from the stage.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..character import Character, HeadHint, Material, MeshPart
+from ..errors import InputError
+from ..files import atomic_path
+
+
+def _pxr():
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+    return Sdf, Usd, UsdGeom, UsdShade
+
+
+def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan-triangulate polygons.
+
+    Args:
+        counts: faceVertexCounts, shape (P,), int.
+        indices: faceVertexIndices, shape (sum(counts),), int.
+    Returns:
+        (triangles of vertex indices, shape (T, 3); triangles of corner indices into ``indices``, (T, 3)).
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    valid = counts >= 3
+    ntri = np.where(valid, counts - 2, 0)
+    face_of_tri = np.repeat(np.arange(len(counts)), ntri)
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
+    base = starts[face_of_tri]
+    corners = np.stack([base, base + k + 1, base + k + 2], axis=1)
+    return np.asarray(indices, dtype=np.int64)[corners], corners
+
+
+def _material_color(material) -> tuple[float, float, float]:
+    _, _, _, UsdShade = _pxr()
+    shader = material.ComputeSurfaceSource()[0] if material else None
+    if shader:
+        inp = shader.GetInput("diffuseColor")
+        if inp:
+            value = inp.Get()
+            if value is not None:
+                return tuple(float(c) for c in value)
+    return (0.8, 0.8, 0.8)
+
+
+def read_usd(path: str | os.PathLike) -> Character:
+    """Load a USD file into a :class:`Character` (default time, world space)."""
+    Sdf, Usd, UsdGeom, UsdShade = _pxr()
+    path = Path(path)
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+    except Exception as exc:  # pxr raises Tf.ErrorException
+        raise InputError(f"{path}: not a readable USD file ({str(exc).strip().splitlines()[-1]})") from exc
+    if stage is None:
+        raise InputError(f"{path}: not a readable USD file")
+    up = UsdGeom.GetStageUpAxis(stage)
+    world_up = np.array([0.0, 0.0, 1.0]) if up == UsdGeom.Tokens.z else np.array([0.0, 1.0, 0.0])
+    forward = np.array([0.0, -1.0, 0.0]) if up == UsdGeom.Tokens.z else np.array([0.0, 0.0, 1.0])
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    materials: list[Material] = []
+    material_index: dict[str, int] = {}
+    parts: list[MeshPart] = []
+    head_hint = HeadHint(up=world_up.copy(), forward=forward)
+
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
+            continue
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        points = mesh.GetPointsAttr().Get()
+        counts = mesh.GetFaceVertexCountsAttr().Get()
+        indices = mesh.GetFaceVertexIndicesAttr().Get()
+        if points is None or counts is None or indices is None or len(points) == 0:
+            continue
+        pts = np.asarray(points, dtype=np.float64)
+        tris, corners = _triangulate(np.asarray(counts), np.asarray(indices))
+        if len(tris) and (tris.max() >= len(pts) or tris.min() < 0):
+            raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexIndices outside its {len(pts)} points")
+        if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+            tris = tris[:, ::-1]
+            corners = corners[:, ::-1]
+        m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)  # row-vector convention
+        pts = pts @ m[:3, :3] + m[3, :3]
+        if np.linalg.det(m[:3, :3]) < 0:
+            tris = tris[:, ::-1]
+            corners = corners[:, ::-1]
+
+        # UV sets: st, and kirikomi:st where we generated one; any face-varying set unwelds the mesh
+        uv_sets: dict[str, tuple[np.ndarray, str]] = {}
+        for name in ("st", "kirikomi:st"):
+            pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
+            if pv and pv.HasValue():
+                values = np.asarray(pv.ComputeFlattened(), dtype=np.float64).reshape(-1, 2)
+                interp = pv.GetInterpolation()
+                if interp == UsdGeom.Tokens.faceVarying and len(values) == len(indices):
+                    uv_sets[name] = (values, "corner")
+                elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(values) == len(points):
+                    uv_sets[name] = (values, "vertex")
+        vertex_of_new = None
+        if any(kind == "corner" for _, kind in uv_sets.values()):
+            vertex_of_new = tris.reshape(-1)
+            pts = pts[vertex_of_new]
+            tris = np.arange(len(pts)).reshape(-1, 3)
+        per_vertex: dict[str, np.ndarray] = {}
+        for name, (values, kind) in uv_sets.items():
+            if kind == "corner":
+                v = values[corners.reshape(-1)]
+            elif vertex_of_new is not None:
+                v = values[vertex_of_new]
+            else:
+                v = values
+            per_vertex[name] = np.stack([v[:, 0], 1.0 - v[:, 1]], axis=1)  # st (v up) -> image (v down)
+        uvs = per_vertex.pop("st", None)
+
+        mat_prim = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        mat_index = -1
+        if mat_prim:
+            key = str(mat_prim.GetPath())
+            if key not in material_index:
+                material_index[key] = len(materials)
+                materials.append(Material(mat_prim.GetPath().name, _material_color(mat_prim)))
+            mat_index = material_index[key]
+        parts.append(MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
+                              material=mat_index, usd_path=str(prim.GetPath()), corner_index=corners,
+                              corner_count=len(indices), extra_uvs=per_vertex))
+
+    for prim in stage.Traverse():
+        if prim.GetName().lower() in ("head", "j_bip_c_head", "mixamorig_head") and prim.IsA(UsdGeom.Xformable) \
+                and not prim.IsA(UsdGeom.Mesh):
+            m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)
+            head_hint.joint_position = m[3, :3].copy()
+            head_hint.joint_name = str(prim.GetPath())
+            break
+
+    default = stage.GetDefaultPrim()
+    root = str(default.GetPath()) if default else ""
+    if not root:
+        roots = [p for p in stage.GetPseudoRoot().GetChildren() if p.IsDefined()]
+        root = str(roots[0].GetPath()) if roots else ""
+    return Character(source=str(path), format="usd", parts=parts, materials=materials, world_up=world_up,
+                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root)
+
+
+class UsdLoader:
+    """Loader plugin for USD: usda (text), usdc (crate), usdz (zip package)."""
+
+    name = "usd"
+    extensions = (".usd", ".usda", ".usdc", ".usdz")
+
+    @staticmethod
+    def identify(head: bytes, path: Path) -> bool:
+        if head.startswith(b"#usda") or head.startswith(b"PXR-USDC"):
+            return True
+        # usdz is a zip whose first entry is a USD layer
+        return head.startswith(b"PK\x03\x04") and re.search(rb"\.usd[ac]?", head[30:200]) is not None
+
+    @staticmethod
+    def load(path: Path) -> Character:
+        return read_usd(path)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Writing geometry (the demo as .usda, and glTF sources converted for the parameter layer)
+# ---------------------------------------------------------------------------------------------------
+_INVALID = re.compile(r"[^A-Za-z0-9_]")
+
+
+def prim_name(name: str) -> str:
+    """A valid USD prim name for ``name`` (identifier characters only, not starting with a digit)."""
+    out = _INVALID.sub("_", name) or "mesh"
+    return "_" + out if out[0].isdigit() else out
+
+
+def assign_usd_paths(character: Character, root: str = "/Character") -> None:
+    """Give every part a unique prim path under ``root`` (for geometry converted to USD)."""
+    used: set[str] = set()
+    for part in character.parts:
+        base = prim_name(part.name)
+        name, k = base, 1
+        while name in used:
+            k += 1
+            name = f"{base}_{k}"
+        used.add(name)
+        part.usd_path = f"{root}/{name}"
+    character.usd_root = root
+
+
+def write_usd_geometry(character: Character, path: str | os.PathLike) -> Path:
+    """Write the character's meshes (world space, flattened) with materials to a USD file, atomically.
+
+    Parts need ``usd_path`` set (see :func:`assign_usd_paths`). UVs are written as ``primvars:st``
+    with v flipped back to USD's v-up convention.
+    """
+    Sdf, Usd, UsdGeom, UsdShade = _pxr()
+    from pxr import Gf, Vt
+
+    if not character.usd_root:
+        assign_usd_paths(character)
+    with atomic_path(path) as tmp:
+        stage = Usd.Stage.CreateInMemory()
+        up = UsdGeom.Tokens.z if abs(character.world_up[2]) > 0.5 else UsdGeom.Tokens.y
+        UsdGeom.SetStageUpAxis(stage, up)
+        UsdGeom.SetStageMetersPerUnit(stage, character.meters_per_unit)
+        root = UsdGeom.Xform.Define(stage, character.usd_root)
+        stage.SetDefaultPrim(root.GetPrim())
+        Usd.ModelAPI(root.GetPrim()).SetKind("component")
+        mat_scope = f"{character.usd_root}/Materials"
+        UsdGeom.Scope.Define(stage, mat_scope)
+        usd_mats = []
+        for k, mat in enumerate(character.materials):
+            mpath = f"{mat_scope}/{prim_name(mat.name)}"
+            if any(str(m.GetPath()) == mpath for m in usd_mats):
+                mpath = f"{mpath}_{k}"
+            material = UsdShade.Material.Define(stage, mpath)
+            shader = UsdShade.Shader.Define(stage, f"{mpath}/PreviewSurface")
+            shader.CreateIdAttr("UsdPreviewSurface")
+            shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*mat.base_color))
+            shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.9)
+            material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+            usd_mats.append(material)
+        for part in character.parts:
+            mesh = UsdGeom.Mesh.Define(stage, part.usd_path)
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(part.vertices.astype(np.float32)))
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, dtype=np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            lo, hi = part.vertices.min(axis=0), part.vertices.max(axis=0)
+            mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+            normals = mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.vertex_normals().astype(np.float32)))
+            mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+            del normals
+            if part.uvs is not None:
+                st = np.stack([part.uvs[:, 0], 1.0 - part.uvs[:, 1]], axis=1).astype(np.float32)
+                pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                              UsdGeom.Tokens.vertex)
+                pv.Set(Vt.Vec2fArray.FromNumpy(st))
+            if 0 <= part.material < len(usd_mats):
+                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(usd_mats[part.material])
+        stage.GetRootLayer().Export(str(tmp))
+    return Path(path)

@@ -1,0 +1,269 @@
+"""Hair texture masks in UV space, and UVs for hair that has none usable.
+
+A mask is the hair's UV layout: white (1) where the band may appear, black (0) where not. It is
+rasterised from the hair triangles at a chosen resolution and dilated a few texels so that texture
+filtering across UV seams and chart borders never samples black. An artist-painted mask, when given,
+is respected: its black texels stay black.
+
+UVs are checked first: missing, collapsed (all on a point or a line) or heavily overlapping UVs are
+replaced by an xatlas unwrap, cached on disk by mesh content.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFilter
+
+from .character import MeshPart
+from .errors import DependencyError, ParameterError
+
+#: fraction of the hair's UV area that may be covered twice before we unwrap anew
+OVERLAP_LIMIT = 0.25
+
+
+@dataclass(frozen=True)
+class MaskOptions:
+    """Options of mask generation.
+
+    Attributes:
+        size: mask resolution in texels (square).
+        dilate: texels to grow the mask by across chart borders.
+        artist_mask: path of a painted mask (black = never highlight), or None.
+        unwrap: ``auto`` (only when the UVs are unusable), ``always`` or ``never``.
+        cache_dir: where xatlas unwraps are cached (None = no cache).
+    """
+
+    size: int = 1024
+    dilate: int = 4
+    artist_mask: str | None = None
+    unwrap: str = "auto"
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.size, int) or not 16 <= self.size <= 16384:
+            raise ParameterError(f"mask option 'size' must be an integer in [16, 16384], got {self.size!r}")
+        if not isinstance(self.dilate, int) or not 0 <= self.dilate <= 64:
+            raise ParameterError(f"mask option 'dilate' must be an integer in [0, 64], got {self.dilate!r}")
+        if self.unwrap not in ("auto", "always", "never"):
+            raise ParameterError(f"mask option 'unwrap' must be auto, always or never, got {self.unwrap!r}")
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("KIRIKOMI_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "kirikomi_assets")
+    return Path(base)
+
+
+def _uv_areas(uvs: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    t = uvs[faces]
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def rasterize_uv_triangles(uvs: np.ndarray, faces: np.ndarray, size: int) -> np.ndarray:
+    """Coverage of UV triangles, shape (size, size), float32 in {0, 1}; row 0 = v 0 (image convention).
+
+    Args:
+        uvs: shape (V, 2), image-convention UV (wrapped into [0, 1) per triangle).
+        faces: shape (F, 3), int.
+    """
+    img = Image.new("L", (size, size), 0)
+    draw = ImageDraw.Draw(img)
+    tri = uvs[faces]
+    # wrap each triangle as a whole so a tiled UV still lands on its texels
+    tri = tri - np.floor(tri.min(axis=1, keepdims=True))
+    px = tri * size - 0.5
+    for t in px.tolist():
+        draw.polygon([tuple(t[0]), tuple(t[1]), tuple(t[2])], fill=255)
+    return np.asarray(img, dtype=np.float32) / 255.0
+
+
+def uv_problem(part: MeshPart, uvs: np.ndarray | None = None) -> str:
+    """Why ``part``'s UVs cannot carry a mask, or "" when they can."""
+    uvs = part.uvs if uvs is None else uvs
+    if uvs is None:
+        return "the mesh has no UVs"
+    used = uvs[np.unique(part.faces)] if len(part.faces) else uvs
+    if not np.all(np.isfinite(used)):
+        return "the UVs contain NaN or infinite values"
+    spread = used - used.mean(axis=0)
+    sv = np.linalg.svd(spread, compute_uv=False) / max(np.sqrt(len(used)), 1.0) if len(used) > 1 else np.zeros(2)
+    if sv[0] < 1e-6:
+        return "all UVs sit at one point (collapsed)"
+    if sv[1] < 1e-6 * max(sv[0], 1e-12) or sv[1] < 1e-7:
+        return "all UVs lie on one line (collapsed)"
+    areas = _uv_areas(uvs, part.faces)
+    total = float(areas.sum())
+    if total < 1e-10:
+        return "the UV triangles have no area (collapsed)"
+    covered = float(rasterize_uv_triangles(uvs, part.faces, 256).mean())
+    if total > 0 and covered < total * (1 - OVERLAP_LIMIT) and total > 2.0 / 256:
+        return f"UV triangles overlap: {total:.3f} of UV area covers only {covered:.3f} of the texture"
+    return ""
+
+
+def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) -> tuple[np.ndarray, np.ndarray,
+                                                                                        np.ndarray]:
+    """Unwrap a mesh with xatlas, cached by its content.
+
+    Returns:
+        vmapping: shape (V', ), int64, source vertex of each new vertex;
+        faces: shape (F, 3), int64, new triangle indices (same order as ``part.faces``);
+        uvs: shape (V', 2), float64, in [0, 1], image convention.
+    """
+    key = hashlib.sha256(part.vertices.astype(np.float64).tobytes() + part.faces.astype(np.int64).tobytes()
+                         ).hexdigest()[:32]
+    cache = Path(cache_dir) / f"xatlas-{key}.npz" if cache_dir else None
+    if cache is not None and cache.is_file():
+        try:
+            with np.load(cache) as data:
+                return data["vmapping"], data["faces"], data["uvs"]
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache entry is recomputed
+    try:
+        import xatlas
+    except ImportError as exc:
+        raise DependencyError("unwrapping hair UVs needs xatlas: pip install xatlas") from exc
+    vmapping, indices, uvs = xatlas.parametrize(part.vertices.astype(np.float32), part.faces.astype(np.uint32))
+    vmapping = vmapping.astype(np.int64)
+    faces = indices.astype(np.int64).reshape(-1, 3)
+    uvs = uvs.astype(np.float64)
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_suffix(f".{os.getpid()}.tmp.npz")
+        np.savez_compressed(tmp, vmapping=vmapping, faces=faces, uvs=uvs)
+        os.replace(tmp, cache)
+    return vmapping, faces, uvs
+
+
+def per_vertex_uvs(part: MeshPart, vmapping: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray | None:
+    """Try to express an unwrap on the part's own vertices, shape (V, 2); None when seams split vertices."""
+    out = np.full((len(part.vertices), 2), np.nan)
+    out[part.faces.reshape(-1)] = uvs[faces.reshape(-1)]
+    again = out[part.faces.reshape(-1)]
+    if np.allclose(again, uvs[faces.reshape(-1)]):
+        return np.nan_to_num(out)
+    return None
+
+
+def dilate(mask: np.ndarray, texels: int) -> np.ndarray:
+    """Grow non-zero areas of (H, W) float32 by ``texels`` (3x3 max filter, repeated)."""
+    if texels <= 0:
+        return mask
+    img = Image.fromarray(np.round(np.clip(mask, 0, 1) * 255).astype(np.uint8), mode="L")
+    for _ in range(texels):
+        img = img.filter(ImageFilter.MaxFilter(3))
+    return np.asarray(img, dtype=np.float32) / 255.0
+
+
+def load_artist_mask(path: str | os.PathLike, size: int) -> np.ndarray:
+    """A painted mask resized to (size, size), float32; 0 where black (max channel < 1/255)."""
+    from .render.images import read_image
+
+    img = read_image(path)
+    if img.shape[-1] == 4:
+        rgb = img[..., :3] * img[..., 3:4]
+    else:
+        rgb = img[..., :3]
+    allowed = (rgb.max(axis=-1) >= 0.5 / 255.0).astype(np.uint8) * 255
+    resized = Image.fromarray(allowed, mode="L").resize((size, size), Image.Resampling.NEAREST)
+    return (np.asarray(resized) > 127).astype(np.float32)
+
+
+def hair_mask(uvs: np.ndarray, faces: np.ndarray, options: MaskOptions) -> np.ndarray:
+    """The mask of one hair UV layout, shape (size, size), float32 in [0, 1]."""
+    mask = dilate(rasterize_uv_triangles(uvs, faces, options.size), options.dilate)
+    if options.artist_mask:
+        mask = mask * load_artist_mask(options.artist_mask, options.size)
+    return mask
+
+
+def _material_key(name: str) -> str:
+    from .io.usd import prim_name
+
+    return prim_name(name or "hair")
+
+
+def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
+                         artist_masks: dict[str, str] | None = None) -> list:
+    """UV checks, unwraps where needed, and one mask per hair material (per part when unwrapped).
+
+    Parts whose UVs are unusable are re-meshed in place by the unwrap (xatlas splits vertices on
+    seams; triangle order is kept, so ``corner_index`` still maps to the source's corners).
+
+    Args:
+        character: the loaded character (modified in place where hair is unwrapped).
+        hair_parts: names of the hair meshes.
+        options: mask options.
+        artist_masks: material name (or "*" for all) -> painted mask file.
+    Returns:
+        list of :class:`~kirikomi_assets.setup.HairTarget`, ``mask_file`` set to ``masks/<name>.png``.
+    """
+    from .setup import HairTarget
+
+    artist_masks = dict(artist_masks or {})
+    if options.artist_mask:
+        artist_masks.setdefault("*", options.artist_mask)
+    targets = []
+    for name in hair_parts:
+        part = character.part(name)
+        problem = uv_problem(part) if options.unwrap == "auto" else ""
+        if options.unwrap == "always" or problem:
+            reason = problem or "unwrap forced (--unwrap always)"
+            if options.unwrap == "never":
+                raise ParameterError(f"hair mesh '{part.name}': {problem}, and --unwrap never forbids fixing it")
+            cache = options.cache_dir if options.cache_dir is not None else default_cache_dir()
+            vmapping, faces, uvs = unwrap_xatlas(part, cache)
+            if part.corner_index is None:  # glTF: the corners are the triangles, in order
+                part.corner_count = int(part.faces.size)
+                part.corner_index = np.arange(part.faces.size).reshape(-1, 3)
+            normals = part.vertex_normals()
+            part.vertices = part.vertices[vmapping]
+            part.normals = normals[vmapping]
+            if part.uvs is not None:
+                part.uvs = part.uvs[vmapping]
+            part.extra_uvs = {k: v[vmapping] for k, v in part.extra_uvs.items()}
+            part.faces = faces
+            targets.append(HairTarget(part=part.name, usd_path=part.usd_path, material=character.material_name(part),
+                                      uvs=uvs, uv_source="xatlas", mask=np.zeros((1, 1), np.float32),
+                                      uv_reason=f"{reason}: unwrapped with xatlas"))
+        else:
+            targets.append(HairTarget(part=part.name, usd_path=part.usd_path, material=character.material_name(part),
+                                      uvs=part.uvs, uv_source="source", mask=np.zeros((1, 1), np.float32),
+                                      uv_reason="the mesh's own UVs are usable"))
+
+    # one mask per material for parts on their own UVs (they share the texture); one per unwrapped part
+    groups: dict[str, list] = {}
+    for t in targets:
+        key = _material_key(t.material) if t.uv_source == "source" else f"{_material_key(t.part)}_xatlas"
+        groups.setdefault(key, []).append(t)
+    for key, members in groups.items():
+        faces_uv = [(t.uvs, character.part(t.part).faces) for t in members]
+        mask = np.zeros((options.size, options.size), np.float32)
+        for uvs, faces in faces_uv:
+            mask = np.maximum(mask, rasterize_uv_triangles(uvs, faces, options.size))
+        mask = dilate(mask, options.dilate)
+        painted = artist_masks.get(members[0].material) or artist_masks.get("*")
+        if painted:
+            mask = mask * load_artist_mask(painted, options.size)
+        for t in members:
+            t.mask = mask
+            t.mask_file = f"masks/{key}_mask.png"
+    return targets
+
+
+def generated_face_varying_uvs(character, target) -> tuple[np.ndarray, int]:
+    """The generated UVs of an unwrapped hair part as a face-varying array over the source's corners.
+
+    Returns (values shape (corner_count, 2), image convention; corner_count).
+    """
+    part = character.part(target.part)
+    count = part.corner_count or int(part.corner_index.max()) + 1
+    values = np.zeros((count, 2))
+    values[part.corner_index.reshape(-1)] = target.uvs[part.faces.reshape(-1)]
+    return values, count

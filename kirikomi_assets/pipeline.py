@@ -1,0 +1,258 @@
+"""The pipeline steps chained: load -> fit -> masks -> attach (USD layer) -> previews -> summary.
+
+Each step is a function with a typed options object; the CLI only parses options and calls these.
+``process`` validates everything that can be refused (parameters, cameras, detection) before it
+writes anything, and stages its files so a failed run leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .character import Character
+from .demo import DemoOptions, generate_demo
+from .errors import InputError
+from .fit import FitResult, detect_and_fit
+from .highlight import HighlightParams
+from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
+from .render.camera import THESIS_VIEWS, Camera, named_camera
+from .render.images import contact_sheet, write_exr, write_png, write_rgb8_png
+from .render.renderer import RenderOptions, RenderResult, render_view
+from .render.scene import RenderScene
+from .setup import HighlightSetup
+
+Progress = Callable[[str, int, int], None]
+
+
+def _no_progress(_msg: str, _i: int, _n: int) -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Overrides of detection: ``head`` mesh, ``hair`` meshes, meshes to ``exclude``."""
+
+    head: str | None = None
+    hair: tuple[str, ...] = ()
+    exclude: tuple[str, ...] = ()
+
+
+def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None) -> Character:
+    """Load ``asset``, or build the demo character when it is None."""
+    if asset is None:
+        return generate_demo(demo)
+    from .io import load
+
+    return load(asset)
+
+
+def is_kirikomi_layer(path: str | os.PathLike) -> bool:
+    """True when ``path`` is a USD file whose stage has KirikomiHighlightAPI applied."""
+    from .io import identify
+
+    if identify(path) != "usd":
+        return False
+    from pxr import Usd
+
+    from .usd_schema import find_highlight_prim
+
+    stage = Usd.Stage.Open(str(path))
+    return stage is not None and find_highlight_prim(stage) is not None
+
+
+def build_setup(character: Character, params: HighlightParams, fit_options: FitOptions | None = None,
+                mask_options: MaskOptions | None = None) -> tuple[FitResult, HighlightSetup]:
+    """Fit the sphere, prepare hair UVs and masks: everything a render needs."""
+    fit_options = fit_options or FitOptions()
+    fit = detect_and_fit(character, head=fit_options.head, hair=list(fit_options.hair) or None,
+                         exclude=list(fit_options.exclude))
+    hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
+    setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
+                           hair=hair)
+    return fit, setup
+
+
+def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
+               overrides: dict | None = None, fit_options: FitOptions | None = None,
+               mask_options: MaskOptions | None = None) -> tuple[Character, HighlightSetup, FitResult | None]:
+    """An asset or a written kirikomi layer -> (character, setup, fit or None for a layer).
+
+    For a layer, ``overrides`` (a dict from --params/--set) are applied over the stored parameters.
+    """
+    if asset is not None and is_kirikomi_layer(asset):
+        from pxr import Usd
+
+        from .io.usd import read_usd
+        from .usd_schema import read_setup
+
+        character = read_usd(asset)
+        setup = read_setup(Usd.Stage.Open(str(asset)), character)
+        if overrides:
+            setup.params = HighlightParams.from_dict(overrides, base=setup.params)
+        return character, setup, None
+    character = load_character(asset)
+    base = params or HighlightParams()
+    if overrides:
+        base = HighlightParams.from_dict(overrides, base=base)
+    fit, setup = build_setup(character, base, fit_options, mask_options)
+    return character, setup, fit
+
+
+def thesis_cameras(setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:
+    return [named_camera(v, setup.frame, setup.sphere, fov_y) for v in THESIS_VIEWS]
+
+
+def render_views(character: Character, setup: HighlightSetup, cameras: list[Camera], options: RenderOptions,
+                 progress: Progress = _no_progress) -> list[RenderResult]:
+    for cam in cameras:
+        cam.check_outside(setup.sphere)
+    scene = RenderScene(character, setup)
+    results = []
+    for k, cam in enumerate(cameras):
+        progress(f"rendering view '{cam.name}'", k, len(cameras))
+        results.append(render_view(scene, setup, cam, options))
+    progress("rendered", len(cameras), len(cameras))
+    return results
+
+
+def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
+    """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
+    files: dict[str, list[str] | str] = {"previews": []}
+    for r in results:
+        png = write_png(out_dir / "previews" / f"{r.camera.name}.png", r.color)
+        files["previews"].append(str(png.relative_to(out_dir)))
+        if exr:
+            e = write_exr(out_dir / "previews" / f"{r.camera.name}.exr", r.color, r.highlight)
+            files.setdefault("previews_exr", []).append(str(e.relative_to(out_dir)))
+    sheet = contact_sheet([(r.camera.name, r.color) for r in results], title=title,
+                          columns=min(5, len(results)), tile=256 if results[0].color.shape[2] > 256 else None)
+    files["contact_sheet"] = str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
+    return files
+
+
+def write_masks(setup: HighlightSetup, out_dir: Path) -> list[str]:
+    written = []
+    for hair in setup.hair:
+        if hair.mask_file not in written:
+            write_png(out_dir / hair.mask_file, hair.mask)
+            written.append(hair.mask_file)
+    return written
+
+
+def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dict:
+    """Write the parameter layer beside its geometry and masks; returns the files written.
+
+    USD sources are referenced where they are; any other source is converted to ``geometry.usdc``
+    beside the layer.
+    """
+    from .io.usd import assign_usd_paths, write_usd_geometry
+    from .usd_schema import write_parameter_layer
+
+    out_dir = layer_path.parent
+    files: dict = {}
+    if character.format == "usd":
+        geometry = Path(character.source)
+        geometry_root = character.usd_root
+        if not geometry_root:
+            raise InputError(f"{character.source}: the stage has no root prim to reference")
+    else:
+        assign_usd_paths(character, "/Character")
+        for hair in setup.hair:
+            hair.usd_path = character.part(hair.part).usd_path
+        geometry = write_usd_geometry(character, out_dir / "geometry.usdc")
+        geometry_root = "/Character"
+        files["geometry"] = str(geometry.relative_to(out_dir))
+    files["masks"] = write_masks(setup, out_dir)
+    generated = {h.usd_path: generated_face_varying_uvs(character, h) for h in setup.hair if h.uv_source == "xatlas"}
+    up_axis = "Z" if abs(setup.world_up[2]) > 0.5 else "Y"
+    write_parameter_layer(layer_path, setup, geometry=geometry, geometry_root=geometry_root,
+                          layer_root=geometry_root, up_axis=up_axis, meters_per_unit=character.meters_per_unit,
+                          generated_uvs=generated)
+    files["layer"] = str(layer_path.relative_to(out_dir))
+    return files
+
+
+@dataclass(frozen=True)
+class ProcessOptions:
+    """Options of :func:`process`."""
+
+    params: HighlightParams = field(default_factory=HighlightParams)
+    fit: FitOptions = field(default_factory=FitOptions)
+    mask: MaskOptions = field(default_factory=MaskOptions)
+    render: RenderOptions = field(default_factory=RenderOptions)
+    cameras: tuple[Camera, ...] = ()  # empty: the five thesis views
+    exr: bool = False
+    layer_name: str = "kirikomi.usda"
+
+
+def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSetup, files: dict,
+                 cameras: list[Camera], timings: dict) -> dict:
+    return {
+        "kirikomi_assets": __version__,
+        "source": character.source,
+        "format": character.format,
+        "units": {"meters_per_unit": character.meters_per_unit, "world_up": character.world_up.tolist()},
+        "head": {"parts": fit.head_parts if fit else [], "method": fit.method if fit else "read from layer"},
+        "hair": [{"part": h.part, "usd_path": h.usd_path, "material": h.material, "uv_source": h.uv_source,
+                  "uv_reason": h.uv_reason, "mask": h.mask_file,
+                  "mask_coverage": float(np.mean(h.mask > 0))} for h in setup.hair],
+        "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
+        "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist()},
+        "parameters": setup.params.to_dict(),
+        "views": [c.to_dict() for c in cameras],
+        "files": files,
+        "candidates": [c.__dict__ for c in fit.candidates] if fit else [],
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+
+
+def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options: ProcessOptions | None = None,
+            overrides: dict | None = None, progress: Progress = _no_progress) -> dict:
+    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary."""
+    from .files import staged_directory, write_text_atomic
+
+    options = options or ProcessOptions()
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    progress("loading " + (str(asset) if asset else "the built-in demo character"), 0, 5)
+    params = HighlightParams.from_dict(overrides, base=options.params) if overrides else options.params
+    character = load_character(asset)
+    timings["load"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    progress("finding head and hair, fitting the sphere, building masks", 1, 5)
+    fit, setup = build_setup(character, params, options.fit, options.mask)
+    timings["fit_and_masks"] = time.perf_counter() - t
+    cameras = list(options.cameras) or thesis_cameras(setup)
+    for cam in cameras:
+        cam.check_outside(setup.sphere)
+
+    out_dir = Path(out_dir)
+    with staged_directory(out_dir) as stage_dir:
+        t = time.perf_counter()
+        progress("writing the USD layer and masks", 2, 5)
+        files = attach(character, setup, stage_dir / options.layer_name)
+        timings["attach"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        results = render_views(character, setup, cameras, options.render,
+                               progress=lambda m, i, n: progress(m, 3, 5))
+        timings["render"] = time.perf_counter() - t
+        t = time.perf_counter()
+        progress("writing previews", 4, 5)
+        name = Path(character.source).name if asset else "demo character"
+        files.update(write_previews(results, stage_dir, exr=options.exr, title=f"kirikomi - {name}"))
+        timings["write_previews"] = time.perf_counter() - t
+        files["summary"] = "summary.json"
+        summary = summary_dict(character, fit, setup, files, cameras, timings)
+        write_text_atomic(stage_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    progress("done", 5, 5)
+    return summary

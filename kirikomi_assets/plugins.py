@@ -1,0 +1,48 @@
+"""Entry-point registry for loaders, detectors and effects.
+
+Plugin metadata (the entry point's name) is readable without importing the plugin; a plugin is
+imported on first use. Studio packages add their own by declaring entry points in these groups.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from importlib.metadata import entry_points
+from typing import Any
+
+from .errors import DependencyError, ParameterError
+
+GROUPS = {
+    "loaders": "kirikomi_assets.loaders",
+    "detectors": "kirikomi_assets.detectors",
+    "effects": "kirikomi_assets.effects",
+}
+
+
+@lru_cache(maxsize=None)
+def _entry_points(kind: str) -> dict[str, Any]:
+    group = GROUPS[kind]
+    found = {ep.name: ep for ep in entry_points(group=group)}
+    if not found:
+        raise DependencyError(
+            f"no plugins registered in the entry-point group '{group}': is kirikomi-assets installed? "
+            "(pip install -e . from the repository)")
+    return found
+
+
+def names(kind: str) -> list[str]:
+    """Names of the plugins of one kind, without importing them."""
+    return sorted(_entry_points(kind))
+
+
+@lru_cache(maxsize=None)
+def load(kind: str, name: str) -> Any:
+    """The plugin object registered under ``name`` (imported on first use)."""
+    eps = _entry_points(kind)
+    if name not in eps:
+        raise ParameterError(f"unknown {kind[:-1]} '{name}'; known: {', '.join(sorted(eps))}")
+    return eps[name].load()
+
+
+def load_all(kind: str) -> dict[str, Any]:
+    return {name: load(kind, name) for name in names(kind)}

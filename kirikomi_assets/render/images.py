@@ -1,0 +1,131 @@
+"""Image output: 8-bit sRGB PNG (Pillow), linear half-float EXR (OpenImageIO), contact sheets."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from ..errors import DependencyError, InputError
+from ..files import atomic_path
+
+
+def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
+    """sRGB transfer function; any shape, float, values clipped to [0, 1]."""
+    c = np.clip(linear, 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+
+
+def srgb_to_linear(srgb: np.ndarray) -> np.ndarray:
+    c = np.clip(srgb, 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
+
+
+def to_rgb8(color: np.ndarray) -> np.ndarray:
+    """(3, H, W) linear float -> (H, W, 3) uint8 sRGB."""
+    return np.round(linear_to_srgb(np.moveaxis(color, 0, -1)) * 255.0).astype(np.uint8)
+
+
+def write_png(path: str | os.PathLike, color: np.ndarray) -> Path:
+    """Write (3, H, W) linear RGB as 8-bit sRGB PNG, or (H, W) [0, 1] as 8-bit grey (no transfer)."""
+    if color.ndim == 2:
+        img = Image.fromarray(np.round(np.clip(color, 0, 1) * 255).astype(np.uint8), mode="L")
+    else:
+        img = Image.fromarray(to_rgb8(color), mode="RGB")
+    with atomic_path(path) as tmp:
+        img.save(tmp, format="PNG", compress_level=3)
+    return Path(path)
+
+
+def write_exr(path: str | os.PathLike, color: np.ndarray, alpha: np.ndarray | None = None) -> Path:
+    """Write (3, H, W) linear RGB (+ optional (H, W) alpha) as a half-float, zip-compressed EXR."""
+    try:
+        import OpenImageIO as oiio
+    except ImportError as exc:
+        raise DependencyError("writing EXR needs OpenImageIO: pip install OpenImageIO") from exc
+    pixels = np.moveaxis(color, 0, -1)
+    if alpha is not None:
+        pixels = np.concatenate([pixels, alpha[..., None]], axis=-1)
+    pixels = np.ascontiguousarray(pixels, dtype=np.float32)
+    h, w, c = pixels.shape
+    spec = oiio.ImageSpec(w, h, c, oiio.HALF)
+    spec.attribute("compression", "zip")
+    spec.channelnames = ("R", "G", "B", "A")[:c]
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise InputError(f"{path}: OpenImageIO cannot write EXR ({oiio.geterror()})")
+        ok = out.write_image(pixels)
+        out.close()
+        if not ok:
+            raise InputError(f"{path}: OpenImageIO failed writing ({oiio.geterror()})")
+    return Path(path)
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image as float32 (H, W, C) in [0, 1] (8/16-bit scaled; no transfer applied)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such image file")
+    try:
+        with Image.open(path) as img:
+            img.load()
+            mode = img.mode
+            if mode in ("I;16", "I;16B", "I"):
+                arr = np.asarray(img, dtype=np.float32) / 65535.0
+                return arr[..., None]
+            arr = np.asarray(img.convert("RGBA" if "A" in mode else "RGB"), dtype=np.float32) / 255.0
+            return arr
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable image ({exc})") from exc
+
+
+def _font(size: int):
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow without FreeType
+        return ImageFont.load_default()
+
+
+def contact_sheet(images: list[tuple[str, np.ndarray]], columns: int | None = None, title: str = "",
+                  tile: int | None = None) -> np.ndarray:
+    """Labelled grid of views.
+
+    Args:
+        images: (label, (3, H, W) linear RGB) pairs, all the same size.
+        columns: tiles per row (default: all in one row up to 5).
+        title: text at the top.
+    Returns:
+        (H_sheet, W_sheet, 3) uint8 sRGB.
+    """
+    if not images:
+        raise ValueError("contact sheet needs at least one image")
+    tiles = [Image.fromarray(to_rgb8(c)) for _, c in images]
+    if tile:
+        tiles = [t.resize((tile, tile * t.height // t.width), Image.Resampling.LANCZOS) for t in tiles]
+    tw, th = tiles[0].size
+    cols = columns or min(len(tiles), 5)
+    rows = (len(tiles) + cols - 1) // cols
+    label_h = max(18, th // 14)
+    title_h = label_h + 8 if title else 0
+    pad = 6
+    sheet = Image.new("RGB", (cols * (tw + pad) + pad, title_h + rows * (th + label_h + pad) + pad), (32, 34, 40))
+    draw = ImageDraw.Draw(sheet)
+    font = _font(int(label_h * 0.8))
+    if title:
+        draw.text((pad, pad), title, fill=(235, 235, 240), font=font)
+    for k, ((label, _), img) in enumerate(zip(images, tiles, strict=True)):
+        r, c = divmod(k, cols)
+        x = pad + c * (tw + pad)
+        y = title_h + pad + r * (th + label_h + pad)
+        sheet.paste(img, (x, y + label_h))
+        draw.text((x + 2, y + 1), label, fill=(235, 235, 240), font=font)
+    return np.asarray(sheet)
+
+
+def write_rgb8_png(path: str | os.PathLike, rgb8: np.ndarray) -> Path:
+    with atomic_path(path) as tmp:
+        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", compress_level=6)
+    return Path(path)

@@ -1,0 +1,117 @@
+"""Render-ready geometry and exact primary visibility.
+
+A :class:`RenderScene` is built once per character and setup: all meshes concatenated, in
+**head-relative coordinates** (world minus the sphere centre) so that a head 1e6 units from the origin
+renders like one at the origin, in float32 for the ray tracer. Visibility backends are chosen at run
+time; embree (through embreex) is the default and the only exact one shipped now.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..character import Character
+from ..errors import DependencyError, InputError
+from ..setup import HighlightSetup
+
+
+@dataclass
+class Hits:
+    """First hits of a bundle of rays.
+
+    Attributes:
+        face: shape (N,), int32, index into the scene's faces, -1 where the ray missed.
+        u, v: shape (N,), float32, barycentric weights of corners 1 and 2 (corner 0 has 1 - u - v).
+        t: shape (N,), float32, ray distance in head-relative units (directions are unit).
+    """
+
+    face: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    t: np.ndarray
+
+
+class EmbreeVisibility:
+    """Exact ray-triangle first hits with Intel Embree (embreex, called directly)."""
+
+    name = "embree"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        try:
+            from embreex import mesh_construction, rtcore_scene
+        except ImportError as exc:
+            raise DependencyError("the reference renderer needs embreex for ray casting: pip install embreex "
+                                  "(x86_64 wheels on PyPI)") from exc
+        self._scene = rtcore_scene.EmbreeScene()
+        # keep references: embree reads the arrays in place
+        self._vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+        self._faces = np.ascontiguousarray(faces, dtype=np.int32)
+        self._mesh = mesh_construction.TriangleMesh(self._scene, self._vertices, self._faces)
+
+    def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> Hits:
+        """Args: origins, directions: shape (N, 3), float32, head-relative; directions unit."""
+        out = self._scene.run(np.ascontiguousarray(origins, dtype=np.float32),
+                              np.ascontiguousarray(directions, dtype=np.float32), output=1)
+        return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
+
+
+class RenderScene:
+    """Concatenated geometry of a character, ready for visibility and shading.
+
+    Attributes:
+        offset: shape (3,), float64, world position of the head-relative origin (the sphere centre).
+        vertices: shape (V, 3), float32, head-relative.
+        faces: shape (F, 3), int32, into ``vertices``.
+        face_part: shape (F,), int16, part index of each face.
+        normals: shape (V, 3), float32, unit vertex normals.
+        part_color: shape (P, 3), float32, linear base colour per part.
+        part_is_hair: shape (P,), bool.
+        hair_slot: shape (P,), int16, index into ``setup.hair`` or -1.
+        mask_uvs: shape (V, 2), float32, mask UVs (image convention) on hair vertices, 0 elsewhere.
+    """
+
+    def __init__(self, character: Character, setup: HighlightSetup, backend: str = "embree"):
+        self.offset = setup.sphere.center.copy()
+        hair_slots = {h.part: k for k, h in enumerate(setup.hair)}
+        verts, faces, face_part, normals, uvs = [], [], [], [], []
+        colors, is_hair, slot = [], [], []
+        base = 0
+        for pi, part in enumerate(character.parts):
+            if len(part.faces) == 0:
+                continue
+            if not np.all(np.isfinite(part.vertices)):
+                raise InputError(f"{character.source}: mesh '{part.path}' has NaN or infinite vertex positions")
+            verts.append((part.vertices - self.offset).astype(np.float32))
+            faces.append((part.faces + base).astype(np.int32))
+            face_part.append(np.full(len(part.faces), len(colors), dtype=np.int16))
+            normals.append(part.vertex_normals().astype(np.float32))
+            k = hair_slots.get(part.name, -1)
+            uv = setup.hair[k].uvs if k >= 0 else None
+            uvs.append(uv.astype(np.float32) if uv is not None else np.zeros((len(part.vertices), 2), np.float32))
+            mat = character.materials[part.material].base_color if 0 <= part.material < len(
+                character.materials) else (0.8, 0.8, 0.8)
+            colors.append(mat)
+            is_hair.append(k >= 0)
+            slot.append(k)
+            base += len(part.vertices)
+        if not verts:
+            raise InputError(f"{character.source}: nothing to render (no triangles)")
+        self.vertices = np.concatenate(verts)
+        self.faces = np.concatenate(faces)
+        self.face_part = np.concatenate(face_part)
+        self.normals = np.concatenate(normals)
+        self.mask_uvs = np.concatenate(uvs)
+        self.part_color = np.asarray(colors, dtype=np.float32)
+        self.part_is_hair = np.asarray(is_hair, dtype=bool)
+        self.hair_slot = np.asarray(slot, dtype=np.int16)
+        self.face_is_hair = self.part_is_hair[self.face_part]
+        self.masks = [h.mask for h in setup.hair]
+        if backend != "embree":
+            raise DependencyError(f"unknown visibility backend '{backend}'; available: embree")
+        self.visibility = EmbreeVisibility(self.vertices, self.faces)
+
+    @property
+    def face_count(self) -> int:
+        return len(self.faces)

@@ -1,0 +1,104 @@
+"""The highlight setup of one character: sphere, head frame, band parameters and hair targets.
+
+This is what ``fit`` + ``mask`` produce, what the USD layer stores, and what the renderer, the baker
+and the validator consume. All vectors are in the source asset's world space and units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ParameterError
+from .highlight import HighlightParams
+
+
+def _unit(v, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64).reshape(3)
+    n = float(np.linalg.norm(a))
+    if not np.isfinite(n) or n == 0.0:
+        raise ParameterError(f"{name} must be a finite non-zero vector, got {a.tolist()}")
+    return a / n
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """The highlight sphere: centre, shape (3,), world space; radius in world units (> 0)."""
+
+    center: np.ndarray
+    radius: float
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.center, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(c)):
+            raise ParameterError(f"sphere centre must be finite, got {c.tolist()}")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ParameterError(f"sphere radius must be a finite number > 0, got {self.radius}")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "radius", float(self.radius))
+
+
+@dataclass(frozen=True)
+class HeadFrame:
+    """The character's head frame, orthonormalised.
+
+    ``up`` is A and ``forward`` is B of the thesis, each shape (3,), world space, unit, with B made
+    orthogonal to A (Gram-Schmidt: A is kept, B loses its component along A). A parallel to B is
+    refused. ``side`` is G = A x B.
+    """
+
+    up: np.ndarray
+    forward: np.ndarray
+
+    def __post_init__(self) -> None:
+        a = _unit(self.up, "head up vector A")
+        b = np.asarray(self.forward, dtype=np.float64).reshape(3)
+        b = b - (b @ a) * a
+        if np.linalg.norm(b) < 1e-6 * max(1.0, float(np.linalg.norm(self.forward))):
+            raise ParameterError("head forward vector B is parallel to the up vector A: the frame is undefined")
+        object.__setattr__(self, "up", a)
+        object.__setattr__(self, "forward", _unit(b, "head forward vector B"))
+
+    @property
+    def side(self) -> np.ndarray:
+        return np.cross(self.up, self.forward)
+
+
+@dataclass
+class HairTarget:
+    """One hair mesh the band may appear on, with the UVs and the mask it is sampled through.
+
+    Attributes:
+        part: the mesh's name in the character.
+        usd_path: its prim path in the USD layer.
+        material: its material name ("" when none).
+        uvs: the UV set the mask is laid out in, shape (V, 2), float64, image convention (v down).
+        uv_source: ``"source"`` (the mesh's own UVs) or ``"xatlas"`` (generated).
+        mask: shape (H, W), float32 in [0, 1], row 0 = v 0 (top); 0 = no highlight.
+        mask_file: path of the written mask image relative to the layer, once written.
+        uv_reason: why the UVs were used or regenerated.
+    """
+
+    part: str
+    usd_path: str
+    material: str
+    uvs: np.ndarray
+    uv_source: str
+    mask: np.ndarray
+    mask_file: str = ""
+    uv_reason: str = ""
+
+
+@dataclass
+class HighlightSetup:
+    """Everything needed to render the band on one character."""
+
+    sphere: Sphere
+    frame: HeadFrame
+    params: HighlightParams
+    world_up: np.ndarray
+    hair: list[HairTarget] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.world_up = _unit(self.world_up, "world up vector Y")

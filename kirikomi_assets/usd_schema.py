@@ -1,0 +1,230 @@
+"""The kirikomi USD API schemas: registration, writing the parameter layer, reading it back.
+
+Two codeless single-apply API schemas live in ``schemas/`` (``schema.usda`` -> the committed
+``generatedSchema.usda`` and ``plugInfo.json``):
+
+* ``KirikomiHighlightAPI`` on the character's root prim: sphere, head frame, band parameters,
+  effects, and ``rel kirikomi:hair`` to the hair prims;
+* ``KirikomiHairAPI`` on each hair prim: ``asset kirikomi:mask`` and the UV primvar it is laid out in.
+
+Every value is authored explicitly (not left to schema fallbacks), so a DCC without this package
+still reads plain attributes. The parameter layer references the geometry (the USD source itself,
+or the glTF source converted to ``geometry.usdc``) rather than copying it.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .files import atomic_path
+from .highlight import HighlightParams
+from .setup import HairTarget, HeadFrame, HighlightSetup, Sphere
+
+HIGHLIGHT_API = "KirikomiHighlightAPI"
+HAIR_API = "KirikomiHairAPI"
+NS = "kirikomi:"
+GENERATED_UV_PRIMVAR = "kirikomi:st"
+
+_registered = False
+
+
+def schema_dir() -> Path:
+    """The folder holding ``plugInfo.json`` and ``generatedSchema.usda``."""
+    return Path(str(resources.files("kirikomi_assets.schemas")))
+
+
+def register_schema() -> None:
+    """Register the schema plugin with USD (idempotent). Must run before any stage opens."""
+    global _registered
+    if _registered:
+        return
+    from pxr import Plug
+
+    Plug.Registry().RegisterPlugins(str(schema_dir()))
+    _registered = True
+
+
+# attribute name -> (param field, Sdf type name)
+_PARAM_ATTRS = {
+    "width": "Double", "offset": "Double", "upper_limit": "Double", "lower_limit": "Double", "cut": "Double",
+    "profile_length": "Double", "opacity": "Double", "color": "Color3f", "width_mode": "Token",
+    "cut_side": "Token", "effects": "TokenArray",
+}
+_UNIFORM = {"width_mode", "cut_side", "effects"}
+
+
+def _relpath(target: Path, start_dir: Path) -> str:
+    rel = os.path.relpath(target.resolve(), start_dir.resolve())
+    return "./" + rel.replace(os.sep, "/") if not rel.startswith("..") else rel.replace(os.sep, "/")
+
+
+def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geometry: str | os.PathLike,
+                          geometry_root: str, layer_root: str, up_axis: str, meters_per_unit: float,
+                          generated_uvs: dict[str, tuple[np.ndarray, int]] | None = None) -> Path:
+    """Write the kirikomi parameter layer (usda or usdc by extension), atomically.
+
+    Args:
+        path: output layer.
+        setup: what to write; ``HairTarget.usd_path`` are paths in the geometry, ``mask_file`` are
+            paths relative to the layer.
+        geometry: the file to reference.
+        geometry_root: the prim of ``geometry`` to reference (its default/root prim).
+        layer_root: the root prim of the layer (paths below ``geometry_root`` are re-rooted here).
+        up_axis: "Y" or "Z"; meters_per_unit: stage units.
+        generated_uvs: hair usd_path -> (face-varying UVs in image convention, shape (corners, 2);
+            total corner count) to write as ``primvars:kirikomi:st`` where UVs were generated.
+    """
+    from pxr import Gf, Sdf, Vt
+
+    register_schema()
+    out = Path(path)
+    layer = Sdf.Layer.CreateAnonymous(out.suffix or ".usda")
+    layer.pseudoRoot.SetInfo("upAxis", up_axis)
+    layer.pseudoRoot.SetInfo("metersPerUnit", float(meters_per_unit))
+    layer.defaultPrim = layer_root.strip("/")
+    layer.documentation = "Kirikomi hair highlight setup, written by kirikomi_assets."
+
+    root = Sdf.CreatePrimInLayer(layer, layer_root)
+    root.specifier = Sdf.SpecifierDef
+    root.typeName = "Xform"
+    root.referenceList.Prepend(Sdf.Reference(_relpath(Path(geometry), out.parent), geometry_root))
+    root.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[HIGHLIGHT_API]))
+
+    def attr(spec, name: str, type_name: str, value, uniform: bool = False):
+        a = Sdf.AttributeSpec(spec, NS + name, getattr(Sdf.ValueTypeNames, type_name),
+                              Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
+        a.default = value
+        return a
+
+    sphere, frame = setup.sphere, setup.frame
+    attr(root, "sphere:center", "Point3d", Gf.Vec3d(*sphere.center.tolist()))
+    attr(root, "sphere:radius", "Double", float(sphere.radius))
+    attr(root, "head:up", "Vector3d", Gf.Vec3d(*frame.up.tolist()))
+    attr(root, "head:forward", "Vector3d", Gf.Vec3d(*frame.forward.tolist()))
+    attr(root, "world_up", "Vector3d", Gf.Vec3d(*setup.world_up.tolist()))
+    params = setup.params
+    for name, type_name in _PARAM_ATTRS.items():
+        value = getattr(params, name)
+        if name == "color":
+            value = Gf.Vec3f(*value)
+        elif name == "effects":
+            value = Vt.TokenArray(list(value))
+        attr(root, name, type_name, value, uniform=name in _UNIFORM)
+
+    def rerooted(p: str) -> str:
+        if p == geometry_root or p.startswith(geometry_root.rstrip("/") + "/"):
+            return layer_root + p[len(geometry_root.rstrip("/")):]
+        raise InputError(f"hair prim {p} is not below the referenced root {geometry_root}")
+
+    rel = Sdf.RelationshipSpec(root, NS + "hair", custom=False)
+    for hair in setup.hair:
+        rel.targetPathList.Append(Sdf.Path(rerooted(hair.usd_path)))
+
+    for hair in setup.hair:
+        spec = Sdf.CreatePrimInLayer(layer, rerooted(hair.usd_path))
+        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[HAIR_API]))
+        attr(spec, "mask", "Asset", Sdf.AssetPath(hair.mask_file))
+        uv_name = GENERATED_UV_PRIMVAR if hair.uv_source == "xatlas" else "st"
+        attr(spec, "uv_primvar", "Token", uv_name, uniform=True)
+        attr(spec, "uv_source", "Token", hair.uv_source, uniform=True)
+        if generated_uvs and hair.usd_path in generated_uvs:
+            values, _count = generated_uvs[hair.usd_path]
+            st = np.stack([values[:, 0], 1.0 - values[:, 1]], axis=1).astype(np.float32)
+            pv = Sdf.AttributeSpec(spec, "primvars:" + GENERATED_UV_PRIMVAR, Sdf.ValueTypeNames.TexCoord2fArray)
+            pv.default = Vt.Vec2fArray.FromNumpy(st)
+            pv.SetInfo("interpolation", "faceVarying")
+
+    with atomic_path(out) as tmp:
+        if not layer.Export(str(tmp)):
+            raise InputError(f"{out}: USD could not write the layer")
+    return out
+
+
+def _get(prim, name: str, required: bool = True):
+    a = prim.GetAttribute(NS + name)
+    value = a.Get() if a else None
+    if value is None and required:
+        raise InputError(f"{prim.GetStage().GetRootLayer().identifier}: prim {prim.GetPath()} has no "
+                         f"value for {NS}{name}")
+    return value
+
+
+def find_highlight_prim(stage):
+    for prim in stage.Traverse():
+        if prim.HasAPI(HIGHLIGHT_API):
+            return prim
+    return None
+
+
+def read_setup(stage, character) -> HighlightSetup:
+    """Read a :class:`HighlightSetup` from a composed stage written by :func:`write_parameter_layer`.
+
+    ``character`` is the same stage loaded with :func:`kirikomi_assets.io.usd.read_usd`, whose parts
+    provide the UVs named by ``kirikomi:uv_primvar``.
+    """
+    from .masks import load_artist_mask
+
+    register_schema()
+    prim = find_highlight_prim(stage)
+    source = stage.GetRootLayer().identifier
+    if prim is None:
+        raise InputError(f"{source}: no prim has {HIGHLIGHT_API} applied; run 'kirikomi attach' first")
+    values = {}
+    for name in _PARAM_ATTRS:
+        v = _get(prim, name)
+        if name == "color":
+            v = tuple(float(c) for c in v)
+        elif name == "effects":
+            v = tuple(str(t) for t in v)
+        elif name not in ("width_mode", "cut_side"):
+            v = float(v)
+        values[name] = v
+    params = HighlightParams.from_dict(values)
+    sphere = Sphere(center=np.array(_get(prim, "sphere:center")), radius=float(_get(prim, "sphere:radius")))
+    frame = HeadFrame(up=np.array(_get(prim, "head:up")), forward=np.array(_get(prim, "head:forward")))
+    world_up = np.array(_get(prim, "world_up"))
+    rel = prim.GetRelationship(NS + "hair")
+    targets = rel.GetTargets() if rel else []
+    if not targets:
+        raise InputError(f"{source}: {prim.GetPath()}.{NS}hair lists no hair prims")
+    hair = []
+    for target in targets:
+        hp = stage.GetPrimAtPath(target)
+        if not hp or not hp.HasAPI(HAIR_API):
+            raise InputError(f"{source}: hair prim {target} is missing or lacks {HAIR_API}")
+        part = character.part(str(target))
+        uv_name = str(_get(hp, "uv_primvar"))
+        uvs = part.uvs if uv_name == "st" else part.extra_uvs.get(uv_name)
+        if uvs is None:
+            raise InputError(f"{source}: hair prim {target} names UV primvar '{uv_name}', which it does not have")
+        mask_attr = hp.GetAttribute(NS + "mask").Get()
+        mask_path = mask_attr.resolvedPath if mask_attr is not None else ""
+        if not mask_path:
+            raise InputError(f"{source}: mask of {target} ('{mask_attr.path if mask_attr else ''}') cannot be found")
+        from .render.images import read_image
+
+        size = read_image(mask_path).shape[0]
+        mask = load_artist_mask(mask_path, size)
+        hair.append(HairTarget(part=part.name, usd_path=str(target), material=character.material_name(part),
+                               uvs=uvs, uv_source=str(_get(hp, "uv_source")), mask=mask,
+                               mask_file=mask_attr.path))
+    return HighlightSetup(sphere=sphere, frame=frame, params=params, world_up=world_up, hair=hair)
+
+
+def validate_stage(path: str | os.PathLike) -> list[str]:
+    """Run every registered ``pxr.UsdValidation`` validator on a file; return the error messages."""
+    from pxr import Usd, UsdValidation
+
+    register_schema()
+    stage = Usd.Stage.Open(str(path))
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    context = UsdValidation.ValidationContext(validators)
+    errors = context.Validate(stage)
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors
+            if e.GetType() == UsdValidation.ValidationErrorType.Error]

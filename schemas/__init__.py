@@ -1,0 +1,1 @@
+"""Schema files (USD API schema, JSON Schemas) shipped inside the package."""

@@ -147,6 +147,7 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
         raise DetectionError("the head vertices have no horizontal extent; cannot fit a sphere")
     local = np.array([(lo[0] + hi[0]) / 2, hi[1] - radius, (lo[2] + hi[2]) / 2])
     center = median + local @ basis
+    center[np.abs(center) < 1e-12 * radius] = 0.0  # symmetric heads: print 0, not -4e-34
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())
 
 

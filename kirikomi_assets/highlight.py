@@ -292,8 +292,8 @@ def band_signed_distance(
     A = np.asarray(head_up, dtype=dtype)
     F = np.asarray(terms.cut_direction, dtype=dtype)
     d = np.tensordot(A, normals, axes=(0, 0))  # A.N
-    l = (np.tensordot(F, normals, axes=(0, 0)) + 1) * dtype.type(0.5)  # (2.7)
-    g = np.minimum(l - dtype.type(terms.m + params.cut), dtype.type(1.0))  # (2.5)
+    l_term = (np.tensordot(F, normals, axes=(0, 0)) + 1) * dtype.type(0.5)  # l, eq. (2.7)
+    g = np.minimum(l_term - dtype.type(terms.m + params.cut), dtype.type(1.0))  # (2.5)
     return g * dtype.type(params.width * 0.5) - np.abs(d - dtype.type(terms.f))  # (2.1)
 
 

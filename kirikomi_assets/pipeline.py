@@ -181,6 +181,41 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
 
 
 @dataclass(frozen=True)
+class ViewSpec:
+    """Which views to render, resolved against the fitted sphere and head frame.
+
+    Attributes:
+        names: named views (``front``, ``face_up``, ... see ``render.camera``).
+        sweep: ``("yaw=A:B:S", "pitch=A:B:S")`` orbit in the head frame.
+        cameras: explicit cameras, each a tuple of ``key=value`` (eye, target, up, fov, name),
+            world coordinates of the asset.
+    Empty everywhere means the five thesis views.
+    """
+
+    names: tuple[str, ...] = ()
+    sweep: tuple[str, ...] = ()
+    cameras: tuple[tuple[str, ...], ...] = ()
+
+    def resolve(self, setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:
+        from .errors import ParameterError
+        from .render.camera import parse_camera, sweep_cameras
+
+        cams = [named_camera(v, setup.frame, setup.sphere, fov_y) for v in self.names]
+        if self.sweep:
+            cams += sweep_cameras(setup.frame, setup.sphere, list(self.sweep), fov_y)
+        for k, spec in enumerate(self.cameras):
+            cams.append(parse_camera(list(spec), fov_y, name=f"camera{k + 1}", default_up=setup.world_up))
+        if not cams:
+            cams = thesis_cameras(setup, fov_y)
+        names = [c.name for c in cams]
+        if len(set(names)) != len(names):
+            raise ParameterError(f"two views share a name ({', '.join(names)}); give cameras name=...")
+        for c in cams:
+            c.check_outside(setup.sphere)
+        return cams
+
+
+@dataclass(frozen=True)
 class ProcessOptions:
     """Options of :func:`process`."""
 
@@ -188,7 +223,7 @@ class ProcessOptions:
     fit: FitOptions = field(default_factory=FitOptions)
     mask: MaskOptions = field(default_factory=MaskOptions)
     render: RenderOptions = field(default_factory=RenderOptions)
-    cameras: tuple[Camera, ...] = ()  # empty: the five thesis views
+    views: ViewSpec = field(default_factory=ViewSpec)
     exr: bool = False
     layer_name: str = "kirikomi.usda"
 
@@ -231,9 +266,7 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
     progress("finding head and hair, fitting the sphere, building masks", 1, 5)
     fit, setup = build_setup(character, params, options.fit, options.mask)
     timings["fit_and_masks"] = time.perf_counter() - t
-    cameras = list(options.cameras) or thesis_cameras(setup)
-    for cam in cameras:
-        cam.check_outside(setup.sphere)
+    cameras = options.views.resolve(setup)  # refused cameras fail here, before anything is written
 
     out_dir = Path(out_dir)
     with staged_directory(out_dir) as stage_dir:

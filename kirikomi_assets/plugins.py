@@ -6,7 +6,7 @@ imported on first use. Studio packages add their own by declaring entry points i
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -19,7 +19,7 @@ GROUPS = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def _entry_points(kind: str) -> dict[str, Any]:
     group = GROUPS[kind]
     found = {ep.name: ep for ep in entry_points(group=group)}
@@ -35,7 +35,7 @@ def names(kind: str) -> list[str]:
     return sorted(_entry_points(kind))
 
 
-@lru_cache(maxsize=None)
+@cache
 def load(kind: str, name: str) -> Any:
     """The plugin object registered under ``name`` (imported on first use)."""
     eps = _entry_points(kind)

@@ -55,17 +55,19 @@ class FrameBuffers:
 
 
 def _rays(fb: FrameBuffers) -> np.ndarray:
-    """Unit ray directions, shape (N, 3), float32, world orientation."""
+    """Unit ray directions, shape (N, 3), float32, world orientation (pixel centres, row 0 at the top)."""
     cam = fb.camera
     tan = math.tan(math.radians(cam.fov_y) / 2)
     aspect = fb.width / fb.height
-    xs = ((np.arange(fb.width, dtype=np.float32) + 0.5) / fb.width * 2 - 1) * (tan * aspect)
-    ys = (1 - (np.arange(fb.height, dtype=np.float32) + 0.5) / fb.height * 2) * tan
-    f, r, u = (cam.forward.astype(np.float32), cam.right.astype(np.float32), cam.true_up.astype(np.float32))
-    d = (f[None, None, :] + xs[None, :, None] * r[None, None, :] + ys[:, None, None] * u[None, None, :])
-    d = d.reshape(-1, 3)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return d
+    xs = ((np.arange(fb.width, dtype=np.float32) + 0.5) / fb.width * 2 - 1) * np.float32(tan * aspect)
+    ys = (1 - (np.arange(fb.height, dtype=np.float32) + 0.5) / fb.height * 2) * np.float32(tan)
+    # forward, right and up are orthonormal, so |f + x r + y u| = sqrt(1 + x^2 + y^2)
+    inv = 1.0 / np.sqrt(1.0 + xs[None, :] ** 2 + ys[:, None] ** 2)
+    d = np.empty((fb.height, fb.width, 3), dtype=np.float32)
+    for k, (f, r, u) in enumerate(zip(cam.forward.astype(np.float32), cam.right.astype(np.float32),
+                                      cam.true_up.astype(np.float32), strict=True)):
+        d[..., k] = (f + xs[None, :] * r + ys[:, None] * u) * inv
+    return d.reshape(-1, 3)
 
 
 def _hits(fb: FrameBuffers):
@@ -84,24 +86,38 @@ def _pixels(fb: FrameBuffers) -> dict[str, np.ndarray]:
     return {"index": index, "face": faces, "part": part, "hair": hair}
 
 
-def _interpolate(fb: FrameBuffers, attribute: np.ndarray, faces: np.ndarray, pixel_index: np.ndarray):
-    """Barycentric interpolation of a per-vertex attribute (V, C) at hit pixels -> (C, n)."""
+def _interpolate(fb: FrameBuffers, attribute_t: np.ndarray, faces: np.ndarray, pixel_index: np.ndarray):
+    """Barycentric interpolation at hit pixels.
+
+    Args:
+        attribute_t: per-vertex attribute transposed, shape (C, V), float32 (component rows are
+            gathered one at a time: about 2x faster than gathering (n, 3, C) blocks).
+        faces: shape (n,), the face hit at each pixel; pixel_index: shape (n,), the pixels.
+    Returns:
+        shape (C, n), float32.
+    """
     hits = fb.get("hits")
     u = hits.u[pixel_index]
     v = hits.v[pixel_index]
+    w = 1 - u - v
     tri = fb.scene.faces[faces]
-    a0, a1, a2 = attribute[tri[:, 0]], attribute[tri[:, 1]], attribute[tri[:, 2]]
-    return (a0 * (1 - u - v)[:, None] + a1 * u[:, None] + a2 * v[:, None]).T
+    i0, i1, i2 = tri[:, 0], tri[:, 1], tri[:, 2]
+    out = np.empty((attribute_t.shape[0], len(faces)), dtype=np.float32)
+    for k, row in enumerate(attribute_t):
+        out[k] = row[i0] * w + row[i1] * u + row[i2] * v
+    return out
 
 
 def _normals(fb: FrameBuffers) -> np.ndarray:
     """Shading normals at hit pixels, shape (3, n_hit), float32, unit, facing the camera."""
     px = fb.get("pixels")
-    n = _interpolate(fb, fb.scene.normals, px["face"], px["index"])
-    d = fb.get("rays")[px["index"]].T
-    flip = np.einsum("ij,ij->j", n, d) > 0
-    n[:, flip] *= -1
-    n /= np.maximum(np.linalg.norm(n, axis=0, keepdims=True), 1e-20)
+    n = _interpolate(fb, fb.scene.normals_t, px["face"], px["index"])
+    d = fb.get("rays")
+    idx = px["index"]
+    facing = n[0] * d[idx, 0] + n[1] * d[idx, 1] + n[2] * d[idx, 2]
+    scale = np.where(facing > 0, np.float32(-1), np.float32(1)) / np.maximum(
+        np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2), np.float32(1e-20))
+    n *= scale
     return n
 
 
@@ -109,33 +125,59 @@ def _hair_uvs(fb: FrameBuffers) -> np.ndarray:
     """Mask UVs at visible hair pixels, shape (2, n_hair), float32, image convention."""
     px = fb.get("pixels")
     sel = px["hair"]
-    return _interpolate(fb, fb.scene.mask_uvs, px["face"][sel], px["index"][sel])
+    return _interpolate(fb, fb.scene.mask_uvs_t, px["face"][sel], px["index"][sel])
 
 
-def _sphere(fb: FrameBuffers) -> dict[str, np.ndarray]:
-    """First hit of every ray on the highlight sphere.
+def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """First hits of rays from one eye on a sphere centred at the origin.
 
     Uses the stable form of Haines et al. (Ray Tracing Gems, 2019, ch. 7): the discriminant from the
     squared distance of the centre to the ray line, and the near root as c/q, so grazing rays and
-    distant cameras keep their precision. Returns ``hit`` (N,) bool and ``normal`` (3, N) float32
-    (unit, zero where missed).
+    distant cameras keep their precision. Math runs in units of the radius.
+
+    Args:
+        eye: shape (3,), float64, sphere-centre-relative world coordinates (outside the sphere).
+        directions: shape (N, 3), float32 or float64, unit.
+        radius: sphere radius, world units.
+    Returns:
+        hit: shape (N,), bool; normal: shape (3, N), float32, unit outward normal (0 where missed).
     """
-    d = fb.get("rays")
-    radius = fb.setup.sphere.radius
-    # head-relative: the sphere centre is the origin; scale by the radius so the math is unitless
-    o = fb.eye / radius
-    b = -(d.astype(np.float64) @ o)  # (N,)
-    perp = o[None, :] + b[:, None] * d  # closest point of the ray line to the centre
+    o = np.asarray(eye, dtype=np.float64) / radius
+    # float32 keeps ~1e-6 of the unit discriminant while the eye is within 64 radii; farther, float64
+    dtype = np.float32 if float(np.abs(o).max()) < 64 else np.float64
+    d = np.asarray(directions, dtype=dtype)
+    o = o.astype(dtype)
+    b = -(d @ o)
+    perp = o[None, :] + b[:, None] * d  # closest point of each ray's line to the centre
     disc = 1.0 - np.einsum("ij,ij->i", perp, perp)
     hit = (disc >= 0) & (b > 0)
-    c = float(o @ o) - 1.0
+    c = dtype(o @ o - 1.0)
     q = b + np.sqrt(np.maximum(disc, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(hit, c / q, 0.0)
+    t = np.divide(c, q, out=np.zeros_like(q), where=hit)
     p = o[None, :] + t[:, None] * d
-    normal = np.where(hit[:, None], p, 0.0).T.astype(np.float32)
-    normal /= np.maximum(np.linalg.norm(normal, axis=0, keepdims=True), 1e-30)
-    return {"hit": hit, "normal": normal}
+    p[~hit] = 0.0
+    # o + t d lies on the unit sphere to rounding: it is the unit normal already
+    return hit, np.ascontiguousarray(p.T, dtype=np.float32)
+
+
+def _sphere(fb: FrameBuffers) -> dict[str, object]:
+    """The highlight sphere seen through the pixels of the visible hair's bounding rectangle.
+
+    Only that rectangle (plus one pixel, for screen-space derivatives) can show the band, so the
+    rest of the frame costs nothing. Returns ``rect`` (y0, y1, x0, x1), ``hit`` (h, w) bool and
+    ``normal`` (3, h, w) float32 over the rectangle.
+    """
+    px = fb.get("pixels")
+    hair = px["index"][px["hair"]]
+    if len(hair) == 0:
+        return {"rect": (0, 0, 0, 0), "hit": np.zeros((0, 0), bool), "normal": np.zeros((3, 0, 0), np.float32)}
+    ys, xs = np.divmod(hair, fb.width)
+    y0, y1 = max(int(ys.min()) - 1, 0), min(int(ys.max()) + 2, fb.height)
+    x0, x1 = max(int(xs.min()) - 1, 0), min(int(xs.max()) + 2, fb.width)
+    d = fb.get("rays").reshape(fb.height, fb.width, 3)[y0:y1, x0:x1].reshape(-1, 3)
+    hit, normal = intersect_sphere(fb.eye, d, fb.setup.sphere.radius)
+    h, w = y1 - y0, x1 - x0
+    return {"rect": (y0, y1, x0, x1), "hit": hit.reshape(h, w), "normal": normal.reshape(3, h, w)}
 
 
 PASSES: dict[str, Callable[[FrameBuffers], object]] = {
@@ -154,7 +196,7 @@ DEPENDS = {
     "pixels": ("hits",),
     "normals": ("pixels", "rays"),
     "hair_uvs": ("pixels",),
-    "sphere": ("rays",),
+    "sphere": ("rays", "pixels"),
 }
 
 

@@ -79,18 +79,16 @@ class KirikomiHighlight(Effect):
                            setup.sphere.center, cam.true_up, cam.forward)
         hair_pixels = px["index"][px["hair"]]
         coverage = np.zeros(fb.width * fb.height, dtype=np.float32)
-        if len(hair_pixels) == 0:
-            state.highlight = coverage
-            return
-        s = band_signed_distance(sphere["normal"], setup.frame.up, terms, params)
-        s = np.where(sphere["hit"], s, np.float32(np.nan)).astype(np.float32)
-        if getattr(fb, "band_edge", "analytic") == "analytic":
-            cov = _analytic_coverage(s.reshape(fb.height, fb.width)).reshape(-1)
-        else:
-            cov = (s > 0).astype(np.float32)
-        coverage[hair_pixels] = cov[hair_pixels]
-        state.highlight = coverage
         fb.view_terms = terms
+        state.highlight = coverage
+        if len(hair_pixels) == 0:
+            return
+        y0, y1, x0, x1 = sphere["rect"]
+        s = band_signed_distance(sphere["normal"], setup.frame.up, terms, params)  # (h, w) over the rectangle
+        s = np.where(sphere["hit"], s, np.float32(np.nan)).astype(np.float32)
+        cov = _analytic_coverage(s) if getattr(fb, "band_edge", "analytic") == "analytic" else (s > 0)
+        ys, xs = np.divmod(hair_pixels, fb.width)
+        coverage[hair_pixels] = cov[ys - y0, xs - x0]
 
 
 def _analytic_coverage(s: np.ndarray) -> np.ndarray:

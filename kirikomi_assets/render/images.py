@@ -35,7 +35,7 @@ def write_png(path: str | os.PathLike, color: np.ndarray) -> Path:
     else:
         img = Image.fromarray(to_rgb8(color), mode="RGB")
     with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG", compress_level=3)
+        img.save(tmp, format="PNG", compress_level=1)  # previews: speed over a few % of size
     return Path(path)
 
 

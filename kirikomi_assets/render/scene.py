@@ -65,11 +65,11 @@ class RenderScene:
         vertices: shape (V, 3), float32, head-relative.
         faces: shape (F, 3), int32, into ``vertices``.
         face_part: shape (F,), int16, part index of each face.
-        normals: shape (V, 3), float32, unit vertex normals.
+        normals_t: shape (3, V), float32, unit vertex normals (transposed for fast gathers).
         part_color: shape (P, 3), float32, linear base colour per part.
         part_is_hair: shape (P,), bool.
         hair_slot: shape (P,), int16, index into ``setup.hair`` or -1.
-        mask_uvs: shape (V, 2), float32, mask UVs (image convention) on hair vertices, 0 elsewhere.
+        mask_uvs_t: shape (2, V), float32, mask UVs (image convention) on hair vertices, 0 elsewhere.
     """
 
     def __init__(self, character: Character, setup: HighlightSetup, backend: str = "embree"):
@@ -78,7 +78,7 @@ class RenderScene:
         verts, faces, face_part, normals, uvs = [], [], [], [], []
         colors, is_hair, slot = [], [], []
         base = 0
-        for pi, part in enumerate(character.parts):
+        for part in character.parts:
             if len(part.faces) == 0:
                 continue
             if not np.all(np.isfinite(part.vertices)):
@@ -101,8 +101,8 @@ class RenderScene:
         self.vertices = np.concatenate(verts)
         self.faces = np.concatenate(faces)
         self.face_part = np.concatenate(face_part)
-        self.normals = np.concatenate(normals)
-        self.mask_uvs = np.concatenate(uvs)
+        self.normals_t = np.ascontiguousarray(np.concatenate(normals).T)
+        self.mask_uvs_t = np.ascontiguousarray(np.concatenate(uvs).T)
         self.part_color = np.asarray(colors, dtype=np.float32)
         self.part_is_hair = np.asarray(is_hair, dtype=bool)
         self.hair_slot = np.asarray(slot, dtype=np.int16)

@@ -1,0 +1,387 @@
+"""The ``kirikomi`` command line: parses options, calls the library, maps errors to exit codes.
+
+Exit codes: 0 ok; 1 findings (validation failed); 2 bad input or usage (the message names the file,
+mesh or parameter). Progress goes to stderr, results to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .errors import KirikomiError
+
+EPILOG_PARAMS = """\
+band parameters (--set NAME=VALUE, or a JSON file with --params; thesis symbols in brackets):
+  width [e]            maximum vertical width of the band, units of A.N      (default 0.30)
+  offset [h]           band position along the head-up axis A               (default 0.45)
+  upper_limit [i]      highest band position as the camera pitches          (default 0.70)
+  lower_limit [j]      lowest band position                                 (default 0.20)
+  cut [n]              where the cut-in ends; larger = shorter band          (default 0.05)
+  profile_length [r]   length kept when seen from the side, 0..1            (default 0.5)
+  color                linear r,g,b in 0..1, or #rrggbb (sRGB)              (default 0.62,0.74,1)
+  opacity              0..1                                                 (default 0.8)
+  width_mode           paper (eq 2.9 as printed) | mirrored (back = front)  (default paper)
+  cut_side             right (thesis: widest at screen right) | left        (default right)
+  effects              comma list of render effects: base,highlight,mask    (default all)
+"""
+
+
+class _Progress:
+    """One line per step on stderr; quiet with --quiet."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.start = time.perf_counter()
+
+    def __call__(self, message: str, step: int, total: int) -> None:
+        if not self.quiet:
+            print(f"[{time.perf_counter() - self.start:6.2f}s] {message}", file=sys.stderr, flush=True)
+
+
+def _add_param_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("highlight parameters")
+    g.add_argument("--params", metavar="FILE", help="JSON file of band parameters (schema: "
+                   "schemas/kirikomi_params.schema.json)")
+    g.add_argument("--set", dest="sets", action="append", metavar="NAME=VALUE", default=[],
+                   help="override one parameter, e.g. --set width=0.25 --set color=#ffeedd (repeatable)")
+
+
+def _add_fit_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("head and hair detection")
+    g.add_argument("--head", metavar="MESH", help="mesh (name or path) to fit the sphere to")
+    g.add_argument("--hair", nargs="+", metavar="MESH", default=[], help="the hair meshes (names or paths)")
+    g.add_argument("--exclude", nargs="+", metavar="MESH", default=[], help="meshes never to treat as hair")
+
+
+def _add_mask_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("hair masks")
+    g.add_argument("--mask-size", type=int, default=1024, metavar="N", help="mask resolution in texels (1024)")
+    g.add_argument("--dilate", type=int, default=4, metavar="TEXELS",
+                   help="grow masks across UV seams by this many texels (4)")
+    g.add_argument("--mask", metavar="FILE", help="artist-painted mask: its black texels never get the band")
+    g.add_argument("--unwrap", choices=("auto", "always", "never"), default="auto",
+                   help="xatlas unwrap: only when the hair UVs are missing/collapsed/overlapping (auto)")
+
+
+def _add_view_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("views (default: the five thesis views)")
+    g.add_argument("--views", metavar="NAMES", help="comma list of front, face_up, face_down, side, diagonal, "
+                   "back, top")
+    g.add_argument("--sweep", nargs="+", metavar="AXIS=A:B:S", help="orbit sweep in the head frame, degrees: "
+                   "yaw=-90:90:45 pitch=-30:30:30")
+    g.add_argument("--camera", nargs="+", action="append", metavar="KEY=VALUE", default=[],
+                   help="explicit camera in the asset's world coordinates: eye=x,y,z target=x,y,z "
+                        "[up=x,y,z] [fov=deg] [name=label] (repeatable)")
+    g = p.add_argument_group("rendering")
+    g.add_argument("--size", type=int, default=512, metavar="PX", help="image width and height (512)")
+    g.add_argument("--samples", type=int, default=1, metavar="N", help="rays per pixel per axis; 2 = 4 rays (1)")
+    g.add_argument("--band-edge", choices=("analytic", "hard"), default="analytic",
+                   help="analytic: anti-aliased band edge from its screen derivative; hard: thesis test")
+    g.add_argument("--exr", action="store_true", help="also write linear half-float EXR previews")
+
+
+def _mask_options(args):
+    from .masks import MaskOptions
+
+    return MaskOptions(size=args.mask_size, dilate=args.dilate, artist_mask=args.mask, unwrap=args.unwrap)
+
+
+def _fit_options(args):
+    from .pipeline import FitOptions
+
+    return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude))
+
+
+def _overrides(args) -> dict:
+    from .parameters import gather_overrides
+
+    return gather_overrides(args.params, args.sets)
+
+
+def _render_options(args):
+    from .render.renderer import RenderOptions
+
+    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge)
+
+
+def _view_spec(args):
+    from .pipeline import ViewSpec
+
+    names = tuple(v.strip() for v in args.views.split(",") if v.strip()) if args.views else ()
+    return ViewSpec(names=names, sweep=tuple(args.sweep or ()), cameras=tuple(tuple(c) for c in args.camera))
+
+
+# ---------------------------------------------------------------------------------------------------
+def cmd_demo(args) -> int:
+    from .demo import DemoOptions, generate_demo
+    from .io.gltf import write_glb
+    from .io.usd import write_usd_geometry
+
+    out = Path(args.output)
+    ext = out.suffix.lower()
+    if ext not in (".glb", ".usda", ".usdc", ".usd"):
+        raise KirikomiError(f"{out}: demo output must end in .glb, .usda, .usdc or .usd")
+    character = generate_demo(DemoOptions(seed=args.seed, faces=args.faces, long_hair=not args.short_hair))
+    if ext == ".glb":
+        write_glb(character, out)
+    else:
+        write_usd_geometry(character, out)
+    print(f"wrote {out}: {character.face_count} triangles, meshes "
+          + ", ".join(f"{p.name} ({len(p.faces)})" for p in character.parts))
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    from .fit import NameDetector
+    from .masks import uv_problem
+    from .pipeline import load_character
+
+    character = load_character(args.asset)
+    lo, hi = character.bounds()
+    candidates = {c.part: c for c in NameDetector().classify(character)}
+    info = {
+        "source": character.source, "format": character.format,
+        "units": {"meters_per_unit": character.meters_per_unit, "world_up": character.world_up.tolist()},
+        "bounds": {"min": lo.tolist(), "max": hi.tolist()},
+        "head_joint": {"name": character.head_hint.joint_name,
+                       "position": None if character.head_hint.joint_position is None
+                       else character.head_hint.joint_position.tolist(),
+                       "forward": character.head_hint.forward.tolist()},
+        "meshes": [{"name": p.name, "path": p.path, "triangles": int(len(p.faces)),
+                    "material": character.material_name(p), "uvs": uv_problem(p) or "usable",
+                    "role": candidates[p.name].role, "taken": candidates[p.name].taken,
+                    "reason": candidates[p.name].reason} for p in character.parts],
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{info['source']}  [{info['format']}]  up {info['units']['world_up']}  "
+          f"{info['units']['meters_per_unit']} m/unit")
+    print(f"bounds {[round(x, 4) for x in lo]} .. {[round(x, 4) for x in hi]}")
+    hj = info["head_joint"]
+    print(f"head joint: {hj['name'] or '(none)'} {hj['position'] or ''}  forward {hj['forward']}")
+    print(f"{len(character.parts)} meshes:")
+    for m in info["meshes"]:
+        mark = "+" if m["taken"] else "-"
+        print(f"  {mark} {m['name']:<24} {m['triangles']:>7} tris  role={m['role']:<5} uvs: {m['uvs']}")
+        print(f"      {m['reason']}")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from .fit import detect_and_fit
+    from .pipeline import load_character
+
+    character = load_character(args.asset)
+    fit = detect_and_fit(character, head=args.head, hair=args.hair or None, exclude=args.exclude)
+    if args.json:
+        print(json.dumps(fit.to_dict(), indent=2))
+        return 0
+    c = fit.sphere.center
+    print(f"head:   {', '.join(fit.head_parts) or '(no head mesh)'}")
+    print(f"hair:   {', '.join(fit.hair_parts)}")
+    print(f"sphere: centre ({c[0]:.6g}, {c[1]:.6g}, {c[2]:.6g})  radius {fit.sphere.radius:.6g} "
+          f"(source world units)")
+    print(f"frame:  up A {fit.frame.up.round(4).tolist()}  forward B {fit.frame.forward.round(4).tolist()}")
+    print(f"how:    {fit.method}")
+    print("why:")
+    for cand in fit.candidates:
+        print(f"  {'+' if cand.taken else '-'} {cand.part}: {cand.role}; {cand.reason}")
+    return 0
+
+
+def cmd_mask(args) -> int:
+    from .files import staged_directory
+    from .pipeline import build_setup, load_character, write_masks
+    from .render.images import write_png
+
+    character = load_character(args.asset)
+    from .highlight import HighlightParams
+
+    _, setup = build_setup(character, HighlightParams(), _fit_options(args), _mask_options(args))
+    with staged_directory(args.output) as stage:
+        files = write_masks(setup, stage)
+        for hair in setup.hair:
+            if hair.uv_source == "xatlas":
+                from .masks import rasterize_uv_triangles
+
+                layout = rasterize_uv_triangles(hair.uvs, character.part(hair.part).faces, args.mask_size)
+                files.append(str(write_png(stage / "masks" / f"{hair.part}_xatlas_layout.png", layout)
+                                 .relative_to(stage)))
+    for hair in setup.hair:
+        print(f"{hair.part}: {hair.mask_file}  ({hair.uv_reason}; {100 * float((hair.mask > 0).mean()):.1f}% "
+              f"of texels allowed)")
+    return 0
+
+
+def cmd_attach(args) -> int:
+    from .files import staged_directory
+    from .pipeline import attach, load_setup
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise KirikomiError(f"{out}: the layer must end in .usda, .usdc or .usd")
+    character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
+    with staged_directory(out.parent) as stage:
+        files = attach(character, setup, stage / out.name)
+    print(f"wrote {out} referencing {files.get('geometry', character.source)}; masks: {', '.join(files['masks'])}")
+    return 0
+
+
+def cmd_preview(args) -> int:
+    from .files import staged_directory
+    from .pipeline import load_setup, render_views, write_previews
+
+    progress = _Progress(args.quiet)
+    character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
+    cams = _view_spec(args).resolve(setup)
+    options = _render_options(args)
+    results = render_views(character, setup, cams, options, progress=progress)
+    with staged_directory(args.output) as stage:
+        files = write_previews(results, stage, exr=args.exr, title=f"kirikomi - {Path(args.asset).name}")
+    print(f"wrote {len(results)} previews and {Path(args.output) / files['contact_sheet']}")
+    return 0
+
+
+def cmd_process(args) -> int:
+    from .pipeline import ProcessOptions, process
+
+    progress = _Progress(args.quiet)
+    overrides = _overrides(args)
+    options = ProcessOptions(fit=_fit_options(args), mask=_mask_options(args), render=_render_options(args),
+                             views=_view_spec(args), exr=args.exr)
+    summary = process(args.asset, args.output, options, overrides=overrides, progress=progress)
+    out = Path(args.output)
+    c = summary["sphere"]["center"]
+    print(f"head {', '.join(summary['head']['parts']) or '-'}; hair {', '.join(h['part'] for h in summary['hair'])}")
+    print(f"sphere centre ({c[0]:.5g}, {c[1]:.5g}, {c[2]:.5g}) radius {summary['sphere']['radius']:.5g}")
+    print(f"wrote {out / summary['files']['layer']}, {out / summary['files']['contact_sheet']}, "
+          f"{out / 'summary.json'}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_render
+
+    if args.what == "render":
+        report = bench_render(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat,
+                              progress=_Progress(args.quiet))
+        print(report.text)
+        if args.json:
+            Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
+        return 0
+    raise KirikomiError(f"unknown benchmark '{args.what}'")
+
+
+# ---------------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kirikomi",
+        description="Kirikomi (cut-in) anime hair highlights for character assets: find the head and hair, "
+                    "fit the highlight sphere, make UV hair masks, attach the setup to USD, and preview it.",
+        epilog="Start with:  kirikomi process -o out   (runs everything on the built-in demo character)\n"
+               "Each command has --help. Exit codes: 0 ok, 1 findings, 2 bad input.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version="kirikomi_assets 0.1.0")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name, help_text, description, func):
+        p = sub.add_parser(name, help=help_text, description=description, epilog=EPILOG_PARAMS,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.set_defaults(func=func)
+        p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+        return p
+
+    p = add("process", "the whole pipeline: fit, masks, USD layer, previews, summary",
+            "Run every step on ASSET (glTF/GLB/VRM/USD/USDZ), or on the built-in demo character when no "
+            "asset is given. Writes OUT/kirikomi.usda (the setup, referencing the geometry), OUT/masks/, "
+            "OUT/previews/, OUT/contact_sheet.png and OUT/summary.json.", cmd_process)
+    p.add_argument("asset", nargs="?", help="character asset (default: the built-in demo)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    _add_param_options(p)
+    _add_fit_options(p)
+    _add_mask_options(p)
+    _add_view_options(p)
+
+    p = add("demo", "write the procedural demo character",
+            "Write the built-in toon character (head, face, bumpy hair clumps with UVs, body) as .glb "
+            "(glTF conventions: +Y up, faces +Z, metres) or .usda/.usdc. Deterministic for a seed.", cmd_demo)
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="output .glb, .usda or .usdc")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--faces", type=int, default=20000, help="approximate triangle count (20000)")
+    p.add_argument("--short-hair", action="store_true", help="no clumps hanging below the head")
+
+    p = add("inspect", "list meshes, materials, UVs and detection candidates",
+            "Show what kirikomi sees in an asset: units, up axis, head joint, every mesh with its material, "
+            "UV state and the role detection gives it, with the reason.", cmd_inspect)
+    p.add_argument("asset")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = add("fit", "find head and hair and fit the highlight sphere",
+            "Find the head and hair meshes and fit the highlight sphere to the head; prints what was chosen "
+            "and why. The sphere is in the asset's own world coordinates and units.", cmd_fit)
+    p.add_argument("asset")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_fit_options(p)
+
+    p = add("mask", "make the UV hair masks",
+            "Write one hair texture mask per hair material (white = the band may appear, black = never), "
+            "unwrapping with xatlas where the hair has no usable UVs.", cmd_mask)
+    p.add_argument("asset")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    _add_fit_options(p)
+    _add_mask_options(p)
+
+    p = add("attach", "write the USD layer carrying the highlight setup",
+            "Write a USD layer that references the asset's geometry (glTF sources are converted to "
+            "geometry.usdc beside it) and carries the setup as KirikomiHighlightAPI / KirikomiHairAPI "
+            "attributes, with the masks beside it.", cmd_attach)
+    p.add_argument("asset")
+    p.add_argument("-o", "--output", required=True, metavar="LAYER", help="output .usda or .usdc")
+    _add_param_options(p)
+    _add_fit_options(p)
+    _add_mask_options(p)
+
+    p = add("preview", "render previews of the composite",
+            "Render the kirikomi composite from views of an asset, or of a layer written by attach/process "
+            "(its stored setup, with --params/--set on top).", cmd_preview)
+    p.add_argument("asset", help="asset or kirikomi layer (.usda/.usdc)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    _add_param_options(p)
+    _add_fit_options(p)
+    _add_mask_options(p)
+    _add_view_options(p)
+
+    p = add("bench", "measure speed",
+            "bench render: median time per view and its parts at each size, next to embree's primary "
+            "visibility alone for the same rays, measured side by side in one run.", cmd_bench)
+    p.add_argument("what", choices=("render",))
+    p.add_argument("--faces", type=int, default=80000, help="demo character triangle count (80000)")
+    p.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], help="image sizes (512 1024)")
+    p.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
+    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KirikomiError as exc:
+        print(f"kirikomi {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("kirikomi: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

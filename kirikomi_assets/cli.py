@@ -161,7 +161,7 @@ def cmd_inspect(args) -> int:
         return 0
     print(f"{info['source']}  [{info['format']}]  up {info['units']['world_up']}  "
           f"{info['units']['meters_per_unit']} m/unit")
-    print(f"bounds {[round(x, 4) for x in lo]} .. {[round(x, 4) for x in hi]}")
+    print(f"bounds {[round(float(x), 4) for x in lo]} .. {[round(float(x), 4) for x in hi]}")
     hj = info["head_joint"]
     print(f"head joint: {hj['name'] or '(none)'} {hj['position'] or ''}  forward {hj['forward']}")
     print(f"{len(character.parts)} meshes:")

@@ -52,7 +52,7 @@ def register_schema() -> None:
 # attribute name -> (param field, Sdf type name)
 _PARAM_ATTRS = {
     "width": "Double", "offset": "Double", "upper_limit": "Double", "lower_limit": "Double", "cut": "Double",
-    "profile_length": "Double", "opacity": "Double", "color": "Color3f", "width_mode": "Token",
+    "profile_length": "Double", "opacity": "Double", "color": "Color3d", "width_mode": "Token",
     "cut_side": "Token", "effects": "TokenArray",
 }
 _UNIFORM = {"width_mode", "cut_side", "effects"}
@@ -111,7 +111,7 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     for name, type_name in _PARAM_ATTRS.items():
         value = getattr(params, name)
         if name == "color":
-            value = Gf.Vec3f(*value)
+            value = Gf.Vec3d(*value)
         elif name == "effects":
             value = Vt.TokenArray(list(value))
         attr(root, name, type_name, value, uniform=name in _UNIFORM)

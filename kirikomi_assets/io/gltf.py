@@ -60,7 +60,11 @@ class _GltfData:
         pygltflib = _pygltflib()
         self.path = path
         try:
-            self.doc = pygltflib.GLTF2().load(str(path))
+            with path.open("rb") as fh:
+                binary = fh.read(4) == b"glTF"
+            # decide by content: a .vrm is a GLB, and pygltflib would go by the extension
+            self.doc = (pygltflib.GLTF2().load_binary(str(path)) if binary
+                        else pygltflib.GLTF2().load_json(str(path)))
         except Exception as exc:  # pygltflib raises many kinds on malformed files
             raise InputError(f"{path}: not a readable glTF/GLB file ({exc})") from exc
         if self.doc is None:

@@ -1,0 +1,126 @@
+"""The command line as a user runs it: exit codes on good and bad inputs, and nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+from PIL import Image
+
+from kirikomi_assets.cli import main
+
+from .conftest import FIXTURES
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", *map(str, args)], capture_output=True,
+                          text=True)
+
+
+def test_process_on_the_builtin_demo_writes_everything(tmp_path):
+    out = tmp_path / "run"
+    result = run("process", "-o", out, "--size", "128", "--mask-size", "256")
+    assert result.returncode == 0, result.stderr
+    assert "rendering view 'front'" in result.stderr  # progress
+    summary = json.loads((out / "summary.json").read_text())
+    for rel in [summary["files"]["layer"], summary["files"]["contact_sheet"], *summary["files"]["previews"],
+                *summary["files"]["masks"], summary["files"]["geometry"]]:
+        assert (out / rel).is_file(), rel
+    assert [p.split("/")[-1] for p in summary["files"]["previews"]] == [
+        "front.png", "face_up.png", "face_down.png", "side.png", "diagonal.png"]
+    with Image.open(out / "previews" / "front.png") as img:
+        assert img.size == (128, 128) and img.mode == "RGB"
+
+
+def test_every_command_has_help_that_teaches():
+    for cmd in ("process", "demo", "inspect", "fit", "mask", "attach", "preview", "bench"):
+        result = run(cmd, "--help")
+        assert result.returncode == 0
+        assert "usage: kirikomi " + cmd in result.stdout
+    assert "width [e]" in run("process", "--help").stdout
+
+
+def test_demo_fit_inspect_mask_attach_preview_chain(tmp_path):
+    glb = tmp_path / "demo.glb"
+    assert main(["demo", "-o", str(glb), "--faces", "3000"]) == 0
+    assert main(["fit", str(glb)]) == 0
+    assert main(["inspect", str(glb), "--json"]) == 0
+    assert main(["mask", str(glb), "-o", str(tmp_path / "m"), "--mask-size", "128"]) == 0
+    assert (tmp_path / "m" / "masks" / "Hair_mask.png").is_file()
+    layer = tmp_path / "a" / "setup.usda"
+    assert main(["attach", str(glb), "-o", str(layer), "--set", "width=0.2", "--mask-size", "128"]) == 0
+    assert main(["preview", str(layer), "-o", str(tmp_path / "p"), "--size", "64", "--views", "front,side",
+                 "--set", "opacity=0.5", "-q"]) == 0
+    assert sorted(p.name for p in (tmp_path / "p" / "previews").iterdir()) == ["front.png", "side.png"]
+    assert main(["preview", str(glb), "-o", str(tmp_path / "s"), "--size", "48", "--sweep", "yaw=0:90:45",
+                 "pitch=-30:30:30", "-q", "--exr"]) == 0
+    assert len(list((tmp_path / "s" / "previews").glob("*.png"))) == 9
+    assert len(list((tmp_path / "s" / "previews").glob("*.exr"))) == 9
+
+
+def test_demo_usda_output(tmp_path):
+    assert main(["demo", "-o", str(tmp_path / "d.usda"), "--faces", "2000"]) == 0
+    assert main(["fit", str(tmp_path / "d.usda"), "--json"]) == 0
+
+
+def test_explicit_camera_in_world_coordinates(tmp_path):
+    out = tmp_path / "c"
+    r = run("preview", FIXTURES / "demo_small.glb", "-o", out, "--size", "48", "-q",
+            "--camera", "eye=0.3,1.6,0.8", "target=0,1.52,0", "name=left_high")
+    assert r.returncode == 0, r.stderr
+    assert (out / "previews" / "left_high.png").is_file()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["process", "missing.glb"], "missing.glb: no such file"),
+    (["process", FIXTURES / "bad" / "not_a_model.glb"], "not a format kirikomi reads"),
+    (["process", FIXTURES / "bad" / "truncated.glb"], "truncated.glb"),
+    (["process", "--set", "width=-1"], "'width'"),
+    (["process", "--set", "opacity=2"], "'opacity'"),
+    (["process", "--set", "width_mode=wide"], "width_mode"),
+    (["process", "--set", "nonsense=1"], "unknown parameter 'nonsense'"),
+    (["process", "--params", FIXTURES / "params" / "bad_width.json"], "parameter 'width'"),
+    (["process", "--params", FIXTURES / "params" / "bad_limits.json"], "upper_limit"),
+    (["process", "--camera", "eye=0,1.5321,0", "target=0,1.5321,1"], "move it out of the head"),
+    (["process", "--camera", "eye=0,1.5,2", "target=0,1.5,0", "up=0,0,0"], "up vector is zero"),
+    (["process", "--views", "sideways"], "unknown view 'sideways'"),
+    (["process", "--sweep", "yaw=90:0:10"], "yaw range"),
+    (["process", "--hair", "NoSuchMesh"], "no mesh named 'NoSuchMesh'"),
+])
+def test_bad_input_exits_2_with_a_clear_message_and_writes_nothing(tmp_path, args, needle):
+    out = tmp_path / "never"
+    result = run(*args, "-o", out, "--size", "32", "--mask-size", "64")
+    assert result.returncode == 2, result.stderr
+    assert needle in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+    assert not list(tmp_path.iterdir()), "no staging leftovers either"
+
+
+def test_renamed_file_is_read_by_its_content(tmp_path):
+    renamed = tmp_path / "really_a_glb.usda"
+    shutil.copy(FIXTURES / "demo_small.glb", renamed)
+    assert main(["fit", str(renamed)]) == 0
+
+
+def test_inputs_are_never_modified(tmp_path):
+    src = tmp_path / "in.glb"
+    shutil.copy(FIXTURES / "demo_collapsed_uv.glb", src)
+    before = src.read_bytes()
+    assert main(["process", str(src), "-o", str(tmp_path / "o"), "--size", "32", "--views", "front", "-q",
+                 "--mask-size", "64"]) == 0
+    assert src.read_bytes() == before
+
+
+def test_no_hair_exits_2(tmp_path):
+    from kirikomi_assets.demo import generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    c = generate_demo()
+    c.parts = [p for p in c.parts if p.name != "Hair"]
+    write_glb(c, tmp_path / "bald.glb")
+    r = run("process", tmp_path / "bald.glb", "-o", tmp_path / "o")
+    assert r.returncode == 2 and "found no hair" in r.stderr

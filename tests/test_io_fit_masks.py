@@ -1,0 +1,222 @@
+"""Loading, detection, sphere fitting and masks."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kirikomi_assets.demo import DemoOptions, generate_demo
+from kirikomi_assets.errors import DetectionError, InputError, ParameterError
+from kirikomi_assets.fit import NameDetector, detect_and_fit, fit_sphere_to_head, name_words
+from kirikomi_assets.io import identify, load
+from kirikomi_assets.masks import MaskOptions, hair_mask, prepare_hair_targets, rasterize_uv_triangles, uv_problem
+from kirikomi_assets.parameters import gather_overrides, load_params_file, parse_set
+from kirikomi_assets.setup import HeadFrame
+
+from .conftest import FIXTURES, shared_asset
+
+
+# -- io ------------------------------------------------------------------------------------------------
+def test_glb_and_usda_fixtures_load_to_the_same_character():
+    glb, usda = load(FIXTURES / "demo_small.glb"), load(FIXTURES / "demo_small.usda")
+    assert [p.name for p in glb.parts] == [p.name for p in usda.parts] == ["Head", "Face", "Hair", "Body"]
+    for a, b in zip(glb.parts, usda.parts, strict=True):
+        assert a.faces.shape == b.faces.shape
+        assert np.allclose(a.vertices, b.vertices, atol=1e-6)
+    ha, hb = glb.part("Hair"), usda.part("Hair")
+    assert np.allclose(ha.uvs, hb.uvs, atol=1e-6), "st (v up) must come back as image UVs (v down)"
+
+
+def test_fixtures_are_what_the_generator_writes(tmp_path):
+    from kirikomi_assets.fixtures import write_fixtures
+
+    for path in write_fixtures(tmp_path):
+        rel = path.relative_to(tmp_path)
+        if path.suffix == ".usda":  # text layers carry no timestamps; compare them whole
+            assert path.read_text() == (FIXTURES / rel).read_text(), rel
+        else:
+            assert path.read_bytes() == (FIXTURES / rel).read_bytes(), rel
+
+
+def test_identify_by_content():
+    assert identify(FIXTURES / "demo_small.glb") == "gltf"
+    assert identify(FIXTURES / "demo_small.usda") == "usd"
+    with pytest.raises(InputError, match="not a format"):
+        identify(FIXTURES / "bad" / "not_a_model.glb")
+    with pytest.raises(InputError, match="no such file"):
+        identify(FIXTURES / "nope.glb")
+    with pytest.raises(InputError, match="truncated.glb"):
+        load(FIXTURES / "bad" / "truncated.glb")
+
+
+def test_demo_is_deterministic_and_bumpy():
+    a, b = generate_demo(DemoOptions(seed=3, faces=3000)), generate_demo(DemoOptions(seed=3, faces=3000))
+    assert all(np.array_equal(p.vertices, q.vertices) for p, q in zip(a.parts, b.parts, strict=True))
+    c = generate_demo(DemoOptions(seed=4, faces=3000))
+    assert not np.array_equal(a.part("Hair").vertices, c.part("Hair").vertices)
+    # the hair surface is not smooth: neighbouring face normals turn a lot more than on the head
+    def roughness(part):
+        tri = part.vertices[part.faces]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-30
+        return np.std(n, axis=0).sum()
+    assert a.face_count == pytest.approx(3000, rel=0.25)
+    assert roughness(a.part("Hair")) > 0
+
+
+# -- detection and fit ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("name, words", [
+    ("HairBack", ["hair", "back"]), ("J_Sec_Hair1_L", ["j", "sec", "hair", "l"]), ("mixamorig:Head", ["mixamorig", "head"]),
+    ("kami_front", ["kami", "front"]), ("髪", ["髪"]), ("chair", ["chair"]),
+])
+def test_name_words(name, words):
+    assert name_words(name) == words
+
+
+def _named_character(names):
+    c = generate_demo(DemoOptions(faces=2000))
+    template = c.part("Hair")
+    c.parts = [c.part("Head")] + [copy.deepcopy(template) for _ in names]
+    for p, n in zip(c.parts[1:], names, strict=True):
+        p.name = n
+        p.material = -1
+    return c
+
+
+def test_hair_detection_uses_whole_words_and_rejects_facial_hair_and_hats():
+    c = _named_character(["HairBack", "kami", "Eyebrow_hair", "HairHat", "Chair", "_HAIR"])
+    roles = {cand.part: (cand.role, cand.taken) for cand in NameDetector().classify(c)}
+    assert roles["HairBack"] == ("hair", True) and roles["kami"] == ("hair", True)
+    assert roles["_HAIR"] == ("hair", True)
+    assert roles["Eyebrow_hair"][1] is False and roles["HairHat"][1] is False and roles["Chair"][1] is False
+
+
+def test_fit_ignores_stray_vertices_and_long_hair():
+    c = generate_demo(DemoOptions(faces=4000))
+    clean = detect_and_fit(c)
+    head = c.part("Head")
+    head.vertices = np.concatenate([head.vertices, [[5.0, 9.0, -3.0], [-4.0, -2.0, 7.0]]])
+    head.faces = np.concatenate([head.faces, [[len(head.vertices) - 2, len(head.vertices) - 1, 0]]])
+    noisy = detect_and_fit(c)
+    assert noisy.dropped_vertices == 2
+    assert np.allclose(noisy.sphere.center, clean.sphere.center, atol=1e-9)
+    short = detect_and_fit(generate_demo(DemoOptions(faces=4000, long_hair=False)))
+    assert np.allclose(short.sphere.center, clean.sphere.center, atol=1e-3)
+    # the sphere sits in the head: centre near the head's centre, radius near its size
+    assert clean.sphere.center == pytest.approx([0, 1.52, 0], abs=0.02)
+    assert clean.sphere.radius == pytest.approx(0.1, abs=0.01)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(angles=st.lists(st.floats(-math.pi, math.pi), min_size=3, max_size=3),
+       shift=st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3), scale=st.floats(1e-3, 1e3))
+def test_fit_moves_with_its_points_under_rigid_transforms_and_scale(angles, shift, scale):
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(400, 3)) * [0.09, 0.11, 0.1] + [0, 1.5, 0]
+    frame = HeadFrame(up=[0, 1, 0], forward=[0, 0, 1])
+    ref, _ = fit_sphere_to_head(pts, frame)
+    a, b, g = angles
+    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+    rz = np.array([[math.cos(g), -math.sin(g), 0], [math.sin(g), math.cos(g), 0], [0, 0, 1]])
+    R = rz @ ry @ rx
+    moved = scale * pts @ R.T + shift
+    fit, _ = fit_sphere_to_head(moved, HeadFrame(up=R @ frame.up, forward=R @ frame.forward))
+    expected = scale * R @ ref.center + shift
+    assert np.allclose(fit.center, expected, atol=1e-9 * max(1.0, np.abs(expected).max()))
+    assert fit.radius == pytest.approx(scale * ref.radius, rel=1e-9)
+
+
+def test_no_hair_is_a_detection_error():
+    c = generate_demo(DemoOptions(faces=2000))
+    c.parts = [p for p in c.parts if p.name != "Hair"]
+    with pytest.raises(DetectionError, match="found no hair"):
+        detect_and_fit(c)
+
+
+def test_cesium_man_has_no_hair():
+    c = load(shared_asset("cesiumman.usdz"))
+    with pytest.raises(DetectionError, match="found no hair"):
+        detect_and_fit(c)
+
+
+def test_overrides_choose_head_and_hair():
+    c = generate_demo(DemoOptions(faces=2000))
+    fit = detect_and_fit(c, head="Face", hair=["Body"])
+    assert fit.head_parts == ["Face"] and fit.hair_parts == ["Body"]
+    with pytest.raises(DetectionError):
+        detect_and_fit(c, exclude=["Hair"])
+
+
+# -- masks -------------------------------------------------------------------------------------------
+def test_mask_is_white_on_the_uv_layout_and_black_elsewhere():
+    uvs = np.array([[0.1, 0.1], [0.4, 0.1], [0.1, 0.4]])
+    faces = np.array([[0, 1, 2]])
+    m = rasterize_uv_triangles(uvs, faces, 100)
+    assert m[20, 15] == 1 and m[80, 80] == 0
+    dil = hair_mask(uvs, faces, MaskOptions(size=100, dilate=3))
+    assert dil.sum() > m.sum() and dil[80, 80] == 0
+    assert dil[8, 15] == 1, "dilation grows the layout across its border"
+
+
+def test_unusable_uvs_are_detected():
+    c = generate_demo(DemoOptions(faces=2000))
+    hair = c.part("Hair")
+    assert uv_problem(hair) == ""
+    assert "no UVs" in uv_problem(c.part("Head"))
+    assert "one point" in uv_problem(hair, np.full_like(hair.uvs, 0.3))
+    line = hair.uvs.copy()
+    line[:, 1] = 0.5
+    assert "one line" in uv_problem(hair, line)
+    overlapped = hair.uvs.copy()  # lay the clumps' charts (u > 0.5) over the cap's (u < 0.5)
+    overlapped[overlapped[:, 0] > 0.5, 0] -= 0.49
+    assert "overlap" in uv_problem(hair, overlapped)
+
+
+def test_collapsed_uvs_are_unwrapped_and_cached(tmp_path):
+    c = load(FIXTURES / "demo_collapsed_uv.glb")
+    targets = prepare_hair_targets(c, ["Hair"], MaskOptions(size=128, cache_dir=str(tmp_path)))
+    t = targets[0]
+    assert t.uv_source == "xatlas" and "one point" in t.uv_reason
+    assert uv_problem(c.part("Hair"), t.uvs) == ""
+    assert len(list(tmp_path.glob("xatlas-*.npz"))) == 1
+    c2 = load(FIXTURES / "demo_collapsed_uv.glb")
+    t2 = prepare_hair_targets(c2, ["Hair"], MaskOptions(size=128, cache_dir=str(tmp_path)))[0]
+    assert np.array_equal(t2.uvs, t.uvs)
+
+
+def test_artist_mask_black_stays_black(tmp_path):
+    from PIL import Image
+
+    painted = np.full((64, 64, 3), 255, np.uint8)
+    painted[:, :32] = 0  # left half of UV space forbidden
+    Image.fromarray(painted).save(tmp_path / "paint.png")
+    c = generate_demo(DemoOptions(faces=2000))
+    t = prepare_hair_targets(c, ["Hair"], MaskOptions(size=128, artist_mask=str(tmp_path / "paint.png")))[0]
+    assert t.mask[:, :64].max() == 0
+    assert t.mask[:, 64:].max() == 1
+
+
+# -- parameter files -----------------------------------------------------------------------------------
+def test_parameter_file_and_set_merge():
+    data = load_params_file(FIXTURES / "params" / "good.json")
+    assert data["h"] == 0.4
+    merged = gather_overrides(str(FIXTURES / "params" / "good.json"), ["offset=0.3", "effects=base,highlight"])
+    assert merged["offset"] == 0.3 and "h" not in merged and merged["effects"] == ["base", "highlight"]
+    with pytest.raises(ParameterError, match="'width'"):
+        load_params_file(FIXTURES / "params" / "bad_width.json")
+    with pytest.raises(ParameterError, match="name=value"):
+        parse_set(["width"])
+    with pytest.raises(ParameterError, match="not a number"):
+        parse_set(["width=wide"])
+
+
+def test_parameter_file_must_be_json(tmp_path):
+    (tmp_path / "p.json").write_text("{width: 1")
+    with pytest.raises(InputError, match="not valid JSON"):
+        load_params_file(tmp_path / "p.json")

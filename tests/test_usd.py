@@ -1,0 +1,109 @@
+"""The USD layer: schema applied, values read back, references not copies, UsdValidation clean."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pxr import Usd
+
+from kirikomi_assets.highlight import HighlightParams
+from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, load_setup, process
+from kirikomi_assets.usd_schema import HAIR_API, HIGHLIGHT_API, validate_stage
+
+from .conftest import FIXTURES
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("proc") / "out"
+    params = HighlightParams(width=0.21, offset=0.33, color=(0.5, 0.6, 0.7), width_mode="mirrored",
+                             cut_side="left", effects=("base", "highlight"))
+    summary = process(FIXTURES / "demo_small.glb", out,
+                      ProcessOptions(params=params, views=ViewSpec(names=("front",))))
+    return out, summary, params
+
+
+def test_layer_has_the_api_schemas_and_values_read_back_equal(processed):
+    out, summary, params = processed
+    stage = Usd.Stage.Open(str(out / "kirikomi.usda"))
+    root = stage.GetDefaultPrim()
+    assert root.HasAPI(HIGHLIGHT_API)
+    assert root.GetAttribute("kirikomi:width").Get() == pytest.approx(0.21)
+    assert root.GetAttribute("kirikomi:width_mode").Get() == "mirrored"
+    assert list(root.GetAttribute("kirikomi:effects").Get()) == ["base", "highlight"]
+    hair = root.GetRelationship("kirikomi:hair").GetTargets()
+    assert [str(p) for p in hair] == ["/Character/Hair"]
+    assert stage.GetPrimAtPath(hair[0]).HasAPI(HAIR_API)
+    center = np.array(root.GetAttribute("kirikomi:sphere:center").Get())
+    assert center == pytest.approx(summary["sphere"]["center"], abs=1e-12)
+
+    from kirikomi_assets.io.usd import read_usd
+    from kirikomi_assets.usd_schema import read_setup
+
+    setup = read_setup(stage, read_usd(out / "kirikomi.usda"))
+    assert setup.params == params
+    assert setup.sphere.radius == pytest.approx(summary["sphere"]["radius"], rel=1e-12)
+
+
+def test_layer_references_the_geometry_instead_of_copying_it(processed):
+    out, _, _ = processed
+    text = (out / "kirikomi.usda").read_text()
+    assert "@./geometry.usdc@</Character>" in text
+    assert "points" not in text and "faceVertexIndices" not in text
+    assert (out / "kirikomi.usda").stat().st_size < 20000
+
+
+def test_layer_passes_usd_validation(processed):
+    out, _, _ = processed
+    assert validate_stage(out / "kirikomi.usda") == []
+    assert validate_stage(out / "geometry.usdc") == []
+
+
+def test_plain_usd_without_our_package_still_reads_the_attributes(processed):
+    out, _, _ = processed
+    code = ("from pxr import Usd; s = Usd.Stage.Open(r'%s'); p = s.GetDefaultPrim(); "
+            "print(p.GetAttribute('kirikomi:width').Get(), p.GetAttribute('kirikomi:sphere:radius').Get() > 0)"
+            % (out / "kirikomi.usda"))
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["0.21", "True"]
+
+
+def test_summary_reports_sphere_in_source_coordinates(processed):
+    out, summary, _ = processed
+    data = json.loads((out / "summary.json").read_text())
+    assert data["sphere"] == summary["sphere"]
+    assert data["head"]["parts"] == ["Head"] and [h["part"] for h in data["hair"]] == ["Hair"]
+    # the demo head is centred at y 1.52 m, radius ~0.1 m
+    assert data["sphere"]["center"][1] == pytest.approx(1.52, abs=0.03)
+    assert data["sphere"]["radius"] == pytest.approx(0.1, abs=0.01)
+
+
+def test_a_usd_source_is_referenced_where_it_is(tmp_path):
+    out = tmp_path / "o"
+    process(FIXTURES / "demo_small.usda", out, ProcessOptions(views=ViewSpec(names=("front",))))
+    text = (out / "kirikomi.usda").read_text()
+    assert "demo_small.usda@</Character>" in text
+    assert not (out / "geometry.usdc").exists()
+    assert validate_stage(out / "kirikomi.usda") == []
+
+
+def test_generated_uvs_are_written_as_a_face_varying_primvar(tmp_path):
+    out = tmp_path / "o"
+    summary = process(FIXTURES / "demo_collapsed_uv.glb", out, ProcessOptions(views=ViewSpec(names=("front",))))
+    assert summary["hair"][0]["uv_source"] == "xatlas"
+    stage = Usd.Stage.Open(str(out / "kirikomi.usda"))
+    hair = stage.GetPrimAtPath("/Character/Hair")
+    assert hair.GetAttribute("kirikomi:uv_primvar").Get() == "kirikomi:st"
+    from pxr import UsdGeom
+
+    pv = UsdGeom.PrimvarsAPI(hair).GetPrimvar("kirikomi:st")
+    assert pv.GetInterpolation() == "faceVarying"
+    assert len(pv.Get()) == len(UsdGeom.Mesh(hair).GetFaceVertexIndicesAttr().Get())
+    # reading the layer back gives the same masks and UVs, and renders
+    character, setup, fit = load_setup(out / "kirikomi.usda", None)
+    assert fit is None and setup.hair[0].uv_source == "xatlas"
+    assert validate_stage(out / "kirikomi.usda") == []

@@ -71,7 +71,8 @@ def test_demo_is_deterministic_and_bumpy():
 
 # -- detection and fit ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("name, words", [
-    ("HairBack", ["hair", "back"]), ("J_Sec_Hair1_L", ["j", "sec", "hair", "l"]), ("mixamorig:Head", ["mixamorig", "head"]),
+    ("HairBack", ["hair", "back"]), ("J_Sec_Hair1_L", ["j", "sec", "hair", "l"]),
+    ("mixamorig:Head", ["mixamorig", "head"]),
     ("kami_front", ["kami", "front"]), ("髪", ["髪"]), ("chair", ["chair"]),
 ])
 def test_name_words(name, words):

@@ -51,7 +51,8 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
             render_view(scene, setup, camera, options)  # warm-up
             scene.visibility.first_hits(origins, directions)
             samples: dict[str, list[float]] = {k: [] for k in
-                                               ("view", "visibility", "effects", "composite", "write", "embree")}
+                                               ("view", "render", "visibility", "effects", "composite", "write",
+                                                "embree")}
             for k in range(repeat):
                 progress(f"{size}x{size}: run {k + 1}/{repeat}", k, repeat)
                 t = time.perf_counter()
@@ -60,6 +61,7 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
                 write_png(Path(tmp) / "view.png", result.color)
                 end = time.perf_counter()
                 samples["view"].append(end - t)
+                samples["render"].append(t_write - t)
                 samples["write"].append(end - t_write)
                 for part in ("visibility", "effects", "composite"):
                     samples[part].append(result.timings[part])
@@ -68,15 +70,17 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
                 samples["embree"].append(time.perf_counter() - t)
             med = {k: statistics.median(v) for k, v in samples.items()}
             rows.append({"size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()},
+                         "ratio_render_to_embree": med["render"] / med["embree"],
                          "ratio_view_to_embree": med["view"] / med["embree"]})
     header = (f"kirikomi bench render: demo character {scene.face_count} triangles, front view, 1 ray/pixel, "
               f"analytic band edge, effects {','.join(setup.params.effects)}; median of {repeat} "
               f"(BVH build {1000 * bvh_time:.0f} ms, once per character)")
-    cols = ["size", "view_ms", "visibility_ms", "effects_ms", "composite_ms", "write_ms", "embree_ms",
-            "ratio_view_to_embree"]
-    lines = [header, "  ".join(f"{c:>14}" for c in cols)]
+    cols = {"size": "size", "view_ms": "view ms", "render_ms": "render ms", "visibility_ms": "visibility",
+            "effects_ms": "effects", "composite_ms": "composite", "write_ms": "PNG write", "embree_ms": "embree alone",
+            "ratio_render_to_embree": "render/embree", "ratio_view_to_embree": "view/embree"}
+    lines = [header, "  ".join(f"{label:>13}" for label in cols.values())]
     for r in rows:
-        lines.append("  ".join(f"{r[c]:>14.2f}" if isinstance(r[c], float) else f"{r[c]:>14}" for c in cols))
-    lines.append("view = rays + visibility + G-buffer + sphere + band + mask + composite + PNG write; "
-                 "embree = the same rays through embree alone.")
+        lines.append("  ".join(f"{r[c]:>13.2f}" if isinstance(r[c], float) else f"{r[c]:>13}" for c in cols))
+    lines.append("render = rays + visibility + G-buffer + sphere + band + mask + composite (in memory); "
+                 "view = render + PNG write; embree alone = the same rays through embree, interleaved.")
     return BenchReport(text="\n".join(lines), data={"faces": scene.face_count, "repeat": repeat, "rows": rows})

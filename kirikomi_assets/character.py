@@ -126,6 +126,7 @@ class Character:
         meters_per_unit: length of one world unit in metres (1 for glTF).
         head_hint: head joint and facing from the source conventions.
         usd_root: the prim path a USD layer should reference (USD sources), or "".
+        warnings: things a user should know that did not stop the load (the CLI prints them).
     """
 
     source: str
@@ -136,6 +137,7 @@ class Character:
     meters_per_unit: float = 1.0
     head_hint: HeadHint = field(default_factory=HeadHint)
     usd_root: str = ""
+    warnings: list[str] = field(default_factory=list)
 
     def material_name(self, part: MeshPart) -> str:
         return self.materials[part.material].name if 0 <= part.material < len(self.materials) else ""
@@ -158,3 +160,39 @@ class Character:
             raise ParameterError(f"{self.source}: the character has no triangles")
         allv = np.concatenate(pts)
         return allv.min(axis=0), allv.max(axis=0)
+
+
+def check_geometry(character: Character) -> Character:
+    """Refuse non-finite geometry, drop degenerate triangles and empty meshes with a warning.
+
+    Raises:
+        InputError: a mesh has NaN or infinite vertex positions (named in the message).
+    """
+    from .errors import InputError
+
+    kept = []
+    for part in character.parts:
+        used = part.used_vertices
+        if not np.all(np.isfinite(used)):
+            bad = int((~np.isfinite(used).all(axis=1)).sum())
+            raise InputError(f"{character.source}: mesh '{part.path}' has {bad} vertices with NaN or infinite "
+                             "positions")
+        if part.uvs is not None and not np.all(np.isfinite(part.uvs)):
+            character.warnings.append(f"mesh '{part.path}': non-finite UVs ignored")
+            part.uvs = None
+        if len(part.faces):
+            tri = part.vertices[part.faces]
+            area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+            scale = float(np.ptp(used, axis=0).max()) if len(used) else 0.0
+            degenerate = area2 <= (1e-12 * scale) ** 2
+            if degenerate.any():
+                character.warnings.append(f"mesh '{part.path}': skipped {int(degenerate.sum())} zero-area triangles")
+                part.faces = part.faces[~degenerate]
+                if part.corner_index is not None:
+                    part.corner_index = part.corner_index[~degenerate]
+        if len(part.faces) == 0:
+            character.warnings.append(f"mesh '{part.path}': no triangles, skipped")
+            continue
+        kept.append(part)
+    character.parts = kept
+    return character

@@ -373,6 +373,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"kirikomi {args.command}: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = show
     try:
         return int(args.func(args) or 0)
     except KirikomiError as exc:

@@ -168,11 +168,18 @@ def _clump(rng, lon0: float, lat0: float, length: float, width: float, hang: flo
     return v, f, uv
 
 
+def _drop_degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """UV-sphere poles make zero-area triangles; real exporters drop them, and so do we."""
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return f[area2 > 1e-14]
+
+
 def _merge(pieces):
     verts, faces, uvs, offset = [], [], [], 0
     for v, f, *rest in pieces:
         verts.append(v)
-        faces.append(f + offset)
+        faces.append(_drop_degenerate(v, f) + offset)
         if rest:
             uvs.append(rest[0])
         offset += len(v)
@@ -188,7 +195,7 @@ def _build(options: DemoOptions, s: float) -> Character:
     def n(base: int) -> int:
         return max(3, int(round(base * s)))
 
-    head_v, head_f = _ellipsoid(HEAD_CENTER, HEAD_RADII, n(40), n(64), squash_chin=0.35)
+    head_v, head_f, _ = _merge([_ellipsoid(HEAD_CENTER, HEAD_RADII, n(40), n(64), squash_chin=0.35)])
 
     # eyes and mouth on the face front
     face_pieces = []

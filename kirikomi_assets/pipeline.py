@@ -51,7 +51,20 @@ def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = N
         return generate_demo(demo)
     from .io import load
 
-    return load(asset)
+    character = load(asset)
+    for warning in character.warnings:
+        _warn(warning)
+    return character
+
+
+def _warn(message: str) -> None:
+    import warnings
+
+    warnings.warn(message, KirikomiWarning, stacklevel=3)
+
+
+class KirikomiWarning(UserWarning):
+    """Something in an input a user should know about that did not stop the work."""
 
 
 def is_kirikomi_layer(path: str | os.PathLike) -> bool:

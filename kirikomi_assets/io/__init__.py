@@ -39,5 +39,7 @@ def identify(path: str | os.PathLike) -> str:
 
 def load(path: str | os.PathLike) -> Character:
     """Load any supported character asset into a :class:`Character`."""
+    from ..character import check_geometry
+
     name = identify(path)
-    return plugins.load("loaders", name).load(Path(path))
+    return check_geometry(plugins.load("loaders", name).load(Path(path)))

@@ -111,12 +111,12 @@ def orbit_camera(frame: HeadFrame, sphere: Sphere, yaw: float, pitch: float, *, 
         raise ParameterError(f"view yaw/pitch must be finite with |pitch| <= 90, got yaw={yaw} pitch={pitch}")
     dist = framing_distance(sphere, fov_y) if distance is None else distance
     y, p = math.radians(yaw), math.radians(pitch)
-    direction = (math.cos(p) * (math.cos(y) * frame.forward + math.sin(y) * frame.side)
-                 + math.sin(p) * frame.up)
+    horizontal = math.cos(y) * frame.forward + math.sin(y) * frame.side
+    direction = math.cos(p) * horizontal + math.sin(p) * frame.up
     eye = sphere.center + dist * direction
-    up = frame.up
-    if abs(abs(pitch) - 90) < 1e-9:  # looking straight along A: roll the up onto B
-        up = -frame.forward if pitch > 0 else frame.forward
+    # the orbit's own "up" (the derivative of the direction by pitch): orthogonal to the view at every
+    # pitch and continuous through the poles, where a fixed up = A would become parallel to the view
+    up = -math.sin(p) * horizontal + math.cos(p) * frame.up
     return Camera(eye=eye, target=sphere.center.copy(), up=up, fov_y=fov_y,
                   name=name or f"yaw{yaw:+.0f}_pitch{pitch:+.0f}")
 

@@ -84,3 +84,91 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
     lines.append("render = rays + visibility + G-buffer + sphere + band + mask + composite (in memory); "
                  "view = render + PNG write; embree alone = the same rays through embree, interleaved.")
     return BenchReport(text="\n".join(lines), data={"faces": scene.face_count, "repeat": repeat, "rows": rows})
+
+
+# ---------------------------------------------------------------------------------------------------
+# accuracy of band edges
+# ---------------------------------------------------------------------------------------------------
+ACCURACY_SETTINGS = [(edge, n) for n in (1, 2, 3, 4) for edge in ("hard", "analytic")]
+
+
+def bench_accuracy(size: int = 256, reference_samples: int = 16, repeat: int = 5, faces: int = 20000,
+                   views: tuple[str, ...] = ("front", "diagonal", "face_down"), plot: str | None = None,
+                   progress=lambda m, i, n: None) -> BenchReport:
+    """Band-edge error of each anti-aliasing setting against a high-sample reference, and its time.
+
+    Error is measured on the band's composited opacity (the ``highlight`` image, which isolates the band
+    from the hair's own silhouette aliasing) over *edge pixels*: those the reference covers partially
+    (0.001 < coverage < 0.999). The reference is ``reference_samples`` x ``reference_samples`` rays per
+    pixel with the hard (thesis) test: a box filter of the exact band.
+    """
+    character = generate_demo(DemoOptions(faces=faces))
+    _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
+    scene = RenderScene(character, setup)
+    cams = [named_camera(v, setup.frame, setup.sphere) for v in views]
+    refs = []
+    for k, cam in enumerate(cams):
+        progress(f"reference {cam.name}: {reference_samples}x{reference_samples} rays per pixel", k, len(cams))
+        refs.append(render_view(scene, setup, cam, RenderOptions(width=size, height=size, band_edge="hard",
+                                                                 samples=reference_samples)).highlight)
+    rows = []
+    for k, (edge, samples) in enumerate(ACCURACY_SETTINGS):
+        progress(f"setting {edge} x{samples}", k, len(ACCURACY_SETTINGS))
+        options = RenderOptions(width=size, height=size, band_edge=edge, samples=samples)
+        errors, maxima, times = [], [], []
+        for cam, ref in zip(cams, refs, strict=True):
+            result = render_view(scene, setup, cam, options)
+            edge_px = (ref > 0.001) & (ref < 0.999)
+            diff = np.abs(result.highlight - ref)[edge_px]
+            errors.append(float(diff.mean()))
+            maxima.append(float(diff.max()))
+            for _ in range(repeat):
+                t = time.perf_counter()
+                render_view(scene, setup, cam, options)
+                times.append(time.perf_counter() - t)
+        rows.append({"setting": f"{edge} x{samples}", "band_edge": edge, "samples": samples,
+                     "rays_per_pixel": samples * samples, "mean_edge_error": float(np.mean(errors)),
+                     "max_edge_error": float(np.max(maxima)), "ms_per_view": 1000 * statistics.median(times)})
+    cheapest = min(r["ms_per_view"] for r in rows)
+    for r in rows:
+        r["time_ratio"] = r["ms_per_view"] / cheapest
+    header = (f"kirikomi bench accuracy: demo {scene.face_count} triangles, {size}x{size}, views "
+              f"{', '.join(views)}; reference hard x{reference_samples} ({reference_samples ** 2} rays/pixel); "
+              f"error of the band opacity on edge pixels; time median of {repeat} per view")
+    lines = [header, f"{'setting':>14} {'rays/px':>8} {'mean err':>9} {'max err':>8} {'ms/view':>8} {'x cheapest':>10}"]
+    for r in rows:
+        lines.append(f"{r['setting']:>14} {r['rays_per_pixel']:>8} {r['mean_edge_error']:>9.4f} "
+                     f"{r['max_edge_error']:>8.3f} {r['ms_per_view']:>8.1f} {r['time_ratio']:>10.2f}")
+    data = {"size": size, "reference_samples": reference_samples, "views": list(views), "rows": rows}
+    if plot:
+        write_accuracy_plot(rows, plot, title=header.split(";")[0])
+        lines.append(f"plot: {plot}")
+    return BenchReport(text="\n".join(lines), data=data)
+
+
+def write_accuracy_plot(rows: list[dict], path: str, title: str = "") -> None:
+    """Mean edge error against time per view, one line per band-edge mode, points labelled by rays/pixel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .files import atomic_path
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for edge, style in (("hard", "o-"), ("analytic", "s-")):
+        sel = [r for r in rows if r["band_edge"] == edge]
+        ax.plot([r["ms_per_view"] for r in sel], [r["mean_edge_error"] for r in sel], style, label=f"{edge} edge")
+        for r in sel:
+            ax.annotate(f"{r['rays_per_pixel']} rays/px", (r["ms_per_view"], r["mean_edge_error"]),
+                        textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_xlabel("time per view (ms, median)")
+    ax.set_ylabel("mean abs error of band opacity on edge pixels")
+    ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -265,10 +265,20 @@ def cmd_process(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_render
+    args.sizes_given = bool(args.sizes)
+    args.faces_or = lambda default: args.faces if args.faces else default
+    from .bench import bench_accuracy, bench_render
 
+    if args.what == "accuracy":
+        report = bench_accuracy(size=args.sizes[0] if args.sizes_given else 256, repeat=args.repeat,
+                                reference_samples=args.reference_samples, faces=args.faces_or(20000),
+                                plot=args.plot, progress=_Progress(args.quiet))
+        print(report.text)
+        if args.json:
+            Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
+        return 0
     if args.what == "render":
-        report = bench_render(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat,
+        report = bench_render(faces=args.faces_or(80000), sizes=tuple(args.sizes or (512, 1024)), repeat=args.repeat,
                               progress=_Progress(args.quiet))
         print(report.text)
         if args.json:
@@ -356,13 +366,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_mask_options(p)
     _add_view_options(p)
 
-    p = add("bench", "measure speed",
+    p = add("bench", "measure speed and accuracy",
             "bench render: median time per view and its parts at each size, next to embree's primary "
-            "visibility alone for the same rays, measured side by side in one run.", cmd_bench)
-    p.add_argument("what", choices=("render",))
-    p.add_argument("--faces", type=int, default=80000, help="demo character triangle count (80000)")
-    p.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], help="image sizes (512 1024)")
+            "visibility alone for the same rays, measured side by side in one run.\n"
+            "bench accuracy: for each band-edge setting (hard/analytic x rays per pixel), the error of the "
+            "band against a high-sample reference on edge pixels, time per view and ratio to the cheapest; "
+            "with --plot, error vs time as a PNG.", cmd_bench)
+    p.add_argument("what", choices=("render", "accuracy"))
+    p.add_argument("--faces", type=int, help="demo character triangle count (render 80000, accuracy 20000)")
+    p.add_argument("--sizes", type=int, nargs="+", help="image sizes (render: 512 1024; accuracy: 256)")
     p.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
+    p.add_argument("--reference-samples", type=int, default=16, help="accuracy reference rays per pixel "
+                   "per axis (16)")
+    p.add_argument("--plot", metavar="PNG", help="accuracy: write error vs time plot here")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     return parser
 

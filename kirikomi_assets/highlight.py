@@ -272,10 +272,9 @@ def view_terms(
 # ---------------------------------------------------------------------------------------------------
 # Per-pixel band
 # ---------------------------------------------------------------------------------------------------
-def band_signed_distance(
-    normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms, params: HighlightParams
-) -> np.ndarray:
-    """Signed distance to the band edge, eqs. (2.1), (2.5), (2.7), in units of A.N.
+def band_offsets(normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms,
+                 params: HighlightParams) -> tuple[np.ndarray, np.ndarray]:
+    """The two quantities of the band test (2.1): where the point is, and how wide the band is there.
 
     Args:
         normals: N, shape (3, ...) (component axis first), float32 or float64, world space, unit.
@@ -284,17 +283,29 @@ def band_signed_distance(
         params: the band parameters (``width`` and ``cut`` are used).
 
     Returns:
-        ``s = e*g/2 - |A.N - f|``, shape ``normals.shape[1:]``, dtype of ``normals``; the sphere point
-        is inside the band where ``s > 0`` (eq. 2.1 is strict). Where ``g <= 0`` (past the cut) ``s``
-        is negative whatever A.N is.
+        ``(x, half_width)``, each shape ``normals.shape[1:]``, dtype of ``normals``: ``x = A.N - f`` the
+        offset from the band's centre line, and ``half_width = e*g/2`` with g from (2.5) and (2.7)
+        (negative past the cut, where there is no band). Eq. (2.1) reads ``|x| < half_width``.
     """
     dtype = normals.dtype
     A = np.asarray(head_up, dtype=dtype)
     F = np.asarray(terms.cut_direction, dtype=dtype)
-    d = np.tensordot(A, normals, axes=(0, 0))  # A.N
+    x = np.tensordot(A, normals, axes=(0, 0)) - dtype.type(terms.f)  # A.N - f
     l_term = (np.tensordot(F, normals, axes=(0, 0)) + 1) * dtype.type(0.5)  # l, eq. (2.7)
     g = np.minimum(l_term - dtype.type(terms.m + params.cut), dtype.type(1.0))  # (2.5)
-    return g * dtype.type(params.width * 0.5) - np.abs(d - dtype.type(terms.f))  # (2.1)
+    return x, g * dtype.type(params.width * 0.5)
+
+
+def band_signed_distance(
+    normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms, params: HighlightParams
+) -> np.ndarray:
+    """Signed distance to the band edge, ``s = e*g/2 - |A.N - f|``, in units of A.N.
+
+    Shapes and spaces as :func:`band_offsets`. The sphere point is inside the band where ``s > 0``
+    (eq. 2.1 is strict). Where ``g <= 0`` (past the cut) ``s`` is negative whatever A.N is.
+    """
+    x, half_width = band_offsets(normals, head_up, terms, params)
+    return half_width - np.abs(x)
 
 
 def band_inside(normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms,

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..highlight import band_signed_distance, view_terms
+from ..highlight import band_offsets, view_terms
 from .buffers import FrameBuffers
 
 
@@ -61,9 +61,9 @@ class BaseShading(Effect):
 class KirikomiHighlight(Effect):
     """The thesis's band, evaluated on the highlight sphere and shown on visible hair pixels.
 
-    Edges: ``band_edge='analytic'`` turns the signed distance into coverage with its screen-space
-    derivative (like a shader's ``fwidth``): about one pixel of smooth edge at no extra rays;
-    ``'hard'`` is the thesis's inside/outside test.
+    Edges: ``band_edge='analytic'`` box-filters the band over each pixel using the screen-space
+    derivative of ``A.N - f`` (like a shader's ``fwidth``): about one pixel of smooth edge at no extra
+    rays, see :func:`slab_coverage`; ``'hard'`` is the thesis's inside/outside test.
     """
 
     name = "highlight"
@@ -84,29 +84,49 @@ class KirikomiHighlight(Effect):
         if len(hair_pixels) == 0:
             return
         y0, y1, x0, x1 = sphere["rect"]
-        s = band_signed_distance(sphere["normal"], setup.frame.up, terms, params)  # (h, w) over the rectangle
-        s = np.where(sphere["hit"], s, np.float32(np.nan)).astype(np.float32)
-        cov = _analytic_coverage(s) if getattr(fb, "band_edge", "analytic") == "analytic" else (s > 0)
+        x, half_width = band_offsets(sphere["normal"], setup.frame.up, terms, params)  # (h, w) over the rectangle
+        x = np.where(sphere["hit"], x, np.float32(np.nan)).astype(np.float32)
+        if getattr(fb, "band_edge", "analytic") == "analytic":
+            cov = slab_coverage(x, half_width)
+        else:
+            cov = (np.abs(x) < half_width).astype(np.float32)  # eq. (2.1), strict; NaN compares False
         ys, xs = np.divmod(hair_pixels, fb.width)
         coverage[hair_pixels] = cov[ys - y0, xs - x0]
 
 
-def _analytic_coverage(s: np.ndarray) -> np.ndarray:
-    """Coverage from a signed distance image (H, W) float32, NaN off the sphere.
-
-    ``coverage = clamp(0.5 + s / fwidth(s))`` where ``fwidth = |ds/dx| + |ds/dy|`` from the larger
-    finite one-sided difference; where no neighbour is on the sphere the test is hard.
-    """
+def fwidth(a: np.ndarray) -> np.ndarray:
+    """|da/dx| + |da/dy| of an image (H, W), like a shader's fwidth, from the larger finite one-sided
+    difference at each pixel; 0 where no neighbour is finite. NaN marks pixels off the sphere."""
     with np.errstate(invalid="ignore"):
-        dx = np.abs(np.diff(s, axis=1))
-        dy = np.abs(np.diff(s, axis=0))
+        dx = np.abs(np.diff(a, axis=1))
+        dy = np.abs(np.diff(a, axis=0))
         gx = np.fmax(np.pad(dx, ((0, 0), (1, 0)), constant_values=np.nan),
                      np.pad(dx, ((0, 0), (0, 1)), constant_values=np.nan))
         gy = np.fmax(np.pad(dy, ((1, 0), (0, 0)), constant_values=np.nan),
                      np.pad(dy, ((0, 1), (0, 0)), constant_values=np.nan))
-        width = np.nan_to_num(gx, nan=0.0) + np.nan_to_num(gy, nan=0.0)
-        soft = np.clip(0.5 + s / np.where(width > 0, width, 1.0), 0.0, 1.0)
-        cov = np.where(width > 0, soft, (s > 0).astype(np.float32))
+    return np.nan_to_num(gx, nan=0.0) + np.nan_to_num(gy, nan=0.0)
+
+
+def slab_coverage(x: np.ndarray, half_width: np.ndarray) -> np.ndarray:
+    """Fraction of each pixel the band ``|x| < half_width`` covers, for x linear across the pixel.
+
+    The band is a slab in ``x = A.N - f``; a pixel spans ``x +- w/2`` with ``w = fwidth(x)``, so the box-
+    filtered coverage is ``(min(x + w/2, hw) - max(x - w/2, -hw)) / w``, clamped to [0, 1]. Unlike a
+    single-edge ramp this stays 0 for a zero-width band, fades a band thinner than a pixel to its true
+    fraction, and fades the tapering tip as ``hw -> 0``. Where ``w = 0`` (no finite neighbour) it falls
+    back to the hard test.
+
+    Args:
+        x, half_width: shape (H, W), float32; x is NaN off the sphere.
+    Returns:
+        shape (H, W), float32 in [0, 1].
+    """
+    w = fwidth(x)
+    hw = np.maximum(half_width, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        overlap = np.minimum(x + w / 2, hw) - np.maximum(x - w / 2, -hw)
+        soft = np.clip(overlap / np.where(w > 0, w, 1), 0, 1)
+        cov = np.where(w > 0, soft, (np.abs(x) < hw).astype(np.float32))
     return np.nan_to_num(cov, nan=0.0).astype(np.float32)
 
 

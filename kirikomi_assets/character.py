@@ -25,10 +25,33 @@ class Material:
     Attributes:
         name: material name in the source (glTF material name or USD prim path).
         base_color: linear RGB, shape (3,), float.
+        texture: base colour texture, shape (H, W, 3), float32, linear RGB, row 0 = v 0, or None.
     """
 
     name: str
     base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    texture: np.ndarray | None = None
+
+
+@dataclass
+class Joint:
+    """A skeleton joint (glTF skin joint / node, VRM bone).
+
+    Attributes:
+        name: node name.
+        node: glTF node index (or -1).
+        parent: index into ``Character.joints`` or -1.
+        spring_group: name of the VRM spring-bone group the joint (or an ancestor) belongs to, or "".
+        rest: shape (4, 4), float64, world matrix at rest (column vectors).
+        posed: shape (4, 4), float64, world matrix at the evaluated time (== rest when static).
+    """
+
+    name: str
+    node: int = -1
+    parent: int = -1
+    spring_group: str = ""
+    rest: np.ndarray = field(default_factory=lambda: np.eye(4))
+    posed: np.ndarray = field(default_factory=lambda: np.eye(4))
 
 
 @dataclass
@@ -49,6 +72,13 @@ class MeshPart:
             corners are the triangles themselves (glTF). Lets us write a face-varying primvar back.
         corner_count: number of corners in the source mesh (len of faceVertexIndices), or 0.
         extra_uvs: other UV sets by primvar name (e.g. ``kirikomi:st``), each (V, 2), image convention.
+        rest_vertices: shape (V, 3), float64, world space at rest pose; the fit and the unwrap use
+            these, so a posed frame gets the same sphere (moved with the head) and the same UVs.
+            None means the same as ``vertices`` (a static scene).
+        skin_joints: shape (V, K), int64, indices into ``Character.joints``, or None.
+        skin_weights: shape (V, K), float64, or None.
+        gltf_primitive: (mesh index, primitive index) in the glTF source, or None.
+        split_reason: why this part was split out of another (hair found by skin weights), or "".
     """
 
     name: str
@@ -62,6 +92,11 @@ class MeshPart:
     corner_index: np.ndarray | None = None
     corner_count: int = 0
     extra_uvs: dict[str, np.ndarray] = field(default_factory=dict)
+    rest_vertices: np.ndarray | None = None
+    skin_joints: np.ndarray | None = None
+    skin_weights: np.ndarray | None = None
+    gltf_primitive: tuple[int, int] | None = None
+    split_reason: str = ""
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)
@@ -76,11 +111,25 @@ class MeshPart:
             raise ParameterError(f"mesh '{self.path}': face index out of range [0, {len(self.vertices)})")
 
     @property
+    def rest(self) -> np.ndarray:
+        """Rest-pose vertices, shape (V, 3), float64, world space."""
+        return self.vertices if self.rest_vertices is None else self.rest_vertices
+
+    @property
     def used_vertices(self) -> np.ndarray:
-        """Vertices referenced by faces, shape (U, 3): a shared vertex buffer must not inflate bounds."""
+        """Rest vertices referenced by faces, shape (U, 3): a shared vertex buffer must not inflate bounds."""
         if len(self.faces) == 0:
             return self.vertices[:0]
-        return self.vertices[np.unique(self.faces)]
+        return self.rest[np.unique(self.faces)]
+
+    def subset(self, face_mask: np.ndarray, name: str, path: str) -> MeshPart:
+        """A new part with the faces where ``face_mask`` (F,) is true, sharing this part's vertex data."""
+        return MeshPart(name=name, path=path, vertices=self.vertices, faces=self.faces[face_mask], uvs=self.uvs,
+                        normals=self.normals, material=self.material, usd_path="",
+                        corner_index=None if self.corner_index is None else self.corner_index[face_mask],
+                        corner_count=self.corner_count, extra_uvs=dict(self.extra_uvs),
+                        rest_vertices=self.rest_vertices, skin_joints=self.skin_joints,
+                        skin_weights=self.skin_weights, gltf_primitive=self.gltf_primitive)
 
     def vertex_normals(self) -> np.ndarray:
         """Unit vertex normals, shape (V, 3), float64, world space (area-weighted when not given)."""
@@ -101,14 +150,19 @@ class HeadHint:
     """What the source says about the head, before any fitting.
 
     Attributes:
-        joint_position: the head joint / bone position, shape (3,), world space, or None.
+        joint_position: the head joint / bone position at rest, shape (3,), world space, or None.
         joint_name: its node or prim name.
+        joint_reason: how the joint was found (VRM humanoid bone, rig name ...).
+        motion: shape (4, 4), float64: the head joint's posed world matrix times its rest inverse,
+            which carries the rest-pose sphere and head frame to the evaluated time (identity if static).
         up: head-up A from the source conventions, shape (3,), world space.
         forward: facing B from the source conventions, shape (3,), world space.
     """
 
     joint_position: np.ndarray | None = None
     joint_name: str = ""
+    joint_reason: str = ""
+    motion: np.ndarray = field(default_factory=lambda: np.eye(4))
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     forward: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
 
@@ -125,6 +179,8 @@ class Character:
         world_up: the asset's up axis, shape (3,), world space (the thesis's Y).
         meters_per_unit: length of one world unit in metres (1 for glTF).
         head_hint: head joint and facing from the source conventions.
+        joints: skeleton joints (glTF skins / VRM bones), for detection and posing.
+        time: the time (seconds) the geometry was evaluated at, or None for the rest pose.
         usd_root: the prim path a USD layer should reference (USD sources), or "".
         warnings: things a user should know that did not stop the load (the CLI prints them).
     """
@@ -138,6 +194,8 @@ class Character:
     head_hint: HeadHint = field(default_factory=HeadHint)
     usd_root: str = ""
     warnings: list[str] = field(default_factory=list)
+    joints: list[Joint] = field(default_factory=list)
+    time: float | None = None
 
     def material_name(self, part: MeshPart) -> str:
         return self.materials[part.material].name if 0 <= part.material < len(self.materials) else ""
@@ -154,7 +212,7 @@ class Character:
         return int(sum(len(p.faces) for p in self.parts))
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned bounds of every used vertex, two arrays of shape (3,), world space."""
+        """Axis-aligned bounds of every used rest vertex, two arrays of shape (3,), world space."""
         pts = [p.used_vertices for p in self.parts if len(p.faces)]
         if not pts:
             raise ParameterError(f"{self.source}: the character has no triangles")

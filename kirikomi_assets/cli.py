@@ -18,7 +18,7 @@ EPILOG_PARAMS = """\
 band parameters (--set NAME=VALUE, or a JSON file with --params; thesis symbols in brackets):
   width [e]            maximum vertical width of the band, units of A.N      (default 0.30)
   offset [h]           band position along the head-up axis A               (default 0.45)
-  upper_limit [i]      highest band position as the camera pitches          (default 0.70)
+  upper_limit [i]      highest band position as the camera pitches          (default 0.60)
   lower_limit [j]      lowest band position                                 (default 0.20)
   cut [n]              where the cut-in ends; larger = shorter band          (default 0.05)
   profile_length [r]   length kept when seen from the side, 0..1            (default 0.5)

@@ -227,8 +227,8 @@ def _build(options: DemoOptions, s: float) -> Character:
     # back hair
     for k in range(10):
         lon = math.radians(118 + k * 12.4 + rng.uniform(-3, 3))
-        clumps.append((lon, math.radians(35), math.radians(55), rng.uniform(0.024, 0.03),
-                       rng.uniform(0.16, 0.26) if options.long_hair else 0.0))
+        width, hang = rng.uniform(0.024, 0.03), rng.uniform(0.16, 0.26)  # drawn either way: same seed, same rest
+        clumps.append((lon, math.radians(35), math.radians(55), width, hang if options.long_hair else 0.0))
     cells = int(math.ceil(math.sqrt(len(clumps))))
     cell = 0.48 / cells
     for idx, (lon, lat0, length, width, hang) in enumerate(clumps):

@@ -50,6 +50,16 @@ def name_words(name: str) -> list[str]:
     return words
 
 
+HEAD_JOINT_STOP_WORDS = {"top", "end", "tip", "nub", "null", "jaw", "headtop", "eye", "ear", "hair", "hat"}
+
+
+def is_head_joint_name(name: str) -> bool:
+    """Rig head joints by whole words: ``Head``, ``J_Bip_C_Head``, ``mixamorig:Head``, ``head_Armature``,
+    ``Bip01 Head``; not ``HeadTop_End``, ``Head_end``, ``HeadHair``, ``forehead``."""
+    words = name_words(name)
+    return "head" in words and not (set(words) & HEAD_JOINT_STOP_WORDS)
+
+
 @dataclass
 class Candidate:
     """One mesh as a detector saw it."""
@@ -68,6 +78,9 @@ class NameDetector:
     def classify(self, character: Character) -> list[Candidate]:
         out = []
         for part in character.parts:
+            if part.split_reason:
+                out.append(Candidate(part.name, "hair", True, part.split_reason))
+                continue
             material = character.material_name(part)
             words = set(name_words(part.name)) | set(name_words(material))
             label = f"mesh '{part.name}'" + (f" / material '{material}'" if material else "")
@@ -86,6 +99,133 @@ class NameDetector:
             else:
                 out.append(Candidate(part.name, "other", False, f"{label}: no head or hair word"))
         return out
+
+
+def hair_joints(character: Character) -> dict[int, str]:
+    """Joints that move hair: joint index -> why (its name, or its VRM spring-bone group's name)."""
+    out: dict[int, str] = {}
+    for k, j in enumerate(character.joints):
+        words = set(name_words(j.name))
+        group_words = set(name_words(j.spring_group))
+        if words & HAIR_WORDS and not words & NOT_HAIR_WORDS:
+            out[k] = f"joint '{j.name}'"
+        elif group_words & HAIR_WORDS and not group_words & NOT_HAIR_WORDS:
+            out[k] = f"spring-bone group '{j.spring_group}'"
+    # children of hair joints are hair too (bone chains: HairBall_L -> HairBall_L_End)
+    changed = True
+    while changed:
+        changed = False
+        for k, j in enumerate(character.joints):
+            if k not in out and j.parent in out:
+                out[k] = out[j.parent]
+                changed = True
+    return out
+
+
+def split_hair_by_skin_weights(character: Character, threshold: float = 0.5) -> list[Candidate]:
+    """Split triangles weighted to hair joints out of shared meshes (hair inside the face material).
+
+    A vertex is hair when its weights on hair joints sum to at least ``threshold``.
+
+    1. *core*: triangles whose three vertices are hair;
+    2. *edges*: triangles with one or two hair vertices (a bang's tip moves with its hair joint while its
+       root follows the head) join when their texture colour matches the core's, so the skin at a
+       bang's root stays out;
+    3. *scalp*: triangles that follow the head joint and have the core's texture colour (low-poly rigs
+       skin the scalp to the head; clothes of the hair's colour follow other joints).
+
+    With no core anywhere the edge triangles are the core. The triangles become a new part
+    ``<mesh>_hair`` (same material and vertex data); the rest stays in the original part.
+    """
+    joints = hair_joints(character)
+    if not joints:
+        return []
+    is_hair_joint = np.zeros(len(character.joints) + 1, dtype=bool)
+    is_hair_joint[list(joints)] = True
+    per_part = {}
+    for k, part in enumerate(character.parts):
+        if part.skin_joints is None or part.skin_weights is None:
+            continue
+        w = (part.skin_weights * is_hair_joint[part.skin_joints]).sum(axis=1)
+        hair_vertex = (w >= threshold)[part.faces]
+        per_part[k] = (hair_vertex.all(axis=1), hair_vertex.any(axis=1) & ~hair_vertex.all(axis=1))
+    if not per_part:
+        return []
+    if not any(core.any() for core, _ in per_part.values()):
+        per_part = {k: (edge, np.zeros_like(edge)) for k, (_, edge) in per_part.items()}
+    colours = {k: _triangle_colours(character, character.parts[k]) for k in per_part}
+    seed_list = [colours[k][core] for k, (core, _) in per_part.items() if colours[k] is not None and core.any()]
+    seeds = np.unique(np.round(np.concatenate(seed_list), 3), axis=0) if seed_list else None
+    under_head = _joints_following_head(character)
+
+    out, new_parts = [], []
+    for k, part in enumerate(character.parts):
+        if k not in per_part:
+            new_parts.append(part)
+            continue
+        core, edge = per_part[k]
+        matches = (_colour_matches(colours[k], seeds) if colours[k] is not None and seeds is not None
+                   else np.ones(len(part.faces), dtype=bool))
+        edge_in = edge & matches
+        dominant_joint = part.skin_joints[np.arange(len(part.skin_joints)), part.skin_weights.argmax(axis=1)]
+        scalp = np.zeros(len(part.faces), dtype=bool)
+        if colours[k] is not None and seeds is not None and under_head is not None:
+            scalp = under_head[dominant_joint[part.faces]].all(axis=1) & matches & ~core & ~edge
+        tri = core | edge_in | scalp
+        if not tri.any() or tri.all():
+            new_parts.append(part)
+            continue
+        dominant = dominant_joint[part.faces[core | edge_in].ravel()]
+        names = sorted({character.joints[j].name for j in dominant if j in joints})[:4]
+        why = sorted({joints[j] for j in dominant if j in joints})[:2]
+        reason = (f"{int((core | edge_in).sum())} triangles of mesh '{part.name}' skinned to hair joints "
+                  f"({', '.join(names)}; hair by {', '.join(why)})")
+        if scalp.any():
+            reason += f", plus {int(scalp.sum())} following the head with the hair's texture colour (the scalp)"
+        hair = part.subset(tri, f"{part.name}_hair", f"{part.path}#hair")
+        rest = part.subset(~tri, part.name, part.path)
+        hair.split_reason = reason
+        new_parts.extend([rest, hair])
+        out.append(Candidate(hair.name, "hair", True, hair.split_reason))
+    character.parts = new_parts
+    return out
+
+
+#: largest linear-RGB distance of a triangle's texel colour to a hair-core colour for it to join the hair
+COLOUR_MATCH = 0.03
+
+
+def _triangle_colours(character: Character, part: MeshPart) -> np.ndarray | None:
+    """Base colour texel at each triangle's UV centroid, shape (F, 3) linear RGB, or None (no texture)."""
+    material = character.materials[part.material] if 0 <= part.material < len(character.materials) else None
+    if material is None or material.texture is None or part.uvs is None:
+        return None
+    from .render.effects import sample_nearest
+
+    return sample_nearest(material.texture, part.uvs[part.faces].mean(axis=1).T) * np.asarray(
+        material.base_color, dtype=np.float32)
+
+
+def _colour_matches(colours: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(F,) bool: colours (F, 3) within ``COLOUR_MATCH`` of any seed colour (S, 3)."""
+    dist = np.full(len(colours), np.inf)
+    for chunk in np.array_split(seeds, max(1, len(seeds) // 256)):
+        dist = np.minimum(dist, np.linalg.norm(colours[:, None, :] - chunk[None, :, :], axis=2).min(axis=1))
+    return dist <= COLOUR_MATCH
+
+
+def _joints_following_head(character: Character) -> np.ndarray | None:
+    """(J + 1,) bool: the head joint and the joints below it, except facial hair and accessories."""
+    head = next((k for k, j in enumerate(character.joints) if j.name == character.head_hint.joint_name), None)
+    if head is None:
+        return None
+    out = np.zeros(len(character.joints) + 1, dtype=bool)
+    for k, j in enumerate(character.joints):
+        up = k
+        while up != -1 and up != head:
+            up = character.joints[up].parent
+        out[k] = up == head and not (set(name_words(j.name)) & NOT_HAIR_WORDS)
+    return out
 
 
 @dataclass
@@ -151,6 +291,48 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())
 
 
+def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:
+    """Hair vertices that lie on the skull (the scalp), shape (N, 3), world space, rest pose.
+
+    Skinned hair: the vertices whose dominant joint is the head joint or one below it that is not a hair
+    joint (buns, tails and bangs on their own joints hang off the head). Otherwise: the vertices within
+    1.3 skull radii of the skull's centre and not more than half a radius below it.
+    """
+    under_head = _joints_following_head(character)
+    hair_joint = np.zeros(len(character.joints) + 1, dtype=bool)
+    hair_joint[list(hair_joints(character))] = True
+    out = []
+    for part in hair_parts:
+        used = np.unique(part.faces)
+        pts = part.rest[used]
+        if part.skin_joints is not None and under_head is not None:
+            dom = part.skin_joints[used, part.skin_weights[used].argmax(axis=1)]
+            out.append(pts[under_head[dom] & ~hair_joint[dom]])
+        else:
+            rel = pts - skull.center
+            near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
+            out.append(pts[near])
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def refine_with_hair(character: Character, skull: Sphere, head_points: np.ndarray, hair_parts: list[MeshPart],
+                     frame: HeadFrame) -> tuple[Sphere, str]:
+    """Refit the sphere to the head together with the scalp hair it wears, so the band reaches the hair's
+    silhouette (the thesis sizes the sphere like the head as drawn, hair included).
+
+    The union of the head vertices and :func:`scalp_points` goes through :func:`fit_sphere_to_head`;
+    the result is taken when it is at least the skull's size and at most 2.5 times it.
+    """
+    scalp = scalp_points(character, hair_parts, skull, frame)
+    if len(scalp) < 4:
+        return skull, "no scalp hair to refine with"
+    sphere, _ = fit_sphere_to_head(np.concatenate([head_points, scalp]), frame)
+    ratio = sphere.radius / skull.radius
+    if not 1.0 <= ratio <= 2.5:
+        return skull, f"kept the head's sphere (with the scalp hair it would be x{ratio:.2f})"
+    return sphere, f"grown to head + scalp hair ({len(scalp)} hair vertices; radius x{ratio:.2f} of the head's)"
+
+
 def _points(parts: list[MeshPart]) -> np.ndarray:
     return np.concatenate([p.used_vertices for p in parts]) if parts else np.zeros((0, 3))
 
@@ -167,6 +349,10 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         DetectionError: no hair, or nothing to fit the sphere to.
     """
     candidates = plugins.load("detectors", detector)().classify(character)
+    if not hair and not any(c.role == "hair" and c.taken for c in candidates):
+        # no hair by name: hair may live inside another mesh, known only by its skin weights
+        if split_hair_by_skin_weights(character):
+            candidates = plugins.load("detectors", detector)().classify(character)
     exclude = set(exclude or [])
     by_name = {p.name: p for p in character.parts}
     for c in candidates:
@@ -204,8 +390,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     for c in candidates:
         if c.role in ("head", "face") and c.part not in {p.name for p in head_parts}:
             c.taken = False
+    head_points = _points(head_parts)
     if head_parts:
-        sphere, dropped = fit_sphere_to_head(_points(head_parts), frame)
+        sphere, dropped = fit_sphere_to_head(head_points, frame)
         method += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
     else:
         # no head mesh: the hair above the head joint (or above the hair's median) outlines the skull
@@ -218,5 +405,8 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                   if ref is not None else "no head mesh or joint; fitted to the upper half of the hair")
     if dropped:
         method += f"; ignored {dropped} stray vertices"
+    if head_parts:
+        sphere, how = refine_with_hair(character, sphere, head_points, hair_parts, frame)
+        method += f"; {how}"
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],
                      sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped)

@@ -82,7 +82,7 @@ class HighlightParams:
 
     width: float = 0.30
     offset: float = 0.45
-    upper_limit: float = 0.70
+    upper_limit: float = 0.60
     lower_limit: float = 0.20
     cut: float = 0.05
     profile_length: float = 0.5

@@ -116,7 +116,7 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
         faces: shape (F, 3), int64, new triangle indices (same order as ``part.faces``);
         uvs: shape (V', 2), float64, in [0, 1], image convention.
     """
-    key = hashlib.sha256(part.vertices.astype(np.float64).tobytes() + part.faces.astype(np.int64).tobytes()
+    key = hashlib.sha256(part.rest.astype(np.float64).tobytes() + part.faces.astype(np.int64).tobytes()
                          ).hexdigest()[:32]
     cache = Path(cache_dir) / f"xatlas-{key}.npz" if cache_dir else None
     if cache is not None and cache.is_file():
@@ -129,7 +129,7 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
         import xatlas
     except ImportError as exc:
         raise DependencyError("unwrapping hair UVs needs xatlas: pip install xatlas") from exc
-    vmapping, indices, uvs = xatlas.parametrize(part.vertices.astype(np.float32), part.faces.astype(np.uint32))
+    vmapping, indices, uvs = xatlas.parametrize(part.rest.astype(np.float32), part.faces.astype(np.uint32))
     vmapping = vmapping.astype(np.int64)
     faces = indices.astype(np.int64).reshape(-1, 3)
     uvs = uvs.astype(np.float64)
@@ -225,6 +225,10 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
             normals = part.vertex_normals()
             part.vertices = part.vertices[vmapping]
             part.normals = normals[vmapping]
+            if part.rest_vertices is not None:
+                part.rest_vertices = part.rest_vertices[vmapping]
+            if part.skin_joints is not None:
+                part.skin_joints, part.skin_weights = part.skin_joints[vmapping], part.skin_weights[vmapping]
             if part.uvs is not None:
                 part.uvs = part.uvs[vmapping]
             part.extra_uvs = {k: v[vmapping] for k, v in part.extra_uvs.items()}

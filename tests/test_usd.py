@@ -77,9 +77,9 @@ def test_summary_reports_sphere_in_source_coordinates(processed):
     data = json.loads((out / "summary.json").read_text())
     assert data["sphere"] == summary["sphere"]
     assert data["head"]["parts"] == ["Head"] and [h["part"] for h in data["hair"]] == ["Hair"]
-    # the demo head is centred at y 1.52 m, radius ~0.1 m
+    # the demo head is centred at y 1.52 m, radius ~0.1 m, and wears a hair cap ~1.1x that
     assert data["sphere"]["center"][1] == pytest.approx(1.52, abs=0.03)
-    assert data["sphere"]["radius"] == pytest.approx(0.1, abs=0.01)
+    assert 0.1 <= data["sphere"]["radius"] <= 0.125
 
 
 def test_a_usd_source_is_referenced_where_it_is(tmp_path):

@@ -37,9 +37,15 @@ def identify(path: str | os.PathLike) -> str:
                      f"a file of another kind renamed?")
 
 
-def load(path: str | os.PathLike) -> Character:
-    """Load any supported character asset into a :class:`Character`."""
+def load(path: str | os.PathLike, time: float | None = None) -> Character:
+    """Load any supported character asset into a :class:`Character`.
+
+    Args:
+        time: seconds into the asset's animation to pose it at (None: the rest pose / default time).
+    """
     from ..character import check_geometry
 
     name = identify(path)
-    return check_geometry(plugins.load("loaders", name).load(Path(path)))
+    loader = plugins.load("loaders", name)
+    character = loader.load(Path(path)) if time is None else loader.load(Path(path), time=time)
+    return check_geometry(character)

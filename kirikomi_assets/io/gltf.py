@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..character import Character, HeadHint, Material, MeshPart
+from ..character import Character, HeadHint, Joint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
 
@@ -33,24 +33,6 @@ def _pygltflib():
 
         raise DependencyError("reading glTF needs pygltflib: pip install pygltflib") from exc
     return pygltflib
-
-
-def _node_local_matrix(node) -> np.ndarray:
-    """4x4 local matrix of a glTF node (column vectors, row-major numpy)."""
-    if node.matrix is not None and len(node.matrix) == 16:
-        return np.asarray(node.matrix, dtype=np.float64).reshape(4, 4).T
-    t = np.asarray(node.translation if node.translation is not None else [0, 0, 0], dtype=np.float64)
-    x, y, z, w = node.rotation if node.rotation is not None else [0, 0, 0, 1]
-    s = np.asarray(node.scale if node.scale is not None else [1, 1, 1], dtype=np.float64)
-    rot = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-    m = np.eye(4)
-    m[:3, :3] = rot * s[None, :]
-    m[:3, 3] = t
-    return m
 
 
 class _GltfData:
@@ -153,11 +135,175 @@ def _vrm_info(doc) -> tuple[str, int | None]:
     return "", None
 
 
-_HEAD_JOINT_NAMES = ("head", "j_bip_c_head", "mixamorig:head", "bip01 head", "bip001 head")
+def _spring_groups(doc) -> dict[int, str]:
+    """node index -> spring-bone group label, from VRM 0.x secondaryAnimation or VRMC_springBone."""
+    ext = doc.extensions or {}
+    out: dict[int, str] = {}
+    vrm0 = (ext.get("VRM") or {}).get("secondaryAnimation") or {}
+    for k, group in enumerate(vrm0.get("boneGroups") or []):
+        label = group.get("comment") or f"boneGroup{k}"
+        for node in group.get("bones") or []:
+            out.setdefault(int(node), label)
+    for k, spring in enumerate((ext.get("VRMC_springBone") or {}).get("springs") or []):
+        label = spring.get("name") or f"spring{k}"
+        for joint in spring.get("joints") or []:
+            if "node" in joint:
+                out.setdefault(int(joint["node"]), label)
+    return out
 
 
-def read_gltf(path: str | os.PathLike) -> Character:
-    """Load a .gltf/.glb/.vrm file into a :class:`Character` (rest pose, world space)."""
+def _quat_matrix(q) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _trs(t, r, s) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = _quat_matrix(r) * np.asarray(s, dtype=np.float64)[None, :]
+    m[:3, 3] = t
+    return m
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
+    d = float(a @ b)
+    if d < 0:
+        b, d = -b, -d
+    if d > 0.9995:
+        q = a + u * (b - a)
+    else:
+        th = np.arccos(d)
+        q = (np.sin((1 - u) * th) * a + np.sin(u * th) * b) / np.sin(th)
+    return q / np.linalg.norm(q)
+
+
+def _sample_animation(data: _GltfData, animation: int, time: float) -> dict[tuple[int, str], np.ndarray]:
+    """(node, path) -> value of one animation at ``time`` seconds (clamped to its range).
+
+    STEP and LINEAR (slerp for rotations) follow the spec; CUBICSPLINE uses the keyframe values with
+    linear interpolation between them (tangents ignored), which is exact at the keys.
+    """
+    doc = data.doc
+    if not doc.animations:
+        raise InputError(f"{data.path}: --frame/--time given, but the file has no animations")
+    if not 0 <= animation < len(doc.animations):
+        raise InputError(f"{data.path}: animation {animation} does not exist ({len(doc.animations)} in the file)")
+    anim = doc.animations[animation]
+    out = {}
+    for ch in anim.channels:
+        if ch.target.node is None or ch.target.path not in ("translation", "rotation", "scale"):
+            continue
+        sampler = anim.samplers[ch.sampler]
+        times = data.accessor(sampler.input)[:, 0]
+        values = data.accessor(sampler.output)
+        if sampler.interpolation == "CUBICSPLINE":
+            values = values.reshape(len(times), 3, -1)[:, 1]
+        t = float(np.clip(time, times[0], times[-1]))
+        k = int(np.searchsorted(times, t, side="right")) - 1
+        k = min(max(k, 0), len(times) - 1)
+        if sampler.interpolation == "STEP" or k == len(times) - 1 or times[k + 1] == times[k]:
+            v = values[k]
+        else:
+            u = (t - times[k]) / (times[k + 1] - times[k])
+            if ch.target.path == "rotation":
+                v = _slerp(values[k], values[k + 1], u)
+            else:
+                v = values[k] + u * (values[k + 1] - values[k])
+        out[(ch.target.node, ch.target.path)] = np.asarray(v, dtype=np.float64)
+    return out
+
+
+def _local_matrix(node, pose: dict | None, index: int) -> np.ndarray:
+    if node.matrix is not None and len(node.matrix) == 16 and not pose:
+        return np.asarray(node.matrix, dtype=np.float64).reshape(4, 4).T
+    if node.matrix is not None and len(node.matrix) == 16:
+        return np.asarray(node.matrix, dtype=np.float64).reshape(4, 4).T  # matrices are not animatable
+    t = node.translation if node.translation is not None else [0, 0, 0]
+    r = node.rotation if node.rotation is not None else [0, 0, 0, 1]
+    sc = node.scale if node.scale is not None else [1, 1, 1]
+    if pose:
+        t = pose.get((index, "translation"), t)
+        r = pose.get((index, "rotation"), r)
+        sc = pose.get((index, "scale"), sc)
+    return _trs(np.asarray(t, dtype=np.float64), np.asarray(r, dtype=np.float64), sc)
+
+
+def _world_matrices(doc, roots, pose, path) -> tuple[dict[int, np.ndarray], dict[int, str], dict[int, int]]:
+    nodes = doc.nodes or []
+    world: dict[int, np.ndarray] = {}
+    names: dict[int, str] = {}
+    parent_of: dict[int, int] = {}
+    stack = [(r, np.eye(4), "", -1) for r in roots]
+    while stack:
+        idx, parent, ppath, pidx = stack.pop()
+        if idx in world:
+            raise InputError(f"{path}: node {idx} is reached twice (the node graph is not a tree)")
+        world[idx] = parent @ _local_matrix(nodes[idx], pose, idx)
+        names[idx] = f"{ppath}/{nodes[idx].name or f'node{idx}'}"
+        parent_of[idx] = pidx
+        for child in nodes[idx].children or []:
+            stack.append((child, world[idx], names[idx], idx))
+    return world, names, parent_of
+
+
+def _decode_texture(data: _GltfData, texture_index: int | None) -> np.ndarray | None:
+    """A base colour texture as (H, W, 3) float32 linear RGB (at most 1024 px), or None."""
+    import io as _io
+
+    from PIL import Image
+
+    doc = data.doc
+    if texture_index is None or not doc.textures or texture_index >= len(doc.textures):
+        return None
+    source = doc.textures[texture_index].source
+    if source is None or not doc.images or source >= len(doc.images):
+        return None
+    image = doc.images[source]
+    try:
+        if image.bufferView is not None:
+            view = doc.bufferViews[image.bufferView]
+            buf = data.buffer(view.buffer)
+            raw = buf[(view.byteOffset or 0):(view.byteOffset or 0) + view.byteLength]
+        elif image.uri and image.uri.startswith("data:"):
+            raw = base64.b64decode(image.uri.split(",", 1)[1])
+        elif image.uri:
+            from urllib.parse import unquote
+
+            raw = (data.path.parent / unquote(image.uri)).read_bytes()
+        else:
+            return None
+        with Image.open(_io.BytesIO(raw)) as img:
+            img = img.convert("RGBA").convert("RGB") if img.mode == "P" else img.convert("RGB")
+            if max(img.size) > 1024:
+                img.thumbnail((1024, 1024))
+            srgb = np.asarray(img, dtype=np.float32) / 255.0
+    except (OSError, ValueError):
+        return None  # an unreadable texture only costs the preview its colours
+    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def _head_joint(doc, world: dict[int, np.ndarray], head_node: int | None, flavour: str) -> tuple[int | None, str]:
+    if head_node is not None and head_node in world:
+        return head_node, f"VRM {'0.x' if flavour == 'vrm0' else '1.0'} humanoid bone 'head'"
+    from ..fit import is_head_joint_name
+
+    for idx in sorted(world):
+        name = doc.nodes[idx].name or ""
+        if is_head_joint_name(name):
+            return idx, f"rig name '{name}'"
+    return None, ""
+
+
+def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int = 0) -> Character:
+    """Load a .gltf/.glb/.vrm file into a :class:`Character` (world space).
+
+    Args:
+        time: seconds into ``animation`` to pose the skeleton at; None for the rest pose. The rest
+            pose is kept in ``MeshPart.rest_vertices`` and the joints' rest matrices.
+    """
     path = Path(path)
     data = _GltfData(path)
     doc = data.doc
@@ -168,26 +314,39 @@ def read_gltf(path: str | os.PathLike) -> Character:
     else:
         roots = list(doc.scenes[scene_index].nodes or [])
 
-    world: dict[int, np.ndarray] = {}
-    parent_path: dict[int, str] = {}
-    stack = [(r, np.eye(4), "") for r in roots]
-    while stack:
-        idx, parent, ppath = stack.pop()
-        if idx in world:
-            raise InputError(f"{path}: node {idx} is reached twice (the node graph is not a tree)")
-        world[idx] = parent @ _node_local_matrix(nodes[idx])
-        name = nodes[idx].name or f"node{idx}"
-        parent_path[idx] = f"{ppath}/{name}"
-        for child in nodes[idx].children or []:
-            stack.append((child, world[idx], parent_path[idx]))
+    world, node_paths, parent_of = _world_matrices(doc, roots, None, path)
+    posed = world
+    if time is not None:
+        posed, _, _ = _world_matrices(doc, roots, _sample_animation(data, animation, time), path)
 
     materials = []
     for mi, mat in enumerate(doc.materials or []):
         color = (0.8, 0.8, 0.8)
+        texture = None
         pbr = mat.pbrMetallicRoughness
         if pbr is not None and pbr.baseColorFactor is not None:
             color = tuple(float(c) for c in pbr.baseColorFactor[:3])
-        materials.append(Material(mat.name or f"material{mi}", color))
+        if pbr is not None and pbr.baseColorTexture is not None:
+            texture = _decode_texture(data, pbr.baseColorTexture.index)
+        materials.append(Material(mat.name or f"material{mi}", color, texture))
+
+    # joints: every node used by a skin, plus the VRM spring-bone and humanoid nodes
+    springs = _spring_groups(doc)
+    joint_nodes = sorted({j for skin in (doc.skins or []) for j in skin.joints} | set(springs))
+    joint_index = {n: k for k, n in enumerate(joint_nodes)}
+    joints = []
+    for n in joint_nodes:
+        group, up = "", n
+        while up != -1 and not group:  # a joint below a spring bone belongs to its group
+            group = springs.get(up, "")
+            up = parent_of.get(up, -1)
+        joints.append(Joint(name=nodes[n].name or f"node{n}", node=n, parent=-1, spring_group=group,
+                            rest=world.get(n, np.eye(4)), posed=posed.get(n, np.eye(4))))
+    for j in joints:
+        p = parent_of.get(j.node, -1)
+        while p != -1 and p not in joint_index:
+            p = parent_of.get(p, -1)
+        j.parent = joint_index.get(p, -1)
 
     parts: list[MeshPart] = []
     for idx in sorted(world):
@@ -195,61 +354,82 @@ def read_gltf(path: str | os.PathLike) -> Character:
         if node.mesh is None:
             continue
         mesh = doc.meshes[node.mesh]
-        skin_matrices = None
-        if node.skin is not None:
-            skin = doc.skins[node.skin]
+        skin = doc.skins[node.skin] if node.skin is not None else None
+        skin_rest = skin_posed = None
+        if skin is not None:
             ibm = (data.accessor(skin.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)
                    if skin.inverseBindMatrices is not None else np.tile(np.eye(4), (len(skin.joints), 1, 1)))
-            skin_matrices = np.stack([world.get(j, np.eye(4)) @ ibm[k] for k, j in enumerate(skin.joints)])
+            skin_rest = np.stack([world.get(j, np.eye(4)) @ ibm[k] for k, j in enumerate(skin.joints)])
+            skin_posed = np.stack([posed.get(j, np.eye(4)) @ ibm[k] for k, j in enumerate(skin.joints)])
         for pi, prim in enumerate(mesh.primitives):
             if prim.mode not in (None, 4):
                 continue
             attrs = prim.attributes
             if attrs.POSITION is None:
                 continue
-            pos = data.accessor(attrs.POSITION)[:, :3]
-            nrm = data.accessor(attrs.NORMAL)[:, :3] if attrs.NORMAL is not None else None
+            local = data.accessor(attrs.POSITION)[:, :3]
+            local_n = data.accessor(attrs.NORMAL)[:, :3] if attrs.NORMAL is not None else None
             uv = data.accessor(attrs.TEXCOORD_0)[:, :2] if attrs.TEXCOORD_0 is not None else None
             faces = (data.accessor(prim.indices).reshape(-1) if prim.indices is not None
-                     else np.arange(len(pos)))
+                     else np.arange(len(local)))
             faces = faces[: len(faces) // 3 * 3].reshape(-1, 3)
-            if skin_matrices is not None and attrs.JOINTS_0 is not None and attrs.WEIGHTS_0 is not None:
-                joints = data.accessor(attrs.JOINTS_0).astype(np.int64)
+            skin_joints = skin_weights = None
+            if skin is not None and attrs.JOINTS_0 is not None and attrs.WEIGHTS_0 is not None:
+                # a skinned mesh ignores its node's transform (glTF 2.0, 3.7.3.3): joints place it
+                jl = data.accessor(attrs.JOINTS_0).astype(np.int64)
                 weights = data.accessor(attrs.WEIGHTS_0)
-                mats = np.einsum("vk,vkij->vij", weights, skin_matrices[joints])
-                hom = np.concatenate([pos, np.ones((len(pos), 1))], axis=1)
-                pos = np.einsum("vij,vj->vi", mats, hom)[:, :3]
-                if nrm is not None:
-                    nrm = np.einsum("vij,vj->vi", mats[:, :3, :3], nrm)
+                if jl.max(initial=0) >= len(skin.joints):
+                    raise InputError(f"{path}: mesh '{mesh.name}' primitive {pi} uses joint {jl.max()} of a "
+                                     f"{len(skin.joints)}-joint skin")
+                total = weights.sum(axis=1, keepdims=True)
+                weights = np.divide(weights, total, out=np.zeros_like(weights), where=total > 0)
+                pos, nrm = _skin(local, local_n, jl, weights, skin_posed)
+                rest = _skin(local, None, jl, weights, skin_rest)[0] if time is not None else None
+                skin_joints = np.asarray([joint_index[j] for j in skin.joints])[jl]
+                skin_weights = weights
             else:
-                m = world[idx]
-                pos = pos @ m[:3, :3].T + m[:3, 3]
-                if nrm is not None:
-                    nrm = nrm @ np.linalg.inv(m[:3, :3])
-                    if np.linalg.det(m[:3, :3]) < 0:
-                        faces = faces[:, ::-1]
+                m, m_rest = posed[idx], world[idx]
+                pos = local @ m[:3, :3].T + m[:3, 3]
+                rest = local @ m_rest[:3, :3].T + m_rest[:3, 3] if time is not None else None
+                nrm = local_n @ np.linalg.inv(m[:3, :3]) if local_n is not None else None
+                if np.linalg.det(m[:3, :3]) < 0:
+                    faces = faces[:, ::-1]
             if nrm is not None:
                 length = np.linalg.norm(nrm, axis=1, keepdims=True)
                 nrm = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 0)
             name = node.name or mesh.name or f"mesh{node.mesh}"
             if len(mesh.primitives) > 1:
                 name = f"{name}_{pi}"
-            part_path = parent_path[idx] + (f"/primitive{pi}" if len(mesh.primitives) > 1 else "")
+            part_path = node_paths[idx] + (f"/primitive{pi}" if len(mesh.primitives) > 1 else "")
             parts.append(MeshPart(name=name, path=part_path, vertices=pos, faces=faces, uvs=uv, normals=nrm,
-                                  material=prim.material if prim.material is not None else -1))
+                                  material=prim.material if prim.material is not None else -1,
+                                  rest_vertices=rest, skin_joints=skin_joints, skin_weights=skin_weights,
+                                  gltf_primitive=(node.mesh, pi)))
 
     flavour, head_node = _vrm_info(doc)
     hint = HeadHint(forward=np.array([0.0, 0.0, -1.0 if flavour == "vrm0" else 1.0]))
-    if head_node is None:
-        for idx in world:
-            if (nodes[idx].name or "").strip().lower() in _HEAD_JOINT_NAMES:
-                head_node = idx
-                break
-    if head_node is not None and head_node in world:
+    head_node, reason = _head_joint(doc, world, head_node, flavour)
+    if head_node is not None:
         hint.joint_position = world[head_node][:3, 3].copy()
         hint.joint_name = nodes[head_node].name or f"node{head_node}"
+        hint.joint_reason = reason
+        hint.motion = posed[head_node] @ np.linalg.inv(world[head_node])
+        # the facing convention is in the root frame; a rig may rotate the whole character
     return Character(source=str(path), format=flavour or "gltf", parts=parts, materials=materials,
-                     head_hint=hint)
+                     head_hint=hint, joints=joints, time=time)
+
+
+def _skin(local: np.ndarray, local_n: np.ndarray | None, joints: np.ndarray, weights: np.ndarray,
+          matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Linear blend skinning: positions (V, 3) and normals (V, 3) through (J, 4, 4) joint matrices."""
+    mats = np.einsum("vk,vkij->vij", weights, matrices[joints])
+    pos = np.einsum("vij,vj->vi", mats[:, :3, :3], local) + mats[:, :3, 3]
+    nrm = None
+    if local_n is not None:
+        inv_t = np.linalg.inv(mats[:, :3, :3] + np.where(np.abs(np.linalg.det(mats[:, :3, :3]))[:, None, None]
+                                                         < 1e-30, np.eye(3), 0)).transpose(0, 2, 1)
+        nrm = np.einsum("vij,vj->vi", inv_t, local_n)
+    return pos, nrm
 
 
 class GltfLoader:
@@ -268,8 +448,8 @@ class GltfLoader:
         return text == b"{" and path.suffix.lower() == ".gltf"
 
     @staticmethod
-    def load(path: Path) -> Character:
-        return read_gltf(path)
+    def load(path: Path, time: float | None = None) -> Character:
+        return read_gltf(path, time=time)
 
 
 # ---------------------------------------------------------------------------------------------------

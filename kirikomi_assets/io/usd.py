@@ -140,12 +140,14 @@ def read_usd(path: str | os.PathLike) -> Character:
                               material=mat_index, usd_path=str(prim.GetPath()), corner_index=corners,
                               corner_count=len(indices), extra_uvs=per_vertex))
 
+    from ..fit import is_head_joint_name
+
     for prim in stage.Traverse():
-        if prim.GetName().lower() in ("head", "j_bip_c_head", "mixamorig_head") and prim.IsA(UsdGeom.Xformable) \
-                and not prim.IsA(UsdGeom.Mesh):
+        if is_head_joint_name(prim.GetName()) and prim.IsA(UsdGeom.Xformable) and not prim.IsA(UsdGeom.Mesh):
             m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)
             head_hint.joint_position = m[3, :3].copy()
             head_hint.joint_name = str(prim.GetPath())
+            head_hint.joint_reason = f"rig name '{prim.GetName()}'"
             break
 
     default = stage.GetDefaultPrim()

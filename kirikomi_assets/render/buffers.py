@@ -160,6 +160,15 @@ def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> 
     return hit, np.ascontiguousarray(p.T, dtype=np.float32)
 
 
+def _texture_uvs(fb: FrameBuffers) -> dict[str, np.ndarray]:
+    """Source UVs at hit pixels of textured parts: ``sel`` (indices into the hit pixels), ``uv`` (2, n)."""
+    px = fb.get("pixels")
+    sel = np.flatnonzero(fb.scene.part_texture[px["part"]] >= 0)
+    uv = _interpolate(fb, fb.scene.texture_uvs_t, px["face"][sel], px["index"][sel]) if len(sel) else np.zeros(
+        (2, 0), np.float32)
+    return {"sel": sel, "uv": uv}
+
+
 def _sphere(fb: FrameBuffers) -> dict[str, object]:
     """The highlight sphere seen through the pixels of the visible hair's bounding rectangle.
 
@@ -186,6 +195,7 @@ PASSES: dict[str, Callable[[FrameBuffers], object]] = {
     "pixels": _pixels,
     "normals": _normals,
     "hair_uvs": _hair_uvs,
+    "texture_uvs": _texture_uvs,
     "sphere": _sphere,
 }
 
@@ -196,6 +206,7 @@ DEPENDS = {
     "pixels": ("hits",),
     "normals": ("pixels", "rays"),
     "hair_uvs": ("pixels",),
+    "texture_uvs": ("pixels",),
     "sphere": ("rays", "pixels"),
 }
 

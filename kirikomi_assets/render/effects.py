@@ -37,11 +37,20 @@ class Effect:
         raise NotImplementedError
 
 
+def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
+    h, w = image.shape[:2]
+    x = np.floor(np.mod(uv[0], 1.0) * w).astype(np.int64).clip(0, w - 1)
+    y = np.floor(np.mod(uv[1], 1.0) * h).astype(np.int64).clip(0, h - 1)
+    return image[y, x]
+
+
 class BaseShading(Effect):
-    """Two-tone toon shading of every mesh in its material colour, key light fixed to the camera."""
+    """Two-tone toon shading of every mesh in its material colour (times its base colour texture),
+    key light fixed to the camera."""
 
     name = "base"
-    requires = ("pixels", "normals")
+    requires = ("pixels", "normals", "texture_uvs")
     order = 10
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
@@ -54,7 +63,13 @@ class BaseShading(Effect):
         tone = np.where(ndl > 0.1, np.float32(1.0), np.float32(0.62))
         # a thin soft rim keeps silhouettes readable against the background
         rim = np.clip(1.0 + (cam.forward.astype(np.float32) @ n) * 1.0, 0, 1) ** 4 * np.float32(0.12)
-        base = fb.scene.part_color[px["part"]].T
+        base = fb.scene.part_color[px["part"]].T.copy()
+        if fb.scene.textures:
+            tex = fb.get("texture_uvs")
+            which = fb.scene.part_texture[px["part"][tex["sel"]]]
+            for k, image in enumerate(fb.scene.textures):
+                sub = np.flatnonzero(which == k)
+                base[:, tex["sel"][sub]] *= sample_nearest(image, tex["uv"][:, sub]).T
         state.color[:, px["index"]] = base * tone + rim
 
 
@@ -146,11 +161,6 @@ class HairMask(Effect):
         factor = np.ones(len(hair_pixels), dtype=np.float32)
         for k, mask in enumerate(fb.scene.masks):
             sel = np.flatnonzero(slots == k)
-            if len(sel) == 0:
-                continue
-            h, w = mask.shape
-            # nearest texel, repeat wrap (glTF's default sampler)
-            x = np.floor(np.mod(uv[0, sel], 1.0) * w).astype(np.int64).clip(0, w - 1)
-            y = np.floor(np.mod(uv[1, sel], 1.0) * h).astype(np.int64).clip(0, h - 1)
-            factor[sel] = mask[y, x]
+            if len(sel):
+                factor[sel] = sample_nearest(mask, uv[:, sel])  # repeat wrap: glTF's default sampler
         state.highlight[hair_pixels] *= factor

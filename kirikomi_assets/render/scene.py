@@ -70,13 +70,17 @@ class RenderScene:
         part_is_hair: shape (P,), bool.
         hair_slot: shape (P,), int16, index into ``setup.hair`` or -1.
         mask_uvs_t: shape (2, V), float32, mask UVs (image convention) on hair vertices, 0 elsewhere.
+        textures: base colour textures, each (H, W, 3) float32 linear; part_texture: shape (P,), int16,
+            index into ``textures`` or -1; texture_uvs_t: shape (2, V), float32, the source UVs.
     """
 
     def __init__(self, character: Character, setup: HighlightSetup, backend: str = "embree"):
         self.offset = setup.sphere.center.copy()
         hair_slots = {h.part: k for k, h in enumerate(setup.hair)}
-        verts, faces, face_part, normals, uvs = [], [], [], [], []
-        colors, is_hair, slot = [], [], []
+        verts, faces, face_part, normals, uvs, tex_uvs = [], [], [], [], [], []
+        colors, is_hair, slot, tex_index = [], [], [], []
+        textures: list[np.ndarray] = []
+        texture_of_material: dict[int, int] = {}
         base = 0
         for part in character.parts:
             if len(part.faces) == 0:
@@ -90,9 +94,15 @@ class RenderScene:
             k = hair_slots.get(part.name, -1)
             uv = setup.hair[k].uvs if k >= 0 else None
             uvs.append(uv.astype(np.float32) if uv is not None else np.zeros((len(part.vertices), 2), np.float32))
-            mat = character.materials[part.material].base_color if 0 <= part.material < len(
-                character.materials) else (0.8, 0.8, 0.8)
-            colors.append(mat)
+            material = character.materials[part.material] if 0 <= part.material < len(character.materials) else None
+            colors.append(material.base_color if material else (0.8, 0.8, 0.8))
+            t = -1
+            if material is not None and material.texture is not None and part.uvs is not None:
+                t = texture_of_material.setdefault(part.material, len(textures))
+                if t == len(textures):
+                    textures.append(material.texture)
+            tex_index.append(t)
+            tex_uvs.append(part.uvs.astype(np.float32) if t >= 0 else np.zeros((len(part.vertices), 2), np.float32))
             is_hair.append(k >= 0)
             slot.append(k)
             base += len(part.vertices)
@@ -103,6 +113,9 @@ class RenderScene:
         self.face_part = np.concatenate(face_part)
         self.normals_t = np.ascontiguousarray(np.concatenate(normals).T)
         self.mask_uvs_t = np.ascontiguousarray(np.concatenate(uvs).T)
+        self.texture_uvs_t = np.ascontiguousarray(np.concatenate(tex_uvs).T)
+        self.textures = textures
+        self.part_texture = np.asarray(tex_index, dtype=np.int16)
         self.part_color = np.asarray(colors, dtype=np.float32)
         self.part_is_hair = np.asarray(is_hair, dtype=bool)
         self.hair_slot = np.asarray(slot, dtype=np.int16)

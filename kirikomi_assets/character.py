@@ -229,7 +229,14 @@ def check_geometry(character: Character) -> Character:
     from .errors import InputError
 
     kept = []
+    seen: dict[str, int] = {}
     for part in character.parts:
+        if part.name in seen:  # glTF node names may repeat; detection and overrides go by name
+            seen[part.name] += 1
+            new = f"{part.name}_{seen[part.name]}"
+            character.warnings.append(f"mesh name '{part.name}' is used twice; the second is called '{new}'")
+            part.name = new
+        seen.setdefault(part.name, 1)
         used = part.used_vertices
         if not np.all(np.isfinite(used)):
             bad = int((~np.isfinite(used).all(axis=1)).sum())

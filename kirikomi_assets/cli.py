@@ -82,6 +82,10 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--band-edge", choices=("analytic", "hard"), default="analytic",
                    help="analytic: anti-aliased band edge from its screen derivative; hard: thesis test")
     g.add_argument("--exr", action="store_true", help="also write linear half-float EXR previews")
+    g = p.add_argument_group("animation (glTF animations, USD time samples)")
+    g.add_argument("--time", type=float, metavar="SECONDS", help="pose the character at this time")
+    g.add_argument("--frame", type=float, metavar="N", help="pose at frame N (N / --fps seconds)")
+    g.add_argument("--fps", type=float, default=24.0, help="frames per second for --frame (24)")
 
 
 def _mask_options(args):
@@ -106,6 +110,16 @@ def _render_options(args):
     from .render.renderer import RenderOptions
 
     return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge)
+
+
+def _time(args) -> float | None:
+    if args.time is not None and args.frame is not None:
+        raise KirikomiError("give --time or --frame, not both")
+    if args.frame is not None:
+        if args.fps <= 0:
+            raise KirikomiError(f"--fps must be > 0, got {args.fps}")
+        return args.frame / args.fps
+    return args.time
 
 
 def _view_spec(args):
@@ -234,10 +248,12 @@ def cmd_attach(args) -> int:
 
 def cmd_preview(args) -> int:
     from .files import staged_directory
-    from .pipeline import load_setup, render_views, write_previews
+    from .pipeline import load_setup, render_setup, render_views, write_previews
 
     progress = _Progress(args.quiet)
-    character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
+    character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args),
+                                     time=_time(args))
+    setup = render_setup(character, setup)
     cams = _view_spec(args).resolve(setup)
     options = _render_options(args)
     results = render_views(character, setup, cams, options, progress=progress)
@@ -253,7 +269,7 @@ def cmd_process(args) -> int:
     progress = _Progress(args.quiet)
     overrides = _overrides(args)
     options = ProcessOptions(fit=_fit_options(args), mask=_mask_options(args), render=_render_options(args),
-                             views=_view_spec(args), exr=args.exr)
+                             views=_view_spec(args), exr=args.exr, time=_time(args))
     summary = process(args.asset, args.output, options, overrides=overrides, progress=progress)
     out = Path(args.output)
     c = summary["sphere"]["center"]

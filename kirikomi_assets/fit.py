@@ -172,7 +172,7 @@ def split_hair_by_skin_weights(character: Character, threshold: float = 0.5) -> 
         if colours[k] is not None and seeds is not None and under_head is not None:
             scalp = under_head[dominant_joint[part.faces]].all(axis=1) & matches & ~core & ~edge
         tri = core | edge_in | scalp
-        if not tri.any() or tri.all():
+        if not tri.any():
             new_parts.append(part)
             continue
         dominant = dominant_joint[part.faces[core | edge_in].ravel()]
@@ -182,6 +182,11 @@ def split_hair_by_skin_weights(character: Character, threshold: float = 0.5) -> 
                   f"({', '.join(names)}; hair by {', '.join(why)})")
         if scalp.any():
             reason += f", plus {int(scalp.sum())} following the head with the hair's texture colour (the scalp)"
+        if tri.all():  # the whole mesh is hair: no split, just the reason
+            part.split_reason = reason
+            new_parts.append(part)
+            out.append(Candidate(part.name, "hair", True, reason))
+            continue
         hair = part.subset(tri, f"{part.name}_hair", f"{part.path}#hair")
         rest = part.subset(~tri, part.name, part.path)
         hair.split_reason = reason
@@ -294,9 +299,9 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
 def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:
     """Hair vertices that lie on the skull (the scalp), shape (N, 3), world space, rest pose.
 
-    Skinned hair: the vertices whose dominant joint is the head joint or one below it that is not a hair
-    joint (buns, tails and bangs on their own joints hang off the head). Otherwise: the vertices within
-    1.3 skull radii of the skull's centre and not more than half a radius below it.
+    The vertices within 1.3 skull radii of the skull's centre and not more than half a radius below it,
+    and, for skinned hair, those whose dominant joint is the head joint or one below it that is not a hair
+    joint (buns, tails and bangs on their own joints hang off the head).
     """
     under_head = _joints_following_head(character)
     hair_joint = np.zeros(len(character.joints) + 1, dtype=bool)
@@ -305,13 +310,12 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
     for part in hair_parts:
         used = np.unique(part.faces)
         pts = part.rest[used]
+        rel = pts - skull.center
+        near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
         if part.skin_joints is not None and under_head is not None:
             dom = part.skin_joints[used, part.skin_weights[used].argmax(axis=1)]
-            out.append(pts[under_head[dom] & ~hair_joint[dom]])
-        else:
-            rel = pts - skull.center
-            near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
-            out.append(pts[near])
+            near |= under_head[dom] & ~hair_joint[dom]
+        out.append(pts[near])
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 

@@ -44,6 +44,187 @@ def write_fixtures(out: str | Path) -> list[Path]:
     return written
 
 
+# ---------------------------------------------------------------------------------------------------
+# hard variants of the small demo (issue: real characters)
+# ---------------------------------------------------------------------------------------------------
+def _translation(x, y, z) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+def _rotation_x(degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    m = np.eye(4)
+    m[1:3, 1:3] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    return m
+
+
+def _rotation_y(degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    m = np.eye(4)
+    m[0, 0], m[0, 2], m[2, 0], m[2, 2] = np.cos(a), np.sin(a), -np.sin(a), np.cos(a)
+    return m
+
+
+def skinned_demo(hair_name: str = "Hair", merge_hair_into_face: bool = False, facing_minus_z: bool = False,
+                 hair_joints: tuple[str, str] = ("HairFront", "HairBack")):
+    """The small demo with a skeleton: Hips > Neck > Head (at the skull base) > HairFront, HairBack.
+
+    Hair vertices follow the hair joints (front or back by position), the head and face follow Head, the
+    body follows Hips. ``merge_hair_into_face`` puts head and hair in one mesh ``Face`` with one
+    material ``Face`` (known only by skin weights); ``facing_minus_z`` turns everything 180 degrees
+    about +Y (VRM 0.x faces -Z).
+    """
+    from .character import Joint, MeshPart
+    from .demo import HEAD_CENTER
+
+    c = generate_demo(SMALL)
+    head_joint = HEAD_CENTER + np.array([0.0, -0.09, -0.01])
+    spec = [("Hips", -1, (0.0, 1.0, 0.0)), ("Neck", 0, (0.0, 1.36, -0.01)), ("Head", 1, tuple(head_joint)),
+            (hair_joints[0], 2, tuple(HEAD_CENTER + [0, 0.05, 0.06])),
+            (hair_joints[1], 2, tuple(HEAD_CENTER + [0, 0.0, -0.08]))]
+    c.joints = [Joint(name=n, parent=p, rest=_translation(*pos), posed=_translation(*pos)) for n, p, pos in spec]
+    for part in c.parts:
+        n = len(part.vertices)
+        if part.name == "Hair":
+            joint = np.where(part.vertices[:, 2] > 0.02, 3, 4)
+        elif part.name in ("Head", "Face"):
+            joint = np.full(n, 2)
+        else:
+            joint = np.where(part.vertices[:, 1] > 1.34, 1, 0)
+        part.skin_joints = np.stack([joint, np.zeros(n, np.int64)], axis=1)
+        part.skin_weights = np.stack([np.ones(n), np.zeros(n)], axis=1)
+    hair = c.part("Hair")
+    hair.name = hair_name
+    if hair_name != "Hair":  # nothing in the names says hair: only the rig can
+        c.materials[hair.material].name = "Material_2"
+    if merge_hair_into_face:
+        head = c.part("Head")
+        offset = len(head.vertices)
+        merged = MeshPart(
+            name="Face", path="/Character/Face", material=0,
+            vertices=np.concatenate([head.vertices, hair.vertices]),
+            faces=np.concatenate([head.faces, hair.faces + offset]),
+            uvs=np.concatenate([np.zeros((offset, 2)), hair.uvs]),
+            skin_joints=np.concatenate([head.skin_joints, hair.skin_joints]),
+            skin_weights=np.concatenate([head.skin_weights, hair.skin_weights]))
+        c.part("Face").name = "Eyes"
+        c.parts = [merged] + [p for p in c.parts if p.name not in ("Head", hair_name)]
+        c.materials[0].name = "Face"
+    if facing_minus_z:
+        turn = _rotation_y(180.0)
+        for part in c.parts:
+            part.vertices = part.vertices @ turn[:3, :3].T
+        for j in c.joints:
+            j.rest = turn @ j.rest
+            j.posed = j.rest.copy()
+    return c
+
+
+def write_variants(out: str | Path) -> list[Path]:
+    """The hard variants as files, each breaking one assumption a naive loader would make."""
+    from .io.usd import write_usd_geometry
+
+    out = Path(out)
+    written = []
+    # a skinned mesh whose node transform glTF says to ignore
+    written.append(write_glb(skinned_demo(), out / "skinned_ignored_transform.glb",
+                             mesh_node_matrix=_translation(5.0, 0.0, 0.0) @ np.diag([3.0, 3.0, 3.0, 1.0])))
+    # an FBX2glTF-style hierarchy: geometry in a Z-up frame at 1/100 scale under a x100, -90 deg X root
+    written.append(write_glb(generate_demo(SMALL), out / "fbx_x100.glb",
+                             root_matrix=_rotation_x(-90.0) @ np.diag([100.0, 100.0, 100.0, 1.0])))
+    # hair inside the face material, known only by skin weights to hair joints
+    written.append(write_glb(skinned_demo(merge_hair_into_face=True), out / "hair_in_face.glb"))
+    # an eyebrow whose material is named like hair, and a hat
+    c = generate_demo(SMALL)
+    from .character import Material, MeshPart
+    from .demo import HEAD_CENTER
+
+    hair = c.part("Hair")
+    c.materials += [Material("Hair_Brows", (0.1, 0.1, 0.2)), Material("HatFelt", (0.8, 0.7, 0.2))]
+    brow = MeshPart("Eyebrow_hair", "/Character/Eyebrow_hair", hair.vertices * 0.98 + HEAD_CENTER * 0.02,
+                    hair.faces[:40], material=len(c.materials) - 2)
+    hat = MeshPart("HairHat", "/Character/HairHat", hair.vertices * 1.02 - HEAD_CENTER * 0.02 + [0, 0.01, 0],
+                   hair.faces[:400], material=len(c.materials) - 1)
+    c.parts += [brow, hat]
+    written.append(write_glb(c, out / "eyebrow_and_hat.glb"))
+    # VRM 0.x (faces -Z, humanoid bone list, spring-bone group named Hair) with an unhelpfully named hair mesh
+    vrm0 = skinned_demo(hair_name="Mesh_2", facing_minus_z=True, hair_joints=("J_Sec_Front", "J_Sec_Back"))
+    written.append(write_glb(vrm0, out / "vrm0.vrm", extensions={"VRM": {
+        "specVersion": "0.0",
+        "humanoid": {"humanBones": [{"bone": "hips", "node": "joint:Hips"}, {"bone": "neck", "node": "joint:Neck"},
+                                    {"bone": "head", "node": "joint:Head"}]},
+        "secondaryAnimation": {"boneGroups": [{"comment": "Hair", "bones": ["joint:J_Sec_Front",
+                                                                             "joint:J_Sec_Back"]}]},
+    }}))
+    # VRM 1.0 (faces +Z, humanBones.head.node, VRMC_springBone)
+    vrm1 = skinned_demo(hair_name="Mesh_2", hair_joints=("J_Sec_Front", "J_Sec_Back"))
+    written.append(write_glb(vrm1, out / "vrm1.vrm", extensions={
+        "VRMC_vrm": {"specVersion": "1.0",
+                     "meta": {"name": "kirikomi fixture", "licenseUrl": "", "authors": ["kirikomi"]},
+                     "humanoid": {"humanBones": {"hips": {"node": "joint:Hips"}, "neck": {"node": "joint:Neck"},
+                                                 "head": {"node": "joint:Head"}}}},
+        "VRMC_springBone": {"specVersion": "1.0", "springs": [
+            {"name": "HairSpring", "joints": [{"node": "joint:J_Sec_Front"}, {"node": "joint:J_Sec_Back"}]}]},
+    }))
+    # an animated character: the head nods, the hair sways (quaternions x, y, z, w)
+    times = np.linspace(0.0, 1.0, 5)
+    nod = [[np.sin(a / 2), 0.0, 0.0, np.cos(a / 2)] for a in np.radians([0, 15, 25, 15, 0])]
+    sway = [[0.0, 0.0, np.sin(a / 2), np.cos(a / 2)] for a in np.radians([0, 20, -20, 10, 0])]
+    written.append(write_glb(skinned_demo(), out / "animated.glb",
+                             animation={"times": times, "rotations": {"Head": nod, "HairBack": sway}}))
+    # USD: a Z-up subtree under a Y-up stage, and a Z-up stage in centimetres
+    written.append(_write_usd_zup_subtree(out / "zup_subtree.usda"))
+    cm = generate_demo(SMALL)
+    to_zup = _rotation_x(90.0)
+    for part in cm.parts:
+        part.vertices = 100.0 * part.vertices @ to_zup[:3, :3].T
+    cm.world_up = np.array([0.0, 0.0, 1.0])
+    cm.meters_per_unit = 0.01
+    written.append(write_usd_geometry(cm, out / "zup_centimetres.usda"))
+    return written
+
+
+def _write_usd_zup_subtree(path: Path) -> Path:
+    """A Y-up stage whose character sits in an Xform rotated -90 deg about X with Z-up points."""
+    from pxr import Usd, UsdGeom
+
+    from .files import atomic_path
+    from .io.usd import write_usd_geometry
+
+    c = generate_demo(SMALL)
+    inner = _rotation_x(90.0)  # world (Y-up) -> authored Z-up coordinates
+    for part in c.parts:
+        part.vertices = part.vertices @ inner[:3, :3].T
+    tmp_geo = path.with_suffix(".geo.tmp.usda")
+    write_usd_geometry(c, tmp_geo)
+    try:
+        with atomic_path(path) as tmp:
+            stage = Usd.Stage.CreateInMemory()
+            UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+            UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+            root = UsdGeom.Xform.Define(stage, "/World")
+            stage.SetDefaultPrim(root.GetPrim())
+            sub = UsdGeom.Xform.Define(stage, "/World/ZupRoot")
+            sub.AddRotateXOp().Set(-90.0)
+            src = Usd.Stage.Open(str(tmp_geo))
+            from pxr import Sdf
+
+            Sdf.CopySpec(src.GetRootLayer(), "/Character", stage.GetRootLayer(), "/World/ZupRoot/Character")
+            # material bindings inside the copied subtree point at the old root: re-target them
+            for prim in stage.Traverse():
+                rel = prim.GetRelationship("material:binding")
+                if rel:
+                    rel.SetTargets([Sdf.Path(str(t).replace("/Character", "/World/ZupRoot/Character", 1))
+                                    for t in rel.GetTargets()])
+            stage.GetRootLayer().Export(str(tmp))
+    finally:
+        tmp_geo.unlink(missing_ok=True)
+    return path
+
+
 if __name__ == "__main__":
-    for path in write_fixtures(sys.argv[1] if len(sys.argv) > 1 else "fixtures"):
+    target = Path(sys.argv[1] if len(sys.argv) > 1 else "fixtures")
+    for path in write_fixtures(target) + write_variants(target / "variants"):
         print(path)

@@ -45,13 +45,16 @@ class FitOptions:
     exclude: tuple[str, ...] = ()
 
 
-def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None) -> Character:
-    """Load ``asset``, or build the demo character when it is None."""
+def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
+                   time: float | None = None) -> Character:
+    """Load ``asset`` (posed at ``time`` seconds when given), or build the demo character when it is None."""
     if asset is None:
+        if time is not None:
+            raise InputError("the built-in demo character is not animated; --frame/--time need an asset")
         return generate_demo(demo)
     from .io import load
 
-    character = load(asset)
+    character = load(asset, time=time)
     for warning in character.warnings:
         _warn(warning)
     return character
@@ -95,10 +98,12 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
 
 def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
                overrides: dict | None = None, fit_options: FitOptions | None = None,
-               mask_options: MaskOptions | None = None) -> tuple[Character, HighlightSetup, FitResult | None]:
-    """An asset or a written kirikomi layer -> (character, setup, fit or None for a layer).
+               mask_options: MaskOptions | None = None,
+               time: float | None = None) -> tuple[Character, HighlightSetup, FitResult | None]:
+    """An asset or a written kirikomi layer -> (character, rest-pose setup, fit or None for a layer).
 
     For a layer, ``overrides`` (a dict from --params/--set) are applied over the stored parameters.
+    Render with ``render_setup(character, setup)`` so the sphere follows the head at ``time``.
     """
     if asset is not None and is_kirikomi_layer(asset):
         from pxr import Usd
@@ -106,17 +111,22 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
         from .io.usd import read_usd
         from .usd_schema import read_setup
 
-        character = read_usd(asset)
+        character = read_usd(asset, time=time)
         setup = read_setup(Usd.Stage.Open(str(asset)), character)
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
         return character, setup, None
-    character = load_character(asset)
+    character = load_character(asset, time=time)
     base = params or HighlightParams()
     if overrides:
         base = HighlightParams.from_dict(overrides, base=base)
     fit, setup = build_setup(character, base, fit_options, mask_options)
     return character, setup, fit
+
+
+def render_setup(character: Character, setup: HighlightSetup) -> HighlightSetup:
+    """The setup to render ``character`` with: the rest setup carried by the head joint's motion."""
+    return setup.posed(character.head_hint.motion) if character.time is not None else setup
 
 
 def thesis_cameras(setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:
@@ -238,6 +248,7 @@ class ProcessOptions:
     render: RenderOptions = field(default_factory=RenderOptions)
     views: ViewSpec = field(default_factory=ViewSpec)
     exr: bool = False
+    time: float | None = None
     layer_name: str = "kirikomi.usda"
 
 
@@ -272,14 +283,15 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
     t = time.perf_counter()
     progress("loading " + (str(asset) if asset else "the built-in demo character"), 0, 5)
     params = HighlightParams.from_dict(overrides, base=options.params) if overrides else options.params
-    character = load_character(asset)
+    character = load_character(asset, time=options.time)
     timings["load"] = time.perf_counter() - t
 
     t = time.perf_counter()
     progress("finding head and hair, fitting the sphere, building masks", 1, 5)
     fit, setup = build_setup(character, params, options.fit, options.mask)
     timings["fit_and_masks"] = time.perf_counter() - t
-    cameras = options.views.resolve(setup)  # refused cameras fail here, before anything is written
+    posed = render_setup(character, setup)
+    cameras = options.views.resolve(posed)  # refused cameras fail here, before anything is written
 
     out_dir = Path(out_dir)
     with staged_directory(out_dir) as stage_dir:
@@ -289,7 +301,7 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
         timings["attach"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        results = render_views(character, setup, cameras, options.render,
+        results = render_views(character, posed, cameras, options.render,
                                progress=lambda m, i, n: progress(m, 3, 5))
         timings["render"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -299,6 +311,10 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
         timings["write_previews"] = time.perf_counter() - t
         files["summary"] = "summary.json"
         summary = summary_dict(character, fit, setup, files, cameras, timings)
+        if character.time is not None:
+            summary["time_s"] = character.time
+            summary["sphere_at_time"] = {"center": posed.sphere.center.tolist(), "radius": posed.sphere.radius}
+            summary["head_frame_at_time"] = {"up": posed.frame.up.tolist(), "forward": posed.frame.forward.tolist()}
         write_text_atomic(stage_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     progress("done", 5, 5)
     return summary

@@ -102,3 +102,19 @@ class HighlightSetup:
 
     def __post_init__(self) -> None:
         self.world_up = _unit(self.world_up, "world up vector Y")
+
+    def posed(self, motion: np.ndarray) -> HighlightSetup:
+        """The setup carried by the head joint's motion (4x4, column vectors: posed @ rest^-1).
+
+        The sphere and the head frame follow the head joint, so the band keeps its shape on the head
+        while skinned hair sways under it. Identity motion returns ``self``.
+        """
+        motion = np.asarray(motion, dtype=np.float64)
+        if np.allclose(motion, np.eye(4)):
+            return self
+        lin = motion[:3, :3]
+        scale = float(np.cbrt(abs(np.linalg.det(lin)))) or 1.0
+        sphere = Sphere(center=lin @ self.sphere.center + motion[:3, 3], radius=self.sphere.radius * scale)
+        frame = HeadFrame(up=lin @ self.frame.up, forward=lin @ self.frame.forward)
+        return HighlightSetup(sphere=sphere, frame=frame, params=self.params, world_up=self.world_up,
+                              hair=self.hair)

@@ -455,11 +455,39 @@ class GltfLoader:
 # ---------------------------------------------------------------------------------------------------
 # Writing
 # ---------------------------------------------------------------------------------------------------
-def write_glb(character: Character, path: str | os.PathLike, extras: dict | None = None) -> Path:
-    """Write the character as a GLB, one node and mesh per part, world space, atomically."""
+def _decompose(m: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+    """TRS of a 4x4 without shear: translation, rotation quaternion (x, y, z, w), scale."""
+    lin = m[:3, :3]
+    scale = np.linalg.norm(lin, axis=0)
+    rot = lin / scale
+    if np.linalg.det(rot) < 0:
+        scale[0], rot[:, 0] = -scale[0], -rot[:, 0]
+    w = np.sqrt(max(0.0, 1 + rot[0, 0] + rot[1, 1] + rot[2, 2])) / 2
+    x = np.copysign(np.sqrt(max(0.0, 1 + rot[0, 0] - rot[1, 1] - rot[2, 2])) / 2, rot[2, 1] - rot[1, 2])
+    y = np.copysign(np.sqrt(max(0.0, 1 - rot[0, 0] + rot[1, 1] - rot[2, 2])) / 2, rot[0, 2] - rot[2, 0])
+    z = np.copysign(np.sqrt(max(0.0, 1 - rot[0, 0] - rot[1, 1] + rot[2, 2])) / 2, rot[1, 0] - rot[0, 1])
+    q = np.array([x, y, z, w])
+    return m[:3, 3].tolist(), (q / np.linalg.norm(q)).tolist(), scale.tolist()
+
+
+def write_glb(character: Character, path: str | os.PathLike, extras: dict | None = None, *,
+              root_matrix: np.ndarray | None = None, mesh_node_matrix: np.ndarray | None = None,
+              extensions: dict | None = None, animation: dict | None = None) -> Path:
+    """Write the character as a GLB, one node and mesh per part, atomically.
+
+    Args:
+        root_matrix: 4x4 (column vectors) on the root node; geometry and joints are written through its
+            inverse, so the world-space result is unchanged (an FBX export's x100 / axis rotation).
+        mesh_node_matrix: 4x4 on every *skinned* mesh node, which glTF says to ignore (a fixture trap).
+        extensions: top-level glTF extensions (e.g. VRM); ``{node_ref}`` values "joint:NAME" are replaced
+            by the joint's node index.
+        animation: ``{"times": (K,), "rotations": {joint name: (K, 4) xyzw}}`` for a LINEAR animation.
+    Parts with ``skin_joints``/``skin_weights`` are skinned to ``character.joints`` (rest matrices).
+    """
     pygltflib = _pygltflib()
     blob = bytearray()
     buffer_views, accessors = [], []
+    inv_root = np.linalg.inv(root_matrix) if root_matrix is not None else np.eye(4)
 
     def add(array: np.ndarray, target: int | None, with_bounds: bool = False) -> int:
         array = np.ascontiguousarray(array)
@@ -471,40 +499,109 @@ def write_glb(character: Character, path: str | os.PathLike, extras: dict | None
                                                  target=target))
         if array.dtype == np.uint32:
             ctype, atype = 5125, "SCALAR"
+        elif array.dtype == np.uint16:
+            ctype, atype = 5123, "VEC4"
+        elif array.ndim == 3:
+            ctype, atype = 5126, "MAT4"
         else:
             ctype, atype = 5126, {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}[array.shape[1]]
         acc = pygltflib.Accessor(bufferView=len(buffer_views) - 1, componentType=ctype,
                                  count=int(array.shape[0]), type=atype)
         if with_bounds:
-            acc.min = array.min(axis=0).tolist()
-            acc.max = array.max(axis=0).tolist()
+            acc.min = array.reshape(len(array), -1).min(axis=0).tolist()
+            acc.max = array.reshape(len(array), -1).max(axis=0).tolist()
         accessors.append(acc)
         return len(accessors) - 1
 
-    meshes, nodes = [], []
+    def local(points: np.ndarray) -> np.ndarray:
+        return points @ inv_root[:3, :3].T + inv_root[:3, 3]
+
+    nodes: list = []
+    # joints first, as node indices 0..J-1, parented by Joint.parent, placed by their rest matrices
+    joint_world = [inv_root @ j.rest for j in character.joints]
+    for k, j in enumerate(character.joints):
+        parent_world = joint_world[j.parent] if j.parent >= 0 else np.eye(4)
+        t, r, sc = _decompose(np.linalg.inv(parent_world) @ joint_world[k])
+        nodes.append(pygltflib.Node(name=j.name, translation=t, rotation=r, scale=sc,
+                                    children=[c for c, jj in enumerate(character.joints) if jj.parent == k]))
+    skin_index = None
+    skins = []
+    if character.joints:
+        ibm = np.stack([np.linalg.inv(w).T for w in joint_world]).astype(np.float32)  # column-major
+        skins.append(pygltflib.Skin(joints=list(range(len(character.joints))), inverseBindMatrices=add(ibm, None),
+                                    skeleton=next(k for k, j in enumerate(character.joints) if j.parent < 0)))
+        skin_index = 0
+    meshes = []
+    mesh_nodes = []
     for part in character.parts:
-        attrs = pygltflib.Attributes(POSITION=add(part.vertices.astype(np.float32), 34962, True),
-                                     NORMAL=add(part.vertex_normals().astype(np.float32), 34962))
+        normals = part.vertex_normals() @ inv_root[:3, :3].T
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+        attrs = pygltflib.Attributes(POSITION=add(local(part.rest).astype(np.float32), 34962, True),
+                                     NORMAL=add(normals.astype(np.float32), 34962))
         if part.uvs is not None:
             attrs.TEXCOORD_0 = add(part.uvs.astype(np.float32), 34962)
+        skinned = skin_index is not None and part.skin_joints is not None
+        if skinned:
+            k = part.skin_joints.shape[1]
+            joints4 = np.zeros((len(part.vertices), 4), np.uint16)
+            weights4 = np.zeros((len(part.vertices), 4), np.float32)
+            joints4[:, :min(k, 4)] = part.skin_joints[:, :4]
+            weights4[:, :min(k, 4)] = part.skin_weights[:, :4]
+            attrs.JOINTS_0 = add(joints4, 34962)
+            attrs.WEIGHTS_0 = add(weights4, 34962)
         indices = add(part.faces.reshape(-1).astype(np.uint32), 34963)
         prim = pygltflib.Primitive(attributes=attrs, indices=indices,
                                    material=part.material if part.material >= 0 else None)
         meshes.append(pygltflib.Mesh(name=part.name, primitives=[prim]))
-        nodes.append(pygltflib.Node(name=part.name, mesh=len(meshes) - 1))
-    root = pygltflib.Node(name="Character", children=list(range(len(nodes))))
+        node = pygltflib.Node(name=part.name, mesh=len(meshes) - 1)
+        if skinned:
+            node.skin = skin_index
+            if mesh_node_matrix is not None:
+                node.matrix = np.asarray(mesh_node_matrix, dtype=np.float64).T.reshape(-1).tolist()
+        mesh_nodes.append(len(nodes))
+        nodes.append(node)
+    root_children = [k for k, j in enumerate(character.joints) if j.parent < 0] + mesh_nodes
+    root = pygltflib.Node(name="Character", children=root_children)
+    if root_matrix is not None:
+        root.matrix = np.asarray(root_matrix, dtype=np.float64).T.reshape(-1).tolist()
     nodes.append(root)
     mats = [pygltflib.Material(name=m.name, pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
         baseColorFactor=[*map(float, m.base_color), 1.0], metallicFactor=0.0, roughnessFactor=0.9))
         for m in character.materials]
+    animations = []
+    if animation:
+        times = np.asarray(animation["times"], dtype=np.float32).reshape(-1, 1)
+        t_acc = add(times, None, with_bounds=True)
+        samplers, channels = [], []
+        for name, rot in animation["rotations"].items():
+            node = next(k for k, j in enumerate(character.joints) if j.name == name)
+            samplers.append(pygltflib.AnimationSampler(input=t_acc, output=add(np.asarray(rot, np.float32), None),
+                                                       interpolation="LINEAR"))
+            target = pygltflib.AnimationChannelTarget(node=node, path="rotation")
+            channels.append(pygltflib.AnimationChannel(sampler=len(samplers) - 1, target=target))
+        animations.append(pygltflib.Animation(name="sway", samplers=samplers, channels=channels))
     doc = pygltflib.GLTF2(
         asset=pygltflib.Asset(version="2.0", generator="kirikomi_assets"),
         scene=0, scenes=[pygltflib.Scene(nodes=[len(nodes) - 1])], nodes=nodes, meshes=meshes,
-        materials=mats, accessors=accessors, bufferViews=buffer_views,
+        materials=mats, accessors=accessors, bufferViews=buffer_views, skins=skins, animations=animations,
         buffers=[pygltflib.Buffer(byteLength=len(blob))],
     )
     if extras:
         doc.asset.extras = json.loads(json.dumps(extras))
+    if extensions:
+        names = {j.name: k for k, j in enumerate(character.joints)}
+
+        def resolve(v):
+            if isinstance(v, str) and v.startswith("joint:"):
+                return names[v[6:]]
+            if isinstance(v, dict):
+                return {k: resolve(x) for k, x in v.items()}
+            if isinstance(v, list):
+                return [resolve(x) for x in v]
+            return v
+
+        doc.extensions = resolve(json.loads(json.dumps(extensions)))
+        doc.extensionsUsed = sorted(extensions)
     doc.set_binary_blob(bytes(blob))
     with atomic_path(path) as tmp:
         doc.save_binary(str(tmp))

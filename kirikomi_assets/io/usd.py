@@ -57,8 +57,14 @@ def _material_color(material) -> tuple[float, float, float]:
     return (0.8, 0.8, 0.8)
 
 
-def read_usd(path: str | os.PathLike) -> Character:
-    """Load a USD file into a :class:`Character` (default time, world space)."""
+def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
+    """Load a USD file into a :class:`Character` (world space).
+
+    Args:
+        time: seconds to evaluate xforms and points at (times the stage's timeCodesPerSecond gives the
+            time code); None: the default time, the rest pose (kept in ``rest_vertices`` when a time is
+            given). UsdSkel skinning is not evaluated.
+    """
     Sdf, Usd, UsdGeom, UsdShade = _pxr()
     path = Path(path)
     try:
@@ -71,7 +77,12 @@ def read_usd(path: str | os.PathLike) -> Character:
     world_up = np.array([0.0, 0.0, 1.0]) if up == UsdGeom.Tokens.z else np.array([0.0, 1.0, 0.0])
     forward = np.array([0.0, -1.0, 0.0]) if up == UsdGeom.Tokens.z else np.array([0.0, 0.0, 1.0])
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    seconds = time
+    if time is not None:
+        time = float(time) * stage.GetTimeCodesPerSecond()
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    posed_cache = UsdGeom.XformCache(Usd.TimeCode(time)) if time is not None else cache
+    code = Usd.TimeCode(time) if time is not None else Usd.TimeCode.Default()
     materials: list[Material] = []
     material_index: dict[str, int] = {}
     parts: list[MeshPart] = []
@@ -84,6 +95,7 @@ def read_usd(path: str | os.PathLike) -> Character:
             continue
         mesh = UsdGeom.Mesh(prim)
         points = mesh.GetPointsAttr().Get()
+        posed_points = mesh.GetPointsAttr().Get(code) if time is not None else None
         counts = mesh.GetFaceVertexCountsAttr().Get()
         indices = mesh.GetFaceVertexIndicesAttr().Get()
         if points is None or counts is None or indices is None or len(points) == 0:
@@ -96,7 +108,15 @@ def read_usd(path: str | os.PathLike) -> Character:
             tris = tris[:, ::-1]
             corners = corners[:, ::-1]
         m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)  # row-vector convention
-        pts = pts @ m[:3, :3] + m[3, :3]
+        rest = None
+        if time is not None:
+            mp = np.asarray(posed_cache.GetLocalToWorldTransform(prim), dtype=np.float64)
+            src = np.asarray(posed_points if posed_points is not None and len(posed_points) == len(pts) else points,
+                             dtype=np.float64)
+            rest = pts @ m[:3, :3] + m[3, :3]
+            pts = src @ mp[:3, :3] + mp[3, :3]
+        else:
+            pts = pts @ m[:3, :3] + m[3, :3]
         if np.linalg.det(m[:3, :3]) < 0:
             tris = tris[:, ::-1]
             corners = corners[:, ::-1]
@@ -116,6 +136,7 @@ def read_usd(path: str | os.PathLike) -> Character:
         if any(kind == "corner" for _, kind in uv_sets.values()):
             vertex_of_new = tris.reshape(-1)
             pts = pts[vertex_of_new]
+            rest = rest[vertex_of_new] if rest is not None else None
             tris = np.arange(len(pts)).reshape(-1, 3)
         per_vertex: dict[str, np.ndarray] = {}
         for name, (values, kind) in uv_sets.items():
@@ -138,13 +159,15 @@ def read_usd(path: str | os.PathLike) -> Character:
             mat_index = material_index[key]
         parts.append(MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
                               material=mat_index, usd_path=str(prim.GetPath()), corner_index=corners,
-                              corner_count=len(indices), extra_uvs=per_vertex))
+                              corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest))
 
     from ..fit import is_head_joint_name
 
     for prim in stage.Traverse():
         if is_head_joint_name(prim.GetName()) and prim.IsA(UsdGeom.Xformable) and not prim.IsA(UsdGeom.Mesh):
             m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)
+            mp = np.asarray(posed_cache.GetLocalToWorldTransform(prim), dtype=np.float64)
+            head_hint.motion = (np.linalg.inv(m) @ mp).T  # row-vector matrices -> column convention
             head_hint.joint_position = m[3, :3].copy()
             head_hint.joint_name = str(prim.GetPath())
             head_hint.joint_reason = f"rig name '{prim.GetName()}'"
@@ -156,7 +179,7 @@ def read_usd(path: str | os.PathLike) -> Character:
         roots = [p for p in stage.GetPseudoRoot().GetChildren() if p.IsDefined()]
         root = str(roots[0].GetPath()) if roots else ""
     return Character(source=str(path), format="usd", parts=parts, materials=materials, world_up=world_up,
-                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root)
+                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds)
 
 
 class UsdLoader:
@@ -173,8 +196,8 @@ class UsdLoader:
         return head.startswith(b"PK\x03\x04") and re.search(rb"\.usd[ac]?", head[30:200]) is not None
 
     @staticmethod
-    def load(path: Path) -> Character:
-        return read_usd(path)
+    def load(path: Path, time: float | None = None) -> Character:
+        return read_usd(path, time=time)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -238,11 +261,11 @@ def write_usd_geometry(character: Character, path: str | os.PathLike) -> Path:
             usd_mats.append(material)
         for part in character.parts:
             mesh = UsdGeom.Mesh.Define(stage, part.usd_path)
-            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(part.vertices.astype(np.float32)))
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(part.rest.astype(np.float32)))  # the rest pose
             mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, dtype=np.int32)))
             mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
             mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-            lo, hi = part.vertices.min(axis=0), part.vertices.max(axis=0)
+            lo, hi = part.rest.min(axis=0), part.rest.max(axis=0)
             mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
             normals = mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.vertex_normals().astype(np.float32)))
             mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)

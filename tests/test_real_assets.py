@@ -1,0 +1,145 @@
+"""Real-character conventions on generated hard variants (fixtures/variants) and on the shared assets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from kirikomi_assets.errors import DetectionError
+from kirikomi_assets.fit import detect_and_fit, is_head_joint_name
+from kirikomi_assets.io import load
+from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, load_setup, process, render_setup
+from kirikomi_assets.render.camera import named_camera
+from kirikomi_assets.render.renderer import RenderOptions, render_view
+from kirikomi_assets.render.scene import RenderScene
+
+from .conftest import FIXTURES, shared_asset
+
+VARIANTS = FIXTURES / "variants"
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return detect_and_fit(load(FIXTURES / "demo_small.glb"))
+
+
+@pytest.mark.parametrize("name", ["skinned_ignored_transform.glb", "fbx_x100.glb", "zup_subtree.usda",
+                                  "eyebrow_and_hat.glb", "vrm1.vrm", "hair_in_face.glb", "animated.glb"])
+def test_variants_fit_the_same_sphere_in_world_space(reference, name):
+    fit = detect_and_fit(load(VARIANTS / name))
+    assert np.allclose(fit.sphere.center, reference.sphere.center, atol=2e-4), fit.method
+    assert fit.sphere.radius == pytest.approx(reference.sphere.radius, rel=2e-3)
+    assert fit.frame.forward == pytest.approx([0, 0, 1])
+
+
+def test_vrm0_faces_minus_z_and_its_sphere_turns_with_it(reference):
+    c = load(VARIANTS / "vrm0.vrm")
+    assert c.format == "vrm0" and c.head_hint.joint_reason.startswith("VRM 0.x humanoid")
+    fit = detect_and_fit(c)
+    assert fit.frame.forward == pytest.approx([0, 0, -1])
+    turned = reference.sphere.center * [-1, 1, -1]
+    assert np.allclose(fit.sphere.center, turned, atol=2e-4)
+
+
+def test_vrm_hair_is_found_by_spring_bones_when_nothing_is_named_hair():
+    for name, group in (("vrm0.vrm", "'Hair'"), ("vrm1.vrm", "'HairSpring'")):
+        fit = detect_and_fit(load(VARIANTS / name))
+        assert fit.hair_parts == ["Mesh_2"]
+        reason = next(c.reason for c in fit.candidates if c.part == "Mesh_2")
+        assert f"spring-bone group {group}" in reason
+
+
+def test_centimetre_z_up_stage_reports_the_sphere_in_its_own_units(reference):
+    c = load(VARIANTS / "zup_centimetres.usda")
+    assert c.meters_per_unit == pytest.approx(0.01) and c.world_up == pytest.approx([0, 0, 1])
+    fit = detect_and_fit(c)
+    assert fit.frame.up == pytest.approx([0, 0, 1]) and fit.frame.forward == pytest.approx([0, -1, 0])
+    x, y, z = reference.sphere.center
+    assert np.allclose(fit.sphere.center, [100 * x, -100 * z, 100 * y], atol=0.02)
+    assert fit.sphere.radius == pytest.approx(100 * reference.sphere.radius, rel=2e-3)
+
+
+def test_eyebrows_and_hats_named_like_hair_are_not_hair():
+    fit = detect_and_fit(load(VARIANTS / "eyebrow_and_hat.glb"))
+    assert fit.hair_parts == ["Hair"]
+    reasons = {c.part: c.reason for c in fit.candidates}
+    assert "not hair" in reasons["Eyebrow_hair"] and "not hair" in reasons["HairHat"]
+
+
+def test_hair_inside_the_face_material_is_split_out_by_skin_weights():
+    c = load(VARIANTS / "hair_in_face.glb")
+    fit = detect_and_fit(c)
+    assert fit.hair_parts == ["Face_hair"] and fit.head_parts == ["Face"]
+    hair = c.part("Face_hair")
+    face = c.part("Face")
+    assert len(hair.faces) == 3118 and len(face.faces) == 598  # the demo hair and head meshes, merged
+    assert c.materials[hair.material].name == c.materials[face.material].name == "Face"
+
+
+@pytest.mark.parametrize("name", ["Head", "J_Bip_C_Head", "mixamorig:Head", "head_Armature", "Bip01 Head"])
+def test_head_joint_names(name):
+    assert is_head_joint_name(name)
+
+
+@pytest.mark.parametrize("name", ["HeadTop_End", "Head_end", "HairHead", "forehead", "Headphones"])
+def test_not_head_joint_names(name):
+    assert not is_head_joint_name(name)
+
+
+def test_animated_character_sphere_and_frame_follow_the_head(tmp_path):
+    rest_c, rest_setup, _ = load_setup(VARIANTS / "animated.glb", None)
+    c, setup, _ = load_setup(VARIANTS / "animated.glb", None, time=0.5)
+    assert np.allclose(setup.sphere.center, rest_setup.sphere.center), "the stored setup is the rest pose"
+    posed = render_setup(c, setup)
+    nod = np.radians(25)
+    assert posed.frame.up == pytest.approx([0, np.cos(nod), np.sin(nod)], abs=1e-6)
+    assert not np.allclose(posed.sphere.center, setup.sphere.center)
+    # the head joint stays put; the sphere turns about it
+    joint = c.head_hint.joint_position
+    assert np.linalg.norm(posed.sphere.center - joint) == pytest.approx(np.linalg.norm(setup.sphere.center - joint))
+    # the hair moved under the sphere, and the band still lands on hair, from a head-relative view
+    hair_rest, hair_posed = rest_c.part("Hair").vertices, c.part("Hair").vertices
+    assert np.abs(hair_posed - hair_rest).max() > 0.01
+    cam = named_camera("front", posed.frame, posed.sphere)
+    r = render_view(RenderScene(c, posed), posed, cam, RenderOptions(width=96, height=96))
+    assert (r.highlight > 0.5).sum() > 20
+    summary = process(VARIANTS / "animated.glb", tmp_path / "o",
+                      ProcessOptions(time=0.5, views=ViewSpec(names=("front",))))
+    assert summary["time_s"] == 0.5 and "sphere_at_time" in summary
+
+
+def test_time_on_a_static_asset_is_refused():
+    with pytest.raises(Exception, match="no animations"):
+        load(FIXTURES / "demo_small.glb", time=0.5)
+
+
+# -- shared real assets ----------------------------------------------------------------------------------
+def test_godette_hair_found_inside_shared_meshes_and_band_on_hair(tmp_path):
+    path = shared_asset("godette_lowpoly.vrm")
+    c = load(path)
+    assert c.format == "vrm0" and c.head_hint.joint_name == "head_Armature"
+    fit = detect_and_fit(c)
+    assert set(fit.hair_parts) == {"Face_hair", "Body_0_hair"}
+    assert fit.frame.forward == pytest.approx([0, 0, -1])
+    # the sphere sits above the head joint (skull base) and inside the hair's bounds
+    joint = c.head_hint.joint_position
+    assert fit.sphere.center[1] > joint[1]
+    hair_pts = np.concatenate([c.part(h).used_vertices for h in fit.hair_parts])
+    assert np.all(fit.sphere.center > hair_pts.min(axis=0)) and np.all(fit.sphere.center < hair_pts.max(axis=0))
+    summary = process(path, tmp_path / "o", ProcessOptions(render=RenderOptions(width=160, height=160),
+                                                           views=ViewSpec(names=("front", "side", "diagonal",
+                                                                                 "back"))))
+    assert json.loads((tmp_path / "o" / "summary.json").read_text())["format"] == "vrm0"
+    assert len(summary["hair"]) == 2
+
+
+def test_cesium_man_without_hair_exits_2(tmp_path):
+    from kirikomi_assets.cli import main
+
+    path = shared_asset("cesiumman.usdz")
+    with pytest.raises(DetectionError):
+        detect_and_fit(load(path))
+    assert main(["process", str(path), "-o", str(tmp_path / "o"), "-q"]) == 2
+    assert not (tmp_path / "o").exists()

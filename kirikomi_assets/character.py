@@ -79,6 +79,9 @@ class MeshPart:
         skin_weights: shape (V, K), float64, or None.
         gltf_primitive: (mesh index, primitive index) in the glTF source, or None.
         split_reason: why this part was split out of another (hair found by skin weights), or "".
+        source_faces: shape (F,), int64, index of each triangle in the source primitive's triangle list
+            (kept through splits, unwraps and dropped degenerate triangles), or None for "0..F-1".
+        unwrap_vmapping: after an xatlas unwrap, shape (V',), int64: the source vertex of each vertex.
     """
 
     name: str
@@ -97,6 +100,8 @@ class MeshPart:
     skin_weights: np.ndarray | None = None
     gltf_primitive: tuple[int, int] | None = None
     split_reason: str = ""
+    source_faces: np.ndarray | None = None
+    unwrap_vmapping: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)
@@ -122,9 +127,14 @@ class MeshPart:
             return self.vertices[:0]
         return self.rest[np.unique(self.faces)]
 
+    def triangle_ids(self) -> np.ndarray:
+        """``source_faces`` or 0..F-1, shape (F,), int64."""
+        return self.source_faces if self.source_faces is not None else np.arange(len(self.faces))
+
     def subset(self, face_mask: np.ndarray, name: str, path: str) -> MeshPart:
         """A new part with the faces where ``face_mask`` (F,) is true, sharing this part's vertex data."""
-        return MeshPart(name=name, path=path, vertices=self.vertices, faces=self.faces[face_mask], uvs=self.uvs,
+        return MeshPart(source_faces=self.triangle_ids()[face_mask], name=name, path=path, vertices=self.vertices,
+                        faces=self.faces[face_mask], uvs=self.uvs,
                         normals=self.normals, material=self.material, usd_path="",
                         corner_index=None if self.corner_index is None else self.corner_index[face_mask],
                         corner_count=self.corner_count, extra_uvs=dict(self.extra_uvs),
@@ -153,6 +163,7 @@ class HeadHint:
         joint_position: the head joint / bone position at rest, shape (3,), world space, or None.
         joint_name: its node or prim name.
         joint_reason: how the joint was found (VRM humanoid bone, rig name ...).
+        joint_node: its glTF node index, or -1.
         motion: shape (4, 4), float64: the head joint's posed world matrix times its rest inverse,
             which carries the rest-pose sphere and head frame to the evaluated time (identity if static).
         up: head-up A from the source conventions, shape (3,), world space.
@@ -162,6 +173,7 @@ class HeadHint:
     joint_position: np.ndarray | None = None
     joint_name: str = ""
     joint_reason: str = ""
+    joint_node: int = -1
     motion: np.ndarray = field(default_factory=lambda: np.eye(4))
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     forward: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
@@ -252,6 +264,7 @@ def check_geometry(character: Character) -> Character:
             degenerate = area2 <= (1e-12 * scale) ** 2
             if degenerate.any():
                 character.warnings.append(f"mesh '{part.path}': skipped {int(degenerate.sum())} zero-area triangles")
+                part.source_faces = part.triangle_ids()[~degenerate]
                 part.faces = part.faces[~degenerate]
                 if part.corner_index is not None:
                     part.corner_index = part.corner_index[~degenerate]

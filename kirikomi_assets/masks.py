@@ -229,6 +229,7 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
                 part.rest_vertices = part.rest_vertices[vmapping]
             if part.skin_joints is not None:
                 part.skin_joints, part.skin_weights = part.skin_joints[vmapping], part.skin_weights[vmapping]
+            part.unwrap_vmapping = vmapping  # the glTF writer re-indexes the source primitive with it
             if part.uvs is not None:
                 part.uvs = part.uvs[vmapping]
             part.extra_uvs = {k: v[vmapping] for k, v in part.extra_uvs.items()}

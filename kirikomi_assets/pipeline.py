@@ -203,6 +203,21 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
     return files
 
 
+GLTF_FORMATS = ("gltf", "vrm0", "vrm1")
+
+
+def attach_gltf(character: Character, setup: HighlightSetup, out_dir: Path) -> str:
+    """Write ``<source stem>_kirikomi.glb`` (``.vrm`` for VRM) with the glTF extension; masks must exist."""
+    from .gltf_ext import write_gltf_with_highlight
+
+    source = Path(character.source)
+    suffix = ".vrm" if character.format.startswith("vrm") or source.suffix.lower() == ".vrm" else ".glb"
+    out = out_dir / f"{source.stem}_kirikomi{suffix}"
+    masks = {h.mask_file: (out_dir / h.mask_file).read_bytes() for h in setup.hair}
+    write_gltf_with_highlight(character, setup, out, masks)
+    return str(out.relative_to(out_dir))
+
+
 @dataclass(frozen=True)
 class ViewSpec:
     """Which views to render, resolved against the fitted sphere and head frame.
@@ -298,6 +313,8 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
         t = time.perf_counter()
         progress("writing the USD layer and masks", 2, 5)
         files = attach(character, setup, stage_dir / options.layer_name)
+        if character.format in GLTF_FORMATS:
+            files["gltf"] = attach_gltf(character, setup, stage_dir)
         timings["attach"] = time.perf_counter() - t
 
         t = time.perf_counter()

@@ -413,6 +413,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         hint.joint_position = world[head_node][:3, 3].copy()
         hint.joint_name = nodes[head_node].name or f"node{head_node}"
         hint.joint_reason = reason
+        hint.joint_node = int(head_node)
         hint.motion = posed[head_node] @ np.linalg.inv(world[head_node])
         # the facing convention is in the root frame; a rig may rotate the whole character
     return Character(source=str(path), format=flavour or "gltf", parts=parts, materials=materials,
@@ -532,10 +533,13 @@ def write_glb(character: Character, path: str | os.PathLike, extras: dict | None
                                     skeleton=next(k for k, j in enumerate(character.joints) if j.parent < 0)))
         skin_index = 0
     meshes = []
-    mesh_nodes = []
+    mesh_nodes: list[int] = []
+    skinned_nodes: list[int] = []
     for part in character.parts:
         normals = part.vertex_normals() @ inv_root[:3, :3].T
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        # vertices no face uses have no normal; glTF wants unit normals everywhere
+        normals = np.where(length > 0, normals / np.maximum(length, 1e-30), [0.0, 1.0, 0.0])
         attrs = pygltflib.Attributes(POSITION=add(local(part.rest).astype(np.float32), 34962, True),
                                      NORMAL=add(normals.astype(np.float32), 34962))
         if part.uvs is not None:
@@ -558,13 +562,14 @@ def write_glb(character: Character, path: str | os.PathLike, extras: dict | None
             node.skin = skin_index
             if mesh_node_matrix is not None:
                 node.matrix = np.asarray(mesh_node_matrix, dtype=np.float64).T.reshape(-1).tolist()
-        mesh_nodes.append(len(nodes))
+        (skinned_nodes if skinned else mesh_nodes).append(len(nodes))
         nodes.append(node)
     root_children = [k for k, j in enumerate(character.joints) if j.parent < 0] + mesh_nodes
     root = pygltflib.Node(name="Character", children=root_children)
     if root_matrix is not None:
         root.matrix = np.asarray(root_matrix, dtype=np.float64).T.reshape(-1).tolist()
     nodes.append(root)
+    # skinned mesh nodes sit at the scene root: their transforms are ignored anyway (glTF 3.7.3.3)
     mats = [pygltflib.Material(name=m.name, pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
         baseColorFactor=[*map(float, m.base_color), 1.0], metallicFactor=0.0, roughnessFactor=0.9))
         for m in character.materials]
@@ -582,7 +587,7 @@ def write_glb(character: Character, path: str | os.PathLike, extras: dict | None
         animations.append(pygltflib.Animation(name="sway", samplers=samplers, channels=channels))
     doc = pygltflib.GLTF2(
         asset=pygltflib.Asset(version="2.0", generator="kirikomi_assets"),
-        scene=0, scenes=[pygltflib.Scene(nodes=[len(nodes) - 1])], nodes=nodes, meshes=meshes,
+        scene=0, scenes=[pygltflib.Scene(nodes=[len(nodes) - 1, *skinned_nodes])], nodes=nodes, meshes=meshes,
         materials=mats, accessors=accessors, bufferViews=buffer_views, skins=skins, animations=animations,
         buffers=[pygltflib.Buffer(byteLength=len(blob))],
     )

@@ -1,0 +1,131 @@
+"""glTF output: the KIRIKOMI_hair_highlight extension, validated by Khronos glTF-Validator, and
+everything else in the file preserved."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from kirikomi_assets.gltf_ext import EXTENSION, _read_accessor, read_container, read_highlight_extension
+from kirikomi_assets.highlight import HighlightParams
+from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
+from kirikomi_assets.render.renderer import RenderOptions
+
+from .conftest import FIXTURES, ROOT, SHARED_ASSETS
+
+TOOLS = ROOT / ".tools" / "gltf-validator"
+VALIDATOR_VERSION = "2.0.0-dev.3.10"
+
+
+@pytest.fixture(scope="session")
+def gltf_validator():
+    """Khronos glTF-Validator from the npm registry, installed once into .tools/ by the test setup."""
+    if not (TOOLS / "node_modules" / "gltf-validator").is_dir():
+        if not shutil.which("npm") or not shutil.which("node"):
+            pytest.skip("node/npm are not installed: cannot run Khronos glTF-Validator")
+        TOOLS.mkdir(parents=True, exist_ok=True)
+        r = subprocess.run(["npm", "install", "--prefix", str(TOOLS), "--no-audit", "--no-fund", "--silent",
+                            f"gltf-validator@{VALIDATOR_VERSION}"], capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.skip(f"npm could not install gltf-validator: {r.stderr.strip()[-300:]}")
+
+    def validate(*paths):
+        r = subprocess.run(["node", str(ROOT / "tests" / "gltf_validate.js"), *map(str, paths)],
+                           capture_output=True, text=True, env={"NODE_PATH": str(TOOLS / "node_modules"),
+                                                                "PATH": shutil.os.environ.get("PATH", "")})
+        assert r.returncode == 0, r.stderr
+        return [json.loads(line) for line in r.stdout.splitlines()]
+
+    return validate
+
+
+def run(source, out, **kw):
+    options = ProcessOptions(render=RenderOptions(width=48, height=48), views=ViewSpec(names=("front",)), **kw)
+    summary = process(source, out, options)
+    return summary, out / summary["files"]["gltf"]
+
+
+CASES = ["demo_small.glb", "demo_collapsed_uv.glb", "variants/hair_in_face.glb", "variants/vrm0.vrm",
+         "variants/vrm1.vrm", "variants/animated.glb", "variants/fbx_x100.glb"]
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_output_passes_the_khronos_validator_with_no_new_issues(tmp_path, gltf_validator, name):
+    source = FIXTURES / name
+    _, out = run(source, tmp_path / "o")
+    before, after = gltf_validator(source, out)
+    assert after["errors"] == 0, after["error_messages"]
+    assert set(after["warning_codes"]) <= set(before["warning_codes"])
+
+
+def test_godette_output_passes_the_validator(tmp_path, gltf_validator):
+    source = SHARED_ASSETS / "godette_lowpoly.vrm"
+    if not source.is_file():
+        pytest.skip(f"{source} is not present")
+    _, out = run(source, tmp_path / "o")
+    assert out.suffix == ".vrm"
+    before, after = gltf_validator(source, out)
+    assert after["errors"] == 0, after["error_messages"]
+    assert set(after["warning_codes"]) <= set(before["warning_codes"])
+    doc_in, _ = read_container(source)
+    doc_out, _ = read_container(out)
+    assert doc_out["extensions"]["VRM"] == doc_in["extensions"]["VRM"]
+    assert doc_out["materials"] == doc_in["materials"] and doc_out["skins"] == doc_in["skins"]
+
+
+def test_everything_else_is_preserved(tmp_path):
+    source = FIXTURES / "variants" / "vrm0.vrm"
+    _, out = run(source, tmp_path / "o")
+    a, blob_a = read_container(source)
+    b, blob_b = read_container(out)
+    for key in ("asset", "scene", "scenes", "nodes", "skins", "materials", "animations"):
+        assert a.get(key) == b.get(key), key
+    assert b["extensions"]["VRM"] == a["extensions"]["VRM"]
+    assert EXTENSION in b["extensionsUsed"] and set(a["extensionsUsed"]) <= set(b["extensionsUsed"])
+    assert blob_b[: len(blob_a)] == blob_a, "the original binary data is kept; new data is appended"
+    for i, (ma, mb) in enumerate(zip(a["meshes"], b["meshes"], strict=True)):
+        assert ma == mb, f"mesh {i} changed though its UVs were usable"
+
+
+def test_extension_round_trips_and_names_the_masks(tmp_path):
+    params = HighlightParams(width=0.22, cut_side="left", opacity=0.5)
+    summary, out = run(FIXTURES / "demo_small.glb", tmp_path / "o", params=params)
+    ext = read_highlight_extension(out)
+    assert ext["parameters"] == {k: v for k, v in params.to_dict().items() if k != "effects"}
+    assert ext["effects"] == list(params.effects)
+    assert ext["sphere"]["center"] == pytest.approx(summary["sphere"]["center"])
+    doc, blob = read_container(out)
+    hair = ext["hair"][0]
+    assert doc["meshes"][hair["mesh"]]["name"] == "Hair" and hair["mask"]["texCoord"] == 0
+    image = doc["images"][doc["textures"][hair["mask"]["index"]]["source"]]
+    view = doc["bufferViews"][image["bufferView"]]
+    png = bytes(blob[view["byteOffset"]: view["byteOffset"] + view["byteLength"]])
+    assert png == (tmp_path / "o" / summary["hair"][0]["mask"]).read_bytes()
+    assert Image.open(io.BytesIO(png)).size == (1024, 1024)
+
+
+def test_generated_uvs_become_a_new_texcoord_set_on_the_hair_primitive(tmp_path):
+    source = FIXTURES / "demo_collapsed_uv.glb"
+    _, out = run(source, tmp_path / "o")
+    a, blob_a = read_container(source)
+    b, blob_b = read_container(out)
+    hair = read_highlight_extension(out)["hair"][0]
+    assert hair["uv_source"] == "xatlas" and hair["mask"]["texCoord"] == 1
+    prim_a = a["meshes"][hair["mesh"]]["primitives"][hair["primitive"]]
+    prim_b = b["meshes"][hair["mesh"]]["primitives"][hair["primitive"]]
+    n_old = a["accessors"][prim_a["attributes"]["POSITION"]]["count"]
+    pos_a = _read_accessor(a, blob_a, prim_a["attributes"]["POSITION"])
+    pos_b = _read_accessor(b, blob_b, prim_b["attributes"]["POSITION"])
+    assert np.array_equal(pos_b[:n_old], pos_a), "old vertices unchanged; seam copies appended"
+    tris_a = _read_accessor(a, blob_a, prim_a["indices"]).reshape(-1, 3)
+    tris_b = _read_accessor(b, blob_b, prim_b["indices"]).reshape(-1, 3)
+    # the same triangles, now through the unwrapped copies
+    assert np.allclose(pos_b[tris_b], pos_a[tris_a])
+    uv = _read_accessor(b, blob_b, prim_b["attributes"]["TEXCOORD_1"])
+    assert len(uv) == len(pos_b) and uv[n_old:].min() >= 0 and uv[n_old:].max() <= 1

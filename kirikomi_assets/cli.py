@@ -150,25 +150,37 @@ def cmd_demo(args) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from .fit import NameDetector
+    from .errors import DetectionError
+    from .fit import NameDetector, detect_and_fit
     from .masks import uv_problem
     from .pipeline import load_character
 
     character = load_character(args.asset)
     lo, hi = character.bounds()
-    candidates = {c.part: c for c in NameDetector().classify(character)}
+    problem = ""
+    try:  # the same detection as fit/process, which may split hair out of shared meshes
+        candidate_list = detect_and_fit(character).candidates
+    except DetectionError as exc:
+        candidate_list = NameDetector().classify(character)
+        problem = str(exc)
+    candidates = {c.part: c for c in candidate_list}
+    hint = character.head_hint
     info = {
         "source": character.source, "format": character.format,
         "units": {"meters_per_unit": character.meters_per_unit, "world_up": character.world_up.tolist()},
         "bounds": {"min": lo.tolist(), "max": hi.tolist()},
-        "head_joint": {"name": character.head_hint.joint_name,
-                       "position": None if character.head_hint.joint_position is None
-                       else character.head_hint.joint_position.tolist(),
-                       "forward": character.head_hint.forward.tolist()},
+        "head_joint": {"name": hint.joint_name, "reason": hint.joint_reason,
+                       "position": None if hint.joint_position is None else hint.joint_position.tolist(),
+                       "forward": hint.forward.tolist()},
+        "joints": len(character.joints),
+        "spring_groups": sorted({j.spring_group for j in character.joints if j.spring_group}),
         "meshes": [{"name": p.name, "path": p.path, "triangles": int(len(p.faces)),
                     "material": character.material_name(p), "uvs": uv_problem(p) or "usable",
+                    "skinned": p.skin_joints is not None,
                     "role": candidates[p.name].role, "taken": candidates[p.name].taken,
                     "reason": candidates[p.name].reason} for p in character.parts],
+        "warnings": character.warnings,
+        "problem": problem,
     }
     if args.json:
         print(json.dumps(info, indent=2))
@@ -177,12 +189,18 @@ def cmd_inspect(args) -> int:
           f"{info['units']['meters_per_unit']} m/unit")
     print(f"bounds {[round(float(x), 4) for x in lo]} .. {[round(float(x), 4) for x in hi]}")
     hj = info["head_joint"]
-    print(f"head joint: {hj['name'] or '(none)'} {hj['position'] or ''}  forward {hj['forward']}")
+    where = [round(float(x), 4) for x in hj["position"]] if hj["position"] else ""
+    why = f"({hj['reason']})" if hj["reason"] else ""
+    print(f"head joint: {hj['name'] or '(none)'} {where} {why}  forward {hj['forward']}")
+    if info["joints"]:
+        print(f"{info['joints']} joints; spring-bone groups: {', '.join(info['spring_groups']) or '(none)'}")
     print(f"{len(character.parts)} meshes:")
     for m in info["meshes"]:
         mark = "+" if m["taken"] else "-"
         print(f"  {mark} {m['name']:<24} {m['triangles']:>7} tris  role={m['role']:<5} uvs: {m['uvs']}")
         print(f"      {m['reason']}")
+    if problem:
+        print(f"problem: {problem}")
     return 0
 
 

@@ -183,7 +183,43 @@ def write_variants(out: str | Path) -> list[Path]:
     cm.world_up = np.array([0.0, 0.0, 1.0])
     cm.meters_per_unit = 0.01
     written.append(write_usd_geometry(cm, out / "zup_centimetres.usda"))
+    # a stylized character 23 units tall (nothing may assume metres)
+    tall = generate_demo(SMALL)
+    for part in tall.parts:
+        part.vertices = part.vertices * (23.0 / 1.64)
+    written.append(write_glb(tall, out / "tall_23_units.glb"))
+    written.append(_write_usd_animated(out / "usd_time_samples.usda"))
     return written
+
+
+def _write_usd_animated(path: Path) -> Path:
+    """The demo under an Xform whose translate and rotateY have time samples (frames 0..24, 24 fps)."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    from .files import atomic_path
+    from .io.usd import write_usd_geometry
+
+    tmp_geo = path.with_suffix(".geo.tmp.usda")
+    write_usd_geometry(generate_demo(SMALL), tmp_geo)
+    try:
+        with atomic_path(path) as tmp:
+            stage = Usd.Stage.CreateInMemory()
+            UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+            stage.SetStartTimeCode(0)
+            stage.SetEndTimeCode(24)
+            stage.SetTimeCodesPerSecond(24)
+            src = Usd.Stage.Open(str(tmp_geo))
+            Sdf.CopySpec(src.GetRootLayer(), "/Character", stage.GetRootLayer(), "/Character")
+            root = UsdGeom.Xformable(stage.GetPrimAtPath("/Character"))
+            stage.SetDefaultPrim(root.GetPrim())
+            move, turn = root.AddTranslateOp(), root.AddRotateYOp()
+            for frame, x, angle in ((0, 0.0, 0.0), (12, 0.3, 40.0), (24, 0.0, 0.0)):
+                move.Set((x, 0.0, 0.0), frame)
+                turn.Set(angle, frame)
+            stage.GetRootLayer().Export(str(tmp))
+    finally:
+        tmp_geo.unlink(missing_ok=True)
+    return path
 
 
 def _write_usd_zup_subtree(path: Path) -> Path:

@@ -92,7 +92,7 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
                          exclude=list(fit_options.exclude))
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
-                           hair=hair)
+                           hair=hair, head_parts=fit.head_parts)
     return fit, setup
 
 
@@ -124,9 +124,26 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
     return character, setup, fit
 
 
+def head_motion(character: Character, setup: HighlightSetup) -> np.ndarray:
+    """How the head moved from rest to ``character.time``, 4x4 (column vectors).
+
+    The head joint's own motion where the source has one; otherwise the best rigid motion (with uniform
+    scale) of the head meshes' vertices, which covers USD xform and point animation without a rig.
+    """
+    hint = character.head_hint
+    if hint.joint_node >= 0 or not np.allclose(hint.motion, np.eye(4)) or not setup.head_parts:
+        return hint.motion
+    from .setup import rigid_motion
+
+    parts = [character.part(p) for p in setup.head_parts]
+    rest = np.concatenate([p.rest for p in parts])
+    posed = np.concatenate([p.vertices for p in parts])
+    return rigid_motion(rest, posed)
+
+
 def render_setup(character: Character, setup: HighlightSetup) -> HighlightSetup:
-    """The setup to render ``character`` with: the rest setup carried by the head joint's motion."""
-    return setup.posed(character.head_hint.motion) if character.time is not None else setup
+    """The setup to render ``character`` with: the rest setup carried by the head's motion at its time."""
+    return setup.posed(head_motion(character, setup)) if character.time is not None else setup
 
 
 def thesis_cameras(setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:

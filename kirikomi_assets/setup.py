@@ -99,6 +99,7 @@ class HighlightSetup:
     params: HighlightParams
     world_up: np.ndarray
     hair: list[HairTarget] = field(default_factory=list)
+    head_parts: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.world_up = _unit(self.world_up, "world up vector Y")
@@ -117,4 +118,21 @@ class HighlightSetup:
         sphere = Sphere(center=lin @ self.sphere.center + motion[:3, 3], radius=self.sphere.radius * scale)
         frame = HeadFrame(up=lin @ self.frame.up, forward=lin @ self.frame.forward)
         return HighlightSetup(sphere=sphere, frame=frame, params=self.params, world_up=self.world_up,
-                              hair=self.hair)
+                              hair=self.hair, head_parts=self.head_parts)
+
+
+def rigid_motion(rest: np.ndarray, posed: np.ndarray) -> np.ndarray:
+    """Best rotation, uniform scale and translation taking points ``rest`` (N, 3) to ``posed`` (N, 3)
+    (Umeyama 1991), as a 4x4 matrix for column vectors. Used when no head joint says how the head moved."""
+    mu_r, mu_p = rest.mean(axis=0), posed.mean(axis=0)
+    a, b = rest - mu_r, posed - mu_p
+    u, sv, vt = np.linalg.svd(b.T @ a / len(rest))
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    fix = np.diag([1.0, 1.0, d])
+    rot = u @ fix @ vt
+    var = float((a**2).sum() / len(rest))
+    scale = float((sv * np.diag(fix)).sum() / var) if var > 0 else 1.0
+    m = np.eye(4)
+    m[:3, :3] = scale * rot
+    m[:3, 3] = mu_p - scale * rot @ mu_r
+    return m

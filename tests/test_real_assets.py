@@ -143,3 +143,66 @@ def test_cesium_man_without_hair_exits_2(tmp_path):
         detect_and_fit(load(path))
     assert main(["process", str(path), "-o", str(tmp_path / "o"), "-q"]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_a_character_23_units_tall_gets_the_same_picture(reference, tmp_path):
+    fit = detect_and_fit(load(VARIANTS / "tall_23_units.glb"))
+    k = 23.0 / 1.64
+    assert np.allclose(fit.sphere.center, k * reference.sphere.center, atol=3e-3)
+    assert fit.sphere.radius == pytest.approx(k * reference.sphere.radius, rel=2e-3)
+    a = process(FIXTURES / "demo_small.glb", tmp_path / "a", ProcessOptions(
+        render=RenderOptions(width=96, height=96), views=ViewSpec(names=("front", "side"))))
+    b = process(VARIANTS / "tall_23_units.glb", tmp_path / "b", ProcessOptions(
+        render=RenderOptions(width=96, height=96), views=ViewSpec(names=("front", "side"))))
+    from PIL import Image
+
+    for rel_a, rel_b in zip(a["files"]["previews"], b["files"]["previews"], strict=True):
+        ia = np.asarray(Image.open(tmp_path / "a" / rel_a), dtype=np.int16)
+        ib = np.asarray(Image.open(tmp_path / "b" / rel_b), dtype=np.int16)
+        assert np.mean(np.abs(ia - ib).max(axis=-1) > 8) < 0.01
+
+
+def test_usd_time_samples_move_the_sphere_with_the_head():
+    c, setup, _ = load_setup(VARIANTS / "usd_time_samples.usda", None, time=0.5)  # frame 12 at 24 fps
+    posed = render_setup(c, setup)
+    angle = np.radians(40)
+    rot = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    expected = rot @ setup.sphere.center + [0.3, 0, 0]
+    assert np.allclose(posed.sphere.center, expected, atol=1e-5)
+    assert posed.frame.forward == pytest.approx(rot @ setup.frame.forward, abs=1e-6)
+
+
+def test_glb_and_usda_masks_land_on_the_same_texels(tmp_path):
+    """glTF v runs down, USD st v runs up: a painted mask must block the same hair in both."""
+    from PIL import Image
+
+    from kirikomi_assets.masks import MaskOptions
+
+    painted = np.full((64, 64, 3), 255, np.uint8)
+    painted[:32] = 0  # the top half of the texture (v < 0.5 in image convention) never gets the band
+    Image.fromarray(painted).save(tmp_path / "paint.png")
+    bands = []
+    for name in ("demo_small.glb", "demo_small.usda"):
+        c, setup, _ = load_setup(FIXTURES / name, None, {"color": [0, 1, 0], "opacity": 1.0},
+                                 mask_options=MaskOptions(size=256, artist_mask=str(tmp_path / "paint.png")))
+        cam = named_camera("front", setup.frame, setup.sphere)
+        r = render_view(RenderScene(c, setup), setup, cam, RenderOptions(width=96, height=96, band_edge="hard"))
+        bands.append(r.highlight > 0.5)
+    assert bands[0].sum() > 20
+    assert np.mean(bands[0] != bands[1]) < 0.002
+
+
+def test_a_shared_vertex_buffer_does_not_inflate_the_fit(reference):
+    c = load(FIXTURES / "demo_small.glb")
+    head = c.part("Head")
+    far = np.array([[50.0, 50.0, 50.0], [-50.0, -50.0, 60.0]])
+    head.vertices = np.concatenate([head.vertices, far])  # in the buffer, used by no triangle
+    fit = detect_and_fit(c)
+    assert np.allclose(fit.sphere.center, reference.sphere.center) and fit.dropped_vertices == 0
+
+
+@pytest.mark.parametrize("name", ["Wolf3D_Hair", "Hair_Mesh", "hair_mat", "HairBack", "Kami_Front"])
+def test_avatar_platform_and_exporter_hair_names(name):
+    from kirikomi_assets.fit import HAIR_WORDS, name_words
+
+    assert set(name_words(name)) & HAIR_WORDS

@@ -78,6 +78,8 @@ class HairTarget:
         mask: shape (H, W), float32 in [0, 1], row 0 = v 0 (top); 0 = no highlight.
         mask_file: path of the written mask image relative to the layer, once written.
         uv_reason: why the UVs were used or regenerated.
+        baked: a baked band texture, shape (H, W, 4), float32 linear RGBA, straight alpha (for the
+            ``baked`` effect: the band by plain texture mapping), or None.
     """
 
     part: str
@@ -88,6 +90,7 @@ class HairTarget:
     mask: np.ndarray
     mask_file: str = ""
     uv_reason: str = ""
+    baked: np.ndarray | None = None
 
 
 @dataclass

@@ -164,3 +164,28 @@ class HairMask(Effect):
             if len(sel):
                 factor[sel] = sample_nearest(mask, uv[:, sel])  # repeat wrap: glTF's default sampler
         state.highlight[hair_pixels] *= factor
+
+
+class BakedBand(Effect):
+    """The band by plain texture mapping of a baked texture (``HairTarget.baked``): what an engine without
+    the shader shows, and what a texture-painted highlight looks like from other views."""
+
+    name = "baked"
+    requires = ("pixels", "hair_uvs")
+    order = 20
+
+    def apply(self, fb: FrameBuffers, state: FrameState) -> None:
+        px = fb.get("pixels")
+        uv = fb.get("hair_uvs")
+        hair_pixels = px["index"][px["hair"]]
+        slots = fb.scene.hair_slot[px["part"][px["hair"]]]
+        coverage = np.zeros(fb.width * fb.height, dtype=np.float32)
+        alpha = np.zeros(len(hair_pixels), dtype=np.float32)
+        for k, target in enumerate(fb.setup.hair):
+            sel = np.flatnonzero(slots == k)
+            if len(sel) and target.baked is not None:
+                alpha[sel] = sample_nearest(target.baked[..., 3], uv[:, sel])
+        opacity = fb.setup.params.opacity
+        # the texture's alpha already holds the opacity; the composite applies it once more
+        coverage[hair_pixels] = np.clip(alpha / opacity, 0, 1) if opacity > 0 else 0.0
+        state.highlight = coverage

@@ -1,0 +1,223 @@
+"""Baking the view-dependent band into UV-space textures, and looking baked views up at run time.
+
+For a view v and each texel of a hair UV layout: the hair surface point p under the texel (interpolated
+from the triangle covering it), the ray from v's eye through p, its first hit on the highlight sphere,
+the band value there for view v (the renderer's own :func:`band_offsets`, no second copy of the
+formulas), times the mask. Texels whose ray misses the sphere are transparent. The result is dilated
+across UV seams like the mask.
+
+Baked textures are RGBA in linear light with **straight** (not premultiplied) alpha: RGB is the band
+colour, A is ``opacity * coverage * mask``. An engine composites ``hair * (1 - A) + rgb * A``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ParameterError
+from .highlight import band_offsets, view_terms
+from .render.buffers import intersect_sphere
+from .render.camera import Camera, orbit_camera
+from .setup import HeadFrame, HighlightSetup, Sphere
+
+
+@dataclass
+class TexelSurface:
+    """Where each covered texel of a UV layout lies on the mesh.
+
+    Attributes:
+        size: texture size (square).
+        texels: shape (n,), int64, flat texel index ``row * size + col`` (row 0 = v 0).
+        points: shape (n, 3), float64, world space surface point under each texel centre.
+    """
+
+    size: int
+    texels: np.ndarray
+    points: np.ndarray
+
+
+def texel_surface(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, size: int) -> TexelSurface:
+    """Rasterise triangles in UV space at texel centres and interpolate their 3D positions.
+
+    Args:
+        vertices: shape (V, 3), world space. faces: shape (F, 3). uvs: shape (V, 2), image convention.
+        size: texture resolution. Where triangles overlap in UV, the last one wins.
+    """
+    tri_uv = uvs[faces] * size - 0.5  # texel centre k sits at uv*size - 0.5 == k
+    lo = np.clip(np.floor(tri_uv.min(axis=1)).astype(np.int64), 0, size - 1)
+    hi = np.clip(np.ceil(tri_uv.max(axis=1)).astype(np.int64), 0, size - 1)
+    w = hi[:, 0] - lo[:, 0] + 1
+    h = hi[:, 1] - lo[:, 1] + 1
+    count = w * h
+    if count.sum() > 60_000_000:
+        raise ParameterError(f"bake size {size} makes {count.sum()} texel candidates; use a smaller --size")
+    tri = np.repeat(np.arange(len(faces)), count)
+    local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    x = lo[tri, 0] + local % w[tri]
+    y = lo[tri, 1] + local // w[tri]
+    a, b, c = tri_uv[tri, 0], tri_uv[tri, 1], tri_uv[tri, 2]
+    v0, v1 = b - a, c - a
+    p = np.stack([x, y], axis=1) - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta = (p[:, 0] * v1[:, 1] - v1[:, 0] * p[:, 1]) / den
+        gamma = (v0[:, 0] * p[:, 1] - p[:, 0] * v0[:, 1]) / den
+    eps = 1e-9
+    inside = (beta >= -eps) & (gamma >= -eps) & (beta + gamma <= 1 + eps) & (np.abs(den) > 1e-18)
+    tri, x, y, beta, gamma = tri[inside], x[inside], y[inside], beta[inside], gamma[inside]
+    corners = vertices[faces[tri]]
+    points = corners[:, 0] * (1 - beta - gamma)[:, None] + corners[:, 1] * beta[:, None] + corners[:, 2] * gamma[
+        :, None]
+    texels = y * size + x
+    # one point per texel (the last triangle covering it)
+    order = np.argsort(texels, kind="stable")
+    texels, points = texels[order], points[order]
+    last = np.ones(len(texels), dtype=bool)
+    last[:-1] = texels[1:] != texels[:-1]
+    return TexelSurface(size=size, texels=texels[last], points=points[last])
+
+
+def band_coverage_at_points(setup: HighlightSetup, camera: Camera, points: np.ndarray) -> np.ndarray:
+    """The band seen from ``camera`` through each surface point (the hard test, eq. 2.1), shape (n,).
+
+    Args:
+        points: shape (n, 3), world space. Rays go from the camera's eye through each point; where a
+            ray misses the sphere the value is 0.
+    """
+    params = setup.params
+    eye = camera.eye - setup.sphere.center
+    directions = points - camera.eye
+    directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-300)
+    hit, normal = intersect_sphere(eye, directions, setup.sphere.radius)
+    terms = view_terms(params, setup.frame.up, setup.frame.forward, setup.world_up, camera.eye,
+                       setup.sphere.center, camera.true_up, camera.forward)
+    x, half_width = band_offsets(normal, setup.frame.up, terms, params)
+    return ((np.abs(x) < half_width) & hit).astype(np.float32)
+
+
+def dilate_into_empty(rgba: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
+    """Grow values of covered texels into uncovered neighbours, ``texels`` rings (seams stay filled).
+
+    rgba: (H, W, C) float32; covered: (H, W) bool.
+    """
+    out = rgba.copy()
+    done = covered.copy()
+    for _ in range(texels):
+        acc = np.zeros_like(out)
+        n = np.zeros(done.shape, dtype=np.float32)
+        for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            shifted = np.roll(np.roll(out * done[..., None], dy, axis=0), dx, axis=1)
+            w = np.roll(np.roll(done, dy, axis=0), dx, axis=1).astype(np.float32)
+            acc += shifted
+            n += w
+        grow = (~done) & (n > 0)
+        out[grow] = acc[grow] / n[grow][:, None]
+        done = done | grow
+    return out
+
+
+def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
+              surfaces: dict[str, TexelSurface] | None = None, dilate: int = 4) -> dict[str, np.ndarray]:
+    """Per-view bake: mask file -> RGBA (size, size, 4) float32 linear, straight alpha.
+
+    Hair targets sharing a mask file share one texture. ``surfaces`` caches :func:`texel_surface` per
+    hair part (it does not depend on the view).
+    """
+    surfaces = surfaces if surfaces is not None else {}
+    color = np.asarray(setup.params.color, dtype=np.float32)
+    out: dict[str, np.ndarray] = {}
+    covered: dict[str, np.ndarray] = {}
+    for target in setup.hair:
+        part = character.part(target.part)
+        key = f"{target.part}@{size}"
+        if key not in surfaces:
+            surfaces[key] = texel_surface(part.vertices, part.faces, target.uvs, size)
+        surf = surfaces[key]
+        if target.mask_file not in out:
+            out[target.mask_file] = np.zeros((size, size, 4), dtype=np.float32)
+            covered[target.mask_file] = np.zeros((size, size), dtype=bool)
+        rgba, cov = out[target.mask_file], covered[target.mask_file]
+        band = band_coverage_at_points(setup, camera, surf.points)
+        mask = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
+        flat = rgba.reshape(-1, 4)
+        flat[surf.texels, :3] = color
+        flat[surf.texels, 3] = band * mask * np.float32(setup.params.opacity)
+        cov.reshape(-1)[surf.texels] = True
+    return {k: dilate_into_empty(v, covered[k], dilate) for k, v in out.items()}
+
+
+def _resize_nearest(image: np.ndarray, size: int) -> np.ndarray:
+    h, w = image.shape
+    if h == size and w == size:
+        return image
+    ys = np.minimum((np.arange(size) + 0.5) * h / size, h - 1).astype(np.int64)
+    xs = np.minimum((np.arange(size) + 0.5) * w / size, w - 1).astype(np.int64)
+    return image[ys][:, xs]
+
+
+# ---------------------------------------------------------------------------------------------------
+# view sets in the head frame, and the run-time look-up
+# ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BakedView:
+    """One baked view: yaw and pitch in degrees in the head frame; distance in sphere radii; fov."""
+
+    name: str
+    yaw: float
+    pitch: float
+    distance: float
+    fov_y: float
+
+    def direction(self) -> np.ndarray:
+        """Unit direction from the head to the eye in head coordinates (G, A, B), shape (3,)."""
+        y, p = math.radians(self.yaw), math.radians(self.pitch)
+        return np.array([math.cos(p) * math.sin(y), math.sin(p), math.cos(p) * math.cos(y)])
+
+    def camera(self, frame: HeadFrame, sphere: Sphere) -> Camera:
+        return orbit_camera(frame, sphere, self.yaw, self.pitch, fov_y=self.fov_y,
+                            distance=self.distance * sphere.radius, name=self.name)
+
+
+def fibonacci_views(n: int, distance: float, fov_y: float) -> list[BakedView]:
+    """``n`` near-uniform directions on the sphere of views (golden-angle spiral)."""
+    out = []
+    golden = math.pi * (3 - math.sqrt(5))
+    for k in range(n):
+        y = 1 - 2 * (k + 0.5) / n  # sin(pitch)
+        pitch = math.degrees(math.asin(y))
+        yaw = math.degrees((k * golden) % (2 * math.pi))
+        yaw = yaw - 360 if yaw > 180 else yaw
+        out.append(BakedView(f"fib{k:03d}", yaw, pitch, distance, fov_y))
+    return out
+
+
+def lookup_weights(views: list[BakedView], direction: np.ndarray, k: int = 3) -> list[tuple[int, float]]:
+    """Which baked views to blend for a camera, and with what weights.
+
+    Args:
+        views: the baked view set.
+        direction: unit vector from the head to the camera in head coordinates (G, A, B).
+        k: how many nearest views to blend (1 = nearest only).
+    Returns:
+        ``[(view index, weight), ...]``, weights summing to 1: inverse angular distance
+        ``w_i = 1 / (angle_i + 1e-6)`` over the ``k`` nearest by angle on the view sphere, so an exact
+        match takes (almost) all the weight.
+    """
+    dirs = np.stack([v.direction() for v in views])
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    angles = np.arccos(np.clip(dirs @ d, -1, 1))
+    nearest = np.argsort(angles)[: max(1, k)]
+    w = 1.0 / (angles[nearest] + 1e-6)
+    w /= w.sum()
+    return [(int(i), float(wi)) for i, wi in zip(nearest, w, strict=True)]
+
+
+def head_direction(frame: HeadFrame, sphere: Sphere, eye: np.ndarray) -> np.ndarray:
+    """Unit direction from the sphere centre to ``eye`` in head coordinates (G, A, B)."""
+    d = np.asarray(eye, dtype=np.float64) - sphere.center
+    d /= np.linalg.norm(d)
+    return np.array([d @ frame.side, d @ frame.up, d @ frame.forward])

@@ -120,11 +120,13 @@ def dilate_into_empty(rgba: np.ndarray, covered: np.ndarray, texels: int) -> np.
 
 
 def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
-              surfaces: dict[str, TexelSurface] | None = None, dilate: int = 4) -> dict[str, np.ndarray]:
+              surfaces: dict[str, TexelSurface] | None = None, dilate: int = 4,
+              front_facing_only: bool = False) -> dict[str, np.ndarray]:
     """Per-view bake: mask file -> RGBA (size, size, 4) float32 linear, straight alpha.
 
     Hair targets sharing a mask file share one texture. ``surfaces`` caches :func:`texel_surface` per
-    hair part (it does not depend on the view).
+    hair part (it does not depend on the view). ``front_facing_only`` keeps only texels whose surface
+    faces the camera, as an artist painting from that view would (used to make texture-painted bands).
     """
     surfaces = surfaces if surfaces is not None else {}
     color = np.asarray(setup.params.color, dtype=np.float32)
@@ -141,12 +143,23 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
             covered[target.mask_file] = np.zeros((size, size), dtype=bool)
         rgba, cov = out[target.mask_file], covered[target.mask_file]
         band = band_coverage_at_points(setup, camera, surf.points)
+        if front_facing_only:
+            band *= _facing(part, target, surf, camera)
         mask = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
         flat = rgba.reshape(-1, 4)
         flat[surf.texels, :3] = color
         flat[surf.texels, 3] = band * mask * np.float32(setup.params.opacity)
         cov.reshape(-1)[surf.texels] = True
     return {k: dilate_into_empty(v, covered[k], dilate) for k, v in out.items()}
+
+
+def _facing(part, target, surf: TexelSurface, camera: Camera) -> np.ndarray:
+    """(n,) float32: 1 where the surface under a texel faces the camera (interpolated vertex normals)."""
+    normals = texel_surface(part.vertex_normals(), part.faces, target.uvs, surf.size)
+    n = np.zeros((surf.size * surf.size, 3))
+    n[normals.texels] = normals.points
+    toward = camera.eye - surf.points
+    return (np.einsum("ij,ij->i", n[surf.texels], toward) > 0).astype(np.float32)
 
 
 def _resize_nearest(image: np.ndarray, size: int) -> np.ndarray:

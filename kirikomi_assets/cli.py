@@ -298,6 +298,61 @@ def cmd_process(args) -> int:
     return 0
 
 
+def cmd_validate(args) -> int:
+    from . import plugins
+    from .validate import DEFAULT_SWEEP, ValidateOptions, exit_code, report_json, validate_paths, write_json_report
+
+    if args.list_rules:
+        for name in plugins.names("rules"):
+            rule = plugins.load("rules", name)
+            limits = ", ".join(f"{k}={v}" for k, v in rule.thresholds.items())
+            print(f"{name:<26} {rule.severity:<8} {rule.description}" + (f"  [{limits}]" if limits else ""))
+        return 0
+    if not args.paths:
+        raise KirikomiError("give one or more assets, layers or folders to validate (or --list-rules)")
+    config = None
+    if args.config:
+        try:
+            config = json.loads(Path(args.config).read_text())
+        except (OSError, ValueError) as exc:
+            raise KirikomiError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    rules = tuple(r.strip() for r in args.rules.split(",") if r.strip()) if args.rules else ()
+    known = plugins.names("rules")
+    for r in rules:
+        if r not in known:
+            raise KirikomiError(f"unknown rule '{r}'; see kirikomi validate --list-rules")
+    from .parameters import gather_overrides
+
+    overrides = gather_overrides(args.params, args.sets) or None
+    sweep = tuple(args.sweep) if args.sweep else tuple((config or {}).get("sweep", DEFAULT_SWEEP))
+    options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
+                              keep_images=bool(args.html))
+    results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
+    if not results:
+        raise KirikomiError(f"no assets found in {', '.join(args.paths)}")
+    report = report_json(results)
+    if args.json:
+        write_json_report(args.json, results)
+    if args.html:
+        from .report import write_html_report
+
+        write_html_report(args.html, results, report)
+    for r in results:
+        errors = sum(f["severity"] == "error" for f in r["findings"])
+        warnings = sum(f["severity"] == "warning" for f in r["findings"])
+        why = f"  {r['error']}" if r["error"] else ""
+        print(f"{r['status']:<9} {r['path']}  ({errors} errors, {warnings} warnings){why}")
+        for f in r["findings"]:
+            if f["severity"] != "info" or args.verbose:
+                views = f" [{', '.join(f['views'])}]" if f["views"] else ""
+                print(f"    {f['severity']:<7} {f['rule']}: {f['message']}{views}")
+    s = report["summary"]
+    if len(results) > 1:
+        print(f"{s['assets']} assets: {s['passed']} passed, {s['warnings']} with warnings, {s['failed']} failed, "
+              f"{s['errors']} could not be checked")
+    return exit_code(results, args.strict)
+
+
 def cmd_bench(args) -> int:
     args.sizes_given = bool(args.sizes)
     args.faces_or = lambda default: args.faces if args.faces else default
@@ -399,6 +454,26 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_options(p)
     _add_mask_options(p)
     _add_view_options(p)
+
+    p = add("validate", "check highlight setups across a view sweep (a gate for asset pipelines)",
+            "Render a sweep of views of each asset or kirikomi layer (folders: every asset in them), measure the "
+            "band on the pixels and report findings per rule. Raw assets are fitted and masked first. Exit codes: "
+            "0 no errors (no warnings with --strict), 1 findings, 2 something could not be checked.", cmd_validate)
+    p.add_argument("paths", nargs="*", metavar="PATH", help="assets, layers or folders")
+    p.add_argument("--sweep", nargs="+", metavar="AXIS=A:B:S", help="yaw=-180:180:45 pitch=-30:30:30 (default); "
+                   "front, back, side, face up and face down are always included")
+    p.add_argument("--rules", metavar="ID,...", help="only these rules (see --list-rules)")
+    p.add_argument("--list-rules", action="store_true", help="list the rules with their defaults and exit")
+    p.add_argument("--config", metavar="FILE", help='JSON: {"rules": {ID: {"severity": ..., "thresholds": {...}}}, '
+                   '"sweep": [...]}')
+    p.add_argument("--json", metavar="FILE",
+                   help="write the findings as JSON (schemas/kirikomi_validation.schema.json)")
+    p.add_argument("--html", metavar="FILE", help="write a self-contained HTML report")
+    p.add_argument("--strict", action="store_true", help="warnings fail too")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="validate N assets at once in processes (1)")
+    p.add_argument("--size", type=int, default=192, metavar="PX", help="sweep image size (192)")
+    p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
+    _add_param_options(p)
 
     p = add("bench", "measure speed and accuracy",
             "bench render: median time per view and its parts at each size, next to embree's primary "

@@ -260,7 +260,75 @@ def _write_usd_zup_subtree(path: Path) -> Path:
     return path
 
 
+# ---------------------------------------------------------------------------------------------------
+# validation sets: clean/ passes every rule, each file in bad/ breaks exactly one
+# ---------------------------------------------------------------------------------------------------
+def write_validation_fixtures(out: str | Path) -> list[Path]:
+    """Kirikomi layers over one shared geometry: ``clean/`` and ``bad/`` (see tests/validation_baseline.json)."""
+    import dataclasses
+
+    from .bake import bake_view
+    from .highlight import HighlightParams
+    from .io.usd import assign_usd_paths, write_usd_geometry
+    from .masks import MaskOptions
+    from .pipeline import build_setup
+    from .render.camera import named_camera
+    from .render.images import linear_to_srgb, write_png
+    from .usd_schema import write_parameter_layer
+
+    out = Path(out)
+    shared = out / "shared"
+    character = generate_demo(SMALL)
+    _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=512))
+    assign_usd_paths(character, "/Character")
+    for h in setup.hair:
+        h.usd_path = character.part(h.part).usd_path
+    written = [write_usd_geometry(character, shared / "geometry.usdc")]
+    hair = setup.hair[0]
+    written.append(write_png(shared / "masks" / "Hair_mask.png", hair.mask))
+    cap_black = hair.mask.copy()
+    cap_black[:, : cap_black.shape[1] // 2] = 0  # the cap's charts (u < 0.5) may never carry the band
+    written.append(write_png(shared / "masks" / "Hair_mask_cap_black.png", cap_black))
+    painted = bake_view(character, setup, named_camera("front", setup.frame, setup.sphere), 512,
+                        front_facing_only=True)[hair.mask_file]
+    rgba8 = np.concatenate([linear_to_srgb(painted[..., :3]), painted[..., 3:]], axis=-1)
+    from PIL import Image
+
+    from .files import atomic_path
+
+    with atomic_path(shared / "painted_front.png") as tmp:
+        Image.fromarray(np.round(rgba8 * 255).astype(np.uint8), mode="RGBA").save(tmp, format="PNG")
+    written.append(shared / "painted_front.png")
+
+    def layer(name: str, mask: str = "Hair_mask.png", baked: str = "", **params) -> Path:
+        s = dataclasses.replace(setup, params=dataclasses.replace(setup.params, **params),
+                                hair=[dataclasses.replace(hair, mask_file=f"../shared/masks/{mask}",
+                                                          baked_file=baked)])
+        return write_parameter_layer(out / name, s, geometry=shared / "geometry.usdc", geometry_root="/Character",
+                                     layer_root="/Character", up_axis="Y", meters_per_unit=1.0)
+
+    written += [layer("clean/demo.usda"), layer("clean/demo_mirrored.usda", width_mode="mirrored"),
+                layer("clean/demo_cut_left.usda", cut_side="left")]
+    written += [
+        layer("bad/width_zero.usda", width=0.0),  # band-visible-front-back
+        layer("bad/side_as_long.usda", width_mode="mirrored", profile_length=1.0),  # side-shorter-than-front
+        layer("bad/popping.usda", width_mode="mirrored", profile_length=0.0),  # smooth-across-views
+        layer("bad/painted_band.usda", baked="../shared/painted_front.png", effects=("base", "baked")),  # edges
+        layer("bad/mask_effect_off.usda", mask="Hair_mask_cap_black.png", effects=("base", "highlight")),
+    ]
+    # a value out of range, as a hand edit in a DCC would leave it (the library would refuse to write it)
+    from pxr import Sdf
+
+    path = layer("bad/opacity_out_of_range.usda")
+    stage_layer = Sdf.Layer.FindOrOpen(str(path))
+    stage_layer.GetAttributeAtPath("/Character.kirikomi:opacity").default = 1.5
+    stage_layer.Save()
+    written.append(path)
+    return written
+
+
 if __name__ == "__main__":
     target = Path(sys.argv[1] if len(sys.argv) > 1 else "fixtures")
-    for path in write_fixtures(target) + write_variants(target / "variants"):
+    for path in write_fixtures(target) + write_variants(target / "variants") + write_validation_fixtures(
+            target / "validation"):
         print(path)

@@ -16,6 +16,7 @@ GROUPS = {
     "loaders": "kirikomi_assets.loaders",
     "detectors": "kirikomi_assets.detectors",
     "effects": "kirikomi_assets.effects",
+    "rules": "kirikomi_assets.rules",
 }
 
 

@@ -91,6 +91,7 @@ class HairTarget:
     mask_file: str = ""
     uv_reason: str = ""
     baked: np.ndarray | None = None
+    baked_file: str = ""
 
 
 @dataclass

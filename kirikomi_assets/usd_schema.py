@@ -129,6 +129,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
         spec = Sdf.CreatePrimInLayer(layer, rerooted(hair.usd_path))
         spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[HAIR_API]))
         attr(spec, "mask", "Asset", Sdf.AssetPath(hair.mask_file))
+        if getattr(hair, "baked_file", ""):
+            attr(spec, "baked", "Asset", Sdf.AssetPath(hair.baked_file))
         uv_name = GENERATED_UV_PRIMVAR if hair.uv_source == "xatlas" else "st"
         attr(spec, "uv_primvar", "Token", uv_name, uniform=True)
         attr(spec, "uv_source", "Token", hair.uv_source, uniform=True)
@@ -161,11 +163,16 @@ def find_highlight_prim(stage):
     return None
 
 
-def read_setup(stage, character) -> HighlightSetup:
+def read_setup_tolerant(stage, character, values: dict) -> HighlightSetup:
+    """:func:`read_setup` with the band parameters given (already clamped into range by the caller)."""
+    return read_setup(stage, character, values=values)
+
+
+def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     """Read a :class:`HighlightSetup` from a composed stage written by :func:`write_parameter_layer`.
 
     ``character`` is the same stage loaded with :func:`kirikomi_assets.io.usd.read_usd`, whose parts
-    provide the UVs named by ``kirikomi:uv_primvar``.
+    provide the UVs named by ``kirikomi:uv_primvar``. ``values`` replaces the stored band parameters.
     """
     from .masks import load_artist_mask
 
@@ -174,8 +181,9 @@ def read_setup(stage, character) -> HighlightSetup:
     source = stage.GetRootLayer().identifier
     if prim is None:
         raise InputError(f"{source}: no prim has {HIGHLIGHT_API} applied; run 'kirikomi attach' first")
+    given = values
     values = {}
-    for name in _PARAM_ATTRS:
+    for name in _PARAM_ATTRS if given is None else ():
         v = _get(prim, name)
         if name == "color":
             v = tuple(float(c) for c in v)
@@ -184,7 +192,7 @@ def read_setup(stage, character) -> HighlightSetup:
         elif name not in ("width_mode", "cut_side"):
             v = float(v)
         values[name] = v
-    params = HighlightParams.from_dict(values)
+    params = HighlightParams.from_dict(values if given is None else given)
     sphere = Sphere(center=np.array(_get(prim, "sphere:center")), radius=float(_get(prim, "sphere:radius")))
     frame = HeadFrame(up=np.array(_get(prim, "head:up")), forward=np.array(_get(prim, "head:forward")))
     world_up = np.array(_get(prim, "world_up"))
@@ -210,9 +218,21 @@ def read_setup(stage, character) -> HighlightSetup:
 
         size = read_image(mask_path).shape[0]
         mask = load_artist_mask(mask_path, size)
+        baked = None
+        baked_attr = hp.GetAttribute(NS + "baked")
+        baked_path = baked_attr.Get() if baked_attr else None
+        if baked_path is not None and baked_path.path:
+            if not baked_path.resolvedPath:
+                raise InputError(f"{source}: baked texture of {target} ('{baked_path.path}') cannot be found")
+            baked = read_image(baked_path.resolvedPath)
+            if baked.shape[-1] == 3:
+                baked = np.concatenate([baked, np.ones_like(baked[..., :1])], axis=-1)
+            from .render.images import srgb_to_linear
+
+            baked[..., :3] = srgb_to_linear(baked[..., :3])
         hair.append(HairTarget(part=part.name, usd_path=str(target), material=character.material_name(part),
                                uvs=uvs, uv_source=str(_get(hp, "uv_source")), mask=mask,
-                               mask_file=mask_attr.path))
+                               mask_file=mask_attr.path, baked=baked))
     return HighlightSetup(sphere=sphere, frame=frame, params=params, world_up=world_up, hair=hair)
 
 

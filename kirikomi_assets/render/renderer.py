@@ -76,6 +76,7 @@ class RenderResult:
     effects_run: list[str]
     timings: dict[str, float] = field(default_factory=dict)
     view_terms: object = None
+    buffers: object = None
 
 
 def enabled_effects(names) -> list:
@@ -93,8 +94,12 @@ def _downsample(a: np.ndarray, s: int) -> np.ndarray:
 
 
 def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
-                options: RenderOptions | None = None) -> RenderResult:
-    """Render one view of the character with the highlight setup."""
+                options: RenderOptions | None = None, keep_buffers: bool = False) -> RenderResult:
+    """Render one view of the character with the highlight setup.
+
+    ``keep_buffers`` returns the view's :class:`FrameBuffers` in ``RenderResult.buffers`` for measurement
+    (any further buffer can then be computed from it).
+    """
     options = options or RenderOptions()
     camera.check_outside(setup.sphere)
     s = options.samples
@@ -132,6 +137,10 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     alpha = _downsample(alpha.reshape(h, w), s)
     hair = _downsample(hair.reshape(h, w), s)
     timings["composite"] = time.perf_counter() - t0
-    return RenderResult(camera=camera, color=np.ascontiguousarray(color), highlight=alpha, hair=hair,
-                        passes_run=list(fb.passes_run), effects_run=[e.name for e in effects], timings=timings,
-                        view_terms=getattr(fb, "view_terms", None))
+    result = RenderResult(camera=camera, color=np.ascontiguousarray(color), highlight=alpha, hair=hair,
+                          passes_run=list(fb.passes_run), effects_run=[e.name for e in effects], timings=timings,
+                          view_terms=getattr(fb, "view_terms", None))
+    if keep_buffers:
+        fb.allowed = None
+        result.buffers = fb
+    return result

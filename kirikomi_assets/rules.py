@@ -1,0 +1,240 @@
+"""Built-in validation rules (entry-point group ``kirikomi_assets.rules``).
+
+Each rule has an ``id``, a one-line ``description``, a default ``severity`` and ``thresholds`` a studio
+can override in a config file::
+
+    {"rules": {"edges-smooth": {"severity": "warning", "thresholds": {"max_roughness_px": 1.5}}}}
+
+A rule reads the sweep's measurements (:class:`kirikomi_assets.validate.SweepContext`) and returns
+findings; where it cannot measure (no band to measure in a view) it says so as ``info``, so one broken
+setting shows up as one failed rule. All checks are grounded in the thesis (``../shared/METHOD.md``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ParameterError
+from .validate import SEVERITIES, Finding, SweepContext
+
+
+class Rule:
+    id = ""
+    description = ""
+    severity = "error"
+    thresholds: dict = {}
+
+    def check(self, ctx: SweepContext, t: dict) -> list[Finding]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def finding(self, message, views=(), prim="", value=None, threshold=None, severity="default") -> Finding:
+        return Finding(rule=self.id, severity=severity, message=message, views=list(views), prim=prim,
+                       value=None if value is None else float(value),
+                       threshold=None if threshold is None else float(threshold))
+
+
+def worst(rule: Rule, failures: list[tuple[str, float]], message: str, threshold: float, prim: str,
+          higher_is_worse: bool = True) -> list[Finding]:
+    """One finding for all failing views: ``message`` is formatted with ``n`` views and the ``worst`` value."""
+    if not failures:
+        return []
+    value = max(v for _, v in failures) if higher_is_worse else min(v for _, v in failures)
+    views = list(dict.fromkeys(n for name, _ in failures for n in name.split("->")))  # pairs name both views
+    return [rule.finding(message.format(n=len(failures), worst=value), views, prim, value, threshold)]
+
+
+def rule_settings(rule: Rule, config: dict | None) -> tuple[str, dict]:
+    """(severity, thresholds) for a rule after the studio config."""
+    entry = ((config or {}).get("rules") or {}).get(rule.id) or {}
+    severity = entry.get("severity", rule.severity)
+    if severity not in SEVERITIES:
+        raise ParameterError(f"config: rule '{rule.id}' severity must be one of {', '.join(SEVERITIES)}, "
+                             f"got {severity!r}")
+    thresholds = dict(rule.thresholds)
+    for key, value in (entry.get("thresholds") or {}).items():
+        if key not in thresholds:
+            raise ParameterError(f"config: rule '{rule.id}' has no threshold '{key}' "
+                                 f"(it has {', '.join(thresholds) or 'none'})")
+        thresholds[key] = value
+    return severity, thresholds
+
+
+def _hair_prims(ctx: SweepContext) -> str:
+    return ", ".join(h.usd_path or h.part for h in ctx.setup.hair)
+
+
+class BandVisibleFrontBack(Rule):
+    id = "band-visible-front-back"
+    description = "the band is visible from the front and from the back (the thesis's longest views)"
+    thresholds = {"min_band_fraction": 0.0005}
+
+    def check(self, ctx, t):
+        out = []
+        for name in ("front", "back"):
+            v = ctx.view(0.0 if name == "front" else 180.0, 0.0)
+            total = ctx.images[v.name].shape[1] * ctx.images[v.name].shape[2]
+            fraction = v.band_pixels / total
+            if fraction < t["min_band_fraction"]:
+                out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels)", [v.name],
+                                        _hair_prims(ctx), fraction, t["min_band_fraction"]))
+        return out
+
+
+class SideShorterThanFront(Rule):
+    id = "side-shorter-than-front"
+    description = "seen from the side the band is shorter than from the front (the thesis shows about half)"
+    thresholds = {"max_ratio": 0.85}
+
+    def check(self, ctx, t):
+        front, side = ctx.view(0.0, 0.0), ctx.view(90.0, 0.0)
+        if front.length <= 0:
+            return [self.finding("no band from the front to compare the side with", ["front"], severity="info")]
+        ratio = side.length / front.length
+        if ratio > t["max_ratio"]:
+            return [self.finding(f"side band is {ratio:.2f} of the front's length; the thesis shortens it to "
+                                 "about half (lower profile_length r, or use width_mode=paper)", ["front", "side"],
+                                 _hair_prims(ctx), ratio, t["max_ratio"])]
+        return [self.finding(f"side/front band length ratio {ratio:.2f}", ["front", "side"], value=ratio,
+                             threshold=t["max_ratio"], severity="info")]
+
+
+class ArcsFlipWithPitch(Rule):
+    id = "arcs-flip-with-pitch"
+    description = "the band's arc curves opposite ways for face-up and face-down views (fit of its centre line)"
+    thresholds = {"min_curvature": 0.02}
+
+    def check(self, ctx, t):
+        up, down = ctx.view(0.0, -30.0), ctx.view(0.0, 30.0)
+        if up.curvature is None or down.curvature is None:
+            missing = [v.name for v in (up, down) if v.curvature is None]
+            return [self.finding(f"too little band to fit its centre line in {', '.join(missing)}", missing,
+                                 severity="info")]
+        ok = up.curvature > t["min_curvature"] and down.curvature < -t["min_curvature"]
+        if not ok:
+            return [self.finding(f"face-up arc curvature {up.curvature:+.3f} and face-down {down.curvature:+.3f} "
+                                 "do not flip (cap up, cup down)", ["face_up", "face_down"], _hair_prims(ctx),
+                                 min(up.curvature, -down.curvature), t["min_curvature"])]
+        return []
+
+
+class PositionWithinLimits(Rule):
+    id = "position-within-limits"
+    description = "over the pitch sweep the band's position on the head stays within its upper and lower limits"
+    thresholds = {"tolerance": 0.08}
+
+    def check(self, ctx, t):
+        p = ctx.setup.params
+        lo, hi = p.lower_limit - t["tolerance"], p.upper_limit + t["tolerance"]
+        outside = [(v.name, v.position) for v in ctx.views
+                   if v.yaw == 0.0 and v.position is not None and not lo <= v.position <= hi]
+        return worst(self, outside, "band centre leaves [lower_limit, upper_limit] = "
+                     f"[{p.lower_limit}, {p.upper_limit}] in {{n}} pitch views (A.N up to {{worst:.3f}})",
+                     hi, _hair_prims(ctx))
+
+
+class BandOnHairAndMask(Rule):
+    id = "band-on-hair-and-mask"
+    description = "the band never lands off the hair or on black mask texels"
+    thresholds = {"max_fraction": 0.002}
+
+    def check(self, ctx, t):
+        off, black = [], []
+        for v in ctx.views:
+            if v.band_pixels:
+                if v.off_hair / v.band_pixels > t["max_fraction"]:
+                    off.append((v.name, v.off_hair / v.band_pixels))
+                if v.on_black / v.band_pixels > t["max_fraction"]:
+                    black.append((v.name, v.on_black / v.band_pixels))
+        prim = _hair_prims(ctx)
+        return (worst(self, off, "the band lands off the hair in {n} views (up to {worst:.1%} of its pixels)",
+                      t["max_fraction"], prim)
+                + worst(self, black, "the band lands on black mask texels in {n} views (up to {worst:.1%} of its "
+                        "pixels): is the mask effect off?", t["max_fraction"], prim))
+
+
+class EdgesSmooth(Rule):
+    id = "edges-smooth"
+    description = "the band's edges are smooth curves in screen space, not saw-toothed (the thesis's claim)"
+    thresholds = {"max_roughness_px": 1.2}
+
+    def check(self, ctx, t):
+        rough = [(v.name, v.roughness) for v in ctx.views
+                 if v.roughness is not None and v.roughness > t["max_roughness_px"]]
+        return worst(self, rough, "band edges are saw-toothed in {n} views (roughness up to {worst:.2f} px): "
+                     "a texture-painted band on bumpy hair?", t["max_roughness_px"], _hair_prims(ctx))
+
+
+class SmoothAcrossViews(Rule):
+    id = "smooth-across-views"
+    description = "the band changes smoothly between neighbouring views of the sweep (no popping or flicker)"
+    severity = "warning"
+    thresholds = {"max_length_jump": 0.5, "max_position_jump": 0.3}
+
+    def check(self, ctx, t):
+        by_pitch: dict[float, list] = {}
+        for v in ctx.views:
+            by_pitch.setdefault(v.pitch, []).append(v)
+        lengths, positions = [], []
+        for row in by_pitch.values():
+            row = sorted(row, key=lambda v: v.yaw)
+            pairs = list(zip(row, row[1:], strict=False))
+            if len(row) > 2 and row[-1].yaw - row[0].yaw >= 270:  # a full turn: the last and first are neighbours
+                pairs.append((row[-1], row[0]))
+            for a, b in pairs:
+                if abs(a.length - b.length) > t["max_length_jump"]:
+                    lengths.append((f"{a.name}->{b.name}", abs(a.length - b.length)))
+                if a.position is not None and b.position is not None and \
+                        abs(a.position - b.position) > t["max_position_jump"]:
+                    positions.append((f"{a.name}->{b.name}", abs(a.position - b.position)))
+        prim = _hair_prims(ctx)
+        return (worst(self, lengths, "band length pops between {n} neighbouring views (by up to {worst:.2f} of the "
+                      "sphere diameter)", t["max_length_jump"], prim)
+                + worst(self, positions, "band position pops between {n} neighbouring views (by up to {worst:.2f} "
+                        "in A.N)", t["max_position_jump"], prim))
+
+
+class SetupSane(Rule):
+    id = "setup-sane"
+    description = ("the setup itself is sane: sphere inside the head and hair, radius in proportion, masks "
+                   "present and not empty, schema attributes present and in range")
+    thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001}
+
+    def check(self, ctx, t):
+        from .highlight import HighlightParams
+
+        out = []
+        s = ctx.setup
+        prim = ctx.raw_attributes.get("_prim", "")
+        pts = np.concatenate([ctx.character.part(h.part).used_vertices for h in s.hair])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        if np.any(s.sphere.center < lo) or np.any(s.sphere.center > hi):
+            out.append(self.finding(f"sphere centre {np.round(s.sphere.center, 4).tolist()} lies outside the hair's "
+                                    f"bounds {np.round(lo, 4).tolist()}..{np.round(hi, 4).tolist()}", prim=prim))
+        half = 0.5 * float(max(hi[i] - lo[i] for i in range(3) if abs(s.frame.up[i]) < 0.9))
+        ratio = s.sphere.radius / half if half > 0 else float("inf")
+        if not t["min_radius_ratio"] <= ratio <= t["max_radius_ratio"]:
+            out.append(self.finding(f"sphere radius is {ratio:.2f} x the hair's horizontal half-size", prim=prim,
+                                    value=ratio, threshold=t["max_radius_ratio"] if ratio > 1 else t[
+                                        "min_radius_ratio"]))
+        for h in s.hair:
+            fraction = float(np.mean(h.mask > 0))
+            if fraction < t["min_mask_fraction"]:
+                out.append(self.finding(f"mask '{h.mask_file}' of {h.usd_path or h.part} is empty", prim=h.usd_path,
+                                        value=fraction, threshold=t["min_mask_fraction"]))
+        if ctx.is_layer:
+            required = ["sphere:center", "sphere:radius", "head:up", "head:forward", "world_up", "width", "offset",
+                        "upper_limit", "lower_limit", "cut", "profile_length", "color", "opacity", "width_mode",
+                        "cut_side", "effects"]
+            raw = ctx.raw_attributes
+            missing = [a for a in required if raw.get(a) is None]
+            if missing:
+                out.append(self.finding(f"missing kirikomi attributes: {', '.join(missing)}", prim=prim))
+            values = {k: raw[k] for k in ("width", "offset", "upper_limit", "lower_limit", "cut", "profile_length",
+                                          "opacity", "width_mode", "cut_side") if raw.get(k) is not None}
+            if raw.get("color") is not None:
+                values["color"] = [float(c) for c in raw["color"]]
+            try:
+                HighlightParams.from_dict(values)
+            except ParameterError as exc:
+                out.append(self.finding(f"stored value out of range: {exc}", prim=prim))
+        return out

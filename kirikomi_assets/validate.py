@@ -1,0 +1,422 @@
+"""``kirikomi validate``: render a sweep of views, measure the band on the pixels, apply rules.
+
+A check's job is to say what is wrong with an asset, never to raise for it: rules return
+:class:`Finding` objects (rule, severity, views, prim/node, measured value, threshold, message). An
+asset that cannot be checked at all (unreadable, no hair, missing dependency) is reported with
+``status = "error"`` and its reason, which is different from "the asset is wrong".
+
+Measurements (:class:`ViewMeasure`) come from each rendered view's band image (the band opacity the
+renderer composited) and its G-buffer, in pixels:
+
+* ``length``: columns the band covers, over the sphere's projected diameter;
+* ``position``: mean A.N of the sphere points behind the band's pixels (where the band sits on the head);
+* ``curvature``: quadratic coefficient of the band's centre line, rows down, in projected radii
+  (> 0: a cap, the middle higher; < 0: a cup);
+* ``roughness``: RMS distance in pixels of the band's top and bottom edges from their own 7-pixel
+  moving average (a drawn curve is ~0.3 px; a saw-toothed edge several px);
+* ``off_hair`` / ``on_black``: band pixels on meshes that are not hair by detection, or on texels the
+  mask paints black.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import KirikomiError
+
+SEVERITIES = ("info", "warning", "error")
+ASSET_SUFFIXES = (".glb", ".gltf", ".vrm", ".usd", ".usda", ".usdc", ".usdz")
+DEFAULT_SWEEP = ("yaw=-180:180:45", "pitch=-30:30:30")
+#: views every rule set can rely on (yaw, pitch)
+REQUIRED_VIEWS = {"front": (0.0, 0.0), "back": (180.0, 0.0), "side": (90.0, 0.0), "face_up": (0.0, -30.0),
+                  "face_down": (0.0, 30.0)}
+
+
+@dataclass
+class Finding:
+    """One thing a technical artist can act on."""
+
+    rule: str
+    severity: str
+    message: str
+    views: list[str] = field(default_factory=list)
+    prim: str = ""
+    value: float | None = None
+    threshold: float | None = None
+
+
+@dataclass
+class ViewMeasure:
+    """What the band looks like in one view (see the module doc for each field)."""
+
+    name: str
+    yaw: float
+    pitch: float
+    band_pixels: int
+    length: float
+    position: float | None
+    curvature: float | None
+    roughness: float | None
+    off_hair: int
+    on_black: int
+    columns: int
+
+
+@dataclass
+class SweepContext:
+    """Everything rules look at for one asset."""
+
+    path: str
+    character: object
+    setup: object
+    detected_hair: list[str]
+    views: list[ViewMeasure]
+    images: dict[str, np.ndarray]
+    raw_attributes: dict[str, object]
+    is_layer: bool
+
+    def view(self, yaw: float, pitch: float) -> ViewMeasure | None:
+        for v in self.views:
+            if abs(v.yaw - yaw) < 1e-6 and abs(v.pitch - pitch) < 1e-6:
+                return v
+        return None
+
+
+# ---------------------------------------------------------------------------------------------------
+# measuring
+# ---------------------------------------------------------------------------------------------------
+def _moving_average(a: np.ndarray, k: int = 7) -> np.ndarray:
+    pad = k // 2
+    padded = np.pad(a, pad, mode="edge")
+    return np.convolve(padded, np.ones(k) / k, mode="valid")
+
+
+def _edge_roughness(band: np.ndarray) -> float | None:
+    """RMS of top/bottom edge rows from their moving average over contiguous column runs, pixels.
+
+    Runs are separated where the hair has gaps (the face showing between bangs): a gap is not roughness,
+    but each run's edge must be a smooth curve. Bands under 100 pixels are too thin to judge.
+    """
+    cols = np.flatnonzero(band.any(axis=0))
+    if len(cols) < 12 or band.sum() < 100:
+        return None
+    residuals = []
+    runs = np.split(cols, np.flatnonzero(np.diff(cols) > 1) + 1)
+    for run in runs:
+        if len(run) < 9:
+            continue
+        run = run[2:-2]  # the tapered tips are where the band ends, not its edge
+        sub = band[:, run]
+        rows = np.arange(band.shape[0])[:, None]
+        top = np.where(sub, rows, band.shape[0]).min(axis=0).astype(float)
+        bottom = np.where(sub, rows, -1).max(axis=0).astype(float)
+        for edge in (top, bottom):
+            residuals.append(edge - _moving_average(edge))
+    if not residuals:
+        return None
+    r = np.concatenate(residuals)
+    return float(np.sqrt(np.mean(r**2)))
+
+
+def measure_view(result, setup, detected_hair_slots: np.ndarray, name: str, yaw: float, pitch: float) -> ViewMeasure:
+    """Measure the band in one rendered view (``result`` rendered with ``keep_buffers=True``)."""
+    from .render.buffers import intersect_sphere
+
+    opacity = max(setup.params.opacity, 1e-6)
+    band = result.highlight > 0.5 * opacity
+    h, w = band.shape
+    fb = result.buffers
+    count = int(band.sum())
+    cam = result.camera
+    # projected sphere: radius in pixels from the angular radius
+    dist = float(np.linalg.norm(cam.eye - setup.sphere.center))
+    ang = np.arcsin(min(1.0, setup.sphere.radius / dist))
+    radius_px = np.tan(ang) / np.tan(np.radians(cam.fov_y) / 2) * (h / 2)
+    cols = np.flatnonzero(band.any(axis=0))
+    length = float(len(cols) / (2 * radius_px)) if count else 0.0
+    position = curvature = None
+    if count:
+        # which sphere points the band's pixels show (pixel centres, not supersamples)
+        from .render.buffers import PASSES
+
+        tiny = type(fb)(fb.scene, setup, cam, w, h)
+        rays = PASSES["rays"](tiny).reshape(h, w, 3)[band]
+        hit, normal = intersect_sphere(cam.eye - setup.sphere.center, rays, setup.sphere.radius)
+        if hit.any():
+            position = float((setup.frame.up @ normal[:, hit]).mean())
+        if len(cols) >= 8:
+            centre_rows = np.array([np.flatnonzero(band[:, c]).mean() for c in cols])
+            x = (cols - w / 2) / radius_px
+            y = (centre_rows - h / 2) / radius_px
+            curvature = float(np.polyfit(x, y, 2)[0])
+    # band pixels on meshes detection does not call hair, and on black mask texels (pixel-centre buffers)
+    off_hair = on_black = 0
+    s = fb.width // w
+    if count and s >= 1:
+        px = fb.get("pixels")
+        idx = px["index"]
+        ys, xs = np.divmod(idx, fb.width)
+        sample_band = band[ys // s, xs // s]
+        part_is_detected_hair = detected_hair_slots[px["part"]]
+        off_hair = int(len(np.unique((ys // s * w + xs // s)[sample_band & ~part_is_detected_hair])))
+        uv = fb.get("hair_uvs")
+        hair_idx = idx[px["hair"]]
+        hy, hx = np.divmod(hair_idx, fb.width)
+        slots = fb.scene.hair_slot[px["part"][px["hair"]]]
+        black = np.zeros(len(hair_idx), dtype=bool)
+        from .render.effects import sample_nearest
+
+        for k, mask in enumerate(fb.scene.masks):
+            sel = np.flatnonzero(slots == k)
+            if len(sel):
+                black[sel] = sample_nearest(mask, uv[:, sel]) <= 0
+        on_black = int(len(np.unique((hy // s * w + hx // s)[black & band[hy // s, hx // s]])))
+    return ViewMeasure(name=name, yaw=yaw, pitch=pitch, band_pixels=count, length=length, position=position,
+                       curvature=curvature, roughness=_edge_roughness(band), off_hair=off_hair, on_black=on_black,
+                       columns=int(len(cols)))
+
+
+@dataclass(frozen=True)
+class ValidateOptions:
+    """Options of :func:`validate_asset`."""
+
+    sweep: tuple[str, ...] = DEFAULT_SWEEP
+    rules: tuple[str, ...] = ()  # empty: all registered
+    size: int = 192
+    overrides: dict | None = None
+    config: dict | None = None
+    keep_images: bool = True
+
+
+def _sweep_views(setup, sweep: tuple[str, ...]) -> list[tuple[str, float, float]]:
+    from .render.camera import parse_range
+
+    yaws, pitches = [0.0], [0.0]
+    for item in sweep:
+        key, _, value = item.partition("=")
+        if key == "yaw":
+            yaws = parse_range(value, "yaw")
+        elif key == "pitch":
+            pitches = parse_range(value, "pitch")
+        else:
+            raise KirikomiError(f"--sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
+    views = {}
+    for name, (y, p) in REQUIRED_VIEWS.items():
+        views[(y, p)] = name
+    for p in pitches:
+        for y in yaws:
+            y = ((y + 180) % 360) - 180 if abs(y) > 180 else y
+            key = (180.0 if y == -180.0 else y, p)
+            views.setdefault(key, f"yaw{key[0]:+.0f}_pitch{p:+.0f}")
+    return sorted(((n, y, p) for (y, p), n in views.items()), key=lambda v: (v[2], v[1]))
+
+
+def _raw_attributes(path: str) -> dict:
+    from pxr import Usd
+
+    from .usd_schema import NS, find_highlight_prim
+
+    stage = Usd.Stage.Open(path)
+    prim = find_highlight_prim(stage)
+    out = {}
+    for attr in prim.GetAttributes():
+        if attr.GetName().startswith(NS):
+            v = attr.Get()
+            out[attr.GetName()[len(NS):]] = list(v) if hasattr(v, "__len__") and not isinstance(v, str) else v
+    out["_prim"] = str(prim.GetPath())
+    return out
+
+
+def _tolerant_overrides(raw: dict) -> dict:
+    """Parameter values from a layer, clamped into range so a bad value is a finding, not a crash."""
+    from .highlight import HighlightParams
+
+    ranges = {"width": (0, None), "upper_limit": (-1, 1), "lower_limit": (-1, 1), "cut": (-1, 2),
+              "profile_length": (0, 1), "opacity": (0, 1)}
+    out = {}
+    for name, (lo, hi) in ranges.items():
+        if name in raw and isinstance(raw[name], (int, float)):
+            v = float(raw[name])
+            out[name] = min(max(v, lo), hi if hi is not None else v)
+    if out.get("upper_limit", 1) < out.get("lower_limit", -1):
+        out["upper_limit"] = out["lower_limit"]
+    base = HighlightParams()
+    if "color" in raw:
+        out["color"] = [min(max(float(c), 0.0), 1.0) for c in raw["color"]]
+    for name in ("width_mode", "cut_side"):
+        if raw.get(name) in {"width_mode": ("paper", "mirrored"), "cut_side": ("right", "left")}[name]:
+            out[name] = raw[name]
+    if "effects" in raw:
+        out["effects"] = [str(e) for e in raw["effects"]]
+    del base
+    return out
+
+
+def prepare(path: str, options: ValidateOptions):
+    """Load an asset or layer and its setup; for a layer, out-of-range stored values are clamped."""
+    from .pipeline import is_kirikomi_layer, load_setup
+
+    raw: dict = {}
+    is_layer = is_kirikomi_layer(path)
+    if is_layer:
+        raw = _raw_attributes(path)
+        from pxr import Usd
+
+        from .io.usd import read_usd
+        from .usd_schema import read_setup_tolerant
+
+        character = read_usd(path)
+        setup = read_setup_tolerant(Usd.Stage.Open(path), character, _tolerant_overrides(raw))
+        if options.overrides:
+            from .highlight import HighlightParams
+
+            setup.params = HighlightParams.from_dict(options.overrides, base=setup.params)
+    else:
+        character, setup, _ = load_setup(path, None, options.overrides)
+    return character, setup, raw, is_layer
+
+
+def measure_sweep(character, setup, views, size: int, detected_hair: list[str]):
+    from .render.camera import orbit_camera
+    from .render.renderer import RenderOptions, render_view
+    from .render.scene import RenderScene
+
+    scene = RenderScene(character, setup)
+    names = [p.name for p in character.parts if len(p.faces)]
+    detected = np.array([n in detected_hair for n in names], dtype=bool)
+    measures, images = [], {}
+    options = RenderOptions(width=size, height=size)
+    for name, yaw, pitch in views:
+        cam = orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name)
+        result = render_view(scene, setup, cam, options, keep_buffers=True)
+        measures.append(measure_view(result, setup, detected, name, yaw, pitch))
+        images[name] = result.color
+    return measures, images
+
+
+def _detected_hair(character, setup) -> list[str]:
+    """Hair by independent detection (names, then skin weights), falling back to the setup's hair."""
+    import copy
+
+    from .errors import DetectionError
+    from .fit import detect_and_fit
+
+    try:
+        fit = detect_and_fit(copy.deepcopy(character))
+        names = set(fit.hair_parts)
+    except DetectionError:
+        names = set()
+    hair = [h.part for h in setup.hair]
+    # a part the setup splits out of a detected one counts as hair; parts detection never saw do too
+    known = {p.name for p in character.parts}
+    return sorted({h for h in hair if h in names or h not in known or not names} | (names & known))
+
+
+def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = None) -> dict:
+    """Validate one asset or layer; returns a JSON-able result (never raises for a bad asset)."""
+    from . import plugins
+    from .rules import rule_settings
+
+    options = options or ValidateOptions()
+    path = str(path)
+    result: dict = {"path": path, "status": "passed", "findings": [], "views": [], "error": ""}
+    try:
+        character, setup, raw, is_layer = prepare(path, options)
+        views = _sweep_views(setup, options.sweep)
+        detected = _detected_hair(character, setup)
+        measures, images = measure_sweep(character, setup, views, options.size, detected)
+    except KirikomiError as exc:
+        result.update(status="error", error=str(exc))
+        return result
+    context = SweepContext(path=path, character=character, setup=setup, detected_hair=detected, views=measures,
+                           images=images, raw_attributes=raw, is_layer=is_layer)
+    rule_ids = list(options.rules) or plugins.names("rules")
+    findings: list[Finding] = []
+    for rule_id in rule_ids:
+        rule = plugins.load("rules", rule_id)()
+        severity, thresholds = rule_settings(rule, options.config)
+        for f in rule.check(context, thresholds):
+            f.severity = f.severity or severity
+            if f.severity != "info":
+                f.severity = severity if f.severity == "default" else f.severity
+            findings.append(f)
+    result["findings"] = [asdict(f) for f in findings]
+    result["views"] = [asdict(v) for v in measures]
+    result["sphere"] = {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius}
+    result["parameters"] = setup.params.to_dict()
+    worst = max((SEVERITIES.index(f.severity) for f in findings), default=-1)
+    result["status"] = "failed" if worst == 2 else ("warnings" if worst == 1 else "passed")
+    if options.keep_images:
+        result["_images"] = images
+    return result
+
+
+def expand_paths(paths: list[str]) -> list[str]:
+    """Files as given; directories expanded (recursively) to the assets they hold, sorted."""
+    out = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            out += sorted(str(f) for f in path.rglob("*") if f.suffix.lower() in ASSET_SUFFIXES and f.is_file())
+        else:
+            out.append(str(path))
+    return out
+
+
+def _worker(args):
+    path, options = args
+    return validate_asset(path, options)
+
+
+def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, progress=None) -> list[dict]:
+    """Validate many assets, spread over ``jobs`` processes; results in input order."""
+    files = expand_paths(paths)
+    results: dict[str, dict] = {}
+    if jobs <= 1 or len(files) <= 1:
+        for k, f in enumerate(files):
+            results[f] = validate_asset(f, options)
+            if progress:
+                progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(_worker, (f, options)): f for f in files}
+            for k, fut in enumerate(as_completed(futures)):
+                f = futures[fut]
+                results[f] = fut.result()
+                if progress:
+                    progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
+    return [results[f] for f in files]
+
+
+def exit_code(results: list[dict], strict: bool) -> int:
+    """0 no errors (no warnings with strict), 1 findings, 2 something could not be checked."""
+    if any(r["status"] == "error" for r in results):
+        return 2
+    worst = max((SEVERITIES.index(f["severity"]) for r in results for f in r["findings"]), default=-1)
+    if worst == 2 or (strict and worst == 1):
+        return 1
+    return 0
+
+
+def report_json(results: list[dict]) -> dict:
+    from . import __version__
+
+    assets = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
+    counts = {s: sum(1 for r in results for f in r["findings"] if f["severity"] == s) for s in SEVERITIES}
+    return {"version": 1, "tool": f"kirikomi_assets {__version__}", "assets": assets,
+            "summary": {"assets": len(results), "passed": sum(r["status"] == "passed" for r in results),
+                        "warnings": sum(r["status"] == "warnings" for r in results),
+                        "failed": sum(r["status"] == "failed" for r in results),
+                        "errors": sum(r["status"] == "error" for r in results), "findings": counts}}
+
+
+def write_json_report(path: str, results: list[dict]) -> None:
+    from .files import write_text_atomic
+
+    write_text_atomic(path, json.dumps(report_json(results), indent=2) + "\n")

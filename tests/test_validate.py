@@ -1,0 +1,148 @@
+"""kirikomi validate: rules on clean and bad fixtures against a committed baseline, reports, exit codes."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import re
+import subprocess
+import sys
+
+import jsonschema
+import numpy as np
+import pytest
+from PIL import Image
+
+from kirikomi_assets.validate import ValidateOptions, measure_sweep, validate_asset
+
+from .conftest import FIXTURES, ROOT
+
+VALIDATION = FIXTURES / "validation"
+BASELINE = json.loads((ROOT / "tests" / "validation_baseline.json").read_text())
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "validate", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("val")
+    r = run(VALIDATION / "clean", VALIDATION / "bad", "--json", out / "r.json", "--html", out / "r.html",
+            "--jobs", "2", "-q")
+    return r, json.loads((out / "r.json").read_text()), (out / "r.html").read_text()
+
+
+def test_findings_match_the_committed_baseline(report):
+    r, data, _ = report
+    assert r.returncode == 1, r.stderr  # bad/ has errors
+    got = {}
+    for asset in data["assets"]:
+        rel = str(asset["path"]).split("validation/", 1)[1]
+        got[rel] = sorted({f["rule"] for f in asset["findings"] if f["severity"] != "info"})
+    assert got == BASELINE
+
+
+def test_each_bad_file_breaks_exactly_one_rule():
+    bad = [k for k in BASELINE if k.startswith("bad/")]
+    assert len(bad) >= 6 and all(len(BASELINE[k]) == 1 for k in bad)
+    assert len({BASELINE[k][0] for k in bad}) == len(bad), "each bad file shows a different rule"
+
+
+def test_json_report_follows_its_schema(report):
+    _, data, _ = report
+    schema = json.loads((ROOT / "schemas" / "kirikomi_validation.schema.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(data)
+    finding = next(f for a in data["assets"] for f in a["findings"] if f["rule"] == "side-shorter-than-front"
+                   and f["severity"] == "error")
+    assert finding["value"] > finding["threshold"] and finding["prim"] == "/Character/Hair"
+
+
+def test_html_is_self_contained_and_its_plots_match_the_data(report):
+    _, data, page = report
+    assert "http://" not in page and "https://" not in page.replace("https://json-schema", "")
+    images = re.findall(r"<img alt='([^']*)' class='(\w+)'(?: data-series='([^']*)')? src='data:image/png;base64,"
+                        r"([^']*)'>", page)
+    per_asset = len(data["assets"])
+    assert sum(1 for alt, *_ in images if alt == "sweep contact sheet") == per_asset
+    plots = [(alt, json.loads(series), base64.b64decode(b)) for alt, cls, series, b in images if cls == "plot"]
+    assert len(plots) == 2 * per_asset
+    for (alt, series, png), asset in zip(plots[::2], data["assets"], strict=True):
+        assert alt == "band length vs yaw"
+        expected = sorted((v["yaw"], v["length"]) for v in asset["views"] if v["pitch"] == 0.0)
+        assert [tuple(p) for p in series] == expected
+        img = Image.open(io.BytesIO(png))
+        assert img.size[0] > 200 and np.asarray(img.convert("L")).std() > 5  # a drawn plot, not a blank
+    embedded = json.loads(html.unescape(re.search(r"<script type='application/json' id='report'>(.*)</script>",
+                                                  page, re.S).group(1)))
+    assert embedded["summary"] == data["summary"]
+
+
+def test_failing_views_are_marked_on_the_contact_sheet(report):
+    _, data, page = report
+    sheets = re.findall(r"<img alt='sweep contact sheet' class='sheet' src='data:image/png;base64,([^']*)'>", page)
+    idx = next(i for i, a in enumerate(data["assets"]) if a["path"].endswith("width_zero.usda"))
+    sheet = np.asarray(Image.open(io.BytesIO(base64.b64decode(sheets[idx]))).convert("RGB")).astype(int)
+    red = (sheet[..., 0] > 200) & (sheet[..., 1] < 70) & (sheet[..., 2] < 70)
+    assert red.sum() > 500
+    clean = next(i for i, a in enumerate(data["assets"]) if a["path"].endswith("clean/demo.usda"))
+    sheet = np.asarray(Image.open(io.BytesIO(base64.b64decode(sheets[clean]))).convert("RGB")).astype(int)
+    assert ((sheet[..., 0] > 200) & (sheet[..., 1] < 70) & (sheet[..., 2] < 70)).sum() == 0
+
+
+def test_texture_painted_band_is_saw_toothed_and_kirikomi_is_not():
+    """The thesis's claim, measured: the same band baked into the texture from the front and seen from other
+    views breaks on the bumpy clumps; the sphere-based band stays a drawn curve."""
+    from kirikomi_assets.io.usd import read_usd
+    from kirikomi_assets.validate import _sweep_views, prepare
+
+    clean = VALIDATION / "clean" / "demo.usda"
+    character, setup, _, _ = prepare(str(clean), ValidateOptions())
+    views = _sweep_views(setup, ("yaw=-90:90:45", "pitch=-30:30:30"))
+    kirikomi, _ = measure_sweep(character, setup, views, 192, ["Hair"])
+    _, painted_setup, _, _ = prepare(str(VALIDATION / "bad" / "painted_band.usda"), ValidateOptions())
+    painted, _ = measure_sweep(read_usd(VALIDATION / "bad" / "painted_band.usda"), painted_setup, views, 192,
+                               ["Hair"])
+    k = max(v.roughness for v in kirikomi if v.roughness is not None)
+    p = max(v.roughness for v in painted if v.roughness is not None)
+    assert k < 1.2 < p, (k, p)
+
+
+def test_exit_codes_and_strict(tmp_path):
+    assert run(VALIDATION / "clean", "-q").returncode == 0
+    assert run(VALIDATION / "bad" / "popping.usda", "-q").returncode == 0  # a warning only
+    assert run(VALIDATION / "bad" / "popping.usda", "-q", "--strict").returncode == 1
+    r = run(FIXTURES / "bad" / "not_a_model.glb", "-q")
+    assert r.returncode == 2 and "not a format kirikomi reads" in r.stdout
+    r = run(tmp_path / "missing.usda", "-q")
+    assert r.returncode == 2 and "no such file" in r.stdout
+
+
+def test_list_rules_and_config_overrides(tmp_path):
+    r = run("--list-rules")
+    assert r.returncode == 0
+    for rule in ("band-visible-front-back", "side-shorter-than-front", "arcs-flip-with-pitch", "edges-smooth",
+                 "position-within-limits", "band-on-hair-and-mask", "smooth-across-views", "setup-sane"):
+        assert rule in r.stdout
+    config = tmp_path / "studio.json"
+    config.write_text(json.dumps({"rules": {"edges-smooth": {"severity": "warning",
+                                                             "thresholds": {"max_roughness_px": 5.0}}}}))
+    bad = VALIDATION / "bad" / "painted_band.usda"
+    assert run(bad, "-q").returncode == 1
+    assert run(bad, "-q", "--config", config).returncode == 0
+    config.write_text(json.dumps({"rules": {"edges-smooth": {"thresholds": {"nope": 1}}}}))
+    r = run(bad, "-q", "--config", config)
+    assert r.returncode == 2 and "no threshold 'nope'" in r.stderr
+    assert run(bad, "-q", "--rules", "side-shorter-than-front").returncode == 0
+    r = run(bad, "--rules", "bogus")
+    assert r.returncode == 2 and "unknown rule 'bogus'" in r.stderr
+
+
+def test_raw_assets_are_fitted_first_and_params_override():
+    r = validate_asset(FIXTURES / "demo_small.glb", ValidateOptions(size=128))
+    assert r["status"] == "passed", r["findings"]
+    r = validate_asset(FIXTURES / "demo_small.glb", ValidateOptions(size=128, overrides={"width": 0.0}))
+    assert "band-visible-front-back" in {f["rule"] for f in r["findings"]}

@@ -234,3 +234,197 @@ def head_direction(frame: HeadFrame, sphere: Sphere, eye: np.ndarray) -> np.ndar
     d = np.asarray(eye, dtype=np.float64) - sphere.center
     d /= np.linalg.norm(d)
     return np.array([d @ frame.side, d @ frame.up, d @ frame.forward])
+
+
+# ---------------------------------------------------------------------------------------------------
+# the bake step: view sets, caching, files, references from USD and glTF
+# ---------------------------------------------------------------------------------------------------
+DEFAULT_DISTANCE = 1.75 / math.sin(math.radians(15.0))  # the previews' framing, in sphere radii
+
+
+def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float = 30.0,
+                   sweep: tuple[str, ...] = ()) -> list[BakedView]:
+    """``thesis`` | ``fibonacci:N`` | ``grid`` (with ``sweep`` yaw=/pitch= ranges) | comma list of view names."""
+    from .render.camera import EXTRA_VIEWS, THESIS_VIEWS, parse_range
+
+    if not (math.isfinite(distance) and distance > 1.0):
+        raise ParameterError(f"bake distance must be > 1 sphere radius, got {distance}")
+    spec = spec.strip()
+    if spec == "thesis":
+        return [BakedView(n, y, p, distance, fov_y) for n, (y, p) in THESIS_VIEWS.items()]
+    if spec.startswith("fibonacci:"):
+        try:
+            n = int(spec.split(":", 1)[1])
+        except ValueError as exc:
+            raise ParameterError(f"--views {spec}: fibonacci:N needs a whole number") from exc
+        if not 1 <= n <= 1024:
+            raise ParameterError(f"--views {spec}: N must be in 1..1024")
+        return fibonacci_views(n, distance, fov_y)
+    if spec == "grid":
+        yaws, pitches = [0.0], [0.0]
+        for item in sweep:
+            key, _, value = item.partition("=")
+            if key == "yaw":
+                yaws = parse_range(value, "yaw")
+            elif key == "pitch":
+                pitches = parse_range(value, "pitch")
+            else:
+                raise ParameterError(f"--sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
+        return [BakedView(f"yaw{y:+.0f}_pitch{p:+.0f}", y, p, distance, fov_y) for p in pitches for y in yaws]
+    table = {**THESIS_VIEWS, **EXTRA_VIEWS}
+    out = []
+    for name in (n.strip() for n in spec.split(",") if n.strip()):
+        if name not in table:
+            raise ParameterError(f"--views: unknown view '{name}'; use thesis, fibonacci:N, grid or names from "
+                                 f"{', '.join(table)}")
+        out.append(BakedView(name, *table[name], distance, fov_y))
+    return out
+
+
+def _setup_key(character, setup: HighlightSetup, target, size: int) -> str:
+    """Content hash of everything a hair target's bake depends on, except the view."""
+    import hashlib
+    import json
+
+    part = character.part(target.part)
+    h = hashlib.sha256()
+    h.update(json.dumps({"v": 1, "params": setup.params.to_dict(), "sphere": [*setup.sphere.center.tolist(),
+                         setup.sphere.radius], "frame": [*setup.frame.up.tolist(), *setup.frame.forward.tolist()],
+                         "world_up": setup.world_up.tolist(), "size": size}, sort_keys=True).encode())
+    for a in (part.vertices, part.faces, target.uvs, target.mask):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:24]
+
+
+def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: int, out_dir,
+                exr: bool = False, dilate: int = 4, progress=lambda m, i, n: None, existing=None) -> dict:
+    """Bake every hair texture for every view into ``out_dir/bake/`` and write ``bake/index.json``.
+
+    Work is skipped where ``index.json`` already holds a texture with the same content key (same
+    geometry, UVs, mask, setup, size and view): an unchanged input and setup re-bakes nothing.
+    ``existing`` is where earlier results live when ``out_dir`` is a staging folder (default: out_dir).
+    Returns the index (also written).
+    """
+    import json
+    from pathlib import Path
+
+    from .files import write_text_atomic
+    from .render.images import write_exr
+
+    out_dir = Path(out_dir)
+    existing = Path(existing) if existing is not None else out_dir
+    index_path = existing / "bake" / "index.json"
+    old = {}
+    if index_path.is_file():
+        try:
+            old = {t["file"]: t["key"] for t in json.loads(index_path.read_text()).get("textures", [])}
+        except (ValueError, KeyError, TypeError):
+            old = {}
+    surfaces: dict[str, TexelSurface] = {}
+    textures, baked_count = [], 0
+    groups: dict[str, list] = {}
+    for target in setup.hair:
+        groups.setdefault(target.mask_file, []).append(target)
+    jobs = [(mask_file, v) for mask_file in groups for v in views]
+    for k, (mask_file, view) in enumerate(jobs):
+        group = groups[mask_file]
+        name = Path(mask_file).stem.removesuffix("_mask")
+        rel = f"bake/{name}/{view.name}.png"
+        key = "-".join(_setup_key(character, setup, t, size) for t in group) + \
+            f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
+        entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
+                 "hair": [t.usd_path or t.part for t in group]}
+        if exr:
+            entry["exr"] = rel[:-4] + ".exr"
+        textures.append(entry)
+        if old.get(rel) == key and (existing / rel).is_file() and (not exr or (existing / entry["exr"]).is_file()):
+            continue
+        progress(f"baking {name} from view '{view.name}'", k, len(jobs))
+        sub = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
+                             hair=group, head_parts=setup.head_parts)
+        rgba = bake_view(character, sub, view.camera(setup.frame, setup.sphere), size, surfaces, dilate)[mask_file]
+        write_rgba_png(out_dir / rel, rgba)
+        if exr:
+            write_exr(out_dir / entry["exr"], np.moveaxis(rgba[..., :3], -1, 0), rgba[..., 3])
+        baked_count += 1
+    index = {"version": 1, "alpha": "straight", "png_color": "sRGB 8-bit, alpha linear",
+             "exr_color": "linear half float", "size": size,
+             "views": [{"name": v.name, "yaw": v.yaw, "pitch": v.pitch, "distance": v.distance, "fov_y": v.fov_y}
+                       for v in views],
+             "lookup": "blend the k nearest views on the view sphere with weights 1/(angle + 1e-6), normalised",
+             "textures": textures, "baked_now": baked_count}
+    write_text_atomic(out_dir / "bake" / "index.json", json.dumps(index, indent=2) + "\n")
+    progress(f"baked {baked_count} textures ({len(textures) - baked_count} unchanged)", len(jobs), len(jobs))
+    return index
+
+
+def write_rgba_png(path, rgba: np.ndarray):
+    """(H, W, 4) linear RGB + straight alpha -> 8-bit PNG with sRGB RGB and linear alpha."""
+    from PIL import Image
+
+    from .files import atomic_path
+    from .render.images import linear_to_srgb
+
+    rgb = linear_to_srgb(rgba[..., :3])
+    data = np.round(np.concatenate([rgb, np.clip(rgba[..., 3:], 0, 1)], axis=-1) * 255).astype(np.uint8)
+    with atomic_path(path) as tmp:
+        Image.fromarray(data, mode="RGBA").save(tmp, format="PNG", compress_level=6)
+    return path
+
+
+def read_rgba_png(path) -> np.ndarray:
+    from .render.images import read_image, srgb_to_linear
+
+    img = read_image(path)
+    out = img.copy()
+    out[..., :3] = srgb_to_linear(img[..., :3])
+    return out
+
+
+def blend_baked(textures: list[np.ndarray], weights: list[tuple[int, float]]) -> np.ndarray:
+    """The run-time look-up's texture: the weighted mix of baked RGBA textures (straight alpha).
+
+    RGB is mixed weighted by alpha (so transparent texels do not darken the band colour), alpha linearly.
+    """
+    alpha = sum(w * textures[i][..., 3] for i, w in weights)
+    rgb = sum(w * textures[i][..., :3] * textures[i][..., 3:] for i, w in weights)
+    rgb = np.where(alpha[..., None] > 0, rgb / np.maximum(alpha[..., None], 1e-12), textures[weights[0][0]][..., :3])
+    return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.float32)
+
+
+def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup, root: str):
+    """A small USD layer that sublayers ``base_layer`` and adds the bake attributes to each hair prim."""
+    import os
+    from pathlib import Path
+
+    from pxr import Gf, Sdf, Vt
+
+    from .files import atomic_path
+    from .usd_schema import NS, register_schema
+
+    register_schema()
+    path = Path(path)
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    rel_base = os.path.relpath(Path(base_layer).resolve(), path.parent.resolve()).replace(os.sep, "/")
+    layer.subLayerPaths.append(rel_base if rel_base.startswith("..") else "./" + rel_base)
+    layer.defaultPrim = root.strip("/")
+    views = index["views"]
+    for target in setup.hair:
+        prim_path = target.usd_path
+        files = [t["file"] for t in index["textures"] if (target.usd_path or target.part) in t["hair"]]
+        spec = Sdf.CreatePrimInLayer(layer, prim_path)
+        spec.specifier = Sdf.SpecifierOver
+
+        def attr(name, type_name, value, uniform=False, spec=spec):
+            a = Sdf.AttributeSpec(spec, NS + name, getattr(Sdf.ValueTypeNames, type_name),
+                                  Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
+            a.default = value
+
+        attr("bake:textures", "AssetArray", Sdf.AssetPathArray([Sdf.AssetPath("./" + f) for f in files]))
+        attr("bake:views", "Float2Array", Vt.Vec2fArray([Gf.Vec2f(v["yaw"], v["pitch"]) for v in views]))
+        attr("bake:distance", "Double", float(views[0]["distance"]), uniform=True)
+        attr("bake:fov", "Double", float(views[0]["fov_y"]), uniform=True)
+        attr("bake:index", "Asset", Sdf.AssetPath("./bake/index.json"))
+    with atomic_path(path) as tmp:
+        layer.Export(str(tmp))
+    return path

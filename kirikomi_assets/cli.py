@@ -298,6 +298,48 @@ def cmd_process(args) -> int:
     return 0
 
 
+def cmd_bake(args) -> int:
+    from .bake import bake_to_dir, parse_view_set, write_bake_layer
+    from .files import staged_directory
+    from .pipeline import GLTF_FORMATS, attach, is_kirikomi_layer, load_setup, render_setup
+
+    if not 16 <= args.size <= 8192:
+        raise KirikomiError(f"--size must be in 16..8192, got {args.size}")
+    views = parse_view_set(args.views, distance=args.distance, fov_y=args.fov, sweep=tuple(args.sweep or ()))
+    progress = _Progress(args.quiet)
+    progress("loading and preparing the setup", 0, 1)
+    character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args),
+                                     time=_time(args))
+    posed = render_setup(character, setup)
+    out = Path(args.output)
+    layer_input = is_kirikomi_layer(args.asset)
+    with staged_directory(out) as stage:
+        if layer_input:
+            base_layer, root = Path(args.asset), setup.hair[0].usd_path.split("/")[1]
+            root = "/" + root
+        else:
+            attach(character, setup, stage / "kirikomi.usda")
+            base_layer, root = out / "kirikomi.usda", "/Character" if character.format != "usd" else character.usd_root
+        index = bake_to_dir(character, posed, views, args.size, stage, exr=args.exr, progress=progress, existing=out)
+        write_bake_layer(stage / "kirikomi_bake.usda", stage / "kirikomi.usda" if not layer_input else base_layer,
+                         index, setup, root)
+        if not layer_input and character.format in GLTF_FORMATS:
+            from .gltf_ext import write_gltf_with_highlight
+
+            masks = {h.mask_file: (stage / h.mask_file).read_bytes() for h in setup.hair}
+            by_mask = {}
+            for t in index["textures"]:
+                src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]
+                by_mask.setdefault(t["mask"], []).append(src.read_bytes())
+            source = Path(character.source)
+            suffix = ".vrm" if character.format.startswith("vrm") else ".glb"
+            write_gltf_with_highlight(character, setup, stage / f"{source.stem}_kirikomi{suffix}", masks,
+                                      bake={"views": index["views"], "png": by_mask})
+    print(f"baked {index['baked_now']} textures ({len(index['textures']) - index['baked_now']} unchanged) for "
+          f"{len(views)} views at {args.size}^2 into {out / 'bake'}; layer {out / 'kirikomi_bake.usda'}")
+    return 0
+
+
 def cmd_validate(args) -> int:
     from . import plugins
     from .validate import DEFAULT_SWEEP, ValidateOptions, exit_code, report_json, validate_paths, write_json_report
@@ -454,6 +496,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_options(p)
     _add_mask_options(p)
     _add_view_options(p)
+
+    p = add("bake", "bake the view-dependent band into UV-space textures",
+            "For each view of a set and each hair mask, bake the band seen from that view into an RGBA texture in "
+            "the hair's UV layout (straight alpha; PNG sRGB + linear alpha, --exr for linear half floats), write "
+            "OUT/bake/index.json and OUT/kirikomi_bake.usda (the setup layer with kirikomi:bake:* attributes on "
+            "the hair prims), and for glTF sources a GLB whose extension lists the textures. Views are in the "
+            "head frame. An unchanged input and setup re-bakes nothing.", cmd_bake)
+    p.add_argument("asset", help="asset or kirikomi layer")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    p.add_argument("--views", default="thesis", help="thesis | fibonacci:N | grid (with --sweep) | comma list of "
+                   "view names (thesis)")
+    p.add_argument("--sweep", nargs="+", metavar="AXIS=A:B:S", help="for --views grid: yaw=-180:180:45 "
+                   "pitch=-30:30:30")
+    p.add_argument("--size", type=int, default=1024, metavar="N", help="texture size (1024)")
+    p.add_argument("--distance", type=float, default=6.76, metavar="RADII", help="camera distance in sphere radii "
+                   "(6.76: the previews' framing)")
+    p.add_argument("--fov", type=float, default=30.0, metavar="DEG", help="vertical field of view (30)")
+    p.add_argument("--exr", action="store_true", help="also write linear half-float EXR textures")
+    p.add_argument("--time", type=float, metavar="SECONDS", help="bake the pose at this time")
+    p.add_argument("--frame", type=float, metavar="N", help="bake the pose at frame N (N / --fps seconds)")
+    p.add_argument("--fps", type=float, default=24.0, help="frames per second for --frame (24)")
+    _add_param_options(p)
+    _add_fit_options(p)
+    _add_mask_options(p)
 
     p = add("validate", "check highlight setups across a view sweep (a gate for asset pipelines)",
             "Render a sweep of views of each asset or kirikomi layer (folders: every asset in them), measure the "

@@ -235,11 +235,14 @@ def extension_object(character, setup, hair_refs: list[dict]) -> dict:
             "hair": hair_refs}
 
 
-def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mask_png: dict[str, bytes]) -> Path:
+def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mask_png: dict[str, bytes],
+                              bake: dict | None = None) -> Path:
     """Write a GLB copy of ``character.source`` with the extension and its masks.
 
     Args:
         mask_png: ``HairTarget.mask_file`` -> PNG bytes of that mask.
+        bake: optional ``{"views": [...], "png": {mask_file: [PNG bytes per view]}}`` to embed baked
+            textures (one texture per view per hair mask, in view order).
     """
     source = Path(character.source)
     doc, blob = read_container(source)
@@ -265,10 +268,27 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
             doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
             textures[target.mask_file] = len(doc["textures"]) - 1
         tex_coord = _add_generated_uvs(doc, blob, part, target, target.mask) if target.uv_source == "xatlas" else 0
-        refs.append({"mesh": part.gltf_primitive[0], "primitive": part.gltf_primitive[1],
-                     "mask": {"index": textures[target.mask_file], "texCoord": tex_coord},
-                     "uv_source": target.uv_source, "name": part.name})
+        ref = {"mesh": part.gltf_primitive[0], "primitive": part.gltf_primitive[1],
+               "mask": {"index": textures[target.mask_file], "texCoord": tex_coord},
+               "uv_source": target.uv_source, "name": part.name}
+        if bake:
+            key = f"bake:{target.mask_file}"
+            if key not in textures:
+                first = len(doc.get("textures", []))
+                for k, png in enumerate(bake["png"][target.mask_file]):
+                    view = _append_view(doc, blob, png)
+                    doc.setdefault("images", []).append({"bufferView": view, "mimeType": "image/png",
+                                                         "name": f"kirikomi bake {bake['views'][k]['name']}"})
+                    doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
+                textures[key] = first
+            n = len(bake["views"])
+            ref["bake"] = [{"index": textures[key] + k, "texCoord": tex_coord} for k in range(n)]
+        refs.append(ref)
     ext = extension_object(character, setup, refs)
+    if bake:
+        ext["bake"] = {"alpha": "straight", "views": [{"name": v["name"], "yaw": v["yaw"], "pitch": v["pitch"]}
+                                                      for v in bake["views"]],
+                       "distance": bake["views"][0]["distance"], "fov_y": bake["views"][0]["fov_y"]}
     validate_extension(ext, str(out_path))
     doc.setdefault("extensions", {})[EXTENSION] = ext
     used = doc.setdefault("extensionsUsed", [])

@@ -89,8 +89,8 @@ def band_coverage_at_points(setup: HighlightSetup, camera: Camera, points: np.nd
     """
     params = setup.params
     eye = camera.eye - setup.sphere.center
-    directions = points - camera.eye
-    directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-300)
+    directions = (points - camera.eye).astype(np.float32)  # float64 only where the eye is far: see intersect
+    directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), np.float32(1e-30))
     hit, normal = intersect_sphere(eye, directions, setup.sphere.radius)
     terms = view_terms(params, setup.frame.up, setup.frame.forward, setup.world_up, camera.eye,
                        setup.sphere.center, camera.true_up, camera.forward)
@@ -98,25 +98,32 @@ def band_coverage_at_points(setup: HighlightSetup, camera: Camera, points: np.nd
     return ((np.abs(x) < half_width) & hit).astype(np.float32)
 
 
-def dilate_into_empty(rgba: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
-    """Grow values of covered texels into uncovered neighbours, ``texels`` rings (seams stay filled).
+def dilation_map(covered: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Which covered texel each empty texel within ``texels`` rings copies (seams stay filled).
 
-    rgba: (H, W, C) float32; covered: (H, W) bool.
+    Coverage does not depend on the view, so this is computed once per layout and applied to every
+    view's bake as a gather. Returns flat (destination, source) indices.
     """
-    out = rgba.copy()
-    done = covered.copy()
+    h, w = covered.shape
+    source = np.where(covered.reshape(-1), np.arange(h * w), -1).reshape(h, w)
     for _ in range(texels):
-        acc = np.zeros_like(out)
-        n = np.zeros(done.shape, dtype=np.float32)
+        grown = source.copy()
         for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            shifted = np.roll(np.roll(out * done[..., None], dy, axis=0), dx, axis=1)
-            w = np.roll(np.roll(done, dy, axis=0), dx, axis=1).astype(np.float32)
-            acc += shifted
-            n += w
-        grow = (~done) & (n > 0)
-        out[grow] = acc[grow] / n[grow][:, None]
-        done = done | grow
-    return out
+            shifted = np.roll(np.roll(source, dy, axis=0), dx, axis=1)
+            take = (grown < 0) & (shifted >= 0)
+            grown[take] = shifted[take]
+        source = grown
+    flat = source.reshape(-1)
+    dst = np.flatnonzero((flat >= 0) & ~covered.reshape(-1))
+    return dst, flat[dst]
+
+
+def dilate_into_empty(rgba: np.ndarray, covered: np.ndarray, texels: int, mapping=None) -> np.ndarray:
+    """Copy covered texels into empty neighbours up to ``texels`` rings. rgba (H, W, C); covered (H, W) bool."""
+    dst, src = mapping if mapping is not None else dilation_map(covered, texels)
+    out = rgba.reshape(-1, rgba.shape[-1]).copy()
+    out[dst] = out[src]
+    return out.reshape(rgba.shape)
 
 
 def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
@@ -145,12 +152,21 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
         band = band_coverage_at_points(setup, camera, surf.points)
         if front_facing_only:
             band *= _facing(part, target, surf, camera)
-        mask = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
+        mkey = f"mask:{target.mask_file}@{size}"
+        if mkey not in surfaces:
+            surfaces[mkey] = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
+        mask = surfaces[mkey]
         flat = rgba.reshape(-1, 4)
         flat[surf.texels, :3] = color
         flat[surf.texels, 3] = band * mask * np.float32(setup.params.opacity)
         cov.reshape(-1)[surf.texels] = True
-    return {k: dilate_into_empty(v, covered[k], dilate) for k, v in out.items()}
+    result = {}
+    for k, v in out.items():
+        dkey = f"dilate:{k}@{size}:{dilate}"
+        if dkey not in surfaces:
+            surfaces[dkey] = dilation_map(covered[k], dilate)
+        result[k] = dilate_into_empty(v, covered[k], dilate, surfaces[dkey])
+    return result
 
 
 def _facing(part, target, surf: TexelSurface, camera: Camera) -> np.ndarray:

@@ -172,3 +172,108 @@ def write_accuracy_plot(rows: list[dict], path: str, title: str = "") -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------------
+# bake accuracy against cost
+# ---------------------------------------------------------------------------------------------------
+def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out: int = 12, faces: int = 20000,
+               image: int = 160, k: int = 3, seed: int = 7, plot: str | None = None,
+               progress=lambda m, i, n: None) -> BenchReport:
+    """Error of the run-time look-up (k nearest baked views blended) against the exact composite on held-out
+    random views, per view count and texture size, with bake time and bytes on disk."""
+    import dataclasses
+    import io
+
+    from PIL import Image
+
+    from .bake import BakedView, bake_view, blend_baked, fibonacci_views, head_direction, lookup_weights
+    from .render.images import linear_to_srgb
+
+    character = generate_demo(DemoOptions(faces=faces))
+    _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
+    scene = RenderScene(character, setup)
+    rng = np.random.default_rng(seed)
+    tests = [BakedView(f"held{i}", float(rng.uniform(-180, 180)), float(rng.uniform(-40, 40)), 6.76, 30.0)
+             for i in range(held_out)]
+    options = RenderOptions(width=image, height=image, band_edge="hard")
+    refs = []
+    for v in tests:
+        cam = v.camera(setup.frame, setup.sphere)
+        refs.append((cam, render_view(scene, setup, cam, options)))
+    mask_file = setup.hair[0].mask_file
+    rows = []
+    total = len(sizes) * len(counts)
+    for si, size in enumerate(sizes):
+        surfaces: dict = {}
+        for ci, n in enumerate(counts):
+            progress(f"{n} views at {size}^2", si * len(counts) + ci, total)
+            views = fibonacci_views(n, 6.76, 30.0)
+            t0 = time.perf_counter()
+            textures = [bake_view(character, setup, v.camera(setup.frame, setup.sphere), size, surfaces)[mask_file]
+                        for v in views]
+            bake_s = time.perf_counter() - t0
+            sample = textures[: min(4, n)]
+            nbytes = []
+            for tex in sample:
+                buf = io.BytesIO()
+                rgba = np.concatenate([linear_to_srgb(tex[..., :3]), tex[..., 3:]], axis=-1)
+                Image.fromarray(np.round(rgba * 255).astype(np.uint8), mode="RGBA").save(buf, format="PNG",
+                                                                                           compress_level=6)
+                nbytes.append(buf.tell())
+            errors, p95s, ious = [], [], []
+            for cam, ref in refs:
+                weights = lookup_weights(views, head_direction(setup.frame, setup.sphere, cam.eye), k=k)
+                blended = blend_baked(textures, weights)
+                s2 = dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=("base", "baked")),
+                                         hair=[dataclasses.replace(h, baked=blended) for h in setup.hair])
+                got = render_view(scene, s2, cam, options)
+                hair = ref.hair > 0
+                diff = np.abs(ref.highlight - got.highlight)[hair] / max(setup.params.opacity, 1e-6)
+                errors.append(float(diff.mean()))
+                p95s.append(float(np.percentile(diff, 95)))
+                a, b = ref.highlight > 0.4 * setup.params.opacity, got.highlight > 0.4 * setup.params.opacity
+                ious.append(float((a & b).sum() / max((a | b).sum(), 1)))
+            rows.append({"views": n, "size": size, "mean_error": float(np.mean(errors)),
+                         "p95_error": float(np.mean(p95s)), "band_iou": float(np.mean(ious)), "bake_s": bake_s,
+                         "mbytes": float(np.mean(nbytes)) * n / 1e6})
+    header = (f"kirikomi bench bake: demo {scene.face_count} triangles; {held_out} held-out random views (yaw any, "
+              f"pitch -40..40) at {image}^2; look-up = {k} nearest of a Fibonacci view set, inverse-angle weights; "
+              "errors of the band opacity over hair pixels; bytes = PNG (mean of up to 4 textures x views)")
+    lines = [header, f"{'views':>6} {'size':>6} {'mean err':>9} {'p95 err':>8} {'band IoU':>9} {'bake s':>8} "
+                     f"{'MB':>8}"]
+    for r in rows:
+        lines.append(f"{r['views']:>6} {r['size']:>6} {r['mean_error']:>9.4f} {r['p95_error']:>8.3f} "
+                     f"{r['band_iou']:>9.3f} {r['bake_s']:>8.2f} {r['mbytes']:>8.2f}")
+    if plot:
+        write_bake_plot(rows, plot, header.split(";")[0])
+        lines.append(f"plot: {plot}")
+    return BenchReport(text="\n".join(lines), data={"rows": rows, "held_out": held_out, "k": k})
+
+
+def write_bake_plot(rows: list[dict], path: str, title: str = "") -> None:
+    """Mean error against bake time, one curve per texture size, points labelled by view count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .files import atomic_path
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for size in sorted({r["size"] for r in rows}):
+        sel = sorted((r for r in rows if r["size"] == size), key=lambda r: r["views"])
+        ax.plot([r["bake_s"] for r in sel], [r["mean_error"] for r in sel], "o-", label=f"{size}^2")
+        for r in sel:
+            ax.annotate(str(r["views"]), (r["bake_s"], r["mean_error"]), textcoords="offset points", xytext=(3, 3),
+                        fontsize=7)
+    ax.set_xscale("log")
+    ax.set_xlabel("bake time for the whole view set (s)")
+    ax.set_ylabel("mean abs error of the band on hair pixels")
+    ax.grid(True, alpha=0.3)
+    ax.legend(title="texture size")
+    ax.set_title(title + " (labels: baked views)", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -400,6 +400,16 @@ def cmd_bench(args) -> int:
     args.faces_or = lambda default: args.faces if args.faces else default
     from .bench import bench_accuracy, bench_render
 
+    if args.what == "bake":
+        from .bench import bench_bake
+
+        report = bench_bake(sizes=tuple(args.sizes) if args.sizes_given else (256, 512, 1024, 2048),
+                            counts=tuple(args.counts), faces=args.faces_or(20000), plot=args.plot,
+                            progress=_Progress(args.quiet))
+        print(report.text)
+        if args.json:
+            Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
+        return 0
     if args.what == "accuracy":
         report = bench_accuracy(size=args.sizes[0] if args.sizes_given else 256, repeat=args.repeat,
                                 reference_samples=args.reference_samples, faces=args.faces_or(20000),
@@ -546,8 +556,13 @@ def build_parser() -> argparse.ArgumentParser:
             "visibility alone for the same rays, measured side by side in one run.\n"
             "bench accuracy: for each band-edge setting (hard/analytic x rays per pixel), the error of the "
             "band against a high-sample reference on edge pixels, time per view and ratio to the cheapest; "
-            "with --plot, error vs time as a PNG.", cmd_bench)
-    p.add_argument("what", choices=("render", "accuracy"))
+            "with --plot, error vs time as a PNG.\n"
+            "bench bake: on held-out random views, the error of the run-time look-up (k nearest baked views "
+            "blended) against the exact composite, per view count and texture size, with bake time and bytes; "
+            "with --plot, error vs bake time per texture size.", cmd_bench)
+    p.add_argument("what", choices=("render", "accuracy", "bake"))
+    p.add_argument("--counts", type=int, nargs="+", default=[4, 8, 16, 32, 64],
+                   help="bake: numbers of baked views (4 8 16 32 64)")
     p.add_argument("--faces", type=int, help="demo character triangle count (render 80000, accuracy 20000)")
     p.add_argument("--sizes", type=int, nargs="+", help="image sizes (render: 512 1024; accuracy: 256)")
     p.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")

@@ -404,7 +404,7 @@ def cmd_bench(args) -> int:
         from .bench import bench_bake
 
         report = bench_bake(sizes=tuple(args.sizes) if args.sizes_given else (256, 512, 1024, 2048),
-                            counts=tuple(args.counts), faces=args.faces_or(20000), plot=args.plot,
+                            counts=tuple(args.counts), faces=args.faces_or(20000), plot=args.plot, k=args.k,
                             progress=_Progress(args.quiet))
         print(report.text)
         if args.json:
@@ -450,7 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("process", "the whole pipeline: fit, masks, USD layer, previews, summary",
             "Run every step on ASSET (glTF/GLB/VRM/USD/USDZ), or on the built-in demo character when no "
             "asset is given. Writes OUT/kirikomi.usda (the setup, referencing the geometry), OUT/masks/, "
-            "OUT/previews/, OUT/contact_sheet.png and OUT/summary.json.", cmd_process)
+            "OUT/previews/, OUT/contact_sheet.png and OUT/summary.json; for glTF/VRM sources also "
+            "OUT/<name>_kirikomi.glb|.vrm carrying the KIRIKOMI_hair_highlight extension.", cmd_process)
     p.add_argument("asset", nargs="?", help="character asset (default: the built-in demo)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
     _add_param_options(p)
@@ -563,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=("render", "accuracy", "bake"))
     p.add_argument("--counts", type=int, nargs="+", default=[4, 8, 16, 32, 64],
                    help="bake: numbers of baked views (4 8 16 32 64)")
+    p.add_argument("--k", type=int, default=3, help="bake: nearest baked views blended by the look-up (3)")
     p.add_argument("--faces", type=int, help="demo character triangle count (render 80000, accuracy 20000)")
     p.add_argument("--sizes", type=int, nargs="+", help="image sizes (render: 512 1024; accuracy: 256)")
     p.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")

@@ -204,8 +204,13 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
     mask_file = setup.hair[0].mask_file
     rows = []
     total = len(sizes) * len(counts)
+    setup_times = {}
     for si, size in enumerate(sizes):
         surfaces: dict = {}
+        # the UV rasterisation, mask resampling and dilation map are per layout, not per view: paid once
+        t0 = time.perf_counter()
+        bake_view(character, setup, tests[0].camera(setup.frame, setup.sphere), size, surfaces)
+        setup_times[size] = time.perf_counter() - t0
         for ci, n in enumerate(counts):
             progress(f"{n} views at {size}^2", si * len(counts) + ci, total)
             views = fibonacci_views(n, 6.76, 30.0)
@@ -239,7 +244,9 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
                          "mbytes": float(np.mean(nbytes)) * n / 1e6})
     header = (f"kirikomi bench bake: demo {scene.face_count} triangles; {held_out} held-out random views (yaw any, "
               f"pitch -40..40) at {image}^2; look-up = {k} nearest of a Fibonacci view set, inverse-angle weights; "
-              "errors of the band opacity over hair pixels; bytes = PNG (mean of up to 4 textures x views)")
+              "errors of the band opacity over hair pixels; bytes = PNG (mean of up to 4 textures x views); "
+              "bake s excludes the once-per-layout UV rasterisation: "
+              + ", ".join(f"{sz}^2 {t:.2f} s" for sz, t in setup_times.items()))
     lines = [header, f"{'views':>6} {'size':>6} {'mean err':>9} {'p95 err':>8} {'band IoU':>9} {'bake s':>8} "
                      f"{'MB':>8}"]
     for r in rows:
@@ -248,7 +255,8 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
     if plot:
         write_bake_plot(rows, plot, header.split(";")[0])
         lines.append(f"plot: {plot}")
-    return BenchReport(text="\n".join(lines), data={"rows": rows, "held_out": held_out, "k": k})
+    return BenchReport(text="\n".join(lines), data={"rows": rows, "held_out": held_out, "k": k,
+                                                     "layout_setup_s": setup_times})
 
 
 def write_bake_plot(rows: list[dict], path: str, title: str = "") -> None:

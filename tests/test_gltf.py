@@ -129,3 +129,36 @@ def test_generated_uvs_become_a_new_texcoord_set_on_the_hair_primitive(tmp_path)
     assert np.allclose(pos_b[tris_b], pos_a[tris_a])
     uv = _read_accessor(b, blob_b, prim_b["attributes"]["TEXCOORD_1"])
     assert len(uv) == len(pos_b) and uv[n_old:].min() >= 0 and uv[n_old:].max() <= 1
+
+
+def _to_gltf_with_external_files(glb, folder):
+    """A .gltf + .bin + image files copy of a GLB, as exporters write them."""
+    doc, blob = read_container(glb)
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, image in enumerate(doc.get("images", [])):
+        if "bufferView" in image:
+            view = doc["bufferViews"][image.pop("bufferView")]
+            data = bytes(blob[view.get("byteOffset", 0): view.get("byteOffset", 0) + view["byteLength"]])
+            name = f"image{k}.{'jpg' if image.get('mimeType') == 'image/jpeg' else 'png'}"
+            (folder / name).write_bytes(data)
+            image["uri"] = name
+            image.pop("mimeType", None)
+    (folder / "buffer0.bin").write_bytes(bytes(blob))
+    doc["buffers"] = [{"uri": "buffer0.bin", "byteLength": len(blob)}]
+    out = folder / (glb.stem + ".gltf")
+    out.write_text(json.dumps(doc))
+    return out
+
+
+@pytest.mark.parametrize("source", [FIXTURES / "demo_small.glb", SHARED_ASSETS / "godette_lowpoly.vrm"])
+def test_gltf_with_external_buffers_and_images_is_read_and_packed(tmp_path, gltf_validator, source):
+    if not source.is_file():
+        pytest.skip(f"{source} is not present")
+    gltf = _to_gltf_with_external_files(source, tmp_path / "src")
+    assert list((tmp_path / "src").glob("*.bin"))
+    summary, out = run(gltf, tmp_path / "o")
+    assert out.suffix == (".vrm" if source.suffix == ".vrm" else ".glb")  # packed into one GLB container
+    direct, _ = run(source, tmp_path / "o2")
+    assert summary["sphere"]["center"] == pytest.approx(direct["sphere"]["center"], abs=1e-6)
+    (report,) = gltf_validator(out)
+    assert report["errors"] == 0, report["error_messages"]

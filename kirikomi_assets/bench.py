@@ -49,7 +49,9 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
             directions = fb.get("rays")
             origins = np.broadcast_to((camera.eye - scene.offset).astype(np.float32), directions.shape)
             render_view(scene, setup, camera, options)  # warm-up
-            scene.visibility.first_hits(origins, directions)
+            origins = np.ascontiguousarray(origins)
+            directions = np.ascontiguousarray(directions)
+            scene.visibility._scene.run(origins, directions, output=1)
             samples: dict[str, list[float]] = {k: [] for k in
                                                ("view", "render", "visibility", "effects", "composite", "write",
                                                 "embree")}
@@ -66,7 +68,7 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
                 for part in ("visibility", "effects", "composite"):
                     samples[part].append(result.timings[part])
                 t = time.perf_counter()
-                scene.visibility.first_hits(origins, directions)
+                scene.visibility._scene.run(origins, directions, output=1)  # one embree call, one thread
                 samples["embree"].append(time.perf_counter() - t)
             med = {k: statistics.median(v) for k, v in samples.items()}
             rows.append({"size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()},
@@ -82,7 +84,8 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
     for r in rows:
         lines.append("  ".join(f"{r[c]:>13.2f}" if isinstance(r[c], float) else f"{r[c]:>13}" for c in cols))
     lines.append("render = rays + visibility + G-buffer + sphere + band + mask + composite (in memory); "
-                 "view = render + PNG write; embree alone = the same rays through embree, interleaved.")
+                 "view = render + PNG write; embree alone = the same rays in one embree call on one thread, "
+                 "interleaved (the renderer's visibility splits the rays over the cores).")
     return BenchReport(text="\n".join(lines), data={"faces": scene.face_count, "repeat": repeat, "rows": rows})
 
 

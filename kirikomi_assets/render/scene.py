@@ -8,6 +8,8 @@ time; embree (through embreex) is the default and the only exact one shipped now
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +35,17 @@ class Hits:
     t: np.ndarray
 
 
+_WORKERS = max(1, min(4, os.cpu_count() or 1))
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="kirikomi-embree")
+    return _POOL
+
+
 class EmbreeVisibility:
     """Exact ray-triangle first hits with Intel Embree (embreex, called directly)."""
 
@@ -51,10 +64,23 @@ class EmbreeVisibility:
         self._mesh = mesh_construction.TriangleMesh(self._scene, self._vertices, self._faces)
 
     def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> Hits:
-        """Args: origins, directions: shape (N, 3), float32, head-relative; directions unit."""
-        out = self._scene.run(np.ascontiguousarray(origins, dtype=np.float32),
-                              np.ascontiguousarray(directions, dtype=np.float32), output=1)
-        return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
+        """Args: origins, directions: shape (N, 3), float32, head-relative; directions unit.
+
+        Large bundles are split over the machine's cores: embreex releases the GIL while embree traces,
+        so threads run in parallel (2 cores: ~1.9x on 512^2).
+        """
+        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        directions = np.ascontiguousarray(directions, dtype=np.float32)
+        n = len(directions)
+        workers = min(_WORKERS, max(1, n // 32768))
+        if workers == 1:
+            out = self._scene.run(origins, directions, output=1)
+            return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
+        bounds = np.linspace(0, n, workers + 1).astype(int)
+        chunks = list(_pool().map(lambda ab: self._scene.run(origins[ab[0]:ab[1]], directions[ab[0]:ab[1]],
+                                                             output=1), zip(bounds[:-1], bounds[1:], strict=True)))
+        return Hits(**{k: np.concatenate([c[key] for c in chunks])
+                       for k, key in (("face", "primID"), ("u", "u"), ("v", "v"), ("t", "tfar"))})
 
 
 class RenderScene:

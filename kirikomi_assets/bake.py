@@ -261,7 +261,7 @@ DEFAULT_DISTANCE = 1.75 / math.sin(math.radians(15.0))  # the previews' framing,
 def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float = 30.0,
                    sweep: tuple[str, ...] = ()) -> list[BakedView]:
     """``thesis`` | ``fibonacci:N`` | ``grid`` (with ``sweep`` yaw=/pitch= ranges) | comma list of view names."""
-    from .render.camera import EXTRA_VIEWS, THESIS_VIEWS, parse_range
+    from .render.camera import EXTRA_VIEWS, THESIS_VIEWS, parse_sweep
 
     if not (math.isfinite(distance) and distance > 1.0):
         raise ParameterError(f"bake distance must be > 1 sphere radius, got {distance}")
@@ -277,15 +277,7 @@ def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float =
             raise ParameterError(f"--views {spec}: N must be in 1..1024")
         return fibonacci_views(n, distance, fov_y)
     if spec == "grid":
-        yaws, pitches = [0.0], [0.0]
-        for item in sweep:
-            key, _, value = item.partition("=")
-            if key == "yaw":
-                yaws = parse_range(value, "yaw")
-            elif key == "pitch":
-                pitches = parse_range(value, "pitch")
-            else:
-                raise ParameterError(f"--sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
+        yaws, pitches = parse_sweep(sweep)
         return [BakedView(f"yaw{y:+.0f}_pitch{p:+.0f}", y, p, distance, fov_y) for p in pitches for y in yaws]
     table = {**THESIS_VIEWS, **EXTRA_VIEWS}
     out = []

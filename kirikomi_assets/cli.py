@@ -82,6 +82,10 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--band-edge", choices=("analytic", "hard"), default="analytic",
                    help="analytic: anti-aliased band edge from its screen derivative; hard: thesis test")
     g.add_argument("--exr", action="store_true", help="also write linear half-float EXR previews")
+    _add_time_options(p)
+
+
+def _add_time_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("animation (glTF animations, USD time samples)")
     g.add_argument("--time", type=float, metavar="SECONDS", help="pose the character at this time")
     g.add_argument("--frame", type=float, metavar="N", help="pose at frame N (N / --fps seconds)")
@@ -525,9 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(6.76: the previews' framing)")
     p.add_argument("--fov", type=float, default=30.0, metavar="DEG", help="vertical field of view (30)")
     p.add_argument("--exr", action="store_true", help="also write linear half-float EXR textures")
-    p.add_argument("--time", type=float, metavar="SECONDS", help="bake the pose at this time")
-    p.add_argument("--frame", type=float, metavar="N", help="bake the pose at frame N (N / --fps seconds)")
-    p.add_argument("--fps", type=float, default=24.0, help="frames per second for --frame (24)")
+    _add_time_options(p)
     _add_param_options(p)
     _add_fit_options(p)
     _add_mask_options(p)

@@ -195,17 +195,9 @@ class ValidateOptions:
 
 
 def _sweep_views(setup, sweep: tuple[str, ...]) -> list[tuple[str, float, float]]:
-    from .render.camera import parse_range
+    from .render.camera import parse_sweep
 
-    yaws, pitches = [0.0], [0.0]
-    for item in sweep:
-        key, _, value = item.partition("=")
-        if key == "yaw":
-            yaws = parse_range(value, "yaw")
-        elif key == "pitch":
-            pitches = parse_range(value, "pitch")
-        else:
-            raise KirikomiError(f"--sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
+    yaws, pitches = parse_sweep(sweep)
     views = {}
     for name, (y, p) in REQUIRED_VIEWS.items():
         views[(y, p)] = name

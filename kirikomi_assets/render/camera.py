@@ -146,8 +146,8 @@ def parse_range(text: str, what: str) -> list[float]:
     return [a + k * s for k in range(count)]
 
 
-def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: float = 30.0) -> list[Camera]:
-    """Cameras for ``["yaw=A:B:S", "pitch=A:B:S"]`` (either may be omitted: yaw 0 / pitch 0)."""
+def parse_sweep(spec) -> tuple[list[float], list[float]]:
+    """``["yaw=A:B:S", "pitch=A:B:S"]`` -> (yaws, pitches) in degrees; an omitted axis is [0]."""
     yaws, pitches = [0.0], [0.0]
     for item in spec:
         key, _, value = item.partition("=")
@@ -157,6 +157,12 @@ def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: floa
             pitches = parse_range(value, "pitch")
         else:
             raise ParameterError(f"--sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
+    return yaws, pitches
+
+
+def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: float = 30.0) -> list[Camera]:
+    """Cameras for ``["yaw=A:B:S", "pitch=A:B:S"]`` (either may be omitted: yaw 0 / pitch 0)."""
+    yaws, pitches = parse_sweep(spec)
     return [orbit_camera(frame, sphere, y, p, fov_y=fov_y) for p in pitches for y in yaws]
 
 

@@ -189,6 +189,8 @@ def write_variants(out: str | Path) -> list[Path]:
         part.vertices = part.vertices * (23.0 / 1.64)
     written.append(write_glb(tall, out / "tall_23_units.glb"))
     written.append(_write_usd_animated(out / "usd_time_samples.usda"))
+    written.append(_write_usd_skinned(out / "usdskel_nod.usda"))
+    written.append(_write_usd_skinned(out / "usdskel_hair_in_face.usda", merge_hair_into_face=True))
     return written
 
 
@@ -205,6 +207,7 @@ def _write_usd_animated(path: Path) -> Path:
         with atomic_path(path) as tmp:
             stage = Usd.Stage.CreateInMemory()
             UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+            UsdGeom.SetStageMetersPerUnit(stage, 1.0)
             stage.SetStartTimeCode(0)
             stage.SetEndTimeCode(24)
             stage.SetTimeCodesPerSecond(24)
@@ -257,6 +260,79 @@ def _write_usd_zup_subtree(path: Path) -> Path:
             stage.GetRootLayer().Export(str(tmp))
     finally:
         tmp_geo.unlink(missing_ok=True)
+    return path
+
+
+def _write_usd_skinned(path: Path, merge_hair_into_face: bool = False) -> Path:
+    """The skinned demo as UsdSkel: a SkelRoot, a Skeleton (Hips > Neck > Head > HairFront, HairBack), a
+    SkelAnimation nodding the head (time codes 0..24 at 24 fps), meshes bound with joint indices/weights."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
+
+    from .files import atomic_path
+    from .io.usd import prim_name
+
+    c = skinned_demo(merge_hair_into_face=merge_hair_into_face)
+    paths, by_index = [], {}
+    for k, j in enumerate(c.joints):
+        by_index[k] = j.name if j.parent < 0 else f"{by_index[j.parent]}/{j.name}"
+        paths.append(by_index[k])
+    with atomic_path(path) as tmp:
+        stage = Usd.Stage.CreateInMemory()
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        stage.SetStartTimeCode(0)
+        stage.SetEndTimeCode(24)
+        stage.SetTimeCodesPerSecond(24)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        root = UsdSkel.Root.Define(stage, "/Character")
+        stage.SetDefaultPrim(root.GetPrim())
+        skel = UsdSkel.Skeleton.Define(stage, "/Character/Skel")
+        skel.CreateJointsAttr(Vt.TokenArray(paths))
+        world = [Gf.Matrix4d(*j.rest.T.reshape(-1).tolist()) for j in c.joints]  # row-vector USD matrices
+        skel.CreateBindTransformsAttr(Vt.Matrix4dArray(world))
+        local = []
+        for j in c.joints:
+            parent = c.joints[j.parent].rest if j.parent >= 0 else np.eye(4)
+            local.append(Gf.Matrix4d(*(np.linalg.inv(parent) @ j.rest).T.reshape(-1).tolist()))
+        skel.CreateRestTransformsAttr(Vt.Matrix4dArray(local))
+        anim = UsdSkel.Animation.Define(stage, "/Character/Skel/Nod")
+        head = paths[2]
+        anim.CreateJointsAttr(Vt.TokenArray([head]))
+        head_local = np.linalg.inv(c.joints[1].rest) @ c.joints[2].rest
+        anim.CreateTranslationsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*head_local[:3, 3].tolist())]))
+        anim.CreateScalesAttr().Set(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)]))
+        rot = anim.CreateRotationsAttr()
+        for frame, degrees in ((0, 0.0), (12, 25.0), (24, 0.0)):
+            a = np.radians(degrees) / 2
+            rot.Set(Vt.QuatfArray([Gf.Quatf(float(np.cos(a)), Gf.Vec3f(float(np.sin(a)), 0, 0))]), frame)
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+        for mat in c.materials:
+            m = UsdShade.Material.Define(stage, f"/Character/Materials/{prim_name(mat.name)}")
+            sh = UsdShade.Shader.Define(stage, m.GetPath().AppendChild("PreviewSurface"))
+            sh.CreateIdAttr("UsdPreviewSurface")
+            sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*mat.base_color))
+            m.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+        for part in c.parts:
+            mesh = UsdGeom.Mesh.Define(stage, f"/Character/{prim_name(part.name)}")
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(part.vertices.astype(np.float32)))
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            if part.uvs is not None:
+                st = np.stack([part.uvs[:, 0], 1 - part.uvs[:, 1]], axis=1).astype(np.float32)
+                UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                        UsdGeom.Tokens.vertex).Set(Vt.Vec2fArray.FromNumpy(st))
+            binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+            binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+            k = part.skin_joints.shape[1]
+            binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(
+                part.skin_joints.reshape(-1).astype(np.int32)))
+            binding.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(
+                part.skin_weights.reshape(-1).astype(np.float32)))
+            binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+            material = UsdShade.Material(stage.GetPrimAtPath(
+                f"/Character/Materials/{prim_name(c.materials[part.material].name)}"))
+            UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+        stage.GetRootLayer().Export(str(tmp))
     return path
 
 

@@ -206,3 +206,18 @@ def test_avatar_platform_and_exporter_hair_names(name):
     from kirikomi_assets.fit import HAIR_WORDS, name_words
 
     assert set(name_words(name)) & HAIR_WORDS
+
+
+def test_usdskel_character_rest_pose_hair_split_and_head_motion(reference):
+    c = load(VARIANTS / "usdskel_hair_in_face.usda")
+    assert c.head_hint.joint_reason == "UsdSkel joint 'Head'"
+    fit = detect_and_fit(c)
+    assert fit.hair_parts == ["Face_hair"]
+    assert "skinned to hair joints" in next(x.reason for x in fit.candidates if x.part == "Face_hair")
+    assert np.allclose(fit.sphere.center, reference.sphere.center, atol=2e-4)
+    c, setup, _ = load_setup(VARIANTS / "usdskel_nod.usda", None, time=0.5)  # frame 12: the nod's peak
+    posed = render_setup(c, setup)
+    nod = np.radians(25)
+    assert posed.frame.up == pytest.approx([0, np.cos(nod), np.sin(nod)], abs=1e-5)
+    hair_rest, hair_now = c.part("Hair").rest, c.part("Hair").vertices
+    assert np.abs(hair_now - hair_rest).max() > 0.01, "skinned by the skeleton at that time"

@@ -88,6 +88,7 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
     parts: list[MeshPart] = []
     head_hint = HeadHint(up=world_up.copy(), forward=forward)
 
+    skel = _SkelInfo(stage, code)
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
             continue
@@ -109,7 +110,11 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             corners = corners[:, ::-1]
         m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)  # row-vector convention
         rest = None
-        if time is not None:
+        skinned = skel.skin(prim, points, time is not None)
+        if skinned is not None:
+            # UsdSkel: points are skinned in skeleton space, then placed by the skeleton's world transform
+            pts, rest, skin_joints, skin_weights = skinned
+        elif time is not None:
             mp = np.asarray(posed_cache.GetLocalToWorldTransform(prim), dtype=np.float64)
             src = np.asarray(posed_points if posed_points is not None and len(posed_points) == len(pts) else points,
                              dtype=np.float64)
@@ -117,6 +122,8 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             pts = src @ mp[:3, :3] + mp[3, :3]
         else:
             pts = pts @ m[:3, :3] + m[3, :3]
+        if skinned is None:
+            skin_joints = skin_weights = None
         if np.linalg.det(m[:3, :3]) < 0:
             tris = tris[:, ::-1]
             corners = corners[:, ::-1]
@@ -137,6 +144,8 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             vertex_of_new = tris.reshape(-1)
             pts = pts[vertex_of_new]
             rest = rest[vertex_of_new] if rest is not None else None
+            if skin_joints is not None:
+                skin_joints, skin_weights = skin_joints[vertex_of_new], skin_weights[vertex_of_new]
             tris = np.arange(len(pts)).reshape(-1, 3)
         per_vertex: dict[str, np.ndarray] = {}
         for name, (values, kind) in uv_sets.items():
@@ -159,11 +168,19 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             mat_index = material_index[key]
         parts.append(MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
                               material=mat_index, usd_path=str(prim.GetPath()), corner_index=corners,
-                              corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest))
+                              corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
+                              skin_joints=skin_joints, skin_weights=skin_weights))
 
     from ..fit import is_head_joint_name
 
-    for prim in stage.Traverse():
+    head = next((k for k, j in enumerate(skel.joints) if is_head_joint_name(j.name)), None)
+    if head is not None:
+        j = skel.joints[head]
+        head_hint.joint_position = j.rest[:3, 3].copy()
+        head_hint.joint_name = j.name
+        head_hint.joint_reason = f"UsdSkel joint '{j.name}'"
+        head_hint.motion = j.posed @ np.linalg.inv(j.rest)
+    for prim in stage.Traverse() if head is None else ():
         if is_head_joint_name(prim.GetName()) and prim.IsA(UsdGeom.Xformable) and not prim.IsA(UsdGeom.Mesh):
             m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)
             mp = np.asarray(posed_cache.GetLocalToWorldTransform(prim), dtype=np.float64)
@@ -179,7 +196,85 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
         roots = [p for p in stage.GetPseudoRoot().GetChildren() if p.IsDefined()]
         root = str(roots[0].GetPath()) if roots else ""
     return Character(source=str(path), format="usd", parts=parts, materials=materials, world_up=world_up,
-                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds)
+                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds, joints=skel.joints)
+
+
+class _SkelInfo:
+    """UsdSkel bindings of a stage: which meshes are skinned by which skeleton, and its joints.
+
+    Joints of every skeleton become :class:`~kirikomi_assets.character.Joint` (named by the last path
+    component, world matrices in the column convention at rest and at the evaluated time).
+    """
+
+    def __init__(self, stage, code):
+        from pxr import Usd, UsdGeom, UsdSkel
+
+        from ..character import Joint
+
+        self.code = code
+        self.joints: list[Joint] = []
+        self.targets: dict[str, tuple] = {}
+        cache = UsdSkel.Cache()
+        for prim in stage.Traverse():
+            if not prim.IsA(UsdSkel.Root):
+                continue
+            root = UsdSkel.Root(prim)
+            cache.Populate(root, Usd.PrimDefaultPredicate)
+            for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
+                query = cache.GetSkelQuery(binding.GetSkeleton())
+                order = [str(t) for t in query.GetJointOrder()]
+                offset = len(self.joints)
+                skel_prim = binding.GetSkeleton().GetPrim()
+                xf_rest = UsdGeom.XformCache(Usd.TimeCode.Default())
+                xf_posed = UsdGeom.XformCache(code)
+                skel_rest = np.asarray(xf_rest.GetLocalToWorldTransform(skel_prim), dtype=np.float64)
+                skel_posed = np.asarray(xf_posed.GetLocalToWorldTransform(skel_prim), dtype=np.float64)
+                rest_joint = np.asarray(query.ComputeJointWorldTransforms(xf_rest))  # time from the cache
+                posed_joint = np.asarray(query.ComputeJointWorldTransforms(xf_posed))
+                for k, name in enumerate(order):
+                    parent = order.index(name.rsplit("/", 1)[0]) + offset if "/" in name else -1
+                    # row-vector (USD) world matrices -> column convention
+                    self.joints.append(Joint(name=name.rsplit("/", 1)[-1], node=-1, parent=parent,
+                                             rest=rest_joint[k].T.copy(), posed=posed_joint[k].T.copy()))
+                for target in binding.GetSkinningTargets():
+                    self.targets[str(target.GetPrim().GetPath())] = (query, target, offset, skel_rest, skel_posed)
+
+    def skin(self, prim, points, posed: bool):
+        """(posed points, rest points or None, joints (V, K), weights (V, K)) in world space, or None."""
+        from pxr import Usd, Vt
+
+        entry = self.targets.get(str(prim.GetPath()))
+        if entry is None:
+            return None
+        query, target, offset, skel_rest, skel_posed = entry
+        if not target.HasJointInfluences():
+            return None
+
+        def skinned(code, skel_world):
+            xf = query.ComputeSkinningTransforms(code)
+            pts = Vt.Vec3fArray(points)
+            if not target.ComputeSkinnedPoints(xf, pts, code):
+                return None
+            p = np.asarray(pts, dtype=np.float64)
+            return p @ skel_world[:3, :3] + skel_world[3, :3]
+
+        rest = skinned(Usd.TimeCode.Default(), skel_rest)
+        if rest is None:
+            return None
+        now = skinned(self.code, skel_posed) if posed else rest
+        indices, weights = target.ComputeJointInfluences()
+        n = target.GetNumInfluencesPerComponent()
+        joints = np.asarray(indices, dtype=np.int64).reshape(-1, n)
+        local_order = target.GetJointOrder()
+        if local_order:  # the mesh names its own joint order: map it onto the skeleton's
+            skel_order = [str(t) for t in query.GetJointOrder()]
+            remap = np.array([skel_order.index(str(t)) if str(t) in skel_order else 0 for t in local_order])
+            joints = remap[joints]
+        w = np.asarray(weights, dtype=np.float64).reshape(-1, n)
+        if target.IsRigidlyDeformed():
+            joints = np.repeat(joints, len(points), axis=0)
+            w = np.repeat(w, len(points), axis=0)
+        return now, (rest if posed else None), joints + offset, w
 
 
 class UsdLoader:

@@ -221,3 +221,12 @@ def test_usdskel_character_rest_pose_hair_split_and_head_motion(reference):
     assert posed.frame.up == pytest.approx([0, np.cos(nod), np.sin(nod)], abs=1e-5)
     hair_rest, hair_now = c.part("Hair").rest, c.part("Hair").vertices
     assert np.abs(hair_now - hair_rest).max() > 0.01, "skinned by the skeleton at that time"
+
+
+def test_usdz_textures_and_skeleton_are_read():
+    c = load(shared_asset("cesiumman.usdz"))
+    tex = c.materials[c.parts[0].material].texture
+    assert tex is not None and tex.ndim == 3 and tex.shape[2] == 3 and 0 <= tex.min() and tex.max() <= 1
+    assert len(c.joints) == 19 and c.parts[0].skin_joints is not None
+    walking = load(shared_asset("cesiumman.usdz"), time=0.5)
+    assert np.abs(walking.parts[0].vertices - c.parts[0].vertices).max() > 0.05

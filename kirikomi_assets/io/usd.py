@@ -45,16 +45,56 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, n
     return np.asarray(indices, dtype=np.int64)[corners], corners
 
 
-def _material_color(material) -> tuple[float, float, float]:
+def _material_color(material) -> tuple[tuple[float, float, float], np.ndarray | None]:
+    """(diffuse colour, diffuse texture (H, W, 3) float32 linear or None) of a UsdPreviewSurface material."""
     _, _, _, UsdShade = _pxr()
     shader = material.ComputeSurfaceSource()[0] if material else None
+    color, texture = (0.8, 0.8, 0.8), None
     if shader:
         inp = shader.GetInput("diffuseColor")
         if inp:
             value = inp.Get()
             if value is not None:
-                return tuple(float(c) for c in value)
-    return (0.8, 0.8, 0.8)
+                color = tuple(float(c) for c in value)
+            sources = inp.GetConnectedSources()[0] if inp.HasConnectedSource() else []
+            for src in sources:
+                tex = UsdShade.Shader(src.source.GetPrim())
+                if tex and tex.GetIdAttr().Get() == "UsdUVTexture":
+                    texture = _read_texture(tex)
+                    color = (1.0, 1.0, 1.0)
+                    scale = tex.GetInput("scale")
+                    if scale and scale.Get() is not None:
+                        color = tuple(float(c) for c in list(scale.Get())[:3])
+    return color, texture
+
+
+def _read_texture(shader) -> np.ndarray | None:
+    """The image of a UsdUVTexture (inside a .usdz too, through Ar), linear float32, at most 1024 px."""
+    import io as _io
+
+    from PIL import Image
+    from pxr import Ar
+
+    file_input = shader.GetInput("file")
+    asset = file_input.Get() if file_input else None
+    if asset is None or not asset.resolvedPath:
+        return None
+    try:
+        handle = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(asset.resolvedPath))
+        data = bytes(handle.GetBuffer()) if handle else None
+        if not data:
+            return None
+        with Image.open(_io.BytesIO(data)) as img:
+            img = img.convert("RGBA").convert("RGB") if img.mode == "P" else img.convert("RGB")
+            if max(img.size) > 1024:
+                img.thumbnail((1024, 1024))
+            srgb = np.asarray(img, dtype=np.float32) / 255.0
+    except Exception:  # an unreadable texture only costs the preview its colours
+        return None
+    space = shader.GetInput("sourceColorSpace")
+    if space and space.Get() == "raw":
+        return srgb
+    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
@@ -164,7 +204,8 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             key = str(mat_prim.GetPath())
             if key not in material_index:
                 material_index[key] = len(materials)
-                materials.append(Material(mat_prim.GetPath().name, _material_color(mat_prim)))
+                color, texture = _material_color(mat_prim)
+                materials.append(Material(mat_prim.GetPath().name, color, texture))
             mat_index = material_index[key]
         parts.append(MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
                               material=mat_index, usd_path=str(prim.GetPath()), corner_index=corners,

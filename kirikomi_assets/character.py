@@ -82,6 +82,8 @@ class MeshPart:
         source_faces: shape (F,), int64, index of each triangle in the source primitive's triangle list
             (kept through splits, unwraps and dropped degenerate triangles), or None for "0..F-1".
         unwrap_vmapping: after an xatlas unwrap, shape (V',), int64: the source vertex of each vertex.
+        usd_mesh_path: the USD Mesh prim holding this part's points and primvars when ``usd_path`` is a
+            GeomSubset of it; "" when they are the same prim.
     """
 
     name: str
@@ -102,6 +104,7 @@ class MeshPart:
     split_reason: str = ""
     source_faces: np.ndarray | None = None
     unwrap_vmapping: np.ndarray | None = None
+    usd_mesh_path: str = ""
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)

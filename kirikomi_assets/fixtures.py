@@ -191,6 +191,7 @@ def write_variants(out: str | Path) -> list[Path]:
     written.append(_write_usd_animated(out / "usd_time_samples.usda"))
     written.append(_write_usd_skinned(out / "usdskel_nod.usda"))
     written.append(_write_usd_skinned(out / "usdskel_hair_in_face.usda", merge_hair_into_face=True))
+    written.append(_write_usd_material_subsets(out / "usd_material_subsets.usda"))
     return written
 
 
@@ -332,6 +333,53 @@ def _write_usd_skinned(path: Path, merge_hair_into_face: bool = False) -> Path:
             material = UsdShade.Material(stage.GetPrimAtPath(
                 f"/Character/Materials/{prim_name(c.materials[part.material].name)}"))
             UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+        stage.GetRootLayer().Export(str(tmp))
+    return path
+
+
+def _write_usd_material_subsets(path: Path) -> Path:
+    """The demo as one USD mesh whose materials are bound per GeomSubset (how DCCs export a multi-material
+    mesh): hair is known only by its subset and material."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
+
+    from .files import atomic_path
+    from .io.usd import prim_name
+
+    c = generate_demo(SMALL)
+    verts, faces, uvs, face_material, offset = [], [], [], [], 0
+    for part in c.parts:
+        verts.append(part.vertices)
+        faces.append(part.faces + offset)
+        uvs.append(part.uvs if part.uvs is not None else np.zeros((len(part.vertices), 2)))
+        face_material.append(np.full(len(part.faces), part.material))
+        offset += len(part.vertices)
+    verts, faces, uvs, face_material = map(np.concatenate, (verts, faces, uvs, face_material))
+    with atomic_path(path) as tmp:
+        stage = Usd.Stage.CreateInMemory()
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        root = UsdGeom.Xform.Define(stage, "/Character")
+        stage.SetDefaultPrim(root.GetPrim())
+        mesh = UsdGeom.Mesh.Define(stage, "/Character/Body")
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(verts.astype(np.float32)))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.reshape(-1).astype(np.int32)))
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        st = np.stack([uvs[:, 0], 1 - uvs[:, 1]], axis=1).astype(np.float32)
+        UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                UsdGeom.Tokens.vertex).Set(Vt.Vec2fArray.FromNumpy(st))
+        binding = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
+        for k, mat in enumerate(c.materials):
+            m = UsdShade.Material.Define(stage, f"/Character/Materials/{prim_name(mat.name)}")
+            sh = UsdShade.Shader.Define(stage, m.GetPath().AppendChild("PreviewSurface"))
+            sh.CreateIdAttr("UsdPreviewSurface")
+            sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*mat.base_color))
+            m.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+            subset = binding.CreateMaterialBindSubset(prim_name(mat.name),
+                                                      Vt.IntArray.FromNumpy(np.flatnonzero(face_material == k)
+                                                                            .astype(np.int32)))
+            UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(m)
+        binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
         stage.GetRootLayer().Export(str(tmp))
     return path
 

@@ -211,7 +211,9 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
         geometry_root = "/Character"
         files["geometry"] = str(geometry.relative_to(out_dir))
     files["masks"] = write_masks(setup, out_dir)
-    generated = {h.usd_path: generated_face_varying_uvs(character, h) for h in setup.hair if h.uv_source == "xatlas"}
+    generated = {h.usd_path: (*generated_face_varying_uvs(character, h),
+                              character.part(h.part).usd_mesh_path or h.usd_path)
+                 for h in setup.hair if h.uv_source == "xatlas"}
     up_axis = "Z" if abs(setup.world_up[2]) > 0.5 else "Y"
     write_parameter_layer(layer_path, setup, geometry=geometry, geometry_root=geometry_root,
                           layer_root=geometry_root, up_axis=up_axis, meters_per_unit=character.meters_per_unit,

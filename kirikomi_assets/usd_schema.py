@@ -77,7 +77,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
         layer_root: the root prim of the layer (paths below ``geometry_root`` are re-rooted here).
         up_axis: "Y" or "Z"; meters_per_unit: stage units.
         generated_uvs: hair usd_path -> (face-varying UVs in image convention, shape (corners, 2);
-            total corner count) to write as ``primvars:kirikomi:st`` where UVs were generated.
+            total corner count; the Mesh prim holding the primvar) to write as ``primvars:kirikomi:st``
+            where UVs were generated (on the mesh, also when the hair is a GeomSubset of it).
     """
     from pxr import Gf, Sdf, Vt
 
@@ -135,9 +136,10 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
         attr(spec, "uv_primvar", "Token", uv_name, uniform=True)
         attr(spec, "uv_source", "Token", hair.uv_source, uniform=True)
         if generated_uvs and hair.usd_path in generated_uvs:
-            values, _count = generated_uvs[hair.usd_path]
+            values, _count, mesh_path = generated_uvs[hair.usd_path]
             st = np.stack([values[:, 0], 1.0 - values[:, 1]], axis=1).astype(np.float32)
-            pv = Sdf.AttributeSpec(spec, "primvars:" + GENERATED_UV_PRIMVAR, Sdf.ValueTypeNames.TexCoord2fArray)
+            mesh_spec = layer.GetPrimAtPath(rerooted(mesh_path)) or Sdf.CreatePrimInLayer(layer, rerooted(mesh_path))
+            pv = Sdf.AttributeSpec(mesh_spec, "primvars:" + GENERATED_UV_PRIMVAR, Sdf.ValueTypeNames.TexCoord2fArray)
             pv.default = Vt.Vec2fArray.FromNumpy(st)
             pv.SetInfo("interpolation", "faceVarying")
 

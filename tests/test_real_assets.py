@@ -230,3 +230,21 @@ def test_usdz_textures_and_skeleton_are_read():
     assert len(c.joints) == 19 and c.parts[0].skin_joints is not None
     walking = load(shared_asset("cesiumman.usdz"), time=0.5)
     assert np.abs(walking.parts[0].vertices - c.parts[0].vertices).max() > 0.05
+
+
+def test_usd_material_subsets_become_parts_and_the_layer_targets_the_subset(tmp_path, reference):
+    from pxr import Usd
+
+    from kirikomi_assets.usd_schema import HAIR_API, validate_stage
+
+    c = load(VARIANTS / "usd_material_subsets.usda")
+    assert {p.name for p in c.parts} == {"Body_Skin", "Body_Eyes", "Body_Hair", "Body_Clothes"}
+    fit = detect_and_fit(c, head="Body_Skin")
+    assert fit.hair_parts == ["Body_Hair"]
+    assert np.allclose(fit.sphere.center, reference.sphere.center, atol=2e-4)
+    process(VARIANTS / "usd_material_subsets.usda", tmp_path / "o",
+            ProcessOptions(views=ViewSpec(names=("front",)), render=RenderOptions(width=64, height=64)))
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "kirikomi.usda"))
+    hair = stage.GetDefaultPrim().GetRelationship("kirikomi:hair").GetTargets()
+    assert [str(t) for t in hair] == ["/Character/Body/Hair"] and stage.GetPrimAtPath(hair[0]).HasAPI(HAIR_API)
+    assert validate_stage(tmp_path / "o" / "kirikomi.usda") == []

@@ -32,7 +32,8 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, n
         counts: faceVertexCounts, shape (P,), int.
         indices: faceVertexIndices, shape (sum(counts),), int.
     Returns:
-        (triangles of vertex indices, shape (T, 3); triangles of corner indices into ``indices``, (T, 3)).
+        (triangles of vertex indices, shape (T, 3); triangles of corner indices into ``indices``, (T, 3);
+        the polygon each triangle came from, shape (T,)).
     """
     counts = np.asarray(counts, dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -42,7 +43,7 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, n
     k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
     base = starts[face_of_tri]
     corners = np.stack([base, base + k + 1, base + k + 2], axis=1)
-    return np.asarray(indices, dtype=np.int64)[corners], corners
+    return np.asarray(indices, dtype=np.int64)[corners], corners, face_of_tri
 
 
 def _material_color(material) -> tuple[tuple[float, float, float], np.ndarray | None]:
@@ -142,7 +143,7 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
         if points is None or counts is None or indices is None or len(points) == 0:
             continue
         pts = np.asarray(points, dtype=np.float64)
-        tris, corners = _triangulate(np.asarray(counts), np.asarray(indices))
+        tris, corners, polygon_of_tri = _triangulate(np.asarray(counts), np.asarray(indices))
         if len(tris) and (tris.max() >= len(pts) or tris.min() < 0):
             raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexIndices outside its {len(pts)} points")
         if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
@@ -198,19 +199,42 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             per_vertex[name] = np.stack([v[:, 0], 1.0 - v[:, 1]], axis=1)  # st (v up) -> image (v down)
         uvs = per_vertex.pop("st", None)
 
-        mat_prim = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
-        mat_index = -1
-        if mat_prim:
+        def material_of(bound_prim) -> int:
+            mat_prim = UsdShade.MaterialBindingAPI(bound_prim).ComputeBoundMaterial()[0]
+            if not mat_prim:
+                return -1
             key = str(mat_prim.GetPath())
             if key not in material_index:
                 material_index[key] = len(materials)
                 color, texture = _material_color(mat_prim)
                 materials.append(Material(mat_prim.GetPath().name, color, texture))
-            mat_index = material_index[key]
-        parts.append(MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
-                              material=mat_index, usd_path=str(prim.GetPath()), corner_index=corners,
-                              corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
-                              skin_joints=skin_joints, skin_weights=skin_weights))
+            return material_index[key]
+
+        whole = MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
+                         material=material_of(prim), usd_path=str(prim.GetPath()), corner_index=corners,
+                         corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
+                         skin_joints=skin_joints, skin_weights=skin_weights)
+        subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
+        if not subsets:
+            parts.append(whole)
+            continue
+        # one part per material subset (DCC exports put several materials on one mesh); faces left over stay
+        claimed = np.zeros(len(tris), dtype=bool)
+        for subset in subsets:
+            faces_in = np.asarray(subset.GetIndicesAttr().Get() or [], dtype=np.int64)
+            sel = np.isin(polygon_of_tri, faces_in) & ~claimed
+            if not sel.any():
+                continue
+            claimed |= sel
+            sub = whole.subset(sel, f"{prim.GetName()}_{subset.GetPrim().GetName()}", str(subset.GetPath()))
+            sub.material = material_of(subset.GetPrim())
+            sub.usd_path = str(subset.GetPath())
+            sub.usd_mesh_path = str(prim.GetPath())
+            parts.append(sub)
+        if (~claimed).any():
+            rest_part = whole.subset(~claimed, prim.GetName(), str(prim.GetPath()))
+            rest_part.usd_path = str(prim.GetPath())
+            parts.append(rest_part)
 
     from ..fit import is_head_joint_name
 

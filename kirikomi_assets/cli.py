@@ -437,8 +437,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kirikomi",
         description="Kirikomi (cut-in) anime hair highlights for character assets: find the head and hair, "
-                    "fit the highlight sphere, make UV hair masks, attach the setup to USD, and preview it.",
+                    "fit the highlight sphere, make UV hair masks, attach the setup to USD and glTF, preview it, "
+                    "bake it into textures and validate it across view sweeps.",
         epilog="Start with:  kirikomi process -o out   (runs everything on the built-in demo character)\n"
+               "Then:        kirikomi process character.vrm -o out --views front,side --set width=0.25\n"
+               "             kirikomi validate characters/ --html report.html --jobs 2\n"
+               "             kirikomi bake out/kirikomi.usda -o baked --views fibonacci:64 --size 512\n"
                "Each command has --help. Exit codes: 0 ok, 1 findings, 2 bad input.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version="kirikomi_assets 0.1.0")

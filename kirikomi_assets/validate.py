@@ -227,26 +227,25 @@ def _raw_attributes(path: str) -> dict:
 
 def _tolerant_overrides(raw: dict) -> dict:
     """Parameter values from a layer, clamped into range so a bad value is a finding, not a crash."""
-    from .highlight import HighlightParams
+    from .highlight import CUT_SIDES, WIDTH_MODES
 
-    ranges = {"width": (0, None), "upper_limit": (-1, 1), "lower_limit": (-1, 1), "cut": (-1, 2),
-              "profile_length": (0, 1), "opacity": (0, 1)}
-    out = {}
+    ranges = {"width": (0.0, np.inf), "offset": (-np.inf, np.inf), "upper_limit": (-1.0, 1.0),
+              "lower_limit": (-1.0, 1.0), "cut": (-1.0, 2.0), "profile_length": (0.0, 1.0), "opacity": (0.0, 1.0)}
+    out: dict = {}
     for name, (lo, hi) in ranges.items():
-        if name in raw and isinstance(raw[name], (int, float)):
-            v = float(raw[name])
-            out[name] = min(max(v, lo), hi if hi is not None else v)
-    if out.get("upper_limit", 1) < out.get("lower_limit", -1):
+        value = raw.get(name)
+        if isinstance(value, (int, float)) and np.isfinite(value):
+            out[name] = float(min(max(float(value), lo), hi))
+    if out.get("upper_limit", 1.0) < out.get("lower_limit", -1.0):
         out["upper_limit"] = out["lower_limit"]
-    base = HighlightParams()
-    if "color" in raw:
+    if raw.get("color") is not None:
         out["color"] = [min(max(float(c), 0.0), 1.0) for c in raw["color"]]
-    for name in ("width_mode", "cut_side"):
-        if raw.get(name) in {"width_mode": ("paper", "mirrored"), "cut_side": ("right", "left")}[name]:
-            out[name] = raw[name]
-    if "effects" in raw:
+    if raw.get("width_mode") in WIDTH_MODES:
+        out["width_mode"] = raw["width_mode"]
+    if raw.get("cut_side") in CUT_SIDES:
+        out["cut_side"] = raw["cut_side"]
+    if raw.get("effects") is not None:
         out["effects"] = [str(e) for e in raw["effects"]]
-    del base
     return out
 
 

@@ -353,7 +353,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         DetectionError: no hair, or nothing to fit the sphere to.
     """
     candidates = plugins.load("detectors", detector)().classify(character)
-    if not hair and not any(c.role == "hair" and c.taken for c in candidates):
+    known = {n for p in character.parts for n in (p.name, p.path, p.usd_path)}
+    asks_for_split = bool(hair) and any(h not in known for h in hair)  # e.g. --hair Face_hair from inspect
+    if asks_for_split or (not hair and not any(c.role == "hair" and c.taken for c in candidates)):
         # no hair by name: hair may live inside another mesh, known only by its skin weights
         if split_hair_by_skin_weights(character):
             candidates = plugins.load("detectors", detector)().classify(character)

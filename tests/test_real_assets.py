@@ -248,3 +248,9 @@ def test_usd_material_subsets_become_parts_and_the_layer_targets_the_subset(tmp_
     hair = stage.GetDefaultPrim().GetRelationship("kirikomi:hair").GetTargets()
     assert [str(t) for t in hair] == ["/Character/Body/Hair"] and stage.GetPrimAtPath(hair[0]).HasAPI(HAIR_API)
     assert validate_stage(tmp_path / "o" / "kirikomi.usda") == []
+
+
+def test_split_hair_parts_can_be_named_with_hair_override():
+    """inspect shows 'Face_hair'; --hair Face_hair must find it (the split runs first)."""
+    fit = detect_and_fit(load(VARIANTS / "hair_in_face.glb"), hair=["Face_hair"])
+    assert fit.hair_parts == ["Face_hair"]

@@ -165,6 +165,21 @@ def find_highlight_prim(stage):
     return None
 
 
+def _stored_params(prim) -> dict:
+    """The band parameters authored on a KirikomiHighlightAPI prim, as plain Python values."""
+    out = {}
+    for name in _PARAM_ATTRS:
+        v = _get(prim, name)
+        if name == "color":
+            v = tuple(float(c) for c in v)
+        elif name == "effects":
+            v = tuple(str(t) for t in v)
+        elif name not in ("width_mode", "cut_side"):
+            v = float(v)
+        out[name] = v
+    return out
+
+
 def read_setup_tolerant(stage, character, values: dict) -> HighlightSetup:
     """:func:`read_setup` with the band parameters given (already clamped into range by the caller)."""
     return read_setup(stage, character, values=values)
@@ -183,18 +198,7 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     source = stage.GetRootLayer().identifier
     if prim is None:
         raise InputError(f"{source}: no prim has {HIGHLIGHT_API} applied; run 'kirikomi attach' first")
-    given = values
-    values = {}
-    for name in _PARAM_ATTRS if given is None else ():
-        v = _get(prim, name)
-        if name == "color":
-            v = tuple(float(c) for c in v)
-        elif name == "effects":
-            v = tuple(str(t) for t in v)
-        elif name not in ("width_mode", "cut_side"):
-            v = float(v)
-        values[name] = v
-    params = HighlightParams.from_dict(values if given is None else given)
+    params = HighlightParams.from_dict(values if values is not None else _stored_params(prim))
     sphere = Sphere(center=np.array(_get(prim, "sphere:center")), radius=float(_get(prim, "sphere:radius")))
     frame = HeadFrame(up=np.array(_get(prim, "head:up")), forward=np.array(_get(prim, "head:forward")))
     world_up = np.array(_get(prim, "world_up"))

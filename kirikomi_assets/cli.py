@@ -55,6 +55,8 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--head", metavar="MESH", help="mesh (name or path) to fit the sphere to")
     g.add_argument("--hair", nargs="+", metavar="MESH", default=[], help="the hair meshes (names or paths)")
     g.add_argument("--exclude", nargs="+", metavar="MESH", default=[], help="meshes never to treat as hair")
+    g.add_argument("--sphere", metavar="X,Y,Z,R", help="set the highlight sphere by hand (world coordinates and "
+                   "units of the asset) instead of the fitted one")
 
 
 def _add_mask_options(p: argparse.ArgumentParser) -> None:
@@ -99,9 +101,18 @@ def _mask_options(args):
 
 
 def _fit_options(args):
+    from .errors import ParameterError
     from .pipeline import FitOptions
 
-    return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude))
+    sphere = None
+    if getattr(args, "sphere", None):
+        try:
+            sphere = tuple(float(v) for v in args.sphere.split(","))
+        except ValueError as exc:
+            raise ParameterError(f"--sphere '{args.sphere}' is not X,Y,Z,R") from exc
+        if len(sphere) != 4:
+            raise ParameterError(f"--sphere '{args.sphere}' needs four numbers X,Y,Z,R")
+    return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere)
 
 
 def _overrides(args) -> dict:
@@ -210,10 +221,11 @@ def cmd_inspect(args) -> int:
 
 def cmd_fit(args) -> int:
     from .fit import detect_and_fit
-    from .pipeline import load_character
+    from .pipeline import apply_sphere_override, load_character
 
     character = load_character(args.asset)
     fit = detect_and_fit(character, head=args.head, hair=args.hair or None, exclude=args.exclude)
+    apply_sphere_override(fit, _fit_options(args).sphere)
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))
         return 0

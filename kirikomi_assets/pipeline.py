@@ -38,11 +38,13 @@ def _no_progress(_msg: str, _i: int, _n: int) -> None:
 
 @dataclass(frozen=True)
 class FitOptions:
-    """Overrides of detection: ``head`` mesh, ``hair`` meshes, meshes to ``exclude``."""
+    """Overrides of detection: ``head`` mesh, ``hair`` meshes, meshes to ``exclude``, and the ``sphere``
+    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand)."""
 
     head: str | None = None
     hair: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
+    sphere: tuple[float, float, float, float] | None = None
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
@@ -84,12 +86,24 @@ def is_kirikomi_layer(path: str | os.PathLike) -> bool:
     return stage is not None and find_highlight_prim(stage) is not None
 
 
+def apply_sphere_override(fit: FitResult, sphere: tuple[float, float, float, float] | None) -> FitResult:
+    """Replace the fitted sphere by one set by hand, (x, y, z, radius) in world coordinates."""
+    if sphere is not None:
+        from .setup import Sphere
+
+        x, y, z, r = sphere
+        fit.sphere = Sphere(center=np.array([x, y, z], dtype=np.float64), radius=r)
+        fit.method = f"set with --sphere (the fit: {fit.method})"
+    return fit
+
+
 def build_setup(character: Character, params: HighlightParams, fit_options: FitOptions | None = None,
                 mask_options: MaskOptions | None = None) -> tuple[FitResult, HighlightSetup]:
     """Fit the sphere, prepare hair UVs and masks: everything a render needs."""
     fit_options = fit_options or FitOptions()
     fit = detect_and_fit(character, head=fit_options.head, hair=list(fit_options.hair) or None,
                          exclude=list(fit_options.exclude))
+    apply_sphere_override(fit, fit_options.sphere)
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
                            hair=hair, head_parts=fit.head_parts)

@@ -124,3 +124,17 @@ def test_no_hair_exits_2(tmp_path):
     write_glb(c, tmp_path / "bald.glb")
     r = run("process", tmp_path / "bald.glb", "-o", tmp_path / "o")
     assert r.returncode == 2 and "found no hair" in r.stderr
+
+
+def test_sphere_set_by_hand(tmp_path):
+    out = tmp_path / "o"
+    r = run("process", FIXTURES / "demo_small.glb", "-o", out, "--size", "32", "--views", "front", "-q",
+            "--mask-size", "64", "--sphere", "0,1.53,0,0.13")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sphere"] == {"center": [0.0, 1.53, 0.0], "radius": 0.13}
+    assert "--sphere" in summary["head"]["method"]
+    bad = run("process", "-o", tmp_path / "x", "--sphere", "0,1,2")
+    assert bad.returncode == 2 and "X,Y,Z,R" in bad.stderr
+    bad = run("process", "-o", tmp_path / "x", "--sphere", "0,1,2,-1")
+    assert bad.returncode == 2 and "radius" in bad.stderr

@@ -251,9 +251,7 @@ def _world_matrices(doc, roots, pose, path) -> tuple[dict[int, np.ndarray], dict
 
 def _decode_texture(data: _GltfData, texture_index: int | None) -> np.ndarray | None:
     """A base colour texture as (H, W, 3) float32 linear RGB (at most 1024 px), or None."""
-    import io as _io
-
-    from PIL import Image
+    from ..render.images import decode_texture
 
     doc = data.doc
     if texture_index is None or not doc.textures or texture_index >= len(doc.textures):
@@ -275,14 +273,9 @@ def _decode_texture(data: _GltfData, texture_index: int | None) -> np.ndarray | 
             raw = (data.path.parent / unquote(image.uri)).read_bytes()
         else:
             return None
-        with Image.open(_io.BytesIO(raw)) as img:
-            img = img.convert("RGBA").convert("RGB") if img.mode == "P" else img.convert("RGB")
-            if max(img.size) > 1024:
-                img.thumbnail((1024, 1024))
-            srgb = np.asarray(img, dtype=np.float32) / 255.0
-    except (OSError, ValueError):
+    except (OSError, ValueError, InputError):
         return None  # an unreadable texture only costs the preview its colours
-    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return decode_texture(raw)
 
 
 def _head_joint(doc, world: dict[int, np.ndarray], head_node: int | None, flavour: str) -> tuple[int | None, str]:

@@ -71,31 +71,20 @@ def _material_color(material) -> tuple[tuple[float, float, float], np.ndarray | 
 
 def _read_texture(shader) -> np.ndarray | None:
     """The image of a UsdUVTexture (inside a .usdz too, through Ar), linear float32, at most 1024 px."""
-    import io as _io
-
-    from PIL import Image
     from pxr import Ar
+
+    from ..render.images import decode_texture
 
     file_input = shader.GetInput("file")
     asset = file_input.Get() if file_input else None
     if asset is None or not asset.resolvedPath:
         return None
-    try:
-        handle = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(asset.resolvedPath))
-        data = bytes(handle.GetBuffer()) if handle else None
-        if not data:
-            return None
-        with Image.open(_io.BytesIO(data)) as img:
-            img = img.convert("RGBA").convert("RGB") if img.mode == "P" else img.convert("RGB")
-            if max(img.size) > 1024:
-                img.thumbnail((1024, 1024))
-            srgb = np.asarray(img, dtype=np.float32) / 255.0
-    except Exception:  # an unreadable texture only costs the preview its colours
+    handle = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(asset.resolvedPath))
+    data = bytes(handle.GetBuffer()) if handle else b""
+    if not data:
         return None
     space = shader.GetInput("sourceColorSpace")
-    if space and space.Get() == "raw":
-        return srgb
-    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return decode_texture(data, srgb=not (space and space.Get() == "raw"))
 
 
 def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:

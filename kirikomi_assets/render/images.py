@@ -82,6 +82,24 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise InputError(f"{path}: not a readable image ({exc})") from exc
 
 
+def decode_texture(data: bytes, max_size: int = 1024, srgb: bool = True) -> np.ndarray | None:
+    """Image bytes (PNG, JPEG ...) -> (H, W, 3) float32 linear RGB, at most ``max_size`` px; None if unreadable.
+
+    ``srgb`` says the file holds sRGB colours (base colour textures do); otherwise values are taken as they are.
+    """
+    import io
+
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            img = img.convert("RGBA").convert("RGB") if img.mode == "P" else img.convert("RGB")
+            if max(img.size) > max_size:
+                img.thumbnail((max_size, max_size))
+            values = np.asarray(img, dtype=np.float32) / 255.0
+    except (OSError, ValueError):
+        return None  # an unreadable texture only costs the preview its colours
+    return srgb_to_linear(values).astype(np.float32) if srgb else values
+
+
 def _font(size: int):
     try:
         return ImageFont.load_default(size=size)

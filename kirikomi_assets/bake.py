@@ -151,7 +151,10 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
         rgba, cov = out[target.mask_file], covered[target.mask_file]
         band = band_coverage_at_points(setup, camera, surf.points)
         if front_facing_only:
-            band *= _facing(part, target, surf, camera)
+            nkey = f"normals:{key}"
+            if nkey not in surfaces:
+                surfaces[nkey] = _texel_normals(part, target, surf)
+            band *= (np.einsum("ij,ij->i", surfaces[nkey], camera.eye - surf.points) > 0).astype(np.float32)
         mkey = f"mask:{target.mask_file}@{size}"
         if mkey not in surfaces:
             surfaces[mkey] = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
@@ -169,13 +172,12 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
     return result
 
 
-def _facing(part, target, surf: TexelSurface, camera: Camera) -> np.ndarray:
-    """(n,) float32: 1 where the surface under a texel faces the camera (interpolated vertex normals)."""
+def _texel_normals(part, target, surf: TexelSurface) -> np.ndarray:
+    """Interpolated vertex normals under each covered texel of ``surf``, shape (n, 3)."""
     normals = texel_surface(part.vertex_normals(), part.faces, target.uvs, surf.size)
     n = np.zeros((surf.size * surf.size, 3))
     n[normals.texels] = normals.points
-    toward = camera.eye - surf.points
-    return (np.einsum("ij,ij->i", n[surf.texels], toward) > 0).astype(np.float32)
+    return n[surf.texels]
 
 
 def _resize_nearest(image: np.ndarray, size: int) -> np.ndarray:

@@ -49,9 +49,7 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
             directions = fb.get("rays")
             origins = np.broadcast_to((camera.eye - scene.offset).astype(np.float32), directions.shape)
             render_view(scene, setup, camera, options)  # warm-up
-            origins = np.ascontiguousarray(origins)
-            directions = np.ascontiguousarray(directions)
-            scene.visibility._scene.run(origins, directions, output=1)
+            scene.visibility.first_hits(origins, directions, threads=1)
             samples: dict[str, list[float]] = {k: [] for k in
                                                ("view", "render", "visibility", "effects", "composite", "write",
                                                 "embree")}
@@ -68,7 +66,7 @@ def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
                 for part in ("visibility", "effects", "composite"):
                     samples[part].append(result.timings[part])
                 t = time.perf_counter()
-                scene.visibility._scene.run(origins, directions, output=1)  # one embree call, one thread
+                scene.visibility.first_hits(origins, directions, threads=1)  # one embree call, one thread
                 samples["embree"].append(time.perf_counter() - t)
             med = {k: statistics.median(v) for k, v in samples.items()}
             rows.append({"size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()},

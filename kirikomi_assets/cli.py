@@ -412,36 +412,23 @@ def cmd_validate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    args.sizes_given = bool(args.sizes)
-    args.faces_or = lambda default: args.faces if args.faces else default
-    from .bench import bench_accuracy, bench_render
+    from .bench import bench_accuracy, bench_bake, bench_render
 
+    progress = _Progress(args.quiet)
     if args.what == "bake":
-        from .bench import bench_bake
-
-        report = bench_bake(sizes=tuple(args.sizes) if args.sizes_given else (256, 512, 1024, 2048),
-                            counts=tuple(args.counts), faces=args.faces_or(20000), plot=args.plot, k=args.k,
-                            progress=_Progress(args.quiet))
-        print(report.text)
-        if args.json:
-            Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
-        return 0
-    if args.what == "accuracy":
-        report = bench_accuracy(size=args.sizes[0] if args.sizes_given else 256, repeat=args.repeat,
-                                reference_samples=args.reference_samples, faces=args.faces_or(20000),
-                                plot=args.plot, progress=_Progress(args.quiet))
-        print(report.text)
-        if args.json:
-            Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
-        return 0
-    if args.what == "render":
-        report = bench_render(faces=args.faces_or(80000), sizes=tuple(args.sizes or (512, 1024)), repeat=args.repeat,
-                              progress=_Progress(args.quiet))
-        print(report.text)
-        if args.json:
-            Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
-        return 0
-    raise KirikomiError(f"unknown benchmark '{args.what}'")
+        report = bench_bake(sizes=tuple(args.sizes or (256, 512, 1024, 2048)), counts=tuple(args.counts),
+                            faces=args.faces or 20000, plot=args.plot, k=args.k, progress=progress)
+    elif args.what == "accuracy":
+        report = bench_accuracy(size=(args.sizes or [256])[0], repeat=args.repeat,
+                                reference_samples=args.reference_samples, faces=args.faces or 20000,
+                                plot=args.plot, progress=progress)
+    else:
+        report = bench_render(faces=args.faces or 80000, sizes=tuple(args.sizes or (512, 1024)), repeat=args.repeat,
+                              progress=progress)
+    print(report.text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
+    return 0
 
 
 # ---------------------------------------------------------------------------------------------------

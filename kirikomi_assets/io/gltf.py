@@ -217,10 +217,9 @@ def _sample_animation(data: _GltfData, animation: int, time: float) -> dict[tupl
 
 
 def _local_matrix(node, pose: dict | None, index: int) -> np.ndarray:
-    if node.matrix is not None and len(node.matrix) == 16 and not pose:
-        return np.asarray(node.matrix, dtype=np.float64).reshape(4, 4).T
+    """A node's local 4x4 (column vectors): its matrix (never animated), or its TRS with ``pose`` on top."""
     if node.matrix is not None and len(node.matrix) == 16:
-        return np.asarray(node.matrix, dtype=np.float64).reshape(4, 4).T  # matrices are not animatable
+        return np.asarray(node.matrix, dtype=np.float64).reshape(4, 4).T
     t = node.translation if node.translation is not None else [0, 0, 0]
     r = node.rotation if node.rotation is not None else [0, 0, 0, 1]
     sc = node.scale if node.scale is not None else [1, 1, 1]

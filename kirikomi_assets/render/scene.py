@@ -63,16 +63,16 @@ class EmbreeVisibility:
         self._faces = np.ascontiguousarray(faces, dtype=np.int32)
         self._mesh = mesh_construction.TriangleMesh(self._scene, self._vertices, self._faces)
 
-    def first_hits(self, origins: np.ndarray, directions: np.ndarray) -> Hits:
+    def first_hits(self, origins: np.ndarray, directions: np.ndarray, threads: int | None = None) -> Hits:
         """Args: origins, directions: shape (N, 3), float32, head-relative; directions unit.
 
-        Large bundles are split over the machine's cores: embreex releases the GIL while embree traces,
-        so threads run in parallel (2 cores: ~1.9x on 512^2).
+        Large bundles are split over ``threads`` (default: the machine's cores, at most 4): embreex
+        releases the GIL while embree traces, so threads run in parallel (2 cores: ~1.9x on 512^2).
         """
         origins = np.ascontiguousarray(origins, dtype=np.float32)
         directions = np.ascontiguousarray(directions, dtype=np.float32)
         n = len(directions)
-        workers = min(_WORKERS, max(1, n // 32768))
+        workers = min(threads or _WORKERS, _WORKERS, max(1, n // 32768))
         if workers == 1:
             out = self._scene.run(origins, directions, output=1)
             return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])

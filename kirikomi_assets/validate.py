@@ -165,17 +165,11 @@ def measure_view(result, setup, detected_hair_slots: np.ndarray, name: str, yaw:
         sample_band = band[ys // s, xs // s]
         part_is_detected_hair = detected_hair_slots[px["part"]]
         off_hair = int(len(np.unique((ys // s * w + xs // s)[sample_band & ~part_is_detected_hair])))
-        uv = fb.get("hair_uvs")
-        hair_idx = idx[px["hair"]]
-        hy, hx = np.divmod(hair_idx, fb.width)
-        slots = fb.scene.hair_slot[px["part"][px["hair"]]]
-        black = np.zeros(len(hair_idx), dtype=bool)
-        from .render.effects import sample_nearest
+        from .render.effects import sample_hair_textures
 
-        for k, mask in enumerate(fb.scene.masks):
-            sel = np.flatnonzero(slots == k)
-            if len(sel):
-                black[sel] = sample_nearest(mask, uv[:, sel]) <= 0
+        hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
+        hy, hx = np.divmod(hair_idx, fb.width)
+        black = mask_value <= 0
         on_black = int(len(np.unique((hy // s * w + hx // s)[black & band[hy // s, hx // s]])))
     return ViewMeasure(name=name, yaw=yaw, pitch=pitch, band_pixels=count, length=length, position=position,
                        curvature=curvature, roughness=_edge_roughness(band), off_hair=off_hair, on_black=on_black,

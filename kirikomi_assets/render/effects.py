@@ -45,6 +45,27 @@ def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return image[y, x]
 
 
+def sample_hair_textures(fb: FrameBuffers, textures: list, fill: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Look a per-hair-target texture up at every visible hair pixel's mask UV.
+
+    Args:
+        textures: one (H, W) image per ``setup.hair`` slot, or None where a slot has none.
+        fill: the value where a slot has no texture.
+    Returns:
+        (hair pixel indices (n,), values (n,) float32); nearest texel, repeat wrap (glTF's default sampler).
+    """
+    px = fb.get("pixels")
+    uv = fb.get("hair_uvs")
+    hair_pixels = px["index"][px["hair"]]
+    slots = fb.scene.hair_slot[px["part"][px["hair"]]]
+    values = np.full(len(hair_pixels), fill, dtype=np.float32)
+    for k, image in enumerate(textures):
+        sel = np.flatnonzero(slots == k)
+        if len(sel) and image is not None:
+            values[sel] = sample_nearest(image, uv[:, sel])
+    return hair_pixels, values
+
+
 class BaseShading(Effect):
     """Two-tone toon shading of every mesh in its material colour (times its base colour texture),
     key light fixed to the camera."""
@@ -154,15 +175,7 @@ class HairMask(Effect):
     modifies = "highlight"
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
-        px = fb.get("pixels")
-        uv = fb.get("hair_uvs")
-        hair_pixels = px["index"][px["hair"]]
-        slots = fb.scene.hair_slot[px["part"][px["hair"]]]
-        factor = np.ones(len(hair_pixels), dtype=np.float32)
-        for k, mask in enumerate(fb.scene.masks):
-            sel = np.flatnonzero(slots == k)
-            if len(sel):
-                factor[sel] = sample_nearest(mask, uv[:, sel])  # repeat wrap: glTF's default sampler
+        hair_pixels, factor = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
         state.highlight[hair_pixels] *= factor
 
 
@@ -175,16 +188,9 @@ class BakedBand(Effect):
     order = 20
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
-        px = fb.get("pixels")
-        uv = fb.get("hair_uvs")
-        hair_pixels = px["index"][px["hair"]]
-        slots = fb.scene.hair_slot[px["part"][px["hair"]]]
+        hair_pixels, alpha = sample_hair_textures(
+            fb, [t.baked[..., 3] if t.baked is not None else None for t in fb.setup.hair])
         coverage = np.zeros(fb.width * fb.height, dtype=np.float32)
-        alpha = np.zeros(len(hair_pixels), dtype=np.float32)
-        for k, target in enumerate(fb.setup.hair):
-            sel = np.flatnonzero(slots == k)
-            if len(sel) and target.baked is not None:
-                alpha[sel] = sample_nearest(target.baked[..., 3], uv[:, sel])
         opacity = fb.setup.params.opacity
         # the texture's alpha already holds the opacity; the composite applies it once more
         coverage[hair_pixels] = np.clip(alpha / opacity, 0, 1) if opacity > 0 else 0.0

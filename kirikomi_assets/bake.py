@@ -402,7 +402,7 @@ def blend_baked(textures: list[np.ndarray], weights: list[tuple[int, float]]) ->
     return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.float32)
 
 
-def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup, root: str):
+def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
     """A small USD layer that sublayers ``base_layer`` and adds the bake attributes to each hair prim."""
     import os
     from pathlib import Path
@@ -417,7 +417,7 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup, root:
     layer = Sdf.Layer.CreateAnonymous(".usda")
     rel_base = os.path.relpath(Path(base_layer).resolve(), path.parent.resolve()).replace(os.sep, "/")
     layer.subLayerPaths.append(rel_base if rel_base.startswith("..") else "./" + rel_base)
-    layer.defaultPrim = root.strip("/")
+    layer.defaultPrim = Sdf.Layer.FindOrOpen(str(base_layer)).defaultPrim
     views = index["views"]
     for target in setup.hair:
         prim_path = target.usd_path

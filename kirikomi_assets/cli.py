@@ -317,7 +317,7 @@ def cmd_process(args) -> int:
 def cmd_bake(args) -> int:
     from .bake import bake_to_dir, parse_view_set, write_bake_layer
     from .files import staged_directory
-    from .pipeline import GLTF_FORMATS, attach, is_kirikomi_layer, load_setup, render_setup
+    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup
 
     if not 16 <= args.size <= 8192:
         raise KirikomiError(f"--size must be in 16..8192, got {args.size}")
@@ -330,27 +330,17 @@ def cmd_bake(args) -> int:
     out = Path(args.output)
     layer_input = is_kirikomi_layer(args.asset)
     with staged_directory(out) as stage:
-        if layer_input:
-            base_layer, root = Path(args.asset), setup.hair[0].usd_path.split("/")[1]
-            root = "/" + root
-        else:
-            attach(character, setup, stage / "kirikomi.usda")
-            base_layer, root = out / "kirikomi.usda", "/Character" if character.format != "usd" else character.usd_root
+        base_layer = Path(args.asset) if layer_input else stage / "kirikomi.usda"
+        if not layer_input:
+            attach(character, setup, base_layer)
         index = bake_to_dir(character, posed, views, args.size, stage, exr=args.exr, progress=progress, existing=out)
-        write_bake_layer(stage / "kirikomi_bake.usda", stage / "kirikomi.usda" if not layer_input else base_layer,
-                         index, setup, root)
+        write_bake_layer(stage / "kirikomi_bake.usda", base_layer, index, setup)
         if not layer_input and character.format in GLTF_FORMATS:
-            from .gltf_ext import write_gltf_with_highlight
-
-            masks = {h.mask_file: (stage / h.mask_file).read_bytes() for h in setup.hair}
-            by_mask = {}
-            for t in index["textures"]:
+            by_mask: dict[str, list[bytes]] = {}
+            for t in index["textures"]:  # unchanged textures stay in OUT, new ones are in the stage
                 src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]
                 by_mask.setdefault(t["mask"], []).append(src.read_bytes())
-            source = Path(character.source)
-            suffix = ".vrm" if character.format.startswith("vrm") else ".glb"
-            write_gltf_with_highlight(character, setup, stage / f"{source.stem}_kirikomi{suffix}", masks,
-                                      bake={"views": index["views"], "png": by_mask})
+            attach_gltf(character, setup, stage, bake={"views": index["views"], "png": by_mask})
     print(f"baked {index['baked_now']} textures ({len(index['textures']) - index['baked_now']} unchanged) for "
           f"{len(views)} views at {args.size}^2 into {out / 'bake'}; layer {out / 'kirikomi_bake.usda'}")
     return 0

@@ -239,15 +239,16 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
 GLTF_FORMATS = ("gltf", "vrm0", "vrm1")
 
 
-def attach_gltf(character: Character, setup: HighlightSetup, out_dir: Path) -> str:
-    """Write ``<source stem>_kirikomi.glb`` (``.vrm`` for VRM) with the glTF extension; masks must exist."""
+def attach_gltf(character: Character, setup: HighlightSetup, out_dir: Path, bake: dict | None = None) -> str:
+    """Write ``<source stem>_kirikomi.glb`` (``.vrm`` for VRM) with the glTF extension; masks must exist in
+    ``out_dir``. ``bake`` (see :func:`~kirikomi_assets.gltf_ext.write_gltf_with_highlight`) embeds baked views."""
     from .gltf_ext import write_gltf_with_highlight
 
     source = Path(character.source)
     suffix = ".vrm" if character.format.startswith("vrm") or source.suffix.lower() == ".vrm" else ".glb"
     out = out_dir / f"{source.stem}_kirikomi{suffix}"
     masks = {h.mask_file: (out_dir / h.mask_file).read_bytes() for h in setup.hair}
-    write_gltf_with_highlight(character, setup, out, masks)
+    write_gltf_with_highlight(character, setup, out, masks, bake=bake)
     return str(out.relative_to(out_dir))
 
 

@@ -69,6 +69,13 @@ def _add_mask_options(p: argparse.ArgumentParser) -> None:
                    help="xatlas unwrap: only when the hair UVs are missing/collapsed/overlapping (auto)")
 
 
+def _add_setup_options(p: argparse.ArgumentParser) -> None:
+    """What builds a setup from an asset: band parameters, detection overrides, mask options."""
+    _add_param_options(p)
+    _add_fit_options(p)
+    _add_mask_options(p)
+
+
 def _add_view_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("views (default: the five thesis views)")
     g.add_argument("--views", metavar="NAMES", help="comma list of front, face_up, face_down, side, diagonal, "
@@ -451,9 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
             "OUT/<name>_kirikomi.glb|.vrm carrying the KIRIKOMI_hair_highlight extension.", cmd_process)
     p.add_argument("asset", nargs="?", help="character asset (default: the built-in demo)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
-    _add_param_options(p)
-    _add_fit_options(p)
-    _add_mask_options(p)
+    _add_setup_options(p)
     _add_view_options(p)
 
     p = add("demo", "write the procedural demo character",
@@ -491,18 +496,14 @@ def build_parser() -> argparse.ArgumentParser:
             "attributes, with the masks beside it.", cmd_attach)
     p.add_argument("asset")
     p.add_argument("-o", "--output", required=True, metavar="LAYER", help="output .usda or .usdc")
-    _add_param_options(p)
-    _add_fit_options(p)
-    _add_mask_options(p)
+    _add_setup_options(p)
 
     p = add("preview", "render previews of the composite",
             "Render the kirikomi composite from views of an asset, or of a layer written by attach/process "
             "(its stored setup, with --params/--set on top).", cmd_preview)
     p.add_argument("asset", help="asset or kirikomi layer (.usda/.usdc)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
-    _add_param_options(p)
-    _add_fit_options(p)
-    _add_mask_options(p)
+    _add_setup_options(p)
     _add_view_options(p)
 
     p = add("bake", "bake the view-dependent band into UV-space textures",
@@ -523,9 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fov", type=float, default=30.0, metavar="DEG", help="vertical field of view (30)")
     p.add_argument("--exr", action="store_true", help="also write linear half-float EXR textures")
     _add_time_options(p)
-    _add_param_options(p)
-    _add_fit_options(p)
-    _add_mask_options(p)
+    _add_setup_options(p)
 
     p = add("validate", "check highlight setups across a view sweep (a gate for asset pipelines)",
             "Render a sweep of views of each asset or kirikomi layer (folders: every asset in them), measure the "

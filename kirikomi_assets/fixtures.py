@@ -122,6 +122,20 @@ def skinned_demo(hair_name: str = "Hair", merge_hair_into_face: bool = False, fa
     return c
 
 
+def _y_up_stage(frames: int | None = None):
+    """An in-memory Y-up stage in metres; with ``frames``, time codes 0..frames at 24 per second."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    if frames is not None:
+        stage.SetStartTimeCode(0)
+        stage.SetEndTimeCode(frames)
+        stage.SetTimeCodesPerSecond(24)
+    return stage
+
+
 def write_variants(out: str | Path) -> list[Path]:
     """The hard variants as files, each breaking one assumption a naive loader would make."""
     from .io.usd import write_usd_geometry
@@ -206,12 +220,7 @@ def _write_usd_animated(path: Path) -> Path:
     write_usd_geometry(generate_demo(SMALL), tmp_geo)
     try:
         with atomic_path(path) as tmp:
-            stage = Usd.Stage.CreateInMemory()
-            UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-            UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-            stage.SetStartTimeCode(0)
-            stage.SetEndTimeCode(24)
-            stage.SetTimeCodesPerSecond(24)
+            stage = _y_up_stage(frames=24)
             src = Usd.Stage.Open(str(tmp_geo))
             Sdf.CopySpec(src.GetRootLayer(), "/Character", stage.GetRootLayer(), "/Character")
             root = UsdGeom.Xformable(stage.GetPrimAtPath("/Character"))
@@ -241,9 +250,7 @@ def _write_usd_zup_subtree(path: Path) -> Path:
     write_usd_geometry(c, tmp_geo)
     try:
         with atomic_path(path) as tmp:
-            stage = Usd.Stage.CreateInMemory()
-            UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-            UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+            stage = _y_up_stage()
             root = UsdGeom.Xform.Define(stage, "/World")
             stage.SetDefaultPrim(root.GetPrim())
             sub = UsdGeom.Xform.Define(stage, "/World/ZupRoot")
@@ -267,7 +274,7 @@ def _write_usd_zup_subtree(path: Path) -> Path:
 def _write_usd_skinned(path: Path, merge_hair_into_face: bool = False) -> Path:
     """The skinned demo as UsdSkel: a SkelRoot, a Skeleton (Hips > Neck > Head > HairFront, HairBack), a
     SkelAnimation nodding the head (time codes 0..24 at 24 fps), meshes bound with joint indices/weights."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
+    from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
 
     from .files import atomic_path
     from .io.usd import prim_name
@@ -278,12 +285,7 @@ def _write_usd_skinned(path: Path, merge_hair_into_face: bool = False) -> Path:
         by_index[k] = j.name if j.parent < 0 else f"{by_index[j.parent]}/{j.name}"
         paths.append(by_index[k])
     with atomic_path(path) as tmp:
-        stage = Usd.Stage.CreateInMemory()
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        stage.SetStartTimeCode(0)
-        stage.SetEndTimeCode(24)
-        stage.SetTimeCodesPerSecond(24)
-        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        stage = _y_up_stage(frames=24)
         root = UsdSkel.Root.Define(stage, "/Character")
         stage.SetDefaultPrim(root.GetPrim())
         skel = UsdSkel.Skeleton.Define(stage, "/Character/Skel")
@@ -340,7 +342,7 @@ def _write_usd_skinned(path: Path, merge_hair_into_face: bool = False) -> Path:
 def _write_usd_material_subsets(path: Path) -> Path:
     """The demo as one USD mesh whose materials are bound per GeomSubset (how DCCs export a multi-material
     mesh): hair is known only by its subset and material."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
+    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
     from .files import atomic_path
     from .io.usd import prim_name
@@ -355,9 +357,7 @@ def _write_usd_material_subsets(path: Path) -> Path:
         offset += len(part.vertices)
     verts, faces, uvs, face_material = map(np.concatenate, (verts, faces, uvs, face_material))
     with atomic_path(path) as tmp:
-        stage = Usd.Stage.CreateInMemory()
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        stage = _y_up_stage()
         root = UsdGeom.Xform.Define(stage, "/Character")
         stage.SetDefaultPrim(root.GetPrim())
         mesh = UsdGeom.Mesh.Define(stage, "/Character/Body")

@@ -2,7 +2,7 @@
 
 For a view v and each texel of a hair UV layout: the hair surface point p under the texel (interpolated
 from the triangle covering it), the ray from v's eye through p, its first hit on the highlight sphere,
-the band value there for view v (the renderer's own :func:`band_offsets`, no second copy of the
+the band value there for view v (the thesis's test through :func:`band_inside`, no second copy of the
 formulas), times the mask. Texels whose ray misses the sphere are transparent. The result is dilated
 across UV seams like the mask.
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ParameterError
-from .highlight import band_offsets, view_terms
+from .highlight import band_inside, view_terms_for
 from .render.buffers import intersect_sphere
 from .render.camera import Camera, orbit_camera
 from .setup import HeadFrame, HighlightSetup, Sphere
@@ -92,10 +92,8 @@ def band_coverage_at_points(setup: HighlightSetup, camera: Camera, points: np.nd
     directions = (points - camera.eye).astype(np.float32)  # float64 only where the eye is far: see intersect
     directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), np.float32(1e-30))
     hit, normal = intersect_sphere(eye, directions, setup.sphere.radius)
-    terms = view_terms(params, setup.frame.up, setup.frame.forward, setup.world_up, camera.eye,
-                       setup.sphere.center, camera.true_up, camera.forward)
-    x, half_width = band_offsets(normal, setup.frame.up, terms, params)
-    return ((np.abs(x) < half_width) & hit).astype(np.float32)
+    terms = view_terms_for(setup, camera)
+    return (band_inside(normal, setup.frame.up, terms, params) & hit).astype(np.float32)
 
 
 def dilation_map(covered: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarray]:
@@ -438,3 +436,65 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
     with atomic_path(path) as tmp:
         layer.Export(str(tmp))
     return path
+
+
+@dataclass(frozen=True)
+class BakeOptions:
+    """Options of :func:`bake_asset`.
+
+    Attributes:
+        views: the view set (:func:`parse_view_set`: ``thesis``, ``fibonacci:N``, ``grid``, names).
+        sweep: yaw=/pitch= ranges for ``views='grid'``.
+        size: texture size in texels (square).
+        distance: camera distance in sphere radii; fov_y: vertical field of view, degrees.
+        exr: also write linear half-float EXRs.
+        time: seconds into the asset's animation (the band is baked as the head sits then).
+    """
+
+    views: str = "thesis"
+    sweep: tuple[str, ...] = ()
+    size: int = 1024
+    distance: float = DEFAULT_DISTANCE
+    fov_y: float = 30.0
+    exr: bool = False
+    time: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.size, int) or not 16 <= self.size <= 8192:
+            raise ParameterError(f"bake option 'size' must be an integer in 16..8192, got {self.size!r}")
+
+
+def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: dict | None = None,
+               fit_options=None, mask_options=None, progress=lambda m, i, n: None) -> dict:
+    """``kirikomi bake``: an asset or a kirikomi layer -> ``out_dir`` with ``bake/`` (textures and
+    ``index.json``), ``kirikomi_bake.usda`` (sublayering the setup layer, which is written too for a raw
+    asset) and, for glTF sources, the GLB copy listing the textures. Returns the bake index.
+
+    Textures whose inputs did not change since the last bake into ``out_dir`` are not baked again.
+    """
+    from pathlib import Path
+
+    from .files import staged_directory
+    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup
+
+    options = options or BakeOptions()
+    views = parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
+    progress("loading and preparing the setup", 0, 1)
+    character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)
+    posed = render_setup(character, setup)
+    out = Path(out_dir)
+    layer_input = is_kirikomi_layer(asset)
+    with staged_directory(out) as stage:
+        base_layer = Path(asset) if layer_input else stage / "kirikomi.usda"
+        if not layer_input:
+            attach(character, setup, base_layer)
+        index = bake_to_dir(character, posed, views, options.size, stage, exr=options.exr, progress=progress,
+                            existing=out)
+        write_bake_layer(stage / "kirikomi_bake.usda", base_layer, index, setup)
+        if not layer_input and character.format in GLTF_FORMATS:
+            by_mask: dict[str, list[bytes]] = {}
+            for t in index["textures"]:  # unchanged textures stay in OUT, new ones are in the stage
+                src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]
+                by_mask.setdefault(t["mask"], []).append(src.read_bytes())
+            index["gltf"] = attach_gltf(character, setup, stage, bake={"views": index["views"], "png": by_mask})
+    return index

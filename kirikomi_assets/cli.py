@@ -1,7 +1,9 @@
 """The ``kirikomi`` command line: parses options, calls the library, maps errors to exit codes.
 
 Exit codes: 0 ok; 1 findings (validation failed); 2 bad input or usage (the message names the file,
-mesh or parameter). Progress goes to stderr, results to stdout.
+mesh or parameter). Progress goes to stderr, results to stdout. Every command's work is one library
+call (``pipeline.process``, ``bake.bake_asset``, ``validate.validate_paths`` ...); this module only turns
+options into the typed options objects those take, and their results into lines.
 """
 
 from __future__ import annotations
@@ -14,20 +16,7 @@ from pathlib import Path
 
 from .errors import KirikomiError
 
-EPILOG_PARAMS = """\
-band parameters (--set NAME=VALUE, or a JSON file with --params; thesis symbols in brackets):
-  width [e]            maximum vertical width of the band, units of A.N      (default 0.30)
-  offset [h]           band position along the head-up axis A               (default 0.45)
-  upper_limit [i]      highest band position as the camera pitches          (default 0.60)
-  lower_limit [j]      lowest band position                                 (default 0.20)
-  cut [n]              where the cut-in ends; larger = shorter band          (default 0.05)
-  profile_length [r]   length kept when seen from the side, 0..1            (default 0.5)
-  color                linear r,g,b in 0..1, or #rrggbb (sRGB)              (default 0.62,0.74,1)
-  opacity              0..1                                                 (default 0.8)
-  width_mode           paper (eq 2.9 as printed) | mirrored (back = front)  (default paper)
-  cut_side             right (thesis: widest at screen right) | left        (default right)
-  effects              comma list of render effects: base,highlight,mask    (default all)
-"""
+EXIT_CODES = "exit codes: 0 ok, 1 findings (validate), 2 bad input or usage"
 
 
 class _Progress:
@@ -42,8 +31,13 @@ class _Progress:
             print(f"[{time.perf_counter() - self.start:6.2f}s] {message}", file=sys.stderr, flush=True)
 
 
+def _split_items(values: list[str] | None) -> list[str]:
+    """Repeatable options whose value may hold several space-separated items (``--sweep "yaw=.. pitch=.."``)."""
+    return [item for v in values or [] for item in v.split()]
+
+
 def _add_param_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("highlight parameters")
+    g = p.add_argument_group("highlight parameters (listed below)")
     g.add_argument("--params", metavar="FILE", help="JSON file of band parameters (schema: "
                    "schemas/kirikomi_params.schema.json)")
     g.add_argument("--set", dest="sets", action="append", metavar="NAME=VALUE", default=[],
@@ -53,10 +47,14 @@ def _add_param_options(p: argparse.ArgumentParser) -> None:
 def _add_fit_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("head and hair detection")
     g.add_argument("--head", metavar="MESH", help="mesh (name or path) to fit the sphere to")
-    g.add_argument("--hair", nargs="+", metavar="MESH", default=[], help="the hair meshes (names or paths)")
-    g.add_argument("--exclude", nargs="+", metavar="MESH", default=[], help="meshes never to treat as hair")
+    g.add_argument("--hair", action="append", metavar="MESH", default=[],
+                   help="a hair mesh (name or path, as inspect lists them); repeat for several")
+    g.add_argument("--exclude", action="append", metavar="MESH", default=[],
+                   help="a mesh never to treat as hair; repeat for several")
     g.add_argument("--sphere", metavar="X,Y,Z,R", help="set the highlight sphere by hand (world coordinates and "
                    "units of the asset) instead of the fitted one")
+    g.add_argument("--detector", default="names", metavar="NAME",
+                   help="head/hair detector plugin (entry-point group kirikomi_assets.detectors; built in: names)")
 
 
 def _add_mask_options(p: argparse.ArgumentParser) -> None:
@@ -80,11 +78,12 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("views (default: the five thesis views)")
     g.add_argument("--views", metavar="NAMES", help="comma list of front, face_up, face_down, side, diagonal, "
                    "back, top")
-    g.add_argument("--sweep", nargs="+", metavar="AXIS=A:B:S", help="orbit sweep in the head frame, degrees: "
-                   "yaw=-90:90:45 pitch=-30:30:30")
-    g.add_argument("--camera", nargs="+", action="append", metavar="KEY=VALUE", default=[],
-                   help="explicit camera in the asset's world coordinates: eye=x,y,z target=x,y,z "
-                        "[up=x,y,z] [fov=deg] [name=label] (repeatable)")
+    g.add_argument("--sweep", action="append", metavar="AXIS=A:B:S", help="orbit sweep in the head frame, degrees "
+                   "from A to B in steps of S, e.g. --sweep yaw=-90:90:45 --sweep pitch=-30:30:30 (or both in one "
+                   "quoted value); a single number is one angle")
+    g.add_argument("--camera", action="append", metavar="'KEY=VALUE ...'", default=[],
+                   help="explicit camera in the asset's world coordinates, one quoted value: "
+                        "'eye=x,y,z target=x,y,z [up=x,y,z] [fov=deg] [name=label]' (repeatable)")
     g = p.add_argument_group("rendering")
     g.add_argument("--size", type=int, default=512, metavar="PX", help="image width and height (512)")
     g.add_argument("--samples", type=int, default=1, metavar="N", help="rays per pixel per axis; 2 = 4 rays (1)")
@@ -95,7 +94,7 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_time_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("animation (glTF animations, USD time samples)")
+    g = p.add_argument_group("animation (glTF/VRM animations, USD time samples, UsdSkel)")
     g.add_argument("--time", type=float, metavar="SECONDS", help="pose the character at this time")
     g.add_argument("--frame", type=float, metavar="N", help="pose at frame N (N / --fps seconds)")
     g.add_argument("--fps", type=float, default=24.0, help="frames per second for --frame (24)")
@@ -119,7 +118,8 @@ def _fit_options(args):
             raise ParameterError(f"--sphere '{args.sphere}' is not X,Y,Z,R") from exc
         if len(sphere) != 4:
             raise ParameterError(f"--sphere '{args.sphere}' needs four numbers X,Y,Z,R")
-    return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere)
+    return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
+                      detector=args.detector)
 
 
 def _overrides(args) -> dict:
@@ -148,7 +148,8 @@ def _view_spec(args):
     from .pipeline import ViewSpec
 
     names = tuple(v.strip() for v in args.views.split(",") if v.strip()) if args.views else ()
-    return ViewSpec(names=names, sweep=tuple(args.sweep or ()), cameras=tuple(tuple(c) for c in args.camera))
+    return ViewSpec(names=names, sweep=tuple(_split_items(args.sweep)),
+                    cameras=tuple(tuple(c.split()) for c in args.camera))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -172,41 +173,13 @@ def cmd_demo(args) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from .errors import DetectionError
-    from .fit import NameDetector, detect_and_fit
-    from .masks import uv_problem
-    from .pipeline import load_character
+    from .pipeline import inspect_character, load_character
 
-    character = load_character(args.asset)
-    lo, hi = character.bounds()
-    problem = ""
-    try:  # the same detection as fit/process, which may split hair out of shared meshes
-        candidate_list = detect_and_fit(character).candidates
-    except DetectionError as exc:
-        candidate_list = NameDetector().classify(character)
-        problem = str(exc)
-    candidates = {c.part: c for c in candidate_list}
-    hint = character.head_hint
-    info = {
-        "source": character.source, "format": character.format,
-        "units": {"meters_per_unit": character.meters_per_unit, "world_up": character.world_up.tolist()},
-        "bounds": {"min": lo.tolist(), "max": hi.tolist()},
-        "head_joint": {"name": hint.joint_name, "reason": hint.joint_reason,
-                       "position": None if hint.joint_position is None else hint.joint_position.tolist(),
-                       "forward": hint.forward.tolist()},
-        "joints": len(character.joints),
-        "spring_groups": sorted({j.spring_group for j in character.joints if j.spring_group}),
-        "meshes": [{"name": p.name, "path": p.path, "triangles": int(len(p.faces)),
-                    "material": character.material_name(p), "uvs": uv_problem(p) or "usable",
-                    "skinned": p.skin_joints is not None,
-                    "role": candidates[p.name].role, "taken": candidates[p.name].taken,
-                    "reason": candidates[p.name].reason} for p in character.parts],
-        "warnings": character.warnings,
-        "problem": problem,
-    }
+    info = inspect_character(load_character(args.asset), detector=args.detector)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
+    lo, hi = info["bounds"]["min"], info["bounds"]["max"]
     print(f"{info['source']}  [{info['format']}]  up {info['units']['world_up']}  "
           f"{info['units']['meters_per_unit']} m/unit")
     print(f"bounds {[round(float(x), 4) for x in lo]} .. {[round(float(x), 4) for x in hi]}")
@@ -216,13 +189,13 @@ def cmd_inspect(args) -> int:
     print(f"head joint: {hj['name'] or '(none)'} {where} {why}  forward {hj['forward']}")
     if info["joints"]:
         print(f"{info['joints']} joints; spring-bone groups: {', '.join(info['spring_groups']) or '(none)'}")
-    print(f"{len(character.parts)} meshes:")
+    print(f"{len(info['meshes'])} meshes:")
     for m in info["meshes"]:
         mark = "+" if m["taken"] else "-"
         print(f"  {mark} {m['name']:<24} {m['triangles']:>7} tris  role={m['role']:<5} uvs: {m['uvs']}")
         print(f"      {m['reason']}")
-    if problem:
-        print(f"problem: {problem}")
+    if info["problem"]:
+        print(f"problem: {info['problem']}")
     return 0
 
 
@@ -231,8 +204,10 @@ def cmd_fit(args) -> int:
     from .pipeline import apply_sphere_override, load_character
 
     character = load_character(args.asset)
-    fit = detect_and_fit(character, head=args.head, hair=args.hair or None, exclude=args.exclude)
-    apply_sphere_override(fit, _fit_options(args).sphere)
+    options = _fit_options(args)
+    fit = detect_and_fit(character, head=options.head, hair=list(options.hair) or None,
+                         exclude=list(options.exclude), detector=options.detector)
+    apply_sphere_override(fit, options.sphere)
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))
         return 0
@@ -251,25 +226,17 @@ def cmd_fit(args) -> int:
 
 def cmd_mask(args) -> int:
     from .files import staged_directory
-    from .pipeline import build_setup, load_character, write_masks
-    from .render.images import write_png
+    from .highlight import HighlightParams
+    from .pipeline import build_setup, load_character, write_mask_files
 
     character = load_character(args.asset)
-    from .highlight import HighlightParams
-
     _, setup = build_setup(character, HighlightParams(), _fit_options(args), _mask_options(args))
     with staged_directory(args.output) as stage:
-        files = write_masks(setup, stage)
-        for hair in setup.hair:
-            if hair.uv_source == "xatlas":
-                from .masks import rasterize_uv_triangles
-
-                layout = rasterize_uv_triangles(hair.uvs, character.part(hair.part).faces, args.mask_size)
-                files.append(str(write_png(stage / "masks" / f"{hair.part}_xatlas_layout.png", layout)
-                                 .relative_to(stage)))
+        files = write_mask_files(character, setup, stage)
     for hair in setup.hair:
         print(f"{hair.part}: {hair.mask_file}  ({hair.uv_reason}; {100 * float((hair.mask > 0).mean()):.1f}% "
               f"of texels allowed)")
+    print(f"wrote {', '.join(str(Path(args.output) / f) for f in files)}")
     return 0
 
 
@@ -283,7 +250,9 @@ def cmd_attach(args) -> int:
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
     with staged_directory(out.parent) as stage:
         files = attach(character, setup, stage / out.name)
-    print(f"wrote {out} referencing {files.get('geometry', character.source)}; masks: {', '.join(files['masks'])}")
+    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files["masks"]]
+    print(f"wrote {', '.join(str(out.parent / f) for f in written)}; the layer references "
+          f"{files.get('geometry', character.source)}")
     return 0
 
 
@@ -300,7 +269,8 @@ def cmd_preview(args) -> int:
     results = render_views(character, setup, cams, options, progress=progress)
     with staged_directory(args.output) as stage:
         files = write_previews(results, stage, exr=args.exr, title=f"kirikomi - {Path(args.asset).name}")
-    print(f"wrote {len(results)} previews and {Path(args.output) / files['contact_sheet']}")
+    print(f"wrote {len(results)} previews in {Path(args.output) / 'previews'} and "
+          f"{Path(args.output) / files['contact_sheet']}")
     return 0
 
 
@@ -314,42 +284,28 @@ def cmd_process(args) -> int:
     summary = process(args.asset, args.output, options, overrides=overrides, progress=progress)
     out = Path(args.output)
     c = summary["sphere"]["center"]
+    files = summary["files"]
     print(f"head {', '.join(summary['head']['parts']) or '-'}; hair {', '.join(h['part'] for h in summary['hair'])}")
     print(f"sphere centre ({c[0]:.5g}, {c[1]:.5g}, {c[2]:.5g}) radius {summary['sphere']['radius']:.5g}")
-    print(f"wrote {out / summary['files']['layer']}, {out / summary['files']['contact_sheet']}, "
-          f"{out / 'summary.json'}")
+    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []),
+               *([files["gltf"]] if "gltf" in files else []), files["contact_sheet"], files["summary"]]
+    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks and "
+          f"{len(files['previews'])} previews")
     return 0
 
 
 def cmd_bake(args) -> int:
-    from .bake import bake_to_dir, parse_view_set, write_bake_layer
-    from .files import staged_directory
-    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup
+    from .bake import BakeOptions, bake_asset
 
-    if not 16 <= args.size <= 8192:
-        raise KirikomiError(f"--size must be in 16..8192, got {args.size}")
-    views = parse_view_set(args.views, distance=args.distance, fov_y=args.fov, sweep=tuple(args.sweep or ()))
-    progress = _Progress(args.quiet)
-    progress("loading and preparing the setup", 0, 1)
-    character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args),
-                                     time=_time(args))
-    posed = render_setup(character, setup)
+    options = BakeOptions(views=args.views, sweep=tuple(_split_items(args.sweep)), size=args.size,
+                          distance=args.distance, fov_y=args.fov, exr=args.exr, time=_time(args))
+    index = bake_asset(args.asset, args.output, options, _overrides(args), _fit_options(args), _mask_options(args),
+                       progress=_Progress(args.quiet))
     out = Path(args.output)
-    layer_input = is_kirikomi_layer(args.asset)
-    with staged_directory(out) as stage:
-        base_layer = Path(args.asset) if layer_input else stage / "kirikomi.usda"
-        if not layer_input:
-            attach(character, setup, base_layer)
-        index = bake_to_dir(character, posed, views, args.size, stage, exr=args.exr, progress=progress, existing=out)
-        write_bake_layer(stage / "kirikomi_bake.usda", base_layer, index, setup)
-        if not layer_input and character.format in GLTF_FORMATS:
-            by_mask: dict[str, list[bytes]] = {}
-            for t in index["textures"]:  # unchanged textures stay in OUT, new ones are in the stage
-                src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]
-                by_mask.setdefault(t["mask"], []).append(src.read_bytes())
-            attach_gltf(character, setup, stage, bake={"views": index["views"], "png": by_mask})
+    gltf = f", {out / index['gltf']}" if index.get("gltf") else ""
     print(f"baked {index['baked_now']} textures ({len(index['textures']) - index['baked_now']} unchanged) for "
-          f"{len(views)} views at {args.size}^2 into {out / 'bake'}; layer {out / 'kirikomi_bake.usda'}")
+          f"{len(index['views'])} views at {args.size}^2 into {out / 'bake'}; wrote {out / 'bake' / 'index.json'}, "
+          f"{out / 'kirikomi_bake.usda'}{gltf}")
     return 0
 
 
@@ -376,10 +332,8 @@ def cmd_validate(args) -> int:
     for r in rules:
         if r not in known:
             raise KirikomiError(f"unknown rule '{r}'; see kirikomi validate --list-rules")
-    from .parameters import gather_overrides
-
-    overrides = gather_overrides(args.params, args.sets) or None
-    sweep = tuple(args.sweep) if args.sweep else tuple((config or {}).get("sweep", DEFAULT_SWEEP))
+    overrides = _overrides(args) or None
+    sweep = tuple(_split_items(args.sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
                               keep_images=bool(args.html))
     results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
@@ -409,27 +363,30 @@ def cmd_validate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_accuracy, bench_bake, bench_render
+    from . import bench
 
     progress = _Progress(args.quiet)
-    if args.what == "bake":
-        report = bench_bake(sizes=tuple(args.sizes or (256, 512, 1024, 2048)), counts=tuple(args.counts),
-                            faces=args.faces or 20000, plot=args.plot, k=args.k, progress=progress)
-    elif args.what == "accuracy":
-        report = bench_accuracy(size=(args.sizes or [256])[0], repeat=args.repeat,
-                                reference_samples=args.reference_samples, faces=args.faces or 20000,
-                                plot=args.plot, progress=progress)
+    if args.bench == "bake":
+        report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
+                                  plot=args.plot, k=args.k, progress=progress)
+    elif args.bench == "accuracy":
+        report = bench.bench_accuracy(size=args.size, repeat=args.repeat, reference_samples=args.reference_samples,
+                                      faces=args.faces, plot=args.plot, progress=progress)
     else:
-        report = bench_render(faces=args.faces or 80000, sizes=tuple(args.sizes or (512, 1024)), repeat=args.repeat,
-                              progress=progress)
+        report = bench.bench_render(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat,
+                                    progress=progress)
     print(report.text)
     if args.json:
-        Path(args.json).write_text(json.dumps(report.data, indent=2) + "\n")
+        from .files import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(report.data, indent=2) + "\n")
     return 0
 
 
 # ---------------------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = argparse.ArgumentParser(
         prog="kirikomi",
         description="Kirikomi (cut-in) anime hair highlights for character assets: find the head and hair, "
@@ -439,15 +396,18 @@ def build_parser() -> argparse.ArgumentParser:
                "Then:        kirikomi process character.vrm -o out --views front,side --set width=0.25\n"
                "             kirikomi validate characters/ --html report.html --jobs 2\n"
                "             kirikomi bake out/kirikomi.usda -o baked --views fibonacci:64 --size 512\n"
-               "Each command has --help. Exit codes: 0 ok, 1 findings, 2 bad input.",
+               "Each command has --help with an example. " + EXIT_CODES + ".",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version="kirikomi_assets 0.1.0")
+    parser.add_argument("--version", action="version", version=f"kirikomi_assets {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    def add(name, help_text, description, func):
-        p = sub.add_parser(name, help=help_text, description=description, epilog=EPILOG_PARAMS,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
-        p.set_defaults(func=func)
+    def add(name, help_text, description, func, example, params=False, parent=sub):
+        from .parameters import cli_help
+
+        epilog = f"example:\n  {example}\n\n" + (cli_help() + "\n" if params else "") + EXIT_CODES
+        p = parent.add_parser(name, help=help_text, description=description, epilog=epilog,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.set_defaults(func=func, parser=p)
         p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
         return p
 
@@ -455,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
             "Run every step on ASSET (glTF/GLB/VRM/USD/USDZ), or on the built-in demo character when no "
             "asset is given. Writes OUT/kirikomi.usda (the setup, referencing the geometry), OUT/masks/, "
             "OUT/previews/, OUT/contact_sheet.png and OUT/summary.json; for glTF/VRM sources also "
-            "OUT/<name>_kirikomi.glb|.vrm carrying the KIRIKOMI_hair_highlight extension.", cmd_process)
+            "OUT/<name>_kirikomi.glb|.vrm carrying the KIRIKOMI_hair_highlight extension.", cmd_process,
+            "kirikomi process character.vrm -o out --views front,side --set width=0.25", params=True)
     p.add_argument("asset", nargs="?", help="character asset (default: the built-in demo)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
     _add_setup_options(p)
@@ -463,7 +424,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("demo", "write the procedural demo character",
             "Write the built-in toon character (head, face, bumpy hair clumps with UVs, body) as .glb "
-            "(glTF conventions: +Y up, faces +Z, metres) or .usda/.usdc. Deterministic for a seed.", cmd_demo)
+            "(glTF conventions: +Y up, faces +Z, metres) or .usda/.usdc. Deterministic for a seed.", cmd_demo,
+            "kirikomi demo -o demo.glb --faces 80000 --seed 3")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="output .glb, .usda or .usdc")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
     p.add_argument("--faces", type=int, default=20000, help="approximate triangle count (20000)")
@@ -471,20 +433,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("inspect", "list meshes, materials, UVs and detection candidates",
             "Show what kirikomi sees in an asset: units, up axis, head joint, every mesh with its material, "
-            "UV state and the role detection gives it, with the reason.", cmd_inspect)
+            "UV state and the role detection gives it, with the reason.", cmd_inspect,
+            "kirikomi inspect character.vrm --json > seen.json")
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--detector", default="names", metavar="NAME", help="head/hair detector plugin (names)")
 
     p = add("fit", "find head and hair and fit the highlight sphere",
             "Find the head and hair meshes and fit the highlight sphere to the head; prints what was chosen "
-            "and why. The sphere is in the asset's own world coordinates and units.", cmd_fit)
+            "and why. The sphere is in the asset's own world coordinates and units.", cmd_fit,
+            "kirikomi fit character.glb --hair Hair_front --hair Hair_back --exclude Eyebrows")
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     _add_fit_options(p)
 
     p = add("mask", "make the UV hair masks",
             "Write one hair texture mask per hair material (white = the band may appear, black = never), "
-            "unwrapping with xatlas where the hair has no usable UVs.", cmd_mask)
+            "unwrapping with xatlas where the hair has no usable UVs (the generated layout is written beside "
+            "its mask, to paint on).", cmd_mask, "kirikomi mask character.glb -o masks_out --mask-size 2048")
     p.add_argument("asset")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     _add_fit_options(p)
@@ -493,14 +459,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("attach", "write the USD layer carrying the highlight setup",
             "Write a USD layer that references the asset's geometry (glTF sources are converted to "
             "geometry.usdc beside it) and carries the setup as KirikomiHighlightAPI / KirikomiHairAPI "
-            "attributes, with the masks beside it.", cmd_attach)
+            "attributes, with the masks beside it.", cmd_attach,
+            "kirikomi attach character.usdz -o setup/kirikomi.usda --set offset=0.5", params=True)
     p.add_argument("asset")
     p.add_argument("-o", "--output", required=True, metavar="LAYER", help="output .usda or .usdc")
     _add_setup_options(p)
 
     p = add("preview", "render previews of the composite",
             "Render the kirikomi composite from views of an asset, or of a layer written by attach/process "
-            "(its stored setup, with --params/--set on top).", cmd_preview)
+            "(its stored setup, with --params/--set on top).", cmd_preview,
+            "kirikomi preview out/kirikomi.usda -o shots --sweep yaw=-90:90:45 --size 1024", params=True)
     p.add_argument("asset", help="asset or kirikomi layer (.usda/.usdc)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     _add_setup_options(p)
@@ -511,13 +479,14 @@ def build_parser() -> argparse.ArgumentParser:
             "the hair's UV layout (straight alpha; PNG sRGB + linear alpha, --exr for linear half floats), write "
             "OUT/bake/index.json and OUT/kirikomi_bake.usda (the setup layer with kirikomi:bake:* attributes on "
             "the hair prims), and for glTF sources a GLB whose extension lists the textures. Views are in the "
-            "head frame. An unchanged input and setup re-bakes nothing.", cmd_bake)
+            "head frame. An unchanged input and setup re-bakes nothing.", cmd_bake,
+            "kirikomi bake out/kirikomi.usda -o baked --views fibonacci:64 --size 512", params=True)
     p.add_argument("asset", help="asset or kirikomi layer")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
     p.add_argument("--views", default="thesis", help="thesis | fibonacci:N | grid (with --sweep) | comma list of "
                    "view names (thesis)")
-    p.add_argument("--sweep", nargs="+", metavar="AXIS=A:B:S", help="for --views grid: yaw=-180:180:45 "
-                   "pitch=-30:30:30")
+    p.add_argument("--sweep", action="append", metavar="AXIS=A:B:S", help="for --views grid: --sweep "
+                   "yaw=-180:180:45 --sweep pitch=-30:30:30")
     p.add_argument("--size", type=int, default=1024, metavar="N", help="texture size (1024)")
     p.add_argument("--distance", type=float, default=6.76, metavar="RADII", help="camera distance in sphere radii "
                    "(6.76: the previews' framing)")
@@ -529,14 +498,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("validate", "check highlight setups across a view sweep (a gate for asset pipelines)",
             "Render a sweep of views of each asset or kirikomi layer (folders: every asset in them), measure the "
             "band on the pixels and report findings per rule. Raw assets are fitted and masked first. Exit codes: "
-            "0 no errors (no warnings with --strict), 1 findings, 2 something could not be checked.", cmd_validate)
+            "0 no errors (no warnings with --strict), 1 findings, 2 something could not be checked.", cmd_validate,
+            "kirikomi validate characters/ --json report.json --html report.html --jobs 2", params=True)
     p.add_argument("paths", nargs="*", metavar="PATH", help="assets, layers or folders")
-    p.add_argument("--sweep", nargs="+", metavar="AXIS=A:B:S", help="yaw=-180:180:45 pitch=-30:30:30 (default); "
-                   "front, back, side, face up and face down are always included")
+    p.add_argument("--sweep", action="append", metavar="AXIS=A:B:S", help="--sweep yaw=-180:180:45 --sweep "
+                   "pitch=-30:30:30 (the default); front, back, side, face up and face down are always included")
     p.add_argument("--rules", metavar="ID,...", help="only these rules (see --list-rules)")
     p.add_argument("--list-rules", action="store_true", help="list the rules with their defaults and exit")
-    p.add_argument("--config", metavar="FILE", help='JSON: {"rules": {ID: {"severity": ..., "thresholds": {...}}}, '
-                   '"sweep": [...]}')
+    p.add_argument("--config", metavar="FILE", help='JSON: {"rules": {"ID": {"severity": "warning", "thresholds": '
+                   '{...}}}, "sweep": ["yaw=-180:180:45", "pitch=-30:30:30"]}')
     p.add_argument("--json", metavar="FILE",
                    help="write the findings as JSON (schemas/kirikomi_validation.schema.json)")
     p.add_argument("--html", metavar="FILE", help="write a self-contained HTML report")
@@ -546,30 +516,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
 
-    p = add("bench", "measure speed and accuracy",
-            "bench render: median time per view and its parts at each size, next to embree's primary "
-            "visibility alone for the same rays, measured side by side in one run.\n"
-            "bench accuracy: for each band-edge setting (hard/analytic x rays per pixel), the error of the "
-            "band against a high-sample reference on edge pixels, time per view and ratio to the cheapest; "
-            "with --plot, error vs time as a PNG.\n"
-            "bench bake: on held-out random views, the error of the run-time look-up (k nearest baked views "
-            "blended) against the exact composite, per view count and texture size, with bake time and bytes; "
-            "with --plot, error vs bake time per texture size.", cmd_bench)
-    p.add_argument("what", choices=("render", "accuracy", "bake"))
-    p.add_argument("--counts", type=int, nargs="+", default=[4, 8, 16, 32, 64],
-                   help="bake: numbers of baked views (4 8 16 32 64)")
-    p.add_argument("--k", type=int, default=3, help="bake: nearest baked views blended by the look-up (3)")
-    p.add_argument("--faces", type=int, help="demo character triangle count (render 80000, accuracy 20000)")
-    p.add_argument("--sizes", type=int, nargs="+", help="image sizes (render: 512 1024; accuracy: 256)")
-    p.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
-    p.add_argument("--reference-samples", type=int, default=16, help="accuracy reference rays per pixel "
-                   "per axis (16)")
-    p.add_argument("--plot", metavar="PNG", help="accuracy: write error vs time plot here")
-    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake)",
+                       description="Benchmarks: medians and ratios measured side by side in one run. Each has "
+                                   "its own options: kirikomi bench render --help.",
+                       epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    benches = p.add_subparsers(dest="bench", metavar="BENCHMARK", required=True)
+
+    def add_bench(name, help_text, description, example, faces):
+        b = add(name, help_text, description, cmd_bench, example, parent=benches)
+        b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
+        b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+        return b
+
+    b = add_bench("render", "time per view vs embree visibility",
+                  "Median time of a whole view and its parts at each size, next to embree's primary visibility "
+                  "alone for the same rays (one call, one thread), measured side by side in one run.",
+                  "kirikomi bench render --faces 320000 --sizes 512 1024", 80000)
+    b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="image sizes (512 1024)")
+    b.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
+    b = add_bench("accuracy", "band-edge error of each anti-aliasing setting, and its time",
+                  "For each band-edge setting (hard/analytic x rays per pixel), the error of the band against a "
+                  "high-sample reference on edge pixels, time per view and ratio to the cheapest.",
+                  "kirikomi bench accuracy --plot accuracy.png", 20000)
+    b.add_argument("--size", type=int, default=256, metavar="PX", help="image size (256)")
+    b.add_argument("--repeat", type=int, default=5, help="timed repetitions per setting and view (5)")
+    b.add_argument("--reference-samples", type=int, default=16, metavar="N",
+                   help="reference rays per pixel per axis (16)")
+    b.add_argument("--plot", metavar="PNG", help="write error vs time as a plot")
+    b = add_bench("bake", "run-time look-up error of baked views vs bake cost",
+                  "On held-out random views, the error of the run-time look-up (k nearest baked views blended) "
+                  "against the exact composite, per view count and texture size, with bake time and bytes.",
+                  "kirikomi bench bake --counts 16 64 --sizes 512 --plot bake.png", 20000)
+    b.add_argument("--counts", type=int, nargs="+", default=[4, 8, 16, 32, 64], metavar="N",
+                   help="numbers of baked views (4 8 16 32 64)")
+    b.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024, 2048], metavar="PX",
+                   help="texture sizes (256 512 1024 2048)")
+    b.add_argument("--k", type=int, default=3, help="nearest baked views blended by the look-up (3)")
+    b.add_argument("--plot", metavar="PNG", help="write error vs bake time as a plot")
     return parser
 
 
+def _accepts(parser: argparse.ArgumentParser, option: str) -> bool:
+    """Whether a (sub-)command takes ``option``, so that an error message may suggest it."""
+    return any(option in action.option_strings for action in parser._actions)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -584,8 +578,19 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except KirikomiError as exc:
-        print(f"kirikomi {args.command}: error: {exc}", file=sys.stderr)
+        message = str(exc)
+        hint = getattr(exc, "cli_hint", None)
+        if hint and _accepts(args.parser, hint[0]):
+            message += f"; {hint[1]}"
+        print(f"kirikomi {args.command}: error: {message}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:
+        # the reader went away (``kirikomi fit --json | head``): stop quietly, as Unix tools do
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("kirikomi: interrupted", file=sys.stderr)
         return 130

@@ -12,6 +12,11 @@ class KirikomiError(Exception):
 
     exit_code = 2
 
+    def __init__(self, message: str = "", *, cli_hint: tuple[str, str] | None = None):
+        """``cli_hint`` = (option, advice): the command line appends the advice when the command takes it."""
+        super().__init__(message)
+        self.cli_hint = cli_hint
+
 
 class InputError(KirikomiError):
     """An input file is missing, unreadable, of an unknown format, or its content is unusable."""

@@ -14,7 +14,6 @@ centre is horizontally mid-box and one radius below the top of the head along A.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,43 +21,11 @@ import numpy as np
 from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
+from .geometry import sample_nearest
+from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
 from .setup import HeadFrame, Sphere
 
 STRAY_FACTOR = 3.0
-
-HAIR_WORDS = {"hair", "hairs", "kami", "髪", "bangs", "fringe", "ponytail", "twintail", "twintails", "ahoge",
-              "maegami", "ushirogami", "yokogami", "sidehair", "backhair", "fronthair"}
-#: words that make a hair-looking name something else (facial hair, head coverings)
-NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashes", "eyelash", "eyelashes",
-                  "beard", "mustache", "moustache", "hat", "cap", "helmet", "hood", "hoodie", "crown", "tiara",
-                  "clip", "pin", "hairpin", "hairclip", "ribbon", "bow", "scarf", "veil"}
-HEAD_WORDS = {"head", "atama", "頭"}
-FACE_WORDS = {"face", "kao", "顔"}
-
-
-def name_words(name: str) -> list[str]:
-    """Whole words of a name: splits camelCase, ``_``, ``-``, ``:``, ``.``, digits and spaces; lower-case."""
-    text = re.sub(r"([a-z])([A-Z])", r"\1 \2", name)
-    text = re.sub(r"([A-Z]+)([A-Z][a-z])", r"\1 \2", text)
-    parts = re.split(r"[\s_\-:.|/0-9()\[\]]+", text)
-    words = []
-    for p in parts:
-        if not p:
-            continue
-        # CJK characters are words of their own
-        words.extend(re.findall(r"[\u3040-\u30ff\u4e00-\u9fff]|[^\u3040-\u30ff\u4e00-\u9fff]+", p.lower()))
-    return words
-
-
-HEAD_JOINT_STOP_WORDS = {"top", "end", "tip", "nub", "null", "jaw", "headtop", "eye", "ear", "hair", "hat"}
-
-
-def is_head_joint_name(name: str) -> bool:
-    """Rig head joints by whole words: ``Head``, ``J_Bip_C_Head``, ``mixamorig:Head``, ``head_Armature``,
-    ``Bip01 Head``; not ``HeadTop_End``, ``Head_end``, ``HeadHair``, ``forehead``."""
-    words = name_words(name)
-    return "head" in words and not (set(words) & HEAD_JOINT_STOP_WORDS)
-
 
 @dataclass
 class Candidate:
@@ -205,8 +172,6 @@ def _triangle_colours(character: Character, part: MeshPart) -> np.ndarray | None
     material = character.materials[part.material] if 0 <= part.material < len(character.materials) else None
     if material is None or material.texture is None or part.uvs is None:
         return None
-    from .render.effects import sample_nearest
-
     return sample_nearest(material.texture, part.uvs[part.faces].mean(axis=1).T) * np.asarray(
         material.base_color, dtype=np.float32)
 
@@ -378,9 +343,8 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     else:
         hair_parts = [by_name[c.part] for c in candidates if c.role == "hair" and c.taken]
     if not hair_parts:
-        raise DetectionError(f"{character.source}: found no hair (meshes: "
-                             + ", ".join(c.part for c in candidates)
-                             + "); name the hair meshes with --hair NAME")
+        raise DetectionError(f"{character.source}: found no hair (meshes: " + ", ".join(c.part for c in candidates)
+                             + ")", cli_hint=("--hair", "name the hair meshes with --hair NAME"))
 
     frame = HeadFrame(up=character.head_hint.up, forward=character.head_hint.forward)
     if head:

@@ -277,7 +277,7 @@ def _write_usd_skinned(path: Path, merge_hair_into_face: bool = False) -> Path:
     from pxr import Gf, Sdf, UsdGeom, UsdShade, UsdSkel, Vt
 
     from .files import atomic_path
-    from .io.usd import prim_name
+    from .naming import prim_name
 
     c = skinned_demo(merge_hair_into_face=merge_hair_into_face)
     paths, by_index = [], {}
@@ -345,7 +345,7 @@ def _write_usd_material_subsets(path: Path) -> Path:
     from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
     from .files import atomic_path
-    from .io.usd import prim_name
+    from .naming import prim_name
 
     c = generate_demo(SMALL)
     verts, faces, uvs, face_material, offset = [], [], [], [], 0

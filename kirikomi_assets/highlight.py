@@ -40,148 +40,21 @@ Where the thesis leaves a case open, this module decides:
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .errors import ParameterError
+from .parameters import ALIASES, CUT_SIDES, KNOWN_EFFECTS, WIDTH_MODES, HighlightParams, parse_color
+
+__all__ = ["ALIASES", "CUT_SIDES", "KNOWN_EFFECTS", "WIDTH_MODES", "HighlightParams", "parse_color", "ViewTerms",
+           "view_terms", "view_terms_for", "band_offsets", "band_signed_distance", "band_inside",
+           "KB_DEGENERATE_DELTA"]
 
 #: Below this length of K (eq. 2.8, the camera forward projected on the head's horizontal plane)
 #: K^.B is blended towards 0 so the band length stays continuous when looking along A.
 KB_DEGENERATE_DELTA = 1e-2
-
-WIDTH_MODES = ("paper", "mirrored")
-CUT_SIDES = ("right", "left")
-KNOWN_EFFECTS = ("base", "highlight", "mask")
-
-#: Thesis symbols accepted as aliases of the parameter names.
-ALIASES = {
-    "e": "width",
-    "h": "offset",
-    "i": "upper_limit",
-    "j": "lower_limit",
-    "n": "cut",
-    "r": "profile_length",
-}
-
-
-def _srgb_to_linear(c: float) -> float:
-    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
-
-
-@dataclass(frozen=True)
-class HighlightParams:
-    """One validated set of band parameters plus the effects a scene calls for.
-
-    Numbers are in units of ``A.N`` (the sine of the latitude on the highlight sphere), so they do not
-    depend on the character's size. ``color`` is linear RGB in [0, 1]; text colours ``#rrggbb`` are
-    read as sRGB and converted.
-    """
-
-    width: float = 0.30
-    offset: float = 0.45
-    upper_limit: float = 0.60
-    lower_limit: float = 0.20
-    cut: float = 0.05
-    profile_length: float = 0.5
-    color: tuple[float, float, float] = (0.62, 0.74, 1.0)
-    opacity: float = 0.8
-    width_mode: str = "paper"
-    cut_side: str = "right"
-    effects: tuple[str, ...] = field(default=KNOWN_EFFECTS)
-
-    def __post_init__(self) -> None:
-        for name in ("width", "offset", "upper_limit", "lower_limit", "cut", "profile_length", "opacity"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                raise ParameterError(f"parameter '{name}' must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if self.width < 0:
-            raise ParameterError(f"parameter 'width' (e) must be >= 0, got {self.width}")
-        for name in ("upper_limit", "lower_limit"):
-            if not -1.0 <= getattr(self, name) <= 1.0:
-                raise ParameterError(f"parameter '{name}' must lie in [-1, 1] (it bounds A.N), "
-                                     f"got {getattr(self, name)}")
-        if self.upper_limit < self.lower_limit:
-            raise ParameterError(f"parameter 'upper_limit' (i = {self.upper_limit}) must be >= "
-                                 f"'lower_limit' (j = {self.lower_limit})")
-        if not -1.0 <= self.cut <= 2.0:
-            raise ParameterError(f"parameter 'cut' (n) must lie in [-1, 2], got {self.cut}")
-        if not 0.0 <= self.profile_length <= 1.0:
-            raise ParameterError(f"parameter 'profile_length' (r) must lie in [0, 1], got {self.profile_length}")
-        if not 0.0 <= self.opacity <= 1.0:
-            raise ParameterError(f"parameter 'opacity' must lie in [0, 1], got {self.opacity}")
-        color = tuple(self.color) if not isinstance(self.color, str) else self.color
-        if isinstance(color, str) or len(color) != 3:
-            raise ParameterError(f"parameter 'color' must be three numbers (linear RGB), got {self.color!r}")
-        for c in color:
-            if not isinstance(c, (int, float)) or not math.isfinite(c) or not 0.0 <= c <= 1.0:
-                raise ParameterError(f"parameter 'color' components must lie in [0, 1], got {self.color!r}")
-        object.__setattr__(self, "color", tuple(float(c) for c in color))
-        if self.width_mode not in WIDTH_MODES:
-            raise ParameterError(f"parameter 'width_mode' must be one of {', '.join(WIDTH_MODES)}; "
-                                 f"got {self.width_mode!r}")
-        if self.cut_side not in CUT_SIDES:
-            raise ParameterError(f"parameter 'cut_side' must be one of {', '.join(CUT_SIDES)}; "
-                                 f"got {self.cut_side!r}")
-        effects = (self.effects,) if isinstance(self.effects, str) else tuple(self.effects)
-        object.__setattr__(self, "effects", effects)
-        for effect in effects:
-            if not isinstance(effect, str) or not effect:
-                raise ParameterError(f"parameter 'effects' must list effect names, got {self.effects!r}")
-
-    # -- conversions -------------------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict with the canonical parameter names."""
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        out["color"] = list(self.color)
-        out["effects"] = list(self.effects)
-        return out
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any], base: HighlightParams | None = None) -> HighlightParams:
-        """Build from a dict of names or thesis symbols, on top of ``base`` (defaults if None)."""
-        known = {f.name for f in fields(cls)}
-        updates: dict[str, Any] = {}
-        for key, value in values.items():
-            name = ALIASES.get(key, key)
-            if name not in known:
-                raise ParameterError(f"unknown parameter '{key}'; known: {', '.join(sorted(known))} "
-                                     f"(aliases {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")
-            if name in updates:
-                raise ParameterError(f"parameter '{name}' given twice (once as an alias)")
-            if name == "color":
-                value = parse_color(value)
-            updates[name] = value
-        return replace(base or cls(), **updates)
-
-
-def parse_color(value: Any) -> tuple[float, float, float]:
-    """Colour from ``[r, g, b]`` (linear), ``"r,g,b"`` (linear) or ``"#rrggbb"`` (sRGB, converted)."""
-    if isinstance(value, str):
-        text = value.strip()
-        if text.startswith("#"):
-            if len(text) != 7:
-                raise ParameterError(f"parameter 'color': '{value}' is not #rrggbb")
-            try:
-                srgb = [int(text[k:k + 2], 16) / 255.0 for k in (1, 3, 5)]
-            except ValueError as exc:
-                raise ParameterError(f"parameter 'color': '{value}' is not #rrggbb") from exc
-            return tuple(_srgb_to_linear(c) for c in srgb)  # type: ignore[return-value]
-        try:
-            parts = [float(p) for p in text.split(",")]
-        except ValueError as exc:
-            raise ParameterError(f"parameter 'color': '{value}' is not r,g,b or #rrggbb") from exc
-        value = parts
-    try:
-        rgb = tuple(float(c) for c in value)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"parameter 'color' must be three numbers, got {value!r}") from exc
-    if len(rgb) != 3:
-        raise ParameterError(f"parameter 'color' must be three numbers, got {value!r}")
-    return rgb  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -267,6 +140,19 @@ def view_terms(
     else:
         m = min(1.0 - abs(kb), 1.0 - params.profile_length)  # back view as long as the front
     return ViewTerms(f=float(f), cut_direction=F, m=float(m), k=k, kb=kb)
+
+
+def view_terms_for(setup: Any, camera: Any) -> ViewTerms:
+    """:func:`view_terms` of a highlight setup seen from a camera: the one call every consumer makes.
+
+    Args:
+        setup: a :class:`~kirikomi_assets.setup.HighlightSetup` (``params``, ``frame.up`` = A,
+            ``frame.forward`` = B, ``world_up`` = Y, ``sphere.center`` = P).
+        camera: a :class:`~kirikomi_assets.render.camera.Camera` (``eye`` = O, ``true_up`` = C,
+            ``forward`` = H), world space.
+    """
+    return view_terms(setup.params, setup.frame.up, setup.frame.forward, setup.world_up, camera.eye,
+                      setup.sphere.center, camera.true_up, camera.forward)
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ from PIL import Image, ImageDraw, ImageFilter
 
 from .character import MeshPart
 from .errors import DependencyError, ParameterError
+from .naming import prim_name
 
 #: fraction of the hair's UV area that may be covered twice before we unwrap anew
 OVERLAP_LIMIT = 0.25
@@ -141,16 +142,6 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
     return vmapping, faces, uvs
 
 
-def per_vertex_uvs(part: MeshPart, vmapping: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray | None:
-    """Try to express an unwrap on the part's own vertices, shape (V, 2); None when seams split vertices."""
-    out = np.full((len(part.vertices), 2), np.nan)
-    out[part.faces.reshape(-1)] = uvs[faces.reshape(-1)]
-    again = out[part.faces.reshape(-1)]
-    if np.allclose(again, uvs[faces.reshape(-1)]):
-        return np.nan_to_num(out)
-    return None
-
-
 def dilate(mask: np.ndarray, texels: int) -> np.ndarray:
     """Grow non-zero areas of (H, W) float32 by ``texels`` (3x3 max filter, repeated)."""
     if texels <= 0:
@@ -184,8 +175,6 @@ def hair_mask(uvs: np.ndarray, faces: np.ndarray, options: MaskOptions) -> np.nd
 
 
 def _material_key(name: str) -> str:
-    from .io.usd import prim_name
-
     return prim_name(name or "hair")
 
 

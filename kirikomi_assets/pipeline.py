@@ -45,6 +45,7 @@ class FitOptions:
     hair: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
     sphere: tuple[float, float, float, float] | None = None
+    detector: str = "names"
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
@@ -102,7 +103,7 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
     """Fit the sphere, prepare hair UVs and masks: everything a render needs."""
     fit_options = fit_options or FitOptions()
     fit = detect_and_fit(character, head=fit_options.head, hair=list(fit_options.hair) or None,
-                         exclude=list(fit_options.exclude))
+                         exclude=list(fit_options.exclude), detector=fit_options.detector)
     apply_sphere_override(fit, fit_options.sphere)
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
@@ -147,7 +148,7 @@ def head_motion(character: Character, setup: HighlightSetup) -> np.ndarray:
     hint = character.head_hint
     if hint.joint_node >= 0 or not np.allclose(hint.motion, np.eye(4)) or not setup.head_parts:
         return hint.motion
-    from .setup import rigid_motion
+    from .geometry import rigid_motion
 
     parts = [character.part(p) for p in setup.head_parts]
     rest = np.concatenate([p.rest for p in parts])
@@ -369,3 +370,58 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
         write_text_atomic(stage_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     progress("done", 5, 5)
     return summary
+
+
+def inspect_character(character: Character, detector: str = "names") -> dict:
+    """What kirikomi sees in a loaded character, as JSON: units, bounds, head joint, joints and spring groups,
+    every mesh with its material, UV state and the role detection gives it (with the reason).
+
+    Detection runs as ``fit``/``process`` run it (it may split hair out of shared meshes, which then appear
+    as meshes of their own); when it fails, the names alone are shown and ``problem`` says why.
+    """
+    from .errors import DetectionError
+    from .fit import NameDetector
+    from .masks import uv_problem
+
+    lo, hi = character.bounds()
+    problem = ""
+    try:
+        candidate_list = detect_and_fit(character, detector=detector).candidates
+    except DetectionError as exc:
+        candidate_list = NameDetector().classify(character)
+        problem = str(exc)
+    candidates = {c.part: c for c in candidate_list}
+    hint = character.head_hint
+    return {
+        "source": character.source, "format": character.format,
+        "units": {"meters_per_unit": character.meters_per_unit, "world_up": character.world_up.tolist()},
+        "bounds": {"min": lo.tolist(), "max": hi.tolist()},
+        "head_joint": {"name": hint.joint_name, "reason": hint.joint_reason,
+                       "position": None if hint.joint_position is None else hint.joint_position.tolist(),
+                       "forward": hint.forward.tolist()},
+        "joints": len(character.joints),
+        "spring_groups": sorted({j.spring_group for j in character.joints if j.spring_group}),
+        "meshes": [{"name": p.name, "path": p.path, "triangles": int(len(p.faces)),
+                    "material": character.material_name(p), "uvs": uv_problem(p) or "usable",
+                    "skinned": p.skin_joints is not None,
+                    "role": candidates[p.name].role, "taken": candidates[p.name].taken,
+                    "reason": candidates[p.name].reason} for p in character.parts],
+        "warnings": character.warnings,
+        "problem": problem,
+    }
+
+
+def write_mask_files(character: Character, setup: HighlightSetup, out_dir: Path) -> list[str]:
+    """The hair masks, plus each generated UV layout as an image (``masks/<hair>_xatlas_layout.png``) so an
+    artist can paint a mask over it; returns the files written, relative to ``out_dir``."""
+    from .masks import rasterize_uv_triangles
+    from .naming import file_stem
+
+    files = write_masks(setup, out_dir)
+    for hair in setup.hair:
+        if hair.uv_source == "xatlas":
+            size = hair.mask.shape[0]
+            layout = rasterize_uv_triangles(hair.uvs, character.part(hair.part).faces, size)
+            path = write_png(out_dir / "masks" / f"{file_stem(hair.part, 'hair')}_xatlas_layout.png", layout)
+            files.append(str(path.relative_to(out_dir)))
+    return files

@@ -15,48 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import ParameterError
-from .validate import SEVERITIES, Finding, SweepContext
-
-
-class Rule:
-    id = ""
-    description = ""
-    severity = "error"
-    thresholds: dict = {}
-
-    def check(self, ctx: SweepContext, t: dict) -> list[Finding]:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def finding(self, message, views=(), prim="", value=None, threshold=None, severity="default") -> Finding:
-        return Finding(rule=self.id, severity=severity, message=message, views=list(views), prim=prim,
-                       value=None if value is None else float(value),
-                       threshold=None if threshold is None else float(threshold))
-
-
-def worst(rule: Rule, failures: list[tuple[str, float]], message: str, threshold: float, prim: str,
-          higher_is_worse: bool = True) -> list[Finding]:
-    """One finding for all failing views: ``message`` is formatted with ``n`` views and the ``worst`` value."""
-    if not failures:
-        return []
-    value = max(v for _, v in failures) if higher_is_worse else min(v for _, v in failures)
-    views = list(dict.fromkeys(n for name, _ in failures for n in name.split("->")))  # pairs name both views
-    return [rule.finding(message.format(n=len(failures), worst=value), views, prim, value, threshold)]
-
-
-def rule_settings(rule: Rule, config: dict | None) -> tuple[str, dict]:
-    """(severity, thresholds) for a rule after the studio config."""
-    entry = ((config or {}).get("rules") or {}).get(rule.id) or {}
-    severity = entry.get("severity", rule.severity)
-    if severity not in SEVERITIES:
-        raise ParameterError(f"config: rule '{rule.id}' severity must be one of {', '.join(SEVERITIES)}, "
-                             f"got {severity!r}")
-    thresholds = dict(rule.thresholds)
-    for key, value in (entry.get("thresholds") or {}).items():
-        if key not in thresholds:
-            raise ParameterError(f"config: rule '{rule.id}' has no threshold '{key}' "
-                                 f"(it has {', '.join(thresholds) or 'none'})")
-        thresholds[key] = value
-    return severity, thresholds
+from .validation_api import Rule, SweepContext, worst
 
 
 def _hair_prims(ctx: SweepContext) -> str:
@@ -200,8 +159,6 @@ class SetupSane(Rule):
     thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001}
 
     def check(self, ctx, t):
-        from .highlight import HighlightParams
-
         out = []
         s = ctx.setup
         prim = ctx.raw_attributes.get("_prim", "")
@@ -222,17 +179,14 @@ class SetupSane(Rule):
                 out.append(self.finding(f"mask '{h.mask_file}' of {h.usd_path or h.part} is empty", prim=h.usd_path,
                                         value=fraction, threshold=t["min_mask_fraction"]))
         if ctx.is_layer:
-            required = ["sphere:center", "sphere:radius", "head:up", "head:forward", "world_up", "width", "offset",
-                        "upper_limit", "lower_limit", "cut", "profile_length", "color", "opacity", "width_mode",
-                        "cut_side", "effects"]
+            from .parameters import PARAMETERS, HighlightParams
+
             raw = ctx.raw_attributes
-            missing = [a for a in required if raw.get(a) is None]
+            geometry = ["sphere:center", "sphere:radius", "head:up", "head:forward", "world_up"]
+            missing = [a for a in geometry + [p.name for p in PARAMETERS] if raw.get(a) is None]
             if missing:
                 out.append(self.finding(f"missing kirikomi attributes: {', '.join(missing)}", prim=prim))
-            values = {k: raw[k] for k in ("width", "offset", "upper_limit", "lower_limit", "cut", "profile_length",
-                                          "opacity", "width_mode", "cut_side") if raw.get(k) is not None}
-            if raw.get("color") is not None:
-                values["color"] = [float(c) for c in raw["color"]]
+            values = {p.name: raw[p.name] for p in PARAMETERS if raw.get(p.name) is not None}
             try:
                 HighlightParams.from_dict(values)
             except ParameterError as exc:

@@ -22,7 +22,7 @@ import numpy as np
 
 from .errors import InputError
 from .files import atomic_path
-from .highlight import HighlightParams
+from .parameters import PARAMETERS, HighlightParams
 from .setup import HairTarget, HeadFrame, HighlightSetup, Sphere
 
 HIGHLIGHT_API = "KirikomiHighlightAPI"
@@ -49,13 +49,31 @@ def register_schema() -> None:
     _registered = True
 
 
-# attribute name -> (param field, Sdf type name)
-_PARAM_ATTRS = {
-    "width": "Double", "offset": "Double", "upper_limit": "Double", "lower_limit": "Double", "cut": "Double",
-    "profile_length": "Double", "opacity": "Double", "color": "Color3d", "width_mode": "Token",
-    "cut_side": "Token", "effects": "TokenArray",
-}
-_UNIFORM = {"width_mode", "cut_side", "effects"}
+#: the band parameters stored on KirikomiHighlightAPI, from the one parameter table
+PARAMETER_ATTRIBUTES = tuple(NS + p.name for p in PARAMETERS)
+#: the geometric attributes stored beside them
+SETUP_ATTRIBUTES = tuple(NS + n for n in ("sphere:center", "sphere:radius", "head:up", "head:forward", "world_up"))
+
+
+def _usd_value(spec, value):
+    from pxr import Gf, Vt
+
+    if spec.kind == "color":
+        return Gf.Vec3d(*value)
+    if spec.kind == "names":
+        return Vt.TokenArray(list(value))
+    return value
+
+
+def _python_value(spec, value):
+    """A stored USD value as the parameter's plain Python value (no range check)."""
+    if spec.kind == "color":
+        return tuple(float(c) for c in value)
+    if spec.kind == "names":
+        return tuple(str(t) for t in value)
+    if spec.kind == "number":
+        return float(value)
+    return str(value)
 
 
 def _relpath(target: Path, start_dir: Path) -> str:
@@ -108,14 +126,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     attr(root, "head:up", "Vector3d", Gf.Vec3d(*frame.up.tolist()))
     attr(root, "head:forward", "Vector3d", Gf.Vec3d(*frame.forward.tolist()))
     attr(root, "world_up", "Vector3d", Gf.Vec3d(*setup.world_up.tolist()))
-    params = setup.params
-    for name, type_name in _PARAM_ATTRS.items():
-        value = getattr(params, name)
-        if name == "color":
-            value = Gf.Vec3d(*value)
-        elif name == "effects":
-            value = Vt.TokenArray(list(value))
-        attr(root, name, type_name, value, uniform=name in _UNIFORM)
+    for spec in PARAMETERS:
+        attr(root, spec.name, spec.usd_type, _usd_value(spec, getattr(setup.params, spec.name)), uniform=spec.uniform)
 
     def rerooted(p: str) -> str:
         if p == geometry_root or p.startswith(geometry_root.rstrip("/") + "/"):
@@ -165,24 +177,9 @@ def find_highlight_prim(stage):
     return None
 
 
-def _stored_params(prim) -> dict:
-    """The band parameters authored on a KirikomiHighlightAPI prim, as plain Python values."""
-    out = {}
-    for name in _PARAM_ATTRS:
-        v = _get(prim, name)
-        if name == "color":
-            v = tuple(float(c) for c in v)
-        elif name == "effects":
-            v = tuple(str(t) for t in v)
-        elif name not in ("width_mode", "cut_side"):
-            v = float(v)
-        out[name] = v
-    return out
-
-
-def read_setup_tolerant(stage, character, values: dict) -> HighlightSetup:
-    """:func:`read_setup` with the band parameters given (already clamped into range by the caller)."""
-    return read_setup(stage, character, values=values)
+def stored_params(prim) -> dict:
+    """The band parameters authored on a KirikomiHighlightAPI prim, as plain Python values (unchecked)."""
+    return {spec.name: _python_value(spec, _get(prim, spec.name)) for spec in PARAMETERS}
 
 
 def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
@@ -198,7 +195,7 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     source = stage.GetRootLayer().identifier
     if prim is None:
         raise InputError(f"{source}: no prim has {HIGHLIGHT_API} applied; run 'kirikomi attach' first")
-    params = HighlightParams.from_dict(values if values is not None else _stored_params(prim))
+    params = HighlightParams.from_dict(values if values is not None else stored_params(prim))
     sphere = Sphere(center=np.array(_get(prim, "sphere:center")), radius=float(_get(prim, "sphere:radius")))
     frame = HeadFrame(up=np.array(_get(prim, "head:up")), forward=np.array(_get(prim, "head:forward")))
     world_up = np.array(_get(prim, "world_up"))

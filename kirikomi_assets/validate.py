@@ -23,69 +23,18 @@ from __future__ import annotations
 import json
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import KirikomiError
+from .validation_api import SEVERITIES, Finding, SweepContext, ViewMeasure
 
-SEVERITIES = ("info", "warning", "error")
-ASSET_SUFFIXES = (".glb", ".gltf", ".vrm", ".usd", ".usda", ".usdc", ".usdz")
 DEFAULT_SWEEP = ("yaw=-180:180:45", "pitch=-30:30:30")
 #: views every rule set can rely on (yaw, pitch)
 REQUIRED_VIEWS = {"front": (0.0, 0.0), "back": (180.0, 0.0), "side": (90.0, 0.0), "face_up": (0.0, -30.0),
                   "face_down": (0.0, 30.0)}
-
-
-@dataclass
-class Finding:
-    """One thing a technical artist can act on."""
-
-    rule: str
-    severity: str
-    message: str
-    views: list[str] = field(default_factory=list)
-    prim: str = ""
-    value: float | None = None
-    threshold: float | None = None
-
-
-@dataclass
-class ViewMeasure:
-    """What the band looks like in one view (see the module doc for each field)."""
-
-    name: str
-    yaw: float
-    pitch: float
-    band_pixels: int
-    length: float
-    position: float | None
-    curvature: float | None
-    roughness: float | None
-    off_hair: int
-    on_black: int
-    columns: int
-
-
-@dataclass
-class SweepContext:
-    """Everything rules look at for one asset."""
-
-    path: str
-    character: object
-    setup: object
-    detected_hair: list[str]
-    views: list[ViewMeasure]
-    images: dict[str, np.ndarray]
-    raw_attributes: dict[str, object]
-    is_layer: bool
-
-    def view(self, yaw: float, pitch: float) -> ViewMeasure | None:
-        for v in self.views:
-            if abs(v.yaw - yaw) < 1e-6 and abs(v.pitch - pitch) < 1e-6:
-                return v
-        return None
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -219,30 +168,6 @@ def _raw_attributes(path: str) -> dict:
     return out
 
 
-def _tolerant_overrides(raw: dict) -> dict:
-    """Parameter values from a layer, clamped into range so a bad value is a finding, not a crash."""
-    from .highlight import CUT_SIDES, WIDTH_MODES
-
-    ranges = {"width": (0.0, np.inf), "offset": (-np.inf, np.inf), "upper_limit": (-1.0, 1.0),
-              "lower_limit": (-1.0, 1.0), "cut": (-1.0, 2.0), "profile_length": (0.0, 1.0), "opacity": (0.0, 1.0)}
-    out: dict = {}
-    for name, (lo, hi) in ranges.items():
-        value = raw.get(name)
-        if isinstance(value, (int, float)) and np.isfinite(value):
-            out[name] = float(min(max(float(value), lo), hi))
-    if out.get("upper_limit", 1.0) < out.get("lower_limit", -1.0):
-        out["upper_limit"] = out["lower_limit"]
-    if raw.get("color") is not None:
-        out["color"] = [min(max(float(c), 0.0), 1.0) for c in raw["color"]]
-    if raw.get("width_mode") in WIDTH_MODES:
-        out["width_mode"] = raw["width_mode"]
-    if raw.get("cut_side") in CUT_SIDES:
-        out["cut_side"] = raw["cut_side"]
-    if raw.get("effects") is not None:
-        out["effects"] = [str(e) for e in raw["effects"]]
-    return out
-
-
 def prepare(path: str, options: ValidateOptions):
     """Load an asset or layer and its setup; for a layer, out-of-range stored values are clamped."""
     from .pipeline import is_kirikomi_layer, load_setup
@@ -254,10 +179,11 @@ def prepare(path: str, options: ValidateOptions):
         from pxr import Usd
 
         from .io.usd import read_usd
-        from .usd_schema import read_setup_tolerant
+        from .parameters import tolerant_values
+        from .usd_schema import read_setup
 
         character = read_usd(path)
-        setup = read_setup_tolerant(Usd.Stage.Open(path), character, _tolerant_overrides(raw))
+        setup = read_setup(Usd.Stage.Open(path), character, values=tolerant_values(raw))
         if options.overrides:
             from .highlight import HighlightParams
 
@@ -306,7 +232,7 @@ def _detected_hair(character, setup) -> list[str]:
 def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = None) -> dict:
     """Validate one asset or layer; returns a JSON-able result (never raises for a bad asset)."""
     from . import plugins
-    from .rules import rule_settings
+    from .validation_api import rule_settings
 
     options = options or ValidateOptions()
     path = str(path)
@@ -343,12 +269,15 @@ def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = No
 
 
 def expand_paths(paths: list[str]) -> list[str]:
-    """Files as given; directories expanded (recursively) to the assets they hold, sorted."""
+    """Files as given; directories expanded (recursively) to the files a registered loader reads, sorted."""
+    from .io import asset_suffixes
+
+    suffixes = asset_suffixes()
     out = []
     for p in paths:
         path = Path(p)
         if path.is_dir():
-            out += sorted(str(f) for f in path.rglob("*") if f.suffix.lower() in ASSET_SUFFIXES and f.is_file())
+            out += sorted(str(f) for f in path.rglob("*") if f.suffix.lower() in suffixes and f.is_file())
         else:
             out.append(str(path))
     return out

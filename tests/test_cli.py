@@ -56,7 +56,7 @@ def test_demo_fit_inspect_mask_attach_preview_chain(tmp_path):
                  "--set", "opacity=0.5", "-q"]) == 0
     assert sorted(p.name for p in (tmp_path / "p" / "previews").iterdir()) == ["front.png", "side.png"]
     assert main(["preview", str(glb), "-o", str(tmp_path / "s"), "--size", "48", "--sweep", "yaw=0:90:45",
-                 "pitch=-30:30:30", "-q", "--exr"]) == 0
+                 "--sweep", "pitch=-30:30:30", "-q", "--exr"]) == 0
     assert len(list((tmp_path / "s" / "previews").glob("*.png"))) == 9
     assert len(list((tmp_path / "s" / "previews").glob("*.exr"))) == 9
 
@@ -69,7 +69,7 @@ def test_demo_usda_output(tmp_path):
 def test_explicit_camera_in_world_coordinates(tmp_path):
     out = tmp_path / "c"
     r = run("preview", FIXTURES / "demo_small.glb", "-o", out, "--size", "48", "-q",
-            "--camera", "eye=0.3,1.6,0.8", "target=0,1.52,0", "name=left_high")
+            "--camera", "eye=0.3,1.6,0.8 target=0,1.52,0 name=left_high")
     assert r.returncode == 0, r.stderr
     assert (out / "previews" / "left_high.png").is_file()
 
@@ -84,8 +84,8 @@ def test_explicit_camera_in_world_coordinates(tmp_path):
     (["process", "--set", "nonsense=1"], "unknown parameter 'nonsense'"),
     (["process", "--params", FIXTURES / "params" / "bad_width.json"], "parameter 'width'"),
     (["process", "--params", FIXTURES / "params" / "bad_limits.json"], "upper_limit"),
-    (["process", "--camera", "eye=0,1.5321,0", "target=0,1.5321,1"], "move it out of the head"),
-    (["process", "--camera", "eye=0,1.5,2", "target=0,1.5,0", "up=0,0,0"], "up vector is zero"),
+    (["process", "--camera", "eye=0,1.5321,0 target=0,1.5321,1"], "move it out of the head"),
+    (["process", "--camera", "eye=0,1.5,2 target=0,1.5,0 up=0,0,0"], "up vector is zero"),
     (["process", "--views", "sideways"], "unknown view 'sideways'"),
     (["process", "--sweep", "yaw=90:0:10"], "yaw range"),
     (["process", "--hair", "NoSuchMesh"], "no mesh named 'NoSuchMesh'"),

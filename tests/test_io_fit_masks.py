@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 
 from kirikomi_assets.demo import DemoOptions, generate_demo
 from kirikomi_assets.errors import DetectionError, InputError, ParameterError
-from kirikomi_assets.fit import NameDetector, detect_and_fit, fit_sphere_to_head, name_words
+from kirikomi_assets.fit import NameDetector, detect_and_fit, fit_sphere_to_head
 from kirikomi_assets.io import identify, load
 from kirikomi_assets.masks import MaskOptions, hair_mask, prepare_hair_targets, rasterize_uv_triangles, uv_problem
+from kirikomi_assets.naming import name_words
 from kirikomi_assets.parameters import gather_overrides, load_params_file, parse_set
 from kirikomi_assets.setup import HeadFrame
 

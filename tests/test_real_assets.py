@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from kirikomi_assets.errors import DetectionError
-from kirikomi_assets.fit import detect_and_fit, is_head_joint_name
+from kirikomi_assets.fit import detect_and_fit
 from kirikomi_assets.io import load
+from kirikomi_assets.naming import is_head_joint_name
 from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, load_setup, process, render_setup
 from kirikomi_assets.render.camera import named_camera
 from kirikomi_assets.render.renderer import RenderOptions, render_view
@@ -203,7 +204,7 @@ def test_a_shared_vertex_buffer_does_not_inflate_the_fit(reference):
 
 @pytest.mark.parametrize("name", ["Wolf3D_Hair", "Hair_Mesh", "hair_mat", "HairBack", "Kami_Front"])
 def test_avatar_platform_and_exporter_hair_names(name):
-    from kirikomi_assets.fit import HAIR_WORDS, name_words
+    from kirikomi_assets.naming import HAIR_WORDS, name_words
 
     assert set(name_words(name)) & HAIR_WORDS
 

@@ -149,9 +149,9 @@ def test_raw_assets_are_fitted_first_and_params_override():
 
 
 def test_stored_values_are_used_and_out_of_range_ones_clamped():
-    from kirikomi_assets.validate import _tolerant_overrides
+    from kirikomi_assets.parameters import tolerant_values
 
-    got = _tolerant_overrides({"width": 0.2, "offset": 0.33, "opacity": 1.5, "upper_limit": 0.1, "lower_limit": 0.4,
+    got = tolerant_values({"width": 0.2, "offset": 0.33, "opacity": 1.5, "upper_limit": 0.1, "lower_limit": 0.4,
                                "width_mode": "sideways", "cut_side": "left", "color": [2, 0.5, -1]})
     assert got["offset"] == 0.33 and got["opacity"] == 1.0 and got["upper_limit"] == got["lower_limit"] == 0.4
-    assert "width_mode" not in got and got["cut_side"] == "left" and got["color"] == [1.0, 0.5, 0.0]
+    assert "width_mode" not in got and got["cut_side"] == "left" and got["color"] == (1.0, 0.5, 0.0)

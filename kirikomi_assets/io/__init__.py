@@ -10,6 +10,11 @@ from ..character import Character
 from ..errors import InputError
 
 
+def asset_suffixes() -> tuple[str, ...]:
+    """Every file suffix a registered loader reads (third-party loader plugins included), lower case."""
+    return tuple(sorted({ext.lower() for loader in plugins.load_all("loaders").values() for ext in loader.extensions}))
+
+
 def identify(path: str | os.PathLike) -> str:
     """Name of the loader plugin that reads ``path``, judged by its first bytes.
 
@@ -32,8 +37,7 @@ def identify(path: str | os.PathLike) -> str:
         # the content decides: a .glb renamed to .usda is still read as glTF
         if loader.identify(head, path):
             return name
-    known = sorted({ext for ld in plugins.load_all("loaders").values() for ext in ld.extensions})
-    raise InputError(f"{path}: content is not a format kirikomi reads ({', '.join(known)}); "
+    raise InputError(f"{path}: content is not a format kirikomi reads ({', '.join(asset_suffixes())}); "
                      f"a file of another kind renamed?")
 
 

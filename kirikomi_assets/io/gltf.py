@@ -18,6 +18,7 @@ import numpy as np
 from ..character import Character, HeadHint, Joint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
+from ..naming import is_head_joint_name
 
 _COMPONENT_DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32,
                      5126: np.float32}
@@ -280,8 +281,6 @@ def _decode_texture(data: _GltfData, texture_index: int | None) -> np.ndarray | 
 def _head_joint(doc, world: dict[int, np.ndarray], head_node: int | None, flavour: str) -> tuple[int | None, str]:
     if head_node is not None and head_node in world:
         return head_node, f"VRM {'0.x' if flavour == 'vrm0' else '1.0'} humanoid bone 'head'"
-    from ..fit import is_head_joint_name
-
     for idx in sorted(world):
         name = doc.nodes[idx].name or ""
         if is_head_joint_name(name):
@@ -407,7 +406,6 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         hint.joint_reason = reason
         hint.joint_node = int(head_node)
         hint.motion = posed[head_node] @ np.linalg.inv(world[head_node])
-        # the facing convention is in the root frame; a rig may rotate the whole character
     return Character(source=str(path), format=flavour or "gltf", parts=parts, materials=materials,
                      head_hint=hint, joints=joints, time=time)
 

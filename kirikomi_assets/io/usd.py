@@ -17,6 +17,7 @@ import numpy as np
 from ..character import Character, HeadHint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
+from ..naming import is_head_joint_name, prim_name
 
 
 def _pxr():
@@ -93,7 +94,7 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
     Args:
         time: seconds to evaluate xforms and points at (times the stage's timeCodesPerSecond gives the
             time code); None: the default time, the rest pose (kept in ``rest_vertices`` when a time is
-            given). UsdSkel skinning is not evaluated.
+            given). Meshes bound to a UsdSkel skeleton are skinned by it at that time.
     """
     Sdf, Usd, UsdGeom, UsdShade = _pxr()
     path = Path(path)
@@ -225,8 +226,6 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             rest_part.usd_path = str(prim.GetPath())
             parts.append(rest_part)
 
-    from ..fit import is_head_joint_name
-
     head = next((k for k, j in enumerate(skel.joints) if is_head_joint_name(j.name)), None)
     if head is not None:
         j = skel.joints[head]
@@ -352,15 +351,6 @@ class UsdLoader:
 # ---------------------------------------------------------------------------------------------------
 # Writing geometry (the demo as .usda, and glTF sources converted for the parameter layer)
 # ---------------------------------------------------------------------------------------------------
-_INVALID = re.compile(r"[^A-Za-z0-9_]")
-
-
-def prim_name(name: str) -> str:
-    """A valid USD prim name for ``name`` (identifier characters only, not starting with a digit)."""
-    out = _INVALID.sub("_", name) or "mesh"
-    return "_" + out if out[0].isdigit() else out
-
-
 def assign_usd_paths(character: Character, root: str = "/Character") -> None:
     """Give every part a unique prim path under ``root`` (for geometry converted to USD)."""
     used: set[str] = set()

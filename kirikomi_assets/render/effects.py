@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..highlight import band_offsets, view_terms
+from ..geometry import sample_nearest
+from ..highlight import band_inside, band_offsets, view_terms_for
 from .buffers import FrameBuffers
 
 
@@ -25,24 +26,22 @@ class FrameState:
 
 
 class Effect:
-    """Base class: set ``name``, ``requires``, ``order`` and implement :meth:`apply`."""
+    """Base class: set ``name``, ``requires``, ``order`` and implement :meth:`apply`.
+
+    ``provides`` names what the effect produces in the frame: ``surface`` (shades ``FrameState.color``;
+    without one the renderer fills the flat material colours) or ``highlight`` (sets
+    ``FrameState.highlight``, which the renderer composites). ``modifies`` names an output the effect only
+    changes; it is skipped when no enabled effect provides that output.
+    """
 
     name = ""
     requires: tuple[str, ...] = ()
     order = 0
-    #: an effect that only modifies another's output is skipped when that output is absent
+    provides: str | None = None
     modifies: str | None = None
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:  # pragma: no cover - interface
         raise NotImplementedError
-
-
-def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
-    h, w = image.shape[:2]
-    x = np.floor(np.mod(uv[0], 1.0) * w).astype(np.int64).clip(0, w - 1)
-    y = np.floor(np.mod(uv[1], 1.0) * h).astype(np.int64).clip(0, h - 1)
-    return image[y, x]
 
 
 def sample_hair_textures(fb: FrameBuffers, textures: list, fill: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +72,7 @@ class BaseShading(Effect):
     name = "base"
     requires = ("pixels", "normals", "texture_uvs")
     order = 10
+    provides = "surface"
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
         px = fb.get("pixels")
@@ -105,14 +105,14 @@ class KirikomiHighlight(Effect):
     name = "highlight"
     requires = ("pixels", "sphere")
     order = 20
+    provides = "highlight"
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
         setup, cam = fb.setup, fb.camera
         params = setup.params
         sphere = fb.get("sphere")
         px = fb.get("pixels")
-        terms = view_terms(params, setup.frame.up, setup.frame.forward, setup.world_up, cam.eye,
-                           setup.sphere.center, cam.true_up, cam.forward)
+        terms = view_terms_for(setup, cam)
         hair_pixels = px["index"][px["hair"]]
         coverage = np.zeros(fb.width * fb.height, dtype=np.float32)
         fb.view_terms = terms
@@ -120,12 +120,11 @@ class KirikomiHighlight(Effect):
         if len(hair_pixels) == 0:
             return
         y0, y1, x0, x1 = sphere["rect"]
-        x, half_width = band_offsets(sphere["normal"], setup.frame.up, terms, params)  # (h, w) over the rectangle
-        x = np.where(sphere["hit"], x, np.float32(np.nan)).astype(np.float32)
         if getattr(fb, "band_edge", "analytic") == "analytic":
-            cov = slab_coverage(x, half_width)
-        else:
-            cov = (np.abs(x) < half_width).astype(np.float32)  # eq. (2.1), strict; NaN compares False
+            x, half_width = band_offsets(sphere["normal"], setup.frame.up, terms, params)  # (h, w) over the rect
+            cov = slab_coverage(np.where(sphere["hit"], x, np.float32(np.nan)).astype(np.float32), half_width)
+        else:  # the thesis's test, eq. (2.1)
+            cov = (band_inside(sphere["normal"], setup.frame.up, terms, params) & sphere["hit"]).astype(np.float32)
         ys, xs = np.divmod(hair_pixels, fb.width)
         coverage[hair_pixels] = cov[ys - y0, xs - x0]
 
@@ -186,6 +185,7 @@ class BakedBand(Effect):
     name = "baked"
     requires = ("pixels", "hair_uvs")
     order = 20
+    provides = "highlight"
 
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
         hair_pixels, alpha = sample_hair_textures(

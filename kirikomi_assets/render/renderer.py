@@ -107,8 +107,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     fb = FrameBuffers(scene, setup, camera, w, h)
     fb.band_edge = options.band_edge
     effects = enabled_effects(setup.params.effects)
-    if not any(e.name == "highlight" for e in effects):
-        effects = [e for e in effects if e.modifies != "highlight"]
+    provided = {e.provides for e in effects}
+    effects = [e for e in effects if e.modifies is None or e.modifies in provided]
     fb.allowed = closure({"pixels"} | {r for e in effects for r in e.requires})
 
     timings: dict[str, float] = {}
@@ -119,8 +119,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     t0 = time.perf_counter()
     state = FrameState(color=np.empty((3, w * h), dtype=np.float32))
     state.color[:] = np.asarray(options.background, dtype=np.float32)[:, None]
-    if not any(e.name == "base" for e in effects):
-        state.color[:, px["index"]] = scene.part_color[px["part"]].T  # flat base colour
+    if "surface" not in provided:
+        state.color[:, px["index"]] = scene.part_color[px["part"]].T  # flat material colours
     for effect in effects:
         effect.apply(fb, state)
     timings["effects"] = time.perf_counter() - t0

@@ -1,0 +1,66 @@
+"""Names: whole-word matching of mesh, material and joint names, and names made safe for USD and files.
+
+A leaf module (no numpy, no pxr): the readers, detection, masks and writers all use it.
+"""
+
+from __future__ import annotations
+
+import re
+
+HAIR_WORDS = {"hair", "hairs", "kami", "髪", "bangs", "fringe", "ponytail", "twintail", "twintails", "ahoge",
+              "maegami", "ushirogami", "yokogami", "sidehair", "backhair", "fronthair"}
+#: words that make a hair-looking name something else (facial hair, head coverings)
+NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashes", "eyelash", "eyelashes",
+                  "beard", "mustache", "moustache", "hat", "cap", "helmet", "hood", "hoodie", "crown", "tiara",
+                  "clip", "pin", "hairpin", "hairclip", "ribbon", "bow", "scarf", "veil"}
+HEAD_WORDS = {"head", "atama", "頭"}
+FACE_WORDS = {"face", "kao", "顔"}
+
+
+def name_words(name: str) -> list[str]:
+    """Whole words of a name: splits camelCase, ``_``, ``-``, ``:``, ``.``, digits and spaces; lower-case."""
+    text = re.sub(r"([a-z])([A-Z])", r"\1 \2", name)
+    text = re.sub(r"([A-Z]+)([A-Z][a-z])", r"\1 \2", text)
+    parts = re.split(r"[\s_\-:.|/0-9()\[\]]+", text)
+    words = []
+    for p in parts:
+        if not p:
+            continue
+        # CJK characters are words of their own
+        words.extend(re.findall(r"[\u3040-\u30ff\u4e00-\u9fff]|[^\u3040-\u30ff\u4e00-\u9fff]+", p.lower()))
+    return words
+
+
+HEAD_JOINT_STOP_WORDS = {"top", "end", "tip", "nub", "null", "jaw", "headtop", "eye", "ear", "hair", "hat"}
+
+
+def is_head_joint_name(name: str) -> bool:
+    """Rig head joints by whole words: ``Head``, ``J_Bip_C_Head``, ``mixamorig:Head``, ``head_Armature``,
+    ``Bip01 Head``; not ``HeadTop_End``, ``Head_end``, ``HeadHair``, ``forehead``."""
+    words = name_words(name)
+    return "head" in words and not (set(words) & HEAD_JOINT_STOP_WORDS)
+
+
+_INVALID = re.compile(r"[^A-Za-z0-9_]")
+
+
+def prim_name(name: str) -> str:
+    """A valid USD prim name for ``name`` (identifier characters only, not starting with a digit)."""
+    out = _INVALID.sub("_", name) or "mesh"
+    return "_" + out if out[0].isdigit() else out
+
+
+
+
+_UNSAFE_FILE = re.compile(r"[^A-Za-z0-9_.\-]+")
+
+
+def file_stem(name: str, fallback: str = "item") -> str:
+    """A name that is safe as one file-name component: letters, digits, ``_``, ``-`` and inner dots.
+
+    Whatever a user or an asset names (a view, a hair mesh, a material) can become a file name in an
+    output folder; this keeps it to one component (no ``/``, ``..`` or leading dot) of at most 100
+    characters, so it can never point outside the folder.
+    """
+    out = _UNSAFE_FILE.sub("_", name).strip("._")[:100]
+    return out or fallback

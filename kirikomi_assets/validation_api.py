@@ -1,0 +1,110 @@
+"""The validation API: what a rule plugin sees and returns.
+
+A rule (entry-point group ``kirikomi_assets.rules``) subclasses :class:`Rule`, reads the measurements of
+one asset's view sweep from a :class:`SweepContext` and returns :class:`Finding` objects; it never raises
+for a bad asset. ``validate`` builds the context and runs the rules; ``rules`` holds the built-in ones.
+This module is a leaf: both import it, neither imports the other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ParameterError
+
+SEVERITIES = ("info", "warning", "error")
+
+
+@dataclass
+class Finding:
+    """One thing a technical artist can act on."""
+
+    rule: str
+    severity: str
+    message: str
+    views: list[str] = field(default_factory=list)
+    prim: str = ""
+    value: float | None = None
+    threshold: float | None = None
+
+
+@dataclass
+class ViewMeasure:
+    """What the band looks like in one view (see the module doc for each field)."""
+
+    name: str
+    yaw: float
+    pitch: float
+    band_pixels: int
+    length: float
+    position: float | None
+    curvature: float | None
+    roughness: float | None
+    off_hair: int
+    on_black: int
+    columns: int
+
+
+@dataclass
+class SweepContext:
+    """Everything rules look at for one asset."""
+
+    path: str
+    character: object
+    setup: object
+    detected_hair: list[str]
+    views: list[ViewMeasure]
+    images: dict[str, np.ndarray]
+    raw_attributes: dict[str, object]
+    is_layer: bool
+
+    def view(self, yaw: float, pitch: float) -> ViewMeasure | None:
+        for v in self.views:
+            if abs(v.yaw - yaw) < 1e-6 and abs(v.pitch - pitch) < 1e-6:
+                return v
+        return None
+
+
+class Rule:
+    id = ""
+    description = ""
+    severity = "error"
+    thresholds: dict = {}
+
+    def check(self, ctx: SweepContext, t: dict) -> list[Finding]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def finding(self, message, views=(), prim="", value=None, threshold=None, severity="default") -> Finding:
+        return Finding(rule=self.id, severity=severity, message=message, views=list(views), prim=prim,
+                       value=None if value is None else float(value),
+                       threshold=None if threshold is None else float(threshold))
+
+
+def worst(rule: Rule, failures: list[tuple[str, float]], message: str, threshold: float, prim: str,
+          higher_is_worse: bool = True) -> list[Finding]:
+    """One finding for all failing views: ``message`` is formatted with ``n`` views and the ``worst`` value."""
+    if not failures:
+        return []
+    value = max(v for _, v in failures) if higher_is_worse else min(v for _, v in failures)
+    views = list(dict.fromkeys(n for name, _ in failures for n in name.split("->")))  # pairs name both views
+    return [rule.finding(message.format(n=len(failures), worst=value), views, prim, value, threshold)]
+
+
+def rule_settings(rule: Rule, config: dict | None) -> tuple[str, dict]:
+    """(severity, thresholds) for a rule after the studio config."""
+    entry = ((config or {}).get("rules") or {}).get(rule.id) or {}
+    severity = entry.get("severity", rule.severity)
+    if severity not in SEVERITIES:
+        raise ParameterError(f"config: rule '{rule.id}' severity must be one of {', '.join(SEVERITIES)}, "
+                             f"got {severity!r}")
+    thresholds = dict(rule.thresholds)
+    for key, value in (entry.get("thresholds") or {}).items():
+        if key not in thresholds:
+            raise ParameterError(f"config: rule '{rule.id}' has no threshold '{key}' "
+                                 f"(it has {', '.join(thresholds) or 'none'})")
+        thresholds[key] = value
+    return severity, thresholds
+
+

@@ -1,0 +1,107 @@
+"""Plugins end to end: a third-party loader's suffixes, a chosen detector, effects by what they provide."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kirikomi_assets import plugins
+from kirikomi_assets.cli import main
+from kirikomi_assets.demo import DemoOptions, generate_demo
+from kirikomi_assets.fit import Candidate
+from kirikomi_assets.io import asset_suffixes, load
+from kirikomi_assets.render.camera import named_camera
+from kirikomi_assets.render.effects import Effect
+from kirikomi_assets.render.renderer import RenderOptions, render_view
+from kirikomi_assets.render.scene import RenderScene
+from kirikomi_assets.validate import expand_paths
+
+
+class KcharLoader:
+    """A studio's own format: a text file naming the demo seed."""
+
+    name = "kchar"
+    extensions = (".kchar",)
+
+    @staticmethod
+    def identify(head: bytes, path: Path) -> bool:
+        return head.startswith(b"KCHAR")
+
+    @staticmethod
+    def load(path: Path, time=None):
+        character = generate_demo(DemoOptions(seed=int(path.read_text().split()[1]), faces=3000))
+        character.source = str(path)
+        return character
+
+
+class EverythingAboveTheNeckIsHair:
+    """A detector that ignores names: the mesh called Hair is hair only because it is the highest one."""
+
+    name = "highest"
+
+    def classify(self, character):
+        tops = {p.name: float(p.used_vertices[:, 1].max()) for p in character.parts}
+        top = max(tops, key=tops.get)
+        return [Candidate(p.name, "hair" if p.name == top else ("head" if p.name == "Head" else "other"),
+                          p.name in (top, "Head"), "highest mesh" if p.name == top else "not the highest")
+                for p in character.parts]
+
+
+@pytest.fixture
+def studio_plugins():
+    plugins.register("loaders", "kchar", KcharLoader)
+    plugins.register("detectors", "highest", EverythingAboveTheNeckIsHair)
+    yield
+    plugins.unregister("loaders", "kchar")
+    plugins.unregister("detectors", "highest")
+
+
+def test_a_third_party_loader_is_used_for_folders_and_reading(studio_plugins, tmp_path):
+    (tmp_path / "chars").mkdir()
+    (tmp_path / "chars" / "hero.kchar").write_text("KCHAR 3\n")
+    (tmp_path / "chars" / "notes.txt").write_text("not an asset")
+    assert ".kchar" in asset_suffixes()
+    assert expand_paths([str(tmp_path / "chars")]) == [str(tmp_path / "chars" / "hero.kchar")]
+    character = load(tmp_path / "chars" / "hero.kchar")
+    assert {p.name for p in character.parts} >= {"Hair", "Head"}
+
+
+def test_a_detector_plugin_can_be_chosen(studio_plugins, tmp_path, capsys):
+    (tmp_path / "hero.kchar").write_text("KCHAR 0\n")
+    assert main(["fit", str(tmp_path / "hero.kchar"), "--detector", "highest"]) == 0
+    assert "highest mesh" in capsys.readouterr().out
+    assert main(["fit", str(tmp_path / "hero.kchar"), "--detector", "nonesuch"]) == 2
+    assert "unknown detector 'nonesuch'" in capsys.readouterr().err
+
+
+class Flat(Effect):
+    name = "flat-red"
+    requires = ("pixels",)
+    order = 10
+    provides = "surface"
+
+    def apply(self, fb, state):
+        px = fb.get("pixels")
+        state.color[:, px["index"]] = np.array([[1.0], [0.0], [0.0]], np.float32)
+
+
+def test_effects_are_composed_by_what_they_provide_not_their_names(demo_setup):
+    character, setup = demo_setup
+    plugins.register("effects", "flat-red", Flat)
+    try:
+        scene = RenderScene(character, setup)
+        cam = named_camera("front", setup.frame, setup.sphere)
+        s = copy.copy(setup)
+        s.params = type(setup.params)(effects=("flat-red", "highlight", "mask"))
+        r = render_view(scene, s, cam, RenderOptions(width=64, height=64))
+        assert r.effects_run == ["flat-red", "highlight", "mask"]
+        hit = r.hair + 0 > 0
+        assert (r.color[0][hit & (r.highlight == 0)] == pytest.approx(1.0))
+        s.params = type(setup.params)(effects=("flat-red", "mask"))  # nothing provides a highlight: mask skipped
+        r = render_view(scene, s, cam, RenderOptions(width=64, height=64))
+        assert r.effects_run == ["flat-red"] and "hair_uvs" not in r.passes_run
+    finally:
+        plugins.unregister("effects", "flat-red")

@@ -229,22 +229,18 @@ def _detected_hair(character, setup) -> list[str]:
     return sorted({h for h in hair if h in names or h not in known or not names} | (names & known))
 
 
-def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = None) -> dict:
-    """Validate one asset or layer; returns a JSON-able result (never raises for a bad asset)."""
+def validate_setup(character, setup, options: ValidateOptions | None = None, *, path: str = "",
+                   raw_attributes: dict | None = None, is_layer: bool = False) -> dict:
+    """Validate a setup already in memory (the studio's live checks, the batch runner); returns the same
+    JSON-able result as :func:`validate_asset`. Raises :class:`KirikomiError` when it cannot be checked."""
     from . import plugins
     from .validation_api import rule_settings
 
     options = options or ValidateOptions()
-    path = str(path)
-    result: dict = {"path": path, "status": "passed", "findings": [], "views": [], "error": ""}
-    try:
-        character, setup, raw, is_layer = prepare(path, options)
-        views = _sweep_views(setup, options.sweep)
-        detected = _detected_hair(character, setup)
-        measures, images = measure_sweep(character, setup, views, options.size, detected)
-    except KirikomiError as exc:
-        result.update(status="error", error=str(exc))
-        return result
+    raw = raw_attributes or {}
+    views = _sweep_views(setup, options.sweep)
+    detected = _detected_hair(character, setup)
+    measures, images = measure_sweep(character, setup, views, options.size, detected)
     context = SweepContext(path=path, character=character, setup=setup, detected_hair=detected, views=measures,
                            images=images, raw_attributes=raw, is_layer=is_layer)
     rule_ids = list(options.rules) or plugins.names("rules")
@@ -257,15 +253,25 @@ def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = No
             if f.severity != "info":
                 f.severity = severity if f.severity == "default" else f.severity
             findings.append(f)
-    result["findings"] = [asdict(f) for f in findings]
-    result["views"] = [asdict(v) for v in measures]
-    result["sphere"] = {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius}
-    result["parameters"] = setup.params.to_dict()
     worst = max((SEVERITIES.index(f.severity) for f in findings), default=-1)
-    result["status"] = "failed" if worst == 2 else ("warnings" if worst == 1 else "passed")
+    result: dict = {"path": path, "status": "failed" if worst == 2 else ("warnings" if worst == 1 else "passed"),
+                    "findings": [asdict(f) for f in findings], "views": [asdict(v) for v in measures], "error": "",
+                    "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
+                    "parameters": setup.params.to_dict()}
     if options.keep_images:
         result["_images"] = images
     return result
+
+
+def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = None) -> dict:
+    """Validate one asset or layer; returns a JSON-able result (never raises for a bad asset)."""
+    options = options or ValidateOptions()
+    path = str(path)
+    try:
+        character, setup, raw, is_layer = prepare(path, options)
+        return validate_setup(character, setup, options, path=path, raw_attributes=raw, is_layer=is_layer)
+    except KirikomiError as exc:
+        return {"path": path, "status": "error", "findings": [], "views": [], "error": str(exc)}
 
 
 def expand_paths(paths: list[str]) -> list[str]:
@@ -288,8 +294,18 @@ def _worker(args):
     return validate_asset(path, options)
 
 
+def check_options(options: ValidateOptions) -> None:
+    """Refuse a bad rule selection or studio config before any asset is read (a usage error, not a finding)."""
+    from . import plugins
+    from .validation_api import rule_settings
+
+    for rule_id in list(options.rules) or plugins.names("rules"):
+        rule_settings(plugins.load("rules", rule_id)(), options.config)
+
+
 def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, progress=None) -> list[dict]:
     """Validate many assets, spread over ``jobs`` processes; results in input order."""
+    check_options(options)
     files = expand_paths(paths)
     results: dict[str, dict] = {}
     if jobs <= 1 or len(files) <= 1:

@@ -1,35 +1,35 @@
 """The ``KIRIKOMI_hair_highlight`` glTF extension: writing a copy of a glTF/VRM asset that carries the
 setup and its masks, and reading it back.
 
-The copy keeps every other part of the file as it was (the JSON is edited as plain JSON, so VRM, MToon
-and unknown extensions, extras, skins and animations pass through untouched); new data is appended to
-the binary chunk. A ``.gltf`` with external buffers and images is packed into one GLB. Where the hair's
-UVs had to be generated, its primitive gets an extra ``TEXCOORD_n`` set: xatlas splits vertices on seams,
-so the primitive's vertex attributes are extended (seam copies appended) and its hair triangles
-re-indexed; every other triangle and attribute value is unchanged. The extension object is validated
-against ``schemas/KIRIKOMI_hair_highlight.schema.json`` before anything is written.
+The source is read by the one glTF reader (:class:`kirikomi_assets.io.gltf.GltfDocument`, which checks
+every field and reads only inside the asset's folder). The copy keeps every other part of the file as it
+was (the JSON is edited as plain JSON, so VRM, MToon and unknown extensions, extras, skins and animations
+pass through untouched); new data is appended to the binary chunk. A ``.gltf`` with external buffers and
+images is packed into one GLB. Where the hair's UVs had to be generated, its primitive gets an extra
+``TEXCOORD_n`` set: xatlas splits vertices on seams, so the primitive's vertex attributes are extended
+(seam copies appended) and its hair triangles re-indexed; every other triangle and attribute value is
+unchanged. Accessors and buffer views that the edit leaves unreferenced (the primitive's old attributes
+and indices) are removed, the references renumbered and their bytes cut out of the binary chunk, so the
+output holds nothing unused beyond what the extension itself references (:func:`compact`). The extension
+object is validated against ``schemas/KIRIKOMI_hair_highlight.schema.json`` before anything is written.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import os
 import struct
 from importlib import resources
 from pathlib import Path
-from urllib.parse import unquote
 
 import numpy as np
 
 from .errors import InputError
 from .files import atomic_path
+from .io.gltf import COMPONENT_DTYPES, GLB_BIN, GLB_JSON, GltfDocument, append_view, packed_document
 
 EXTENSION = "KIRIKOMI_hair_highlight"
 SCHEMA_NAME = f"{EXTENSION}.schema.json"
-_JSON, _BIN = 0x4E4F534A, 0x004E4942
-_DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
-_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 
 def extension_schema() -> dict:
@@ -50,124 +50,171 @@ def validate_extension(data: dict, where: str) -> None:
 # GLB container
 # ---------------------------------------------------------------------------------------------------
 def read_container(path: str | os.PathLike) -> tuple[dict, bytearray]:
-    """(glTF JSON as a dict, the binary chunk) of a GLB, or of a .gltf packed into one buffer."""
-    path = Path(path)
-    raw = path.read_bytes()
-    if raw[:4] == b"glTF":
-        _magic, version, length = struct.unpack_from("<4sII", raw, 0)
-        if version != 2 or length > len(raw):
-            raise InputError(f"{path}: not a valid GLB 2.0 container")
-        offset, doc, blob = 12, None, bytearray()
-        while offset + 8 <= length:
-            chunk_len, chunk_type = struct.unpack_from("<II", raw, offset)
-            chunk = raw[offset + 8: offset + 8 + chunk_len]
-            if chunk_type == _JSON:
-                doc = json.loads(chunk.decode("utf-8"))
-            elif chunk_type == _BIN and not blob:
-                blob = bytearray(chunk)
-            offset += 8 + chunk_len
-        if doc is None:
-            raise InputError(f"{path}: GLB without a JSON chunk")
-        return doc, blob
-    doc = json.loads(raw.decode("utf-8"))
-    return _pack(doc, path)
+    """(glTF JSON as a dict, one binary chunk) of a GLB or .gltf, every buffer and image packed into the chunk."""
+    return GltfDocument.read(path).packed()
 
 
-def _resolve_uri(uri: str, base: Path) -> bytes:
-    if uri.startswith("data:"):
-        return base64.b64decode(uri.split(",", 1)[1])
-    file = base.parent / unquote(uri)
-    if not file.is_file():
-        raise InputError(f"{base}: '{uri}' does not exist")
-    return file.read_bytes()
-
-
-def _pack(doc: dict, path: Path) -> tuple[dict, bytearray]:
-    """Move every buffer and image of a .gltf into one binary chunk."""
-    blob = bytearray()
-    starts = []
-    for buf in doc.get("buffers", []):
-        while len(blob) % 8:
-            blob.append(0)
-        starts.append(len(blob))
-        blob.extend(_resolve_uri(buf["uri"], path)[: buf["byteLength"]] if "uri" in buf else b"")
-    for view in doc.get("bufferViews", []):
-        view["byteOffset"] = view.get("byteOffset", 0) + starts[view.get("buffer", 0)]
-        view["buffer"] = 0
-    doc["buffers"] = [{"byteLength": len(blob)}]
-    for image in doc.get("images", []):
-        if "uri" in image:
-            data = _resolve_uri(image.pop("uri"), path)
-            image["bufferView"] = _append_view(doc, blob, data)
-            image.setdefault("mimeType", "image/jpeg" if data[:2] == b"\xff\xd8" else "image/png")
-    return doc, blob
-
-
-def _append_view(doc: dict, blob: bytearray, data: bytes, target: int | None = None, stride: int | None = None) -> int:
-    while len(blob) % 8:
-        blob.append(0)
-    view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
-    if target is not None:
-        view["target"] = target
-    if stride:
-        view["byteStride"] = stride
-    blob.extend(data)
-    doc.setdefault("bufferViews", []).append(view)
-    doc["buffers"][0]["byteLength"] = len(blob)
-    return len(doc["bufferViews"]) - 1
+def read_accessor(doc: dict, blob: bytes | bytearray, index: int, where: str = "<memory>") -> np.ndarray:
+    """An accessor of a packed (doc, blob) pair in its own component type, shape (count, components)."""
+    return packed_document(Path(where), doc, blob).accessor(index)
 
 
 def write_container(path: str | os.PathLike, doc: dict, blob: bytes) -> Path:
-    text = json.dumps(doc, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    text = json.dumps(doc, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode("utf-8")
     text += b" " * (-len(text) % 4)
     body = bytes(blob) + b"\0" * (-len(blob) % 4)
     total = 12 + 8 + len(text) + (8 + len(body) if body else 0)
-    out = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(text), _JSON) + text
+    out = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(text), GLB_JSON) + text
     if body:
-        out += struct.pack("<II", len(body), _BIN) + body
+        out += struct.pack("<II", len(body), GLB_BIN) + body
     with atomic_path(path) as tmp:
         tmp.write_bytes(out)
     return Path(path)
 
 
-def _read_accessor(doc: dict, blob: bytes, index: int) -> np.ndarray:
-    """An accessor's values in their own component type, shape (count, components)."""
-    acc = doc["accessors"][index]
-    dtype = np.dtype(_DTYPES[acc["componentType"]]).newbyteorder("<")
-    ncomp = _SIZES[acc["type"]]
-    count = acc["count"]
-    out = np.zeros((count, ncomp), dtype=dtype)
-    if "bufferView" in acc:
-        view = doc["bufferViews"][acc["bufferView"]]
-        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-        elem = dtype.itemsize * ncomp
-        stride = view.get("byteStride") or elem
-        rows = np.frombuffer(bytes(blob[start:start + stride * (count - 1) + elem]) + b"\0" * (stride - elem),
-                             dtype=np.uint8).reshape(count, stride)[:, :elem]
-        out = np.ascontiguousarray(rows).view(dtype).reshape(count, ncomp).copy()
-    sparse = acc.get("sparse")
-    if sparse:
-        iv, vv = doc["bufferViews"][sparse["indices"]["bufferView"]], doc["bufferViews"][sparse["values"]["bufferView"]]
-        idt = np.dtype(_DTYPES[sparse["indices"]["componentType"]]).newbyteorder("<")
-        idx = np.frombuffer(bytes(blob), dtype=idt, count=sparse["count"],
-                            offset=iv.get("byteOffset", 0) + sparse["indices"].get("byteOffset", 0))
-        vals = np.frombuffer(bytes(blob), dtype=dtype, count=sparse["count"] * ncomp,
-                             offset=vv.get("byteOffset", 0) + sparse["values"].get("byteOffset", 0))
-        out[idx.astype(np.int64)] = vals.reshape(-1, ncomp)
+# ---------------------------------------------------------------------------------------------------
+# compaction: nothing the edit leaves unreferenced stays in the file
+# ---------------------------------------------------------------------------------------------------
+def _accessor_slots(doc: dict) -> list[tuple[object, object]]:
+    """Every (container, key) in the JSON that holds an accessor index, as far as core glTF and the
+    extensions kirikomi knows define them."""
+    slots = []
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            attrs = prim.get("attributes", {})
+            slots += [(attrs, k) for k in attrs]
+            if "indices" in prim:
+                slots.append((prim, "indices"))
+            for target in prim.get("targets", []):
+                slots += [(target, k) for k in target]
+    for skin in doc.get("skins", []):
+        if "inverseBindMatrices" in skin:
+            slots.append((skin, "inverseBindMatrices"))
+    for anim in doc.get("animations", []):
+        for sampler in anim.get("samplers", []):
+            slots += [(sampler, k) for k in ("input", "output") if k in sampler]
+    for node in doc.get("nodes", []):
+        instancing = (node.get("extensions") or {}).get("EXT_mesh_gpu_instancing") or {}
+        attrs = instancing.get("attributes") or {}
+        slots += [(attrs, k) for k in attrs]
+    return slots
+
+
+def _view_slots(doc: dict) -> list[tuple[object, object]]:
+    slots = []
+    for acc in doc.get("accessors", []):
+        if "bufferView" in acc:
+            slots.append((acc, "bufferView"))
+        sparse = acc.get("sparse") or {}
+        for part in ("indices", "values"):
+            if "bufferView" in (sparse.get(part) or {}):
+                slots.append((sparse[part], "bufferView"))
+    for image in doc.get("images", []):
+        if "bufferView" in image:
+            slots.append((image, "bufferView"))
+    return slots
+
+
+def _referenced(slots) -> set[int]:
+    return {c[k] for c, k in slots if isinstance(c[k], int)}
+
+
+def _drop(doc: dict, key: str, remove: set[int], slots) -> None:
+    """Delete ``doc[key][i]`` for i in ``remove`` and renumber every reference in ``slots``."""
+    if not remove:
+        return
+    items = doc[key]
+    new_index, kept = {}, []
+    for i, item in enumerate(items):
+        if i not in remove:
+            new_index[i] = len(kept)
+            kept.append(item)
+    doc[key] = kept
+    for container, k in slots:
+        container[k] = new_index[container[k]]
+
+
+def _merged(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    for start, end in sorted(ranges):
+        if out and start <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], end))
+        elif end > start:
+            out.append((start, end))
+    return out
+
+
+def _dead_ranges(dead: list[tuple[int, int]], kept: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Byte ranges of ``dead`` that no ``kept`` range overlaps, each shortened to a multiple of 16 bytes."""
+    pieces = []
+    kept = _merged(kept)
+    for start, end in _merged(dead):
+        for ks, ke in kept:
+            if ke <= start or ks >= end:
+                continue
+            if ks > start:
+                pieces.append((start, ks))
+            start = max(start, ke)
+        if end > start:
+            pieces.append((start, end))
+    return [(s, s + (e - s) // 16 * 16) for s, e in _merged(pieces) if e - s >= 16]
+
+
+def compact(doc: dict, blob: bytearray, accessors_before: set[int], views_before: set[int],
+            n_accessors: int, n_views: int) -> bytearray:
+    """Remove the accessors and buffer views an edit left unreferenced, and their bytes.
+
+    Only what the edit orphaned goes: objects that were referenced before it (``*_before``) or that it added
+    (index ``>= n_*``, the counts before it) and are referenced by nothing now. Objects the source itself
+    left unused stay, so the output has no more unused objects than its source. Bytes are cut out of the
+    binary chunk in multiples of 16 (every later view keeps its alignment) where no kept view covers them.
+
+    Returns the compacted binary chunk (``doc`` is edited in place).
+    """
+    acc_slots = _accessor_slots(doc)
+    used = _referenced(acc_slots)
+    added = set(range(n_accessors, len(doc.get("accessors", []))))
+    _drop(doc, "accessors", ((accessors_before | added) - used), acc_slots)
+    view_slots = _view_slots(doc)
+    used = _referenced(view_slots)
+    added = set(range(n_views, len(doc.get("bufferViews", []))))
+    gone = (views_before | added) - used
+    views = doc.get("bufferViews", [])
+    kept = [(v.get("byteOffset", 0), v.get("byteOffset", 0) + v["byteLength"]) for i, v in enumerate(views)
+            if i not in gone]
+    dead = sorted((views[i].get("byteOffset", 0), views[i].get("byteOffset", 0) + views[i]["byteLength"])
+                  for i in gone)
+    _drop(doc, "bufferViews", gone, view_slots)
+    cuts = _dead_ranges(dead, kept)
+    if not cuts:
+        return blob
+    out = bytearray()
+    position = 0
+    for s, e in cuts:
+        out += blob[position:s]
+        position = e
+    out += blob[position:]
+
+    def moved(offset: int) -> int:
+        return offset - sum(e - s for s, e in cuts if e <= offset)
+
+    for view in doc.get("bufferViews", []):
+        view["byteOffset"] = moved(view.get("byteOffset", 0))
+    doc["buffers"][0]["byteLength"] = len(out)
     return out
 
 
 def _add_accessor(doc: dict, blob: bytearray, values: np.ndarray, like: dict | None, target: int | None,
                   with_bounds: bool = False) -> int:
     values = np.ascontiguousarray(values)
-    ctype = {np.dtype(v).newbyteorder("<"): k for k, v in _DTYPES.items()}[values.dtype.newbyteorder("<")]
+    ctype = {np.dtype(v).newbyteorder("<"): k for k, v in COMPONENT_DTYPES.items()}[values.dtype.newbyteorder("<")]
     ncomp = values.shape[1] if values.ndim == 2 else 1
     elem = values.dtype.itemsize * ncomp
     # vertex attributes need 4-byte aligned strides (glTF 3.6.2.4)
     stride = (elem + 3) // 4 * 4 if target == 34962 and elem % 4 else None
     data = values.tobytes() if not stride else np.pad(values.reshape(len(values), -1).view(np.uint8),
                                                       ((0, 0), (0, stride - elem))).tobytes()
-    acc = {"bufferView": _append_view(doc, blob, data, target, stride), "componentType": ctype,
+    acc = {"bufferView": append_view(doc, blob, data, target, stride), "componentType": ctype,
            "count": int(len(values)), "type": like["type"] if like else {1: "SCALAR", 2: "VEC2", 3: "VEC3",
                                                                          4: "VEC4"}[ncomp]}
     if like and like.get("normalized"):
@@ -199,12 +246,12 @@ def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarra
     n_old = doc["accessors"][attrs["POSITION"]]["count"]
     vmapping = part.unwrap_vmapping
     for name in list(attrs):
-        old = _read_accessor(doc, blob, attrs[name])
+        old = read_accessor(doc, blob, attrs[name])
         attrs[name] = _add_accessor(doc, blob, np.concatenate([old, old[vmapping]]), doc["accessors"][attrs[name]],
                                     34962, with_bounds=name == "POSITION")
     for morph in prim.get("targets", []):
         for name in list(morph):
-            old = _read_accessor(doc, blob, morph[name])
+            old = read_accessor(doc, blob, morph[name])
             morph[name] = _add_accessor(doc, blob, np.concatenate([old, old[vmapping]]),
                                         doc["accessors"][morph[name]], 34962, with_bounds=name == "POSITION")
     k = 0
@@ -215,7 +262,7 @@ def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarra
     uv[n_old:] = target.uvs
     attrs[f"TEXCOORD_{k}"] = _add_accessor(doc, blob, uv, None, 34962)
     if "indices" in prim:
-        tris = _read_accessor(doc, blob, prim["indices"]).reshape(-1).astype(np.int64)
+        tris = read_accessor(doc, blob, prim["indices"]).reshape(-1).astype(np.int64)
     else:
         tris = np.arange(n_old, dtype=np.int64)
     tris = tris[: len(tris) // 3 * 3].reshape(-1, 3)
@@ -247,9 +294,10 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
     source = Path(character.source)
     doc, blob = read_container(source)
     doc.setdefault("accessors", [])
-    doc.setdefault("buffers", [{"byteLength": 0}])
-    if not doc["buffers"]:
+    if not doc.get("buffers"):
         doc["buffers"] = [{"byteLength": 0}]
+    before = (_referenced(_accessor_slots(doc)), _referenced(_view_slots(doc)), len(doc["accessors"]),
+              len(doc.get("bufferViews", [])))
     textures: dict[str, int] = {}
     sampler = None
     refs = []
@@ -262,7 +310,7 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
                 doc.setdefault("samplers", []).append({"magFilter": 9729, "minFilter": 9729, "wrapS": 10497,
                                                        "wrapT": 10497})
                 sampler = len(doc["samplers"]) - 1
-            view = _append_view(doc, blob, mask_png[target.mask_file])
+            view = append_view(doc, blob, mask_png[target.mask_file])
             doc.setdefault("images", []).append({"bufferView": view, "mimeType": "image/png",
                                                  "name": f"kirikomi mask {target.mask_file}"})
             doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
@@ -276,7 +324,7 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
             if key not in textures:
                 first = len(doc.get("textures", []))
                 for k, png in enumerate(bake["png"][target.mask_file]):
-                    view = _append_view(doc, blob, png)
+                    view = append_view(doc, blob, png)
                     doc.setdefault("images", []).append({"bufferView": view, "mimeType": "image/png",
                                                          "name": f"kirikomi bake {bake['views'][k]['name']}"})
                     doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
@@ -290,7 +338,10 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
                                                       for v in bake["views"]],
                        "distance": bake["views"][0]["distance"], "fov_y": bake["views"][0]["fov_y"]}
     validate_extension(ext, str(out_path))
-    doc.setdefault("extensions", {})[EXTENSION] = ext
+    blob = compact(doc, blob, *before)
+    if not isinstance(doc.get("extensions"), dict):
+        doc["extensions"] = {}
+    doc["extensions"][EXTENSION] = ext
     used = doc.setdefault("extensionsUsed", [])
     if EXTENSION not in used:
         used.append(EXTENSION)
@@ -299,8 +350,9 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
 
 def read_highlight_extension(path: str | os.PathLike) -> dict:
     """The extension object of a written file, schema-checked."""
-    doc, _ = read_container(path)
-    ext = (doc.get("extensions") or {}).get(EXTENSION)
+    doc = GltfDocument.read(path).doc
+    ext = doc.get("extensions") if isinstance(doc.get("extensions"), dict) else {}
+    ext = ext.get(EXTENSION)
     if ext is None:
         raise InputError(f"{path}: has no {EXTENSION} extension")
     validate_extension(ext, str(path))

@@ -7,7 +7,7 @@ const validator = require("gltf-validator");
 async function main() {
   for (const file of process.argv.slice(2)) {
     const bytes = new Uint8Array(fs.readFileSync(file));
-    const report = await validator.validateBytes(bytes, { uri: file, maxIssues: 200 });
+    const report = await validator.validateBytes(bytes, { uri: file, maxIssues: 0 });
     const messages = report.issues.messages
       .filter((m) => m.severity === 0)
       .map((m) => `${m.code} ${m.pointer || ""}: ${m.message}`);
@@ -17,6 +17,7 @@ async function main() {
       warnings: report.issues.numWarnings,
       error_messages: messages,
       warning_codes: [...new Set(report.issues.messages.filter((m) => m.severity === 1).map((m) => m.code))],
+      unused: report.issues.messages.filter((m) => m.code === "UNUSED_OBJECT").map((m) => m.pointer),
     }));
   }
 }

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from kirikomi_assets.gltf_ext import EXTENSION, _read_accessor, read_container, read_highlight_extension
+from kirikomi_assets.gltf_ext import EXTENSION, read_accessor, read_container, read_highlight_extension
 from kirikomi_assets.highlight import HighlightParams
 from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
 from kirikomi_assets.render.renderer import RenderOptions
@@ -55,6 +55,32 @@ CASES = ["demo_small.glb", "demo_collapsed_uv.glb", "variants/hair_in_face.glb",
          "variants/vrm1.vrm", "variants/animated.glb", "variants/fbx_x100.glb"]
 
 
+def extension_pointers(path) -> set[str]:
+    """JSON pointers of what only the extension references: its mask and bake textures, generated UV sets."""
+    doc, _ = read_container(path)
+    ext = doc["extensions"][EXTENSION]
+    out = set()
+    for hair in ext["hair"]:
+        for ref in [hair["mask"], *hair.get("bake", [])]:
+            out.add(f"/textures/{ref['index']}")
+            if ref["texCoord"]:
+                out.add(f"/meshes/{hair['mesh']}/primitives/{hair['primitive']}/attributes/TEXCOORD_{ref['texCoord']}")
+    return out
+
+
+def new_unused(before: dict, after: dict, out) -> dict[str, int]:
+    """Kinds of object (accessors, bufferViews, ...) of which the output leaves more unused than its source,
+    not counting what only the extension references (indices may shift, so counts are compared)."""
+    from collections import Counter
+
+    def kinds(pointers):
+        return Counter(p.split("/")[1] for p in pointers)
+
+    extension = extension_pointers(out)
+    grown = kinds(p for p in after["unused"] if p not in extension) - kinds(before["unused"])
+    return dict(grown)
+
+
 @pytest.mark.parametrize("name", CASES)
 def test_output_passes_the_khronos_validator_with_no_new_issues(tmp_path, gltf_validator, name):
     source = FIXTURES / name
@@ -62,6 +88,8 @@ def test_output_passes_the_khronos_validator_with_no_new_issues(tmp_path, gltf_v
     before, after = gltf_validator(source, out)
     assert after["errors"] == 0, after["error_messages"]
     assert set(after["warning_codes"]) <= set(before["warning_codes"])
+    # issue 10.7: nothing unused beyond what the source left unused and what the extension references
+    assert new_unused(before, after, out) == {}, after["unused"]
 
 
 def test_godette_output_passes_the_validator(tmp_path, gltf_validator):
@@ -73,6 +101,7 @@ def test_godette_output_passes_the_validator(tmp_path, gltf_validator):
     before, after = gltf_validator(source, out)
     assert after["errors"] == 0, after["error_messages"]
     assert set(after["warning_codes"]) <= set(before["warning_codes"])
+    assert new_unused(before, after, out) == {}, after["unused"]
     doc_in, _ = read_container(source)
     doc_out, _ = read_container(out)
     assert doc_out["extensions"]["VRM"] == doc_in["extensions"]["VRM"]
@@ -120,14 +149,14 @@ def test_generated_uvs_become_a_new_texcoord_set_on_the_hair_primitive(tmp_path)
     prim_a = a["meshes"][hair["mesh"]]["primitives"][hair["primitive"]]
     prim_b = b["meshes"][hair["mesh"]]["primitives"][hair["primitive"]]
     n_old = a["accessors"][prim_a["attributes"]["POSITION"]]["count"]
-    pos_a = _read_accessor(a, blob_a, prim_a["attributes"]["POSITION"])
-    pos_b = _read_accessor(b, blob_b, prim_b["attributes"]["POSITION"])
+    pos_a = read_accessor(a, blob_a, prim_a["attributes"]["POSITION"])
+    pos_b = read_accessor(b, blob_b, prim_b["attributes"]["POSITION"])
     assert np.array_equal(pos_b[:n_old], pos_a), "old vertices unchanged; seam copies appended"
-    tris_a = _read_accessor(a, blob_a, prim_a["indices"]).reshape(-1, 3)
-    tris_b = _read_accessor(b, blob_b, prim_b["indices"]).reshape(-1, 3)
+    tris_a = read_accessor(a, blob_a, prim_a["indices"]).reshape(-1, 3)
+    tris_b = read_accessor(b, blob_b, prim_b["indices"]).reshape(-1, 3)
     # the same triangles, now through the unwrapped copies
     assert np.allclose(pos_b[tris_b], pos_a[tris_a])
-    uv = _read_accessor(b, blob_b, prim_b["attributes"]["TEXCOORD_1"])
+    uv = read_accessor(b, blob_b, prim_b["attributes"]["TEXCOORD_1"])
     assert len(uv) == len(pos_b) and uv[n_old:].min() >= 0 and uv[n_old:].max() <= 1
 
 
@@ -162,3 +191,5 @@ def test_gltf_with_external_buffers_and_images_is_read_and_packed(tmp_path, gltf
     assert summary["sphere"]["center"] == pytest.approx(direct["sphere"]["center"], abs=1e-6)
     (report,) = gltf_validator(out)
     assert report["errors"] == 0, report["error_messages"]
+    (before,) = gltf_validator(gltf)  # the helper leaves the views its images came from unused
+    assert new_unused(before, report, out) == {}, report["unused"]

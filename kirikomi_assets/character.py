@@ -235,6 +235,11 @@ class Character:
         return allv.min(axis=0), allv.max(axis=0)
 
 
+#: positions farther from the origin than this are refused: products of such coordinates (areas, distances
+#: squared) overflow float64, and nothing real is modelled there
+MAX_COORDINATE = 1e30
+
+
 def check_geometry(character: Character) -> Character:
     """Refuse non-finite geometry, drop degenerate triangles and empty meshes with a warning.
 
@@ -257,6 +262,10 @@ def check_geometry(character: Character) -> Character:
             bad = int((~np.isfinite(used).all(axis=1)).sum())
             raise InputError(f"{character.source}: mesh '{part.path}' has {bad} vertices with NaN or infinite "
                              "positions")
+        if len(used) and float(np.abs(used).max()) > MAX_COORDINATE:
+            raise InputError(f"{character.source}: mesh '{part.path}' has vertices {float(np.abs(used).max()):.3g} "
+                             f"units from the origin, beyond the {MAX_COORDINATE:g} kirikomi can measure (a broken "
+                             "node scale or translation?)")
         if part.uvs is not None and not np.all(np.isfinite(part.uvs)):
             character.warnings.append(f"mesh '{part.path}': non-finite UVs ignored")
             part.uvs = None

@@ -106,7 +106,7 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     layer.pseudoRoot.SetInfo("upAxis", up_axis)
     layer.pseudoRoot.SetInfo("metersPerUnit", float(meters_per_unit))
     layer.defaultPrim = layer_root.strip("/")
-    layer.documentation = "Kirikomi hair highlight setup, written by kirikomi_assets."
+    layer.documentation = LAYER_DOCUMENTATION
 
     root = Sdf.CreatePrimInLayer(layer, layer_root)
     root.specifier = Sdf.SpecifierDef
@@ -159,6 +159,31 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
         if not layer.Export(str(tmp)):
             raise InputError(f"{out}: USD could not write the layer")
     return out
+
+
+LAYER_DOCUMENTATION = "Kirikomi hair highlight setup, written by kirikomi_assets."
+
+
+def check_replaceable_layer(path: str | os.PathLike) -> None:
+    """Refuse to overwrite an existing file unless it is a layer :func:`write_parameter_layer` wrote."""
+    from pxr import Sdf, Tf
+
+    path = Path(path)
+    if not path.exists():
+        return
+    from .io.resources import read_head
+
+    read_head(path, 1, f"-o '{path}'")  # a regular file, not a FIFO or device
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    except Tf.ErrorException:
+        layer = None
+    ours = layer is not None and (layer.documentation == LAYER_DOCUMENTATION or any(
+        HIGHLIGHT_API in spec.GetInfo("apiSchemas").GetAddedOrExplicitItems() for spec in layer.rootPrims
+        if spec.HasInfo("apiSchemas")))
+    if not ours:
+        raise InputError(f"-o '{path}' exists and was not written by kirikomi (not a kirikomi setup layer); "
+                         f"inputs and other files are never replaced: write the layer elsewhere")
 
 
 def _get(prim, name: str, required: bool = True):
@@ -217,7 +242,11 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
         mask_path = mask_attr.resolvedPath if mask_attr is not None else ""
         if not mask_path:
             raise InputError(f"{source}: mask of {target} ('{mask_attr.path if mask_attr else ''}') cannot be found")
+        from .io.usd import checked_asset_file, stage_roots
         from .render.images import read_image
+
+        # only inside the folders of the stage's own layers (masks sit beside the layer or its geometry)
+        mask_path = checked_asset_file(mask_attr, stage_roots(stage), f"{source}: mask of {target}")
 
         size = read_image(mask_path).shape[0]
         mask = load_artist_mask(mask_path, size)
@@ -227,7 +256,8 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
         if baked_path is not None and baked_path.path:
             if not baked_path.resolvedPath:
                 raise InputError(f"{source}: baked texture of {target} ('{baked_path.path}') cannot be found")
-            baked = read_image(baked_path.resolvedPath)
+            baked = read_image(checked_asset_file(baked_path, stage_roots(stage), f"{source}: baked texture of "
+                                                                                  f"{target}"))
             if baked.shape[-1] == 3:
                 baked = np.concatenate([baked, np.ones_like(baked[..., :1])], axis=-1)
             from .render.images import srgb_to_linear

@@ -328,6 +328,10 @@ class GltfDocument:
             count: the element count this use needs (the POSITION count for other attributes).
             integer: this use needs unsigned integers (indices, joints).
         """
+        try:
+            out = self.accessor(index)
+        except InputError as exc:
+            raise InputError(f"{exc} (read as {where})") from exc
         acc = self.item("accessors", index)
         kind = acc.get("type")
         if types is not None and kind not in types:
@@ -337,10 +341,6 @@ class GltfDocument:
         if integer and ctype not in _UNSIGNED_INDEX_TYPES:
             raise self.fail(where, f"names accessors[{index}] of componentType {_describe(ctype)}; it must be an "
                                    f"unsigned integer type (5121, 5123, 5125)")
-        try:
-            out = self.accessor(index)
-        except InputError as exc:
-            raise InputError(f"{exc} (read as {where})") from exc
         if count is not None and len(out) != count:
             raise self.fail(where, f"names accessors[{index}] with {len(out)} elements; {count} are needed")
         if integer:

@@ -47,7 +47,118 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, n
     return np.asarray(indices, dtype=np.int64)[corners], corners, face_of_tri
 
 
-def _material_color(material) -> tuple[tuple[float, float, float], np.ndarray | None]:
+def open_stage(path: str | os.PathLike, load_all: bool = True):
+    """Open a USD file as a composed stage, refusing what would hang, crash or silently lose data.
+
+    Before USD opens anything, every layer the file composes (sublayers, references, payloads, recursively)
+    that resolves to a file is checked to be a regular file: a FIFO or a device named as a sublayer would
+    block or stream forever inside USD. A layer USD cannot parse, and any composition error (a sublayer or
+    reference that cannot be found, a reference to a prim its layer lacks), is an :class:`InputError`
+    naming the file and the unresolved asset, instead of a warning and a stage with parts missing.
+    """
+    from pxr import Tf, Usd
+
+    path = Path(path)
+    layers = _composed_layer_files(path)  # held open until the stage is, so USD reuses them
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all else Usd.Stage.LoadNone)
+    except Tf.ErrorException as exc:
+        raise InputError(f"{path}: not a readable USD file ({_tf_message(exc)})") from exc
+    if stage is None:
+        raise InputError(f"{path}: not a readable USD file")
+    errors = [str(e).strip() for e in stage.GetCompositionErrors()]
+    if errors:
+        more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
+        raise InputError(f"{path}: the stage does not compose: {'; '.join(errors[:3])}{more}")
+    del layers
+    return stage
+
+
+def _tf_message(exc: Exception) -> str:
+    """The first diagnostic of a ``Tf.ErrorException`` without USD's C++ function and source location."""
+    messages = re.findall(r"Error in '[^']*'[^:]*: '(.*?)'\s*(?=\n\s*Error in|$)", str(exc), flags=re.S)
+    text = messages[0] if messages else str(exc)
+    text = re.sub(r"pxrInternal_v[0-9_]+__pxrReserved__::", "", " ".join(text.split()))
+    return text[:400] or type(exc).__name__
+
+
+def _composed_layer_files(path: Path) -> list:
+    """Every layer reachable from ``path`` by sublayers, references and payloads, each checked to be a
+    regular file before it is opened (package-internal layers of a .usdz are read from the zip)."""
+    from pxr import Ar, Sdf, Tf
+
+    from .resources import read_head
+
+    read_head(path, 1)  # the root itself: a regular file
+    resolver = Ar.GetResolver()
+    seen: set[str] = set()
+    stack = [str(path.resolve())]
+    layers = []
+    while stack:
+        name = stack.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            layer = Sdf.Layer.FindOrOpen(name)
+        except Tf.ErrorException as exc:
+            raise InputError(f"{name}: not a readable USD layer ({_tf_message(exc)})") from exc
+        if layer is None:
+            continue  # unresolvable: the composition errors name it if the stage needs it
+        layers.append(layer)
+        for dep in layer.GetCompositionAssetDependencies():
+            resolved = resolver.Resolve(layer.ComputeAbsolutePath(dep)).GetPathString()
+            if not resolved or "[" in resolved:  # missing, or inside a .usdz already checked
+                continue
+            read_head(resolved, 1, f"{layer.identifier}: composed layer @{dep}@")
+            stack.append(resolved)
+    return layers
+
+
+def stage_roots(stage) -> list[Path]:
+    """The folders, resolved, of every file the stage composes (a .usdz counts as its own file): a USD
+    asset's textures and masks live beside its layers, and kirikomi reads them only there."""
+    roots = set()
+    for layer in stage.GetUsedLayers():
+        real = layer.realPath
+        if not layer.anonymous and real:
+            roots.add(Path(os.path.realpath(real.split("[", 1)[0])).parent)
+    return sorted(roots)
+
+
+def checked_asset_file(asset, roots: list[Path], where: str) -> str:
+    """The resolved file of a USD asset path that kirikomi reads itself (a texture, a mask): inside one of
+    ``roots`` (the folders of the stage's layers), or inside a .usdz package; else refused."""
+    from .resources import inside
+
+    resolved = asset.resolvedPath if asset is not None else ""
+    if not resolved:
+        raise InputError(f"{where} @{asset.path if asset is not None else ''}@ cannot be found")
+    if "[" in resolved:  # package-relative (inside a .usdz): read through Ar from the checked package
+        package = resolved.split("[", 1)[0]
+        inside(package, roots, f"{where} @{asset.path}@")
+        return resolved
+    return str(inside(resolved, roots, f"{where} @{asset.path}@"))
+
+
+def read_asset_bytes(resolved: str, where: str, limit: int) -> bytes:
+    """Bytes of a file :func:`checked_asset_file` returned: a regular file, or an entry of a .usdz package."""
+    from .resources import read_regular_file
+
+    if "[" not in resolved:
+        return read_regular_file(resolved, where, limit=limit)
+    from pxr import Ar
+
+    handle = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
+    if not handle:
+        raise InputError(f"{where}: cannot be read from its package")
+    if handle.GetSize() > limit:
+        raise InputError(f"{where}: {handle.GetSize()} bytes is more than kirikomi reads for one file ({limit})")
+    return bytes(handle.GetBuffer())
+
+
+def _material_color(material, roots: list[Path], warnings: list[str]) -> tuple[tuple[float, float, float],
+                                                                               np.ndarray | None]:
     """(diffuse colour, diffuse texture (H, W, 3) float32 linear or None) of a UsdPreviewSurface material."""
     _, _, _, UsdShade = _pxr()
     shader = material.ComputeSurfaceSource()[0] if material else None
@@ -62,7 +173,7 @@ def _material_color(material) -> tuple[tuple[float, float, float], np.ndarray | 
             for src in sources:
                 tex = UsdShade.Shader(src.source.GetPrim())
                 if tex and tex.GetIdAttr().Get() == "UsdUVTexture":
-                    texture = _read_texture(tex)
+                    texture = _read_texture(tex, roots, warnings)
                     color = (1.0, 1.0, 1.0)
                     scale = tex.GetInput("scale")
                     if scale and scale.Get() is not None:
@@ -70,22 +181,31 @@ def _material_color(material) -> tuple[tuple[float, float, float], np.ndarray | 
     return color, texture
 
 
-def _read_texture(shader) -> np.ndarray | None:
-    """The image of a UsdUVTexture (inside a .usdz too, through Ar), linear float32, at most 1024 px."""
-    from pxr import Ar
-
+def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray | None:
+    """The image of a UsdUVTexture, linear float32, at most 1024 px; None (with a warning) when it cannot be
+    found or decoded. Only files inside the stage's layer folders, or inside its .usdz, are read."""
     from ..render.images import decode_texture
+    from .resources import MAX_RESOURCE_BYTES, image_problem
 
     file_input = shader.GetInput("file")
     asset = file_input.Get() if file_input else None
-    if asset is None or not asset.resolvedPath:
+    if asset is None or not asset.path:
         return None
-    handle = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(asset.resolvedPath))
-    data = bytes(handle.GetBuffer()) if handle else b""
-    if not data:
+    where = f"{shader.GetPrim().GetStage().GetRootLayer().identifier}: {shader.GetPath()}.inputs:file"
+    if not asset.resolvedPath:
+        warnings.append(f"{where} @{asset.path}@ cannot be found; the preview shows the material's colour")
+        return None
+    resolved = checked_asset_file(asset, roots, where)
+    data = read_asset_bytes(resolved, f"{where} @{asset.path}@", MAX_RESOURCE_BYTES)
+    problem = image_problem(data)
+    if problem:
+        warnings.append(f"{where} @{asset.path}@ {problem}; the preview shows the material's colour")
         return None
     space = shader.GetInput("sourceColorSpace")
-    return decode_texture(data, srgb=not (space and space.Get() == "raw"))
+    texture = decode_texture(data, srgb=not (space and space.Get() == "raw"))
+    if texture is None:
+        warnings.append(f"{where} @{asset.path}@ is not an image the preview can decode")
+    return texture
 
 
 def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
@@ -96,18 +216,29 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             time code); None: the default time, the rest pose (kept in ``rest_vertices`` when a time is
             given). Meshes bound to a UsdSkel skeleton are skinned by it at that time.
     """
-    Sdf, Usd, UsdGeom, UsdShade = _pxr()
+    from pxr import Tf
+
     path = Path(path)
+    stage = open_stage(path)
     try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise InputError(f"{path}: not a readable USD file ({str(exc).strip().splitlines()[-1]})") from exc
-    if stage is None:
-        raise InputError(f"{path}: not a readable USD file")
+        return _read_stage(stage, path, time)
+    except Tf.ErrorException as exc:  # USD refusing data it cannot evaluate (skinning, xforms ...)
+        raise InputError(f"{path}: USD cannot evaluate the stage ({_tf_message(exc)})") from exc
+
+
+def _read_stage(stage, path: Path, time: float | None) -> Character:
+    Sdf, Usd, UsdGeom, UsdShade = _pxr()
     up = UsdGeom.GetStageUpAxis(stage)
     world_up = np.array([0.0, 0.0, 1.0]) if up == UsdGeom.Tokens.z else np.array([0.0, 1.0, 0.0])
     forward = np.array([0.0, -1.0, 0.0]) if up == UsdGeom.Tokens.z else np.array([0.0, 0.0, 1.0])
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not (np.isfinite(mpu) and mpu > 0):
+        raise InputError(f"{path}: metersPerUnit is {mpu}; it must be a finite number > 0")
+    tcps = float(stage.GetTimeCodesPerSecond())
+    if time is not None and not (np.isfinite(tcps) and tcps > 0):
+        raise InputError(f"{path}: timeCodesPerSecond is {tcps}; it must be a finite number > 0")
+    warnings: list[str] = []
+    roots = stage_roots(stage)
     seconds = time
     if time is not None:
         time = float(time) * stage.GetTimeCodesPerSecond()
@@ -133,7 +264,12 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
         if points is None or counts is None or indices is None or len(points) == 0:
             continue
         pts = np.asarray(points, dtype=np.float64)
-        tris, corners, polygon_of_tri = _triangulate(np.asarray(counts), np.asarray(indices))
+        counts_np = np.asarray(counts, dtype=np.int64)
+        if counts_np.min(initial=0) < 0 or int(counts_np.sum()) != len(indices):
+            raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexCounts that add up to "
+                             f"{int(counts_np.sum())} (smallest {int(counts_np.min(initial=0))}), but "
+                             f"{len(indices)} faceVertexIndices; they must match")
+        tris, corners, polygon_of_tri = _triangulate(counts_np, np.asarray(indices))
         if len(tris) and (tris.max() >= len(pts) or tris.min() < 0):
             raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexIndices outside its {len(pts)} points")
         if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
@@ -196,7 +332,7 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
             key = str(mat_prim.GetPath())
             if key not in material_index:
                 material_index[key] = len(materials)
-                color, texture = _material_color(mat_prim)
+                color, texture = _material_color(mat_prim, roots, warnings)
                 materials.append(Material(mat_prim.GetPath().name, color, texture))
             return material_index[key]
 
@@ -249,7 +385,8 @@ def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
         roots = [p for p in stage.GetPseudoRoot().GetChildren() if p.IsDefined()]
         root = str(roots[0].GetPath()) if roots else ""
     return Character(source=str(path), format="usd", parts=parts, materials=materials, world_up=world_up,
-                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds, joints=skel.joints)
+                     meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds, joints=skel.joints,
+                     warnings=warnings)
 
 
 class _SkelInfo:

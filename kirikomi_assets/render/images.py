@@ -66,11 +66,18 @@ def write_exr(path: str | os.PathLike, color: np.ndarray, alpha: np.ndarray | No
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image as float32 (H, W, C) in [0, 1] (8/16-bit scaled; no transfer applied)."""
+    import io
+
+    from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, read_regular_file
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such image file")
+    # a regular file of a sane size whose header declares a sane picture (no FIFO, device or bomb)
+    data = read_regular_file(path, str(path), limit=MAX_IMAGE_FILE_BYTES)
+    problem = image_problem(data)
+    if problem:
+        raise InputError(f"{path}: {problem}")
     try:
-        with Image.open(path) as img:
+        with Image.open(io.BytesIO(data)) as img:
             img.load()
             mode = img.mode
             if mode in ("I;16", "I;16B", "I"):

@@ -316,7 +316,8 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     import json
     from pathlib import Path
 
-    from .files import write_text_atomic
+    from .files import link_or_copy, write_text_atomic
+    from .naming import file_stem
     from .render.images import write_exr
 
     out_dir = Path(out_dir)
@@ -336,8 +337,8 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     jobs = [(mask_file, v) for mask_file in groups for v in views]
     for k, (mask_file, view) in enumerate(jobs):
         group = groups[mask_file]
-        name = Path(mask_file).stem.removesuffix("_mask")
-        rel = f"bake/{name}/{view.name}.png"
+        name = file_stem(Path(mask_file).stem.removesuffix("_mask"), "hair")  # a layer may name any mask file
+        rel = f"bake/{name}/{file_stem(view.name, 'view')}.png"
         key = "-".join(_setup_key(character, setup, t, size) for t in group) + \
             f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
         entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
@@ -346,6 +347,10 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
             entry["exr"] = rel[:-4] + ".exr"
         textures.append(entry)
         if old.get(rel) == key and (existing / rel).is_file() and (not exr or (existing / entry["exr"]).is_file()):
+            if existing != out_dir:  # the stage replaces OUT whole: carry the unchanged texture over
+                for name in (rel, entry.get("exr")):
+                    if name:
+                        link_or_copy(existing / name, out_dir / name)
             continue
         progress(f"baking {name} from view '{view.name}'", k, len(jobs))
         sub = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
@@ -460,12 +465,18 @@ class BakeOptions:
     time: float | None = None
 
     def __post_init__(self) -> None:
+        from .limits import BAKE_BYTES_PER_TEXEL, check_memory
+
         if not isinstance(self.size, int) or not 16 <= self.size <= 8192:
             raise ParameterError(f"bake option 'size' must be an integer in 16..8192, got {self.size!r}")
+        if not (math.isfinite(self.fov_y) and 1.0 <= self.fov_y <= 170.0):
+            raise ParameterError(f"bake option 'fov' must lie in [1, 170] degrees, got {self.fov_y}")
+        check_memory(self.size**2 * BAKE_BYTES_PER_TEXEL, f"baking {self.size} x {self.size} textures",
+                     "lower --size")
 
 
 def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: dict | None = None,
-               fit_options=None, mask_options=None, progress=lambda m, i, n: None) -> dict:
+               fit_options=None, mask_options=None, progress=lambda m, i, n: None, extra_inputs=()) -> dict:
     """``kirikomi bake``: an asset or a kirikomi layer -> ``out_dir`` with ``bake/`` (textures and
     ``index.json``), ``kirikomi_bake.usda`` (sublayering the setup layer, which is written too for a raw
     asset) and, for glTF sources, the GLB copy listing the textures. Returns the bake index.
@@ -474,17 +485,18 @@ def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: di
     """
     from pathlib import Path
 
-    from .files import staged_directory
-    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup
+    from .files import check_output_dir, staged_directory
+    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup, run_inputs
 
     options = options or BakeOptions()
+    check_output_dir(out_dir, [asset, *extra_inputs])  # fail fast, before the setup is built
     views = parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
     progress("loading and preparing the setup", 0, 1)
     character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)
     posed = render_setup(character, setup)
     out = Path(out_dir)
     layer_input = is_kirikomi_layer(asset)
-    with staged_directory(out) as stage:
+    with staged_directory(out, run_inputs(asset, mask_options, tuple(extra_inputs))) as stage:
         base_layer = Path(asset) if layer_input else stage / "kirikomi.usda"
         if not layer_input:
             attach(character, setup, base_layer)
@@ -493,8 +505,7 @@ def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: di
         write_bake_layer(stage / "kirikomi_bake.usda", base_layer, index, setup)
         if not layer_input and character.format in GLTF_FORMATS:
             by_mask: dict[str, list[bytes]] = {}
-            for t in index["textures"]:  # unchanged textures stay in OUT, new ones are in the stage
-                src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]
-                by_mask.setdefault(t["mask"], []).append(src.read_bytes())
+            for t in index["textures"]:  # every texture is in the stage (unchanged ones linked from OUT)
+                by_mask.setdefault(t["mask"], []).append((stage / t["file"]).read_bytes())
             index["gltf"] = attach_gltf(character, setup, stage, bake={"views": index["views"], "png": by_mask})
     return index

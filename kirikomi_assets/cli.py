@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -116,8 +117,8 @@ def _fit_options(args):
             sphere = tuple(float(v) for v in args.sphere.split(","))
         except ValueError as exc:
             raise ParameterError(f"--sphere '{args.sphere}' is not X,Y,Z,R") from exc
-        if len(sphere) != 4:
-            raise ParameterError(f"--sphere '{args.sphere}' needs four numbers X,Y,Z,R")
+        if len(sphere) != 4 or not all(math.isfinite(v) for v in sphere):
+            raise ParameterError(f"--sphere '{args.sphere}' needs four finite numbers X,Y,Z,R")
     return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
                       detector=args.detector)
 
@@ -137,6 +138,9 @@ def _render_options(args):
 def _time(args) -> float | None:
     if args.time is not None and args.frame is not None:
         raise KirikomiError("give --time or --frame, not both")
+    for option, value in (("--time", args.time), ("--frame", args.frame), ("--fps", args.fps)):
+        if value is not None and not math.isfinite(value):
+            raise KirikomiError(f"{option} must be a finite number, got {value}")
     if args.frame is not None:
         if args.fps <= 0:
             raise KirikomiError(f"--fps must be > 0, got {args.fps}")
@@ -155,10 +159,11 @@ def _view_spec(args):
 # ---------------------------------------------------------------------------------------------------
 def cmd_demo(args) -> int:
     from .demo import DemoOptions, generate_demo
+    from .files import check_output_file
     from .io.gltf import write_glb
     from .io.usd import write_usd_geometry
 
-    out = Path(args.output)
+    out = check_output_file(args.output, what="-o")
     ext = out.suffix.lower()
     if ext not in (".glb", ".usda", ".usdc", ".usd"):
         raise KirikomiError(f"{out}: demo output must end in .glb, .usda, .usdc or .usd")
@@ -225,13 +230,14 @@ def cmd_fit(args) -> int:
 
 
 def cmd_mask(args) -> int:
-    from .files import staged_directory
+    from .files import check_output_dir, staged_directory
     from .highlight import HighlightParams
-    from .pipeline import build_setup, load_character, write_mask_files
+    from .pipeline import build_setup, load_character, run_inputs, write_mask_files
 
+    check_output_dir(args.output, [args.asset])
     character = load_character(args.asset)
     _, setup = build_setup(character, HighlightParams(), _fit_options(args), _mask_options(args))
-    with staged_directory(args.output) as stage:
+    with staged_directory(args.output, run_inputs(args.asset, _mask_options(args))) as stage:
         files = write_mask_files(character, setup, stage)
     for hair in setup.hair:
         print(f"{hair.part}: {hair.mask_file}  ({hair.uv_reason}; {100 * float((hair.mask > 0).mean()):.1f}% "
@@ -241,14 +247,17 @@ def cmd_mask(args) -> int:
 
 
 def cmd_attach(args) -> int:
-    from .files import staged_directory
-    from .pipeline import attach, load_setup
+    from .files import check_output_file, staged_files
+    from .pipeline import attach, load_setup, run_inputs
+    from .usd_schema import check_replaceable_layer
 
-    out = Path(args.output)
+    out = check_output_file(args.output, [args.asset], what="-o")
     if out.suffix.lower() not in (".usda", ".usdc", ".usd"):
         raise KirikomiError(f"{out}: the layer must end in .usda, .usdc or .usd")
+    check_replaceable_layer(out)
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
-    with staged_directory(out.parent) as stage:
+    inputs = run_inputs(args.asset, _mask_options(args), (args.params,))
+    with staged_files(out.parent, out.name, inputs) as stage:
         files = attach(character, setup, stage / out.name)
     written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files["masks"]]
     print(f"wrote {', '.join(str(out.parent / f) for f in written)}; the layer references "
@@ -257,9 +266,10 @@ def cmd_attach(args) -> int:
 
 
 def cmd_preview(args) -> int:
-    from .files import staged_directory
-    from .pipeline import load_setup, render_setup, render_views, write_previews
+    from .files import check_output_dir, staged_directory
+    from .pipeline import load_setup, render_setup, render_views, run_inputs, write_previews
 
+    check_output_dir(args.output, [args.asset, args.params])
     progress = _Progress(args.quiet)
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args),
                                      time=_time(args))
@@ -267,7 +277,7 @@ def cmd_preview(args) -> int:
     cams = _view_spec(args).resolve(setup)
     options = _render_options(args)
     results = render_views(character, setup, cams, options, progress=progress)
-    with staged_directory(args.output) as stage:
+    with staged_directory(args.output, run_inputs(args.asset, _mask_options(args), (args.params,))) as stage:
         files = write_previews(results, stage, exr=args.exr, title=f"kirikomi - {Path(args.asset).name}")
     print(f"wrote {len(results)} previews in {Path(args.output) / 'previews'} and "
           f"{Path(args.output) / files['contact_sheet']}")
@@ -281,7 +291,8 @@ def cmd_process(args) -> int:
     overrides = _overrides(args)
     options = ProcessOptions(fit=_fit_options(args), mask=_mask_options(args), render=_render_options(args),
                              views=_view_spec(args), exr=args.exr, time=_time(args))
-    summary = process(args.asset, args.output, options, overrides=overrides, progress=progress)
+    summary = process(args.asset, args.output, options, overrides=overrides, progress=progress,
+                      extra_inputs=(args.params,))
     out = Path(args.output)
     c = summary["sphere"]["center"]
     files = summary["files"]
@@ -300,7 +311,7 @@ def cmd_bake(args) -> int:
     options = BakeOptions(views=args.views, sweep=tuple(_split_items(args.sweep)), size=args.size,
                           distance=args.distance, fov_y=args.fov, exr=args.exr, time=_time(args))
     index = bake_asset(args.asset, args.output, options, _overrides(args), _fit_options(args), _mask_options(args),
-                       progress=_Progress(args.quiet))
+                       progress=_Progress(args.quiet), extra_inputs=(args.params,))
     out = Path(args.output)
     gltf = f", {out / index['gltf']}" if index.get("gltf") else ""
     print(f"baked {index['baked_now']} textures ({len(index['textures']) - index['baked_now']} unchanged) for "
@@ -311,7 +322,15 @@ def cmd_bake(args) -> int:
 
 def cmd_validate(args) -> int:
     from . import plugins
-    from .validate import DEFAULT_SWEEP, ValidateOptions, exit_code, report_json, validate_paths, write_json_report
+    from .validate import (
+        DEFAULT_SWEEP,
+        ValidateOptions,
+        exit_code,
+        load_config,
+        report_json,
+        validate_paths,
+        write_json_report,
+    )
 
     if args.list_rules:
         for name in plugins.names("rules"):
@@ -321,12 +340,7 @@ def cmd_validate(args) -> int:
         return 0
     if not args.paths:
         raise KirikomiError("give one or more assets, layers or folders to validate (or --list-rules)")
-    config = None
-    if args.config:
-        try:
-            config = json.loads(Path(args.config).read_text())
-        except (OSError, ValueError) as exc:
-            raise KirikomiError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    config = load_config(args.config) if args.config else None
     rules = tuple(r.strip() for r in args.rules.split(",") if r.strip()) if args.rules else ()
     known = plugins.names("rules")
     for r in rules:
@@ -336,6 +350,13 @@ def cmd_validate(args) -> int:
     sweep = tuple(_split_items(args.sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
                               keep_images=bool(args.html))
+    from .files import check_output_file
+    from .validate import expand_paths
+
+    inputs = [*expand_paths(args.paths), args.params, args.config]
+    for report_file in (args.json, args.html):
+        if report_file is not None:
+            check_output_file(report_file, inputs, what="report")
     results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
     if not results:
         raise KirikomiError(f"no assets found in {', '.join(args.paths)}")

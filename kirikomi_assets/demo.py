@@ -36,6 +36,17 @@ class DemoOptions:
     faces: int = 20000
     long_hair: bool = True
 
+    def __post_init__(self) -> None:
+        from .errors import ParameterError
+
+        if not isinstance(self.faces, int) or not 500 <= self.faces <= MAX_DEMO_FACES:
+            raise ParameterError(f"demo option 'faces' must be a whole number in [500, {MAX_DEMO_FACES}], "
+                                 f"got {self.faces!r}")
+
+
+#: the largest demo character (the benches go to a million triangles)
+MAX_DEMO_FACES = 4_000_000
+
 
 def _grid_faces(rows: int, cols: int, offset: int = 0) -> np.ndarray:
     """Two CCW triangles per cell of a (rows+1) x (cols+1) vertex grid, row-major; shape (2*rows*cols, 3)."""

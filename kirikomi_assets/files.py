@@ -1,16 +1,44 @@
-"""Atomic file output: everything is written to a temporary name and renamed into place.
+"""Output: every file written atomically, every output folder committed as one step, nothing else touched.
 
-A crash or a refused input never leaves a half-written file where a user or a pipeline looks.
+Rules (one place; the README's "what kirikomi reads and writes" states them for users):
+
+* **Single files** are written to a temporary name beside their final name and renamed into place
+  (:func:`atomic_path`): a crash leaves the old file or the new one, never half of one.
+* **Output folders** (``-o OUT`` of process, preview, mask, bake) are written whole into a staging folder
+  beside OUT, and committed by one rename (:func:`staged_directory`): Linux ``renameat2(RENAME_EXCHANGE)``
+  swaps the staging folder and the old OUT atomically, so a reader sees the old OUT or the new one, never
+  a mix and never stale files of the earlier run; without it (another OS or file system) the old OUT is
+  renamed aside and the new one renamed in, which leaves an instant with no OUT but still no mix. The old
+  OUT is then deleted. Every OUT carries ``.kirikomi-output.json`` (the manifest, written last into the
+  stage): readers can trust a folder that has it.
+* **What may be replaced**: only a folder kirikomi wrote (it has the manifest) or an empty one. An existing
+  file, a path under a file, ``""``, a symlink, or a non-empty folder without the manifest (a user's folder,
+  ``.``) is refused with a message; so is an OUT that holds one of the run's inputs (committing it would
+  delete the input). A single output file must not be an input either (``attach X.usda -o X.usda``).
+* **One writer per OUT**: a lock file beside OUT (``flock``, non-blocking) names the process holding it; a
+  second writer is refused with that process's id instead of interleaving.
+* **Interrupted runs**: a killed run leaves its staging folder behind; the next run that takes the lock on
+  the same OUT deletes every staging and trash folder of that OUT (nobody else can be using them).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
+import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+
+from .errors import InputError
+
+MANIFEST = ".kirikomi-output.json"
+_STAGE_TAG = "kirikomi-stage"
+_TRASH_TAG = "kirikomi-trash"
+_LOCK_TAG = "kirikomi-lock"
 
 
 def _umask() -> int:
@@ -24,6 +52,43 @@ def _publish_mode(path: Path, directory: bool = False) -> None:
     os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _make_parent(path: Path, what: str) -> None:
+    """Create the folders above ``path``, refusing a path that runs through a file."""
+    for parent in reversed(path.parents):
+        if parent.exists() and not parent.is_dir():
+            raise InputError(f"{what} '{path}' lies under '{parent}', which is a file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{what} '{path}': cannot create its folder ({exc.strerror})") from exc
+
+
+def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLike] = (), what: str = "output") -> Path:
+    """Refuse an output file that is ``""``, a folder, under a file, or one of ``inputs``; returns it as a Path."""
+    if str(path) == "":
+        raise InputError(f"{what} '' names no file")
+    final = Path(path)
+    if final.is_dir():
+        raise InputError(f"{what} '{final}' is a folder; give a file name")
+    if final.exists() and not final.is_file():
+        raise InputError(f"{what} '{final}' exists and is not a regular file")
+    for source in inputs:
+        if source and final.exists() and _same_file(final, Path(source)):
+            raise InputError(f"{what} '{final}' is the input '{source}': inputs are never modified; write "
+                             f"elsewhere")
+        if source and os.path.realpath(final) == os.path.realpath(source):
+            raise InputError(f"{what} '{final}' is the input '{source}': inputs are never modified")
+    _make_parent(final, what)
+    return final
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds.
@@ -32,9 +97,11 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     format from it. On an exception the temporary is removed and ``path`` is left untouched.
     """
     final = Path(path)
-    final.parent.mkdir(parents=True, exist_ok=True)
+    if str(path) == "" or final.is_dir():
+        raise InputError(f"output '{final}' is a folder; a file was expected")
+    _make_parent(final, "output")
     suffix = final.suffix if suffix is None else suffix
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp" + suffix, dir=final.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.stem[:80]}.", suffix=".tmp" + suffix, dir=final.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -58,29 +125,196 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return write_bytes_atomic(path, text.encode("utf-8"))
 
 
-@contextlib.contextmanager
-def staged_directory(out_dir: str | os.PathLike) -> Iterator[Path]:
-    """Yield a staging directory beside ``out_dir``; move its files into ``out_dir`` on success.
+# ---------------------------------------------------------------------------------------------------
+# the lock
+# ---------------------------------------------------------------------------------------------------
+class OutputLock:
+    """An exclusive, non-blocking lock on an output path, held through a lock file beside it.
 
-    Used for multi-file outputs (``kirikomi process``): until every file is written nothing appears
-    in ``out_dir``; files already there that the run does not produce are left alone.
+    The file holds the holder's process id and command, so a refused writer can say who holds it. It is
+    removed on release; the kernel drops the lock of a killed process by itself.
     """
+
+    def __init__(self, target: str | os.PathLike):
+        target = Path(os.path.abspath(target))
+        self.target = target
+        self.path = target.parent / f".{target.name}.{_LOCK_TAG}"
+        self.fd: int | None = None
+
+    def __enter__(self) -> OutputLock:
+        import fcntl
+
+        _make_parent(self.path, "output")
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
+                os.close(fd)
+                if exc.errno in (errno.EAGAIN, errno.EACCES):
+                    raise InputError(f"{self.target}: another kirikomi run is writing it ({holder}); wait for it "
+                                     f"to finish or stop it") from exc
+                raise InputError(f"{self.target}: cannot lock it ({exc.strerror})") from exc
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:  # else the previous holder removed the file between our open and lock: retry
+                break
+            os.close(fd)
+        import sys
+
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()}: {' '.join(sys.argv[:1] + sys.argv[1:3])}".encode())
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)
+            os.close(self.fd)
+            self.fd = None
+
+
+# ---------------------------------------------------------------------------------------------------
+# output folders
+# ---------------------------------------------------------------------------------------------------
+def _is_ours(folder: Path) -> bool:
+    return (folder / MANIFEST).is_file()
+
+
+def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathLike] = ()) -> Path:
+    """Refuse an ``-o`` folder kirikomi must not replace (see the module docstring); returns it as a Path."""
+    if str(out_dir) == "":
+        raise InputError("-o '' names no folder; give the output folder (it is created)")
     final = Path(out_dir)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.staging.", dir=final.parent))
+    if final.is_symlink():
+        raise InputError(f"-o '{final}' is a symbolic link; give the folder itself")
+    if final.exists() and not final.is_dir():
+        raise InputError(f"-o '{final}' is a file, not a folder; kirikomi writes a folder there")
+    for parent in final.absolute().parents:
+        if parent.exists() and not parent.is_dir():
+            raise InputError(f"-o '{final}' lies under '{parent}', which is a file, not a folder")
+    real_out = Path(os.path.realpath(final))
+    for source in inputs:
+        if not source:
+            continue
+        real = Path(os.path.realpath(source))
+        if real == real_out or real.is_relative_to(real_out):
+            raise InputError(f"-o '{final}' holds the input '{source}'; committing the output would delete it "
+                             f"(inputs are never modified): write elsewhere")
+    if final.is_dir() and any(final.iterdir()) and not _is_ours(final):
+        raise InputError(f"-o '{final}' is a folder kirikomi did not write (it has no {MANIFEST}); kirikomi "
+                         f"replaces its output folder whole, so give a new or empty folder")
+    return final
+
+
+def _cleanup_stale(final: Path) -> None:
+    """Delete staging and trash folders that earlier runs on ``final`` left (the caller holds the lock)."""
+    for prefix in (f".{final.name}.{_STAGE_TAG}.", f".{final.name}.{_TRASH_TAG}.", f".{final.name}.staging."):
+        for leftover in final.parent.glob(glob_escape(prefix) + "*"):
+            if leftover.is_dir() and not leftover.is_symlink():
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def glob_escape(text: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in text)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths with Linux renameat2(RENAME_EXCHANGE); False where that is unavailable."""
     try:
-        yield stage
-        for sub in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
-            _publish_mode(sub, directory=True)
-        if not final.exists():
-            os.replace(stage, final)
-            return
-        for src in sorted(stage.rglob("*")):
-            if src.is_file():
-                dst = final / src.relative_to(stage)
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False  # the kernel or the file system cannot exchange: use the fallback
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def commit_directory(stage: Path, final: Path) -> None:
+    """Make ``stage`` the folder ``final`` in one step and delete what ``final`` held before."""
+    if not final.exists():
+        os.rename(stage, final)
+        return
+    if _exchange(stage, final):
+        shutil.rmtree(stage, ignore_errors=True)  # now holds the old OUT
+        return
+    trash = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_TRASH_TAG}.", dir=final.parent))
+    os.rename(final, trash / "old")
+    os.rename(stage, final)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _manifest(stage: Path) -> dict:
+    from . import __version__
+
+    files = sorted(str(p.relative_to(stage)) for p in stage.rglob("*") if p.is_file())
+    return {"written_by": f"kirikomi_assets {__version__}", "files": files}
+
+
+@contextlib.contextmanager
+def staged_directory(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathLike] = ()) -> Iterator[Path]:
+    """Yield a staging folder beside ``out_dir``; on success it becomes ``out_dir`` in one rename.
+
+    ``inputs``: every file the run reads (the asset, its layers, option files): an OUT holding one is
+    refused. The previous OUT (a kirikomi output or an empty folder) is replaced whole, with no stale file
+    left; on an exception nothing changes. See the module docstring for the rules.
+    """
+    final = check_output_dir(out_dir, inputs)
+    _make_parent(final, "-o")
+    with OutputLock(final):
+        _cleanup_stale(final)
+        check_output_dir(final, inputs)  # again, under the lock
+        stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_STAGE_TAG}.{os.getpid()}.", dir=final.parent))
+        try:
+            yield stage
+            (stage / MANIFEST).write_text(json.dumps(_manifest(stage), indent=1) + "\n")
+            for sub in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
+                _publish_mode(sub, directory=True)
+            commit_directory(stage, final)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
+
+
+def link_or_copy(source: Path, target: Path) -> None:
+    """Put ``source``'s content at ``target`` (a hard link where the file system allows, else a copy)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copy2(source, target)
+
+
+@contextlib.contextmanager
+def staged_files(folder: str | os.PathLike, final_name: str, inputs: Iterable[str | os.PathLike] = ()
+                 ) -> Iterator[Path]:
+    """For outputs that live in a folder the user shares (``attach -o setup.usda``): yield a staging folder;
+    on success move each of its files into ``folder`` (each rename atomic, ``final_name`` last, so the layer
+    never names a file that is not there yet). Files of ``folder`` the run does not write are left alone;
+    a file the run would overwrite must not be an input.
+    """
+    folder = Path(folder)
+    with OutputLock(folder / final_name):
+        stage = Path(tempfile.mkdtemp(prefix=f".{final_name}.{_STAGE_TAG}.{os.getpid()}.", dir=folder))
+        try:
+            yield stage
+            files = sorted((p for p in stage.rglob("*") if p.is_file()),
+                           key=lambda p: (p.relative_to(stage) == Path(final_name), str(p)))
+            for src in files:
+                check_output_file(folder / src.relative_to(stage), inputs)
+            for src in files:
+                dst = folder / src.relative_to(stage)
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(src, dst)
-        shutil.rmtree(stage, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)

@@ -21,7 +21,7 @@ from PIL import Image, ImageDraw, ImageFilter
 
 from .character import MeshPart
 from .errors import DependencyError, ParameterError
-from .naming import prim_name
+from .naming import prim_name, unique_file_stems
 
 #: fraction of the hair's UV area that may be covered twice before we unwrap anew
 OVERLAP_LIMIT = 0.25
@@ -232,11 +232,12 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
                                       uv_reason="the mesh's own UVs are usable"))
 
     # one mask per material for parts on their own UVs (they share the texture); one per unwrapped part
-    groups: dict[str, list] = {}
+    groups: dict[tuple[str, str], list] = {}
     for t in targets:
-        key = _material_key(t.material) if t.uv_source == "source" else f"{_material_key(t.part)}_xatlas"
-        groups.setdefault(key, []).append(t)
-    for key, members in groups.items():
+        groups.setdefault((t.material, "") if t.uv_source == "source" else (t.part, "_xatlas"), []).append(t)
+    # material and mesh names come from the asset: each group gets its own safe, distinct file name
+    stems = unique_file_stems([_material_key(name) + suffix for name, suffix in groups], "hair")
+    for (_, members), key in zip(groups.items(), stems, strict=True):
         faces_uv = [(t.uvs, character.part(t.part).faces) for t in members]
         mask = np.zeros((options.size, options.size), np.float32)
         for uvs, faces in faces_uv:

@@ -62,5 +62,21 @@ def file_stem(name: str, fallback: str = "item") -> str:
     output folder; this keeps it to one component (no ``/``, ``..`` or leading dot) of at most 100
     characters, so it can never point outside the folder.
     """
-    out = _UNSAFE_FILE.sub("_", name).strip("._")[:100]
+    out = _UNSAFE_FILE.sub("_", name).strip("._")[:100].strip("._")
     return out or fallback
+
+
+def unique_file_stems(names: list[str], fallback: str = "item") -> list[str]:
+    """:func:`file_stem` of each name, made distinct (``a/b`` and ``a_b`` both give ``a_b``: the second becomes
+    ``a_b_2``), compared without case so that case-insensitive file systems keep them apart too."""
+    out: list[str] = []
+    used: set[str] = set()
+    for name in names:
+        stem = base = file_stem(name, fallback)
+        k = 1
+        while stem.lower() in used:
+            k += 1
+            stem = f"{base}_{k}"
+        used.add(stem.lower())
+        out.append(stem)
+    return out

@@ -423,15 +423,23 @@ def check_params_dict(data: Any, where: str) -> dict[str, Any]:
 
 def load_params_file(path: str | os.PathLike) -> dict[str, Any]:
     """Read and schema-check a parameter JSON file; returns its dict (thesis aliases kept)."""
+    from .io.resources import read_option_file
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such parameter file")
-    if path.stat().st_size > MAX_PARAMS_FILE_BYTES:
-        raise InputError(f"{path}: {path.stat().st_size} bytes is too large for a parameter file")
+    raw = read_option_file(path, "parameter file", limit=MAX_PARAMS_FILE_BYTES)  # a regular file: no FIFO, device
+
+    def refuse_constant(name):
+        raise ValueError(f"{name} is not JSON")
+
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        data = json.loads(raw.decode("utf-8"), parse_constant=refuse_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise InputError(f"{path}: not valid JSON ({exc})") from exc
+    if _depth(data) <= MAX_JSON_DEPTH:
+        for key, value in data.items() if isinstance(data, dict) else ():
+            values = value if isinstance(value, list) else [value]
+            if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+                raise InputError(f"{path}: parameter '{key}' holds a number too large for a float")
     return check_params_dict(data, str(path))
 
 

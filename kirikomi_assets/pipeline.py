@@ -79,12 +79,22 @@ def is_kirikomi_layer(path: str | os.PathLike) -> bool:
 
     if identify(path) != "usd":
         return False
-    from pxr import Usd
-
+    from .io.usd import open_stage
     from .usd_schema import find_highlight_prim
 
-    stage = Usd.Stage.Open(str(path))
-    return stage is not None and find_highlight_prim(stage) is not None
+    return find_highlight_prim(open_stage(path)) is not None
+
+
+def run_inputs(asset: str | os.PathLike | None, mask_options: MaskOptions | None = None,
+               extra: tuple[str | os.PathLike | None, ...] = ()) -> list[str]:
+    """Every file a run reads: the asset and what it names, a painted mask, option files (``extra``).
+    An output must never replace one of them."""
+    from .io import input_files
+
+    files = input_files(asset) if asset is not None else []
+    if mask_options is not None and mask_options.artist_mask:
+        files.append(str(mask_options.artist_mask))
+    return files + [str(f) for f in extra if f]
 
 
 def apply_sphere_override(fit: FitResult, sphere: tuple[float, float, float, float] | None) -> FitResult:
@@ -121,13 +131,11 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
     Render with ``render_setup(character, setup)`` so the sphere follows the head at ``time``.
     """
     if asset is not None and is_kirikomi_layer(asset):
-        from pxr import Usd
-
-        from .io.usd import read_usd
+        from .io.usd import open_stage, read_usd
         from .usd_schema import read_setup
 
         character = read_usd(asset, time=time)
-        setup = read_setup(Usd.Stage.Open(str(asset)), character)
+        setup = read_setup(open_stage(asset), character)
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
         return character, setup, None
@@ -180,12 +188,15 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
 
 def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
     """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
+    from .naming import unique_file_stems
+
     files: dict[str, list[str] | str] = {"previews": []}
-    for r in results:
-        png = write_png(out_dir / "previews" / f"{r.camera.name}.png", r.color)
+    # view names come from users (--camera name=...): one safe, distinct file name each
+    for r, stem in zip(results, unique_file_stems([r.camera.name for r in results], "view"), strict=True):
+        png = write_png(out_dir / "previews" / f"{stem}.png", r.color)
         files["previews"].append(str(png.relative_to(out_dir)))
         if exr:
-            e = write_exr(out_dir / "previews" / f"{r.camera.name}.exr", r.color, r.highlight)
+            e = write_exr(out_dir / "previews" / f"{stem}.exr", r.color, r.highlight)
             files.setdefault("previews_exr", []).append(str(e.relative_to(out_dir)))
     sheet = contact_sheet([(r.camera.name, r.color) for r in results], title=title,
                           columns=min(5, len(results)), tile=256 if results[0].color.shape[2] > 256 else None)
@@ -244,10 +255,11 @@ def attach_gltf(character: Character, setup: HighlightSetup, out_dir: Path, bake
     """Write ``<source stem>_kirikomi.glb`` (``.vrm`` for VRM) with the glTF extension; masks must exist in
     ``out_dir``. ``bake`` (see :func:`~kirikomi_assets.gltf_ext.write_gltf_with_highlight`) embeds baked views."""
     from .gltf_ext import write_gltf_with_highlight
+    from .naming import file_stem
 
     source = Path(character.source)
     suffix = ".vrm" if character.format.startswith("vrm") or source.suffix.lower() == ".vrm" else ".glb"
-    out = out_dir / f"{source.stem}_kirikomi{suffix}"
+    out = out_dir / f"{file_stem(source.stem, 'asset')}_kirikomi{suffix}"
     masks = {h.mask_file: (out_dir / h.mask_file).read_bytes() for h in setup.hair}
     write_gltf_with_highlight(character, setup, out, masks, bake=bake)
     return str(out.relative_to(out_dir))
@@ -324,11 +336,17 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
 
 
 def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options: ProcessOptions | None = None,
-            overrides: dict | None = None, progress: Progress = _no_progress) -> dict:
-    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary."""
-    from .files import staged_directory, write_text_atomic
+            overrides: dict | None = None, progress: Progress = _no_progress,
+            extra_inputs: tuple[str | os.PathLike | None, ...] = ()) -> dict:
+    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary.
+
+    ``out_dir`` is committed whole (:func:`~kirikomi_assets.files.staged_directory`); ``extra_inputs`` are
+    other files the caller read (a parameter file), which the output must not replace either.
+    """
+    from .files import check_output_dir, staged_directory, write_text_atomic
 
     options = options or ProcessOptions()
+    check_output_dir(out_dir, [asset, *extra_inputs] if asset is not None else extra_inputs)  # fail fast
     timings: dict[str, float] = {}
     t = time.perf_counter()
     progress("loading " + (str(asset) if asset else "the built-in demo character"), 0, 5)
@@ -344,7 +362,7 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
     cameras = options.views.resolve(posed)  # refused cameras fail here, before anything is written
 
     out_dir = Path(out_dir)
-    with staged_directory(out_dir) as stage_dir:
+    with staged_directory(out_dir, run_inputs(asset, options.mask, extra_inputs)) as stage_dir:
         t = time.perf_counter()
         progress("writing the USD layer and masks", 2, 5)
         files = attach(character, setup, stage_dir / options.layer_name)
@@ -367,7 +385,11 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
             summary["time_s"] = character.time
             summary["sphere_at_time"] = {"center": posed.sphere.center.tolist(), "radius": posed.sphere.radius}
             summary["head_frame_at_time"] = {"up": posed.frame.up.tolist(), "forward": posed.frame.forward.tolist()}
-        write_text_atomic(stage_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        try:
+            text = json.dumps(summary, indent=2, allow_nan=False)
+        except ValueError as exc:  # a NaN reached the summary: refuse rather than write invalid JSON
+            raise InputError(f"{character.source}: the summary holds a value that is not a number ({exc})") from exc
+        write_text_atomic(stage_dir / "summary.json", text + "\n")
     progress("done", 5, 5)
     return summary
 

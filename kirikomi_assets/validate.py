@@ -136,6 +136,72 @@ class ValidateOptions:
     config: dict | None = None
     keep_images: bool = True
 
+    def __post_init__(self) -> None:
+        from .errors import ParameterError
+
+        if not isinstance(self.size, int) or not 16 <= self.size <= 4096:
+            raise ParameterError(f"validate option 'size' must be a whole number of pixels in [16, 4096], "
+                                 f"got {self.size!r}")
+
+
+def _json_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+def load_config(path: str | os.PathLike) -> dict:
+    """Read and check a studio config file (``--config``): a regular JSON file of the shape :func:`check_config`
+    describes."""
+    from .errors import InputError
+    from .io.resources import read_option_file
+
+    raw = read_option_file(path, "validate config")
+    try:
+        config = json.loads(raw.decode("utf-8"), parse_constant=_json_constant)
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: a config must be UTF-8 JSON ({exc.reason})") from exc
+    except RecursionError as exc:
+        raise InputError(f"{path}: the config is nested too deeply to read") from exc
+    except ValueError as exc:
+        raise InputError(f"{path}: not a readable JSON config ({exc})") from exc
+    check_config(config, str(path))
+    return config
+
+
+def check_config(config, where: str = "config") -> None:
+    """Refuse a config that is not ``{"rules": {ID: {"severity": S, "thresholds": {NAME: number}}},
+    "sweep": ["yaw=A:B:S", ...]}`` (every part optional), naming the part that is wrong."""
+    import math
+
+    from . import plugins
+    from .errors import ParameterError
+
+    def fail(part: str, problem: str) -> ParameterError:
+        return ParameterError(f"{where}: {part} {problem}")
+
+    if not isinstance(config, dict):
+        raise fail("the config", f"must be a JSON object, got {type(config).__name__}")
+    rules = config.get("rules", {})
+    if not isinstance(rules, dict):
+        raise fail("'rules'", "must be an object of rule id -> settings")
+    known = plugins.names("rules")
+    for rule_id, entry in rules.items():
+        if rule_id not in known:
+            raise fail(f"rules.{rule_id}", f"is not a rule; rules: {', '.join(known)}")
+        if not isinstance(entry, dict):
+            raise fail(f"rules.{rule_id}", "must be an object with 'severity' and/or 'thresholds'")
+        if "severity" in entry and entry["severity"] not in SEVERITIES:
+            raise fail(f"rules.{rule_id}.severity", f"must be one of {', '.join(SEVERITIES)}")
+        thresholds = entry.get("thresholds", {})
+        if not isinstance(thresholds, dict):
+            raise fail(f"rules.{rule_id}.thresholds", "must be an object of name -> number")
+        for name, value in thresholds.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise fail(f"rules.{rule_id}.thresholds.{name}", f"must be a finite number, got {value!r}")
+    if "sweep" in config:
+        sweep = config["sweep"]
+        if not isinstance(sweep, list) or not sweep or not all(isinstance(v, str) for v in sweep):
+            raise fail("'sweep'", 'must be a non-empty list of ranges such as ["yaw=-180:180:45", "pitch=-30:30:30"]')
+
 
 def _sweep_views(setup, sweep: tuple[str, ...]) -> list[tuple[str, float, float]]:
     from .render.camera import parse_sweep
@@ -153,11 +219,10 @@ def _sweep_views(setup, sweep: tuple[str, ...]) -> list[tuple[str, float, float]
 
 
 def _raw_attributes(path: str) -> dict:
-    from pxr import Usd
-
+    from .io.usd import open_stage
     from .usd_schema import NS, find_highlight_prim
 
-    stage = Usd.Stage.Open(path)
+    stage = open_stage(path)
     prim = find_highlight_prim(stage)
     out = {}
     for attr in prim.GetAttributes():
@@ -176,14 +241,12 @@ def prepare(path: str, options: ValidateOptions):
     is_layer = is_kirikomi_layer(path)
     if is_layer:
         raw = _raw_attributes(path)
-        from pxr import Usd
-
-        from .io.usd import read_usd
+        from .io.usd import open_stage, read_usd
         from .parameters import tolerant_values
         from .usd_schema import read_setup
 
         character = read_usd(path)
-        setup = read_setup(Usd.Stage.Open(path), character, values=tolerant_values(raw))
+        setup = read_setup(open_stage(path), character, values=tolerant_values(raw))
         if options.overrides:
             from .highlight import HighlightParams
 
@@ -271,7 +334,13 @@ def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = No
         character, setup, raw, is_layer = prepare(path, options)
         return validate_setup(character, setup, options, path=path, raw_attributes=raw, is_layer=is_layer)
     except KirikomiError as exc:
-        return {"path": path, "status": "error", "findings": [], "views": [], "error": str(exc)}
+        return _error_result(path, str(exc))
+    except Exception as exc:  # noqa: BLE001 - a bug or a library failure is this asset's error, not the run's end
+        return _error_result(path, f"could not be checked: {type(exc).__name__}: {exc}")
+
+
+def _error_result(path: str, message: str) -> dict:
+    return {"path": path, "status": "error", "findings": [], "views": [], "error": message}
 
 
 def expand_paths(paths: list[str]) -> list[str]:
@@ -283,7 +352,8 @@ def expand_paths(paths: list[str]) -> list[str]:
     for p in paths:
         path = Path(p)
         if path.is_dir():
-            out += sorted(str(f) for f in path.rglob("*") if f.suffix.lower() in suffixes and f.is_file())
+            # everything named like an asset that is not a folder: a FIFO or a dangling link gets its own error
+            out += sorted(str(f) for f in path.rglob("*") if f.suffix.lower() in suffixes and not f.is_dir())
         else:
             out.append(str(path))
     return out
@@ -297,14 +367,29 @@ def _worker(args):
 def check_options(options: ValidateOptions) -> None:
     """Refuse a bad rule selection or studio config before any asset is read (a usage error, not a finding)."""
     from . import plugins
+    from .limits import RENDER_BYTES_PER_RAY, SWEEP_BYTES_PER_PIXEL, check_memory
     from .validation_api import rule_settings
 
+    if options.config is not None:
+        check_config(options.config)
     for rule_id in list(options.rules) or plugins.names("rules"):
         rule_settings(plugins.load("rules", rule_id)(), options.config)
+    views = len(_sweep_views(None, options.sweep))
+    pixels = options.size**2
+    check_memory(views * pixels * SWEEP_BYTES_PER_PIXEL + pixels * RENDER_BYTES_PER_RAY,
+                 f"a sweep of {views} views at {options.size} x {options.size}", "sweep fewer views or lower --size")
 
 
 def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, progress=None) -> list[dict]:
-    """Validate many assets, spread over ``jobs`` processes; results in input order."""
+    """Validate many assets, spread over ``jobs`` processes; results in input order.
+
+    Every asset gets its own result: one that cannot be read, or whose worker process dies, is reported with
+    ``status = "error"`` and the others are still checked.
+    """
+    from .errors import ParameterError
+
+    if not isinstance(jobs, int) or not 1 <= jobs <= 256:
+        raise ParameterError(f"--jobs must be a whole number in [1, 256], got {jobs!r}")
     check_options(options)
     files = expand_paths(paths)
     results: dict[str, dict] = {}
@@ -318,7 +403,10 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
             futures = {pool.submit(_worker, (f, options)): f for f in files}
             for k, fut in enumerate(as_completed(futures)):
                 f = futures[fut]
-                results[f] = fut.result()
+                try:
+                    results[f] = fut.result()
+                except Exception as exc:  # noqa: BLE001 - the worker died (killed, out of memory, a crash)
+                    results[f] = _error_result(f, f"could not be checked: its worker process failed ({exc!r})")
                 if progress:
                     progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
     return [results[f] for f in files]

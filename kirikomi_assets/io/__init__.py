@@ -22,15 +22,9 @@ def identify(path: str | os.PathLike) -> str:
         InputError: the file is missing, unreadable, or no loader recognises its content.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if not path.is_file():
-        raise InputError(f"{path}: not a file")
-    try:
-        with path.open("rb") as fh:
-            head = fh.read(512)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot be read ({exc.strerror})") from exc
+    from .resources import read_head
+
+    head = read_head(path, 512)  # a regular file: a FIFO or a device is refused before it is opened
     if not head:
         raise InputError(f"{path}: the file is empty")
     for name, loader in plugins.load_all("loaders").items():
@@ -53,3 +47,28 @@ def load(path: str | os.PathLike, time: float | None = None) -> Character:
     loader = plugins.load("loaders", name)
     character = loader.load(Path(path)) if time is None else loader.load(Path(path), time=time)
     return check_geometry(character)
+
+
+def input_files(path: str | os.PathLike) -> list[str]:
+    """Every file that reading ``path`` reads: the asset itself, a glTF's external buffers and images, a USD
+    stage's layers and the assets its attributes name (textures, masks). Outputs must never replace any."""
+    path = Path(path)
+    files = [str(path)]
+    name = identify(path)
+    if name == "usd":
+        from pxr import UsdUtils
+
+        layers, assets, _ = UsdUtils.ComputeAllDependencies(str(path))
+        files += [layer.realPath.split("[", 1)[0] for layer in layers if layer.realPath]
+        files += [asset.split("[", 1)[0] for asset in assets]
+    elif name == "gltf":
+        from .gltf import GltfDocument
+        from .resources import relative_path
+
+        doc = GltfDocument.read(path).doc
+        for kind in ("buffers", "images"):
+            for k, item in enumerate(doc.get(kind) or []):
+                uri = item.get("uri") if isinstance(item, dict) else None
+                if isinstance(uri, str) and not uri.startswith("data:"):
+                    files.append(str(path.parent / relative_path(uri, f"{path}: {kind}[{k}].uri")))
+    return files

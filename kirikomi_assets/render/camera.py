@@ -135,14 +135,17 @@ def parse_range(text: str, what: str) -> list[float]:
         parts = [float(x) for x in text.split(":")]
     except ValueError as exc:
         raise ParameterError(f"{what} range '{text}' is not A:B:S in degrees") from exc
+    if not all(math.isfinite(p) for p in parts):
+        raise ParameterError(f"{what} range '{text}' must hold finite numbers of degrees")
     if len(parts) == 1:
         return parts
     if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
         raise ParameterError(f"{what} range '{text}' must be A:B:S with A <= B and step S > 0")
     a, b, s = parts
-    count = int(math.floor((b - a) / s + 1e-9)) + 1
-    if count > 10000:
-        raise ParameterError(f"{what} range '{text}' has {count} steps; at most 10000")
+    steps = (b - a) / s
+    if not steps <= 10000:
+        raise ParameterError(f"{what} range '{text}' has {steps:.3g} steps; at most 10000")
+    count = int(math.floor(steps + 1e-9)) + 1
     return [a + k * s for k in range(count)]
 
 
@@ -180,8 +183,8 @@ def parse_camera(spec: list[str], fov_y: float = 30.0, name: str = "custom",
                 vec = [float(x) for x in value.split(",")]
             except ValueError as exc:
                 raise CameraError(f"--camera {key}='{value}' is not x,y,z") from exc
-            if len(vec) != 3:
-                raise CameraError(f"--camera {key}='{value}' needs three numbers x,y,z")
+            if len(vec) != 3 or not all(math.isfinite(x) for x in vec):
+                raise CameraError(f"--camera {key}='{value}' needs three finite numbers x,y,z")
             values[key] = vec
         elif key == "fov":
             try:

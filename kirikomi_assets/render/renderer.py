@@ -48,6 +48,11 @@ class RenderOptions:
                 raise ParameterError(f"render option '{name}' must be an integer in [8, 8192], got {v!r}")
         if not isinstance(self.samples, int) or not 1 <= self.samples <= 16:
             raise ParameterError(f"render option 'samples' must be an integer in [1, 16], got {self.samples!r}")
+        from ..limits import RENDER_BYTES_PER_RAY, check_memory
+
+        rays = self.width * self.height * self.samples**2
+        check_memory(rays * RENDER_BYTES_PER_RAY, f"a {self.width} x {self.height} render at {self.samples} x "
+                     f"{self.samples} rays per pixel ({rays:,} rays)", "lower the size or the samples")
         if self.band_edge not in BAND_EDGES:
             raise ParameterError(f"render option 'band_edge' must be one of {', '.join(BAND_EDGES)}, "
                                  f"got {self.band_edge!r}")

@@ -1,0 +1,43 @@
+"""Resource limits: how much memory one step may plan to use, checked before it starts.
+
+A render, a bake or a validation sweep whose options would need more memory than the budget is refused up
+front with the figure (``--size 8192 --samples 16`` asks for about 1.6 TiB), instead of being started and
+killed by the operating system or swapping a shared farm machine to a halt. The per-ray and per-texel costs
+are peak allocations measured with ``tracemalloc`` on the demo character (renderer ~88 bytes per ray, bake
+~430 bytes per texel at 1024^2) with a margin; the budget is 8 GiB, or ``KIRIKOMI_MEMORY_GIB``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from .errors import ParameterError
+
+#: peak bytes the renderer allocates per ray (G-buffer passes, effects, composite)
+RENDER_BYTES_PER_RAY = 96
+#: peak bytes a bake allocates per texel (texel surface, rays, band, dilation)
+BAKE_BYTES_PER_TEXEL = 448
+#: bytes a validation sweep keeps per pixel per view (the linear RGB image, float32)
+SWEEP_BYTES_PER_PIXEL = 12
+DEFAULT_BUDGET_GIB = 8.0
+
+
+def memory_budget() -> int:
+    """Bytes one step may plan to use: ``KIRIKOMI_MEMORY_GIB`` (a positive number of GiB) or 8 GiB."""
+    text = os.environ.get("KIRIKOMI_MEMORY_GIB", "")
+    try:
+        gib = float(text) if text else DEFAULT_BUDGET_GIB
+    except ValueError as exc:
+        raise ParameterError(f"KIRIKOMI_MEMORY_GIB='{text}' is not a number of GiB") from exc
+    if not (math.isfinite(gib) and gib > 0):
+        raise ParameterError(f"KIRIKOMI_MEMORY_GIB='{text}' must be a positive number of GiB")
+    return int(gib * 1024**3)
+
+
+def check_memory(estimate: float, what: str, advice: str) -> None:
+    """Refuse a step whose planned memory ``estimate`` (bytes) exceeds the budget, naming both figures."""
+    budget = memory_budget()
+    if estimate > budget:
+        raise ParameterError(f"{what} needs about {estimate / 1024**3:,.1f} GiB of memory, over the "
+                             f"{budget / 1024**3:g} GiB budget; {advice} (or raise KIRIKOMI_MEMORY_GIB)")

@@ -39,6 +39,7 @@ MANIFEST = ".kirikomi-output.json"
 _STAGE_TAG = "kirikomi-stage"
 _TRASH_TAG = "kirikomi-trash"
 _LOCK_TAG = "kirikomi-lock"
+_FILES_TAG = "kirikomi-files"
 
 
 def _umask() -> int:
@@ -303,9 +304,16 @@ def staged_files(folder: str | os.PathLike, final_name: str, inputs: Iterable[st
     never names a file that is not there yet). Files of ``folder`` the run does not write are left alone;
     a file the run would overwrite must not be an input.
     """
-    folder = Path(folder)
+    folder = Path(os.path.abspath(folder))
+    _make_parent(folder / final_name, "-o")
     with OutputLock(folder / final_name):
-        stage = Path(tempfile.mkdtemp(prefix=f".{final_name}.{_STAGE_TAG}.{os.getpid()}.", dir=folder))
+        # beside the folder, not in it: the layer's relative paths (to its geometry, its source) are computed
+        # from where it is written, so the stage must sit at the folder's depth
+        prefix = f".{folder.name or 'root'}.{final_name}.{_FILES_TAG}."
+        for leftover in folder.parent.glob(glob_escape(prefix) + "*"):
+            if leftover.is_dir() and not leftover.is_symlink():
+                shutil.rmtree(leftover, ignore_errors=True)
+        stage = Path(tempfile.mkdtemp(prefix=f"{prefix}{os.getpid()}.", dir=folder.parent))
         try:
             yield stage
             files = sorted((p for p in stage.rglob("*") if p.is_file()),

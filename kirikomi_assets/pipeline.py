@@ -205,8 +205,13 @@ def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = Fa
 
 
 def write_masks(setup: HighlightSetup, out_dir: Path) -> list[str]:
+    """Write each hair mask at its ``mask_file`` under ``out_dir``; a name that is not a plain relative path
+    inside it is refused (mask names come from assets and layers)."""
     written = []
     for hair in setup.hair:
+        parts = Path(hair.mask_file).parts
+        if not parts or Path(hair.mask_file).is_absolute() or ".." in parts or "\\" in hair.mask_file:
+            raise InputError(f"mask file name '{hair.mask_file}' of {hair.part} is not a path inside the output")
         if hair.mask_file not in written:
             write_png(out_dir / hair.mask_file, hair.mask)
             written.append(hair.mask_file)
@@ -437,13 +442,14 @@ def write_mask_files(character: Character, setup: HighlightSetup, out_dir: Path)
     """The hair masks, plus each generated UV layout as an image (``masks/<hair>_xatlas_layout.png``) so an
     artist can paint a mask over it; returns the files written, relative to ``out_dir``."""
     from .masks import rasterize_uv_triangles
-    from .naming import file_stem
+    from .naming import unique_file_stems
 
     files = write_masks(setup, out_dir)
-    for hair in setup.hair:
+    unwrapped = [hair for hair in setup.hair if hair.uv_source == "xatlas"]
+    for hair, stem in zip(unwrapped, unique_file_stems([h.part for h in unwrapped], "hair"), strict=True):
         if hair.uv_source == "xatlas":
             size = hair.mask.shape[0]
             layout = rasterize_uv_triangles(hair.uvs, character.part(hair.part).faces, size)
-            path = write_png(out_dir / "masks" / f"{file_stem(hair.part, 'hair')}_xatlas_layout.png", layout)
+            path = write_png(out_dir / "masks" / f"{stem}_xatlas_layout.png", layout)
             files.append(str(path.relative_to(out_dir)))
     return files

@@ -186,13 +186,31 @@ def check_replaceable_layer(path: str | os.PathLike) -> None:
                          f"inputs and other files are never replaced: write the layer elsewhere")
 
 
+def _where(prim, name: str) -> str:
+    return f"{prim.GetStage().GetRootLayer().identifier}: prim {prim.GetPath()} {NS}{name}"
+
+
 def _get(prim, name: str, required: bool = True):
     a = prim.GetAttribute(NS + name)
     value = a.Get() if a else None
     if value is None and required:
         raise InputError(f"{prim.GetStage().GetRootLayer().identifier}: prim {prim.GetPath()} has no "
                          f"value for {NS}{name}")
+    if value is not None and not a.GetTypeName():  # a type USD does not know (a typo in the layer)
+        raise InputError(f"{_where(prim, name)} has the unknown type '{a.GetTypeName()}'")
     return value
+
+
+def _numbers(prim, name: str, count: int) -> np.ndarray:
+    """A stored vector (or scalar, ``count`` 1) as finite float64, shape (count,); refused naming the attribute."""
+    value = _get(prim, name)
+    try:
+        out = np.asarray(value, dtype=np.float64).reshape(count)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{_where(prim, name)} holds {str(value)[:60]!r}; {count} number(s) expected") from exc
+    if not np.all(np.isfinite(out)):
+        raise InputError(f"{_where(prim, name)} holds {out.tolist()}, which is not finite")
+    return out
 
 
 def find_highlight_prim(stage):
@@ -204,7 +222,27 @@ def find_highlight_prim(stage):
 
 def stored_params(prim) -> dict:
     """The band parameters authored on a KirikomiHighlightAPI prim, as plain Python values (unchecked)."""
-    return {spec.name: _python_value(spec, _get(prim, spec.name)) for spec in PARAMETERS}
+    out = {}
+    for spec in PARAMETERS:
+        value = _get(prim, spec.name)
+        try:
+            out[spec.name] = _python_value(spec, value)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{_where(prim, spec.name)} holds {str(value)[:60]!r}, not a {spec.kind}") from exc
+    return out
+
+
+def _mask_file_name(path: str, taken: dict[str, str]) -> str:
+    """A safe output name ``masks/<stem>.png`` for a mask a layer names (the layer's own path may climb out
+    of any folder it is written to), distinct from the names already ``taken``."""
+    from .naming import file_stem
+
+    base = stem = file_stem(Path(path.split("[", 1)[-1].rstrip("]")).stem, "mask")
+    k = 1
+    while f"masks/{stem}.png".lower() in {v.lower() for v in taken.values()}:
+        k += 1
+        stem = f"{base}_{k}"
+    return f"masks/{stem}.png"
 
 
 def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
@@ -221,14 +259,15 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     if prim is None:
         raise InputError(f"{source}: no prim has {HIGHLIGHT_API} applied; run 'kirikomi attach' first")
     params = HighlightParams.from_dict(values if values is not None else stored_params(prim))
-    sphere = Sphere(center=np.array(_get(prim, "sphere:center")), radius=float(_get(prim, "sphere:radius")))
-    frame = HeadFrame(up=np.array(_get(prim, "head:up")), forward=np.array(_get(prim, "head:forward")))
-    world_up = np.array(_get(prim, "world_up"))
+    sphere = Sphere(center=_numbers(prim, "sphere:center", 3), radius=float(_numbers(prim, "sphere:radius", 1)[0]))
+    frame = HeadFrame(up=_numbers(prim, "head:up", 3), forward=_numbers(prim, "head:forward", 3))
+    world_up = _numbers(prim, "world_up", 3)
     rel = prim.GetRelationship(NS + "hair")
     targets = rel.GetTargets() if rel else []
     if not targets:
         raise InputError(f"{source}: {prim.GetPath()}.{NS}hair lists no hair prims")
     hair = []
+    mask_names: dict[str, str] = {}  # mask file read -> the name a re-written layer gives it (masks/<stem>.png)
     for target in targets:
         hp = stage.GetPrimAtPath(target)
         if not hp or not hp.HasAPI(HAIR_API):
@@ -265,7 +304,8 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
             baked[..., :3] = srgb_to_linear(baked[..., :3])
         hair.append(HairTarget(part=part.name, usd_path=str(target), material=character.material_name(part),
                                uvs=uvs, uv_source=str(_get(hp, "uv_source")), mask=mask,
-                               mask_file=mask_attr.path, baked=baked))
+                               mask_file=mask_names.setdefault(mask_path, _mask_file_name(mask_path, mask_names)),
+                               baked=baked))
     return HighlightSetup(sphere=sphere, frame=frame, params=params, world_up=world_up, hair=hair)
 
 

@@ -41,6 +41,9 @@ _UNSIGNED_INDEX_TYPES = (5121, 5123, 5125)
 GLB_JSON, GLB_BIN = 0x4E4F534A, 0x004E4942
 #: the most values (count x components) one accessor may hold; its data must also fit its buffer
 MAX_ACCESSOR_VALUES = 2**27
+#: the most values of an accessor without a bufferView (zeros, perhaps with a sparse block): nothing in
+#: the file bounds its size, so a lower cap keeps a lying count from allocating gigabytes
+MAX_ZERO_ACCESSOR_VALUES = 2**22
 #: extensions whose data kirikomi cannot decode: a file that needs them is refused, not misread
 UNSUPPORTED_EXTENSIONS = ("KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_meshopt_compression")
 
@@ -273,6 +276,9 @@ class GltfDocument:
         elem = dtype.itemsize * ncomp
         view_index = self.ref(acc, "bufferView", "bufferViews", name)
         if view_index is None:
+            if count * ncomp > MAX_ZERO_ACCESSOR_VALUES:
+                raise self.fail(f"{name}.count", f"is {count} without a bufferView: kirikomi reads at most "
+                                                 f"{MAX_ZERO_ACCESSOR_VALUES} values from no data")
             out = np.zeros((count, ncomp), dtype=dtype)
         else:
             buffer, view_offset, view_length, stride = self.view(view_index, name)

@@ -157,27 +157,50 @@ def read_asset_bytes(resolved: str, where: str, limit: int) -> bytes:
     return bytes(handle.GetBuffer())
 
 
+def _values(value, dtype, columns: int | None, where: str) -> np.ndarray:
+    """A USD array value as a numpy array of ``dtype``, shape (N, columns) or (N,); refused naming ``where``
+    when it is not one (an attribute of a type USD does not know, or of the wrong shape)."""
+    try:
+        out = np.asarray(value, dtype=dtype)
+        out = out.reshape(-1, columns) if columns else out.reshape(-1)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InputError(f"{where} holds {str(value)[:60]!r}, not an array of "
+                         f"{f'{columns}-vectors' if columns else 'numbers'}") from exc
+    return out
+
+
 def _material_color(material, roots: list[Path], warnings: list[str]) -> tuple[tuple[float, float, float],
                                                                                np.ndarray | None]:
     """(diffuse colour, diffuse texture (H, W, 3) float32 linear or None) of a UsdPreviewSurface material."""
     _, _, _, UsdShade = _pxr()
     shader = material.ComputeSurfaceSource()[0] if material else None
     color, texture = (0.8, 0.8, 0.8), None
+
+    def rgb(inp, default):
+        """An input's value as three finite floats; anything else only costs the preview its colour."""
+        value = inp.Get() if inp else None
+        if value is None:
+            return default
+        try:
+            out = tuple(float(c) for c in list(value)[:3])
+        except (TypeError, ValueError):
+            out = ()
+        if len(out) != 3 or not all(np.isfinite(out)):
+            warnings.append(f"{material.GetPath()}: {inp.GetFullName()} is {str(value)[:40]!r}, not a colour; "
+                            f"the preview uses {default}")
+            return default
+        return out
+
     if shader:
         inp = shader.GetInput("diffuseColor")
         if inp:
-            value = inp.Get()
-            if value is not None:
-                color = tuple(float(c) for c in value)
+            color = rgb(inp, color)
             sources = inp.GetConnectedSources()[0] if inp.HasConnectedSource() else []
             for src in sources:
                 tex = UsdShade.Shader(src.source.GetPrim())
                 if tex and tex.GetIdAttr().Get() == "UsdUVTexture":
                     texture = _read_texture(tex, roots, warnings)
-                    color = (1.0, 1.0, 1.0)
-                    scale = tex.GetInput("scale")
-                    if scale and scale.Get() is not None:
-                        color = tuple(float(c) for c in list(scale.Get())[:3])
+                    color = rgb(tex.GetInput("scale"), (1.0, 1.0, 1.0))
     return color, texture
 
 
@@ -257,14 +280,20 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         if not prim.IsA(UsdGeom.Mesh):
             continue
         mesh = UsdGeom.Mesh(prim)
+        where = f"{path}: mesh {prim.GetPath()}"
         points = mesh.GetPointsAttr().Get()
         posed_points = mesh.GetPointsAttr().Get(code) if time is not None else None
         counts = mesh.GetFaceVertexCountsAttr().Get()
         indices = mesh.GetFaceVertexIndicesAttr().Get()
-        if points is None or counts is None or indices is None or len(points) == 0:
+        if points is None or counts is None or indices is None:
             continue
-        pts = np.asarray(points, dtype=np.float64)
-        counts_np = np.asarray(counts, dtype=np.int64)
+        pts = _values(points, np.float64, 3, f"{where} points")
+        if len(pts) == 0:
+            continue
+        if posed_points is not None:
+            posed_points = _values(posed_points, np.float64, 3, f"{where} points (at the asked time)")
+        counts_np = _values(counts, np.int64, None, f"{where} faceVertexCounts")
+        indices = _values(indices, np.int64, None, f"{where} faceVertexIndices")
         if counts_np.min(initial=0) < 0 or int(counts_np.sum()) != len(indices):
             raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexCounts that add up to "
                              f"{int(counts_np.sum())} (smallest {int(counts_np.min(initial=0))}), but "
@@ -300,7 +329,11 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         for name in ("st", "kirikomi:st"):
             pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
             if pv and pv.HasValue():
-                values = np.asarray(pv.ComputeFlattened(), dtype=np.float64).reshape(-1, 2)
+                try:
+                    values = _values(pv.ComputeFlattened(), np.float64, 2, f"{where} primvars:{name}")
+                except InputError as exc:  # a UV set of another shape or type: read the mesh without it
+                    warnings.append(f"{exc}; the UV set is ignored")
+                    continue
                 interp = pv.GetInterpolation()
                 if interp == UsdGeom.Tokens.faceVarying and len(values) == len(indices):
                     uv_sets[name] = (values, "corner")
@@ -347,7 +380,7 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         # one part per material subset (DCC exports put several materials on one mesh); faces left over stay
         claimed = np.zeros(len(tris), dtype=bool)
         for subset in subsets:
-            faces_in = np.asarray(subset.GetIndicesAttr().Get() or [], dtype=np.int64)
+            faces_in = _values(subset.GetIndicesAttr().Get() or [], np.int64, None, f"{subset.GetPath()} indices")
             sel = np.isin(polygon_of_tri, faces_in) & ~claimed
             if not sel.any():
                 continue

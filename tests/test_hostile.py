@@ -1,0 +1,869 @@
+"""Hostile and broken inputs: every one a clean exit 2 naming the file and the field, nothing read outside
+the asset's folder, nothing written outside -o, no input touched, no half-written or stale output.
+
+Each class of the issue is reproduced from valid fixtures (structural mutations of their JSON, chunks and
+text), through the command line in-process (a traceback is an exception escaping ``main``; a hang trips a
+time bound). The random structural fuzz is ``tests/test_fuzz.py``.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from .conftest import FIXTURES
+from .hostile import cli, glb_bytes, png_bytes, read_glb, snapshot, write_glb, write_gltf
+
+DEMO = FIXTURES / "demo_small.glb"
+ANIMATED = FIXTURES / "variants" / "animated.glb"
+VRM0 = FIXTURES / "variants" / "vrm0.vrm"
+DEMO_USDA = FIXTURES / "demo_small.usda"
+SMALL = ("--size", "16", "--views", "front", "--mask-size", "32", "-q")
+
+
+def refused(code: int, err: str, *needles: str) -> None:
+    assert code == 2, f"exit {code}, expected 2; stderr: {err[-800:]}"
+    for needle in needles:
+        assert needle in err, f"'{needle}' not in: {err[-800:]}"
+
+
+# ---------------------------------------------------------------------------------------------------
+# glTF structure: indices, counts, types, strides, sparse, base64, transforms
+# ---------------------------------------------------------------------------------------------------
+def _set(path, value):
+    """A mutation setting ``doc[path...] = value`` (a list of keys and indices)."""
+    def mutate(doc, blob):
+        obj = doc
+        for key in path[:-1]:
+            obj = obj[key]
+        obj[path[-1]] = value
+        return doc, blob
+    return mutate
+
+
+def _delete(path):
+    def mutate(doc, blob):
+        obj = doc
+        for key in path[:-1]:
+            obj = obj[key]
+        del obj[path[-1]]
+        return doc, blob
+    return mutate
+
+
+def _sparse(count, index_type=5125, values_count=None):
+    """Accessor 6 (hair POSITION) gets a sparse block of ``count`` entries backed by a few bytes only."""
+    def mutate(doc, blob):
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": 0, "byteLength": 64})
+        view = len(doc["bufferViews"]) - 1
+        doc["accessors"][6]["sparse"] = {"count": count, "indices": {"bufferView": view, "componentType": index_type},
+                                         "values": {"bufferView": view}}
+        return doc, blob
+    return mutate
+
+
+def _huge_index(doc, blob):
+    blob = bytearray(blob)
+    view = doc["bufferViews"][doc["accessors"][9]["bufferView"]]
+    struct.pack_into("<I", blob, view["byteOffset"], 10**8)  # the first hair triangle names vertex 1e8
+    return doc, bytes(blob)
+
+
+def _data_uri_buffer(uri):
+    def mutate(doc, blob):
+        doc["buffers"] = [{"uri": uri, "byteLength": len(blob)}]
+        return doc, b""
+    return mutate
+
+
+GLTF_CASES = [
+    # id, mutation, needle the message must hold (None: 0 or 2 both fine, as long as it is clean)
+    ("componentType", _set(["accessors", 0, "componentType"], 9999), "accessors[0].componentType"),
+    ("componentType-float", _set(["accessors", 0, "componentType"], 5126.5), "accessors[0].componentType"),
+    ("type", _set(["accessors", 0, "type"], "VEC7"), "accessors[0].type"),
+    ("type-matrix-position", _set(["accessors", 0, "type"], "MAT4"), "accessors[0]"),
+    ("count-negative", _set(["accessors", 0, "count"], -1), "accessors[0].count"),
+    ("count-huge", _set(["accessors", 0, "count"], 10**12), "accessors[0].count"),
+    ("count-string", _set(["accessors", 0, "count"], "360"), "accessors[0].count"),
+    ("count-float", _set(["accessors", 0, "count"], 3.5), "accessors[0].count"),
+    ("count-bool", _set(["accessors", 0, "count"], True), "accessors[0].count"),
+    ("count-no-view-huge", _delete(["accessors", 0, "bufferView"]), None),
+    ("count-no-view-10e9", lambda d, b: (_set(["accessors", 0, "count"], 10**9)(*_delete(["accessors", 0,
+                                                                                 "bufferView"])(d, b))),
+     "accessors[0].count"),
+    ("accessor-byteOffset", _set(["accessors", 0, "byteOffset"], 10**9), "accessors[0]"),
+    ("accessor-byteOffset-negative", _set(["accessors", 0, "byteOffset"], -8), "accessors[0].byteOffset"),
+    ("bufferView-index", _set(["accessors", 0, "bufferView"], 999), "accessors[0].bufferView"),
+    ("bufferView-negative", _set(["accessors", 0, "bufferView"], -1), "accessors[0].bufferView"),
+    ("buffer-index", _set(["bufferViews", 0, "buffer"], 5), "bufferViews[0].buffer"),
+    ("view-byteLength", _set(["bufferViews", 0, "byteLength"], 10**10), "bufferViews[0]"),
+    ("view-byteOffset", _set(["bufferViews", 0, "byteOffset"], 10**9), "bufferViews[0]"),
+    ("byteStride-small", _set(["bufferViews", 0, "byteStride"], 2), "bufferViews[0].byteStride"),
+    ("byteStride-odd", _set(["bufferViews", 0, "byteStride"], 13), "bufferViews[0].byteStride"),
+    ("byteStride-huge", _set(["bufferViews", 0, "byteStride"], 4096), "bufferViews[0].byteStride"),
+    ("byteStride-zero", _set(["bufferViews", 0, "byteStride"], 0), "bufferViews[0].byteStride"),
+    ("indices-out-of-range", _huge_index, "meshes[2].primitives[0].indices"),
+    ("indices-float", _set(["accessors", 9, "componentType"], 5126), "meshes[2].primitives[0].indices"),
+    ("indices-vec3", _set(["accessors", 9, "type"], "VEC3"), "meshes[2].primitives[0].indices"),
+    ("position-vec2", _set(["accessors", 6, "type"], "VEC2"), "meshes[2].primitives[0].attributes.POSITION"),
+    ("position-index", _set(["meshes", 2, "primitives", 0, "attributes", "POSITION"], 77),
+     "meshes[2].primitives[0].attributes.POSITION"),
+    ("attributes-list", _set(["meshes", 2, "primitives", 0, "attributes"], [1, 2]),
+     "meshes[2].primitives[0].attributes"),
+    ("primitives-dict", _set(["meshes", 2, "primitives"], {"a": 1}), "meshes[2].primitives"),
+    ("mode-string", _set(["meshes", 2, "primitives", 0, "mode"], "TRIANGLES"), "meshes[2].primitives[0].mode"),
+    ("material-index", _set(["meshes", 2, "primitives", 0, "material"], 99), "meshes[2].primitives[0].material"),
+    ("node-mesh", _set(["nodes", 0, "mesh"], 99), "nodes[0].mesh"),
+    ("node-children", _set(["nodes", 4, "children"], [0, 1, 99]), "nodes[4].children"),
+    ("node-cycle", _set(["nodes", 0, "children"], [4]), "nodes[0]"),
+    ("node-self-child", _set(["nodes", 4, "children"], [4]), "nodes[4]"),
+    ("node-two-parents", _set(["nodes", 0, "children"], [1]), "nodes[1]"),
+    ("scene-index", _set(["scene"], 5), "scene"),
+    ("scene-nodes", _set(["scenes", 0, "nodes"], [99]), "scenes[0].nodes"),
+    ("scenes-not-list", _set(["scenes"], {"nodes": [4]}), "scenes"),
+    ("nodes-not-list", _set(["nodes"], "x"), "nodes"),
+    ("node-not-object", _set(["nodes", 0], 7), "nodes[0]"),
+    ("rotation-3", _set(["nodes", 4, "rotation"], [0, 0, 0]), "nodes[4].rotation"),
+    ("rotation-zero", _set(["nodes", 4, "rotation"], [0, 0, 0, 0]), "nodes[4].rotation"),
+    ("rotation-strings", _set(["nodes", 4, "rotation"], ["a", 0, 0, 1]), "nodes[4].rotation"),
+    ("translation-5", _set(["nodes", 4, "translation"], [0, 0, 0, 0, 0]), "nodes[4].translation"),
+    ("matrix-15", _set(["nodes", 4, "matrix"], [1] * 15), "nodes[4].matrix"),
+    ("matrix-singular", _set(["nodes", 4, "matrix"], [0] * 16), None),
+    ("scale-zero", _set(["nodes", 3, "scale"], [0, 0, 0]), None),
+    ("scale-zero-all", _set(["nodes", 4, "scale"], [0, 0, 0]), None),
+    ("scale-huge", _set(["nodes", 4, "scale"], [1e300, 1e300, 1e300]), None),
+    ("scale-negative", _set(["nodes", 4, "scale"], [-1, 1, 1]), None),
+    ("translation-huge", _set(["nodes", 4, "translation"], [1e308, 1e308, 1e308]), None),
+    ("sparse-beyond-data", _sparse(100000), "accessors[6].sparse"),
+    ("sparse-negative", _sparse(-3), "accessors[6].sparse.count"),
+    ("sparse-index-type", _sparse(2, index_type=5126), "accessors[6].sparse.indices.componentType"),
+    ("sparse-indices-out-of-range", _sparse(16, index_type=5121), None),
+    ("base64-bad", _data_uri_buffer("data:application/octet-stream;base64,@@@not base64@@@"), "buffers[0].uri"),
+    ("base64-no-comma", _data_uri_buffer("data:application/octet-stream;base64"), "buffers[0].uri"),
+    ("base64-short", _data_uri_buffer("data:application/octet-stream;base64,AAAA"), "buffers[0]"),
+    ("buffer-uri-scheme", _data_uri_buffer("http://127.0.0.1:9/x.bin"), "http://127.0.0.1:9/x.bin"),
+    ("buffer-uri-file-scheme", _data_uri_buffer("file:///etc/hostname"), "file:///etc/hostname"),
+    ("buffer-byteLength-negative", _set(["buffers", 0, "byteLength"], -5), "buffers[0].byteLength"),
+    ("buffer-byteLength-huge", _set(["buffers", 0, "byteLength"], 10**15), "buffers[0].byteLength"),
+    ("buffers-missing", _delete(["buffers"]), "bufferViews[0].buffer"),
+    ("asset-missing", _delete(["asset"]), "asset"),
+    ("asset-version", _set(["asset", "version"], "1.0"), "asset.version"),
+    ("texture-index", lambda d, b: (_set(["materials", 2, "pbrMetallicRoughness", "baseColorTexture"],
+                                         {"index": 42})(d, b)), "materials[2].pbrMetallicRoughness"),
+    ("baseColorFactor-short", _set(["materials", 2, "pbrMetallicRoughness", "baseColorFactor"], [0.1]),
+     "materials[2].pbrMetallicRoughness.baseColorFactor"),
+    ("required-draco", lambda d, b: (_set(["extensionsRequired"], ["KHR_draco_mesh_compression"])(d, b)),
+     "KHR_draco_mesh_compression"),
+    ("extensions-not-object", _set(["extensions"], [1, 2]), None),
+]
+
+
+@pytest.mark.parametrize("case_id, mutate, needle", GLTF_CASES, ids=[c[0] for c in GLTF_CASES])
+def test_malformed_gltf_is_refused_cleanly(tmp_path, case_id, mutate, needle):
+    doc, blob = read_glb(DEMO)
+    doc, blob = mutate(doc, blob)
+    path = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
+    before = snapshot(tmp_path / "in")
+    code, _, err = cli("inspect", path, "--json", timeout=30)
+    if needle is None:
+        assert code in (0, 2), err
+    else:
+        refused(code, err, "asset.glb", needle)
+    assert "Traceback" not in err
+    assert snapshot(tmp_path / "in") == before
+
+
+ANIMATION_CASES = [
+    ("sampler-index", _set(["animations", 0, "channels", 0, "sampler"], 9), "animations[0].channels[0].sampler"),
+    ("target-node", _set(["animations", 0, "channels", 0, "target", "node"], 99),
+     "animations[0].channels[0].target.node"),
+    ("input-empty", _set(["accessors", 22, "count"], 0), "animations[0].samplers[0]"),
+    ("output-short", _set(["accessors", 23, "count"], 1), "animations[0].samplers[0]"),
+    ("cubic-wrong-count", _set(["animations", 0, "samplers", 0, "interpolation"], "CUBICSPLINE"),
+     "animations[0].samplers[0]"),
+    ("interpolation", _set(["animations", 0, "samplers", 0, "interpolation"], "QUADRATIC"),
+     "animations[0].samplers[0].interpolation"),
+    ("skin-joint", _set(["skins", 0, "joints"], [0, 1, 2, 3, 99]), "skins[0].joints"),
+    ("skin-ibm-type", _set(["accessors", 0, "type"], "VEC4"), "skins[0].inverseBindMatrices"),
+    ("skin-ibm-count", _set(["accessors", 0, "count"], 2), "skins[0].inverseBindMatrices"),
+    ("node-skin", _set(["nodes", 5, "skin"], 3), "nodes[5].skin"),
+]
+
+
+@pytest.mark.parametrize("case_id, mutate, needle", ANIMATION_CASES, ids=[c[0] for c in ANIMATION_CASES])
+def test_malformed_skins_and_animations_are_refused_cleanly(tmp_path, case_id, mutate, needle):
+    doc, blob = read_glb(ANIMATED)
+    mesh_node = next(k for k, n in enumerate(doc["nodes"]) if "mesh" in n and "skin" in n)
+    if case_id == "node-skin":
+        mutate = _set(["nodes", mesh_node, "skin"], 3)
+        needle = f"nodes[{mesh_node}].skin"
+    doc, blob = mutate(doc, blob)
+    path = write_glb(tmp_path / "in" / "animated.glb", doc, blob)
+    code, _, err = cli("preview", path, "-o", tmp_path / "out", "--time", "0.5", *SMALL, timeout=60)
+    refused(code, err, "animated.glb", needle)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("vrm", [
+    {"VRM": []}, {"VRM": {"humanoid": {"humanBones": [{"bone": "head", "node": 999}]}}},
+    {"VRM": {"humanoid": {"humanBones": [{"bone": "head", "node": "two"}]}}},
+    {"VRM": {"humanoid": {"humanBones": "head"}}}, {"VRMC_vrm": {"humanoid": {"humanBones": {"head": {"node": -4}}}}},
+    {"VRM": {"secondaryAnimation": {"boneGroups": [{"bones": [1e9, "x", None]}]}}},
+    {"VRMC_springBone": {"springs": [{"joints": [{"node": 10**6}], "name": 5}]}},
+], ids=["list", "head-999", "head-string", "bones-string", "vrm1-negative", "spring-junk", "spring1-junk"])
+def test_malformed_vrm_extensions_are_ignored_or_refused_cleanly(tmp_path, vrm):
+    doc, blob = read_glb(VRM0)
+    doc["extensions"] = vrm
+    path = write_glb(tmp_path / "in" / "v.vrm", doc, blob)
+    code, _, err = cli("inspect", path, "--json")
+    assert code in (0, 2), err
+
+
+def test_garbage_json_and_containers(tmp_path):
+    doc, blob = read_glb(DEMO)
+    cases = {
+        "list.gltf": b"[1, 2, 3]",
+        "nan.gltf": json.dumps(doc).replace('"count": 360', '"count": NaN').encode(),
+        "deep.gltf": b'{"asset": {"version": "2.0"}, "extras": ' + b"[" * 100000 + b"]" * 100000 + b"}",
+        "bad-utf8.gltf": b'{"asset": {"version": "2.0"}, "nodes": [{"name": "\xff\xfe"}]}',
+        "empty-object.gltf": b'{"asset": {"version": "2.0"}}',
+        "v1.glb": glb_bytes(doc, blob)[:4] + struct.pack("<I", 1) + glb_bytes(doc, blob)[8:],
+        "length-huge.glb": glb_bytes(doc, blob)[:8] + struct.pack("<I", 2**31) + glb_bytes(doc, blob)[12:],
+        "chunk-huge.glb": glb_bytes(doc, blob)[:12] + struct.pack("<I", 2**31) + glb_bytes(doc, blob)[16:],
+        "no-json-chunk.glb": struct.pack("<4sII", b"glTF", 2, 20) + struct.pack("<II", 0, 0x004E4942),
+        "no-bin.glb": glb_bytes(doc, b""),
+        "json-not-utf8.glb": glb_bytes(doc, blob, json_bytes=b"\xff\xfe{}"),
+        "header-only.glb": b"glTF\x02\x00\x00\x00",
+    }
+    for name, data in cases.items():
+        path = tmp_path / name
+        path.write_bytes(data)
+        code, _, err = cli("inspect", path, "--json", timeout=30)
+        if name == "empty-object.gltf":
+            assert code in (0, 2), err
+        else:
+            refused(code, err, name)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Security: what an asset may make kirikomi read
+# ---------------------------------------------------------------------------------------------------
+def _textured_gltf(folder: Path, image_uri: str, buffer_uri: str | None = None) -> Path:
+    """demo_small as .gltf + .bin whose hair material has a base colour texture at ``image_uri``."""
+    doc, blob = read_glb(DEMO)
+    doc["images"] = [{"uri": image_uri}]
+    doc["textures"] = [{"source": 0}]
+    doc["materials"][2]["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0}
+    path = write_gltf(folder, doc, blob)
+    if buffer_uri is not None:
+        doc = json.loads(path.read_text())
+        doc["buffers"][0]["uri"] = buffer_uri
+        path.write_text(json.dumps(doc))
+    return path
+
+
+@pytest.fixture()
+def secret(tmp_path):
+    """A file outside the asset's folder whose bytes must never be read into any output."""
+    folder = tmp_path / "private"
+    folder.mkdir()
+    marker = b"SECRET-" + os.urandom(8).hex().encode()
+    png = png_bytes(color=(1, 2, 3))
+    # a valid PNG with the marker in a text chunk, so a reader that embeds it would embed the marker
+    from PIL import Image, PngImagePlugin
+
+    info = PngImagePlugin.PngInfo()
+    info.add_text("k", marker.decode())
+    Image.open(__import__("io").BytesIO(png)).save(folder / "secret.png", pnginfo=info)
+    (folder / "secret.bin").write_bytes(marker * 100000)
+    return folder, marker
+
+
+def _no_marker_under(folder: Path, marker: bytes) -> None:
+    for p in folder.rglob("*"):
+        if p.is_file() and not p.is_symlink():
+            assert marker not in p.read_bytes(), f"{p} holds bytes of a file outside the asset's folder"
+
+
+@pytest.mark.parametrize("uri_of", [
+    lambda s: str(s / "secret.png"),                       # absolute
+    lambda s: "../private/secret.png",                     # climbing
+    lambda s: "%2e%2e/private/secret.png",                 # percent-encoded climbing
+    lambda s: "%2E%2E%2Fprivate%2Fsecret.png",             # all encoded
+    lambda s: "textures/../../private/secret.png",         # climbing from a subfolder
+    lambda s: "..\\private\\secret.png",                   # Windows separators
+    lambda s: "file://" + str(s / "secret.png"),           # file URL
+    lambda s: "%2F" + str(s / "secret.png").lstrip("/"),   # encoded absolute
+], ids=["absolute", "dotdot", "pct-dotdot", "pct-all", "subfolder-dotdot", "backslash", "file-url", "pct-abs"])
+def test_image_uris_outside_the_folder_are_refused_and_never_embedded(tmp_path, secret, uri_of):
+    folder, marker = secret
+    src = tmp_path / "asset"
+    (src / "textures").mkdir(parents=True)
+    path = _textured_gltf(src, uri_of(folder))
+    code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
+    refused(code, err, "asset.gltf", "images[0].uri")
+    assert not (tmp_path / "out").exists()
+    _no_marker_under(tmp_path / "asset", marker)
+
+
+@pytest.mark.parametrize("uri_of", [
+    lambda s: str(s / "secret.bin"), lambda s: "../private/secret.bin", lambda s: "%2e%2e%2fprivate%2fsecret.bin",
+], ids=["absolute", "dotdot", "pct"])
+def test_buffer_uris_outside_the_folder_are_refused(tmp_path, secret, uri_of):
+    folder, _ = secret
+    path = _textured_gltf(tmp_path / "asset", "tex.png", buffer_uri=uri_of(folder))
+    (tmp_path / "asset" / "tex.png").write_bytes(png_bytes())
+    code, _, err = cli("inspect", path, "--json")
+    refused(code, err, "asset.gltf", "buffers[0].uri")
+
+
+def test_symlinks_leaving_the_folder_are_refused_inside_ones_are_read(tmp_path, secret):
+    folder, marker = secret
+    src = tmp_path / "asset"
+    path = _textured_gltf(src, "tex.png")
+    (src / "tex.png").symlink_to(folder / "secret.png")
+    code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
+    refused(code, err, "images[0].uri", "tex.png")
+    _no_marker_under(tmp_path / "asset", marker)
+    (src / "tex.png").unlink()
+    (src / "real.png").write_bytes(png_bytes())
+    (src / "tex.png").symlink_to("real.png")  # a link that stays inside the folder is fine
+    code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
+    assert code == 0, err
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "dev-urandom", "directory", "short", "missing"])
+def test_special_files_as_buffers_and_images_are_refused_without_hanging(tmp_path, kind):
+    src = tmp_path / "asset"
+    src.mkdir()
+    for role in ("image", "buffer"):
+        name = f"{role}.{'png' if role == 'image' else 'bin'}"
+        target = src / name
+        path = _textured_gltf(src, name if role == "image" else "ok.png",
+                              buffer_uri=name if role == "buffer" else None)
+        (src / "ok.png").write_bytes(png_bytes())
+        if kind == "fifo":
+            os.mkfifo(target)
+        elif kind == "dev-zero":
+            target.symlink_to("/dev/zero")
+        elif kind == "dev-urandom":
+            target.symlink_to("/dev/urandom")
+        elif kind == "directory":
+            target.mkdir()
+        elif kind == "short":
+            target.write_bytes(b"\x89PNG" if role == "image" else b"\0" * 100)
+        code, _, err = cli("inspect", path, "--json", timeout=20)
+        if kind == "short" and role == "image":
+            assert code == 0, err  # an undecodable texture only costs the preview its colours
+        else:
+            refused(code, err, f"{role}s[0]", name)
+        if target.is_dir() and not target.is_symlink():
+            target.rmdir()
+        elif target.exists() or target.is_symlink():
+            target.unlink()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "directory"])
+def test_special_files_as_the_asset_or_an_option_file_are_refused(tmp_path, kind):
+    target = tmp_path / "thing.glb"
+    if kind == "fifo":
+        os.mkfifo(target)
+    elif kind == "dev-zero":
+        target.symlink_to("/dev/zero")
+    else:
+        target.mkdir()
+    code, _, err = cli("inspect", target, timeout=20)
+    refused(code, err, "thing.glb")
+    code, _, err = cli("process", DEMO, "-o", tmp_path / "o", "--params", target, *SMALL, timeout=20)
+    refused(code, err, "thing.glb")
+    code, _, err = cli("process", DEMO, "-o", tmp_path / "o", "--mask", target, *SMALL, timeout=20)
+    refused(code, err, "thing.glb")
+    code, _, err = cli("validate", DEMO, "--config", target, timeout=20)
+    refused(code, err, "thing.glb")
+
+
+def test_decompression_bomb_texture_is_not_decoded(tmp_path):
+    from PIL import Image
+
+    src = tmp_path / "asset"
+    path = _textured_gltf(src, "bomb.png")
+    Image.new("1", (30000, 30000)).save(src / "bomb.png")  # ~100 kB of file, 900 Mpx decoded
+    assert (src / "bomb.png").stat().st_size < 2_000_000
+    code, _, err = cli("inspect", path, "--json", timeout=30)
+    assert code == 0, err  # the texture is skipped (preview colours only), with a warning
+    assert "bomb.png" in err
+
+
+# ---------------------------------------------------------------------------------------------------
+# Security: what a name may make kirikomi write
+# ---------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["../../x", "/abs/x", "..", ".", "", "a/b", "x" * 400, "..\\..\\y", "\0nul"])
+def test_camera_names_never_write_outside_the_output(tmp_path, name):
+    work = tmp_path / "work"
+    work.mkdir()
+    out = work / "out"
+    code, _, err = cli("preview", DEMO, "-o", out, "--size", "16", "--mask-size", "32", "-q",
+                       "--camera", f"eye=0.3,1.6,0.8 target=0,1.52,0 name={name}")
+    assert code in (0, 2), err
+    outside = [p for p in tmp_path.rglob("*") if not p.is_relative_to(out) and p != out and p != work]
+    assert outside == [], outside
+    if code == 0:
+        assert len(list((out / "previews").glob("*.png"))) == 1
+
+
+def test_hair_and_material_names_never_write_outside_the_output(tmp_path):
+    doc, blob = read_glb(DEMO)
+    doc["materials"][2]["name"] = "../../../evil_Hair"
+    doc["nodes"][2]["name"] = "/tmp/abs_Hair"
+    doc["meshes"][2]["name"] = "..\\Hair" + "x" * 300
+    path = write_glb(tmp_path / "in" / "names.glb", doc, blob)
+    out = tmp_path / "work" / "out"
+    for command in (["process", path, "-o", out, *SMALL, "--hair", "/tmp/abs_Hair"],
+                    ["mask", path, "-o", out, "--mask-size", "32", "--unwrap", "always", "--hair", "/tmp/abs_Hair"],
+                    ["bake", path, "-o", out, "--size", "16", "--views", "front", "--mask-size", "32",
+                     "--hair", "/tmp/abs_Hair"]):
+        code, _, err = cli(*command)
+        assert code == 0, err
+        written = [p for p in tmp_path.rglob("*") if p.is_file() and not p.is_relative_to(out)]
+        assert written == [path], written
+        assert all(len(p.name) <= 255 for p in out.rglob("*"))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Outputs: never onto an input, never a user's folder, never "" or under a file
+# ---------------------------------------------------------------------------------------------------
+def test_attach_onto_its_own_input_is_refused(tmp_path):
+    layer = tmp_path / "X.usda"
+    shutil.copy(DEMO_USDA, layer)
+    before = snapshot(tmp_path)
+    code, _, err = cli("attach", layer, "-o", layer, "--mask-size", "32")
+    refused(code, err, "X.usda", "input")
+    assert snapshot(tmp_path) == before
+    # a relative spelling or a link of the same file is the same file
+    os.symlink(layer, tmp_path / "link.usda")
+    before = snapshot(tmp_path)
+    code, _, err = cli("attach", layer, "-o", tmp_path / "sub" / ".." / "link.usda", "--mask-size", "32")
+    refused(code, err, "input")
+    assert snapshot(tmp_path) == before
+
+
+def test_attach_over_a_file_kirikomi_did_not_write_is_refused(tmp_path):
+    (tmp_path / "notes.usda").write_text("#usda 1.0\n")
+    code, _, err = cli("attach", DEMO, "-o", tmp_path / "notes.usda", "--mask-size", "32")
+    refused(code, err, "notes.usda", "not written by kirikomi")
+    assert (tmp_path / "notes.usda").read_text() == "#usda 1.0\n"
+    # its own earlier layer is replaced
+    assert cli("attach", DEMO, "-o", tmp_path / "k.usda", "--mask-size", "32")[0] == 0
+    assert cli("attach", DEMO, "-o", tmp_path / "k.usda", "--mask-size", "32", "--set", "width=0.2")[0] == 0
+    assert "0.2" in (tmp_path / "k.usda").read_text()
+
+
+def test_output_folder_holding_an_input_is_refused(tmp_path):
+    src = tmp_path / "work"
+    src.mkdir()
+    shutil.copy(DEMO, src / "a.glb")
+    before = snapshot(tmp_path)
+    for out in (src, tmp_path):
+        code, _, err = cli("process", src / "a.glb", "-o", out, *SMALL)
+        refused(code, err, "a.glb")
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("command", ["process", "preview", "mask", "bake"])
+def test_bad_output_paths_are_refused(tmp_path, command, monkeypatch):
+    (tmp_path / "file.txt").write_text("user data")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "thesis.tex").write_text("user data")
+    monkeypatch.chdir(tmp_path)
+    extra = {"process": SMALL, "preview": SMALL, "mask": ("--mask-size", "32"),
+             "bake": ("--size", "16", "--views", "front", "--mask-size", "32")}[command]
+    before = snapshot(tmp_path)
+    for out, needle in (("file.txt", "is a file"), ("file.txt/sub", "file.txt"), ("", "-o"),
+                        ("mine", "kirikomi did not write"), (".", "kirikomi did not write")):
+        code, _, err = cli(command, DEMO, "-o", out, *extra)
+        refused(code, err, needle)
+        assert snapshot(tmp_path) == before, out
+
+
+# ---------------------------------------------------------------------------------------------------
+# Outputs: one atomic commit, no stale files, no staging left, a lock against a second writer
+# ---------------------------------------------------------------------------------------------------
+def test_rewriting_an_output_leaves_no_stale_files(tmp_path):
+    out = tmp_path / "out"
+    assert cli("process", DEMO, "-o", out, "--size", "16", "--views", "front,side", "--mask-size", "32", "-q")[0] == 0
+    assert (out / "previews" / "side.png").is_file()
+    (out / "previews" / "stray.png").write_bytes(b"left by a user")  # inside our own OUT: ours to replace
+    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0
+    assert sorted(p.name for p in (out / "previews").iterdir()) == ["front.png"]
+    assert [p.name for p in tmp_path.iterdir()] == ["out"], "no staging or trash left beside OUT"
+
+
+def test_a_failed_run_leaves_the_previous_output_whole(tmp_path):
+    out = tmp_path / "out"
+    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0
+    before = snapshot(out)
+    code, _, err = cli("process", DEMO, "-o", out, *SMALL, "--hair", "NoSuchMesh")
+    assert code == 2
+    assert snapshot(out) == before
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_interrupted_runs_leave_staging_that_the_next_run_cleans(tmp_path):
+    out = tmp_path / "out"
+    script = (f"import os, sys; sys.argv = ['kirikomi', 'process', {str(DEMO)!r}, '-o', {str(out)!r}, '--size', '16',"
+              f" '--views', 'front', '--mask-size', '32', '-q']\n"
+              "import kirikomi_assets.pipeline as p\n"
+              "real = p.write_previews\n"
+              "def die(*a, **k):\n    real(*a, **k); os._exit(9)\n"
+              "p.write_previews = die\n"
+              "from kirikomi_assets.cli import main; main(sys.argv[1:])\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 9, r.stderr
+    assert not out.exists()
+    leftovers = [p for p in tmp_path.iterdir()]
+    assert leftovers, "the killed run left its staging folder"
+    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_a_second_writer_is_locked_out_with_the_first_ones_pid(tmp_path):
+    from kirikomi_assets.files import OutputLock
+
+    out = tmp_path / "out"
+    with OutputLock(out):
+        code, _, err = cli("process", DEMO, "-o", out, *SMALL)
+    refused(code, err, "out", str(os.getpid()))
+    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0
+
+
+def test_bake_reuses_unchanged_textures_through_the_atomic_commit(tmp_path):
+    out = tmp_path / "baked"
+    args = ("bake", DEMO, "-o", out, "--size", "16", "--views", "front,side", "--mask-size", "32", "-q")
+    code, first, err = cli(*args)
+    assert code == 0, err
+    assert "baked 2 textures (0 unchanged)" in first
+    code, second, err = cli(*args)
+    assert code == 0, err
+    assert "baked 0 textures (2 unchanged)" in second
+    assert len(list((out / "bake").rglob("*.png"))) == 2
+    code, third, err = cli("bake", DEMO, "-o", out, "--size", "16", "--views", "front", "--mask-size", "32", "-q")
+    assert "(1 unchanged)" in third
+    assert len(list((out / "bake").rglob("*.png"))) == 1, "the side view of the earlier bake is gone"
+
+
+# ---------------------------------------------------------------------------------------------------
+# USD
+# ---------------------------------------------------------------------------------------------------
+def _usda(tmp_path: Path, edit, name: str = "asset.usda") -> Path:
+    text = DEMO_USDA.read_text()
+    path = tmp_path / "in" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(edit(text))
+    return path
+
+
+USD_CASES = [
+    ("counts-huge", lambda t: t.replace("int[] faceVertexCounts = [3, 3,", "int[] faceVertexCounts = [3, 300000,", 1),
+     "faceVertexCounts"),
+    ("counts-negative", lambda t: t.replace("int[] faceVertexCounts = [3, 3,", "int[] faceVertexCounts = [3, -3,", 1),
+     "faceVertexCounts"),
+    ("counts-fewer", lambda t: t.replace("int[] faceVertexCounts = [3, 3,", "int[] faceVertexCounts = [3,", 1),
+     "faceVertexCounts"),
+    ("mpu-nan", lambda t: t.replace("metersPerUnit = 1", "metersPerUnit = nan"), "metersPerUnit"),
+    ("mpu-zero", lambda t: t.replace("metersPerUnit = 1", "metersPerUnit = 0"), "metersPerUnit"),
+    ("mpu-negative", lambda t: t.replace("metersPerUnit = 1", "metersPerUnit = -2"), "metersPerUnit"),
+    ("mpu-inf", lambda t: t.replace("metersPerUnit = 1", "metersPerUnit = inf"), "metersPerUnit"),
+    ("syntax", lambda t: t[: len(t) // 2], "asset.usda"),
+    ("sublayer-missing", lambda t: t.replace('defaultPrim = "Character"', 'defaultPrim = "Character"\n'
+                                             '    subLayers = [@gone.usda@]'), "gone.usda"),
+    ("reference-missing", lambda t: t.replace('def Mesh "Hair" (', 'def Mesh "Hair" (\n'
+                                              '        prepend references = @hair_elsewhere.usda@'),
+     "hair_elsewhere.usda"),
+    ("sublayer-self", lambda t: t.replace('defaultPrim = "Character"', 'defaultPrim = "Character"\n'
+                                          '    subLayers = [@asset.usda@]'), None),
+]
+
+
+@pytest.mark.parametrize("case_id, edit, needle", USD_CASES, ids=[c[0] for c in USD_CASES])
+@pytest.mark.parametrize("command", ["inspect", "process"])
+def test_malformed_usd_is_refused_cleanly(tmp_path, case_id, edit, needle, command):
+    path = _usda(tmp_path, edit)
+    args = ["inspect", path, "--json"] if command == "inspect" else ["process", path, "-o", tmp_path / "o", *SMALL]
+    code, out, err = cli(*args)
+    if needle is None:
+        assert code in (0, 2), err
+    else:
+        refused(code, err, "asset.usda", needle)
+    if command == "process" and code == 0:
+        json.loads((tmp_path / "o" / "summary.json").read_text())  # strict JSON, no NaN
+
+
+@pytest.mark.parametrize("command", ["validate", "preview", "bake"])
+def test_corrupt_usd_layer_exits_2_for_every_command(tmp_path, command):
+    layer = tmp_path / "broken.usda"
+    layer.write_text("#usda 1.0\n(\n  defaultPrim = \"C\"\n)\ndef Xform \"C\" {\n  double x = \n")
+    args = {"validate": ["validate", layer, "--json", tmp_path / "r.json"],
+            "preview": ["preview", layer, "-o", tmp_path / "o", *SMALL],
+            "bake": ["bake", layer, "-o", tmp_path / "o", "--size", "16", "--views", "front"]}[command]
+    code, _, err = cli(*args)
+    refused(code, err, "broken.usda")
+    if command == "validate":
+        report = json.loads((tmp_path / "r.json").read_text())
+        assert report["assets"][0]["status"] == "error" and "broken.usda" in report["assets"][0]["error"]
+
+
+def _textured_usda(folder: Path, texture: str) -> Path:
+    """demo_small.usda whose hair material takes its diffuse colour from a UsdUVTexture reading ``texture``."""
+    text = DEMO_USDA.read_text().replace(
+        'color3f inputs:diffuseColor = (0.1, 0.16, 0.42)',
+        'color3f inputs:diffuseColor.connect = </Character/Materials/Hair/Tex.outputs:rgb>', 1)
+    start = text.index('def Material "Hair"')
+    end = text.index("\n        }\n", start)  # the end of the hair material
+    shader = f"""
+
+            def Shader "Tex"
+            {{
+                uniform token info:id = "UsdUVTexture"
+                asset inputs:file = @{texture}@
+                float3 outputs:rgb
+            }}"""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "textured.usda"
+    path.write_text(text[:end] + shader + text[end:])
+    return path
+
+
+@pytest.mark.parametrize("kind", ["absolute", "dotdot", "fifo", "dev-zero", "inside"])
+def test_usd_texture_paths_are_read_only_inside_the_asset(tmp_path, secret, kind):
+    folder, _ = secret
+    src = tmp_path / "asset"
+    src.mkdir()
+    texture = {"absolute": str(folder / "secret.png"), "dotdot": "../private/secret.png", "fifo": "./fifo.png",
+               "dev-zero": "./zero.png", "inside": "./tex.png"}[kind]
+    if kind == "fifo":
+        os.mkfifo(src / "fifo.png")
+    elif kind == "dev-zero":
+        (src / "zero.png").symlink_to("/dev/zero")
+    elif kind == "inside":
+        (src / "tex.png").write_bytes(png_bytes(color=(250, 250, 0)))
+    path = _textured_usda(src, texture)
+    code, out, err = cli("inspect", path, "--json", timeout=20)
+    if kind == "inside":
+        assert code == 0, err
+    else:
+        refused(code, err, "textured.usda", texture.lstrip("./"))
+
+
+def test_layer_masks_outside_the_assets_folders_are_refused(tmp_path, secret):
+    folder, _ = secret
+    out = tmp_path / "o"
+    assert cli("attach", DEMO, "-o", out / "k.usda", "--mask-size", "32")[0] == 0
+    text = (out / "k.usda").read_text()
+    mask = next(line.split("@")[1] for line in text.splitlines() if "kirikomi:mask" in line)
+    (out / "k.usda").write_text(text.replace(f"@{mask}@", f"@{folder / 'secret.png'}@"))
+    code, _, err = cli("preview", out / "k.usda", "-o", tmp_path / "p", *SMALL)
+    refused(code, err, "k.usda", "secret.png")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Options
+# ---------------------------------------------------------------------------------------------------
+OPTION_CASES = [
+    (["preview", DEMO, "--sweep", "yaw=-inf:inf:1"], "yaw"),
+    (["preview", DEMO, "--sweep", "yaw=nan:0:1"], "yaw"),
+    (["preview", DEMO, "--sweep", "yaw=0:10:nan"], "yaw"),
+    (["preview", DEMO, "--sweep", "pitch=inf"], "pitch"),
+    (["preview", DEMO, "--sweep", "yaw=0:1e300:1e-300"], "yaw"),
+    (["validate", DEMO, "--sweep", "yaw=0:90:inf"], "yaw"),
+    (["preview", DEMO, "--size", "8192", "--samples", "16"], "memory"),
+    (["preview", DEMO, "--size", "0"], "width"),
+    (["preview", DEMO, "--samples", "-1"], "samples"),
+    (["preview", DEMO, "--time", "nan"], "--time"),
+    (["preview", DEMO, "--frame", "inf"], "--frame"),
+    (["preview", DEMO, "--fps", "nan", "--frame", "1"], "--fps"),
+    (["preview", DEMO, "--camera", "eye=nan,1,1 target=0,1.5,0"], "eye"),
+    (["preview", DEMO, "--camera", "eye=0,1.5,2 target=0,1.5,0 fov=1e9"], "fov"),
+    (["preview", DEMO, "--camera", "eye=0,1.5,2 target=0,1.5,0 fov=nan"], "fov"),
+    (["preview", DEMO, "--sphere", "nan,1,0,1"], "--sphere"),
+    (["preview", DEMO, "--sphere", "0,1.5,0,inf"], "--sphere"),
+    (["preview", DEMO, "--set", "width=nan"], "width"),
+    (["preview", DEMO, "--set", "color=nan,1,1"], "color"),
+    (["preview", DEMO, "--mask-size", "99999999"], "size"),
+    (["preview", DEMO, "--dilate", "1000000000"], "dilate"),
+    (["bake", DEMO, "--size", "8192", "--views", "fibonacci:1024"], "memory"),
+    (["bake", DEMO, "--size", "8192", "--views", "front"], "memory"),
+    (["bake", DEMO, "--distance", "nan"], "distance"),
+    (["bake", DEMO, "--fov", "nan"], "fov"),
+    (["bake", DEMO, "--fov", "0"], "fov"),
+    (["validate", DEMO, "--jobs", "0"], "--jobs"),
+    (["validate", DEMO, "--size", "0"], "size"),
+    (["validate", DEMO, "--size", "4096", "--sweep", "yaw=0:359:1"], "memory"),
+    (["validate", DEMO, "--size", "8192"], "size"),
+    (["demo", "--faces", "-5"], "faces"),
+    (["demo", "--faces", "1000000000"], "faces"),
+]
+
+
+@pytest.mark.parametrize("args, needle", OPTION_CASES, ids=[" ".join(map(str, a[:1] + a[2:])) for a, _ in OPTION_CASES])
+def test_bad_options_are_refused_before_any_work(tmp_path, args, needle):
+    args = list(args)
+    if args[0] == "demo":
+        args += ["-o", tmp_path / "d.glb"]
+    elif args[0] != "validate":
+        args += ["-o", tmp_path / "o"]
+    code, _, err = cli(*args, timeout=30)
+    refused(code, err, needle)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "d.glb").exists()
+
+
+def test_memory_budget_message_names_the_figure():
+    from kirikomi_assets.errors import ParameterError
+    from kirikomi_assets.render.renderer import RenderOptions
+
+    with pytest.raises(ParameterError, match=r"GiB"):
+        RenderOptions(width=8192, height=8192, samples=16)
+    RenderOptions(width=2048, height=2048, samples=2)  # ordinary final frames pass
+
+
+@pytest.mark.parametrize("params", [
+    "[" * 50000 + "]" * 50000, '{"width": ' + "[" * 5000 + "]" * 5000 + "}", '{"width": NaN}', '{"width": 1e999}',
+    '{"color": {"r": 1}}', "\xff", '{"effects": "base"}',
+], ids=["deep-list", "deep-value", "nan", "overflow", "color-object", "not-utf8", "effects-string"])
+def test_bad_parameter_files_are_refused(tmp_path, params):
+    f = tmp_path / "p.json"
+    f.write_bytes(params.encode("utf-8", "surrogateescape") if params != "\xff" else b"\xff")
+    code, _, err = cli("process", DEMO, "-o", tmp_path / "o", "--params", f, *SMALL)
+    refused(code, err, "p.json")
+
+
+@pytest.mark.parametrize("config", [
+    "[]", '{"rules": []}', '{"rules": {"edges-smooth": []}}', '{"rules": {"edges-smooth": {"severity": 3}}}',
+    '{"rules": {"edges-smooth": {"thresholds": {"max_roughness_px": "x"}}}}',
+    '{"rules": {"edges-smooth": {"thresholds": {"max_roughness_px": NaN}}}}',
+    '{"rules": {"edges-smooth": {"thresholds": []}}}', '{"sweep": "yaw=0:90:45"}', '{"sweep": [1, 2]}',
+    '{"sweep": []}', '"text"', "[" * 50000 + "]" * 50000,
+], ids=["list", "rules-list", "rule-list", "severity-int", "threshold-string", "threshold-nan", "thresholds-list",
+        "sweep-string", "sweep-numbers", "sweep-empty", "string", "deep"])
+def test_bad_validate_configs_are_refused(tmp_path, config):
+    f = tmp_path / "c.json"
+    f.write_text(config)
+    code, _, err = cli("validate", DEMO, "--config", f, "--size", "32")
+    refused(code, err, "c.json")
+
+
+# ---------------------------------------------------------------------------------------------------
+# validate: each asset its own status; the report always written
+# ---------------------------------------------------------------------------------------------------
+def test_validate_a_folder_with_broken_files_reports_each(tmp_path):
+    folder = tmp_path / "characters"
+    folder.mkdir()
+    shutil.copy(FIXTURES / "validation" / "clean" / "demo.usda", folder / "good.usda")
+    (folder / "good.usda").write_text((folder / "good.usda").read_text().replace(
+        "@../shared/", f"@{FIXTURES / 'validation' / 'shared'}/"))
+    (folder / "corrupt.usda").write_text("#usda 1.0\ndef Xform \"A\" {\n  int x = [\n")
+    (folder / "truncated.glb").write_bytes(DEMO.read_bytes()[:5000])
+    (folder / "unreadable.glb").write_bytes(DEMO.read_bytes())
+    (folder / "unreadable.glb").chmod(0)
+    os.mkfifo(folder / "pipe.glb")
+    report = tmp_path / "r.json"
+    code, out, err = cli("validate", folder, "--json", report, "--html", tmp_path / "r.html", "--size", "48",
+                         "--sweep", "yaw=0:180:90", timeout=300)
+    assert code == 2, err
+    data = json.loads(report.read_text())
+    status = {Path(a["path"]).name: a["status"] for a in data["assets"]}
+    assert status["good.usda"] in ("passed", "warnings"), data
+    for name in ("corrupt.usda", "truncated.glb", "pipe.glb") + (() if os.geteuid() == 0 else ("unreadable.glb",)):
+        assert status[name] == "error", (name, data)
+    assert (tmp_path / "r.html").is_file()
+    assert "Traceback" not in err
+
+
+def test_validate_keeps_going_past_a_loader_that_crashes(tmp_path, monkeypatch):
+    """An unexpected exception in one asset (a bug, not a bad file) is that asset's error, not the run's end."""
+    import kirikomi_assets.validate as v
+
+    real = v.prepare
+
+    def flaky(path, options):
+        if "boom" in str(path):
+            raise ZeroDivisionError("a bug")
+        return real(path, options)
+
+    monkeypatch.setattr(v, "prepare", flaky)
+    shutil.copy(DEMO, tmp_path / "boom.glb")
+    report = tmp_path / "r.json"
+    code, _, err = cli("validate", tmp_path / "boom.glb", FIXTURES / "demo_small.glb", "--json", report,
+                       "--size", "32", "--sweep", "yaw=0")
+    assert code == 2
+    assets = json.loads(report.read_text())["assets"]
+    assert assets[0]["status"] == "error" and "ZeroDivisionError" in assets[0]["error"]
+    assert assets[1]["status"] in ("passed", "warnings", "failed")
+
+
+def test_a_data_uri_image_is_still_read(tmp_path):
+    """The hardening keeps the normal cases: an embedded data: URI texture is decoded."""
+    src = tmp_path / "asset"
+    uri = "data:image/png;base64," + base64.b64encode(png_bytes(color=(255, 255, 0))).decode()
+    path = _textured_gltf(src, uri)
+    code, out, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
+    assert code == 0, err
+
+
+@pytest.mark.parametrize("exchange", [True, False], ids=["renameat2", "fallback"])
+def test_commit_replaces_the_folder_whole_with_and_without_renameat2(tmp_path, monkeypatch, exchange):
+    from kirikomi_assets import files
+
+    if not exchange:
+        monkeypatch.setattr(files, "_exchange", lambda a, b: False)
+    else:
+        probe_a, probe_b = tmp_path / "a", tmp_path / "b"
+        probe_a.mkdir(), probe_b.mkdir()
+        if not files._exchange(probe_a, probe_b):
+            pytest.skip("renameat2(RENAME_EXCHANGE) is not available here")
+        probe_a.rmdir(), probe_b.rmdir()
+    out = tmp_path / "out"
+    with files.staged_directory(out) as stage:
+        (stage / "old.txt").write_text("1")
+        (stage / "sub").mkdir()
+        (stage / "sub" / "old.png").write_text("1")
+    with files.staged_directory(out) as stage:
+        (stage / "new.txt").write_text("2")
+    assert sorted(p.name for p in out.iterdir()) == [files.MANIFEST, "new.txt"]
+    assert json.loads((out / files.MANIFEST).read_text())["files"] == ["new.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_an_empty_existing_folder_may_be_the_output(tmp_path):
+    (tmp_path / "out").mkdir()
+    assert cli("process", DEMO, "-o", tmp_path / "out", *SMALL)[0] == 0
+    assert (tmp_path / "out" / "summary.json").is_file()
+
+
+def test_a_layers_mask_path_never_becomes_an_output_path(tmp_path):
+    """A layer may name its mask as ``../geo/m.png`` (inside one of its folders, so it is read); re-attaching
+    the layer elsewhere writes the mask as ``masks/m.png`` under the new layer, not ``../geo/m.png`` beside it."""
+    geo = tmp_path / "geo"
+    geo.mkdir()
+    shutil.copy(DEMO_USDA, geo / "demo.usda")
+    layer_dir = tmp_path / "setup"
+    assert cli("attach", geo / "demo.usda", "-o", layer_dir / "k.usda", "--mask-size", "32")[0] == 0
+    shutil.copy(layer_dir / "masks" / "Hair_mask.png", geo / "m.png")
+    text = (layer_dir / "k.usda").read_text().replace("@masks/Hair_mask.png@", "@../geo/m.png@")
+    (layer_dir / "k.usda").write_text(text)
+    out = tmp_path / "deep" / "again"
+    before = snapshot(tmp_path)
+    code, _, err = cli("attach", layer_dir / "k.usda", "-o", out / "k2.usda")
+    assert code == 0, err
+    after = snapshot(tmp_path)
+    assert {k: v for k, v in after.items() if k in before} == before, "a file outside -o changed"
+    assert all(p.startswith("deep/again") or p == "deep" for p in set(after) - set(before)), set(after) - set(before)
+    assert (out / "masks" / "m.png").is_file()
+    assert "@masks/m.png@" in (out / "k2.usda").read_text()

@@ -483,13 +483,21 @@ def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: di
 
     Textures whose inputs did not change since the last bake into ``out_dir`` are not baked again.
     """
-    from pathlib import Path
-
-    from .files import check_output_dir, staged_directory
-    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup, run_inputs
+    from .files import OutputLock, check_output_dir
 
     options = options or BakeOptions()
     check_output_dir(out_dir, [asset, *extra_inputs])  # fail fast, before the setup is built
+    with OutputLock(out_dir):  # a second writer of this OUT is refused now, not after the long work
+        return _bake_asset(asset, out_dir, options, overrides, fit_options, mask_options, progress, extra_inputs)
+
+
+def _bake_asset(asset, out_dir, options: BakeOptions, overrides, fit_options, mask_options, progress,
+                extra_inputs) -> dict:
+    from pathlib import Path
+
+    from .files import staged_directory
+    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup, run_inputs
+
     views = parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
     progress("loading and preparing the setup", 0, 1)
     character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)

@@ -230,6 +230,13 @@ def cmd_fit(args) -> int:
 
 
 def cmd_mask(args) -> int:
+    from .files import OutputLock
+
+    with OutputLock(args.output):  # a second writer of this OUT is refused now, not after the long work
+        return _cmd_mask(args)
+
+
+def _cmd_mask(args) -> int:
     from .files import check_output_dir, staged_directory
     from .highlight import HighlightParams
     from .pipeline import build_setup, load_character, run_inputs, write_mask_files
@@ -266,6 +273,13 @@ def cmd_attach(args) -> int:
 
 
 def cmd_preview(args) -> int:
+    from .files import OutputLock
+
+    with OutputLock(args.output):  # a second writer of this OUT is refused now, not after the long work
+        return _cmd_preview(args)
+
+
+def _cmd_preview(args) -> int:
     from .files import check_output_dir, staged_directory
     from .pipeline import load_setup, render_setup, render_views, run_inputs, write_previews
 
@@ -358,15 +372,16 @@ def cmd_validate(args) -> int:
         if report_file is not None:
             check_output_file(report_file, inputs, what="report")
     results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
-    if not results:
-        raise KirikomiError(f"no assets found in {', '.join(args.paths)}")
     report = report_json(results)
+    # the report is always written (CI reads it), also when nothing could be checked
     if args.json:
         write_json_report(args.json, results)
     if args.html:
         from .report import write_html_report
 
         write_html_report(args.html, results, report)
+    if not results:
+        raise KirikomiError(f"no assets found in {', '.join(args.paths)}")
     for r in results:
         errors = sum(f["severity"] == "error" for f in r["findings"])
         warnings = sum(f["severity"] == "warning" for f in r["findings"])

@@ -136,6 +136,10 @@ class OutputLock:
     removed on release; the kernel drops the lock of a killed process by itself.
     """
 
+    #: locks this process holds, by lock file, with how many times each is entered (a run may take the lock
+    #: early, before its long work, and again where it commits)
+    _held: dict[Path, int] = {}
+
     def __init__(self, target: str | os.PathLike):
         target = Path(os.path.abspath(target))
         self.target = target
@@ -145,6 +149,9 @@ class OutputLock:
     def __enter__(self) -> OutputLock:
         import fcntl
 
+        if self.path in OutputLock._held:
+            OutputLock._held[self.path] += 1
+            return self
         _make_parent(self.path, "output")
         while True:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
@@ -169,9 +176,14 @@ class OutputLock:
         os.ftruncate(fd, 0)
         os.write(fd, f"pid {os.getpid()}: {' '.join(sys.argv[:1] + sys.argv[1:3])}".encode())
         self.fd = fd
+        OutputLock._held[self.path] = 1
         return self
 
     def __exit__(self, *exc) -> None:
+        OutputLock._held[self.path] -= 1
+        if OutputLock._held[self.path]:
+            return
+        del OutputLock._held[self.path]
         if self.fd is not None:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.path)

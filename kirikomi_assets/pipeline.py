@@ -348,10 +348,17 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
     ``out_dir`` is committed whole (:func:`~kirikomi_assets.files.staged_directory`); ``extra_inputs`` are
     other files the caller read (a parameter file), which the output must not replace either.
     """
-    from .files import check_output_dir, staged_directory, write_text_atomic
+    from .files import OutputLock, check_output_dir
 
     options = options or ProcessOptions()
     check_output_dir(out_dir, [asset, *extra_inputs] if asset is not None else extra_inputs)  # fail fast
+    with OutputLock(out_dir):  # a second writer of this OUT is refused now, not after the long work
+        return _process(asset, out_dir, options, overrides, progress, extra_inputs)
+
+
+def _process(asset, out_dir, options: ProcessOptions, overrides, progress: Progress, extra_inputs) -> dict:
+    from .files import staged_directory, write_text_atomic
+
     timings: dict[str, float] = {}
     t = time.perf_counter()
     progress("loading " + (str(asset) if asset else "the built-in demo character"), 0, 5)

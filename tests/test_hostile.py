@@ -534,14 +534,23 @@ def test_interrupted_runs_leave_staging_that_the_next_run_cleans(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
 
 
-def test_a_second_writer_is_locked_out_with_the_first_ones_pid(tmp_path):
-    from kirikomi_assets.files import OutputLock
-
+@pytest.mark.parametrize("command", ["process", "preview", "bake"])
+def test_a_second_writer_is_locked_out_with_the_first_ones_pid(tmp_path, command):
     out = tmp_path / "out"
-    with OutputLock(out):
-        code, _, err = cli("process", DEMO, "-o", out, *SMALL)
-    refused(code, err, "out", str(os.getpid()))
-    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\n"
+                               "from kirikomi_assets.files import OutputLock\n"
+                               f"with OutputLock({str(out)!r}):\n"
+                               "    print('locked', flush=True); time.sleep(60)\n"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        args = SMALL if command != "bake" else ("--size", "16", "--views", "front", "--mask-size", "32", "-q")
+        code, _, err = cli(command, DEMO, "-o", out, *args)
+        refused(code, err, "out", f"pid {holder.pid}")
+    finally:
+        holder.kill()
+        holder.wait()
+    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0  # the kernel dropped the dead holder's lock
 
 
 def test_bake_reuses_unchanged_textures_through_the_atomic_commit(tmp_path):
@@ -867,3 +876,41 @@ def test_a_layers_mask_path_never_becomes_an_output_path(tmp_path):
     assert all(p.startswith("deep/again") or p == "deep" for p in set(after) - set(before)), set(after) - set(before)
     assert (out / "masks" / "m.png").is_file()
     assert "@masks/m.png@" in (out / "k2.usda").read_text()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "directory"])
+@pytest.mark.parametrize("arc", ["subLayers", "references", "payload"])
+def test_usd_composition_arcs_to_special_files_are_refused_without_hanging(tmp_path, kind, arc):
+    special = tmp_path / "in" / "special.usda"
+    special.parent.mkdir()
+    if kind == "fifo":
+        os.mkfifo(special)
+    elif kind == "dev-zero":
+        special.symlink_to("/dev/zero")
+    else:
+        special.mkdir()
+    text = DEMO_USDA.read_text()
+    if arc == "subLayers":
+        text = text.replace('defaultPrim = "Character"',
+                            'defaultPrim = "Character"\n    subLayers = [@./special.usda@]')
+    else:
+        keyword = "references" if arc == "references" else "payload"
+        text = text.replace('def Mesh "Hair" (', f'def Mesh "Hair" (\n        prepend {keyword} = @./special.usda@')
+    (tmp_path / "in" / "asset.usda").write_text(text)
+    code, _, err = cli("inspect", tmp_path / "in" / "asset.usda", "--json", timeout=20)
+    refused(code, err, "special.usda")
+
+
+def test_validate_writes_its_report_even_when_nothing_was_found(tmp_path):
+    (tmp_path / "empty").mkdir()
+    code, _, err = cli("validate", tmp_path / "empty", "--json", tmp_path / "r.json")
+    refused(code, err, "no assets")
+    assert json.loads((tmp_path / "r.json").read_text())["summary"]["assets"] == 0
+
+
+def test_validate_report_must_not_replace_an_input(tmp_path):
+    shutil.copy(DEMO, tmp_path / "a.glb")
+    before = snapshot(tmp_path)
+    code, _, err = cli("validate", tmp_path / "a.glb", "--json", tmp_path / "a.glb")
+    refused(code, err, "a.glb", "input")
+    assert snapshot(tmp_path) == before

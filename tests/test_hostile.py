@@ -914,3 +914,17 @@ def test_validate_report_must_not_replace_an_input(tmp_path):
     code, _, err = cli("validate", tmp_path / "a.glb", "--json", tmp_path / "a.glb")
     refused(code, err, "a.glb", "input")
     assert snapshot(tmp_path) == before
+
+
+def test_the_hardened_reader_keeps_the_spec_defaults(tmp_path):
+    """baseColorFactor defaults to 1 where pbrMetallicRoughness exists (the old reader's pygltflib did this;
+    Godette's textured logo and backpack depend on it); a material without the block previews light grey."""
+    from kirikomi_assets.io.gltf import read_gltf
+
+    doc, blob = read_glb(DEMO)
+    doc["materials"][0]["pbrMetallicRoughness"].pop("baseColorFactor")
+    doc["materials"][1].pop("pbrMetallicRoughness")
+    character = read_gltf(write_glb(tmp_path / "d.glb", doc, blob))
+    assert character.materials[0].base_color == (1.0, 1.0, 1.0)
+    assert character.materials[1].base_color == (0.8, 0.8, 0.8)
+    assert character.materials[2].base_color == pytest.approx((0.1, 0.16, 0.42))

@@ -706,7 +706,9 @@ def _materials(data: GltfDocument) -> list[Material]:
     for mi in range(len(data.array("materials"))):
         where = f"materials[{mi}]"
         mat = data.item("materials", mi)
-        color, texture = (0.8, 0.8, 0.8), None
+        # the spec's default factor is 1 where the block exists; a material without one previews light grey
+        color = (1.0, 1.0, 1.0) if isinstance(mat.get("pbrMetallicRoughness"), dict) else (0.8, 0.8, 0.8)
+        texture = None
         pbr = data.obj(mat, "pbrMetallicRoughness", where)
         pwhere = f"{where}.pbrMetallicRoughness"
         factor = data.numbers(pbr, "baseColorFactor", pwhere, 4, None)

@@ -211,6 +211,10 @@ def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
         if parent.exists() and not parent.is_dir():
             raise InputError(f"-o '{final}' lies under '{parent}', which is a file, not a folder")
     real_out = Path(os.path.realpath(final))
+    cwd = Path(os.path.realpath(os.getcwd()))
+    if cwd == real_out or cwd.is_relative_to(real_out):
+        raise InputError(f"-o '{final}' is the folder you are working in (or holds it); committing the output "
+                         f"replaces that folder whole: give a new folder")
     for source in inputs:
         if not source:
             continue
@@ -282,7 +286,7 @@ def staged_directory(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
     refused. The previous OUT (a kirikomi output or an empty folder) is replaced whole, with no stale file
     left; on an exception nothing changes. See the module docstring for the rules.
     """
-    final = check_output_dir(out_dir, inputs)
+    final = Path(os.path.abspath(check_output_dir(out_dir, inputs)))
     _make_parent(final, "-o")
     with OutputLock(final):
         _cleanup_stale(final)

@@ -390,16 +390,26 @@ def test_special_files_as_the_asset_or_an_option_file_are_refused(tmp_path, kind
     refused(code, err, "thing.glb")
 
 
-def test_decompression_bomb_texture_is_not_decoded(tmp_path):
-    from PIL import Image
+def _png_declaring(width: int, height: int) -> bytes:
+    """A tiny PNG whose header declares ``width`` x ``height`` pixels (a decompression bomb's header)."""
+    import zlib
 
+    data = bytearray(png_bytes(1, 1))
+    struct.pack_into(">II", data, 16, width, height)  # IHDR width, height
+    struct.pack_into(">I", data, 29, zlib.crc32(bytes(data[12:29])))  # its CRC
+    return bytes(data)
+
+
+@pytest.mark.parametrize("size", [(9000, 9000), (30000, 30000)], ids=["over-the-cap", "pillow-bomb"])
+def test_decompression_bomb_texture_is_not_decoded(tmp_path, size):
     src = tmp_path / "asset"
     path = _textured_gltf(src, "bomb.png")
-    Image.new("1", (30000, 30000)).save(src / "bomb.png")  # ~100 kB of file, 900 Mpx decoded
-    assert (src / "bomb.png").stat().st_size < 2_000_000
+    (src / "bomb.png").write_bytes(_png_declaring(*size))
     code, _, err = cli("inspect", path, "--json", timeout=30)
     assert code == 0, err  # the texture is skipped (preview colours only), with a warning
-    assert "bomb.png" in err
+    assert "bomb.png" in err and "pixels" in err
+    code, _, err = cli("process", DEMO, "-o", tmp_path / "o", "--mask", src / "bomb.png", *SMALL)
+    refused(code, err, "bomb.png", "pixels")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -487,10 +497,16 @@ def test_bad_output_paths_are_refused(tmp_path, command, monkeypatch):
              "bake": ("--size", "16", "--views", "front", "--mask-size", "32")}[command]
     before = snapshot(tmp_path)
     for out, needle in (("file.txt", "is a file"), ("file.txt/sub", "file.txt"), ("", "-o"),
-                        ("mine", "kirikomi did not write"), (".", "kirikomi did not write")):
+                        ("mine", "kirikomi did not write"), (".", "working in")):
         code, _, err = cli(command, DEMO, "-o", out, *extra)
         refused(code, err, needle)
         assert snapshot(tmp_path) == before, out
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    monkeypatch.chdir(empty)
+    for out in (".", "..", str(tmp_path)):  # the working folder, even empty, is never swapped away
+        code, _, err = cli(command, DEMO, "-o", out, *extra)
+        refused(code, err, "working in")
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -415,7 +415,12 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
     layer = Sdf.Layer.CreateAnonymous(".usda")
     rel_base = os.path.relpath(Path(base_layer).resolve(), path.parent.resolve()).replace(os.sep, "/")
     layer.subLayerPaths.append(rel_base if rel_base.startswith("..") else "./" + rel_base)
-    layer.defaultPrim = Sdf.Layer.FindOrOpen(str(base_layer)).defaultPrim
+    base = Sdf.Layer.FindOrOpen(str(base_layer))
+    layer.defaultPrim = base.defaultPrim
+    # a sublayer's stage metadata is not composed into a stage opened on this layer: author it here too,
+    # or tools read a Z-up centimetre character as Y-up metres
+    for key, fallback in (("upAxis", "Z" if abs(setup.world_up[2]) > 0.5 else "Y"), ("metersPerUnit", 1.0)):
+        layer.pseudoRoot.SetInfo(key, base.pseudoRoot.GetInfo(key) if base.pseudoRoot.HasInfo(key) else fallback)
     views = index["views"]
     for target in setup.hair:
         prim_path = target.usd_path

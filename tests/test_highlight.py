@@ -139,7 +139,19 @@ def test_camera_looking_along_the_head_up_axis_is_finite_and_continuous():
         prev = t
     assert abs(limit.kb) < 1e-9
     assert np.linalg.norm(limit.cut_direction) < 1e-9  # F -> 0: l -> 1/2, an even ring
-    assert KB_DEGENERATE_DELTA > 0
+
+
+def test_kb_is_the_thesis_value_wherever_k_is_longer_than_delta():
+    """K^.B (eq. 2.9) is blended only below |K| = delta; at and above it the printed formula holds exactly."""
+    params = HighlightParams()
+    for yaw in (0.0, 30.0, 90.0, 150.0, 180.0):
+        for pitch in (0.0, 45.0, 80.0, 89.0, 89.4):
+            t = terms_for(params, yaw, pitch)
+            k_length = math.cos(math.radians(pitch))  # |K| of a unit camera forward pitched by this much
+            if k_length >= KB_DEGENERATE_DELTA:
+                assert t.kb == pytest.approx(-math.cos(math.radians(yaw)), abs=1e-9), (yaw, pitch)
+            else:
+                assert abs(t.kb) < 1.0
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)

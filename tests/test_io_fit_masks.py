@@ -60,14 +60,28 @@ def test_demo_is_deterministic_and_bumpy():
     assert all(np.array_equal(p.vertices, q.vertices) for p, q in zip(a.parts, b.parts, strict=True))
     c = generate_demo(DemoOptions(seed=4, faces=3000))
     assert not np.array_equal(a.part("Hair").vertices, c.part("Hair").vertices)
-    # the hair surface is not smooth: neighbouring face normals turn a lot more than on the head
-    def roughness(part):
-        tri = part.vertices[part.faces]
+    assert a.face_count == pytest.approx(3000, rel=0.25)
+
+    def bumpiness(part):
+        """Median angle between the normals of faces sharing an edge, per edge length over the part's size:
+        about 1 for a smooth tessellated sphere whatever its resolution, larger for ridges and clumps."""
+        v, f = part.vertices, part.faces
+        tri = v[f]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-30
-        return np.std(n, axis=0).sum()
-    assert a.face_count == pytest.approx(3000, rel=0.25)
-    assert roughness(a.part("Hair")) > 0
+        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        face = np.tile(np.arange(len(f)), 3)
+        order = np.lexsort(edges.T[::-1])
+        e, fo = edges[order], face[order]
+        shared = np.all(e[1:] == e[:-1], axis=1)
+        angle = np.arccos(np.einsum("ij,ij->i", n[fo[1:][shared]], n[fo[:-1][shared]]).clip(-1, 1))
+        length = np.linalg.norm(v[e[1:][shared][:, 0]] - v[e[1:][shared][:, 1]], axis=1)
+        size = 0.5 * np.ptp(v[np.unique(f)], axis=0).max()
+        return float(np.median(angle / (length / size)))
+
+    # the thesis's test condition: the hair is bumpy where the head is smooth (head ~0.85, hair ~1.5-1.8)
+    assert bumpiness(a.part("Head")) < 1.0
+    assert bumpiness(a.part("Hair")) > 1.5 * bumpiness(a.part("Head"))
 
 
 # -- detection and fit ---------------------------------------------------------------------------------

@@ -138,3 +138,56 @@ def test_sphere_set_by_hand(tmp_path):
     assert bad.returncode == 2 and "X,Y,Z,R" in bad.stderr
     bad = run("process", "-o", tmp_path / "x", "--sphere", "0,1,2,-1")
     assert bad.returncode == 2 and "radius" in bad.stderr
+
+
+def test_a_full_turn_sweep_renders_180_once(tmp_path):
+    out = tmp_path / "turn"
+    assert main(["preview", str(FIXTURES / "demo_small.glb"), "-o", str(out), "--size", "32", "-q",
+                 "--sweep", "yaw=-180:180:90"]) == 0
+    names = sorted(p.stem for p in (out / "previews").glob("*.png"))
+    assert names == ["yaw+0_pitch+0", "yaw+90_pitch+0", "yaw-180_pitch+0", "yaw-90_pitch+0"]
+
+
+def test_options_with_values_do_not_swallow_the_asset(tmp_path):
+    out = tmp_path / "o"
+    # the asset follows --hair and --camera: they take one value each, so it stays the positional argument
+    assert main(["preview", "--hair", "Hair", "--camera", "eye=0,1.55,0.8 target=0,1.52,0 name=c", "--size", "32",
+                 str(FIXTURES / "demo_small.glb"), "-o", str(out), "-q"]) == 0
+    assert (out / "previews" / "c.png").is_file()
+
+
+def test_help_lists_only_options_the_command_takes_and_an_example():
+    for cmd in ("demo", "inspect", "fit", "mask"):
+        text = run(cmd, "--help").stdout
+        assert "--set" not in text and "band parameters" not in text, cmd
+        assert "example:\n  kirikomi " + cmd in text, cmd
+    for cmd in ("process", "attach", "preview", "bake", "validate"):
+        text = run(cmd, "--help").stdout
+        assert "--set" in text and "width [e]" in text and "example:\n  kirikomi " + cmd in text, cmd
+    bench = run("bench", "render", "--help").stdout
+    assert "--sizes" in bench and "--counts" not in bench and "--reference-samples" not in bench
+
+
+def test_validate_does_not_suggest_an_option_it_lacks(tmp_path, capsys):
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(faces=1500))
+    for part in character.parts:
+        part.name = {"Hair": "Mop", "Head": "Head"}.get(part.name, part.name)
+    character.materials[2].name = "Mop"
+    glb = write_glb(character, tmp_path / "nohair.glb")
+    assert main(["validate", str(glb), "-q"]) == 2
+    out = capsys.readouterr().out
+    assert "found no hair" in out and "--hair" not in out
+    assert main(["fit", str(glb)]) == 2
+    assert "name the hair meshes with --hair NAME" in capsys.readouterr().err
+
+
+def test_fit_json_into_a_closed_pipe_ends_quietly():
+    # the reader is gone before kirikomi writes (as with `kirikomi fit --json | head` once head has its lines)
+    proc = subprocess.Popen([sys.executable, "-m", "kirikomi_assets.cli", "fit", str(FIXTURES / "demo_small.glb"),
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait() == 0 and err == "", err

@@ -163,7 +163,20 @@ def parse_sweep(spec) -> tuple[list[float], list[float]]:
 def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: float = 30.0) -> list[Camera]:
     """Cameras for ``["yaw=A:B:S", "pitch=A:B:S"]`` (either may be omitted: yaw 0 / pitch 0)."""
     yaws, pitches = parse_sweep(spec)
-    return [orbit_camera(frame, sphere, y, p, fov_y=fov_y) for p in pitches for y in yaws]
+    # yaw is periodic: -180 and 180 (or 0 and 360) are one view, rendered once
+    seen: set[float] = set()
+    unique = []
+    for y in yaws:
+        key = round(((y + 180.0) % 360.0) - 180.0, 9)
+        key = 180.0 if key == -180.0 else key
+        if key not in seen:
+            seen.add(key)
+            unique.append(y)
+    cams = []
+    for p in pitches:
+        poles = abs(abs(p) - 90.0) < 1e-9  # at the poles every yaw is the same view up to roll: one is enough
+        cams += [orbit_camera(frame, sphere, y, p, fov_y=fov_y) for y in (unique[:1] if poles else unique)]
+    return cams
 
 
 def parse_camera(spec: list[str], fov_y: float = 30.0, name: str = "custom",

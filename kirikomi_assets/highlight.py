@@ -49,8 +49,8 @@ from .errors import ParameterError
 from .parameters import ALIASES, CUT_SIDES, KNOWN_EFFECTS, WIDTH_MODES, HighlightParams, parse_color
 
 __all__ = ["ALIASES", "CUT_SIDES", "KNOWN_EFFECTS", "WIDTH_MODES", "HighlightParams", "parse_color", "ViewTerms",
-           "view_terms", "view_terms_for", "band_offsets", "band_signed_distance", "band_inside",
-           "KB_DEGENERATE_DELTA"]
+           "view_terms", "view_terms_for", "band_offset_and_half_width", "band_offsets", "band_signed_distance",
+           "band_inside", "KB_DEGENERATE_DELTA"]
 
 #: Below this length of K (eq. 2.8, the camera forward projected on the head's horizontal plane)
 #: K^.B is blended towards 0 so the band length stays continuous when looking along A.
@@ -158,6 +158,26 @@ def view_terms_for(setup: Any, camera: Any) -> ViewTerms:
 # ---------------------------------------------------------------------------------------------------
 # Per-pixel band
 # ---------------------------------------------------------------------------------------------------
+def band_offset_and_half_width(nx, ny, nz, ax, ay, az, fx, fy, fz, f, m_plus_cut, half_width_max):
+    """The per-point math of the band test (2.1) with (2.5) and (2.7): the one definition of the band.
+
+    Written with arithmetic and numpy ufuncs only, so that numpy runs it on whole arrays and numba
+    compiles the very same function for scalars inside a per-pixel kernel (``render/kernels.py``).
+
+    Args:
+        nx, ny, nz: components of N, world space, unit: arrays of one shape (float32 or float64) or scalars.
+        ax, ay, az: A, the head-up vector, world space, unit (scalars of N's dtype).
+        fx, fy, fz: F = E x A from :func:`view_terms` (``ViewTerms.cut_direction``), world space.
+        f: the band centre (2.2); m_plus_cut: ``m + n`` from (2.9) and the cut; half_width_max: ``e / 2``.
+    Returns:
+        ``(x, half_width)``: ``x = A.N - f`` and ``half_width = e*g/2``; eq. (2.1) reads ``|x| < half_width``.
+    """
+    x = ax * nx + ay * ny + az * nz - f  # A.N - f, eq. (2.1)
+    l_term = (fx * nx + fy * ny + fz * nz + 1.0) * 0.5  # l, eq. (2.7)
+    g = np.minimum(l_term - m_plus_cut, 1.0)  # g, eq. (2.5)
+    return x, g * half_width_max
+
+
 def band_offsets(normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms,
                  params: HighlightParams) -> tuple[np.ndarray, np.ndarray]:
     """The two quantities of the band test (2.1): where the point is, and how wide the band is there.
@@ -173,13 +193,13 @@ def band_offsets(normals: np.ndarray, head_up: np.ndarray, terms: ViewTerms,
         offset from the band's centre line, and ``half_width = e*g/2`` with g from (2.5) and (2.7)
         (negative past the cut, where there is no band). Eq. (2.1) reads ``|x| < half_width``.
     """
-    dtype = normals.dtype
-    A = np.asarray(head_up, dtype=dtype)
-    F = np.asarray(terms.cut_direction, dtype=dtype)
-    x = np.tensordot(A, normals, axes=(0, 0)) - dtype.type(terms.f)  # A.N - f
-    l_term = (np.tensordot(F, normals, axes=(0, 0)) + 1) * dtype.type(0.5)  # l, eq. (2.7)
-    g = np.minimum(l_term - dtype.type(terms.m + params.cut), dtype.type(1.0))  # (2.5)
-    return x, g * dtype.type(params.width * 0.5)
+    normals = np.asarray(normals)
+    scalar = normals.dtype.type
+    A = [scalar(a) for a in np.asarray(head_up, dtype=np.float64)]
+    F = [scalar(c) for c in np.asarray(terms.cut_direction, dtype=np.float64)]
+    # elementwise on purpose: a tensordot here is a BLAS call whose threads spin on after it returns
+    return band_offset_and_half_width(normals[0], normals[1], normals[2], *A, *F, scalar(terms.f),
+                                      scalar(terms.m + params.cut), scalar(params.width * 0.5))
 
 
 def band_signed_distance(

@@ -128,12 +128,36 @@ def _hair_uvs(fb: FrameBuffers) -> np.ndarray:
     return _interpolate(fb, fb.scene.mask_uvs_t, px["face"][sel], px["index"][sel])
 
 
-def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """First hits of rays from one eye on a sphere centred at the origin.
+def sphere_hit_point(ox, oy, oz, c, dx, dy, dz):
+    """First hit of a ray on the unit sphere at the origin: the one definition of the stable intersection.
 
-    Uses the stable form of Haines et al. (Ray Tracing Gems, 2019, ch. 7): the discriminant from the
-    squared distance of the centre to the ray line, and the near root as c/q, so grazing rays and
-    distant cameras keep their precision. Math runs in units of the radius.
+    The stable form of Haines et al. (Ray Tracing Gems, 2019, ch. 7): the discriminant from the squared
+    distance of the centre to the ray line, and the near root as ``c / q``, so grazing rays and distant
+    cameras keep their precision. Arithmetic and numpy ufuncs only, so numpy runs it on arrays and numba
+    compiles it for scalars inside the per-pixel kernels.
+
+    Args:
+        ox, oy, oz: the eye in units of the radius, sphere-centre-relative (outside the sphere), scalars.
+        c: ``|o|^2 - 1``, a scalar of the same dtype.
+        dx, dy, dz: unit ray direction components, world orientation: arrays of one shape or scalars.
+    Returns:
+        ``(hit, px, py, pz)``: whether the ray hits, and the hit point, which is the unit outward normal
+        (0 where the ray misses).
+    """
+    b = -(dx * ox + dy * oy + dz * oz)
+    qx, qy, qz = ox + b * dx, oy + b * dy, oz + b * dz  # closest point of the ray's line to the centre
+    disc = 1.0 - (qx * qx + qy * qy + qz * qz)
+    hit = (disc >= 0) & (b > 0)
+    q = b + np.sqrt(np.maximum(disc, 0.0))
+    t = np.where(hit, c / np.where(hit, q, 1.0), 0.0)
+    # o + t d lies on the unit sphere to rounding: it is the unit normal already
+    return hit, np.where(hit, ox + t * dx, 0.0), np.where(hit, oy + t * dy, 0.0), np.where(hit, oz + t * dz, 0.0)
+
+
+def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """First hits of rays from one eye on a sphere centred at the origin (:func:`sphere_hit_point`).
+
+    Math runs in units of the radius.
 
     Args:
         eye: shape (3,), float64, sphere-centre-relative world coordinates (outside the sphere).
@@ -146,18 +170,12 @@ def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> 
     # float32 keeps ~1e-6 of the unit discriminant while the eye is within 64 radii; farther, float64
     dtype = np.float32 if float(np.abs(o).max()) < 64 else np.float64
     d = np.asarray(directions, dtype=dtype)
-    o = o.astype(dtype)
-    b = -(d @ o)
-    perp = o[None, :] + b[:, None] * d  # closest point of each ray's line to the centre
-    disc = 1.0 - np.einsum("ij,ij->i", perp, perp)
-    hit = (disc >= 0) & (b > 0)
     c = dtype(o @ o - 1.0)
-    q = b + np.sqrt(np.maximum(disc, 0.0))
-    t = np.divide(c, q, out=np.zeros_like(q), where=hit)
-    p = o[None, :] + t[:, None] * d
-    p[~hit] = 0.0
-    # o + t d lies on the unit sphere to rounding: it is the unit normal already
-    return hit, np.ascontiguousarray(p.T, dtype=np.float32)
+    o = [dtype(v) for v in o]
+    hit, px, py, pz = sphere_hit_point(*o, c, d[:, 0], d[:, 1], d[:, 2])
+    normal = np.empty((3, len(d)), dtype=np.float32)
+    normal[0], normal[1], normal[2] = px, py, pz
+    return hit, normal
 
 
 def _texture_uvs(fb: FrameBuffers) -> dict[str, np.ndarray]:

@@ -129,40 +129,50 @@ class KirikomiHighlight(Effect):
         coverage[hair_pixels] = cov[ys - y0, xs - x0]
 
 
+def pixel_fwidth(x, left, right, up, down):
+    """|dx/dpixel| + |dy/dpixel| at a pixel from its four neighbours, like a shader's fwidth: the larger
+    finite one-sided difference along each axis, 0 where no neighbour is finite (NaN marks no value:
+    off the sphere or off the image). The one definition: numpy runs it on images (:func:`fwidth`),
+    numba on scalars in the per-pixel kernel. Arguments: arrays of one shape or scalars."""
+    # fmax ignores a NaN operand; with 0 it also turns "no finite neighbour" into 0
+    gx = np.fmax(np.fmax(np.abs(x - left), np.abs(right - x)), 0.0)
+    gy = np.fmax(np.fmax(np.abs(x - up), np.abs(down - x)), 0.0)
+    return gx + gy
+
+
 def fwidth(a: np.ndarray) -> np.ndarray:
-    """|da/dx| + |da/dy| of an image (H, W), like a shader's fwidth, from the larger finite one-sided
-    difference at each pixel; 0 where no neighbour is finite. NaN marks pixels off the sphere."""
+    """:func:`pixel_fwidth` over an image a, shape (H, W); NaN marks pixels off the sphere."""
+    p = np.pad(a, 1, constant_values=np.nan)
     with np.errstate(invalid="ignore"):
-        dx = np.abs(np.diff(a, axis=1))
-        dy = np.abs(np.diff(a, axis=0))
-        gx = np.fmax(np.pad(dx, ((0, 0), (1, 0)), constant_values=np.nan),
-                     np.pad(dx, ((0, 0), (0, 1)), constant_values=np.nan))
-        gy = np.fmax(np.pad(dy, ((1, 0), (0, 0)), constant_values=np.nan),
-                     np.pad(dy, ((0, 1), (0, 0)), constant_values=np.nan))
-    return np.nan_to_num(gx, nan=0.0) + np.nan_to_num(gy, nan=0.0)
+        return pixel_fwidth(a, p[1:-1, :-2], p[1:-1, 2:], p[:-2, 1:-1], p[2:, 1:-1])
 
 
-def slab_coverage(x: np.ndarray, half_width: np.ndarray) -> np.ndarray:
-    """Fraction of each pixel the band ``|x| < half_width`` covers, for x linear across the pixel.
+def slab_fraction(x, w, half_width):
+    """Fraction of a pixel the band ``|x| < half_width`` covers, for x linear across the pixel: the one
+    definition, run by numpy on images (:func:`slab_coverage`) and by numba on scalars in the kernel.
 
     The band is a slab in ``x = A.N - f``; a pixel spans ``x +- w/2`` with ``w = fwidth(x)``, so the box-
     filtered coverage is ``(min(x + w/2, hw) - max(x - w/2, -hw)) / w``, clamped to [0, 1]. Unlike a
     single-edge ramp this stays 0 for a zero-width band, fades a band thinner than a pixel to its true
     fraction, and fades the tapering tip as ``hw -> 0``. Where ``w = 0`` (no finite neighbour) it falls
-    back to the hard test.
+    back to the hard test. A NaN x (off the sphere) covers nothing.
+    """
+    hw = np.maximum(half_width, 0.0)
+    overlap = np.minimum(x + w * 0.5, hw) - np.maximum(x - w * 0.5, -hw)
+    soft = np.minimum(np.maximum(overlap / np.where(w > 0, w, 1.0), 0.0), 1.0)
+    return np.fmax(np.where(w > 0, soft, np.where(np.abs(x) < hw, 1.0, 0.0)), 0.0)  # fmax: NaN -> 0
+
+
+def slab_coverage(x: np.ndarray, half_width: np.ndarray) -> np.ndarray:
+    """:func:`slab_fraction` over an image with ``w = fwidth(x)``.
 
     Args:
         x, half_width: shape (H, W), float32; x is NaN off the sphere.
     Returns:
         shape (H, W), float32 in [0, 1].
     """
-    w = fwidth(x)
-    hw = np.maximum(half_width, 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        overlap = np.minimum(x + w / 2, hw) - np.maximum(x - w / 2, -hw)
-        soft = np.clip(overlap / np.where(w > 0, w, 1), 0, 1)
-        cov = np.where(w > 0, soft, (np.abs(x) < hw).astype(np.float32))
-    return np.nan_to_num(cov, nan=0.0).astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        return slab_fraction(x, fwidth(x), half_width).astype(np.float32)
 
 
 class HairMask(Effect):

@@ -11,14 +11,13 @@ Spatial quantities are in head-relative world coordinates (world minus the spher
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 
 from ..setup import HighlightSetup
 from .camera import Camera
-from .scene import RenderScene
+from .scene import PixelGrid, RenderScene
 
 
 class FrameBuffers:
@@ -38,6 +37,7 @@ class FrameBuffers:
         self.width = width
         self.height = height
         self.eye = camera.eye - scene.offset  # head-relative, float64
+        self.grid = PixelGrid.of(camera, scene.offset, width, height)
         self.passes_run: list[str] = []
         self.allowed: set[str] | None = None
         self._cache: dict[str, object] = {}
@@ -55,23 +55,23 @@ class FrameBuffers:
 
 
 def _rays(fb: FrameBuffers) -> np.ndarray:
-    """Unit ray directions, shape (N, 3), float32, world orientation (pixel centres, row 0 at the top)."""
-    cam = fb.camera
-    tan = math.tan(math.radians(cam.fov_y) / 2)
-    aspect = fb.width / fb.height
-    xs = ((np.arange(fb.width, dtype=np.float32) + 0.5) / fb.width * 2 - 1) * np.float32(tan * aspect)
-    ys = (1 - (np.arange(fb.height, dtype=np.float32) + 0.5) / fb.height * 2) * np.float32(tan)
+    """Unit ray directions, shape (N, 3), float32, world orientation (pixel centres, row 0 at the top);
+    the same float32 arithmetic as the kernels' rays (see :class:`.scene.PixelGrid`)."""
+    grid = fb.grid
+    xs = ((np.arange(fb.width, dtype=np.float32) + 0.5) / fb.width * 2 - 1) * grid.tan_x
+    ys = (1 - (np.arange(fb.height, dtype=np.float32) + 0.5) / fb.height * 2) * grid.tan_y
     # forward, right and up are orthonormal, so |f + x r + y u| = sqrt(1 + x^2 + y^2)
     inv = 1.0 / np.sqrt(1.0 + xs[None, :] ** 2 + ys[:, None] ** 2)
     d = np.empty((fb.height, fb.width, 3), dtype=np.float32)
-    for k, (f, r, u) in enumerate(zip(cam.forward.astype(np.float32), cam.right.astype(np.float32),
-                                      cam.true_up.astype(np.float32), strict=True)):
+    for k, (f, r, u) in enumerate(zip(grid.forward, grid.right, grid.up, strict=True)):
         d[..., k] = (f + xs[None, :] * r + ys[:, None] * u) * inv
     return d.reshape(-1, 3)
 
 
 def _hits(fb: FrameBuffers):
     d = fb.get("rays")
+    if not hasattr(fb.scene.visibility, "first_hits"):  # a backend that makes its own pixel rays (a rasteriser)
+        return fb.scene.visibility.view_hits(fb.grid, 0, fb.height)
     origins = np.broadcast_to(fb.eye.astype(np.float32), d.shape)
     return fb.scene.visibility.first_hits(origins, d)
 
@@ -148,10 +148,11 @@ def sphere_hit_point(ox, oy, oz, c, dx, dy, dz):
     qx, qy, qz = ox + b * dx, oy + b * dy, oz + b * dz  # closest point of the ray's line to the centre
     disc = 1.0 - (qx * qx + qy * qy + qz * qz)
     hit = (disc >= 0) & (b > 0)
-    q = b + np.sqrt(np.maximum(disc, 0.0))
-    t = np.where(hit, c / np.where(hit, q, 1.0), 0.0)
+    q = b + np.sqrt(np.maximum(disc, 0.0))  # >= b > 0 on a hit
+    # selections are products with the hit flag (np.where gives numba 0-d arrays, not scalars)
+    t = c / np.maximum(q, 1e-30) * hit
     # o + t d lies on the unit sphere to rounding: it is the unit normal already
-    return hit, np.where(hit, ox + t * dx, 0.0), np.where(hit, oy + t * dy, 0.0), np.where(hit, oz + t * dz, 0.0)
+    return hit, (ox + t * dx) * hit, (oy + t * dy) * hit, (oz + t * dz) * hit
 
 
 def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:

@@ -74,16 +74,22 @@ class BaseShading(Effect):
     order = 10
     provides = "surface"
 
+    @staticmethod
+    def light(camera) -> np.ndarray:
+        """The key light, fixed to the camera: shape (3,), float32, unit, world orientation."""
+        light = (-0.45 * camera.right + 0.55 * camera.true_up - 0.70 * camera.forward).astype(np.float32)
+        return light / np.linalg.norm(light)
+
     def apply(self, fb: FrameBuffers, state: FrameState) -> None:
         px = fb.get("pixels")
         n = fb.get("normals")
-        cam = fb.camera
-        light = (-0.45 * cam.right + 0.55 * cam.true_up - 0.70 * cam.forward).astype(np.float32)
-        light /= np.linalg.norm(light)
-        ndl = light @ n
+        light = self.light(fb.camera)
+        forward = fb.grid.forward
+        # elementwise dot products: a matrix-vector product here leaves BLAS threads spinning
+        ndl = light[0] * n[0] + light[1] * n[1] + light[2] * n[2]
         tone = np.where(ndl > 0.1, np.float32(1.0), np.float32(0.62))
         # a thin soft rim keeps silhouettes readable against the background
-        rim = np.clip(1.0 + (cam.forward.astype(np.float32) @ n) * 1.0, 0, 1) ** 4 * np.float32(0.12)
+        rim = np.clip(1.0 + (forward[0] * n[0] + forward[1] * n[1] + forward[2] * n[2]), 0, 1) ** 4 * np.float32(0.12)
         base = fb.scene.part_color[px["part"]].T.copy()
         if fb.scene.textures:
             tex = fb.get("texture_uvs")
@@ -159,8 +165,9 @@ def slab_fraction(x, w, half_width):
     """
     hw = np.maximum(half_width, 0.0)
     overlap = np.minimum(x + w * 0.5, hw) - np.maximum(x - w * 0.5, -hw)
-    soft = np.minimum(np.maximum(overlap / np.where(w > 0, w, 1.0), 0.0), 1.0)
-    return np.fmax(np.where(w > 0, soft, np.where(np.abs(x) < hw, 1.0, 0.0)), 0.0)  # fmax: NaN -> 0
+    soft = np.minimum(np.maximum(overlap / (w + (w <= 0)), 0.0), 1.0)  # w >= 0; divide by 1 where w = 0
+    # selections are products with flags (np.where gives numba 0-d arrays); fmax turns NaN (off the sphere) to 0
+    return np.fmax(soft * (w > 0) + (np.abs(x) < hw) * (w <= 0), 0.0)
 
 
 def slab_coverage(x: np.ndarray, half_width: np.ndarray) -> np.ndarray:

@@ -14,10 +14,11 @@ import numpy as np
 
 from .. import plugins
 from ..errors import ParameterError
+from ..highlight import view_terms_for
 from ..setup import HighlightSetup
 from .buffers import FrameBuffers, closure
 from .camera import Camera
-from .effects import FrameState
+from .effects import BakedBand, BaseShading, FrameState, HairMask, KirikomiHighlight
 from .scene import RenderScene
 
 BACKGROUND = (0.78, 0.80, 0.84)
@@ -33,6 +34,8 @@ class RenderOptions:
         samples: rays per pixel along each axis (1 = one ray per pixel; 3 = 9 rays).
         band_edge: ``analytic`` (smooth edge from the screen-space derivative) or ``hard``.
         background: linear RGB.
+        fused: render the built-in effects with the compiled per-pixel kernel (the same picture as the
+            numpy passes, within rounding); False forces the generic numpy passes.
     """
 
     width: int = 512
@@ -40,6 +43,7 @@ class RenderOptions:
     samples: int = 1
     band_edge: str = "analytic"
     background: tuple[float, float, float] = BACKGROUND
+    fused: bool = True
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -85,6 +89,129 @@ def enabled_effects(names) -> list:
     return sorted(effects, key=lambda e: e.order)
 
 
+#: The built-in effects the compiled kernel does itself (exact types: a subclass may change ``apply``).
+FUSED_EFFECTS = {BaseShading: "base", KirikomiHighlight: "highlight", HairMask: "mask", BakedBand: "baked"}
+_KERNELS: list = []
+
+
+def fusable(effects) -> bool:
+    """Whether the compiled kernel can render this effect set: built-in effects only, one highlight provider."""
+    names = [FUSED_EFFECTS.get(type(e)) for e in effects]
+    return None not in names and not ("highlight" in names and "baked" in names)
+
+
+def compiled_kernels():
+    """The kernels module (imports numba on first use), or None where numba cannot be imported."""
+    if not _KERNELS:
+        try:
+            from . import kernels
+        except ImportError:  # no numba on this platform: the numpy passes draw the same picture
+            kernels = None
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
+
+
+def warm_up_in_background() -> None:
+    """Import numba and load the compiled kernels on a background thread (a command that will render calls
+    this first, so that loading overlaps its reading and fitting)."""
+    import threading
+
+    def warm():
+        k = compiled_kernels()
+        if k is not None:
+            k.warm_up()
+
+    threading.Thread(target=warm, name="kirikomi-warm-up", daemon=True).start()
+
+
+def _row_bands(height: int, width: int) -> list[tuple[int, int]]:
+    """Row bands of a view for the worker threads: a few per core so an empty band (background) does not
+    leave a core idle; one band for small views, where a thread costs more than it saves."""
+    from .scene import _WORKERS
+
+    count = 1 if height * width < 65536 else min(height, 4 * _WORKERS)
+    edges = np.linspace(0, height, count + 1).astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def _render_fused(fb: FrameBuffers, effects, options: RenderOptions, keep_buffers: bool) -> RenderResult:
+    """One view through the compiled kernel: per row band (on the worker threads), primary visibility and
+    then the whole composite of those rows. The buffers the effects declared are computed inside the kernel,
+    per pixel; ``passes_run`` lists them as the numpy passes would have."""
+    from .scene import Hits, _pool
+
+    kernels = compiled_kernels()
+    scene, setup, camera, grid = fb.scene, fb.setup, fb.camera, fb.grid
+    params = setup.params
+    names = {FUSED_EFFECTS[type(e)] for e in effects}
+    w, h, s = fb.width, fb.height, options.samples
+    n = w * h
+    terms = None
+    band = np.zeros(9)
+    if "highlight" in names:
+        terms = view_terms_for(setup, camera)
+        band[0:3], band[3:6] = setup.frame.up, terms.cut_direction
+        band[6:9] = terms.f, terms.m + params.cut, params.width * 0.5
+    o = fb.eye / setup.sphere.radius
+    textures = scene.packed_textures()
+    masks = scene.packed_masks()
+    baked = kernels.pack_images([t.baked if t.baked is not None else None for t in setup.hair] if "baked" in names
+                                else [], 4)
+    light = BaseShading.light(camera)
+    color = np.empty((3, n), np.float32)
+    highlight = np.empty(n, np.float32)
+    hair = np.empty(n, np.float32)
+    band_color = np.asarray(params.color, dtype=np.float32)
+    background = np.asarray(options.background, dtype=np.float32)
+
+    def rows(band_rows):
+        r0, r1 = band_rows
+        t0 = time.perf_counter()
+        hits = scene.visibility.view_hits(grid, r0, r1)
+        t1 = time.perf_counter()
+        kernels.shade_rows(r0, r1, w, h, grid.tan_x, grid.tan_y, grid.forward, grid.right, grid.up,
+                           hits.face, hits.u, hits.v,
+                           scene.faces, scene.face_part, scene.part_color, scene.part_is_hair, scene.hair_slot,
+                           scene.part_texture, scene.normals_t, scene.texture_uvs_t, scene.mask_uvs_t,
+                           *textures, *masks, *baked, "base" in names, "highlight" in names,
+                           "mask" in names, "baked" in names, options.band_edge == "hard",
+                           light, o, float(o @ o - 1.0), band, band_color, float(params.opacity), background,
+                           color, highlight, hair)
+        return t1 - t0, time.perf_counter() - t1, hits
+
+    t0 = time.perf_counter()
+    bands = _row_bands(h, w)
+    spent = [rows(b) for b in bands] if len(bands) == 1 else list(_pool().map(rows, bands))
+    wall = time.perf_counter() - t0
+    trace, shade = sum(a for a, _, _ in spent), sum(b for _, b, _ in spent)
+    # the bands overlap on the threads: split the wall time in proportion to the time each stage took
+    timings = {"visibility": wall * trace / max(trace + shade, 1e-12),
+               "effects": wall * shade / max(trace + shade, 1e-12)}
+    t0 = time.perf_counter()
+    color_out = _downsample(color.reshape(3, h, w), s)
+    alpha = _downsample(highlight.reshape(h, w), s)
+    hair_out = _downsample(hair.reshape(h, w), s)
+    timings["composite"] = time.perf_counter() - t0
+
+    if keep_buffers:  # later passes (a validator's measures) start from the hits
+        fb._cache["hits"] = Hits(**{k: np.concatenate([getattr(c[2], k) for c in spent])
+                                    for k in ("face", "u", "v", "t")})
+    ran = ["rays", "hits", "pixels"]
+    for e in effects:
+        ran += [r for r in e.requires if r not in ran]
+    if "texture_uvs" in ran and not scene.textures:
+        ran.remove("texture_uvs")
+    fb.passes_run = ran
+    fb.view_terms = terms
+    result = RenderResult(camera=camera, color=np.ascontiguousarray(color_out), highlight=alpha, hair=hair_out,
+                          passes_run=list(ran), effects_run=[e.name for e in effects], timings=timings,
+                          view_terms=terms)
+    if keep_buffers:
+        fb.allowed = None
+        result.buffers = fb
+    return result
+
+
 def _downsample(a: np.ndarray, s: int) -> np.ndarray:
     """Box filter over s x s blocks of the last two axes."""
     if s == 1:
@@ -110,6 +237,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     provided = {e.provides for e in effects}
     effects = [e for e in effects if e.modifies is None or e.modifies in provided]
     fb.allowed = closure({"pixels"} | {r for e in effects for r in e.requires})
+    if options.fused and fusable(effects) and compiled_kernels() is not None:
+        return _render_fused(fb, effects, options, keep_buffers)
 
     timings: dict[str, float] = {}
     t0 = time.perf_counter()

@@ -8,6 +8,7 @@ time; embree (through embreex) is the default and the only exact one shipped now
 
 from __future__ import annotations
 
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -33,6 +34,37 @@ class Hits:
     u: np.ndarray
     v: np.ndarray
     t: np.ndarray
+
+
+@dataclass(frozen=True)
+class PixelGrid:
+    """The primary rays of a view: one pinhole eye and the pixel centres of a width x height image.
+
+    Attributes:
+        eye: shape (3,), float64, head-relative world coordinates.
+        forward, right, up: shape (3,), float32, unit, world orientation (the camera's H, right and C).
+        tan_x, tan_y: float32, half the field of view's tangent across and up the image.
+        width, height: image size in samples.
+    Pixel (row, col)'s ray is ``normalize(forward + x right + y up)`` with ``x = ((col + 0.5)/width*2 - 1) tan_x``
+    and ``y = (1 - (row + 0.5)/height*2) tan_y``, in float32 (:func:`.buffers._rays`).
+    """
+
+    eye: np.ndarray
+    forward: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    tan_x: np.float32
+    tan_y: np.float32
+    width: int
+    height: int
+
+    @classmethod
+    def of(cls, camera, offset: np.ndarray, width: int, height: int) -> PixelGrid:
+        """The grid of ``camera`` (world space) seen from head-relative coordinates (world minus ``offset``)."""
+        tan = math.tan(math.radians(camera.fov_y) / 2)
+        return cls(eye=np.asarray(camera.eye - offset, dtype=np.float64), forward=camera.forward.astype(np.float32),
+                   right=camera.right.astype(np.float32), up=camera.true_up.astype(np.float32),
+                   tan_x=np.float32(tan * (width / height)), tan_y=np.float32(tan), width=width, height=height)
 
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))
@@ -81,6 +113,22 @@ class EmbreeVisibility:
                                                              output=1), zip(bounds[:-1], bounds[1:], strict=True)))
         return Hits(**{k: np.concatenate([c[key] for c in chunks])
                        for k, key in (("face", "primID"), ("u", "u"), ("v", "v"), ("t", "tfar"))})
+
+    def view_hits(self, grid: PixelGrid, row0: int, row1: int) -> Hits:
+        """First hits of the rays through the pixel centres of rows [row0, row1) of ``grid``, one thread.
+
+        The rays are made by a compiled kernel straight into embree's input; every ray shares one origin
+        (a stride-0 view, no copy).
+        """
+        from . import kernels
+
+        directions = np.empty(((row1 - row0) * grid.width, 3), dtype=np.float32)
+        kernels.primary_rays(row0, row1, grid.width, grid.height, grid.tan_x, grid.tan_y, grid.forward, grid.right,
+                             grid.up, directions)
+        eye = grid.eye.astype(np.float32).reshape(1, 3)
+        origins = np.lib.stride_tricks.as_strided(eye, shape=directions.shape, strides=(0, 4), writeable=True)
+        out = self._scene.run(origins, directions, output=1)
+        return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
 
 
 class RenderScene:
@@ -150,6 +198,22 @@ class RenderScene:
         if backend != "embree":
             raise DependencyError(f"unknown visibility backend '{backend}'; available: embree")
         self.visibility = EmbreeVisibility(self.vertices, self.faces)
+
+    def packed_textures(self):
+        """The base colour textures packed for the compiled kernel (see ``kernels.pack_images``), once."""
+        if getattr(self, "_packed_textures", None) is None:
+            from .kernels import pack_images
+
+            self._packed_textures = pack_images(self.textures, 3)
+        return self._packed_textures
+
+    def packed_masks(self):
+        """The hair masks (one per ``setup.hair`` slot) packed for the compiled kernel, once."""
+        if getattr(self, "_packed_masks", None) is None:
+            from .kernels import pack_images
+
+            self._packed_masks = pack_images(self.masks, 1)
+        return self._packed_masks
 
     @property
     def face_count(self) -> int:

@@ -1,0 +1,290 @@
+"""Compiled per-pixel kernels (numba): primary rays, and a whole composited view in one pass over the pixels.
+
+The numpy passes of :mod:`.buffers` and :mod:`.effects` make a dozen full-image temporaries per view; these
+kernels visit each pixel once and keep everything in registers, which is about 10x faster (DESIGN.md). They
+compute nothing of their own: the band (:func:`~kirikomi_assets.highlight.band_offset_and_half_width`), the
+sphere (:func:`.buffers.sphere_hit_point`) and the band's anti-aliased edge (:func:`.effects.pixel_fwidth`,
+:func:`.effects.slab_fraction`) are the very functions numpy runs, compiled here for scalars.
+
+Importing this module imports numba, which costs a few hundred ms: it is imported only when a view is
+rendered (or warmed up in the background by :func:`warm_up`). Kernels are compiled once and cached on disk
+(``cache=True``) in ``$KIRIKOMI_CACHE/numba-<hash of the sources>``, so that editing any of the compiled
+files invalidates the cache (numba alone only watches this file).
+
+Every kernel releases the GIL (``nogil``): the renderer runs row bands of one view on several threads.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+#: the files whose functions are compiled into the kernels (their content keys the on-disk cache)
+_SOURCES = (_HERE / "kernels.py", _HERE / "buffers.py", _HERE / "effects.py", _HERE.parent / "highlight.py")
+
+
+def _cache_dir() -> str:
+    from ..masks import default_cache_dir
+
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in _SOURCES)).hexdigest()[:16]
+    return str(default_cache_dir() / f"numba-{digest}")
+
+
+if "numba" not in __import__("sys").modules:
+    # read by numba when it is imported; a caller that set it (or imported numba first) keeps its own
+    os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..highlight import band_offset_and_half_width  # noqa: E402
+from .buffers import sphere_hit_point  # noqa: E402
+from .effects import pixel_fwidth, slab_fraction  # noqa: E402
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# the shared scalar functions, compiled into the kernels that call them
+_band = numba.njit(error_model="numpy")(band_offset_and_half_width)
+_sphere = numba.njit(error_model="numpy")(sphere_hit_point)
+_fwidth = numba.njit(error_model="numpy")(pixel_fwidth)
+_slab = numba.njit(error_model="numpy")(slab_fraction)
+
+F32 = np.float32
+
+
+# Helpers take scalars only: an array argument costs an atomic reference count per call, which at a few
+# calls per pixel costs more than the pixel's arithmetic.
+@numba.njit(error_model="numpy")
+def _pixel_direction(row, col, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2, u0, u1, u2):
+    """The unit ray through a pixel centre, float32, exactly as :func:`.buffers._rays` computes it."""
+    y = (F32(1) - (F32(row) + F32(0.5)) / F32(height) * F32(2)) * tan_y
+    x = ((F32(col) + F32(0.5)) / F32(width) * F32(2) - F32(1)) * tan_x
+    inv = F32(1) / np.sqrt(F32(1) + x * x + y * y)
+    return (f0 + x * r0 + y * u0) * inv, (f1 + x * r1 + y * u1) * inv, (f2 + x * r2 + y * u2) * inv
+
+
+@_jit
+def primary_rays(row0, row1, width, height, tan_x, tan_y, fwd, right, up, out):
+    """Unit rays through the pixel centres of rows [row0, row1) into ``out`` ((row1-row0)*width, 3) float32."""
+    f0, f1, f2, r0, r1, r2, u0, u1, u2 = fwd[0], fwd[1], fwd[2], right[0], right[1], right[2], up[0], up[1], up[2]
+    k = 0
+    for row in range(row0, row1):
+        for col in range(width):
+            out[k, 0], out[k, 1], out[k, 2] = _pixel_direction(row, col, width, height, tan_x, tan_y, f0, f1, f2,
+                                                               r0, r1, r2, u0, u1, u2)
+            k += 1
+
+
+@numba.njit(error_model="numpy")
+def _texel(offset, h, w, channels, u, v):
+    """Index of the nearest texel with repeat wrap (as :func:`~kirikomi_assets.geometry.sample_nearest`) in a
+    packed image (:func:`pack_images`), channel 0; -1 where the slot has no image (h == 0)."""
+    if h == 0:
+        return -1
+    x = min(max(int(np.floor((u - np.floor(u)) * w)), 0), w - 1)
+    y = min(max(int(np.floor((v - np.floor(v)) * h)), 0), h - 1)
+    return offset + (y * w + x) * channels
+
+
+@numba.njit(error_model="numpy")
+def _band_x(row, col, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2, u0, u1, u2, o0, o1, o2, c,
+            a0, a1, a2, c0, c1, c2, centre, m_plus_cut, half_width_max):
+    """``(x, half_width)`` of the band at a pixel's sphere point; x is NaN where the ray misses the sphere
+    or the pixel is off the image (as the numpy passes mark it)."""
+    if row < 0 or row >= height or col < 0 or col >= width:
+        return np.nan, 0.0
+    dx, dy, dz = _pixel_direction(row, col, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2, u0, u1, u2)
+    hit, nx, ny, nz = _sphere(o0, o1, o2, c, np.float64(dx), np.float64(dy), np.float64(dz))
+    if not hit:
+        return np.nan, 0.0
+    # the numpy pass keeps sphere normals in float32: so do we, for the same band
+    return _band(np.float64(F32(nx)), np.float64(F32(ny)), np.float64(F32(nz)), a0, a1, a2, c0, c1, c2, centre,
+                 m_plus_cut, half_width_max)
+
+
+#: the four neighbours of the anti-aliased edge, and the pixel itself: row and column offsets
+_DR = (0, 0, 0, -1, 1)
+_DC = (0, -1, 1, 0, 0)
+
+
+@_jit
+def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, face, bu, bv,
+               faces, face_part, part_color, part_is_hair, hair_slot, part_texture,
+               normals_t, texture_uvs_t, mask_uvs_t,
+               tex_data, tex_offset, tex_h, tex_w,
+               mask_data, mask_offset, mask_h, mask_w,
+               baked_data, baked_offset, baked_h, baked_w,
+               use_base, use_highlight, use_mask, use_baked, hard_edge,
+               light, o, c, band, band_color, opacity, background,
+               color, highlight, hair):
+    """The whole composite of rows [row0, row1) of a view, one pixel at a time.
+
+    Does what the effects ``base``, ``highlight``, ``mask`` and ``baked`` do through the numpy passes,
+    for the flags set, and the renderer's composite.
+
+    Args:
+        row0, row1, width, height: the rows, and the image size in samples.
+        tan_x, tan_y, fwd, right, up: the camera (float32 scalars and (3,) float32 vectors, world orientation).
+        face, bu, bv: the rows' first hits, (n,) (face -1 = miss; barycentrics of corners 1 and 2).
+        faces ... mask_uvs_t: the :class:`~.scene.RenderScene` arrays.
+        tex_*, mask_*, baked_*: packed images (:func:`pack_images`): base colour textures (RGB), masks
+            per hair slot, baked RGBA per hair slot (alpha used).
+        light: (3,) float32 key light; o: (3,) float64 eye in sphere radii, sphere-centre-relative;
+            c: ``|o|^2 - 1``; band: (9,) float64 ``A, F, f, m + n, e/2``.
+        band_color, background: (3,) float32 linear; opacity: float.
+        color (3, N), highlight (N,), hair (N,): float32 outputs, written at the rows' pixels.
+    """
+    f0, f1, f2, r0, r1, r2, u0, u1, u2 = fwd[0], fwd[1], fwd[2], right[0], right[1], right[2], up[0], up[1], up[2]
+    l0, l1, l2 = light[0], light[1], light[2]
+    o0, o1, o2 = o[0], o[1], o[2]
+    a0, a1, a2, c0, c1, c2, centre, m_plus_cut, half_max = (band[0], band[1], band[2], band[3], band[4], band[5],
+                                                           band[6], band[7], band[8])
+    opacity32 = F32(opacity)
+    # the band at the rows above, at and below the current one, filled as the edge filter asks for it
+    rows_x = np.empty((3, width))
+    rows_hw = np.empty((3, width))
+    rows_done = np.zeros((3, width), np.bool_)
+    near = np.empty(5)
+    for row in range(row0, row1):
+        if row > row0:  # slide the three-row cache down by one row
+            rows_x[0:2] = rows_x[1:3]
+            rows_hw[0:2] = rows_hw[1:3]
+            rows_done[0:2] = rows_done[1:3]
+            rows_done[2] = False
+        for col in range(width):
+            k = (row - row0) * width + col
+            pixel = row * width + col
+            f = face[k]
+            if f < 0:
+                color[0, pixel], color[1, pixel], color[2, pixel] = background[0], background[1], background[2]
+                highlight[pixel] = 0.0
+                hair[pixel] = 0.0
+                continue
+            part = face_part[f]
+            u, v = bu[k], bv[k]
+            w = F32(1) - u - v
+            i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+            r, g, b = part_color[part, 0], part_color[part, 1], part_color[part, 2]
+            if use_base:
+                d0, d1, d2 = _pixel_direction(row, col, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2,
+                                              u0, u1, u2)
+                nx = normals_t[0, i0] * w + normals_t[0, i1] * u + normals_t[0, i2] * v
+                ny = normals_t[1, i0] * w + normals_t[1, i1] * u + normals_t[1, i2] * v
+                nz = normals_t[2, i0] * w + normals_t[2, i1] * u + normals_t[2, i2] * v
+                facing = nx * d0 + ny * d1 + nz * d2
+                scale = (F32(-1) if facing > 0 else F32(1)) / max(np.sqrt(nx * nx + ny * ny + nz * nz), F32(1e-20))
+                nx, ny, nz = nx * scale, ny * scale, nz * scale
+                ndl = l0 * nx + l1 * ny + l2 * nz
+                tone = F32(1.0) if ndl > F32(0.1) else F32(0.62)
+                rim = min(max(F32(1.0) + (f0 * nx + f1 * ny + f2 * nz), F32(0)), F32(1))
+                rim = rim * rim * rim * rim * F32(0.12)
+                t = part_texture[part]
+                if t >= 0:
+                    tu = texture_uvs_t[0, i0] * w + texture_uvs_t[0, i1] * u + texture_uvs_t[0, i2] * v
+                    tv = texture_uvs_t[1, i0] * w + texture_uvs_t[1, i1] * u + texture_uvs_t[1, i2] * v
+                    at = _texel(tex_offset[t], tex_h[t], tex_w[t], 3, tu, tv)
+                    if at >= 0:
+                        r, g, b = r * tex_data[at], g * tex_data[at + 1], b * tex_data[at + 2]
+                r, g, b = r * tone + rim, g * tone + rim, b * tone + rim
+            cover = F32(0)
+            if part_is_hair[part]:
+                hair[pixel] = 1.0
+                slot = hair_slot[part]
+                if use_highlight or use_baked:
+                    mu = mask_uvs_t[0, i0] * w + mask_uvs_t[0, i1] * u + mask_uvs_t[0, i2] * v
+                    mv = mask_uvs_t[1, i0] * w + mask_uvs_t[1, i1] * u + mask_uvs_t[1, i2] * v
+                    if use_highlight:
+                        if hard_edge:
+                            x, hw = _band_x(row, col, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2, u0, u1,
+                                            u2, o0, o1, o2, c, a0, a1, a2, c0, c1, c2, centre, m_plus_cut, half_max)
+                            value = 1.0 if (hw - abs(x)) > 0 else 0.0
+                        else:
+                            hw = 0.0
+                            for q in range(5):
+                                rr, cc = row + _DR[q], col + _DC[q]
+                                if cc < 0 or cc >= width:
+                                    near[q] = np.nan
+                                    continue
+                                cache = 1 + _DR[q]
+                                if not rows_done[cache, cc]:
+                                    xq, hq = _band_x(rr, cc, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2,
+                                                     u0, u1, u2, o0, o1, o2, c, a0, a1, a2, c0, c1, c2, centre,
+                                                     m_plus_cut, half_max)
+                                    rows_x[cache, cc], rows_hw[cache, cc], rows_done[cache, cc] = xq, hq, True
+                                near[q] = rows_x[cache, cc]
+                                if q == 0:
+                                    hw = rows_hw[cache, cc]
+                            x = near[0]
+                            value = _slab(x, _fwidth(x, near[1], near[2], near[3], near[4]), hw)
+                        cover = F32(value)
+                    else:
+                        at = _texel(baked_offset[slot], baked_h[slot], baked_w[slot], 4, mu, mv)
+                        alpha = baked_data[at + 3] if at >= 0 else F32(0)
+                        # the texture's alpha already holds the opacity; the composite applies it once more
+                        cover = F32(min(max(alpha / opacity, 0.0), 1.0)) if opacity > 0 else F32(0)
+                    if use_mask:
+                        at = _texel(mask_offset[slot], mask_h[slot], mask_w[slot], 1, mu, mv)
+                        if at >= 0:
+                            cover *= mask_data[at]
+            else:
+                hair[pixel] = 0.0
+            a = cover * opacity32
+            highlight[pixel] = a
+            color[0, pixel] = r + (band_color[0] - r) * a
+            color[1, pixel] = g + (band_color[1] - g) * a
+            color[2, pixel] = b + (band_color[2] - b) * a
+
+
+def pack_images(images, channels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Images of any sizes (each (H, W) or (H, W, C), or None) as one flat float32 array for the kernels.
+
+    Returns (data, offset, height, width): slot k's texel (y, x, ch) is ``data[offset[k] + (y*W + x)*C + ch]``;
+    a None slot has height 0 (the kernel uses its fill value).
+    """
+    count = max(len(images), 1)
+    offset = np.zeros(count, np.int64)
+    height = np.zeros(count, np.int64)
+    width = np.zeros(count, np.int64)
+    parts, at = [], 0
+    for k, image in enumerate(images):
+        if image is None:
+            continue
+        a = np.ascontiguousarray(image, dtype=np.float32).reshape(image.shape[0], image.shape[1], -1)
+        if a.shape[2] != channels:
+            raise ValueError(f"image {k} has {a.shape[2]} channels, the kernel reads {channels}")
+        offset[k], height[k], width[k] = at, a.shape[0], a.shape[1]
+        parts.append(a.reshape(-1))
+        at += a.size
+    data = np.concatenate(parts) if parts else np.zeros(1, np.float32)
+    return data, offset, height, width
+
+
+_WARM = threading.Event()
+
+
+def warm_up() -> None:
+    """Load every kernel (from the disk cache, or compile it) on a tiny view, so that the first real view
+    pays nothing. Safe to call from a background thread; later calls return at once."""
+    if _WARM.is_set():
+        return
+    f32 = np.float32
+    vec = np.array([0.0, 0.0, 1.0], f32)
+    rays = np.zeros((4, 3), f32)
+    primary_rays(0, 2, 2, 2, f32(0.5), f32(0.5), vec, np.array([1.0, 0.0, 0.0], f32),
+                 np.array([0.0, 1.0, 0.0], f32), rays)
+    n = 4
+    faces = np.zeros((1, 3), np.int32)
+    one = np.ones(1, np.float32)
+    img = pack_images([None], 1)
+    rgb = pack_images([None], 3)
+    rgba = pack_images([None], 4)
+    shade_rows(0, 2, 2, 2, f32(0.5), f32(0.5), vec, np.array([1.0, 0.0, 0.0], f32), np.array([0.0, 1.0, 0.0], f32),
+               np.array([0, -1, 0, -1], np.int32), np.zeros(n, f32), np.zeros(n, f32),
+               faces, np.zeros(1, np.int16), np.ones((1, 3), f32), np.ones(1, bool), np.zeros(1, np.int16),
+               np.full(1, -1, np.int16), np.ones((3, 1), f32), np.zeros((2, 1), f32), np.zeros((2, 1), f32),
+               *rgb, *img, *rgba, True, True, True, False, False, vec, np.array([0.0, 0.0, -4.0]), 15.0,
+               np.zeros(9), one.repeat(3), 0.5, one.repeat(3), np.zeros((3, n), f32), np.zeros(n, f32),
+               np.zeros(n, f32))
+    _WARM.set()

@@ -71,7 +71,7 @@ def _rays(fb: FrameBuffers) -> np.ndarray:
 def _hits(fb: FrameBuffers):
     d = fb.get("rays")
     if not hasattr(fb.scene.visibility, "first_hits"):  # a backend that makes its own pixel rays (a rasteriser)
-        return fb.scene.visibility.view_hits(fb.grid, 0, fb.height)
+        return fb.scene.visibility.view_hits(fb.grid, 0, fb.height)[1]
     origins = np.broadcast_to(fb.eye.astype(np.float32), d.shape)
     return fb.scene.visibility.first_hits(origins, d)
 

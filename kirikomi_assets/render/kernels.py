@@ -77,6 +77,69 @@ def primary_rays(row0, row1, width, height, tan_x, tan_y, fwd, right, up, out):
             k += 1
 
 
+@_jit
+def covered_tiles(vertices, faces, eye, fwd, right, up, tan_x, tan_y, width, height, tile, tiles):
+    """Mark the screen tiles that some triangle's projected bounds touch: only their pixels' rays can hit.
+
+    Args:
+        vertices: (V, 3) float32, head-relative; faces: (F, 3) int32.
+        eye: (3,) float64, head-relative; fwd, right, up: (3,) float32; tan_x, tan_y: the camera (PixelGrid).
+        tile: tile size in pixels; tiles: (ceil(height/tile), ceil(width/tile)) bool, all False on entry.
+    Returns:
+        False when a triangle crosses the eye's plane (its projection is unbounded: trace every ray).
+    A triangle wholly in front of the eye projects inside the triangle of its projected corners, so its bounds
+    (one pixel wider, for rounding) hold every pixel centre whose ray can hit it.
+    """
+    count = vertices.shape[0]
+    px = np.empty(count)
+    py = np.empty(count)
+    pz = np.empty(count)
+    for i in range(count):
+        rx, ry, rz = vertices[i, 0] - eye[0], vertices[i, 1] - eye[1], vertices[i, 2] - eye[2]
+        z = rx * fwd[0] + ry * fwd[1] + rz * fwd[2]
+        pz[i] = z
+        if z > 0:
+            px[i] = ((rx * right[0] + ry * right[1] + rz * right[2]) / (z * tan_x) + 1.0) * 0.5 * width - 0.5
+            py[i] = (1.0 - (rx * up[0] + ry * up[1] + rz * up[2]) / (z * tan_y)) * 0.5 * height - 0.5
+    rows, cols = tiles.shape
+    for t in range(faces.shape[0]):
+        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+        za, zb, zc = pz[a], pz[b], pz[c]
+        if za <= 0 and zb <= 0 and zc <= 0:
+            continue  # behind the eye: every ray goes forward
+        if za <= 0 or zb <= 0 or zc <= 0:
+            return False
+        x0 = min(px[a], px[b], px[c]) - 1.0
+        x1 = max(px[a], px[b], px[c]) + 1.0
+        y0 = min(py[a], py[b], py[c]) - 1.0
+        y1 = max(py[a], py[b], py[c]) + 1.0
+        if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+            continue
+        tx0, tx1 = int(max(x0, 0.0)) // tile, int(min(x1, width - 1.0)) // tile
+        ty0, ty1 = int(max(y0, 0.0)) // tile, int(min(y1, height - 1.0)) // tile
+        for ty in range(ty0, min(ty1, rows - 1) + 1):
+            for tx in range(tx0, min(tx1, cols - 1) + 1):
+                tiles[ty, tx] = True
+    return True
+
+
+@_jit
+def tile_rays(row0, row1, width, height, tan_x, tan_y, fwd, right, up, tiles, tile, out, local):
+    """Rays through the pixel centres of rows [row0, row1) that lie in marked tiles (:func:`covered_tiles`):
+    directions into ``out`` (n, 3) float32 and each ray's pixel index within the rows into ``local`` (n,),
+    in row-major order. Returns how many."""
+    f0, f1, f2, r0, r1, r2, u0, u1, u2 = fwd[0], fwd[1], fwd[2], right[0], right[1], right[2], up[0], up[1], up[2]
+    k = 0
+    for row in range(row0, row1):
+        for col in range(width):
+            if tiles[row // tile, col // tile]:
+                out[k, 0], out[k, 1], out[k, 2] = _pixel_direction(row, col, width, height, tan_x, tan_y, f0, f1,
+                                                                   f2, r0, r1, r2, u0, u1, u2)
+                local[k] = (row - row0) * width + col
+                k += 1
+    return k
+
+
 @numba.njit(error_model="numpy")
 def _texel(offset, h, w, channels, u, v):
     """Index of the nearest texel with repeat wrap (as :func:`~kirikomi_assets.geometry.sample_nearest`) in a
@@ -110,7 +173,7 @@ _DC = (0, -1, 1, 0, 0)
 
 
 @_jit
-def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, face, bu, bv,
+def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, local, face, bu, bv,
                faces, face_part, part_color, part_is_hair, hair_slot, part_texture,
                normals_t, texture_uvs_t, mask_uvs_t,
                tex_data, tex_offset, tex_h, tex_w,
@@ -127,7 +190,8 @@ def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, face, bu
     Args:
         row0, row1, width, height: the rows, and the image size in samples.
         tan_x, tan_y, fwd, right, up: the camera (float32 scalars and (3,) float32 vectors, world orientation).
-        face, bu, bv: the rows' first hits, (n,) (face -1 = miss; barycentrics of corners 1 and 2).
+        local, face, bu, bv: the traced rays' pixels within the rows (ascending) and their first hits, (n,)
+            (face -1 = miss; barycentrics of corners 1 and 2); pixels not listed missed.
         faces ... mask_uvs_t: the :class:`~.scene.RenderScene` arrays.
         tex_*, mask_*, baked_*: packed images (:func:`pack_images`): base colour textures (RGB), masks
             per hair slot, baked RGBA per hair slot (alpha used).
@@ -147,6 +211,7 @@ def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, face, bu
     rows_hw = np.empty((3, width))
     rows_done = np.zeros((3, width), np.bool_)
     near = np.empty(5)
+    traced = 0
     for row in range(row0, row1):
         if row > row0:  # slide the three-row cache down by one row
             rows_x[0:2] = rows_x[1:3]
@@ -156,14 +221,17 @@ def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, face, bu
         for col in range(width):
             k = (row - row0) * width + col
             pixel = row * width + col
-            f = face[k]
+            f = -1
+            if traced < local.shape[0] and local[traced] == k:
+                f = face[traced]
+                u, v = bu[traced], bv[traced]
+                traced += 1
             if f < 0:
                 color[0, pixel], color[1, pixel], color[2, pixel] = background[0], background[1], background[2]
                 highlight[pixel] = 0.0
                 hair[pixel] = 0.0
                 continue
             part = face_part[f]
-            u, v = bu[k], bv[k]
             w = F32(1) - u - v
             i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
             r, g, b = part_color[part, 0], part_color[part, 1], part_color[part, 2]
@@ -276,12 +344,15 @@ def warm_up() -> None:
                  np.array([0.0, 1.0, 0.0], f32), rays)
     n = 4
     faces = np.zeros((1, 3), np.int32)
+    tiles = np.zeros((1, 1), bool)
+    covered_tiles(np.zeros((3, 3), f32), faces, np.zeros(3), vec, vec, vec, f32(0.5), f32(0.5), 2, 2, 8, tiles)
+    tile_rays(0, 2, 2, 2, f32(0.5), f32(0.5), vec, vec, vec, tiles, 8, rays, np.zeros(4, np.int64))
     one = np.ones(1, np.float32)
     img = pack_images([None], 1)
     rgb = pack_images([None], 3)
     rgba = pack_images([None], 4)
     shade_rows(0, 2, 2, 2, f32(0.5), f32(0.5), vec, np.array([1.0, 0.0, 0.0], f32), np.array([0.0, 1.0, 0.0], f32),
-               np.array([0, -1, 0, -1], np.int32), np.zeros(n, f32), np.zeros(n, f32),
+               np.arange(n), np.array([0, -1, 0, -1], np.int32), np.zeros(n, f32), np.zeros(n, f32),
                faces, np.zeros(1, np.int16), np.ones((1, 3), f32), np.ones(1, bool), np.zeros(1, np.int16),
                np.full(1, -1, np.int16), np.ones((3, 1), f32), np.zeros((2, 1), f32), np.zeros((2, 1), f32),
                *rgb, *img, *rgba, True, True, True, False, False, vec, np.array([0.0, 0.0, -4.0]), 15.0,

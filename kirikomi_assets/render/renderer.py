@@ -92,6 +92,8 @@ def enabled_effects(names) -> list:
 #: The built-in effects the compiled kernel does itself (exact types: a subclass may change ``apply``).
 FUSED_EFFECTS = {BaseShading: "base", KirikomiHighlight: "highlight", HairMask: "mask", BakedBand: "baked"}
 _KERNELS: list = []
+#: screen tile size (pixels) of the ray culling: tiles no triangle's projected bounds touch are not traced
+TILE = 8
 
 
 def fusable(effects) -> bool:
@@ -167,26 +169,28 @@ def _render_fused(fb: FrameBuffers, effects, options: RenderOptions, keep_buffer
     def rows(band_rows):
         r0, r1 = band_rows
         t0 = time.perf_counter()
-        hits = scene.visibility.view_hits(grid, r0, r1)
+        local, hits = scene.visibility.view_hits(grid, r0, r1, tiles, TILE)
         t1 = time.perf_counter()
         kernels.shade_rows(r0, r1, w, h, grid.tan_x, grid.tan_y, grid.forward, grid.right, grid.up,
-                           hits.face, hits.u, hits.v,
+                           local, hits.face, hits.u, hits.v,
                            scene.faces, scene.face_part, scene.part_color, scene.part_is_hair, scene.hair_slot,
                            scene.part_texture, scene.normals_t, scene.texture_uvs_t, scene.mask_uvs_t,
                            *textures, *masks, *baked, "base" in names, "highlight" in names,
                            "mask" in names, "baked" in names, options.band_edge == "hard",
                            light, o, float(o @ o - 1.0), band, band_color, float(params.opacity), background,
                            color, highlight, hair)
-        return t1 - t0, time.perf_counter() - t1, hits
+        return t1 - t0, time.perf_counter() - t1, (r0, local, hits)
 
     t0 = time.perf_counter()
+    tiles = scene.covered_tiles(grid, TILE)
+    cull = time.perf_counter() - t0
     bands = _row_bands(h, w)
     spent = [rows(b) for b in bands] if len(bands) == 1 else list(_pool().map(rows, bands))
     wall = time.perf_counter() - t0
     trace, shade = sum(a for a, _, _ in spent), sum(b for _, b, _ in spent)
     # the bands overlap on the threads: split the wall time in proportion to the time each stage took
-    timings = {"visibility": wall * trace / max(trace + shade, 1e-12),
-               "effects": wall * shade / max(trace + shade, 1e-12)}
+    timings = {"visibility": cull + (wall - cull) * trace / max(trace + shade, 1e-12),
+               "effects": (wall - cull) * shade / max(trace + shade, 1e-12)}
     t0 = time.perf_counter()
     color_out = _downsample(color.reshape(3, h, w), s)
     alpha = _downsample(highlight.reshape(h, w), s)
@@ -194,8 +198,12 @@ def _render_fused(fb: FrameBuffers, effects, options: RenderOptions, keep_buffer
     timings["composite"] = time.perf_counter() - t0
 
     if keep_buffers:  # later passes (a validator's measures) start from the hits
-        fb._cache["hits"] = Hits(**{k: np.concatenate([getattr(c[2], k) for c in spent])
-                                    for k in ("face", "u", "v", "t")})
+        full = Hits(face=np.full(n, -1, np.int32), u=np.zeros(n, np.float32), v=np.zeros(n, np.float32),
+                    t=np.full(n, np.float32(1e37)))
+        for r0, local, hits in (c[2] for c in spent):
+            at = r0 * w + local
+            full.face[at], full.u[at], full.v[at], full.t[at] = hits.face, hits.u, hits.v, hits.t
+        fb._cache["hits"] = full
     ran = ["rays", "hits", "pixels"]
     for e in effects:
         ran += [r for r in e.requires if r not in ran]

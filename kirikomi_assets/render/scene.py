@@ -114,21 +114,31 @@ class EmbreeVisibility:
         return Hits(**{k: np.concatenate([c[key] for c in chunks])
                        for k, key in (("face", "primID"), ("u", "u"), ("v", "v"), ("t", "tfar"))})
 
-    def view_hits(self, grid: PixelGrid, row0: int, row1: int) -> Hits:
-        """First hits of the rays through the pixel centres of rows [row0, row1) of ``grid``, one thread.
+    def view_hits(self, grid: PixelGrid, row0: int, row1: int, tiles: np.ndarray | None = None,
+                  tile: int = 8) -> tuple[np.ndarray, Hits]:
+        """First hits of the rays through the pixel centres of rows [row0, row1) of ``grid``, on this thread.
 
-        The rays are made by a compiled kernel straight into embree's input; every ray shares one origin
-        (a stride-0 view, no copy).
+        Only rays in ``tiles`` (see ``kernels.covered_tiles``; None = all) are traced: the others cannot hit.
+        The rays are made by a compiled kernel straight into embree's input; every ray shares one origin (a
+        stride-0 view, no copy). Returns (pixel index within the rows of each traced ray, ascending; hits).
         """
         from . import kernels
 
-        directions = np.empty(((row1 - row0) * grid.width, 3), dtype=np.float32)
-        kernels.primary_rays(row0, row1, grid.width, grid.height, grid.tan_x, grid.tan_y, grid.forward, grid.right,
-                             grid.up, directions)
+        n = (row1 - row0) * grid.width
+        directions = np.empty((n, 3), dtype=np.float32)
+        if tiles is None:
+            kernels.primary_rays(row0, row1, grid.width, grid.height, grid.tan_x, grid.tan_y, grid.forward,
+                                 grid.right, grid.up, directions)
+            local = np.arange(n)
+        else:
+            local = np.empty(n, dtype=np.int64)
+            n = kernels.tile_rays(row0, row1, grid.width, grid.height, grid.tan_x, grid.tan_y, grid.forward,
+                                  grid.right, grid.up, tiles, tile, directions, local)
+            directions, local = directions[:n], local[:n]
         eye = grid.eye.astype(np.float32).reshape(1, 3)
         origins = np.lib.stride_tricks.as_strided(eye, shape=directions.shape, strides=(0, 4), writeable=True)
         out = self._scene.run(origins, directions, output=1)
-        return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
+        return local, Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
 
 
 class RenderScene:
@@ -214,6 +224,16 @@ class RenderScene:
 
             self._packed_masks = pack_images(self.masks, 1)
         return self._packed_masks
+
+    def covered_tiles(self, grid: PixelGrid, tile: int = 8) -> np.ndarray | None:
+        """The screen tiles of ``grid`` whose rays may hit the scene ((rows, cols) bool), or None when every
+        ray must be traced (a triangle crosses the eye's plane). Costs one pass over the vertices and faces."""
+        from .kernels import covered_tiles
+
+        tiles = np.zeros((-(-grid.height // tile), -(-grid.width // tile)), dtype=bool)
+        ok = covered_tiles(self.vertices, self.faces, grid.eye, grid.forward, grid.right, grid.up, float(grid.tan_x),
+                           float(grid.tan_y), grid.width, grid.height, tile, tiles)
+        return tiles if ok else None
 
     @property
     def face_count(self) -> int:

@@ -23,9 +23,55 @@ def srgb_to_linear(srgb: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
 
 
-def to_rgb8(color: np.ndarray) -> np.ndarray:
-    """(3, H, W) linear float -> (H, W, 3) uint8 sRGB."""
+def _to_rgb8_numpy(color: np.ndarray) -> np.ndarray:
     return np.round(linear_to_srgb(np.moveaxis(color, 0, -1)) * 255.0).astype(np.uint8)
+
+
+_RGB8_TABLES: list = []
+
+
+def rgb8_tables() -> tuple[np.ndarray, np.ndarray]:
+    """Where the 8-bit sRGB code of a float32 linear value steps up, found once by bisection over the float32
+    values with the numpy conversion itself (so the compiled conversion is that function, not a second one).
+
+    Returns ``(thresholds, start)``: ``thresholds[k]`` (255,) float32 is the smallest value coded k + 1 or more;
+    ``start[i]`` (4097,) uint8 is the code of ``i / 4096``, from which at most a step or two remain.
+    """
+    if not _RGB8_TABLES:
+        def code(c):
+            return _to_rgb8_numpy(np.asarray(c, dtype=np.float32).reshape(1, 1, -1).repeat(3, axis=0))[0, :, 0]
+
+        # bisection on the float32 bit patterns of [0, 1] (monotonic in value), all 255 codes at once
+        lo = np.zeros(255, np.int64)
+        hi = np.full(255, np.float32(1.0).view(np.int32), np.int64)
+        levels = np.arange(1, 256)
+        while np.any(hi - lo > 1):
+            mid = (lo + hi) // 2
+            below = code(mid.astype(np.int32).view(np.float32)) < levels
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        thresholds = hi.astype(np.int32).view(np.float32)
+        start = code(np.arange(4097, dtype=np.float32) / np.float32(4096)).astype(np.uint8)
+        _RGB8_TABLES.append((thresholds, start))
+    return _RGB8_TABLES[0]
+
+
+def to_rgb8(color: np.ndarray) -> np.ndarray:
+    """(3, H, W) linear float -> (H, W, 3) uint8 sRGB (:func:`linear_to_srgb`, rounded).
+
+    Where the compiled kernels are loaded (a view was rendered), a table look-up gives the same codes in a
+    tenth of the time; otherwise numpy computes the transfer function.
+    """
+    import sys
+
+    if "kirikomi_assets.render.kernels" in sys.modules and color.dtype == np.float32 and color.ndim == 3:
+        from .kernels import linear_to_rgb8
+
+        thresholds, start = rgb8_tables()
+        out = np.empty((color.shape[1], color.shape[2], 3), dtype=np.uint8)
+        linear_to_rgb8(np.ascontiguousarray(color), thresholds, start, out)
+        return out
+    return _to_rgb8_numpy(color)
 
 
 def write_png(path: str | os.PathLike, color: np.ndarray) -> Path:

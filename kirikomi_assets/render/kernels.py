@@ -305,6 +305,25 @@ def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, local, f
             color[2, pixel] = b + (band_color[2] - b) * a
 
 
+@_jit
+def linear_to_rgb8(color, thresholds, start, out):
+    """(3, H, W) float32 linear -> ``out`` (H, W, 3) uint8 sRGB through the step tables of
+    :func:`.images.rgb8_tables` (the codes the numpy transfer function gives, looked up)."""
+    for y in range(color.shape[1]):
+        for x in range(color.shape[2]):
+            for ch in range(3):
+                c = color[ch, y, x]
+                if not c > 0:  # also NaN
+                    out[y, x, ch] = 0
+                elif c >= 1:
+                    out[y, x, ch] = 255
+                else:
+                    level = start[int(c * F32(4096))]
+                    while level < 255 and c >= thresholds[level]:
+                        level += 1
+                    out[y, x, ch] = level
+
+
 def pack_images(images, channels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Images of any sizes (each (H, W) or (H, W, C), or None) as one flat float32 array for the kernels.
 
@@ -358,4 +377,7 @@ def warm_up() -> None:
                *rgb, *img, *rgba, True, True, True, False, False, vec, np.array([0.0, 0.0, -4.0]), 15.0,
                np.zeros(9), one.repeat(3), 0.5, one.repeat(3), np.zeros((3, n), f32), np.zeros(n, f32),
                np.zeros(n, f32))
+    from .images import rgb8_tables
+
+    linear_to_rgb8(np.zeros((3, 1, 1), f32), *rgb8_tables(), np.zeros((1, 1, 3), np.uint8))
     _WARM.set()

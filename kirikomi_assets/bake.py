@@ -96,6 +96,42 @@ def band_coverage_at_points(setup: HighlightSetup, camera: Camera, points: np.nd
     return (band_inside(normal, setup.frame.up, terms, params) & hit).astype(np.float32)
 
 
+def band_alpha_at_points(setup: HighlightSetup, camera: Camera, points: np.ndarray, weights: np.ndarray,
+                         texels: np.ndarray, out: np.ndarray) -> None:
+    """``out[texels] = weights * band_coverage_at_points(...)``, by the compiled kernel where numba is there
+    (the same band and sphere functions, per texel, in float64), else with numpy.
+
+    Args:
+        points: shape (n, 3), float64, world space; weights: shape (n,), float32 (mask x opacity);
+        texels: shape (n,), int64, flat texel indices; out: shape (size * size,), float32.
+    """
+    from .render.renderer import compiled_kernels
+
+    kernels = compiled_kernels()
+    if kernels is None:
+        out[texels] = band_coverage_at_points(setup, camera, points) * weights
+        return
+    terms = view_terms_for(setup, camera)
+    band = np.array([*setup.frame.up, *terms.cut_direction, terms.f, terms.m + setup.params.cut,
+                     setup.params.width * 0.5])
+    o = (camera.eye - setup.sphere.center) / setup.sphere.radius
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float32)
+    texels = np.ascontiguousarray(texels, dtype=np.int64)
+    eye = camera.eye.astype(np.float64)
+
+    def run(span):
+        a, b = span
+        kernels.bake_band(points[a:b], eye, o, float(o @ o - 1.0), band, weights[a:b], texels[a:b], out)
+
+    from .render.scene import _WORKERS, _pool
+
+    edges = np.linspace(0, len(points), (_WORKERS if len(points) > 65536 else 1) + 1).astype(int)
+    spans = list(zip(edges[:-1], edges[1:], strict=True))
+    # the kernel releases the GIL: the texels are shared out over the cores
+    list(_pool().map(run, spans)) if len(spans) > 1 else run(spans[0])
+
+
 def dilation_map(covered: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarray]:
     """Which covered texel each empty texel within ``texels`` rings copies (seams stay filled).
 
@@ -135,7 +171,7 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
     """
     surfaces = surfaces if surfaces is not None else {}
     color = np.asarray(setup.params.color, dtype=np.float32)
-    out: dict[str, np.ndarray] = {}
+    alphas: dict[str, np.ndarray] = {}
     covered: dict[str, np.ndarray] = {}
     for target in setup.hair:
         part = character.part(target.part)
@@ -143,30 +179,38 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
         if key not in surfaces:
             surfaces[key] = texel_surface(part.vertices, part.faces, target.uvs, size)
         surf = surfaces[key]
-        if target.mask_file not in out:
-            out[target.mask_file] = np.zeros((size, size, 4), dtype=np.float32)
-            covered[target.mask_file] = np.zeros((size, size), dtype=bool)
-        rgba, cov = out[target.mask_file], covered[target.mask_file]
-        band = band_coverage_at_points(setup, camera, surf.points)
+        if target.mask_file not in alphas:
+            alphas[target.mask_file] = np.zeros(size * size, dtype=np.float32)
+            covered[target.mask_file] = np.zeros(size * size, dtype=bool)
+        mkey = f"mask:{target.mask_file}@{size}"
+        if mkey not in surfaces:
+            surfaces[mkey] = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
+        weight = surfaces[mkey] * np.float32(setup.params.opacity)
         if front_facing_only:
             nkey = f"normals:{key}"
             if nkey not in surfaces:
                 surfaces[nkey] = _texel_normals(part, target, surf)
-            band *= (np.einsum("ij,ij->i", surfaces[nkey], camera.eye - surf.points) > 0).astype(np.float32)
-        mkey = f"mask:{target.mask_file}@{size}"
-        if mkey not in surfaces:
-            surfaces[mkey] = _resize_nearest(target.mask, size).reshape(-1)[surf.texels]
-        mask = surfaces[mkey]
-        flat = rgba.reshape(-1, 4)
-        flat[surf.texels, :3] = color
-        flat[surf.texels, 3] = band * mask * np.float32(setup.params.opacity)
-        cov.reshape(-1)[surf.texels] = True
+            weight = weight * (np.einsum("ij,ij->i", surfaces[nkey], camera.eye - surf.points) > 0)
+        band_alpha_at_points(setup, camera, surf.points, weight.astype(np.float32), surf.texels,
+                             alphas[target.mask_file])
+        covered[target.mask_file][surf.texels] = True
     result = {}
-    for k, v in out.items():
+    for k, alpha in alphas.items():
         dkey = f"dilate:{k}@{size}:{dilate}"
         if dkey not in surfaces:
-            surfaces[dkey] = dilation_map(covered[k], dilate)
-        result[k] = dilate_into_empty(v, covered[k], dilate, surfaces[dkey])
+            surfaces[dkey] = dilation_map(covered[k].reshape(size, size), dilate)
+        dst, src = surfaces[dkey]
+        # RGB is the band colour on every covered or dilated texel, whatever the view: only alpha varies
+        tkey = f"rgb:{k}@{size}:{dilate}:{color.tobytes().hex()}"
+        if tkey not in surfaces:
+            template = np.zeros((size * size, 4), dtype=np.float32)
+            template[covered[k], :3] = color
+            template[dst, :3] = color
+            surfaces[tkey] = template
+        rgba = surfaces[tkey].copy()
+        alpha[dst] = alpha[src]
+        rgba[:, 3] = alpha
+        result[k] = rgba.reshape(size, size, 4)
     return result
 
 
@@ -334,12 +378,13 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     for target in setup.hair:
         groups.setdefault(target.mask_file, []).append(target)
     jobs = [(mask_file, v) for mask_file in groups for v in views]
+    # the inputs' hash does not depend on the view: once per texture, not once per view
+    group_keys = {m: "-".join(_setup_key(character, setup, t, size) for t in group) for m, group in groups.items()}
     for k, (mask_file, view) in enumerate(jobs):
         group = groups[mask_file]
         name = Path(mask_file).stem.removesuffix("_mask")
         rel = f"bake/{name}/{view.name}.png"
-        key = "-".join(_setup_key(character, setup, t, size) for t in group) + \
-            f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
+        key = group_keys[mask_file] + f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
         entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
                  "hair": [t.usd_path or t.part for t in group]}
         if exr:
@@ -371,12 +416,14 @@ def write_rgba_png(path, rgba: np.ndarray):
     from PIL import Image
 
     from .files import atomic_path
-    from .render.images import linear_to_srgb
+    from .render.images import to_rgb8
 
-    rgb = linear_to_srgb(rgba[..., :3])
-    data = np.round(np.concatenate([rgb, np.clip(rgba[..., 3:], 0, 1)], axis=-1) * 255).astype(np.uint8)
+    data = np.empty(rgba.shape[:2] + (4,), dtype=np.uint8)
+    data[..., :3] = to_rgb8(np.moveaxis(rgba[..., :3], -1, 0).astype(np.float32))
+    data[..., 3] = np.round(np.clip(rgba[..., 3], 0, 1) * 255)
     with atomic_path(path) as tmp:
-        Image.fromarray(data, mode="RGBA").save(tmp, format="PNG", compress_level=6)
+        # zlib level 1: a bake is mostly flat colour and empty texels, within a few % of level 6's size
+        Image.fromarray(data, mode="RGBA").save(tmp, format="PNG", compress_level=1)
     return path
 
 

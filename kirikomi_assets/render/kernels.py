@@ -324,6 +324,30 @@ def linear_to_rgb8(color, thresholds, start, out):
                     out[y, x, ch] = level
 
 
+@_jit
+def bake_band(points, eye, o, c, band, weights, texels, out):
+    """The band seen from ``eye`` through each surface point, the thesis's hard test (2.1), times a weight.
+
+    Args:
+        points: (n, 3) float64, world space, the surface under each texel; eye: (3,) float64 world space.
+        o: (3,) float64 the eye in sphere radii, sphere-centre-relative; c: ``|o|^2 - 1``; band: (9,) as
+            :func:`shade_rows` takes it.
+        weights: (n,) float32 (the mask times the opacity); texels: (n,) int64 flat texel indices.
+        out: (size * size,) float32, written at ``texels``: weight where the ray's sphere point is in the band.
+    """
+    a0, a1, a2, c0, c1, c2, centre, m_plus_cut, half_max = (band[0], band[1], band[2], band[3], band[4], band[5],
+                                                           band[6], band[7], band[8])
+    for k in range(points.shape[0]):
+        dx, dy, dz = points[k, 0] - eye[0], points[k, 1] - eye[1], points[k, 2] - eye[2]
+        scale = 1.0 / max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-30)
+        hit, nx, ny, nz = _sphere(o[0], o[1], o[2], c, dx * scale, dy * scale, dz * scale)
+        inside = False
+        if hit:
+            x, hw = _band(nx, ny, nz, a0, a1, a2, c0, c1, c2, centre, m_plus_cut, half_max)
+            inside = (hw - abs(x)) > 0
+        out[texels[k]] = weights[k] if inside else F32(0)
+
+
 def pack_images(images, channels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Images of any sizes (each (H, W) or (H, W, C), or None) as one flat float32 array for the kernels.
 
@@ -377,6 +401,8 @@ def warm_up() -> None:
                *rgb, *img, *rgba, True, True, True, False, False, vec, np.array([0.0, 0.0, -4.0]), 15.0,
                np.zeros(9), one.repeat(3), 0.5, one.repeat(3), np.zeros((3, n), f32), np.zeros(n, f32),
                np.zeros(n, f32))
+    bake_band(np.zeros((1, 3)), np.zeros(3), np.array([0.0, 0.0, -4.0]), 15.0, np.zeros(9), np.ones(1, f32),
+              np.zeros(1, np.int64), np.zeros(1, f32))
     from .images import rgb8_tables
 
     linear_to_rgb8(np.zeros((3, 1, 1), f32), *rgb8_tables(), np.zeros((1, 1, 3), np.uint8))

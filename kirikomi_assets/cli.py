@@ -90,7 +90,14 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--band-edge", choices=("analytic", "hard"), default="analytic",
                    help="analytic: anti-aliased band edge from its screen derivative; hard: thesis test")
     g.add_argument("--exr", action="store_true", help="also write linear half-float EXR previews")
+    _add_backend_option(g)
     _add_time_options(p)
+
+
+def _add_backend_option(g) -> None:
+    g.add_argument("--backend", choices=("auto", "embree", "raster"), default="auto",
+                   help="primary visibility: embree, or the compiled rasteriser (the same hits; for machines "
+                        "without embree, e.g. ARM); auto = embree where installed (auto)")
 
 
 def _add_time_options(p: argparse.ArgumentParser) -> None:
@@ -131,7 +138,8 @@ def _overrides(args) -> dict:
 def _render_options(args):
     from .render.renderer import RenderOptions
 
-    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge)
+    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge,
+                         backend=args.backend)
 
 
 def _time(args) -> float | None:
@@ -335,7 +343,7 @@ def cmd_validate(args) -> int:
     overrides = _overrides(args) or None
     sweep = tuple(_split_items(args.sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
-                              keep_images=bool(args.html))
+                              keep_images=bool(args.html), backend=args.backend)
     results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
     if not results:
         raise KirikomiError(f"no assets found in {', '.join(args.paths)}")
@@ -513,6 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="warnings fail too")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="validate N assets at once in processes (1)")
     p.add_argument("--size", type=int, default=192, metavar="PX", help="sweep image size (192)")
+    _add_backend_option(p)
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
 

@@ -169,7 +169,7 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
                  progress: Progress = _no_progress) -> list[RenderResult]:
     for cam in cameras:
         cam.check_outside(setup.sphere)
-    scene = RenderScene(character, setup)
+    scene = RenderScene(character, setup, backend=options.backend)
     results = []
     for k, cam in enumerate(cameras):
         progress(f"rendering view '{cam.name}'", k, len(cameras))

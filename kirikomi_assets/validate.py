@@ -135,6 +135,7 @@ class ValidateOptions:
     overrides: dict | None = None
     config: dict | None = None
     keep_images: bool = True
+    backend: str = "auto"  # primary visibility: auto, embree or raster (render.scene.BACKENDS)
 
 
 def _sweep_views(setup, sweep: tuple[str, ...]) -> list[tuple[str, float, float]]:
@@ -193,12 +194,12 @@ def prepare(path: str, options: ValidateOptions):
     return character, setup, raw, is_layer
 
 
-def measure_sweep(character, setup, views, size: int, detected_hair: list[str]):
+def measure_sweep(character, setup, views, size: int, detected_hair: list[str], backend: str = "auto"):
     from .render.camera import orbit_camera
     from .render.renderer import RenderOptions, render_view
     from .render.scene import RenderScene
 
-    scene = RenderScene(character, setup)
+    scene = RenderScene(character, setup, backend=backend)
     names = [p.name for p in character.parts if len(p.faces)]
     detected = np.array([n in detected_hair for n in names], dtype=bool)
     measures, images = [], {}
@@ -240,7 +241,7 @@ def validate_setup(character, setup, options: ValidateOptions | None = None, *, 
     raw = raw_attributes or {}
     views = _sweep_views(setup, options.sweep)
     detected = _detected_hair(character, setup)
-    measures, images = measure_sweep(character, setup, views, options.size, detected)
+    measures, images = measure_sweep(character, setup, views, options.size, detected, options.backend)
     context = SweepContext(path=path, character=character, setup=setup, detected_hair=detected, views=measures,
                            images=images, raw_attributes=raw, is_layer=is_layer)
     rule_ids = list(options.rules) or plugins.names("rules")

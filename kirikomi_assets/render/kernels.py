@@ -140,6 +140,74 @@ def tile_rays(row0, row1, width, height, tan_x, tan_y, fwd, right, up, tiles, ti
     return k
 
 
+@_jit
+def raster_rows(vertices, faces, eye, row0, row1, width, height, tan_x, tan_y, fwd, right, up, rays,
+                face, bu, bv, bt):
+    """First hits of the pixel-centre rays of rows [row0, row1) by rasterising the triangles: each triangle's
+    projected bounds are scanned and every pixel in them is tested with the exact ray-triangle intersection
+    (Moller-Trumbore in float64, both sides, like embree), keeping the nearest. The fallback where embree
+    is not there.
+
+    Args:
+        vertices: (V, 3) float32, head-relative; faces: (F, 3) int32; eye: (3,) float64, head-relative.
+        rays: ((row1 - row0) * width, 3) float32, filled here (:func:`primary_rays`).
+        face, bu, bv, bt: (n,) outputs: face index (-1 = miss), barycentrics of corners 1 and 2, distance.
+    """
+    primary_rays(row0, row1, width, height, tan_x, tan_y, fwd, right, up, rays)
+    for k in range(face.shape[0]):
+        face[k] = -1
+        bt[k] = np.float32(1e37)
+        bu[k] = 0.0
+        bv[k] = 0.0
+    ex, ey, ez = eye[0], eye[1], eye[2]
+    for tri in range(faces.shape[0]):
+        a, b, c = faces[tri, 0], faces[tri, 1], faces[tri, 2]
+        ax, ay, az = vertices[a, 0] - ex, vertices[a, 1] - ey, vertices[a, 2] - ez
+        bx, by, bz = vertices[b, 0] - ex, vertices[b, 1] - ey, vertices[b, 2] - ez
+        cx, cy, cz = vertices[c, 0] - ex, vertices[c, 1] - ey, vertices[c, 2] - ez
+        za = ax * fwd[0] + ay * fwd[1] + az * fwd[2]
+        zb = bx * fwd[0] + by * fwd[1] + bz * fwd[2]
+        zc = cx * fwd[0] + cy * fwd[1] + cz * fwd[2]
+        if za <= 0 and zb <= 0 and zc <= 0:
+            continue
+        col0, col1, r0, r1 = 0, width - 1, row0, row1 - 1
+        if za > 0 and zb > 0 and zc > 0:  # wholly in front: its projection bounds its pixels (one wider)
+            xa = ((ax * right[0] + ay * right[1] + az * right[2]) / (za * tan_x) + 1.0) * 0.5 * width - 0.5
+            xb = ((bx * right[0] + by * right[1] + bz * right[2]) / (zb * tan_x) + 1.0) * 0.5 * width - 0.5
+            xc = ((cx * right[0] + cy * right[1] + cz * right[2]) / (zc * tan_x) + 1.0) * 0.5 * width - 0.5
+            ya = (1.0 - (ax * up[0] + ay * up[1] + az * up[2]) / (za * tan_y)) * 0.5 * height - 0.5
+            yb = (1.0 - (bx * up[0] + by * up[1] + bz * up[2]) / (zb * tan_y)) * 0.5 * height - 0.5
+            yc = (1.0 - (cx * up[0] + cy * up[1] + cz * up[2]) / (zc * tan_y)) * 0.5 * height - 0.5
+            x0, x1 = min(xa, xb, xc) - 1.0, max(xa, xb, xc) + 1.0
+            y0, y1 = min(ya, yb, yc) - 1.0, max(ya, yb, yc) + 1.0
+            if x1 < 0 or y1 < row0 or x0 > width - 1 or y0 > row1 - 1:
+                continue
+            col0, col1 = int(max(x0, 0.0)), int(min(x1, width - 1.0))
+            r0, r1 = int(max(y0, float(row0))), int(min(y1, row1 - 1.0))
+        e1x, e1y, e1z = bx - ax, by - ay, bz - az
+        e2x, e2y, e2z = cx - ax, cy - ay, cz - az
+        sx, sy, sz = -ax, -ay, -az  # the eye relative to corner 0
+        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x  # s x e1
+        for row in range(r0, r1 + 1):
+            for col in range(col0, col1 + 1):
+                k = (row - row0) * width + col
+                dx, dy, dz = np.float64(rays[k, 0]), np.float64(rays[k, 1]), np.float64(rays[k, 2])
+                px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x  # d x e2
+                det = e1x * px + e1y * py + e1z * pz
+                if det == 0.0:
+                    continue
+                inv = 1.0 / det
+                u = (sx * px + sy * py + sz * pz) * inv
+                if u < 0.0 or u > 1.0:
+                    continue
+                v = (dx * qx + dy * qy + dz * qz) * inv
+                if v < 0.0 or u + v > 1.0:
+                    continue
+                t = (e2x * qx + e2y * qy + e2z * qz) * inv
+                if t > 0.0 and t < bt[k]:
+                    face[k], bu[k], bv[k], bt[k] = tri, u, v, t
+
+
 @numba.njit(error_model="numpy")
 def _texel(offset, h, w, channels, u, v):
     """Index of the nearest texel with repeat wrap (as :func:`~kirikomi_assets.geometry.sample_nearest`) in a
@@ -401,6 +469,8 @@ def warm_up() -> None:
                *rgb, *img, *rgba, True, True, True, False, False, vec, np.array([0.0, 0.0, -4.0]), 15.0,
                np.zeros(9), one.repeat(3), 0.5, one.repeat(3), np.zeros((3, n), f32), np.zeros(n, f32),
                np.zeros(n, f32))
+    raster_rows(np.zeros((3, 3), f32), faces, np.zeros(3), 0, 2, 2, 2, f32(0.5), f32(0.5), vec, vec, vec, rays,
+                np.zeros(4, np.int32), np.zeros(4, f32), np.zeros(4, f32), np.zeros(4, f32))
     bake_band(np.zeros((1, 3)), np.zeros(3), np.array([0.0, 0.0, -4.0]), 15.0, np.zeros(9), np.ones(1, f32),
               np.zeros(1, np.int64), np.zeros(1, f32))
     from .images import rgb8_tables

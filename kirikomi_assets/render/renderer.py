@@ -36,6 +36,8 @@ class RenderOptions:
         background: linear RGB.
         fused: render the built-in effects with the compiled per-pixel kernel (the same picture as the
             numpy passes, within rounding); False forces the generic numpy passes.
+        backend: primary visibility for scenes built from these options (``pipeline.render_views``):
+            ``auto`` (embree where installed, else the rasteriser), ``embree`` or ``raster``.
     """
 
     width: int = 512
@@ -44,6 +46,7 @@ class RenderOptions:
     band_edge: str = "analytic"
     background: tuple[float, float, float] = BACKGROUND
     fused: bool = True
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -52,6 +55,10 @@ class RenderOptions:
                 raise ParameterError(f"render option '{name}' must be an integer in [8, 8192], got {v!r}")
         if not isinstance(self.samples, int) or not 1 <= self.samples <= 16:
             raise ParameterError(f"render option 'samples' must be an integer in [1, 16], got {self.samples!r}")
+        from .scene import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ParameterError(f"render option 'backend' must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.band_edge not in BAND_EDGES:
             raise ParameterError(f"render option 'band_edge' must be one of {', '.join(BAND_EDGES)}, "
                                  f"got {self.band_edge!r}")

@@ -3,7 +3,8 @@
 A :class:`RenderScene` is built once per character and setup: all meshes concatenated, in
 **head-relative coordinates** (world minus the sphere centre) so that a head 1e6 units from the origin
 renders like one at the origin, in float32 for the ray tracer. Visibility backends are chosen at run
-time; embree (through embreex) is the default and the only exact one shipped now.
+time (``backend``): embree (through embreex) where it is installed, else a compiled rasteriser giving the
+same hits (ARM, or chosen with ``--backend raster``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..character import Character
-from ..errors import DependencyError, InputError
+from ..errors import DependencyError, InputError, ParameterError
 from ..setup import HighlightSetup
 
 
@@ -141,6 +142,45 @@ class EmbreeVisibility:
         return local, Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
 
 
+class RasterVisibility:
+    """Exact first hits without embree: a compiled rasteriser (``kernels.raster_rows``) tests every pixel in
+    each triangle's projected bounds with the exact ray-triangle intersection. The same hits as embree up to
+    rounding at shared edges; its cost grows with triangles and their screen area (see ``bench render``)."""
+
+    name = "raster"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        from .renderer import compiled_kernels
+
+        if compiled_kernels() is None:
+            raise DependencyError("the rasteriser visibility backend needs numba: pip install numba")
+        self._vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+        self._faces = np.ascontiguousarray(faces, dtype=np.int32)
+
+    def view_hits(self, grid: PixelGrid, row0: int, row1: int, tiles: np.ndarray | None = None,
+                  tile: int = 8) -> tuple[np.ndarray, Hits]:
+        """First hits of the pixel-centre rays of rows [row0, row1) (every pixel; ``tiles`` is not needed)."""
+        from . import kernels
+
+        n = (row1 - row0) * grid.width
+        hits = Hits(face=np.empty(n, np.int32), u=np.empty(n, np.float32), v=np.empty(n, np.float32),
+                    t=np.empty(n, np.float32))
+        kernels.raster_rows(self._vertices, self._faces, grid.eye, row0, row1, grid.width, grid.height, grid.tan_x,
+                            grid.tan_y, grid.forward, grid.right, grid.up, np.empty((n, 3), np.float32), hits.face,
+                            hits.u, hits.v, hits.t)
+        return np.arange(n), hits
+
+
+#: visibility backends by name; ``auto`` is embree where it can be imported, else the rasteriser
+BACKENDS = ("auto", "embree", "raster")
+
+
+def embree_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("embreex") is not None
+
+
 class RenderScene:
     """Concatenated geometry of a character, ready for visibility and shading.
 
@@ -158,7 +198,7 @@ class RenderScene:
             index into ``textures`` or -1; texture_uvs_t: shape (2, V), float32, the source UVs.
     """
 
-    def __init__(self, character: Character, setup: HighlightSetup, backend: str = "embree"):
+    def __init__(self, character: Character, setup: HighlightSetup, backend: str = "auto"):
         self.offset = setup.sphere.center.copy()
         hair_slots = {h.part: k for k, h in enumerate(setup.hair)}
         verts, faces, face_part, normals, uvs, tex_uvs = [], [], [], [], [], []
@@ -205,9 +245,11 @@ class RenderScene:
         self.hair_slot = np.asarray(slot, dtype=np.int16)
         self.face_is_hair = self.part_is_hair[self.face_part]
         self.masks = [h.mask for h in setup.hair]
-        if backend != "embree":
-            raise DependencyError(f"unknown visibility backend '{backend}'; available: embree")
-        self.visibility = EmbreeVisibility(self.vertices, self.faces)
+        if backend not in BACKENDS:
+            raise ParameterError(f"unknown visibility backend '{backend}'; choose one of {', '.join(BACKENDS)}")
+        if backend == "auto":
+            backend = "embree" if embree_available() else "raster"
+        self.visibility = (EmbreeVisibility if backend == "embree" else RasterVisibility)(self.vertices, self.faces)
 
     def packed_textures(self):
         """The base colour textures packed for the compiled kernel (see ``kernels.pack_images``), once."""

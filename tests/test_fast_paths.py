@@ -1,0 +1,206 @@
+"""The fast paths draw the same pictures as the reference numpy passes: the compiled per-pixel kernel, the
+rasteriser backend, the 8-bit sRGB table, the mask build and the bake kernel. (Their speed is measured by
+``kirikomi bench render``, never asserted here.)"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+from PIL import Image, ImageDraw, ImageFilter
+
+from kirikomi_assets.bake import bake_view, band_alpha_at_points, band_coverage_at_points, texel_surface
+from kirikomi_assets.errors import ParameterError
+from kirikomi_assets.masks import dilate, rasterize_uv_triangles
+from kirikomi_assets.render.camera import named_camera, orbit_camera
+from kirikomi_assets.render.effects import Effect
+from kirikomi_assets.render.images import _to_rgb8_numpy, rgb8_tables, to_rgb8
+from kirikomi_assets.render.renderer import RenderOptions, render_view
+from kirikomi_assets.render.scene import RenderScene
+
+SIZE = 96
+
+
+@pytest.fixture(scope="module")
+def textured(demo_setup):
+    """The demo with a random base colour texture on every non-hair part that has UVs."""
+    character, setup = demo_setup
+    character = copy.deepcopy(character)
+    rng = np.random.default_rng(3)
+    hair = {h.part for h in setup.hair}
+    for part in character.parts:
+        if part.name not in hair and 0 <= part.material < len(character.materials):
+            if part.uvs is None:  # the demo's skin and clothes have none: a planar projection, tiled
+                part.uvs = part.vertices[:, :2] * 7.0
+            character.materials[part.material] = dataclasses.replace(
+                character.materials[part.material], texture=rng.random((19, 23, 3)).astype(np.float32))
+    scene = RenderScene(character, setup)
+    assert scene.textures, "the fixture should exercise the textured path"
+    return character, setup, scene
+
+
+def with_effects(setup, effects, **params):
+    s = copy.copy(setup)
+    s.params = dataclasses.replace(setup.params, effects=effects, **params)
+    return s
+
+
+def rgb8_difference(a, b) -> np.ndarray:
+    return np.abs(to_rgb8(a.color).astype(int) - to_rgb8(b.color).astype(int))
+
+
+@pytest.mark.parametrize("effects", [("base", "highlight", "mask"), ("highlight", "mask"), ("base",), ("highlight",),
+                                     ()])
+@pytest.mark.parametrize("edge, samples", [("analytic", 1), ("hard", 1), ("analytic", 2)])
+def test_compiled_kernel_draws_the_numpy_passes_picture(textured, effects, edge, samples):
+    _, setup, scene = textured
+    s = with_effects(setup, effects)
+    for cam in (named_camera("front", setup.frame, setup.sphere), orbit_camera(setup.frame, setup.sphere, 35, 20)):
+        options = RenderOptions(width=SIZE, height=SIZE, band_edge=edge, samples=samples)
+        fast = render_view(scene, s, cam, options)
+        slow = render_view(scene, s, cam, dataclasses.replace(options, fused=False))
+        assert rgb8_difference(fast, slow).max() <= 1, "more than 1/255 apart"
+        assert np.abs(fast.highlight - slow.highlight).max() <= 1 / 255
+        assert np.array_equal(fast.hair, slow.hair)
+        assert fast.passes_run == [p for p in slow.passes_run], "the kernel should stand for the same buffers"
+        if "highlight" in effects and cam.name == "front":
+            assert fast.highlight.max() > 0.3, "a picture with no band proves nothing"
+
+
+def test_compiled_kernel_draws_a_baked_band_like_the_numpy_passes(demo_setup):
+    character, setup = demo_setup
+    cam = named_camera("diagonal", setup.frame, setup.sphere)
+    textures = bake_view(character, setup, cam, 128)
+    s = with_effects(setup, ("base", "baked", "mask"))
+    s.hair = [dataclasses.replace(h, baked=textures[h.mask_file]) for h in setup.hair]
+    scene = RenderScene(character, s)
+    fast = render_view(scene, s, cam, RenderOptions(width=SIZE, height=SIZE))
+    slow = render_view(scene, s, cam, RenderOptions(width=SIZE, height=SIZE, fused=False))
+    assert fast.highlight.max() > 0.3
+    assert rgb8_difference(fast, slow).max() <= 1
+    assert np.abs(fast.highlight - slow.highlight).max() <= 1 / 255
+
+
+def test_kept_buffers_of_a_kernel_render_are_the_numpy_passes_buffers(demo_setup):
+    character, setup = demo_setup
+    scene = RenderScene(character, setup)
+    cam = named_camera("side", setup.frame, setup.sphere)
+    fast = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE), keep_buffers=True)
+    slow = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE, fused=False), keep_buffers=True)
+    for key in ("index", "face", "part", "hair"):
+        assert np.array_equal(fast.buffers.get("pixels")[key], slow.buffers.get("pixels")[key])
+    assert np.allclose(fast.buffers.get("hair_uvs"), slow.buffers.get("hair_uvs"))
+
+
+class Tint(Effect):
+    """A third-party effect: the compiled kernel does not know it, so the numpy passes must run it."""
+
+    name = "tint"
+    requires = ("pixels",)
+    order = 40
+
+    def apply(self, fb, state):
+        px = fb.get("pixels")
+        state.color[:, px["index"]] *= np.float32(0.5)
+
+
+def test_a_third_party_effect_goes_through_the_numpy_passes(demo_setup):
+    from kirikomi_assets import plugins
+
+    character, setup = demo_setup
+    scene = RenderScene(character, setup)
+    cam = named_camera("front", setup.frame, setup.sphere)
+    plugins.register("effects", "tint", Tint)
+    try:
+        plain = render_view(scene, with_effects(setup, ("base",)), cam, RenderOptions(width=SIZE, height=SIZE))
+        tinted = render_view(scene, with_effects(setup, ("base", "tint")), cam, RenderOptions(width=SIZE, height=SIZE))
+    finally:
+        plugins.unregister("effects", "tint")
+    assert tinted.effects_run == ["base", "tint"]
+    hit = plain.hair > 0
+    assert hit.any() and np.allclose(tinted.color[:, hit], plain.color[:, hit] * 0.5, atol=1e-6)
+
+
+@pytest.mark.parametrize("view", ["front", "side", "face_down", "back"])
+def test_rasteriser_backend_gives_embree_s_picture(demo_setup, view):
+    character, setup = demo_setup
+    cam = named_camera(view, setup.frame, setup.sphere)
+    options = RenderOptions(width=128, height=128)
+    a = render_view(RenderScene(character, setup, backend="embree"), setup, cam, options)
+    b = render_view(RenderScene(character, setup, backend="raster"), setup, cam, options)
+    diff = rgb8_difference(a, b).max(axis=-1)
+    # only pixels whose ray passes within rounding of a shared triangle edge may differ
+    assert (diff > 2).mean() < 0.001 and diff.mean() < 0.05
+    assert np.abs(a.hair - b.hair).mean() < 0.001
+    generic = render_view(RenderScene(character, setup, backend="raster"), setup, cam,
+                          dataclasses.replace(options, fused=False))
+    assert rgb8_difference(b, generic).max() <= 1
+
+
+def test_unknown_backend_is_refused(demo_setup):
+    character, setup = demo_setup
+    with pytest.raises(ParameterError, match="backend"):
+        RenderScene(character, setup, backend="vulkan")
+    with pytest.raises(ParameterError, match="backend"):
+        RenderOptions(backend="vulkan")
+
+
+def test_cli_renders_and_validates_with_the_rasteriser(tmp_path):
+    from kirikomi_assets.cli import main
+
+    from .conftest import FIXTURES
+
+    assert main(["process", str(FIXTURES / "demo_small.glb"), "-q", "-o", str(tmp_path / "out"), "--views", "front",
+                 "--size", "64", "--backend", "raster"]) == 0
+    assert main(["validate", "-q", str(tmp_path / "out" / "kirikomi.usda"), "--backend", "raster", "--size", "64",
+                 "--sweep", "yaw=-180:180:90"]) == 0
+
+
+def test_8bit_srgb_table_gives_the_transfer_function_s_codes():
+    rng = np.random.default_rng(5)
+    thresholds, _ = rgb8_tables()
+    values = np.concatenate([rng.random(200_000, dtype=np.float32), rng.random(50_000, dtype=np.float32) * 0.005,
+                             thresholds, np.nextafter(thresholds, np.float32(0)), np.float32([0, 1, -0.5, 3]),
+                             np.float32([0.0031308, 0.04045])])
+    values = values[: len(values) // 3 * 3].reshape(3, 1, -1)
+    from kirikomi_assets.render import kernels  # noqa: F401  (the table path runs once the kernels are loaded)
+
+    assert np.array_equal(to_rgb8(values), _to_rgb8_numpy(values))
+
+
+def test_mask_build_matches_pillow(demo_setup):
+    character, setup = demo_setup
+    part = character.part(setup.hair[0].part)
+    # the direct fill is what ImageDraw.polygon draws
+    img = Image.new("L", (200, 200), 0)
+    draw = ImageDraw.Draw(img)
+    tri = part.uvs[part.faces]
+    tri = tri - np.floor(tri.min(axis=1, keepdims=True))
+    for t in (tri * 200 - 0.5).tolist():
+        draw.polygon([tuple(t[0]), tuple(t[1]), tuple(t[2])], fill=255)
+    assert np.array_equal(rasterize_uv_triangles(part.uvs, part.faces, 200), np.asarray(img, np.float32) / 255)
+    # the numpy dilation is Pillow's 3x3 max filter repeated, borders included
+    rng = np.random.default_rng(2)
+    for size, texels in ((64, 4), (31, 2), (9, 7)):
+        mask = (rng.random((size, size)) > 0.97) * rng.choice([1.0, 0.5], (size, size))
+        ref = Image.fromarray(np.round(mask * 255).astype(np.uint8), mode="L")
+        for _ in range(texels):
+            ref = ref.filter(ImageFilter.MaxFilter(3))
+        assert np.array_equal(dilate(mask.astype(np.float32), texels), np.asarray(ref, np.float32) / 255)
+
+
+def test_bake_kernel_gives_the_numpy_band(demo_setup):
+    character, setup = demo_setup
+    part = character.part(setup.hair[0].part)
+    surf = texel_surface(part.vertices, part.faces, setup.hair[0].uvs, 128)
+    for yaw, pitch in ((0, 0), (60, -20), (170, 35)):
+        cam = orbit_camera(setup.frame, setup.sphere, yaw, pitch)
+        ref = band_coverage_at_points(setup, cam, surf.points)
+        out = np.zeros(128 * 128, np.float32)
+        band_alpha_at_points(setup, cam, surf.points, np.full(len(ref), 0.5, np.float32), surf.texels, out)
+        got = out[surf.texels] / 0.5
+        assert ref.sum() > 20
+        # float32 (numpy) and float64 (kernel) may disagree only on texels at the band's edge
+        assert (got != ref).sum() <= max(2, 0.005 * ref.sum())

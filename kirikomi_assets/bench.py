@@ -31,60 +31,98 @@ class BenchReport:
     data: dict
 
 
-def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repeat: int = 7,
-                 progress=lambda m, i, n: None) -> BenchReport:
-    """Median time of a whole view and its parts vs embree primary visibility alone for the same rays."""
-    progress(f"building a {faces}-face demo character", 0, 1)
-    character = generate_demo(DemoOptions(faces=faces))
-    _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
-    t0 = time.perf_counter()
-    scene = RenderScene(character, setup)
-    bvh_time = time.perf_counter() - t0
-    camera = named_camera("front", setup.frame, setup.sphere)
-    rows = []
+def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = (512, 1024), repeat: int = 7,
+                 gl: bool = True, progress=lambda m, i, n: None) -> BenchReport:
+    """Median time of a whole view and its parts vs embree primary visibility alone for the same rays, with the
+    rasteriser backend, the numpy passes and (when moderngl is installed) an OpenGL peer on llvmpipe, all
+    measured interleaved in one run."""
+    import dataclasses
+    from functools import partial
+
+    from .render.gl_peer import GLPeer, gl_available
+    from .render.scene import EmbreeVisibility, embree_available
+
+    face_counts = (faces,) if isinstance(faces, int) else tuple(faces)
+    gl_note = gl_available() if gl else "GL peer not asked for"
+    rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for size in sizes:
-            options = RenderOptions(width=size, height=size)
-            fb = FrameBuffers(scene, setup, camera, size, size)
-            directions = fb.get("rays")
-            origins = np.broadcast_to((camera.eye - scene.offset).astype(np.float32), directions.shape)
-            render_view(scene, setup, camera, options)  # warm-up
-            scene.visibility.first_hits(origins, directions, threads=1)
-            samples: dict[str, list[float]] = {k: [] for k in
-                                               ("view", "render", "visibility", "effects", "composite", "write",
-                                                "embree")}
-            for k in range(repeat):
-                progress(f"{size}x{size}: run {k + 1}/{repeat}", k, repeat)
-                t = time.perf_counter()
-                result = render_view(scene, setup, camera, options)
-                t_write = time.perf_counter()
-                write_png(Path(tmp) / "view.png", result.color)
-                end = time.perf_counter()
-                samples["view"].append(end - t)
-                samples["render"].append(t_write - t)
-                samples["write"].append(end - t_write)
-                for part in ("visibility", "effects", "composite"):
-                    samples[part].append(result.timings[part])
-                t = time.perf_counter()
-                scene.visibility.first_hits(origins, directions, threads=1)  # one embree call, one thread
-                samples["embree"].append(time.perf_counter() - t)
-            med = {k: statistics.median(v) for k, v in samples.items()}
-            rows.append({"size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()},
-                         "ratio_render_to_embree": med["render"] / med["embree"],
-                         "ratio_view_to_embree": med["view"] / med["embree"]})
-    header = (f"kirikomi bench render: demo character {scene.face_count} triangles, front view, 1 ray/pixel, "
-              f"analytic band edge, effects {','.join(setup.params.effects)}; median of {repeat} "
-              f"(BVH build {1000 * bvh_time:.0f} ms, once per character)")
-    cols = {"size": "size", "view_ms": "view ms", "render_ms": "render ms", "visibility_ms": "visibility",
-            "effects_ms": "effects", "composite_ms": "composite", "write_ms": "PNG write", "embree_ms": "embree alone",
-            "ratio_render_to_embree": "render/embree", "ratio_view_to_embree": "view/embree"}
-    lines = [header, "  ".join(f"{label:>13}" for label in cols.values())]
+        for count in face_counts:
+            progress(f"building a {count}-face demo character", 0, 1)
+            character = generate_demo(DemoOptions(faces=count))
+            _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
+            t0 = time.perf_counter()
+            scene = RenderScene(character, setup)
+            bvh_time = time.perf_counter() - t0
+            raster = RenderScene(character, setup, backend="raster")
+            baseline = scene.visibility if embree_available() else None
+            if baseline is not None and not isinstance(baseline, EmbreeVisibility):
+                baseline = EmbreeVisibility(scene.vertices, scene.faces)
+            peer = GLPeer(scene, setup) if not gl_note else None
+            camera = named_camera("front", setup.frame, setup.sphere)
+            notes.append(f"{scene.face_count} triangles: BVH build {1000 * bvh_time:.0f} ms, once per character")
+            for size in sizes:
+                options = RenderOptions(width=size, height=size)
+                numpy_options = dataclasses.replace(options, fused=False)
+                fb = FrameBuffers(scene, setup, camera, size, size)
+                directions = fb.get("rays")
+                origins = np.broadcast_to((camera.eye - scene.offset).astype(np.float32), directions.shape)
+                steps = {
+                    "view": None,  # render + PNG write, timed below
+                    "embree": partial(baseline.first_hits, origins, directions, threads=1) if baseline else None,
+                    "raster": partial(render_view, raster, setup, camera, options),
+                    "numpy": partial(render_view, scene, setup, camera, numpy_options),
+                    "gl": partial(peer.render, camera, size) if peer else None,
+                }
+                render_view(scene, setup, camera, options)  # warm-up
+                for step in steps.values():
+                    if step:
+                        step()
+                samples: dict[str, list[float]] = {k: [] for k in ("view", "render", "visibility", "effects",
+                                                                   "composite", "write", *steps)}
+                for k in range(repeat):
+                    progress(f"{scene.face_count} triangles, {size}x{size}: run {k + 1}/{repeat}", k, repeat)
+                    t = time.perf_counter()
+                    result = render_view(scene, setup, camera, options)
+                    t_write = time.perf_counter()
+                    write_png(Path(tmp) / "view.png", result.color)
+                    end = time.perf_counter()
+                    samples["view"].append(end - t)
+                    samples["render"].append(t_write - t)
+                    samples["write"].append(end - t_write)
+                    for part in ("visibility", "effects", "composite"):
+                        samples[part].append(result.timings[part])
+                    for name, step in steps.items():
+                        if name != "view" and step:
+                            t = time.perf_counter()
+                            step()
+                            samples[name].append(time.perf_counter() - t)
+                med = {k: statistics.median(v) if v else float("nan") for k, v in samples.items()}
+                row = {"faces": scene.face_count, "size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()}}
+                for name in ("render", "view", "raster", "numpy", "gl"):
+                    row[f"ratio_{name}_to_embree"] = med[name] / med["embree"]
+                row["ratio_render_to_gl"] = med["render"] / med["gl"]
+                rows.append(row)
+    header = (f"kirikomi bench render: demo character, front view, 1 ray/pixel, analytic band edge, effects "
+              f"{','.join(HighlightParams().effects)}; median of {repeat}, interleaved")
+    cols = {"faces": "triangles", "size": "size", "view_ms": "view ms", "render_ms": "render ms",
+            "visibility_ms": "visibility", "effects_ms": "effects", "write_ms": "PNG write",
+            "embree_ms": "embree alone", "ratio_render_to_embree": "render/embree",
+            "ratio_view_to_embree": "view/embree", "numpy_ms": "numpy passes", "raster_ms": "raster render",
+            "ratio_raster_to_embree": "raster/embree", "gl_ms": "GL peer", "ratio_gl_to_embree": "GL/embree",
+            "ratio_render_to_gl": "render/GL"}
+    lines = [header, " ".join(f"{label:>13}" for label in cols.values())]
     for r in rows:
-        lines.append("  ".join(f"{r[c]:>13.2f}" if isinstance(r[c], float) else f"{r[c]:>13}" for c in cols))
-    lines.append("render = rays + visibility + G-buffer + sphere + band + mask + composite (in memory); "
-                 "view = render + PNG write; embree alone = the same rays in one embree call on one thread, "
-                 "interleaved (the renderer's visibility splits the rays over the cores).")
-    return BenchReport(text="\n".join(lines), data={"faces": scene.face_count, "repeat": repeat, "rows": rows})
+        lines.append(" ".join(f"{r[c]:>13.2f}" if isinstance(r[c], float) else f"{r[c]:>13}" for c in cols))
+    lines.append("render = rays + visibility + the whole composite, in memory (the compiled kernel, row bands on the "
+                 "cores); view = render + PNG write; embree alone = the same rays in one embree call on one thread; "
+                 "numpy passes = the same view through the generic numpy passes; raster render = the same view with "
+                 "the rasteriser backend (where embree is missing); GL peer = the view as a fragment shader on Mesa "
+                 "llvmpipe, read back. Visibility/effects split the render's wall time in proportion to their "
+                 "thread time.")
+    lines += notes
+    if gl_note:
+        lines.append(gl_note)
+    return BenchReport(text="\n".join(lines), data={"repeat": repeat, "rows": rows, "gl": gl_note or "measured"})
 
 
 # ---------------------------------------------------------------------------------------------------

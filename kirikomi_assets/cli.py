@@ -381,8 +381,8 @@ def cmd_bench(args) -> int:
         report = bench.bench_accuracy(size=args.size, repeat=args.repeat, reference_samples=args.reference_samples,
                                       faces=args.faces, plot=args.plot, progress=progress)
     else:
-        report = bench.bench_render(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat,
-                                    progress=progress)
+        report = bench.bench_render(faces=tuple(args.faces), sizes=tuple(args.sizes), repeat=args.repeat,
+                                    gl=not args.no_gl, progress=progress)
     print(report.text)
     if args.json:
         from .files import write_text_atomic
@@ -534,16 +534,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add_bench(name, help_text, description, example, faces):
         b = add(name, help_text, description, cmd_bench, example, parent=benches)
-        b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
+        if isinstance(faces, list):
+            b.add_argument("--faces", type=int, nargs="+", default=faces, metavar="N",
+                           help=f"demo character triangle counts ({' '.join(map(str, faces))})")
+        else:
+            b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
         b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
         return b
 
     b = add_bench("render", "time per view vs embree visibility",
                   "Median time of a whole view and its parts at each size, next to embree's primary visibility "
-                  "alone for the same rays (one call, one thread), measured side by side in one run.",
-                  "kirikomi bench render --faces 320000 --sizes 512 1024", 80000)
+                  "alone for the same rays (one call, one thread), the rasteriser backend, the numpy passes and an "
+                  "OpenGL peer on llvmpipe (when moderngl is installed: pip install -e '.[gl]'), measured side by "
+                  "side in one run.",
+                  "kirikomi bench render --faces 80000 320000 --sizes 512 1024", [80000])
     b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="image sizes (512 1024)")
     b.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
+    b.add_argument("--no-gl", action="store_true", help="leave out the OpenGL peer")
     b = add_bench("accuracy", "band-edge error of each anti-aliasing setting, and its time",
                   "For each band-edge setting (hard/analytic x rays per pixel), the error of the band against a "
                   "high-sample reference on edge pixels, time per view and ratio to the cheapest.",

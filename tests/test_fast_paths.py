@@ -204,3 +204,17 @@ def test_bake_kernel_gives_the_numpy_band(demo_setup):
         assert ref.sum() > 20
         # float32 (numpy) and float64 (kernel) may disagree only on texels at the band's edge
         assert (got != ref).sum() <= max(2, 0.005 * ref.sum())
+
+
+def test_bench_render_prints_the_side_by_side_table():
+    from kirikomi_assets.bench import bench_render
+    from kirikomi_assets.render.gl_peer import gl_available
+
+    report = bench_render(faces=(3000,), sizes=(64,), repeat=1)
+    header = report.text.splitlines()[1].split()
+    for label in ("render/embree", "view/embree", "raster/embree", "GL/embree", "render/GL"):
+        assert label in header
+    (row,) = report.data["rows"]
+    assert row["size"] == 64 and row["embree_ms"] > 0 and row["raster_ms"] > 0
+    skipped = gl_available()
+    assert (skipped in report.text) if skipped else row["gl_ms"] > 0

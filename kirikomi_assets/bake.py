@@ -98,18 +98,22 @@ def band_coverage_at_points(setup: HighlightSetup, camera: Camera, points: np.nd
 
 def band_alpha_at_points(setup: HighlightSetup, camera: Camera, points: np.ndarray, weights: np.ndarray,
                          texels: np.ndarray, out: np.ndarray) -> None:
-    """``out[texels] = weights * band_coverage_at_points(...)``, by the compiled kernel where numba is there
-    (the same band and sphere functions, per texel, in float64), else with numpy.
+    """``out[texels] = weights * band_coverage_at_points(...)``, by the compiled kernel (the same band and sphere
+    functions, per texel, in float64) once it pays (``render.renderer.kernels_for``), else with numpy.
 
     Args:
         points: shape (n, 3), float64, world space; weights: shape (n,), float32 (mask x opacity);
         texels: shape (n,), int64, flat texel indices; out: shape (size * size,), float32.
     """
-    from .render.renderer import compiled_kernels
+    import time
 
-    kernels = compiled_kernels()
+    from .render.renderer import kernels_for, spent_in_numpy
+
+    kernels = kernels_for(None)
     if kernels is None:
+        t0 = time.perf_counter()
         out[texels] = band_coverage_at_points(setup, camera, points) * weights
+        spent_in_numpy(time.perf_counter() - t0)
         return
     terms = view_terms_for(setup, camera)
     band = np.array([*setup.frame.up, *terms.cut_direction, terms.f, terms.m + setup.params.cut,

@@ -40,9 +40,13 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
     from functools import partial
 
     from .render.gl_peer import GLPeer, gl_available
+    from .render.renderer import compiled_kernels
     from .render.scene import EmbreeVisibility, embree_available
 
     face_counts = (faces,) if isinstance(faces, int) else tuple(faces)
+    kernels = compiled_kernels()
+    if kernels is not None:
+        kernels.warm_up()  # numba's import and the kernels' loading are start-up costs, not a view's
     gl_note = gl_available() if gl else "GL peer not asked for"
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -61,7 +65,7 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
             camera = named_camera("front", setup.frame, setup.sphere)
             notes.append(f"{scene.face_count} triangles: BVH build {1000 * bvh_time:.0f} ms, once per character")
             for size in sizes:
-                options = RenderOptions(width=size, height=size)
+                options = RenderOptions(width=size, height=size, fused=True)
                 numpy_options = dataclasses.replace(options, fused=False)
                 fb = FrameBuffers(scene, setup, camera, size, size)
                 directions = fb.get("rays")
@@ -123,6 +127,45 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
     if gl_note:
         lines.append(gl_note)
     return BenchReport(text="\n".join(lines), data={"repeat": repeat, "rows": rows, "gl": gl_note or "measured"})
+
+
+# ---------------------------------------------------------------------------------------------------
+# short commands against the imports they cannot avoid
+# ---------------------------------------------------------------------------------------------------
+def bench_startup(repeat: int = 5, progress=lambda m, i, n: None) -> BenchReport:
+    """Wall time of ``kirikomi process`` (the built-in demo) and ``kirikomi validate`` (its layer), each a fresh
+    process, against a process that only imports numpy, Pillow and pxr; interleaved, medians and ratios."""
+    import subprocess
+    import sys
+
+    exe = [sys.executable, "-c", "import sys; from kirikomi_assets.cli import main; sys.exit(main(sys.argv[1:]))"]
+    with tempfile.TemporaryDirectory() as tmp:
+        commands = {
+            "imports": [sys.executable, "-c", "import numpy, PIL.Image, pxr.Usd"],
+            "process": [*exe, "process", "-q", "-o", f"{tmp}/out"],
+            "validate": [*exe, "validate", "-q", f"{tmp}/out/kirikomi.usda"],
+            "validate_glb": [*exe, "validate", "-q", f"{tmp}/demo.glb"],
+        }
+        subprocess.run([*exe, "demo", "-o", f"{tmp}/demo.glb"], check=True, capture_output=True)
+        for cmd in commands.values():  # warm the disk caches and numba's
+            subprocess.run(cmd, check=True, capture_output=True)
+        samples: dict[str, list[float]] = {k: [] for k in commands}
+        for k in range(repeat):
+            progress(f"run {k + 1}/{repeat}", k, repeat)
+            for name, cmd in commands.items():
+                t = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True)
+                samples[name].append(time.perf_counter() - t)
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    lines = [f"kirikomi bench startup: fresh processes, median of {repeat}, interleaved",
+             f"{'command':>34} {'s':>7} {'x imports':>10}"]
+    labels = {"imports": "import numpy, PIL.Image, pxr.Usd", "process": "kirikomi process -o OUT (demo)",
+              "validate": "kirikomi validate OUT/kirikomi.usda", "validate_glb": "kirikomi validate demo.glb"}
+    for name, label in labels.items():
+        lines.append(f"{label:>34} {med[name]:>7.3f} {med[name] / med['imports']:>10.2f}")
+    return BenchReport(text="\n".join(lines), data={"repeat": repeat, "median_s": med,
+                                                     "ratio_to_imports": {k: v / med["imports"]
+                                                                          for k, v in med.items()}})
 
 
 # ---------------------------------------------------------------------------------------------------

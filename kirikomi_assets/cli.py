@@ -377,6 +377,8 @@ def cmd_bench(args) -> int:
     if args.bench == "bake":
         report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
                                   plot=args.plot, k=args.k, progress=progress)
+    elif args.bench == "startup":
+        report = bench.bench_startup(repeat=args.repeat, progress=progress)
     elif args.bench == "accuracy":
         report = bench.bench_accuracy(size=args.size, repeat=args.repeat, reference_samples=args.reference_samples,
                                       faces=args.faces, plot=args.plot, progress=progress)
@@ -525,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
 
-    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake)",
+    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | startup | accuracy | bake)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "
                                    "its own options: kirikomi bench render --help.",
                        epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
@@ -551,6 +553,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="image sizes (512 1024)")
     b.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
     b.add_argument("--no-gl", action="store_true", help="leave out the OpenGL peer")
+    b = add("startup", "time of short commands vs importing numpy, Pillow and pxr",
+            "Wall time of kirikomi process on the built-in demo and kirikomi validate on its layer (and on the demo "
+            "as a GLB), each a fresh process, next to a process that only imports numpy, Pillow and pxr; "
+            "interleaved, medians and ratios.", cmd_bench, "kirikomi bench startup --repeat 7", parent=benches)
+    b.add_argument("--repeat", type=int, default=5, help="timed repetitions of each command (5)")
+    b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b = add_bench("accuracy", "band-edge error of each anti-aliasing setting, and its time",
                   "For each band-edge setting (hard/analytic x rays per pixel), the error of the band against a "
                   "high-sample reference on edge pixels, time per view and ratio to the cheapest.",

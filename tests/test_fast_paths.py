@@ -58,7 +58,7 @@ def test_compiled_kernel_draws_the_numpy_passes_picture(textured, effects, edge,
     _, setup, scene = textured
     s = with_effects(setup, effects)
     for cam in (named_camera("front", setup.frame, setup.sphere), orbit_camera(setup.frame, setup.sphere, 35, 20)):
-        options = RenderOptions(width=SIZE, height=SIZE, band_edge=edge, samples=samples)
+        options = RenderOptions(width=SIZE, height=SIZE, band_edge=edge, samples=samples, fused=True)
         fast = render_view(scene, s, cam, options)
         slow = render_view(scene, s, cam, dataclasses.replace(options, fused=False))
         assert rgb8_difference(fast, slow).max() <= 1, "more than 1/255 apart"
@@ -76,7 +76,7 @@ def test_compiled_kernel_draws_a_baked_band_like_the_numpy_passes(demo_setup):
     s = with_effects(setup, ("base", "baked", "mask"))
     s.hair = [dataclasses.replace(h, baked=textures[h.mask_file]) for h in setup.hair]
     scene = RenderScene(character, s)
-    fast = render_view(scene, s, cam, RenderOptions(width=SIZE, height=SIZE))
+    fast = render_view(scene, s, cam, RenderOptions(width=SIZE, height=SIZE, fused=True))
     slow = render_view(scene, s, cam, RenderOptions(width=SIZE, height=SIZE, fused=False))
     assert fast.highlight.max() > 0.3
     assert rgb8_difference(fast, slow).max() <= 1
@@ -87,7 +87,7 @@ def test_kept_buffers_of_a_kernel_render_are_the_numpy_passes_buffers(demo_setup
     character, setup = demo_setup
     scene = RenderScene(character, setup)
     cam = named_camera("side", setup.frame, setup.sphere)
-    fast = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE), keep_buffers=True)
+    fast = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE, fused=True), keep_buffers=True)
     slow = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE, fused=False), keep_buffers=True)
     for key in ("index", "face", "part", "hair"):
         assert np.array_equal(fast.buffers.get("pixels")[key], slow.buffers.get("pixels")[key])
@@ -192,6 +192,9 @@ def test_mask_build_matches_pillow(demo_setup):
 
 
 def test_bake_kernel_gives_the_numpy_band(demo_setup):
+    from kirikomi_assets.render.renderer import compiled_kernels
+
+    assert compiled_kernels() is not None  # loaded: band_alpha_at_points takes the compiled path
     character, setup = demo_setup
     part = character.part(setup.hair[0].part)
     surf = texel_surface(part.vertices, part.faces, setup.hair[0].uvs, 128)

@@ -191,5 +191,5 @@ def contact_sheet(images: list[tuple[str, np.ndarray]], columns: int | None = No
 
 def write_rgb8_png(path: str | os.PathLike, rgb8: np.ndarray) -> Path:
     with atomic_path(path) as tmp:
-        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", compress_level=6)
+        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", compress_level=1)  # contact sheets: speed
     return Path(path)

@@ -6,8 +6,8 @@ compute nothing of their own: the band (:func:`~kirikomi_assets.highlight.band_o
 sphere (:func:`.buffers.sphere_hit_point`) and the band's anti-aliased edge (:func:`.effects.pixel_fwidth`,
 :func:`.effects.slab_fraction`) are the very functions numpy runs, compiled here for scalars.
 
-Importing this module imports numba, which costs a few hundred ms: it is imported only when a view is
-rendered (or warmed up in the background by :func:`warm_up`). Kernels are compiled once and cached on disk
+Importing this module imports numba, which costs a few hundred ms: it is imported only when rendering
+pays for it (``renderer.kernels_for``). Kernels are compiled once and cached on disk
 (``cache=True``) in ``$KIRIKOMI_CACHE/numba-<hash of the sources>``, so that editing any of the compiled
 files invalidates the cache (numba alone only watches this file).
 
@@ -444,8 +444,8 @@ _WARM = threading.Event()
 
 
 def warm_up() -> None:
-    """Load every kernel (from the disk cache, or compile it) on a tiny view, so that the first real view
-    pays nothing. Safe to call from a background thread; later calls return at once."""
+    """Load every kernel (from the disk cache, or compile it) on tiny inputs, so that the first real view pays
+    nothing (benchmarks call it before timing). Later calls return at once."""
     if _WARM.is_set():
         return
     f32 = np.float32

@@ -35,7 +35,9 @@ class RenderOptions:
         band_edge: ``analytic`` (smooth edge from the screen-space derivative) or ``hard``.
         background: linear RGB.
         fused: render the built-in effects with the compiled per-pixel kernel (the same picture as the
-            numpy passes, within rounding); False forces the generic numpy passes.
+            numpy passes, within rounding): True always, False never (the generic numpy passes), None when
+            it pays (:func:`kernels_for`: once loaded, or once the numpy passes have cost this process about
+            what loading numba costs; a short command never loads it).
         backend: primary visibility for scenes built from these options (``pipeline.render_views``):
             ``auto`` (embree where installed, else the rasteriser), ``embree`` or ``raster``.
     """
@@ -45,7 +47,7 @@ class RenderOptions:
     samples: int = 1
     band_edge: str = "analytic"
     background: tuple[float, float, float] = BACKGROUND
-    fused: bool = True
+    fused: bool | None = None
     backend: str = "auto"
 
     def __post_init__(self) -> None:
@@ -109,6 +111,34 @@ def fusable(effects) -> bool:
     return None not in names and not ("highlight" in names and "baked" in names)
 
 
+#: seconds of numpy passes (after visibility) after which loading the compiled kernels pays for itself:
+#: about what importing numba and loading the cached kernels costs (0.3-0.5 s on the 2-core machine)
+KERNEL_BREAK_EVEN_S = 0.3
+_NUMPY_SECONDS = [0.0]
+
+
+def kernels_for(fused: bool | None):
+    """The kernels module when the compiled path should run, else None (see ``RenderOptions.fused``).
+
+    A rule of ski rental: until the numpy passes have cost :data:`KERNEL_BREAK_EVEN_S`, numba's import is not
+    worth it; after that the kernels are loaded, so a long run pays at most about twice the best choice, and
+    a short command (a preview, a validation sweep of small images) never imports numba at all.
+    """
+    import sys
+
+    if fused is False:
+        return None
+    if fused is True or "kirikomi_assets.render.kernels" in sys.modules or \
+            _NUMPY_SECONDS[0] >= KERNEL_BREAK_EVEN_S:
+        return compiled_kernels()
+    return None
+
+
+def spent_in_numpy(seconds: float) -> None:
+    """Count time the numpy passes took where the kernels would have run (see :func:`kernels_for`)."""
+    _NUMPY_SECONDS[0] += seconds
+
+
 def compiled_kernels():
     """The kernels module (imports numba on first use), or None where numba cannot be imported."""
     if not _KERNELS:
@@ -118,19 +148,6 @@ def compiled_kernels():
             kernels = None
         _KERNELS.append(kernels)
     return _KERNELS[0]
-
-
-def warm_up_in_background() -> None:
-    """Import numba and load the compiled kernels on a background thread (a command that will render calls
-    this first, so that loading overlaps its reading and fitting)."""
-    import threading
-
-    def warm():
-        k = compiled_kernels()
-        if k is not None:
-            k.warm_up()
-
-    threading.Thread(target=warm, name="kirikomi-warm-up", daemon=True).start()
 
 
 def _row_bands(height: int, width: int) -> list[tuple[int, int]]:
@@ -252,7 +269,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     provided = {e.provides for e in effects}
     effects = [e for e in effects if e.modifies is None or e.modifies in provided]
     fb.allowed = closure({"pixels"} | {r for e in effects for r in e.requires})
-    if options.fused and fusable(effects) and compiled_kernels() is not None:
+    fused = fusable(effects)
+    if fused and kernels_for(options.fused) is not None:
         return _render_fused(fb, effects, options, keep_buffers)
 
     timings: dict[str, float] = {}
@@ -281,6 +299,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     alpha = _downsample(alpha.reshape(h, w), s)
     hair = _downsample(hair.reshape(h, w), s)
     timings["composite"] = time.perf_counter() - t0
+    if fused:
+        spent_in_numpy(timings["effects"] + timings["composite"])
     result = RenderResult(camera=camera, color=np.ascontiguousarray(color), highlight=alpha, hair=hair,
                           passes_run=list(fb.passes_run), effects_run=[e.name for e in effects], timings=timings,
                           view_terms=getattr(fb, "view_terms", None))

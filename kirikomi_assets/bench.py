@@ -82,11 +82,13 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
                     if step:
                         step()
                 samples: dict[str, list[float]] = {k: [] for k in ("view", "render", "visibility", "effects",
-                                                                   "composite", "write", *steps)}
+                                                                   "composite", "write", "render_cpu",
+                                                                   "embree_cpu", *steps)}
                 for k in range(repeat):
                     progress(f"{scene.face_count} triangles, {size}x{size}: run {k + 1}/{repeat}", k, repeat)
-                    t = time.perf_counter()
+                    t, cpu = time.perf_counter(), time.process_time()
                     result = render_view(scene, setup, camera, options)
+                    samples["render_cpu"].append(time.process_time() - cpu)
                     t_write = time.perf_counter()
                     write_png(Path(tmp) / "view.png", result.color)
                     end = time.perf_counter()
@@ -97,21 +99,25 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
                         samples[part].append(result.timings[part])
                     for name, step in steps.items():
                         if name != "view" and step:
-                            t = time.perf_counter()
+                            t, cpu = time.perf_counter(), time.process_time()
                             step()
                             samples[name].append(time.perf_counter() - t)
+                            if name == "embree":
+                                samples["embree_cpu"].append(time.process_time() - cpu)
                 med = {k: statistics.median(v) if v else float("nan") for k, v in samples.items()}
                 row = {"faces": scene.face_count, "size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()}}
                 for name in ("render", "view", "raster", "numpy", "gl"):
                     row[f"ratio_{name}_to_embree"] = med[name] / med["embree"]
                 row["ratio_render_to_gl"] = med["render"] / med["gl"]
+                row["ratio_render_cpu_to_embree_cpu"] = med["render_cpu"] / med["embree_cpu"]
                 rows.append(row)
     header = (f"kirikomi bench render: demo character, front view, 1 ray/pixel, analytic band edge, effects "
               f"{','.join(HighlightParams().effects)}; median of {repeat}, interleaved")
     cols = {"faces": "triangles", "size": "size", "view_ms": "view ms", "render_ms": "render ms",
             "visibility_ms": "visibility", "effects_ms": "effects", "write_ms": "PNG write",
             "embree_ms": "embree alone", "ratio_render_to_embree": "render/embree",
-            "ratio_view_to_embree": "view/embree", "numpy_ms": "numpy passes", "raster_ms": "raster render",
+            "ratio_view_to_embree": "view/embree", "ratio_render_cpu_to_embree_cpu": "CPU render/e.",
+            "numpy_ms": "numpy passes", "raster_ms": "raster render",
             "ratio_raster_to_embree": "raster/embree", "gl_ms": "GL peer", "ratio_gl_to_embree": "GL/embree",
             "ratio_render_to_gl": "render/GL"}
     lines = [header, " ".join(f"{label:>13}" for label in cols.values())]
@@ -122,7 +128,8 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
                  "numpy passes = the same view through the generic numpy passes; raster render = the same view with "
                  "the rasteriser backend (where embree is missing); GL peer = the view as a fragment shader on Mesa "
                  "llvmpipe, read back. Visibility/effects split the render's wall time in proportion to their "
-                 "thread time.")
+                 "thread time. CPU render/e. = the render's CPU time (all threads) over embree alone's: the work "
+                 "ratio, which machine load does not skew; render/embree below it is the cores' doing.")
     lines += notes
     if gl_note:
         lines.append(gl_note)
@@ -269,9 +276,13 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
 
     from PIL import Image
 
-    from .bake import BakedView, bake_view, blend_baked, fibonacci_views, head_direction, lookup_weights
+    from .bake import BakedView, bake_to_dir, bake_view, blend_baked, fibonacci_views, head_direction, lookup_weights
     from .render.images import linear_to_srgb
+    from .render.renderer import compiled_kernels
 
+    kernels = compiled_kernels()
+    if kernels is not None:
+        kernels.warm_up()  # a bake of many views runs compiled: measure that, without numba's start-up
     character = generate_demo(DemoOptions(faces=faces))
     _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
     scene = RenderScene(character, setup)
@@ -286,7 +297,7 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
     mask_file = setup.hair[0].mask_file
     rows = []
     total = len(sizes) * len(counts)
-    setup_times = {}
+    setup_times, files_ms = {}, {}
     for si, size in enumerate(sizes):
         surfaces: dict = {}
         # the UV rasterisation, mask resampling and dilation map are per layout, not per view: paid once
@@ -324,11 +335,24 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
             rows.append({"views": n, "size": size, "mean_error": float(np.mean(errors)),
                          "p95_error": float(np.mean(p95s)), "band_iou": float(np.mean(ious)), "bake_s": bake_s,
                          "mbytes": float(np.mean(nbytes)) * n / 1e6})
+        # the whole per-view step of `kirikomi bake` (band, dilation, input hash, PNG, index), layout excluded:
+        # N views minus one view, over N - 1
+        views = fibonacci_views(max(counts), 6.76, 30.0)
+        if len(views) > 1:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                bake_to_dir(character, setup, views[:1], size, Path(tmp) / "one")
+                one = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                bake_to_dir(character, setup, views, size, Path(tmp) / "all")
+                files_ms[size] = 1000 * (time.perf_counter() - t0 - one) / (len(views) - 1)
     header = (f"kirikomi bench bake: demo {scene.face_count} triangles; {held_out} held-out random views (yaw any, "
               f"pitch -40..40) at {image}^2; look-up = {k} nearest of a Fibonacci view set, inverse-angle weights; "
               "errors of the band opacity over hair pixels; bytes = PNG (mean of up to 4 textures x views); "
               "bake s excludes the once-per-layout UV rasterisation: "
-              + ", ".join(f"{sz}^2 {t:.2f} s" for sz, t in setup_times.items()))
+              + ", ".join(f"{sz}^2 {t:.2f} s" for sz, t in setup_times.items())
+              + "; with files (band, dilation, input hash, PNG, index; layout excluded): "
+              + ", ".join(f"{sz}^2 {t:.1f} ms/view" for sz, t in files_ms.items()))
     lines = [header, f"{'views':>6} {'size':>6} {'mean err':>9} {'p95 err':>8} {'band IoU':>9} {'bake s':>8} "
                      f"{'MB':>8}"]
     for r in rows:
@@ -338,7 +362,7 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
         write_bake_plot(rows, plot, header.split(";")[0])
         lines.append(f"plot: {plot}")
     return BenchReport(text="\n".join(lines), data={"rows": rows, "held_out": held_out, "k": k,
-                                                     "layout_setup_s": setup_times})
+                                                     "layout_setup_s": setup_times, "files_ms_per_view": files_ms})
 
 
 def write_bake_plot(rows: list[dict], path: str, title: str = "") -> None:

@@ -112,8 +112,8 @@ def fusable(effects) -> bool:
 
 
 #: seconds of numpy passes (after visibility) after which loading the compiled kernels pays for itself:
-#: about what importing numba and loading the cached kernels costs (0.3-0.5 s on the 2-core machine)
-KERNEL_BREAK_EVEN_S = 0.3
+#: about what importing numba and loading the cached kernels costs (0.4-0.7 s measured on the 2-core machine)
+KERNEL_BREAK_EVEN_S = 0.5
 _NUMPY_SECONDS = [0.0]
 
 

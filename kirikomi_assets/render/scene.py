@@ -102,7 +102,12 @@ class EmbreeVisibility:
         Large bundles are split over ``threads`` (default: the machine's cores, at most 4): embreex
         releases the GIL while embree traces, so threads run in parallel (2 cores: ~1.9x on 512^2).
         """
-        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        origins = np.asarray(origins, dtype=np.float32)
+        if origins.ndim == 2 and origins.strides[0] == 0:  # one eye for every ray: a stride-0 view, no copy
+            eye = np.ascontiguousarray(origins[:1])
+            origins = np.lib.stride_tricks.as_strided(eye, shape=origins.shape, strides=(0, 4), writeable=True)
+        else:
+            origins = np.ascontiguousarray(origins)
         directions = np.ascontiguousarray(directions, dtype=np.float32)
         n = len(directions)
         workers = min(threads or _WORKERS, _WORKERS, max(1, n // 32768))

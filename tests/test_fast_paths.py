@@ -221,3 +221,18 @@ def test_bench_render_prints_the_side_by_side_table():
     assert row["size"] == 64 and row["embree_ms"] > 0 and row["raster_ms"] > 0
     skipped = gl_available()
     assert (skipped in report.text) if skipped else row["gl_ms"] > 0
+
+
+def test_compiled_kernel_on_a_real_textured_character():
+    from kirikomi_assets.pipeline import load_setup
+
+    from .conftest import shared_asset
+
+    character, setup, _ = load_setup(shared_asset("godette_lowpoly.vrm"), None)
+    scene = RenderScene(character, setup)
+    assert scene.textures
+    cam = named_camera("diagonal", setup.frame, setup.sphere)
+    fast = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE, fused=True))
+    slow = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE, fused=False))
+    assert rgb8_difference(fast, slow).max() <= 1
+    assert np.abs(fast.highlight - slow.highlight).max() <= 1 / 255

@@ -26,16 +26,25 @@ _HERE = Path(__file__).resolve().parent
 _SOURCES = (_HERE / "kernels.py", _HERE / "buffers.py", _HERE / "effects.py", _HERE.parent / "highlight.py")
 
 
-def _cache_dir() -> str:
+def _cache_dir() -> str | None:
+    """Where the compiled kernels are cached, or None where that folder cannot be made (numba then uses its
+    own places: beside this file, or the user's cache)."""
     from ..masks import default_cache_dir
 
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in _SOURCES)).hexdigest()[:16]
-    return str(default_cache_dir() / f"numba-{digest}")
+    path = default_cache_dir() / f"numba-{digest}"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return str(path) if os.access(path, os.W_OK) else None
 
 
-if "numba" not in __import__("sys").modules:
+if "numba" not in __import__("sys").modules and "NUMBA_CACHE_DIR" not in os.environ:
     # read by numba when it is imported; a caller that set it (or imported numba first) keeps its own
-    os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
+    _where = _cache_dir()
+    if _where:
+        os.environ["NUMBA_CACHE_DIR"] = _where
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402

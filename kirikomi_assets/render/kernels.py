@@ -283,18 +283,14 @@ def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, local, f
     a0, a1, a2, c0, c1, c2, centre, m_plus_cut, half_max = (band[0], band[1], band[2], band[3], band[4], band[5],
                                                            band[6], band[7], band[8])
     opacity32 = F32(opacity)
-    # the band at the rows above, at and below the current one, filled as the edge filter asks for it
+    # the band at the rows above, at and below the current one, filled as the edge filter asks for it: a ring
+    # of three rows (row r in slot r % 3), each value tagged with its row, so nothing is cleared as rows go by
     rows_x = np.empty((3, width))
     rows_hw = np.empty((3, width))
-    rows_done = np.zeros((3, width), np.bool_)
+    rows_tag = np.full((3, width), -2, np.int64)
     near = np.empty(5)
     traced = 0
     for row in range(row0, row1):
-        if row > row0:  # slide the three-row cache down by one row
-            rows_x[0:2] = rows_x[1:3]
-            rows_hw[0:2] = rows_hw[1:3]
-            rows_done[0:2] = rows_done[1:3]
-            rows_done[2] = False
         for col in range(width):
             k = (row - row0) * width + col
             pixel = row * width + col
@@ -352,12 +348,12 @@ def shade_rows(row0, row1, width, height, tan_x, tan_y, fwd, right, up, local, f
                                 if cc < 0 or cc >= width:
                                     near[q] = np.nan
                                     continue
-                                cache = 1 + _DR[q]
-                                if not rows_done[cache, cc]:
+                                cache = rr % 3
+                                if rows_tag[cache, cc] != rr:
                                     xq, hq = _band_x(rr, cc, width, height, tan_x, tan_y, f0, f1, f2, r0, r1, r2,
                                                      u0, u1, u2, o0, o1, o2, c, a0, a1, a2, c0, c1, c2, centre,
                                                      m_plus_cut, half_max)
-                                    rows_x[cache, cc], rows_hw[cache, cc], rows_done[cache, cc] = xq, hq, True
+                                    rows_x[cache, cc], rows_hw[cache, cc], rows_tag[cache, cc] = xq, hq, rr
                                 near[q] = rows_x[cache, cc]
                                 if q == 0:
                                     hw = rows_hw[cache, cc]

@@ -14,10 +14,11 @@ import numpy as np
 
 from .. import plugins
 from ..errors import ParameterError
+from ..highlight import view_terms_for
 from ..setup import HighlightSetup
 from .buffers import FrameBuffers, closure
 from .camera import Camera
-from .effects import FrameState
+from .effects import BakedBand, BaseShading, FrameState, HairMask, KirikomiHighlight
 from .scene import RenderScene
 
 BACKGROUND = (0.78, 0.80, 0.84)
@@ -33,6 +34,12 @@ class RenderOptions:
         samples: rays per pixel along each axis (1 = one ray per pixel; 3 = 9 rays).
         band_edge: ``analytic`` (smooth edge from the screen-space derivative) or ``hard``.
         background: linear RGB.
+        fused: render the built-in effects with the compiled per-pixel kernel (the same picture as the
+            numpy passes, within rounding): True always, False never (the generic numpy passes), None when
+            it pays (:func:`kernels_for`: once loaded, or once the numpy passes have cost this process about
+            what loading numba costs; a short command never loads it).
+        backend: primary visibility for scenes built from these options (``pipeline.render_views``):
+            ``auto`` (embree where installed, else the rasteriser), ``embree`` or ``raster``.
     """
 
     width: int = 512
@@ -40,6 +47,8 @@ class RenderOptions:
     samples: int = 1
     band_edge: str = "analytic"
     background: tuple[float, float, float] = BACKGROUND
+    fused: bool | None = None
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -48,6 +57,10 @@ class RenderOptions:
                 raise ParameterError(f"render option '{name}' must be an integer in [8, 8192], got {v!r}")
         if not isinstance(self.samples, int) or not 1 <= self.samples <= 16:
             raise ParameterError(f"render option 'samples' must be an integer in [1, 16], got {self.samples!r}")
+        from .scene import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ParameterError(f"render option 'backend' must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.band_edge not in BAND_EDGES:
             raise ParameterError(f"render option 'band_edge' must be one of {', '.join(BAND_EDGES)}, "
                                  f"got {self.band_edge!r}")
@@ -85,6 +98,152 @@ def enabled_effects(names) -> list:
     return sorted(effects, key=lambda e: e.order)
 
 
+#: The built-in effects the compiled kernel does itself (exact types: a subclass may change ``apply``).
+FUSED_EFFECTS = {BaseShading: "base", KirikomiHighlight: "highlight", HairMask: "mask", BakedBand: "baked"}
+_KERNELS: list = []
+#: screen tile size (pixels) of the ray culling: tiles no triangle's projected bounds touch are not traced
+TILE = 8
+
+
+def fusable(effects) -> bool:
+    """Whether the compiled kernel can render this effect set: built-in effects only, one highlight provider."""
+    names = [FUSED_EFFECTS.get(type(e)) for e in effects]
+    return None not in names and not ("highlight" in names and "baked" in names)
+
+
+#: seconds of numpy passes (after visibility) after which loading the compiled kernels pays for itself:
+#: about what importing numba and loading the cached kernels costs (0.4-0.7 s measured on the 2-core machine)
+KERNEL_BREAK_EVEN_S = 0.5
+_NUMPY_SECONDS = [0.0]
+
+
+def kernels_for(fused: bool | None):
+    """The kernels module when the compiled path should run, else None (see ``RenderOptions.fused``).
+
+    A rule of ski rental: until the numpy passes have cost :data:`KERNEL_BREAK_EVEN_S`, numba's import is not
+    worth it; after that the kernels are loaded, so a long run pays at most about twice the best choice, and
+    a short command (a preview, a validation sweep of small images) never imports numba at all.
+    """
+    import sys
+
+    if fused is False:
+        return None
+    if fused is True or "kirikomi_assets.render.kernels" in sys.modules or \
+            _NUMPY_SECONDS[0] >= KERNEL_BREAK_EVEN_S:
+        return compiled_kernels()
+    return None
+
+
+def spent_in_numpy(seconds: float) -> None:
+    """Count time the numpy passes took where the kernels would have run (see :func:`kernels_for`)."""
+    _NUMPY_SECONDS[0] += seconds
+
+
+def compiled_kernels():
+    """The kernels module (imports numba on first use), or None where numba cannot be imported."""
+    if not _KERNELS:
+        try:
+            from . import kernels
+        except ImportError:  # no numba on this platform: the numpy passes draw the same picture
+            kernels = None
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
+
+
+def _row_bands(height: int, width: int) -> list[tuple[int, int]]:
+    """Row bands of a view for the worker threads: a few per core so an empty band (background) does not
+    leave a core idle; one band for small views, where a thread costs more than it saves."""
+    from .scene import _WORKERS
+
+    count = 1 if height * width < 65536 else min(height, 4 * _WORKERS)
+    edges = np.linspace(0, height, count + 1).astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def _render_fused(fb: FrameBuffers, effects, options: RenderOptions, keep_buffers: bool) -> RenderResult:
+    """One view through the compiled kernel: per row band (on the worker threads), primary visibility and
+    then the whole composite of those rows. The buffers the effects declared are computed inside the kernel,
+    per pixel; ``passes_run`` lists them as the numpy passes would have."""
+    from .scene import Hits, _pool
+
+    kernels = compiled_kernels()
+    scene, setup, camera, grid = fb.scene, fb.setup, fb.camera, fb.grid
+    params = setup.params
+    names = {FUSED_EFFECTS[type(e)] for e in effects}
+    w, h, s = fb.width, fb.height, options.samples
+    n = w * h
+    terms = None
+    band = np.zeros(9)
+    if "highlight" in names:
+        terms = view_terms_for(setup, camera)
+        band[0:3], band[3:6] = setup.frame.up, terms.cut_direction
+        band[6:9] = terms.f, terms.m + params.cut, params.width * 0.5
+    o = fb.eye / setup.sphere.radius
+    textures = scene.packed_textures()
+    masks = scene.packed_masks()
+    baked = kernels.pack_images([t.baked if t.baked is not None else None for t in setup.hair] if "baked" in names
+                                else [], 4)
+    light = BaseShading.light(camera)
+    color = np.empty((3, n), np.float32)
+    highlight = np.empty(n, np.float32)
+    hair = np.empty(n, np.float32)
+    band_color = np.asarray(params.color, dtype=np.float32)
+    background = np.asarray(options.background, dtype=np.float32)
+
+    def rows(band_rows):
+        r0, r1 = band_rows
+        t0 = time.perf_counter()
+        local, hits = scene.visibility.view_hits(grid, r0, r1, tiles, TILE)
+        t1 = time.perf_counter()
+        kernels.shade_rows(r0, r1, w, h, grid.tan_x, grid.tan_y, grid.forward, grid.right, grid.up,
+                           local, hits.face, hits.u, hits.v,
+                           scene.faces, scene.face_part, scene.part_color, scene.part_is_hair, scene.hair_slot,
+                           scene.part_texture, scene.normals_t, scene.texture_uvs_t, scene.mask_uvs_t,
+                           *textures, *masks, *baked, "base" in names, "highlight" in names,
+                           "mask" in names, "baked" in names, options.band_edge == "hard",
+                           light, o, float(o @ o - 1.0), band, band_color, float(params.opacity), background,
+                           color, highlight, hair)
+        return t1 - t0, time.perf_counter() - t1, (r0, local, hits)
+
+    t0 = time.perf_counter()
+    tiles = scene.covered_tiles(grid, TILE)
+    cull = time.perf_counter() - t0
+    bands = _row_bands(h, w)
+    spent = [rows(b) for b in bands] if len(bands) == 1 else list(_pool().map(rows, bands))
+    wall = time.perf_counter() - t0
+    trace, shade = sum(a for a, _, _ in spent), sum(b for _, b, _ in spent)
+    # the bands overlap on the threads: split the wall time in proportion to the time each stage took
+    timings = {"visibility": cull + (wall - cull) * trace / max(trace + shade, 1e-12),
+               "effects": (wall - cull) * shade / max(trace + shade, 1e-12)}
+    t0 = time.perf_counter()
+    color_out = _downsample(color.reshape(3, h, w), s)
+    alpha = _downsample(highlight.reshape(h, w), s)
+    hair_out = _downsample(hair.reshape(h, w), s)
+    timings["composite"] = time.perf_counter() - t0
+
+    if keep_buffers:  # later passes (a validator's measures) start from the hits
+        full = Hits(face=np.full(n, -1, np.int32), u=np.zeros(n, np.float32), v=np.zeros(n, np.float32),
+                    t=np.full(n, np.float32(1e37)))
+        for r0, local, hits in (c[2] for c in spent):
+            at = r0 * w + local
+            full.face[at], full.u[at], full.v[at], full.t[at] = hits.face, hits.u, hits.v, hits.t
+        fb._cache["hits"] = full
+    ran = ["rays", "hits", "pixels"]
+    for e in effects:
+        ran += [r for r in e.requires if r not in ran]
+    if "texture_uvs" in ran and not scene.textures:
+        ran.remove("texture_uvs")
+    fb.passes_run = ran
+    fb.view_terms = terms
+    result = RenderResult(camera=camera, color=np.ascontiguousarray(color_out), highlight=alpha, hair=hair_out,
+                          passes_run=list(ran), effects_run=[e.name for e in effects], timings=timings,
+                          view_terms=terms)
+    if keep_buffers:
+        fb.allowed = None
+        result.buffers = fb
+    return result
+
+
 def _downsample(a: np.ndarray, s: int) -> np.ndarray:
     """Box filter over s x s blocks of the last two axes."""
     if s == 1:
@@ -110,6 +269,9 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     provided = {e.provides for e in effects}
     effects = [e for e in effects if e.modifies is None or e.modifies in provided]
     fb.allowed = closure({"pixels"} | {r for e in effects for r in e.requires})
+    fused = fusable(effects)
+    if fused and kernels_for(options.fused) is not None:
+        return _render_fused(fb, effects, options, keep_buffers)
 
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -137,6 +299,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     alpha = _downsample(alpha.reshape(h, w), s)
     hair = _downsample(hair.reshape(h, w), s)
     timings["composite"] = time.perf_counter() - t0
+    if fused:
+        spent_in_numpy(timings["effects"] + timings["composite"])
     result = RenderResult(camera=camera, color=np.ascontiguousarray(color), highlight=alpha, hair=hair,
                           passes_run=list(fb.passes_run), effects_run=[e.name for e in effects], timings=timings,
                           view_terms=getattr(fb, "view_terms", None))

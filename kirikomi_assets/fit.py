@@ -210,6 +210,7 @@ class FitResult:
         method: how the sphere was fitted (one line).
         candidates: every mesh with its role and reason.
         dropped_vertices: how many stray vertices the robust fit ignored.
+        band_color: how the band colour was chosen (set by ``pipeline.build_setup``; see ``band_color``).
     """
 
     head_parts: list[str]
@@ -219,6 +220,7 @@ class FitResult:
     method: str
     candidates: list[Candidate] = field(default_factory=list)
     dropped_vertices: int = 0
+    band_color: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {

@@ -28,6 +28,14 @@ from typing import Any
 from .errors import InputError, ParameterError
 
 SCHEMA_NAME = "kirikomi_params.schema.json"
+#: ``color=auto``: the band colour is derived from the hair's colour (``band_color.py``) and stored resolved
+AUTO = "auto"
+#: what an unresolved ``auto`` colour stands for where no hair colour is known (the USD schema's fallback,
+#: a setup made without a character): the pale blue that was the fixed default before ``auto``
+AUTO_COLOR_FALLBACK = (0.62, 0.74, 1.0)
+#: ``color=auto`` from a hair colour in sRGB HSV: ``v' = v + AUTO_LIGHTEN (1 - v)``, ``s' = AUTO_DESATURATE s``
+AUTO_LIGHTEN = 0.65
+AUTO_DESATURATE = 0.75
 
 
 @dataclass(frozen=True)
@@ -77,9 +85,11 @@ class ParameterSpec:
                 raise ParameterError(f"{label} must be <= {self.maximum:g}, got {value:g}")
             return value
         if self.kind == "color":
+            if value == AUTO:
+                return AUTO
             rgb = tuple(value) if isinstance(value, (list, tuple)) else None
             if rgb is None or len(rgb) != 3:
-                raise ParameterError(f"{label} must be three numbers (linear RGB), got {value!r}")
+                raise ParameterError(f"{label} must be three numbers (linear RGB) or 'auto', got {value!r}")
             for c in rgb:
                 if not isinstance(c, (int, float)) or isinstance(c, bool) or not math.isfinite(c) or not 0 <= c <= 1:
                     raise ParameterError(f"{label} components must lie in [0, 1], got {value!r}")
@@ -103,6 +113,8 @@ class ParameterSpec:
             hi = math.inf if self.maximum is None else self.maximum
             return min(max(float(value), lo), hi)
         if self.kind == "color":
+            if value == AUTO:
+                return AUTO
             try:
                 rgb = [float(c) for c in value]
             except (TypeError, ValueError):
@@ -141,8 +153,10 @@ PARAMETERS: tuple[ParameterSpec, ...] = (
                   minimum=-1.0, maximum=2.0, equation="2.5"),
     ParameterSpec("profile_length", "r", "number", 0.5, "how much length the band keeps seen from the side",
                   minimum=0.0, maximum=1.0, equation="2.9"),
-    ParameterSpec("color", "", "color", (0.62, 0.74, 1.0),
-                  "band colour: linear r,g,b in [0, 1], or #rrggbb (sRGB, converted)", usd_type="Color3d"),
+    ParameterSpec("color", "", "color", "auto",
+                  "band colour: auto (the hair's own colour under its mask, lighter and less saturated: in sRGB "
+                  f"HSV, value v + {AUTO_LIGHTEN:g} (1 - v), saturation x {AUTO_DESATURATE:g}; stored resolved), "
+                  "linear r,g,b in [0, 1], or #rrggbb (sRGB, converted)", usd_type="Color3d"),
     ParameterSpec("opacity", "", "number", 0.8, "band opacity over the hair colour", minimum=0.0, maximum=1.0),
     ParameterSpec("width_mode", "", "choice", "paper",
                   "paper: eq. 2.9 as printed (the back view as short as the side); mirrored: the back as long "
@@ -180,7 +194,9 @@ class HighlightParams:
 
     Numbers are in units of ``A.N`` (the sine of the latitude on the highlight sphere), so they do not
     depend on the character's size. ``color`` is linear RGB in [0, 1]; text colours ``#rrggbb`` are
-    read as sRGB and converted. The fields are the table's names, in its order (a test keeps them so).
+    read as sRGB and converted; ``"auto"`` (the default) asks for a colour derived from the hair's own
+    (:func:`kirikomi_assets.band_color.resolve_band_color`), which every step that builds a setup resolves
+    before anything is rendered or stored. The fields are the table's names, in its order (a test keeps them so).
     """
 
     width: float = _default("width")
@@ -189,7 +205,7 @@ class HighlightParams:
     lower_limit: float = _default("lower_limit")
     cut: float = _default("cut")
     profile_length: float = _default("profile_length")
-    color: tuple[float, float, float] = _default("color")
+    color: tuple[float, float, float] | str = _default("color")  # "auto" until resolved (band_color.py)
     opacity: float = _default("opacity")
     width_mode: str = _default("width_mode")
     cut_side: str = _default("cut_side")
@@ -241,9 +257,12 @@ def _srgb_to_linear(c: float) -> float:
 
 
 def parse_color(value: Any) -> tuple[float, float, float]:
-    """Colour from ``[r, g, b]`` (linear), ``"r,g,b"`` (linear) or ``"#rrggbb"`` (sRGB, converted)."""
+    """Colour from ``[r, g, b]`` (linear), ``"r,g,b"`` (linear) or ``"#rrggbb"`` (sRGB, converted); ``"auto"``
+    is passed through (resolved later, against the hair)."""
     if isinstance(value, str):
         text = value.strip()
+        if text.lower() == AUTO:
+            return AUTO  # type: ignore[return-value]
         if text.startswith("#"):
             if len(text) != 7:
                 raise ParameterError(f"parameter 'color': '{value}' is not #rrggbb")
@@ -292,9 +311,10 @@ def _json_property(spec: ParameterSpec, *, for_files: bool) -> dict:
     if spec.kind == "color":
         rgb = {"type": "array", "items": {"type": "number", "minimum": 0, "maximum": 1}, "minItems": 3,
                "maxItems": 3}
-        if not for_files:
+        if not for_files:  # stored values are resolved: always RGB
             return {"description": desc, **rgb}
-        return {"description": desc, "oneOf": [rgb, {"type": "string", "pattern": "^#[0-9a-fA-F]{6}$"}]}
+        return {"description": desc, "oneOf": [rgb, {"type": "string", "pattern": "^#[0-9a-fA-F]{6}$"},
+                                               {"const": AUTO}]}
     if spec.kind == "choice":
         return {"description": desc, "enum": list(spec.choices)}
     return {"description": desc, "type": "array", "items": {"type": "string", "minLength": 1}, "uniqueItems": True}
@@ -329,8 +349,14 @@ def extension_parameters_schema() -> dict:
             "properties": {p.name: _json_property(p, for_files=False) for p in band}}
 
 
+def stored_default(spec: ParameterSpec) -> Any:
+    """The default as a stored attribute holds it (an ``auto`` colour is stored resolved; its schema fallback
+    is :data:`AUTO_COLOR_FALLBACK`)."""
+    return AUTO_COLOR_FALLBACK if spec.kind == "color" and spec.default == AUTO else spec.default
+
+
 def _usd_value(spec: ParameterSpec) -> str:
-    d = spec.default
+    d = stored_default(spec)
     if spec.kind == "number":
         return f"{d:g}"
     if spec.kind == "color":
@@ -365,7 +391,7 @@ def cli_help() -> str:
         if spec.kind == "number":
             d = f"{spec.default:g}"
         elif spec.kind == "color":
-            d = ",".join(f"{c:g}" for c in spec.default)
+            d = spec.default if spec.default == AUTO else ",".join(f"{c:g}" for c in spec.default)
         elif spec.kind == "choice":
             d = spec.default
         else:

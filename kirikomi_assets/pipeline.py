@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .band_color import auto_band_color
 from .character import Character
 from .demo import DemoOptions, generate_demo
 from .errors import InputError
 from .fit import FitResult, detect_and_fit
 from .highlight import HighlightParams
 from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
+from .parameters import AUTO
 from .render.camera import THESIS_VIEWS, Camera, named_camera
 from .render.images import contact_sheet, write_exr, write_png, write_rgb8_png
 from .render.renderer import RenderOptions, RenderResult, render_view
@@ -106,8 +108,10 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
                          exclude=list(fit_options.exclude), detector=fit_options.detector)
     apply_sphere_override(fit, fit_options.sphere)
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
+    auto_color, note = auto_band_color(character, hair)
+    fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
-                           hair=hair, head_parts=fit.head_parts)
+                           hair=hair, head_parts=fit.head_parts, auto_color=auto_color)
     return fit, setup
 
 
@@ -128,6 +132,7 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
 
         character = read_usd(asset, time=time)
         setup = read_setup(Usd.Stage.Open(str(asset)), character)
+        setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
         return character, setup, None
@@ -316,6 +321,7 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
         "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
         "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist()},
         "parameters": setup.params.to_dict(),
+        "band_color": (fit.band_color if fit else None) or {"auto": False, "color": list(setup.params.color)},
         "views": [c.to_dict() for c in cameras],
         "files": files,
         "candidates": [c.__dict__ for c in fit.candidates] if fit else [],

@@ -96,7 +96,14 @@ class HairTarget:
 
 @dataclass
 class HighlightSetup:
-    """Everything needed to render the band on one character."""
+    """Everything needed to render the band on one character.
+
+    ``params.color`` is always RGB here. The steps that build a setup from a character resolve ``auto``
+    against the hair (:func:`kirikomi_assets.band_color.resolve_band_color`) and keep the result in
+    ``auto_color``; parameters assigned later with ``color="auto"`` (``setup.params = HighlightParams()``)
+    take ``auto_color``, or :data:`~kirikomi_assets.parameters.AUTO_COLOR_FALLBACK` for a setup made
+    without a character (no hair colour to derive from).
+    """
 
     sphere: Sphere
     frame: HeadFrame
@@ -104,9 +111,21 @@ class HighlightSetup:
     world_up: np.ndarray
     hair: list[HairTarget] = field(default_factory=list)
     head_parts: list[str] = field(default_factory=list)
+    auto_color: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         self.world_up = _unit(self.world_up, "world up vector Y")
+        self.params = self.params  # auto_color is known now: resolve an "auto" colour against it
+
+    def __setattr__(self, name, value) -> None:
+        if name == "params" and "auto_color" in self.__dict__:  # (during __init__, __post_init__ resolves)
+            from .parameters import AUTO, AUTO_COLOR_FALLBACK
+
+            if value.color == AUTO:
+                import dataclasses
+
+                value = dataclasses.replace(value, color=self.__dict__.get("auto_color") or AUTO_COLOR_FALLBACK)
+        super().__setattr__(name, value)
 
     def posed(self, motion: np.ndarray) -> HighlightSetup:
         """The setup carried by the head joint's motion (4x4, column vectors: posed @ rest^-1).
@@ -122,4 +141,4 @@ class HighlightSetup:
         sphere = Sphere(center=lin @ self.sphere.center + motion[:3, 3], radius=self.sphere.radius * scale)
         frame = HeadFrame(up=lin @ self.frame.up, forward=lin @ self.frame.forward)
         return HighlightSetup(sphere=sphere, frame=frame, params=self.params, world_up=self.world_up,
-                              hair=self.hair, head_parts=self.head_parts)
+                              hair=self.hair, head_parts=self.head_parts, auto_color=self.auto_color)

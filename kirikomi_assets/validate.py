@@ -185,8 +185,10 @@ def prepare(path: str, options: ValidateOptions):
         character = read_usd(path)
         setup = read_setup(Usd.Stage.Open(path), character, values=tolerant_values(raw))
         if options.overrides:
+            from .band_color import auto_band_color
             from .highlight import HighlightParams
 
+            setup.auto_color = auto_band_color(character, setup.hair)[0]  # for color=auto among the overrides
             setup.params = HighlightParams.from_dict(options.overrides, base=setup.params)
     else:
         character, setup, _ = load_setup(path, None, options.overrides)

@@ -97,7 +97,10 @@ def test_extension_round_trips_and_names_the_masks(tmp_path):
     params = HighlightParams(width=0.22, cut_side="left", opacity=0.5)
     summary, out = run(FIXTURES / "demo_small.glb", tmp_path / "o", params=params)
     ext = read_highlight_extension(out)
-    assert ext["parameters"] == {k: v for k, v in params.to_dict().items() if k != "effects"}
+    # color=auto (the default) is stored resolved, as RGB: the colour the summary reports
+    resolved = {**params.to_dict(), "color": summary["band_color"]["color"]}
+    assert summary["band_color"]["auto"] and len(ext["parameters"]["color"]) == 3
+    assert ext["parameters"] == {k: v for k, v in resolved.items() if k != "effects"}
     assert ext["effects"] == list(params.effects)
     assert ext["sphere"]["center"] == pytest.approx(summary["sphere"]["center"])
     doc, blob = read_container(out)

@@ -15,6 +15,7 @@ from kirikomi_assets.parameters import (
     HighlightParams,
     cli_help,
     params_file_schema,
+    stored_default,
     table,
     tolerant_values,
 )
@@ -46,7 +47,8 @@ def test_generated_usd_schema_has_every_parameter_with_type_default_and_tokens()
         default = attr.default
         if spec.kind in ("color", "names"):
             default = tuple(default)
-        assert default == pytest.approx(spec.default) if spec.kind != "names" else default == spec.default
+        stored = stored_default(spec)  # an auto colour is stored resolved: the schema holds its fallback
+        assert default == pytest.approx(stored) if spec.kind != "names" else default == stored
         assert (attr.variability == Sdf.VariabilityUniform) == spec.uniform, spec.name
         if spec.choices:
             assert list(attr.allowedTokens) == list(spec.choices)

@@ -1,0 +1,136 @@
+"""``color=auto``: the band colour derived from the hair's own colour.
+
+The thesis (§2.3) notes that in current anime the highlight "is not coloured white but a semi-transparent
+colour similar to the hair's colour", and lets the user pick it on a colour circle. ``auto`` (the default)
+picks it from the hair:
+
+1. **hair colour** ``c``: the hair's base colour texture (times the material's base colour factor), or the
+   base colour alone where there is no texture, sampled at seven points of every hair triangle (centroid,
+   three points towards the corners, three edge midpoints) and averaged in linear RGB, weighted by the
+   triangle's rest-pose area times the hair mask at that point, so texels the mask paints black (no band)
+   do not colour the band;
+2. **band colour**: ``c`` in sRGB, as hue / saturation / value (HSV), made lighter and slightly less
+   saturated, ``v' = v + LIGHTEN (1 - v)``, ``s' = DESATURATE s``, hue kept, back to linear RGB.
+
+With ``LIGHTEN = 0.65`` and ``DESATURATE = 0.75`` dark-blue hair (sRGB 89, 111, 173) gets a light blue
+band (144, 166, 226), brown hair (97, 63, 39) a tan one (200, 147, 110), black hair (25, 25, 29) a light
+grey one (161, 161, 176); HSV keeps the hue readable where lightening in HLS washes it out to grey
+(compared on the demo and the shared VRM at 0.5/0.8, 0.65/0.75 and 0.75/0.6: the first hardly shows on
+mid-blue hair, the last is nearly white). Near-white hair
+gets a near-white band that hardly shows: set a colour by hand there. An explicit colour
+(``--set color=#ffeedd``) always wins; the resolved value is what the USD layer and the glTF extension store
+(both keep plain RGB).
+"""
+
+from __future__ import annotations
+
+import colorsys
+import dataclasses
+
+import numpy as np
+
+from .geometry import sample_nearest
+from .parameters import AUTO, AUTO_DESATURATE, AUTO_LIGHTEN, HighlightParams
+
+#: v' = v + LIGHTEN * (1 - v), in sRGB HSV (the parameter table's constant, named here as the module doc does)
+LIGHTEN = AUTO_LIGHTEN
+#: s' = DESATURATE * s, in sRGB HSV
+DESATURATE = AUTO_DESATURATE
+
+#: barycentric sample points per triangle (centroid, towards each corner, each edge midpoint)
+_SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3],
+                     [0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]])
+
+
+def _srgb(linear: np.ndarray) -> np.ndarray:
+    c = np.clip(linear, 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+
+
+def _linear(srgb: np.ndarray) -> np.ndarray:
+    c = np.clip(srgb, 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
+
+
+def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
+    """The band colour for a hair colour (module doc, step 2).
+
+    Args:
+        hair_linear: shape (3,), linear RGB in [0, 1].
+    Returns:
+        linear RGB in [0, 1].
+    """
+    r, g, b = _srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
+    h, s, v = colorsys.rgb_to_hsv(float(r), float(g), float(b))
+    out = colorsys.hsv_to_rgb(h, DESATURATE * s, v + LIGHTEN * (1.0 - v))
+    return tuple(float(c) for c in np.clip(_linear(np.array(out)), 0.0, 1.0))  # type: ignore[return-value]
+
+
+def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:
+    """The hair's colour under its masks (module doc, step 1).
+
+    Args:
+        character: the loaded :class:`~kirikomi_assets.character.Character` (materials, textures, source UVs).
+        hair_targets: the setup's :class:`~kirikomi_assets.setup.HairTarget` list (mask UVs and masks).
+    Returns:
+        (linear RGB shape (3,), float64; one line saying where it came from).
+    """
+    total = np.zeros(3)
+    weight_sum = 0.0
+    fallback = np.zeros(3)
+    fallback_sum = 0.0
+    sources: list[str] = []
+    for target in hair_targets:
+        part = character.part(target.part)
+        if len(part.faces) == 0:
+            continue
+        material = character.materials[part.material] if 0 <= part.material < len(character.materials) else None
+        base = np.asarray(material.base_color if material else (0.8, 0.8, 0.8), dtype=np.float64)
+        tri = part.rest[part.faces]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        textured = material is not None and material.texture is not None and part.uvs is not None
+        if textured:
+            uv = np.einsum("sk,fkc->fsc", _SAMPLES, part.uvs[part.faces]).reshape(-1, 2)  # (F*7, 2) image UV
+            colour = sample_nearest(material.texture, uv.T).astype(np.float64) * base
+        else:
+            colour = np.broadcast_to(base, (len(part.faces) * len(_SAMPLES), 3))
+        mask_uv = np.einsum("sk,fkc->fsc", _SAMPLES, target.uvs[part.faces]).reshape(-1, 2)
+        allowed = np.clip(sample_nearest(target.mask, mask_uv.T).astype(np.float64), 0.0, 1.0)
+        w = np.repeat(area / len(_SAMPLES), len(_SAMPLES))
+        total += (colour * (w * allowed)[:, None]).sum(axis=0)
+        weight_sum += float((w * allowed).sum())
+        fallback += (colour * w[:, None]).sum(axis=0)
+        fallback_sum += float(w.sum())
+        name = material.name if material else "(none)"
+        sources.append(f"{'texture of' if textured else 'base colour of'} material '{name}'")
+    if weight_sum > 0:
+        rgb, how = total / weight_sum, "under the mask"
+    elif fallback_sum > 0:  # every mask black: the band cannot show anyway, but keep the colour meaningful
+        rgb, how = fallback / fallback_sum, "over the whole hair (its masks are black)"
+    else:
+        return np.asarray([0.8, 0.8, 0.8]), "no hair triangles: a neutral grey"
+    unique = list(dict.fromkeys(sources))
+    return np.clip(rgb, 0.0, 1.0), f"{', '.join(unique[:3])}{' ...' if len(unique) > 3 else ''} {how}"
+
+
+def auto_band_color(character, hair_targets) -> tuple[tuple[float, float, float], dict]:
+    """What ``color=auto`` gives for this hair: (linear RGB, a JSON-able note with the ``hair_color`` it came
+    from and ``how``)."""
+    hair, how = hair_color(character, hair_targets)
+    color = band_color_from_hair(hair)
+    return color, {"auto": True, "color": list(color), "hair_color": [float(c) for c in hair],
+                   "how": f"hair colour from the {how}; band: sRGB HSV value v + {LIGHTEN:g} (1 - v), "
+                          f"saturation x {DESATURATE:g}"}
+
+
+def resolve_band_color(params: HighlightParams, character, hair_targets) -> tuple[HighlightParams, dict]:
+    """``params`` with an ``auto`` colour replaced by :func:`auto_band_color`; an explicit colour stays.
+
+    Returns:
+        (params, a JSON-able note: ``auto`` (bool), ``color`` (linear RGB), and for ``auto`` the ``hair_color``
+        it came from and ``how``).
+    """
+    if params.color != AUTO:
+        return params, {"auto": False, "color": list(params.color)}
+    color, note = auto_band_color(character, hair_targets)
+    return dataclasses.replace(params, color=color), note

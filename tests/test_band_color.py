@@ -1,0 +1,86 @@
+"""color=auto: the band colour from the hair's colour (issue 10, class 4), explicit colours winning, stored RGB."""
+
+from __future__ import annotations
+
+import colorsys
+import copy
+
+import numpy as np
+import pytest
+
+from kirikomi_assets.band_color import DESATURATE, LIGHTEN, band_color_from_hair
+from kirikomi_assets.highlight import HighlightParams
+from kirikomi_assets.masks import MaskOptions
+from kirikomi_assets.parameters import AUTO, AUTO_COLOR_FALLBACK, parse_color
+from kirikomi_assets.pipeline import build_setup
+from kirikomi_assets.render.camera import named_camera
+from kirikomi_assets.render.images import linear_to_srgb
+from kirikomi_assets.render.renderer import RenderOptions, render_view
+from kirikomi_assets.render.scene import RenderScene
+
+
+def _hsv(linear):
+    return colorsys.rgb_to_hsv(*(float(c) for c in linear_to_srgb(np.asarray(linear))))
+
+
+@pytest.mark.parametrize("hair", [(0.10, 0.16, 0.42), (0.12, 0.05, 0.02), (0.75, 0.5, 0.18), (0.01, 0.01, 0.012)])
+def test_the_band_is_the_hair_colour_lighter_and_less_saturated(hair):
+    h0, s0, v0 = _hsv(hair)
+    h1, s1, v1 = _hsv(band_color_from_hair(hair))
+    assert h1 == pytest.approx(h0, abs=2e-3) or s0 < 1e-3  # the hue is kept
+    assert v1 == pytest.approx(v0 + LIGHTEN * (1 - v0), abs=2e-3) and v1 > v0
+    assert s1 == pytest.approx(DESATURATE * s0, abs=2e-3)
+
+
+def test_auto_is_the_default_and_parses_everywhere():
+    assert HighlightParams().color == AUTO
+    assert parse_color("auto") == AUTO and parse_color(" AUTO ") == AUTO
+    assert HighlightParams.from_dict({"color": "auto"}).color == AUTO
+    assert HighlightParams.from_dict({"color": "#ffffff"}).color == pytest.approx((1, 1, 1))
+
+
+def test_setup_from_the_demo_resolves_auto_from_its_hair_and_renders_that_colour(demo_character):
+    character = copy.deepcopy(demo_character)
+    hair_rgb = np.asarray(character.materials[character.part("Hair").material].base_color)
+    fit, setup = build_setup(character, HighlightParams(opacity=1.0), mask_options=MaskOptions(size=128))
+    expected = band_color_from_hair(hair_rgb)
+    assert setup.params.color == pytest.approx(expected, abs=1e-6)
+    assert fit.band_color["auto"] and fit.band_color["hair_color"] == pytest.approx(hair_rgb, abs=1e-6)
+    # on the pixels: with opacity 1 the band pixels are exactly the resolved colour
+    cam = named_camera("front", setup.frame, setup.sphere)
+    r = render_view(RenderScene(character, setup), setup, cam, RenderOptions(width=96, height=96, band_edge="hard"))
+    band = r.highlight > 0.99
+    assert band.sum() > 50
+    assert np.abs(r.color[:, band] - np.asarray(expected, np.float32)[:, None]).max() < 1e-5
+    # parameters assigned later with color=auto take the setup's hair-derived colour, not a fixed one
+    setup.params = HighlightParams(width=0.2)
+    assert setup.params.color == pytest.approx(expected)
+
+
+def test_an_explicit_colour_wins(demo_character):
+    character = copy.deepcopy(demo_character)
+    fit, setup = build_setup(character, HighlightParams(color=(0.9, 0.2, 0.1)), mask_options=MaskOptions(size=64))
+    assert setup.params.color == (0.9, 0.2, 0.1) and not fit.band_color["auto"]
+
+
+def test_a_setup_without_a_character_falls_back(demo_setup):
+    from kirikomi_assets.setup import HighlightSetup
+
+    _, setup = demo_setup
+    bare = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=HighlightParams(), world_up=setup.world_up)
+    assert bare.params.color == AUTO_COLOR_FALLBACK
+
+
+def test_the_layer_stores_the_resolved_rgb(tmp_path):
+    from pxr import Usd
+
+    from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
+    from kirikomi_assets.render.renderer import RenderOptions as RO
+
+    summary = process(None, tmp_path / "o", ProcessOptions(views=ViewSpec(names=("front",)),
+                                                           render=RO(width=48, height=48),
+                                                           mask=MaskOptions(size=64)))
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "kirikomi.usda"))
+    stored = stage.GetDefaultPrim().GetAttribute("kirikomi:color").Get()
+    assert tuple(stored) == pytest.approx(summary["band_color"]["color"])
+    assert summary["parameters"]["color"] == pytest.approx(summary["band_color"]["color"])

@@ -55,6 +55,9 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
                    "units of the asset) instead of the fitted one")
     g.add_argument("--detector", default="names", metavar="NAME",
                    help="head/hair detector plugin (entry-point group kirikomi_assets.detectors; built in: names)")
+    g.add_argument("--auto-place", action="store_true",
+                   help="when the band hides from the front (under a hat, off the hair), use the offset and "
+                        "limits the check proposes (stored as ordinary parameters)")
 
 
 def _add_mask_options(p: argparse.ArgumentParser) -> None:
@@ -119,7 +122,7 @@ def _fit_options(args):
         if len(sphere) != 4:
             raise ParameterError(f"--sphere '{args.sphere}' needs four numbers X,Y,Z,R")
     return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
-                      detector=args.detector)
+                      detector=args.detector, auto_place=args.auto_place)
 
 
 def _overrides(args) -> dict:
@@ -201,13 +204,15 @@ def cmd_inspect(args) -> int:
 
 def cmd_fit(args) -> int:
     from .fit import detect_and_fit
-    from .pipeline import apply_sphere_override, load_character
+    from .highlight import HighlightParams
+    from .pipeline import apply_sphere_override, fit_placement, load_character
 
     character = load_character(args.asset)
     options = _fit_options(args)
     fit = detect_and_fit(character, head=options.head, hair=list(options.hair) or None,
                          exclude=list(options.exclude), detector=options.detector)
     apply_sphere_override(fit, options.sphere)
+    fit_placement(character, fit, HighlightParams(), options.auto_place)
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))
         return 0
@@ -218,6 +223,9 @@ def cmd_fit(args) -> int:
           f"(source world units)")
     print(f"frame:  up A {fit.frame.up.round(4).tolist()}  forward B {fit.frame.forward.round(4).tolist()}")
     print(f"how:    {fit.method}")
+    if fit.occluders:
+        print("over the hair: " + "; ".join(f"{o['part']} ({o['reason']})" for o in fit.occluders))
+    print(f"band:   {fit.placement['message']}")
     print("why:")
     for cand in fit.candidates:
         print(f"  {'+' if cand.taken else '-'} {cand.part}: {cand.role}; {cand.reason}")

@@ -210,7 +210,11 @@ class FitResult:
         method: how the sphere was fitted (one line).
         candidates: every mesh with its role and reason.
         dropped_vertices: how many stray vertices the robust fit ignored.
+        occluders: parts that cover the hair (headwear), each ``{"part", "reason"}``; head-named ones are
+            left out of the fit.
         band_color: how the band colour was chosen (set by ``pipeline.build_setup``; see ``band_color``).
+        placement: where the band shows in the front view and a proposed offset and limits when it hides
+            (set by ``pipeline.build_setup``; see ``placement``).
     """
 
     head_parts: list[str]
@@ -220,18 +224,24 @@ class FitResult:
     method: str
     candidates: list[Candidate] = field(default_factory=list)
     dropped_vertices: int = 0
+    occluders: list[dict] = field(default_factory=list)
     band_color: dict = field(default_factory=dict)
+    placement: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "head_parts": self.head_parts,
             "hair_parts": self.hair_parts,
             "sphere": {"center": self.sphere.center.tolist(), "radius": self.sphere.radius},
             "head_frame": {"up": self.frame.up.tolist(), "forward": self.frame.forward.tolist()},
             "method": self.method,
             "dropped_vertices": self.dropped_vertices,
+            "occluders": self.occluders,
             "candidates": [c.__dict__ for c in self.candidates],
         }
+        if self.placement:
+            out["placement"] = self.placement
+        return out
 
 
 def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, int]:
@@ -308,9 +318,297 @@ def _points(parts: list[MeshPart]) -> np.ndarray:
     return np.concatenate([p.used_vertices for p in parts]) if parts else np.zeros((0, 3))
 
 
+# ---------------------------------------------------------------------------------------------------
+# Geometry: what names cannot tell (headwear in the head mesh, eyebrows called hair, strands in the face)
+# ---------------------------------------------------------------------------------------------------
+#: headwear: a head-named part is left out of the fit when this fraction of it (by area) looks down on hair
+#: (a segment from the part to the hair's centre crosses hair) ...
+COVERS_HAIR = 0.5
+#: ... or when it covers some hair (this fraction) and rises above the hair's top by ``RISE`` x the hair's
+#: horizontal half-size, or reaches ``STICK_OUT`` x that half-size horizontally (a crown, a brim)
+COVERS_SOME = 0.15
+RISE = 0.15
+STICK_OUT = 1.3
+#: facial hair: a piece of a hair-named mesh (a connected surface) is not hair when it is small (at most
+#: ``FACIAL_AREA`` of the hair's area), stays below ``FACIAL_TOP`` (height over the sphere's centre, in radii
+#: of the sphere fitted to head and scalp hair), faces forward (its mean direction from the centre has
+#: B-component ``FACIAL_FORWARD`` or more) and keeps to the face's surface (within ``FACIAL_INSIDE`` radii of
+#: the centre): eyebrows, lashes, a moustache. Bangs reach the scalp (their tops above 0.8 on the demo, 0.9 on
+#: the shared VRM; brows below 0.25 on both); side locks face sideways; a braid over the chest lies farther out.
+FACIAL_AREA = 0.10
+FACIAL_TOP = 0.4
+FACIAL_FORWARD = 0.4
+FACIAL_INSIDE = 1.15
+#: scalp strands: a piece of a mesh that hair was split out of joins the hair when it is at most
+#: ``STRAND_AREA`` of the hair's area, reaches the scalp (its top at ``STRAND_TOP`` radii or higher), is not
+#: buried under the hair (at most ``STRAND_COVERED`` of it has hair farther out along the ray from the centre:
+#: the scalp's own skin is all under it) and lies over another surface (at least ``STRAND_OVER`` of it has a
+#: non-hair surface within ``STRAND_GAP`` radii beneath: skin has nothing beneath it, a strand has the skin)
+STRAND_AREA = 0.5
+STRAND_TOP = 0.5
+STRAND_COVERED = 0.6
+STRAND_OVER = 0.5
+STRAND_GAP = 0.35
+#: triangles sampled per part or piece for the ray tests
+SAMPLES = 48
+
+
+def face_components(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """Connected pieces of a triangle list: shape (F,), int64 labels 0..K-1 (triangles sharing a vertex connect).
+
+    Args:
+        faces: shape (F, 3), int, indices into ``vertex_count`` vertices.
+    """
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    parent = np.arange(vertex_count)
+    while True:
+        root = parent[faces]
+        low = root.min(axis=1)
+        for k in range(3):  # hook every corner's root under the triangle's smallest root
+            np.minimum.at(parent, root[:, k], low)
+        while True:  # pointer jumping: every vertex points at its root
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
+        root = parent[faces]
+        if np.all(root == root[:, :1]):
+            break
+    return np.unique(root[:, 0], return_inverse=True)[1].reshape(-1)
+
+
+def welded_components(part: MeshPart, faces: np.ndarray | None = None) -> np.ndarray:
+    """:func:`face_components` of ``faces`` (default: the part's) with vertices at the same rest position
+    welded first (UV seams and hard edges split vertices, not surfaces). Shape (F,), int64."""
+    faces = part.faces if faces is None else faces
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    used = np.unique(faces)
+    pts = part.rest[used]
+    scale = float(np.ptp(pts, axis=0).max()) or 1.0
+    key = np.round((pts - pts.min(axis=0)) / (scale * 1e-6)).astype(np.int64)
+    weld = np.full(len(part.rest), -1, dtype=np.int64)
+    weld[used] = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+    return face_components(weld[faces], int(weld.max()) + 1)
+
+
+def segments_cross(starts: np.ndarray, ends: np.ndarray, triangles: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Whether each segment crosses any triangle (Moller-Trumbore), ends excluded.
+
+    Args:
+        starts, ends: shape (R, 3), float64, world space.
+        triangles: shape (T, 3, 3), float64, world space corners.
+    Returns:
+        shape (R,), bool.
+    """
+    starts = np.asarray(starts, dtype=np.float64)
+    d = np.asarray(ends, dtype=np.float64) - starts
+    hit = np.zeros(len(starts), dtype=bool)
+    if len(starts) == 0 or len(triangles) == 0:
+        return hit
+    for t0 in range(0, len(triangles), chunk):
+        tri = np.asarray(triangles[t0:t0 + chunk], dtype=np.float64)
+        v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        p = np.cross(d[:, None, :], e2[None, :, :])  # (R, T, 3)
+        det = np.einsum("rtk,tk->rt", p, e1)
+        ok = np.abs(det) > 1e-18
+        inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+        sv = starts[:, None, :] - v0[None, :, :]
+        u = np.einsum("rtk,rtk->rt", sv, p) * inv
+        q = np.cross(sv, e1[None, :, :])
+        v = np.einsum("rtk,rk->rt", q, d) * inv
+        t = np.einsum("rtk,tk->rt", q, e2) * inv
+        hit |= (ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-4) & (t < 1 - 1e-4)).any(axis=1)
+    return hit
+
+
+def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Up to :data:`SAMPLES` triangle centroids (K, 3) of ``faces`` (rest pose, world space), and the area
+    each stands for (K,), spread evenly over the triangle list (deterministic)."""
+    faces = part.faces if faces is None else faces
+    tri = part.rest[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = np.unique(np.linspace(0, len(faces) - 1, min(SAMPLES, len(faces))).astype(np.int64))
+    # each sample stands for the triangles between it and the next
+    bounds = np.append(pick, len(faces))
+    weight = np.array([area[a:b].sum() for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
+    return tri[pick].mean(axis=1), weight
+
+
+def _triangles(parts: list[MeshPart]) -> np.ndarray:
+    """Rest-pose triangles of ``parts``, shape (T, 3, 3), world space."""
+    return np.concatenate([p.rest[p.faces] for p in parts]) if parts else np.zeros((0, 3, 3))
+
+
+def _area(part: MeshPart, faces: np.ndarray | None = None) -> float:
+    tri = part.rest[part.faces if faces is None else faces]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+
+
+def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFrame) -> tuple[Sphere, int, str]:
+    """The sphere of the hair above the head joint (or the upper half of the hair): the skull's place."""
+    pts = _points(hair_parts)
+    ref = character.head_hint.joint_position
+    height = (pts - (ref if ref is not None else np.median(pts, axis=0))) @ frame.up
+    above = pts[height >= 0]
+    sphere, dropped = fit_sphere_to_head(above if len(above) >= 4 else pts, frame)
+    how = ("no head mesh; fitted to the hair above the head joint" if ref is not None
+           else "no head mesh or joint; fitted to the upper half of the hair")
+    return sphere, dropped, how
+
+
+def find_headwear(character: Character, parts: list[MeshPart], hair_parts: list[MeshPart],
+                  frame: HeadFrame) -> dict[str, str]:
+    """Parts that cover the hair like a hat: name -> why (see :data:`COVERS_HAIR` and the thresholds after it).
+
+    A segment from each sampled triangle of a part to the centre of the hair's sphere (:func:`_fit_to_hair`)
+    crosses hair when the part lies over the hair; the skull and the face lie under or beside it. Only samples
+    above that centre count (headwear sits on the head). Heights and half-sizes are measured in the head frame
+    from that centre.
+    """
+    if not hair_parts or not parts:
+        return {}
+    hair_sphere = _fit_to_hair(character, hair_parts, frame)[0]
+    centre, radius = hair_sphere.center, hair_sphere.radius
+    hair_tri = _triangles(hair_parts)
+    hair_pts = _points(hair_parts) - centre
+    head_region = hair_pts[hair_pts @ frame.up >= -radius]  # hair hanging below the head does not count
+    if len(head_region) < 4:
+        head_region = hair_pts
+    hair_top = float((head_region @ frame.up).max())
+    half = max(float(np.abs(head_region @ frame.side).max()), float(np.abs(head_region @ frame.forward).max()))
+    out = {}
+    for part in parts:
+        if len(part.faces) == 0:
+            continue
+        points, weight = _samples(part)
+        # headwear sits on the head: what lies below the hair's centre (a backpack, raised arms behind long
+        # hair) does not count as lying over the hair even where the segment crosses hanging strands
+        crosses = segments_cross(points, np.broadcast_to(centre, points.shape), hair_tri) & (
+            (points - centre) @ frame.up > 0)
+        covers = float(weight[crosses].sum() / max(weight.sum(), 1e-300))
+        rel = part.used_vertices - centre
+        rise = (float((rel @ frame.up).max()) - hair_top) / half
+        reach = max(float(np.abs(rel @ frame.side).max()), float(np.abs(rel @ frame.forward).max())) / half
+        if covers >= COVERS_HAIR:
+            out[part.name] = f"{covers:.0%} of it lies over the hair (headwear)"
+        elif covers >= COVERS_SOME and rise > RISE:
+            out[part.name] = (f"it rises {rise:.2f} hair half-sizes above the hair's top and lies over {covers:.0%} of "
+                              "it (headwear)")
+        elif covers >= COVERS_SOME and reach > STICK_OUT:
+            out[part.name] = (f"it reaches {reach:.2f}x the hair's half-size sideways and lies over {covers:.0%} "
+                              "of it (headwear)")
+    return out
+
+
+def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame) -> dict[str, tuple[np.ndarray, str]]:
+    """Pieces of hair meshes that are eyebrows, lashes or the like by their geometry (:data:`FACIAL_AREA` ...):
+    part name -> ((F,) bool, the triangles of those pieces; why).
+
+    Args:
+        sphere: the sphere fitted to head and scalp hair (world space).
+    """
+    total = sum(_area(p) for p in hair_parts)
+    out = {}
+    for part in hair_parts:
+        if len(part.faces) == 0:
+            continue
+        labels = welded_components(part)
+        drop = np.zeros(len(part.faces), dtype=bool)
+        found = []
+        for k in range(int(labels.max()) + 1):
+            sel = labels == k
+            faces = part.faces[sel]
+            area = _area(part, faces)
+            if area > FACIAL_AREA * total:
+                continue
+            rel = (part.rest[np.unique(faces)] - sphere.center) / sphere.radius
+            top = float((rel @ frame.up).max())
+            direction = rel.mean(axis=0)
+            forward = float(direction @ frame.forward / max(np.linalg.norm(direction), 1e-300))
+            inside = float(np.linalg.norm(rel, axis=1).max())
+            if top < FACIAL_TOP and forward >= FACIAL_FORWARD and inside <= FACIAL_INSIDE:
+                drop |= sel
+                found.append((area / total, top, forward, inside))
+        if drop.any():
+            a, top, forward, inside = max(found)
+            pieces = f"{len(found)} small piece{'s' if len(found) > 1 else ''}"
+            out[part.name] = (drop, f"{pieces} ({a:.1%} of the hair's area) on the face: top {top:.2f} radii over "
+                                    f"the sphere's centre (below the scalp, {FACIAL_TOP}), facing forward "
+                                    f"{forward:.2f}, on the face's surface ({inside:.2f} radii out): eyebrows or "
+                                    "lashes, not hair")
+    return out
+
+
+def scalp_strands(character: Character, hair: MeshPart, rest: MeshPart, sphere: Sphere, frame: HeadFrame,
+                  hair_parts: list[MeshPart]) -> tuple[np.ndarray, str]:
+    """Triangles of ``rest`` (the mesh hair was split out of) that are strands of hair by their geometry
+    (:data:`STRAND_AREA` ...): a forelock in another colour, skinned to the head. Returns ((F,) bool; why)."""
+    take = np.zeros(len(rest.faces), dtype=bool)
+    if len(rest.faces) == 0:
+        return take, ""
+    total = sum(_area(p) for p in hair_parts)
+    hair_tri = _triangles(hair_parts)
+    others = [p for p in character.parts if p not in hair_parts]
+    labels = welded_components(rest)
+    taken = []
+    for k in range(int(labels.max()) + 1):
+        sel = labels == k
+        faces = rest.faces[sel]
+        if _area(rest, faces) > STRAND_AREA * total:
+            continue
+        rel = (rest.rest[np.unique(faces)] - sphere.center) / sphere.radius
+        if float((rel @ frame.up).max()) < STRAND_TOP or float(np.linalg.norm(rel, axis=1).min()) > 2.0:
+            continue
+        points, weight = _samples(rest, faces)
+        outward = points - sphere.center
+        length = np.maximum(np.linalg.norm(outward, axis=1, keepdims=True), 1e-300)
+        unit = outward / length
+        covered = segments_cross(points, points + unit * 2.0 * sphere.radius, hair_tri)
+        if weight[covered].sum() > STRAND_COVERED * weight.sum():
+            continue  # under the hair: the scalp's skin
+        # what lies beneath: the rest of the character except this piece
+        beneath = [_triangles([p for p in others if p is not rest]), rest.rest[rest.faces[~sel]]]
+        over = segments_cross(points, points - unit * np.minimum(STRAND_GAP * sphere.radius, length),
+                              np.concatenate(beneath))
+        if weight[over].sum() < STRAND_OVER * weight.sum():
+            continue  # nothing beneath: skin, not a strand on it
+        take |= sel
+        taken.append(int(sel.sum()))
+    if not take.any():
+        return take, ""
+    return take, (f"plus {int(take.sum())} triangles of {len(taken)} strand{'s' if len(taken) > 1 else ''} of mesh "
+                  f"'{rest.name}' that grow from the scalp and lie over the skin, not under the hair")
+
+
+def _move_faces(src: MeshPart, dst: MeshPart, take: np.ndarray) -> MeshPart:
+    """``dst`` grown by the faces of ``src`` where ``take`` (F,) is true (both subsets of one mesh); returns the
+    rest of ``src`` as a new part."""
+    dst.faces = np.concatenate([dst.faces, src.faces[take]])
+    dst.source_faces = np.concatenate([dst.triangle_ids(), src.triangle_ids()[take]])
+    if dst.corner_index is not None and src.corner_index is not None:
+        dst.corner_index = np.concatenate([dst.corner_index, src.corner_index[take]])
+    rest = src.subset(~take, src.name, src.path)
+    rest.usd_path, rest.usd_mesh_path, rest.split_reason = src.usd_path, src.usd_mesh_path, src.split_reason
+    return rest
+
+
+def _replace_part(character: Character, old: MeshPart, new: list[MeshPart]) -> None:
+    k = next(i for i, p in enumerate(character.parts) if p is old)
+    character.parts[k:k + 1] = new
+
+
 def detect_and_fit(character: Character, *, head: str | None = None, hair: list[str] | None = None,
                    exclude: list[str] | None = None, detector: str = "names") -> FitResult:
     """Find head and hair on ``character`` and fit the sphere.
+
+    Names propose, geometry checks (without overrides): head-named parts lying over the hair are headwear
+    (:func:`find_headwear`), left out of the fit and reported as occluders; pieces of hair-named meshes that
+    are eyebrows or lashes by their size and place are split off (:func:`facial_pieces`); where hair was split
+    out of a shared mesh, strands growing from the scalp join it (:func:`scalp_strands`). Every choice is in
+    ``candidates`` with its reason.
 
     Args:
         head: force the mesh to fit the sphere to (name or path).
@@ -322,10 +620,12 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     candidates = plugins.load("detectors", detector)().classify(character)
     known = {n for p in character.parts for n in (p.name, p.path, p.usd_path)}
     asks_for_split = bool(hair) and any(h not in known for h in hair)  # e.g. --hair Face_hair from inspect
+    split_from: dict[str, str] = {}  # hair part -> the mesh it was split out of
     if asks_for_split or (not hair and not any(c.role == "hair" and c.taken for c in candidates)):
         # no hair by name: hair may live inside another mesh, known only by its skin weights
         if split_hair_by_skin_weights(character):
             candidates = plugins.load("detectors", detector)().classify(character)
+            split_from = {p.name: p.path.rsplit("#", 1)[0] for p in character.parts if p.path.endswith("#hair")}
     exclude = set(exclude or [])
     by_name = {p.name: p for p in character.parts}
     for c in candidates:
@@ -349,6 +649,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                              + ")", cli_hint=("--hair", "name the hair meshes with --hair NAME"))
 
     frame = HeadFrame(up=character.head_hint.up, forward=character.head_hint.forward)
+    occluders: list[dict] = []
     if head:
         head_parts = [character.part(head)]
         method = f"fitted to mesh '{head_parts[0].name}' chosen with --head"
@@ -359,6 +660,25 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         if not head_parts:
             head_parts = [by_name[c.part] for c in candidates if c.role == "face" and c.taken]
             method = "no mesh named head; fitted to the face mesh " + ", ".join(f"'{p.name}'" for p in head_parts)
+        # the skull, not what it wears: head-named parts lying over the hair are headwear
+        worn = find_headwear(character, head_parts, hair_parts, frame)
+        if worn and len(worn) < len(head_parts):
+            head_parts = [p for p in head_parts if p.name not in worn]
+            method = (method.split(" mesh", 1)[0] + " mesh" + ("es " if len(head_parts) > 1 else " ")
+                      + ", ".join(f"'{p.name}'" for p in head_parts)
+                      + f" (not {', '.join(repr(n) for n in worn)}: headwear over the hair)")
+            for c in candidates:
+                if c.part in worn:
+                    c.role, c.taken, c.reason = "headwear", False, f"{c.reason}; but {worn[c.part]}"
+                    occluders.append({"part": c.part, "reason": worn[c.part]})
+        hair_names = {p.name for p in hair_parts}
+        near = [by_name[c.part] for c in candidates if c.part not in hair_names and c.role != "headwear"
+                and c.part not in {p.name for p in head_parts}]
+        for name, why in find_headwear(character, [p for p in near if _near_head(p, hair_parts)], hair_parts,
+                                       frame).items():
+            occluders.append({"part": name, "reason": why})
+            c = next(c for c in candidates if c.part == name)
+            c.reason = f"{c.reason}; {why}"
     for c in candidates:
         if c.role in ("head", "face") and c.part not in {p.name for p in head_parts}:
             c.taken = False
@@ -368,17 +688,58 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         method += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
     else:
         # no head mesh: the hair above the head joint (or above the hair's median) outlines the skull
-        pts = _points(hair_parts)
-        ref = character.head_hint.joint_position
-        height = (pts - (ref if ref is not None else np.median(pts, axis=0))) @ frame.up
-        above = pts[height >= 0]
-        sphere, dropped = fit_sphere_to_head(above if len(above) >= 4 else pts, frame)
-        method = ("no head mesh; fitted to the hair above the head joint"
-                  if ref is not None else "no head mesh or joint; fitted to the upper half of the hair")
+        sphere, dropped, method = _fit_to_hair(character, hair_parts, frame)
     if dropped:
         method += f"; ignored {dropped} stray vertices"
+    skull = sphere
     if head_parts:
-        sphere, how = refine_with_hair(character, sphere, head_points, hair_parts, frame)
+        sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
         method += f"; {how}"
+
+    if not hair:  # geometry checks what the names (and skin weights) proposed
+        changed = False
+        for name, (drop, why) in facial_pieces(hair_parts, sphere, frame).items():
+            part = by_name[name]
+            c = next(c for c in candidates if c.part == name)
+            if drop.all():
+                c.role, c.taken, c.reason = "other", False, f"{c.reason}; but its geometry says {why}"
+                hair_parts = [p for p in hair_parts if p is not part]
+            else:
+                kept = part.subset(~drop, part.name, part.path)
+                kept.usd_path, kept.usd_mesh_path, kept.split_reason = part.usd_path, part.usd_mesh_path, \
+                    part.split_reason
+                off = part.subset(drop, f"{part.name}_not_hair", f"{part.path}#not_hair")
+                _replace_part(character, part, [kept, off])
+                hair_parts = [kept if p is part else p for p in hair_parts]
+                c.reason = f"{c.reason}; without {int(drop.sum())} triangles split off as '{off.name}': {why}"
+                candidates.append(Candidate(off.name, "other", False, f"split off '{name}': {why}"))
+            changed = True
+        for name, mesh in split_from.items():
+            hair_part = next((p for p in hair_parts if p.name == name), None)
+            rest = next((p for p in character.parts if p.path == mesh and p is not hair_part), None)
+            if hair_part is None or rest is None:
+                continue
+            take, why = scalp_strands(character, hair_part, rest, sphere, frame, hair_parts)
+            if take.any():
+                _replace_part(character, rest, [_move_faces(rest, hair_part, take)])
+                c = next(c for c in candidates if c.part == name)
+                c.reason = f"{c.reason}, {why}"
+                changed = True
+        if not hair_parts:
+            raise DetectionError(f"{character.source}: found no hair: the meshes named like hair are "
+                                 + "; ".join(f"'{c.part}' ({c.reason})" for c in candidates if "geometry" in c.reason),
+                                 cli_hint=("--hair", "name the hair meshes with --hair NAME"))
+        if changed and head_parts:
+            sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
+            method = method.rsplit("; ", 1)[0] + f"; {how}"
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],
-                     sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped)
+                     sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped,
+                     occluders=occluders)
+
+
+def _near_head(part: MeshPart, hair_parts: list[MeshPart]) -> bool:
+    """Whether a part's bounds overlap the hair's (only those can cover it)."""
+    if len(part.faces) == 0:
+        return False
+    pts, hair = part.used_vertices, _points(hair_parts)
+    return bool(np.all(pts.min(axis=0) <= hair.max(axis=0)) and np.all(pts.max(axis=0) >= hair.min(axis=0)))

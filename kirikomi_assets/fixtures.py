@@ -206,6 +206,7 @@ def write_variants(out: str | Path) -> list[Path]:
     written.append(_write_usd_skinned(out / "usdskel_nod.usda"))
     written.append(_write_usd_skinned(out / "usdskel_hair_in_face.usda", merge_hair_into_face=True))
     written.append(_write_usd_material_subsets(out / "usd_material_subsets.usda"))
+    written += write_real_character_cases(out)
     return written
 
 
@@ -382,6 +383,287 @@ def _write_usd_material_subsets(path: Path) -> Path:
         binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
         stage.GetRootLayer().Export(str(tmp))
     return path
+
+
+# ---------------------------------------------------------------------------------------------------
+# real-character failure classes (issue 10): each file reproduces one class the names alone get wrong
+# ---------------------------------------------------------------------------------------------------
+def _revolve(profile, cols: int, center=None):
+    """A surface of revolution about the head's vertical axis: ``profile`` [(radius, height), ...] top to
+    bottom, ``cols`` segments around. Returns vertices (V, 3) and faces (F, 3) (single-sided, any winding)."""
+    from .demo import HEAD_CENTER, _drop_degenerate, _grid_faces
+
+    center = HEAD_CENTER if center is None else np.asarray(center)
+    lon = np.linspace(0.0, 2.0 * np.pi, cols + 1)
+    r = np.array([p[0] for p in profile])[:, None]
+    y = np.array([p[1] for p in profile])[:, None] * np.ones_like(lon)
+    v = np.stack([center[0] + r * np.sin(lon), y, center[2] + r * np.cos(lon)], axis=-1).reshape(-1, 3)
+    return v, _drop_degenerate(v, _grid_faces(len(profile) - 1, cols))
+
+
+def _hat_pieces() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """A top hat worn low on the demo's head: a crown rising well above the hair, a brim wider than the hair
+    at the brow line, a band. Heights are world y in metres (the demo's hair top is at 1.642, its widest
+    half-size about 0.11; the default band position A.N = 0.45 sits at about 1.58, under the brim)."""
+    crown = _revolve([(0.0, 1.72), (0.085, 1.719), (0.100, 1.71), (0.106, 1.675), (0.112, 1.62), (0.118, 1.55)],
+                     48)
+    brim = _revolve([(0.117, 1.558), (0.14, 1.556), (0.17, 1.55), (0.178, 1.543)], 48)
+    band = _revolve([(0.1215, 1.585), (0.1215, 1.56)], 48)
+    return {"Crown": crown, "Brim": brim, "Band": band}
+
+
+def _merge_parts(parts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices, faces and per-face part index of several (vertices, faces) pairs in one mesh."""
+    verts, faces, which, offset = [], [], [], 0
+    for k, (v, f) in enumerate(parts):
+        verts.append(v)
+        faces.append(f + offset)
+        which.append(np.full(len(f), k))
+        offset += len(v)
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(which)
+
+
+def hat_in_head_character():
+    """Class 1: the small demo wearing a top hat modelled inside the head, as parts whose names say head
+    (``Head_Crown``, ``HeadBrim``, ``Head_Band``) in materials that name nothing."""
+    from .character import Material, MeshPart
+
+    c = generate_demo(SMALL)
+    pieces = _hat_pieces()
+    for name, label in (("Crown", "Head_Crown"), ("Brim", "HeadBrim"), ("Band", "Head_Band")):
+        c.materials.append(Material(f"Material_{len(c.materials)}", (0.08, 0.08, 0.09) if name != "Band"
+                                    else (0.55, 0.08, 0.10)))
+        v, f = pieces[name]
+        c.parts.append(MeshPart(label, f"/Character/{label}", v, f, material=len(c.materials) - 1))
+    return c
+
+
+def _write_hat_material_subsets(path: Path) -> Path:
+    """Class 1 in USD: the head and its hat as ONE mesh ``Head`` whose materials are GeomSubsets (``Skin``,
+    ``HatFelt``, ``HatRibbon``), as DCCs export a multi-material head; face, hair and body stay separate."""
+    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+
+    from .files import atomic_path
+    from .naming import prim_name
+
+    c = generate_demo(SMALL)
+    head = c.part("Head")
+    pieces = _hat_pieces()
+    verts, faces, which = _merge_parts([(head.vertices, head.faces), pieces["Crown"], pieces["Brim"], pieces["Band"]])
+    subset_material = {"Skin": [0], "HatFelt": [1, 2], "HatRibbon": [3]}
+    colours = {"Skin": c.materials[head.material].base_color, "HatFelt": (0.08, 0.08, 0.09),
+               "HatRibbon": (0.55, 0.08, 0.10)}
+    with atomic_path(path) as tmp:
+        stage = _y_up_stage()
+        root = UsdGeom.Xform.Define(stage, "/Character")
+        stage.SetDefaultPrim(root.GetPrim())
+
+        def material(name, colour):
+            m = UsdShade.Material.Define(stage, f"/Character/Materials/{prim_name(name)}")
+            sh = UsdShade.Shader.Define(stage, m.GetPath().AppendChild("PreviewSurface"))
+            sh.CreateIdAttr("UsdPreviewSurface")
+            sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*colour))
+            m.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+            return m
+
+        def mesh(prim_path, v, f, uvs=None):
+            m = UsdGeom.Mesh.Define(stage, prim_path)
+            m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(v.astype(np.float32)))
+            m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
+            m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.reshape(-1).astype(np.int32)))
+            m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            if uvs is not None:
+                st = np.stack([uvs[:, 0], 1 - uvs[:, 1]], axis=1).astype(np.float32)
+                UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                     UsdGeom.Tokens.vertex).Set(Vt.Vec2fArray.FromNumpy(st))
+            return m
+
+        head_mesh = mesh("/Character/Head", verts, faces)
+        binding = UsdShade.MaterialBindingAPI.Apply(head_mesh.GetPrim())
+        for name, members in subset_material.items():
+            subset = binding.CreateMaterialBindSubset(name, Vt.IntArray.FromNumpy(
+                np.flatnonzero(np.isin(which, members)).astype(np.int32)))
+            UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(material(name, colours[name]))
+        binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
+        for part in c.parts:
+            if part.name == "Head":
+                continue
+            m = mesh(f"/Character/{prim_name(part.name)}", part.vertices, part.faces, part.uvs)
+            mat = c.materials[part.material]
+            UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(material(mat.name, mat.base_color))
+        stage.GetRootLayer().Export(str(tmp))
+    return path
+
+
+def brow_pieces():
+    """Eyebrows and lashes on the demo's face: each a thin arc of a flattened ellipsoid above / on an eye.
+
+    Returns [(name, vertices, faces)] in world space (metres), two brows and two lashes.
+    """
+    from .demo import HEAD_CENTER, _drop_degenerate, _ellipsoid
+
+    out = []
+    for side, label in ((-1, "R"), (1, "L")):
+        for kind, dy, dz, radii in (("brow", 0.030, 0.093, (0.020, 0.0045, 0.005)),
+                                    ("lash", 0.011, 0.099, (0.018, 0.0025, 0.003))):
+            centre = HEAD_CENTER + np.array([0.037 * side, dy, dz])
+            v, f = _ellipsoid(centre, np.array(radii), 4, 12)
+            f = _drop_degenerate(v, f)
+            # bend the arc: the outer end lower, like a drawn brow
+            x = (v[:, 0] - centre[0]) / radii[0]
+            v[:, 1] -= 0.004 * x**2
+            out.append((f"{kind}_{label}", v, f))
+    return out
+
+
+def eyebrows_named_hair_character():
+    """Class 2: eyebrows and lashes whose meshes and materials are named like hair (``Hair_01``/``Hair_02``,
+    as FBX exports number them): the brows as their own meshes ``Object_7``/``Object_8`` in material
+    ``Hair_02``, the lashes merged into the hair mesh itself (material ``Hair_01``)."""
+    from .character import Material, MeshPart
+
+    c = generate_demo(SMALL)
+    hair = c.part("Hair")
+    c.materials[hair.material].name = "Hair_01"
+    c.materials.append(Material("Hair_02", (0.05, 0.06, 0.18)))
+    pieces = brow_pieces()
+    lash_v, lash_f, _ = _merge_parts([(v, f) for n, v, f in pieces if n.startswith("lash")])
+    offset = len(hair.vertices)
+    hair.vertices = np.concatenate([hair.vertices, lash_v])
+    hair.faces = np.concatenate([hair.faces, lash_f + offset])
+    hair.uvs = np.concatenate([hair.uvs, np.full((len(lash_v), 2), 0.495)])  # flat colour, in the UV gap
+    for k, (_, v, f) in enumerate(p for p in pieces if p[0].startswith("brow")):
+        c.parts.append(MeshPart(f"Object_{7 + k}", f"/Character/Object_{7 + k}", v, f, material=len(c.materials) - 1))
+    return c
+
+
+#: the forelock's UV (column 64 of a 128-texel hair texture: between the cap's charts and the clumps')
+FORELOCK_UV = (0.5, 0.3)
+
+
+def forelock_in_face_character():
+    """Class 3: head, hair and a light forelock in ONE mesh ``Face`` with one textured material ``Face``.
+    The hair is skinned to hair joints (found by skin weights); the forelock follows the head joint and is
+    white in the texture where the hair is blue, so neither the weights nor the hair's colour find it."""
+    from .character import Material, MeshPart
+    from .demo import _clump
+
+    c = skinned_demo(merge_hair_into_face=True)
+    face = c.part("Face")
+    hair_material = (0.10, 0.16, 0.42)
+    head_vertices = int((face.skin_joints[:, 0] == 2).sum())  # the head's vertices come first, on joint Head
+    rng = np.random.default_rng(7)
+    v, f, uv = _clump(rng, 0.0, np.radians(74), np.radians(66), 0.017, 0.0, 14, 10, (*FORELOCK_UV, 0.0, 0.0))
+    offset = len(face.vertices)
+    n = len(v)
+    c.parts[c.parts.index(face)] = MeshPart(
+        name="Face", path=face.path, material=face.material,
+        vertices=np.concatenate([face.vertices, v]), faces=np.concatenate([face.faces, f + offset]),
+        uvs=np.concatenate([np.where(np.arange(offset)[:, None] < head_vertices, 0.002, face.uvs), uv]),
+        skin_joints=np.concatenate([face.skin_joints, np.stack([np.full(n, 2), np.zeros(n, np.int64)], 1)]),
+        skin_weights=np.concatenate([face.skin_weights, np.stack([np.ones(n), np.zeros(n)], 1)]))
+    texture = np.empty((128, 128, 3), np.float32)
+    texture[:] = hair_material
+    texture[0, 0] = c.materials[0].base_color  # the head's UVs all sit on texel 0: skin
+    texture[:, 63:65] = (0.92, 0.92, 0.95)  # the forelock
+    c.materials[face.material] = Material("Face", (1.0, 1.0, 1.0), texture)
+    return c
+
+
+def cap_over_hair_character():
+    """Class 5: a cap (its own mesh ``Cap``) over the hair down to the brows, with a visor: the default band
+    position lies under it, and only the bangs' tips and the side locks below it show hair from the front."""
+    from .character import Material, MeshPart
+    from .demo import HEAD_CENTER, HEAD_RADII
+
+    c = generate_demo(SMALL)
+    lat = np.radians(np.linspace(90, 5, 18))
+    lon = np.linspace(0.0, 2 * np.pi, 49)
+    # the cap's lower edge: mid-forehead in front (latitude 20), lower at the back (latitude -5)
+    front = 0.5 * (1 + np.cos(lon))
+    edge = np.radians(-5.0) * (1 - front) + np.radians(20.0) * front
+    t = (np.radians(90) - lat)[:, None] / np.radians(85)
+    la = np.radians(90) - t * (np.radians(90) - edge[None, :])
+    d = np.stack([np.cos(la) * np.sin(lon), np.sin(la) * np.ones_like(lon), np.cos(la) * np.cos(lon)], axis=-1)
+    from .demo import _grid_faces
+
+    v = (d * HEAD_RADII * 1.25 + HEAD_CENTER).reshape(-1, 3)
+    f = _grid_faces(len(lat) - 1, len(lon) - 1)
+    visor = _revolve([(0.11, 1.566), (0.18, 1.556)], 24)
+    keep = (visor[0][:, 2] - HEAD_CENTER[2]) > 0.03  # the front third of the ring
+    vv, vf = visor[0], visor[1][keep[visor[1]].all(axis=1)]
+    c.materials.append(Material("Cap", (0.85, 0.85, 0.80)))
+    verts, faces, _ = _merge_parts([(v, f), (vv, vf)])
+    c.parts.append(MeshPart("Cap", "/Character/Cap", verts, faces, material=len(c.materials) - 1))
+    return c
+
+
+#: class 4's hair texture: the cap's charts (u < 0.5) brown, the clumps' (u >= 0.5) a darker brown (sRGB)
+TEXTURED_HAIR_SRGB = ((97, 63, 39), (60, 38, 24))
+
+
+def textured_hair_character():
+    """Classes 4 and 6: the small demo whose hair colour is a base colour texture (brown; the clumps a darker
+    brown than the cap) over a white base colour factor, and whose head has a skin texture."""
+    from .character import Material
+    from .render.images import srgb_to_linear
+
+    c = generate_demo(SMALL)
+    hair = c.part("Hair")
+    texture = np.empty((64, 64, 3), np.float32)
+    cap, clumps = (srgb_to_linear(np.array(rgb) / 255.0) for rgb in TEXTURED_HAIR_SRGB)
+    texture[:, :32], texture[:, 32:] = cap, clumps
+    texture[::8] *= 0.8  # strand lines: a texture, not a flat colour
+    c.materials[hair.material] = Material("Hair", (1.0, 1.0, 1.0), texture)
+    return c
+
+
+def write_glb_with_textures(character, path: Path) -> Path:
+    """:func:`write_glb`, then every material's base colour texture embedded as a PNG and referenced by
+    ``baseColorTexture`` (texCoord 0): the generic writer carries colours only."""
+    import io
+
+    import pygltflib
+    from PIL import Image
+
+    from .files import atomic_path
+    from .render.images import linear_to_srgb
+
+    write_glb(character, path)
+    doc = pygltflib.GLTF2().load_binary(str(path))
+    blob = bytearray(doc.binary_blob())
+    doc.samplers = [pygltflib.Sampler(magFilter=9728, minFilter=9728, wrapS=10497, wrapT=10497)]
+    for k, material in enumerate(character.materials):
+        if material.texture is None:
+            continue
+        png = io.BytesIO()
+        rgb8 = np.round(linear_to_srgb(material.texture) * 255).astype(np.uint8)
+        Image.fromarray(rgb8, mode="RGB").save(png, format="PNG", optimize=True)
+        while len(blob) % 4:
+            blob.append(0)
+        doc.bufferViews.append(pygltflib.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(png.getvalue())))
+        blob.extend(png.getvalue())
+        doc.images.append(pygltflib.Image(bufferView=len(doc.bufferViews) - 1, mimeType="image/png"))
+        doc.textures.append(pygltflib.Texture(source=len(doc.images) - 1, sampler=0))
+        doc.materials[k].pbrMetallicRoughness.baseColorTexture = pygltflib.TextureInfo(index=len(doc.textures) - 1)
+    doc.buffers[0].byteLength = len(blob)
+    doc.set_binary_blob(bytes(blob))
+    with atomic_path(path) as tmp:
+        doc.save_binary(str(tmp))
+    return path
+
+
+def write_real_character_cases(out: str | Path) -> list[Path]:
+    """The failure classes of issue 10 as files (``fixtures/variants/``)."""
+    out = Path(out)
+    return [
+        write_glb(hat_in_head_character(), out / "hat_parts_named_head.glb"),
+        _write_hat_material_subsets(out / "hat_material_subsets.usda"),
+        write_glb(eyebrows_named_hair_character(), out / "eyebrows_named_hair.glb"),
+        write_glb_with_textures(forelock_in_face_character(), out / "forelock_in_face.glb"),
+        write_glb_with_textures(textured_hair_character(), out / "textured_hair.glb"),
+        write_glb(cap_over_hair_character(), out / "cap_over_hair.glb"),
+    ]
 
 
 # ---------------------------------------------------------------------------------------------------

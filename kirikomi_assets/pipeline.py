@@ -41,13 +41,17 @@ def _no_progress(_msg: str, _i: int, _n: int) -> None:
 @dataclass(frozen=True)
 class FitOptions:
     """Overrides of detection: ``head`` mesh, ``hair`` meshes, meshes to ``exclude``, and the ``sphere``
-    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand)."""
+    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand); ``auto_place``
+    moves a band that hides from the front onto visible hair."""
 
     head: str | None = None
     hair: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
     sphere: tuple[float, float, float, float] | None = None
     detector: str = "names"
+    #: when the band at the given offset hides from the front (under headwear, off the hair), apply the
+    #: offset and limits :func:`~kirikomi_assets.placement.band_placement` proposes
+    auto_place: bool = False
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
@@ -112,7 +116,38 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
     fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
                            hair=hair, head_parts=fit.head_parts, auto_color=auto_color)
+    fit.placement = check_placement(character, setup, fit_options.auto_place)
     return fit, setup
+
+
+def check_placement(character: Character, setup: HighlightSetup, auto_place: bool) -> dict:
+    """:func:`~kirikomi_assets.placement.band_placement` of the setup as rendered (posed at the character's
+    time); a hidden band is a warning, or with ``auto_place`` its proposal becomes the setup's parameters."""
+    from .placement import band_placement, placed_params
+
+    placement = band_placement(character, render_setup(character, setup))
+    if placement["hidden"]:
+        if auto_place and placement["proposal"]:
+            setup.params = placed_params(setup.params, placement)
+            placement["applied"] = True
+            placement["message"] += " (applied: --auto-place)"
+        else:
+            _warn(placement["message"] + "; --auto-place applies them")
+    return placement
+
+
+def fit_placement(character: Character, fit: FitResult, params: HighlightParams, auto_place: bool = False) -> dict:
+    """:func:`check_placement` for a fit alone (``kirikomi fit``): the hair without masks (all allowed)."""
+    from .setup import HairTarget
+
+    hair = [HairTarget(part=name, usd_path="", material="", uvs=np.zeros((len(character.part(name).vertices), 2)),
+                       uv_source="source", mask=np.ones((1, 1), np.float32)) for name in fit.hair_parts]
+    setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
+                           hair=hair, head_parts=fit.head_parts)
+    fit.placement = check_placement(character, setup, auto_place)
+    if fit.placement["applied"]:
+        fit.placement["parameters"] = {k: getattr(setup.params, k) for k in ("offset", "upper_limit", "lower_limit")}
+    return fit.placement
 
 
 def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
@@ -135,6 +170,8 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
         setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
+        if fit_options is not None and fit_options.auto_place:
+            check_placement(character, setup, True)
         return character, setup, None
     character = load_character(asset, time=time)
     base = params or HighlightParams()
@@ -322,6 +359,8 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
         "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist()},
         "parameters": setup.params.to_dict(),
         "band_color": (fit.band_color if fit else None) or {"auto": False, "color": list(setup.params.color)},
+        "placement": fit.placement if fit else {},
+        "occluders": fit.occluders if fit else [],
         "views": [c.to_dict() for c in cameras],
         "files": files,
         "candidates": [c.__dict__ for c in fit.candidates] if fit else [],

@@ -1,0 +1,149 @@
+"""Where the band shows from the front, and an offset and limits that put it on visible hair.
+
+The thesis places the band by hand, watching it (h, i, j). A fixed default offset (A.N = 0.45) lies under a
+hat, a cap or a hood, or above short hair, and then no band shows at all. :func:`band_placement` renders the
+front view once (small, no shading) and compares, pixel by pixel through the sphere:
+
+* **the band's place**: sphere pixels inside the band at the setup's parameters (eq. 2.1 with the front
+  view's terms, the renderer's own ``band_inside``);
+* **visible hair**: pixels whose visible surface is a hair target and whose mask texel is not black.
+
+``visible_fraction`` is the share of the band's place that is visible hair. When the band shows on less
+visible hair than :data:`MIN_SHOWN` of what the best offset shows, it is *hidden*, and what covers its place
+is named: a surface nearer the camera than the sphere's own
+surface is an **occluder** (a hat's brim, a cap), one on or behind it means the band lies **off the hair**
+(on the face, or on nothing). The **proposal** slides the band's centre f over A.N in steps of
+:data:`STEP` and keeps the offset whose band shows the most visible hair (within 10 % of the best, the one
+nearest the current offset); the limits keep their distances from the offset (i - h above, h - j below),
+cut to the range of offsets whose band still shows at least half as much hair, so the band stays on
+visible hair as the camera pitches. ``--auto-place`` applies the proposal as ordinary parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .highlight import band_inside, view_terms_for
+
+#: the band counts as hidden when it shows on less visible hair (front view, pixels) than this share of what
+#: the best offset shows: the face between the bangs is never hair, so a share of the band's own place
+#: would call a band on the bangs of a capped head hidden wherever it goes
+MIN_SHOWN = 0.35
+#: offsets tried by the proposal, in A.N
+STEP = 0.025
+#: the front view's size for the check, pixels
+SIZE = 128
+
+
+def _front_pixels(character, setup, size: int):
+    """Per pixel of the front view: sphere hit, A.N, band test inputs, visible part and whether it is visible
+    hair (mask not black), and whether the visible surface lies in front of the sphere's."""
+    from .render.buffers import PASSES, intersect_sphere
+    from .render.camera import named_camera
+    from .render.effects import sample_hair_textures
+    from .render.renderer import RenderOptions, render_view
+    from .render.scene import RenderScene
+
+    params = dataclasses.replace(setup.params, effects=("highlight", "mask"))
+    flat = dataclasses.replace(setup, params=params)
+    scene = RenderScene(character, flat)
+    camera = named_camera("front", flat.frame, flat.sphere)
+    result = render_view(scene, flat, camera, RenderOptions(width=size, height=size), keep_buffers=True)
+    fb = result.buffers
+    rays = PASSES["rays"](fb)
+    hit, normal = intersect_sphere(fb.eye, rays, flat.sphere.radius)
+    n = size * size
+    part = np.full(n, -1, dtype=np.int64)
+    px = fb.get("pixels")
+    part[px["index"]] = px["part"]
+    hits = fb.get("hits")
+    # the sphere's near surface along each ray, head-relative: p = R N, t = (p - eye) . d
+    t_sphere = ((normal.T * flat.sphere.radius - fb.eye[None, :]) * rays).sum(axis=1)
+    in_front = (hits.face >= 0) & (hits.t < t_sphere - 1e-3 * flat.sphere.radius)
+    hair_visible = np.zeros(n, dtype=bool)
+    hair_idx, mask_value = sample_hair_textures(fb, scene.masks, fill=1.0)
+    hair_visible[hair_idx[mask_value > 0]] = True
+    names = [p.name for p in character.parts if len(p.faces)]
+    return {"camera": camera, "hit": hit, "normal": normal, "part": part, "hair": hair_visible,
+            "in_front": in_front, "names": names, "terms": view_terms_for(flat, camera), "params": params}
+
+
+def _band(view, setup, offset_f: float | None = None) -> np.ndarray:
+    terms = view["terms"] if offset_f is None else dataclasses.replace(view["terms"], f=float(offset_f))
+    return band_inside(view["normal"], setup.frame.up, terms, view["params"]) & view["hit"]
+
+
+def band_placement(character, setup, size: int = SIZE) -> dict:
+    """Check where the band shows from the front and propose an offset and limits when it hides.
+
+    Args:
+        character: the loaded character (world space, the setup's pose).
+        setup: the highlight setup (its hair targets' masks are used).
+    Returns:
+        JSON-able: ``visible_fraction`` (of the band's place), ``band_pixels``, ``shown_pixels``,
+        ``best_pixels`` (the most any offset shows), ``hidden`` (bool), ``hidden_by`` (what covers the band's
+        hidden place: ``[{"part", "share", "kind": "occluder" | "off the hair"}]``, largest first; ``part`` is
+        ``(nothing)`` where the band's place shows background), ``message`` and, when hidden, ``proposal``
+        (``offset``, ``upper_limit``, ``lower_limit``, ``visible_fraction``, ``shown_pixels``).
+    """
+    view = _front_pixels(character, setup, size)
+    params = setup.params
+    band = _band(view, setup)
+    shown = band & view["hair"]
+    total = int(band.sum())
+    fraction = float(shown.sum() / total) if total else 0.0
+    tries = np.arange(-0.95, 0.95 + 1e-9, STEP)
+    amount = np.array([int((_band(view, setup, f) & view["hair"]).sum()) for f in tries])
+    best_amount = int(amount.max())
+    hidden = best_amount > 0 and shown.sum() < MIN_SHOWN * best_amount
+    out: dict = {"view": "front", "offset": params.offset, "band_pixels": total, "shown_pixels": int(shown.sum()),
+                 "best_pixels": best_amount, "visible_fraction": round(fraction, 4), "hidden": bool(hidden),
+                 "hidden_by": [], "proposal": None, "applied": False}
+    covered = band & ~view["hair"]
+    if covered.any():
+        counts: dict[tuple[str, str], int] = {}
+        for k in np.flatnonzero(covered):
+            p = view["part"][k]
+            name = view["names"][p] if p >= 0 else "(nothing)"
+            kind = "occluder" if p >= 0 and view["in_front"][k] else "off the hair"
+            counts[(name, kind)] = counts.get((name, kind), 0) + 1
+        out["hidden_by"] = [{"part": name, "kind": kind, "share": round(c / max(total, 1), 4)}
+                            for (name, kind), c in sorted(counts.items(), key=lambda x: -x[1])]
+    if not hidden:
+        out["message"] = (f"the band shows on visible hair from the front ({fraction:.0%} of its place)"
+                          if best_amount else "no offset shows the band on visible hair from the front")
+        return out
+    what = ", ".join(f"'{h['part']}' ({h['kind']}, {h['share']:.0%})" for h in out["hidden_by"][:3])
+    out["message"] = (f"the band at offset {params.offset:g} shows on only {fraction:.0%} of its place on visible hair "
+                      f"from the front ({int(shown.sum())} pixels where another offset shows {best_amount}); hidden by "
+                      f"{what or 'nothing it could land on'}")
+    near_best = np.flatnonzero(amount >= 0.9 * best_amount)
+    best = int(near_best[np.argmin(np.abs(tries[near_best] - params.offset))])
+    f = float(np.round(tries[best], 3))
+    # the contiguous run of offsets around the best that still show half as much hair
+    good = amount >= 0.5 * amount[best]
+    lo = hi = best
+    while lo > 0 and good[lo - 1]:
+        lo -= 1
+    while hi < len(tries) - 1 and good[hi + 1]:
+        hi += 1
+    upper = float(np.round(min(f + (params.upper_limit - params.offset), tries[hi], 1.0), 3))
+    lower = float(np.round(max(f - (params.offset - params.lower_limit), tries[lo], -1.0), 3))
+    upper, lower = max(upper, f), min(lower, f)
+    placed = _band(view, setup, f)
+    visible = float((placed & view["hair"]).sum() / max(int(placed.sum()), 1))
+    out["proposal"] = {"offset": f, "upper_limit": upper, "lower_limit": lower, "visible_fraction": round(visible, 4),
+                       "shown_pixels": int(amount[best])}
+    out["message"] += f"; offset {f:g} with limits [{lower:g}, {upper:g}] puts it on visible hair"
+    return out
+
+
+def placed_params(params, placement: dict):
+    """``params`` with the proposal of :func:`band_placement` applied (unchanged when there is none)."""
+    proposal = placement.get("proposal")
+    if not placement.get("hidden") or not proposal:
+        return params
+    return dataclasses.replace(params, offset=proposal["offset"], upper_limit=proposal["upper_limit"],
+                               lower_limit=proposal["lower_limit"])

@@ -1,0 +1,171 @@
+"""Issue 10: the failure classes real characters show, each reproduced by a generated fixture in
+``fixtures/variants/`` and measured on the geometry or on the pixels with the default pipeline."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import numpy as np
+import pytest
+
+from kirikomi_assets.fit import detect_and_fit
+from kirikomi_assets.highlight import HighlightParams
+from kirikomi_assets.io import load
+from kirikomi_assets.masks import MaskOptions
+from kirikomi_assets.pipeline import FitOptions, build_setup
+from kirikomi_assets.render.camera import named_camera
+from kirikomi_assets.render.renderer import RenderOptions, render_view
+from kirikomi_assets.render.scene import RenderScene
+
+from .conftest import FIXTURES, shared_asset
+
+VARIANTS = FIXTURES / "variants"
+SMALL_MASKS = MaskOptions(size=128)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return detect_and_fit(load(FIXTURES / "demo_small.glb"))
+
+
+def lateral_ratio(character, fit) -> float:
+    """Sphere radius over the half-width (along G) of the hair within one radius of the centre's height."""
+    hair = np.concatenate([character.part(h).used_vertices for h in fit.hair_parts])
+    s = fit.sphere
+    near = hair[np.abs((hair - s.center) @ fit.frame.up) <= s.radius]
+    return s.radius / (0.5 * np.ptp(near @ fit.frame.side))
+
+
+def render(character, setup, view, size=128, keep=True):
+    setup = copy.copy(setup)
+    cam = named_camera(view, setup.frame, setup.sphere)
+    return render_view(RenderScene(character, setup), setup, cam, RenderOptions(width=size, height=size),
+                       keep_buffers=keep)
+
+
+def band_parts(character, result) -> dict[str, int]:
+    """Band pixels (more than a tenth of the opacity) per visible part."""
+    px = result.buffers.get("pixels")
+    band = result.highlight.reshape(-1) > 0.1 * 0.8
+    names = [p.name for p in character.parts if len(p.faces)]
+    on = px["part"][band[px["index"]]]
+    return {names[k]: int((on == k).sum()) for k in np.unique(on)}
+
+
+# -- class 1: headwear inside the head -------------------------------------------------------------------
+@pytest.mark.parametrize("name, hat", [("hat_parts_named_head.glb", {"Head_Crown", "HeadBrim", "Head_Band"}),
+                                       ("hat_material_subsets.usda", {"Head_HatFelt", "Head_HatRibbon"})])
+def test_a_hat_inside_the_head_is_left_out_of_the_fit_and_reported(reference, name, hat):
+    c = load(VARIANTS / name)
+    fit = detect_and_fit(c)
+    assert set(fit.head_parts) & hat == set() and len(fit.head_parts) == 1
+    assert {o["part"] for o in fit.occluders} == hat
+    roles = {x.part: (x.role, x.taken) for x in fit.candidates}
+    assert all(roles[h] == ("headwear", False) for h in hat)
+    # the sphere is the hatless demo's and in proportion with the hair (the hat made it 1.66x the hair)
+    assert np.allclose(fit.sphere.center, reference.sphere.center, atol=1e-3)
+    assert fit.sphere.radius == pytest.approx(reference.sphere.radius, rel=0.01)
+    assert 0.85 < lateral_ratio(c, fit) < 1.2
+
+
+def test_the_hat_check_needs_the_hat_to_lie_over_the_hair(reference):
+    """The demo's own head, face and body are never headwear: nothing is left out."""
+    fit = detect_and_fit(load(FIXTURES / "demo_small.glb"))
+    assert fit.occluders == [] and fit.head_parts == ["Head"]
+
+
+# -- class 2: eyebrows called hair ------------------------------------------------------------------------
+def test_eyebrows_and_lashes_in_hair_materials_are_not_hair_by_their_geometry():
+    c = load(VARIANTS / "eyebrows_named_hair.glb")
+    fit = detect_and_fit(c)
+    assert fit.hair_parts == ["Hair"]
+    why = {x.part: x for x in fit.candidates}
+    for brow in ("Object_7", "Object_8"):  # material Hair_02: the name says hair
+        assert not why[brow].taken and "eyebrows or lashes" in why[brow].reason
+    # the lashes merged into the hair mesh are split off and listed with their reason
+    assert "Hair_not_hair" in why and "split off" in why["Hair_not_hair"].reason
+    assert len(c.part("Hair_not_hair").faces) == 2 * 72  # two lashes
+    assert "without 144 triangles" in why["Hair"].reason
+
+
+def test_eyebrows_get_no_band_in_face_down_views_and_would_with_names_alone():
+    c = load(VARIANTS / "eyebrows_named_hair.glb")
+    _, setup = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
+    on = band_parts(c, render(c, setup, "face_down"))
+    assert on.get("Hair", 0) > 100
+    assert on.get("Object_7", 0) == on.get("Object_8", 0) == on.get("Hair_not_hair", 0) == 0
+    # the measurement can fail: the same file with the names' choice puts the band on the brows
+    c2 = load(VARIANTS / "eyebrows_named_hair.glb")
+    _, named = build_setup(c2, HighlightParams(), FitOptions(hair=("Hair", "Object_7", "Object_8")), SMALL_MASKS)
+    on = band_parts(c2, render(c2, named, "face_down"))
+    assert on.get("Object_7", 0) + on.get("Object_8", 0) > 5
+
+
+# -- class 3: a forelock inside the face mesh, in another colour --------------------------------------------
+FACE_TRIANGLES, HAIR_TRIANGLES, FORELOCK_TRIANGLES = 598, 3118, 280
+
+
+def test_a_forelock_inside_the_face_mesh_joins_the_hair():
+    c = load(VARIANTS / "forelock_in_face.glb")
+    fit = detect_and_fit(c)
+    assert fit.hair_parts == ["Face_hair"] and fit.head_parts == ["Face"]
+    hair = c.part("Face_hair")
+    ids = set(hair.triangle_ids().tolist())
+    forelock = set(range(FACE_TRIANGLES + HAIR_TRIANGLES, FACE_TRIANGLES + HAIR_TRIANGLES + FORELOCK_TRIANGLES))
+    assert forelock <= ids and not ids & set(range(FACE_TRIANGLES)), "the strand joins, the skin stays out"
+    assert len(hair.faces) == HAIR_TRIANGLES + FORELOCK_TRIANGLES
+    assert "grow from the scalp" in next(x.reason for x in fit.candidates if x.part == "Face_hair")
+
+
+def test_the_forelock_carries_the_band_from_the_front():
+    c = load(VARIANTS / "forelock_in_face.glb")
+    _, setup = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
+    r = render(c, setup, "front", size=160)
+    px = r.buffers.get("pixels")
+    band = r.highlight.reshape(-1)[px["index"]] > 0.08
+    names = [p.name for p in c.parts if len(p.faces)]
+    k = names.index("Face_hair")
+    local = px["face"] - np.flatnonzero(r.buffers.scene.face_part == k)[0]
+    on_hair = (px["part"] == k) & band
+    source = c.part("Face_hair").triangle_ids()[local[on_hair]]
+    assert (source >= FACE_TRIANGLES + HAIR_TRIANGLES).sum() > 10, "band pixels on the forelock"
+
+
+def test_godette_white_forelock_joins_the_hair():
+    c = load(shared_asset("godette_lowpoly.vrm"))
+    fit = detect_and_fit(c)
+    assert set(fit.hair_parts) == {"Face_hair", "Body_0_hair"}
+    reason = next(x.reason for x in fit.candidates if x.part == "Body_0_hair")
+    assert "plus 10 triangles of 1 strand of mesh 'Body_0'" in reason
+    assert fit.occluders == []
+
+
+# -- class 5: the band hidden under headwear ----------------------------------------------------------------
+@pytest.mark.parametrize("name, occluder", [("cap_over_hair.glb", "Cap"), ("hat_parts_named_head.glb", "Head_Band")])
+def test_a_hidden_band_is_reported_and_auto_place_puts_it_on_visible_hair(name, occluder):
+    c = load(VARIANTS / name)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit, setup = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
+    placement = fit.placement
+    assert placement["hidden"] and not placement["applied"] and placement["shown_pixels"] == 0
+    assert placement["hidden_by"][0]["part"] == occluder and placement["hidden_by"][0]["kind"] == "occluder"
+    assert any("--auto-place" in str(w.message) and occluder in str(w.message) for w in caught)
+    front = render(c, setup, "front")
+    assert int((front.highlight > 0.4).sum()) == 0
+    c2 = load(VARIANTS / name)
+    fit2, placed = build_setup(c2, HighlightParams(), FitOptions(auto_place=True), SMALL_MASKS)
+    p = fit2.placement["proposal"]
+    assert fit2.placement["applied"]
+    assert (placed.params.offset, placed.params.upper_limit, placed.params.lower_limit) == (
+        p["offset"], p["upper_limit"], p["lower_limit"])
+    on = band_parts(c2, render(c2, placed, "front"))
+    assert on.get("Hair", 0) > 60 and sum(v for k, v in on.items() if k != "Hair") == 0
+
+
+def test_a_visible_band_is_left_where_it_is():
+    c = load(FIXTURES / "demo_small.glb")
+    fit, setup = build_setup(c, HighlightParams(), FitOptions(auto_place=True), SMALL_MASKS)
+    assert not fit.placement["hidden"] and not fit.placement["applied"]
+    assert fit.placement["visible_fraction"] > 0.9 and setup.params.offset == HighlightParams().offset

@@ -258,7 +258,8 @@ def cmd_attach(args) -> int:
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
     with staged_directory(out.parent) as stage:
         files = attach(character, setup, stage / out.name)
-    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files["masks"]]
+    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files.get("textures", []),
+               *files["masks"]]
     print(f"wrote {', '.join(str(out.parent / f) for f in written)}; the layer references "
           f"{files.get('geometry', character.source)}")
     return 0
@@ -297,7 +298,8 @@ def cmd_process(args) -> int:
     print(f"sphere centre ({c[0]:.5g}, {c[1]:.5g}, {c[2]:.5g}) radius {summary['sphere']['radius']:.5g}")
     written = [files["layer"], *([files["geometry"]] if "geometry" in files else []),
                *([files["gltf"]] if "gltf" in files else []), files["contact_sheet"], files["summary"]]
-    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks and "
+    textures = f", {len(files['textures'])} textures" if files.get("textures") else ""
+    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks{textures} and "
           f"{len(files['previews'])} previews")
     return 0
 

@@ -604,7 +604,7 @@ TEXTURED_HAIR_SRGB = ((97, 63, 39), (60, 38, 24))
 
 def textured_hair_character():
     """Classes 4 and 6: the small demo whose hair colour is a base colour texture (brown; the clumps a darker
-    brown than the cap) over a white base colour factor, and whose head has a skin texture."""
+    brown than the cap, with darker strand lines) over a white base colour factor."""
     from .character import Material
     from .render.images import srgb_to_linear
 

@@ -264,9 +264,12 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
         assign_usd_paths(character, "/Character")
         for hair in setup.hair:
             hair.usd_path = character.part(hair.part).usd_path
-        geometry = write_usd_geometry(character, out_dir / "geometry.usdc")
+        textures: list[Path] = []
+        geometry = write_usd_geometry(character, out_dir / "geometry.usdc", written=textures)
         geometry_root = "/Character"
         files["geometry"] = str(geometry.relative_to(out_dir))
+        if textures:
+            files["textures"] = [str(t.relative_to(out_dir)) for t in textures]
     files["masks"] = write_masks(setup, out_dir)
     generated = {h.usd_path: (*generated_face_varying_uvs(character, h),
                               character.part(h.part).usd_mesh_path or h.usd_path)

@@ -84,3 +84,32 @@ def test_the_layer_stores_the_resolved_rgb(tmp_path):
     stored = stage.GetDefaultPrim().GetAttribute("kirikomi:color").Get()
     assert tuple(stored) == pytest.approx(summary["band_color"]["color"])
     assert summary["parameters"]["color"] == pytest.approx(summary["band_color"]["color"])
+
+
+def test_auto_samples_the_hair_texture_under_the_mask(tmp_path):
+    """The textured fixture: the cap's charts (u < 0.5) brown, the clumps' (u >= 0.5) darker. A painted mask that
+    keeps the band off the clumps keeps their colour out of the band's too."""
+    from PIL import Image
+
+    from kirikomi_assets.fixtures import TEXTURED_HAIR_SRGB
+    from kirikomi_assets.io import load
+    from kirikomi_assets.render.images import srgb_to_linear
+
+    from .conftest import FIXTURES
+
+    cap, clumps = (srgb_to_linear(np.array(rgb) / 255.0) for rgb in TEXTURED_HAIR_SRGB)
+    fit, setup = build_setup(load(FIXTURES / "variants" / "textured_hair.glb"), HighlightParams(),
+                             mask_options=MaskOptions(size=128))
+    hair = np.asarray(fit.band_color["hair_color"])
+    assert "texture of material 'Hair'" in fit.band_color["how"]
+    assert np.all(hair <= np.maximum(cap, clumps) + 1e-6) and np.all(hair >= 0.8 * np.minimum(cap, clumps) - 1e-6)
+    assert _hsv(setup.params.color)[2] > _hsv(hair)[2] + 0.2  # lighter than the hair: a highlight
+    painted = np.full((64, 64), 255, np.uint8)
+    painted[:, 32:] = 0
+    Image.fromarray(painted).save(tmp_path / "cap_only.png")
+    fit, setup = build_setup(load(FIXTURES / "variants" / "textured_hair.glb"), HighlightParams(),
+                             mask_options=MaskOptions(size=128, artist_mask=str(tmp_path / "cap_only.png")))
+    hair = np.asarray(fit.band_color["hair_color"])
+    # the cap's brown with its strand lines (every 8th texel row at 0.8): nothing of the clumps' darker brown
+    assert hair == pytest.approx(cap * (1 - 0.2 / 8), rel=0.03)
+    assert setup.params.color == pytest.approx(band_color_from_hair(hair), abs=1e-6)

@@ -169,3 +169,64 @@ def test_a_visible_band_is_left_where_it_is():
     fit, setup = build_setup(c, HighlightParams(), FitOptions(auto_place=True), SMALL_MASKS)
     assert not fit.placement["hidden"] and not fit.placement["applied"]
     assert fit.placement["visible_fraction"] > 0.9 and setup.params.offset == HighlightParams().offset
+
+
+# -- class 6: the USD geometry of a glTF source carries its textures ---------------------------------------
+def _previews_differ(a_dir, b_dir, views):
+    from PIL import Image
+
+    out = []
+    for v in views:
+        a = np.asarray(Image.open(a_dir / "previews" / f"{v}.png"), dtype=np.int16)
+        b = np.asarray(Image.open(b_dir / "previews" / f"{v}.png"), dtype=np.int16)
+        out.append((float(np.abs(a - b).mean()), float((np.abs(a - b).max(axis=-1) > 8).mean())))
+    return out
+
+
+def test_usd_geometry_of_a_gltf_source_is_textured_and_previews_like_the_asset(tmp_path):
+    from pxr import Sdf, Usd, UsdShade
+
+    from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, load_setup, process, render_views
+    from kirikomi_assets.usd_schema import validate_stage
+
+    views = ("front", "side", "back")
+    options = ProcessOptions(views=ViewSpec(names=views), render=RenderOptions(width=96, height=96),
+                             mask=SMALL_MASKS)
+    summary = process(VARIANTS / "textured_hair.glb", tmp_path / "o", options)
+    assert summary["files"]["textures"] == ["textures/Hair.png"]
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "geometry.usdc"))
+    surface = UsdShade.Shader(stage.GetPrimAtPath("/Character/Materials/Hair/PreviewSurface"))
+    (source,) = surface.GetInput("diffuseColor").GetConnectedSources()[0]
+    texture = UsdShade.Shader(source.source.GetPrim())
+    assert texture.GetIdAttr().Get() == "UsdUVTexture"
+    assert texture.GetInput("file").Get().resolvedPath.endswith("textures/Hair.png")
+    (reader,) = texture.GetInput("st").GetConnectedSources()[0]
+    reader = UsdShade.Shader(reader.source.GetPrim())
+    assert reader.GetIdAttr().Get() == "UsdPrimvarReader_float2"
+    (varname,) = reader.GetInput("varname").GetConnectedSources()[0]
+    assert varname.source.GetInput("frame:stPrimvarName").Get() == "st"
+    assert stage.GetPrimAtPath("/Character/Hair").GetAttribute("primvars:st").GetTypeName() == \
+        Sdf.ValueTypeNames.TexCoord2fArray
+    assert validate_stage(tmp_path / "o" / "kirikomi.usda") == []
+    # the layer previews like the asset (the untextured layer did not: 26-47/255 mean difference)
+    c, setup, _ = load_setup(tmp_path / "o" / "kirikomi.usda", None)
+    results = render_views(c, setup, [named_camera(v, setup.frame, setup.sphere) for v in views],
+                           RenderOptions(width=96, height=96))
+    from kirikomi_assets.pipeline import write_previews
+
+    write_previews(results, tmp_path / "layer")
+    for mean, off in _previews_differ(tmp_path / "o", tmp_path / "layer", views):
+        assert mean < 1.0 and off < 0.01, (mean, off)
+
+
+def test_godette_layer_previews_like_the_asset(tmp_path):
+    from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, load_setup, process, render_views, write_previews
+
+    views = ("front", "back")
+    process(shared_asset("godette_lowpoly.vrm"), tmp_path / "o",
+            ProcessOptions(views=ViewSpec(names=views), render=RenderOptions(width=96, height=96), mask=SMALL_MASKS))
+    c, setup, _ = load_setup(tmp_path / "o" / "kirikomi.usda", None)
+    write_previews(render_views(c, setup, [named_camera(v, setup.frame, setup.sphere) for v in views],
+                                RenderOptions(width=96, height=96)), tmp_path / "layer")
+    for mean, off in _previews_differ(tmp_path / "o", tmp_path / "layer", views):
+        assert mean < 4.0 and off < 0.15, (mean, off)

@@ -365,17 +365,65 @@ def assign_usd_paths(character: Character, root: str = "/Character") -> None:
     character.usd_root = root
 
 
-def write_usd_geometry(character: Character, path: str | os.PathLike) -> Path:
+#: where :func:`write_usd_geometry` puts base colour textures, relative to the geometry file
+TEXTURE_FOLDER = "textures"
+
+
+def _write_texture(image: np.ndarray, path: Path) -> Path:
+    """A base colour texture (H, W, 3) float32 linear RGB as an 8-bit sRGB PNG, atomically."""
+    from PIL import Image
+
+    from ..render.images import linear_to_srgb
+
+    rgb8 = np.round(linear_to_srgb(np.asarray(image)[..., :3]) * 255.0).astype(np.uint8)
+    with atomic_path(path) as tmp:
+        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", optimize=True)
+    return path
+
+
+def _textured_surface(stage, material, shader, mat, texture_file: str) -> None:
+    """Connect ``shader.diffuseColor`` to a ``UsdUVTexture`` of ``texture_file`` read through a
+    ``UsdPrimvarReader_float2`` of ``st`` (the UsdPreviewSurface network DCCs and usdview understand); the
+    material's base colour factor becomes the texture's ``scale``, as glTF multiplies them."""
+    from pxr import Gf, Sdf, UsdShade
+
+    base = material.GetPath()
+    st_name = material.CreateInput("frame:stPrimvarName", Sdf.ValueTypeNames.String)  # Sdr: varname is a string
+    st_name.Set("st")
+    reader = UsdShade.Shader.Define(stage, base.AppendChild("PrimvarReader_st"))
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).ConnectToSource(st_name)
+    reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    texture = UsdShade.Shader.Define(stage, base.AppendChild("BaseColorTexture"))
+    texture.CreateIdAttr("UsdUVTexture")
+    texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture_file))
+    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    for wrap in ("wrapS", "wrapT"):  # glTF's default sampler repeats
+        texture.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("repeat")
+    texture.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*map(float, mat.base_color), 1.0))
+    texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(texture.ConnectableAPI(), "rgb")
+
+
+def write_usd_geometry(character: Character, path: str | os.PathLike,
+                       written: list[Path] | None = None) -> Path:
     """Write the character's meshes (world space, flattened) with materials to a USD file, atomically.
 
     Parts need ``usd_path`` set (see :func:`assign_usd_paths`). UVs are written as ``primvars:st``
-    with v flipped back to USD's v-up convention.
+    with v flipped back to USD's v-up convention. A material with a base colour texture gets a
+    ``UsdUVTexture`` network reading ``st`` (:func:`_textured_surface`), its image written as an sRGB PNG to
+    ``textures/<material>.png`` beside ``path`` (``written`` collects the texture files); others get a
+    plain ``diffuseColor``.
     """
     Sdf, Usd, UsdGeom, UsdShade = _pxr()
     from pxr import Gf, Vt
 
+    from ..naming import file_stem
+
     if not character.usd_root:
         assign_usd_paths(character)
+    path = Path(path)
     with atomic_path(path) as tmp:
         stage = Usd.Stage.CreateInMemory()
         up = UsdGeom.Tokens.z if abs(character.world_up[2]) > 0.5 else UsdGeom.Tokens.y
@@ -387,6 +435,7 @@ def write_usd_geometry(character: Character, path: str | os.PathLike) -> Path:
         mat_scope = f"{character.usd_root}/Materials"
         UsdGeom.Scope.Define(stage, mat_scope)
         usd_mats = []
+        texture_names: set[str] = set()
         for k, mat in enumerate(character.materials):
             mpath = f"{mat_scope}/{prim_name(mat.name)}"
             if any(str(m.GetPath()) == mpath for m in usd_mats):
@@ -394,7 +443,18 @@ def write_usd_geometry(character: Character, path: str | os.PathLike) -> Path:
             material = UsdShade.Material.Define(stage, mpath)
             shader = UsdShade.Shader.Define(stage, f"{mpath}/PreviewSurface")
             shader.CreateIdAttr("UsdPreviewSurface")
-            shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*mat.base_color))
+            if mat.texture is not None:
+                name = file_stem(mpath.rsplit("/", 1)[-1], f"material{k}")
+                while name in texture_names:
+                    name += f"_{k}"
+                texture_names.add(name)
+                rel = f"{TEXTURE_FOLDER}/{name}.png"
+                texture_file = _write_texture(mat.texture, path.parent / rel)
+                if written is not None:
+                    written.append(texture_file)
+                _textured_surface(stage, material, shader, mat, "./" + rel)
+            else:
+                shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*mat.base_color))
             shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.9)
             material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
             usd_mats.append(material)
@@ -417,4 +477,4 @@ def write_usd_geometry(character: Character, path: str | os.PathLike) -> Path:
             if 0 <= part.material < len(usd_mats):
                 UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(usd_mats[part.material])
         stage.GetRootLayer().Export(str(tmp))
-    return Path(path)
+    return path

@@ -669,29 +669,79 @@ def write_real_character_cases(out: str | Path) -> list[Path]:
 # ---------------------------------------------------------------------------------------------------
 # validation sets: clean/ passes every rule, each file in bad/ breaks exactly one
 # ---------------------------------------------------------------------------------------------------
+def _painted_rings(character, setup, target, size: int, rings) -> np.ndarray:
+    """A band painted into the hair texture by hand, as an artist would: the texels whose surface point's direction
+    ``d`` from the sphere's centre lies in one of ``rings`` ``(normal n (3,), f, half_width, keep(d) -> bool)``, i.e.
+    ``|n.d - f| < half_width`` where ``keep`` holds (world-space directions). It does not move with the camera.
+    Returns RGBA (size, size, 4) float32 linear, straight alpha, the setup's colour and opacity, edges smoothed
+    over one texel and dilated across seams like a bake."""
+    from .bake import dilate_into_empty, texel_surface
+
+    part = character.part(target.part)
+    surf = texel_surface(part.rest, part.faces, target.uvs, size)
+    d = surf.points - setup.sphere.center
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    alpha = np.zeros(len(d))
+    texel = 2.0 / size * 4  # about one texel of A.N on the demo's hair layout
+    for normal, f, half, keep in rings:
+        x = np.abs(d @ np.asarray(normal, dtype=np.float64) - f)
+        alpha = np.maximum(alpha, np.clip((half - x) / texel + 0.5, 0, 1) * keep(d))
+    rgba = np.zeros((size * size, 4), np.float32)
+    rgba[surf.texels, :3] = setup.params.color
+    rgba[surf.texels, 3] = alpha * setup.params.opacity
+    covered = np.zeros(size * size, dtype=bool)
+    covered[surf.texels] = True
+    return dilate_into_empty(rgba.reshape(size, size, 4), covered.reshape(size, size), 4)
+
+
+def _validation_character():
+    """The small demo with eyebrows in a material named like hair (``Object_7``/``Object_8``, material
+    ``Hair_02``, own UVs): names would call them hair; the validator must not."""
+    from .character import Material, MeshPart
+
+    c = generate_demo(SMALL)
+    c.materials.append(Material("Hair_02", (0.05, 0.06, 0.18)))
+    for k, (_, v, f) in enumerate(p for p in brow_pieces() if p[0].startswith("brow")):
+        # the ellipsoid's own (longitude, latitude) grid (5 x 13 vertices), one half of the texture per brow
+        row, col = np.divmod(np.arange(len(v)), 13)
+        uv = np.stack([0.5 * k + 0.02 + 0.46 * col / 12, 0.1 + 0.8 * row / 4], axis=1)
+        c.parts.append(MeshPart(f"Object_{7 + k}", f"/Character/Object_{7 + k}", v, f, uvs=uv,
+                                material=len(c.materials) - 1))
+    return c
+
+
 def write_validation_fixtures(out: str | Path) -> list[Path]:
-    """Kirikomi layers over one shared geometry: ``clean/`` and ``bad/`` (see tests/validation_baseline.json)."""
+    """Kirikomi layers over shared geometry: ``clean/`` and ``bad/`` (see tests/validation_baseline.json)."""
     import dataclasses
 
-    from .bake import bake_view
+    from .bake import bake_view, write_rgba_png
     from .highlight import HighlightParams
     from .io.usd import assign_usd_paths, write_usd_geometry
     from .masks import MaskOptions
-    from .pipeline import build_setup
+    from .pipeline import FitOptions, build_setup
     from .render.camera import named_camera
     from .render.images import linear_to_srgb, write_png
+    from .setup import Sphere
     from .usd_schema import write_parameter_layer
 
     out = Path(out)
     shared = out / "shared"
-    character = generate_demo(SMALL)
-    _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=512))
+    character = _validation_character()
+    masks = MaskOptions(size=512)
+    _, setup = build_setup(character, HighlightParams(), mask_options=masks)
+    _, with_brows = build_setup(_validation_character(), HighlightParams(),
+                                FitOptions(hair=("Hair", "Object_7", "Object_8")), masks)
     assign_usd_paths(character, "/Character")
-    for h in setup.hair:
+    for h in setup.hair + with_brows.hair:
         h.usd_path = character.part(h.part).usd_path
     written = [write_usd_geometry(character, shared / "geometry.usdc")]
+    hat = hat_in_head_character()
+    assign_usd_paths(hat, "/Character")
+    written.append(write_usd_geometry(hat, shared / "geometry_hat.usdc"))
     hair = setup.hair[0]
     written.append(write_png(shared / "masks" / "Hair_mask.png", hair.mask))
+    brow_mask = with_brows.hair[1]
+    written.append(write_png(shared / "masks" / "Hair_02_mask.png", brow_mask.mask))
     cap_black = hair.mask.copy()
     cap_black[:, : cap_black.shape[1] // 2] = 0  # the cap's charts (u < 0.5) may never carry the band
     written.append(write_png(shared / "masks" / "Hair_mask_cap_black.png", cap_black))
@@ -705,22 +755,50 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
     with atomic_path(shared / "painted_front.png") as tmp:
         Image.fromarray(np.round(rgba8 * 255).astype(np.uint8), mode="RGBA").save(tmp, format="PNG")
     written.append(shared / "painted_front.png")
+    # bands painted by hand that do not move with the camera, drawn as smooth curves (only the rule aimed at
+    # fails): one high on the crown, outside the limits at every pitch; one whose front half is tilted up
+    # towards the face (its plane rises forward more steeply than the 30-degree views look down), so its arc
+    # does not flip between face up and face down. Both keep to the front and the back (|G.d| small), so the side
+    # view shows a short band as the thesis asks.
+    A, B, G = setup.frame.up, setup.frame.forward, setup.frame.side
+    tilt = np.radians(45.0)
+    tilted = np.cos(tilt) * A - np.sin(tilt) * B
+    rings = {
+        "painted_high.png": [(A, 0.8, 0.07, lambda d: np.abs(d @ G) < 0.3)],
+        "painted_tilted.png": [(tilted, 0.45 * np.cos(tilt) - np.sin(tilt) * 0.85, 0.05,
+                                lambda d: (d @ B > 0.35) & (np.abs(d @ G) < 0.45)),
+                               (A, 0.3, 0.07, lambda d: (d @ B < -0.35) & (np.abs(d @ G) < 0.45))],
+    }
+    for name, spec in rings.items():
+        written.append(write_rgba_png(shared / name, _painted_rings(character, setup, hair, 512, spec)))
 
-    def layer(name: str, mask: str = "Hair_mask.png", baked: str = "", **params) -> Path:
-        s = dataclasses.replace(setup, params=dataclasses.replace(setup.params, **params),
-                                hair=[dataclasses.replace(hair, mask_file=f"../shared/masks/{mask}",
-                                                          baked_file=baked)])
-        return write_parameter_layer(out / name, s, geometry=shared / "geometry.usdc", geometry_root="/Character",
+    def layer(name: str, mask: str = "Hair_mask.png", baked: str = "", geometry: str = "geometry.usdc",
+              targets=None, sphere=None, **params) -> Path:
+        hair_targets = [dataclasses.replace(h, mask_file=f"../shared/masks/{Path(h.mask_file).name}")
+                        for h in targets] if targets else [dataclasses.replace(
+                            hair, mask_file=f"../shared/masks/{mask}", baked_file=baked)]
+        s = dataclasses.replace(setup, params=dataclasses.replace(setup.params, **params), hair=hair_targets,
+                                sphere=sphere or setup.sphere)
+        return write_parameter_layer(out / name, s, geometry=shared / geometry, geometry_root="/Character",
                                      layer_root="/Character", up_axis="Y", meters_per_unit=1.0)
 
     written += [layer("clean/demo.usda"), layer("clean/demo_mirrored.usda", width_mode="mirrored"),
                 layer("clean/demo_cut_left.usda", cut_side="left")]
+    # far wider than the hair, as a hat in the fit made it (1.66x), centred lower so the band still lands on the
+    # hair from the front and the back: only setup-sane can see what is wrong
+    big = Sphere(center=setup.sphere.center - 0.25 * setup.sphere.radius * setup.frame.up,
+                 radius=1.5 * setup.sphere.radius)
     written += [
-        layer("bad/width_zero.usda", width=0.0),  # band-visible-front-back
+        layer("bad/width_zero.usda", width=0.0),  # band-visible-front-back: no extent
+        layer("bad/band_under_hat.usda", geometry="geometry_hat.usdc"),  # band-visible-front-back: an occluder
         layer("bad/side_as_long.usda", width_mode="mirrored", profile_length=1.0),  # side-shorter-than-front
         layer("bad/popping.usda", width_mode="mirrored", profile_length=0.0),  # smooth-across-views
         layer("bad/painted_band.usda", baked="../shared/painted_front.png", effects=("base", "baked")),  # edges
+        layer("bad/painted_high.usda", baked="../shared/painted_high.png", effects=("base", "baked")),  # limits
+        layer("bad/painted_tilted.usda", baked="../shared/painted_tilted.png", effects=("base", "baked")),  # arcs
         layer("bad/mask_effect_off.usda", mask="Hair_mask_cap_black.png", effects=("base", "highlight")),
+        layer("bad/band_on_eyebrows.usda", targets=with_brows.hair),  # band-on-hair-and-mask, by geometry
+        layer("bad/sphere_too_large.usda", sphere=big),  # setup-sane: far wider than the hair
     ]
     # a value out of range, as a hand edit in a DCC would leave it (the library would refuse to write it)
     from pxr import Sdf

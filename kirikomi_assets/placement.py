@@ -37,12 +37,67 @@ STEP = 0.025
 SIZE = 128
 
 
-def _front_pixels(character, setup, size: int):
-    """Per pixel of the front view: sphere hit, A.N, band test inputs, visible part and whether it is visible
-    hair (mask not black), and whether the visible surface lies in front of the sphere's."""
+def pixel_cover(fb, setup, part_names: list[str]) -> dict:
+    """What each pixel of a rendered view shows, for comparing the band's place with the hair.
+
+    Args:
+        fb: the view's :class:`~kirikomi_assets.render.buffers.FrameBuffers` (``render_view(...,
+            keep_buffers=True).buffers``); every buffer is computed at its resolution.
+        setup: the highlight setup it was rendered with.
+        part_names: the names of the scene's parts in order (the character's parts that have triangles).
+    Returns:
+        ``hit`` (N,) bool, the ray meets the sphere; ``normal`` (3, N) float32, world orientation, the sphere's
+        unit normal there; ``part`` (N,) int64, the visible part's index (-1: background); ``hair`` (N,) bool, a
+        hair target is visible and its mask texel is not black; ``hair_part`` (N,) bool, a hair target is
+        visible (whatever its mask); ``in_front`` (N,) bool, the visible surface lies
+        nearer the camera than the sphere's; ``names``, the part index's names; ``terms``, the view's band terms.
+    """
     from .render.buffers import PASSES, intersect_sphere
-    from .render.camera import named_camera
     from .render.effects import sample_hair_textures
+
+    rays = PASSES["rays"](fb)
+    hit, normal = intersect_sphere(fb.eye, rays, setup.sphere.radius)
+    n = fb.width * fb.height
+    part = np.full(n, -1, dtype=np.int64)
+    px = fb.get("pixels")
+    part[px["index"]] = px["part"]
+    hits = fb.get("hits")
+    # the sphere's near surface along each ray, head-relative: p = R N, t = (p - eye) . d
+    t_sphere = ((normal.T * setup.sphere.radius - fb.eye[None, :]) * rays).sum(axis=1)
+    in_front = (hits.face >= 0) & (hits.t < t_sphere - 1e-3 * setup.sphere.radius)
+    hair_visible = np.zeros(n, dtype=bool)
+    hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
+    hair_visible[hair_idx[mask_value > 0]] = True
+    is_hair = np.zeros(n, dtype=bool)
+    is_hair[px["index"]] = px["hair"]
+    return {"hit": hit, "normal": normal, "part": part, "hair": hair_visible, "in_front": in_front,
+            "hair_part": is_hair, "names": list(part_names),
+            "terms": view_terms_for(setup, fb.camera), "params": setup.params}
+
+
+def cover_of(view: dict, place: np.ndarray, total: int | None = None) -> list[dict]:
+    """What covers the band's place where it does not show on visible hair, largest first:
+    ``[{"part", "kind": "occluder" | "off the hair" | "black mask", "share"}]`` (share of ``total``, default the
+    place's size): a part nearer the camera than the sphere's surface is an occluder, one on or behind it (or
+    ``(nothing)``, the background) means the band lies off the hair, hair whose mask texel is black is masked."""
+    covered = place & ~view["hair"]
+    total = int(place.sum()) if total is None else total
+    if not covered.any():
+        return []
+    idx = np.flatnonzero(covered)
+    part = view["part"][idx]
+    kind = np.where(view["hair_part"][idx], 2, np.where((part >= 0) & view["in_front"][idx], 0, 1))
+    out = []
+    for (p, k), count in zip(*np.unique(np.stack([part, kind], axis=1), axis=0, return_counts=True), strict=True):
+        name = view["names"][p] if p >= 0 else "(nothing)"
+        out.append({"part": name, "kind": ("occluder", "off the hair", "black mask")[k],
+                    "share": round(count / max(total, 1), 4)})
+    return sorted(out, key=lambda c: -c["share"])
+
+
+def _front_pixels(character, setup, size: int):
+    """:func:`pixel_cover` of the front view, rendered with the band's effects only."""
+    from .render.camera import named_camera
     from .render.renderer import RenderOptions, render_view
     from .render.scene import RenderScene
 
@@ -51,23 +106,7 @@ def _front_pixels(character, setup, size: int):
     scene = RenderScene(character, flat)
     camera = named_camera("front", flat.frame, flat.sphere)
     result = render_view(scene, flat, camera, RenderOptions(width=size, height=size), keep_buffers=True)
-    fb = result.buffers
-    rays = PASSES["rays"](fb)
-    hit, normal = intersect_sphere(fb.eye, rays, flat.sphere.radius)
-    n = size * size
-    part = np.full(n, -1, dtype=np.int64)
-    px = fb.get("pixels")
-    part[px["index"]] = px["part"]
-    hits = fb.get("hits")
-    # the sphere's near surface along each ray, head-relative: p = R N, t = (p - eye) . d
-    t_sphere = ((normal.T * flat.sphere.radius - fb.eye[None, :]) * rays).sum(axis=1)
-    in_front = (hits.face >= 0) & (hits.t < t_sphere - 1e-3 * flat.sphere.radius)
-    hair_visible = np.zeros(n, dtype=bool)
-    hair_idx, mask_value = sample_hair_textures(fb, scene.masks, fill=1.0)
-    hair_visible[hair_idx[mask_value > 0]] = True
-    names = [p.name for p in character.parts if len(p.faces)]
-    return {"camera": camera, "hit": hit, "normal": normal, "part": part, "hair": hair_visible,
-            "in_front": in_front, "names": names, "terms": view_terms_for(flat, camera), "params": params}
+    return pixel_cover(result.buffers, flat, [p.name for p in character.parts if len(p.faces)])
 
 
 def _band(view, setup, offset_f: float | None = None) -> np.ndarray:
@@ -101,16 +140,7 @@ def band_placement(character, setup, size: int = SIZE) -> dict:
     out: dict = {"view": "front", "offset": params.offset, "band_pixels": total, "shown_pixels": int(shown.sum()),
                  "best_pixels": best_amount, "visible_fraction": round(fraction, 4), "hidden": bool(hidden),
                  "hidden_by": [], "proposal": None, "applied": False}
-    covered = band & ~view["hair"]
-    if covered.any():
-        counts: dict[tuple[str, str], int] = {}
-        for k in np.flatnonzero(covered):
-            p = view["part"][k]
-            name = view["names"][p] if p >= 0 else "(nothing)"
-            kind = "occluder" if p >= 0 and view["in_front"][k] else "off the hair"
-            counts[(name, kind)] = counts.get((name, kind), 0) + 1
-        out["hidden_by"] = [{"part": name, "kind": kind, "share": round(c / max(total, 1), 4)}
-                            for (name, kind), c in sorted(counts.items(), key=lambda x: -x[1])]
+    out["hidden_by"] = cover_of(view, band)
     if not hidden:
         out["message"] = (f"the band shows on visible hair from the front ({fraction:.0%} of its place)"
                           if best_amount else "no offset shows the band on visible hair from the front")

@@ -22,9 +22,30 @@ def _hair_prims(ctx: SweepContext) -> str:
     return ", ".join(h.usd_path or h.part for h in ctx.setup.hair)
 
 
+def _what_hides(v) -> str:
+    """Why a view shows no band, from what covers its place (``ViewMeasure.covered_by``)."""
+    if v.band_place_pixels == 0:
+        return ("the band has no extent at these parameters (width, cut and profile_length leave nothing of eq. "
+                "2.1 on the sphere)")
+    cover = v.covered_by
+    occluders = [c for c in cover if c["kind"] == "occluder"]
+    if occluders and sum(c["share"] for c in occluders) >= 0.5 * sum(c["share"] for c in cover):
+        return "its place is covered by " + ", ".join(f"'{c['part']}' ({c['share']:.0%})" for c in occluders[:3])
+    masked = [c for c in cover if c["kind"] == "black mask"]
+    if masked and sum(c["share"] for c in masked) >= 0.5 * sum(c["share"] for c in cover):
+        return "its place on the hair is black in the mask (" + ", ".join(f"'{c['part']}'" for c in masked) + ")"
+    off = [c for c in cover if c["kind"] == "off the hair"]
+    if off:
+        return "the band lies off the hair, on " + ", ".join(
+            f"'{c['part']}' ({c['share']:.0%})" if c["part"] != "(nothing)" else f"nothing ({c['share']:.0%})"
+            for c in off[:3])
+    return "nothing covers its place, yet no band pixel is bright enough (opacity?)"
+
+
 class BandVisibleFrontBack(Rule):
     id = "band-visible-front-back"
-    description = "the band is visible from the front and from the back (the thesis's longest views)"
+    description = ("the band is visible from the front and from the back (the thesis's longest views); when it is "
+                   "not, the finding names what hides it: an occluding part, or the band lying off the hair")
     thresholds = {"min_band_fraction": 0.0005}
 
     def check(self, ctx, t):
@@ -34,8 +55,8 @@ class BandVisibleFrontBack(Rule):
             total = ctx.images[v.name].shape[1] * ctx.images[v.name].shape[2]
             fraction = v.band_pixels / total
             if fraction < t["min_band_fraction"]:
-                out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels)", [v.name],
-                                        _hair_prims(ctx), fraction, t["min_band_fraction"]))
+                out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels): {_what_hides(v)}",
+                                        [v.name], _hair_prims(ctx), fraction, t["min_band_fraction"]))
         return out
 
 
@@ -93,19 +114,24 @@ class PositionWithinLimits(Rule):
 
 class BandOnHairAndMask(Rule):
     id = "band-on-hair-and-mask"
-    description = "the band never lands off the hair or on black mask texels"
+    description = ("the band never lands off the hair (by its geometry, not its names: eyebrows and lashes are not "
+                   "hair) or on black mask texels")
     thresholds = {"max_fraction": 0.002}
 
     def check(self, ctx, t):
         off, black = [], []
+        parts: set[str] = set()
         for v in ctx.views:
             if v.band_pixels:
                 if v.off_hair / v.band_pixels > t["max_fraction"]:
                     off.append((v.name, v.off_hair / v.band_pixels))
+                    parts |= set(v.off_hair_parts)
                 if v.on_black / v.band_pixels > t["max_fraction"]:
                     black.append((v.name, v.on_black / v.band_pixels))
         prim = _hair_prims(ctx)
-        return (worst(self, off, "the band lands off the hair in {n} views (up to {worst:.1%} of its pixels)",
+        where = "; ".join(f"'{p}': {ctx.not_hair[p]}" if p in ctx.not_hair else f"'{p}'" for p in sorted(parts))
+        return (worst(self, off, "the band lands off the hair in {n} views (up to {worst:.1%} of its pixels)"
+                      + (f", on {where}".replace("{", "{{").replace("}", "}}") if where else ""),
                       t["max_fraction"], prim)
                 + worst(self, black, "the band lands on black mask texels in {n} views (up to {worst:.1%} of its "
                         "pixels): is the mask effect off?", t["max_fraction"], prim))
@@ -152,11 +178,24 @@ class SmoothAcrossViews(Rule):
                         "in A.N)", t["max_position_jump"], prim))
 
 
+def _skeleton_head_joint(character):
+    """The head joint's rest position when it is a joint of the skeleton (not a mesh node named Head), or None."""
+    hint = character.head_hint
+    if hint.joint_position is None:
+        return None
+    names = {j.name for j in character.joints}
+    if hint.joint_name in names or hint.joint_name.rsplit("/", 1)[-1] in names:
+        return np.asarray(hint.joint_position, dtype=np.float64)
+    return None
+
+
 class SetupSane(Rule):
     id = "setup-sane"
-    description = ("the setup itself is sane: sphere inside the head and hair, radius in proportion, masks "
-                   "present and not empty, schema attributes present and in range")
-    thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001}
+    description = ("the setup itself is sane: sphere inside the head and hair, on the head joint (the skull base "
+                   "lies below its centre), not far wider than the hair at the head, masks present and not empty, "
+                   "schema attributes present and in range")
+    thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
+                  "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
     def check(self, ctx, t):
         out = []
@@ -173,6 +212,26 @@ class SetupSane(Rule):
             out.append(self.finding(f"sphere radius is {ratio:.2f} x the hair's horizontal half-size", prim=prim,
                                     value=ratio, threshold=t["max_radius_ratio"] if ratio > 1 else t[
                                         "min_radius_ratio"]))
+        # the hair's side-to-side half-width where the head is (within one radius of the centre's height):
+        # hanging hair and buns cannot hide a sphere fitted to a hat
+        near = pts[np.abs((pts - s.sphere.center) @ s.frame.up) <= s.sphere.radius]
+        if len(near) >= 4:
+            lateral = 0.5 * float(np.ptp(near @ s.frame.side))
+            lateral_ratio = s.sphere.radius / lateral if lateral > 0 else float("inf")
+            if lateral_ratio > t["max_lateral_ratio"]:
+                out.append(self.finding(f"sphere radius {s.sphere.radius:.4g} is {lateral_ratio:.2f} x the hair's "
+                                        "half-width at the head: a sphere far larger than the hair (fitted to "
+                                        "headwear?) puts the band above or around it", prim=prim,
+                                        value=lateral_ratio, threshold=t["max_lateral_ratio"]))
+        joint = _skeleton_head_joint(ctx.character)
+        if joint is not None:
+            rel = (joint - s.sphere.center) / s.sphere.radius
+            distance, above = float(np.linalg.norm(rel)), float(rel @ s.frame.up)
+            if distance > t["max_joint_distance"] or above > t["max_joint_above"]:
+                out.append(self.finding(f"the head joint '{ctx.character.head_hint.joint_name}' lies {distance:.2f} "
+                                        f"radii from the sphere's centre ({above:+.2f} along A); it sits at the "
+                                        "skull base, about one radius below a sphere on the head", prim=prim,
+                                        value=distance, threshold=t["max_joint_distance"]))
         for h in s.hair:
             fraction = float(np.mean(h.mask > 0))
             if fraction < t["min_mask_fraction"]:

@@ -14,8 +14,14 @@ renderer composited) and its G-buffer, in pixels:
   (> 0: a cap, the middle higher; < 0: a cup);
 * ``roughness``: RMS distance in pixels of the band's top and bottom edges from their own 7-pixel
   moving average (a drawn curve is ~0.3 px; a saw-toothed edge several px);
-* ``off_hair`` / ``on_black``: band pixels on meshes that are not hair by detection, or on texels the
-  mask paints black.
+* ``off_hair`` / ``on_black``: band pixels on surfaces that are not hair by their geometry, or on texels
+  the mask paints black. "Not hair by geometry" does not ask the names (a band on eyebrows whose material
+  is ``Hair_02`` is off the hair): pieces of the setup's hair that are small, below the scalp and on the face
+  (:func:`~kirikomi_assets.fit.facial_pieces`, on the setup's own sphere), and every non-hair surface;
+* ``band_place_pixels`` / ``covered_by``: pixels of the band's place on the sphere (eq. 2.1 without the hair)
+  and, where it does not show on visible hair, what covers it (an occluding part nearer than the sphere's
+  surface, a surface on or behind it where the band lies off the hair, or hair with a black mask texel),
+  so a missing band is reported with what hides it.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import KirikomiError
+from .highlight import band_inside
 from .validation_api import SEVERITIES, Finding, SweepContext, ViewMeasure
 
 DEFAULT_SWEEP = ("yaw=-180:180:45", "pitch=-30:30:30")
@@ -73,8 +80,16 @@ def _edge_roughness(band: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(r**2)))
 
 
-def measure_view(result, setup, detected_hair_slots: np.ndarray, name: str, yaw: float, pitch: float) -> ViewMeasure:
-    """Measure the band in one rendered view (``result`` rendered with ``keep_buffers=True``)."""
+def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: float, pitch: float,
+                 part_names: list[str] | None = None) -> ViewMeasure:
+    """Measure the band in one rendered view (``result`` rendered with ``keep_buffers=True``).
+
+    Args:
+        not_hair_faces: shape (F_scene,), bool, per face of the render scene: not hair by its geometry
+            (:func:`not_hair_faces`); a band pixel there counts as off the hair.
+        part_names: names of the scene's parts in order, for naming what covers the band's place.
+    """
+    from .placement import cover_of, pixel_cover
     from .render.buffers import intersect_sphere
 
     opacity = max(setup.params.opacity, 1e-6)
@@ -104,25 +119,33 @@ def measure_view(result, setup, detected_hair_slots: np.ndarray, name: str, yaw:
             x = (cols - w / 2) / radius_px
             y = (centre_rows - h / 2) / radius_px
             curvature = float(np.polyfit(x, y, 2)[0])
-    # band pixels on meshes detection does not call hair, and on black mask texels (pixel-centre buffers)
+    # band pixels on surfaces that are not hair by their geometry, and on black mask texels (pixel-centre buffers)
     off_hair = on_black = 0
+    off_parts: list[str] = []
     s = fb.width // w
+    names = part_names or [f"part{k}" for k in range(len(fb.scene.part_color))]
     if count and s >= 1:
         px = fb.get("pixels")
         idx = px["index"]
         ys, xs = np.divmod(idx, fb.width)
         sample_band = band[ys // s, xs // s]
-        part_is_detected_hair = detected_hair_slots[px["part"]]
-        off_hair = int(len(np.unique((ys // s * w + xs // s)[sample_band & ~part_is_detected_hair])))
+        off = sample_band & (not_hair_faces[px["face"]] | ~px["hair"])
+        off_hair = int(len(np.unique((ys // s * w + xs // s)[off])))
+        off_parts = sorted({names[k] for k in np.unique(px["part"][off])})
         from .render.effects import sample_hair_textures
 
         hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
         hy, hx = np.divmod(hair_idx, fb.width)
         black = mask_value <= 0
         on_black = int(len(np.unique((hy // s * w + hx // s)[black & band[hy // s, hx // s]])))
+    # the band's place on the sphere, hair or not, and what covers it where it does not show
+    cover = pixel_cover(fb, setup, names)
+    place = band_inside(cover["normal"], setup.frame.up, cover["terms"], setup.params) & cover["hit"]
+    covered_by = cover_of(cover, place)[:4]
     return ViewMeasure(name=name, yaw=yaw, pitch=pitch, band_pixels=count, length=length, position=position,
                        curvature=curvature, roughness=_edge_roughness(band), off_hair=off_hair, on_black=on_black,
-                       columns=int(len(cols)))
+                       columns=int(len(cols)), band_place_pixels=int(place.sum()) // max(s * s, 1),
+                       covered_by=covered_by, off_hair_parts=off_parts)
 
 
 @dataclass(frozen=True)
@@ -195,40 +218,43 @@ def prepare(path: str, options: ValidateOptions):
     return character, setup, raw, is_layer
 
 
-def measure_sweep(character, setup, views, size: int, detected_hair: list[str]):
+def not_hair_faces(character, setup) -> tuple[np.ndarray, dict[str, str]]:
+    """Per face of the render scene (parts with triangles, in order), whether it is not hair by its geometry:
+    every non-hair part, and the pieces of the setup's hair parts that :func:`~kirikomi_assets.fit.facial_pieces`
+    calls eyebrows or lashes on the setup's own sphere. Names are not asked. Returns ((F_scene,) bool;
+    hair part -> why, for the parts with such pieces)."""
+    from .fit import facial_pieces
+
+    hair = {h.part for h in setup.hair}
+    parts = [p for p in character.parts if len(p.faces)]
+    facial = facial_pieces([p for p in parts if p.name in hair], setup.sphere, setup.frame)
+    out = []
+    for part in parts:
+        if part.name not in hair:
+            out.append(np.ones(len(part.faces), dtype=bool))
+        else:
+            out.append(facial[part.name][0] if part.name in facial else np.zeros(len(part.faces), dtype=bool))
+    return (np.concatenate(out) if out else np.zeros(0, dtype=bool)), {k: v[1] for k, v in facial.items()}
+
+
+def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | None = None):
+    """Render and measure every view; ``not_hair`` per scene face (default: :func:`not_hair_faces`)."""
     from .render.camera import orbit_camera
     from .render.renderer import RenderOptions, render_view
     from .render.scene import RenderScene
 
     scene = RenderScene(character, setup)
     names = [p.name for p in character.parts if len(p.faces)]
-    detected = np.array([n in detected_hair for n in names], dtype=bool)
+    if not_hair is None:
+        not_hair = not_hair_faces(character, setup)[0]
     measures, images = [], {}
     options = RenderOptions(width=size, height=size)
     for name, yaw, pitch in views:
         cam = orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name)
         result = render_view(scene, setup, cam, options, keep_buffers=True)
-        measures.append(measure_view(result, setup, detected, name, yaw, pitch))
+        measures.append(measure_view(result, setup, not_hair, name, yaw, pitch, names))
         images[name] = result.color
     return measures, images
-
-
-def _detected_hair(character, setup) -> list[str]:
-    """Hair by independent detection (names, then skin weights), falling back to the setup's hair."""
-    import copy
-
-    from .errors import DetectionError
-    from .fit import detect_and_fit
-
-    try:
-        fit = detect_and_fit(copy.deepcopy(character))
-        names = set(fit.hair_parts)
-    except DetectionError:
-        names = set()
-    hair = [h.part for h in setup.hair]
-    # a part the setup splits out of a detected one counts as hair; parts detection never saw do too
-    known = {p.name for p in character.parts}
-    return sorted({h for h in hair if h in names or h not in known or not names} | (names & known))
 
 
 def validate_setup(character, setup, options: ValidateOptions | None = None, *, path: str = "",
@@ -241,10 +267,11 @@ def validate_setup(character, setup, options: ValidateOptions | None = None, *, 
     options = options or ValidateOptions()
     raw = raw_attributes or {}
     views = _sweep_views(setup, options.sweep)
-    detected = _detected_hair(character, setup)
-    measures, images = measure_sweep(character, setup, views, options.size, detected)
-    context = SweepContext(path=path, character=character, setup=setup, detected_hair=detected, views=measures,
-                           images=images, raw_attributes=raw, is_layer=is_layer)
+    not_hair, why = not_hair_faces(character, setup)
+    measures, images = measure_sweep(character, setup, views, options.size, not_hair)
+    context = SweepContext(path=path, character=character, setup=setup,
+                           detected_hair=[h.part for h in setup.hair], views=measures, images=images,
+                           raw_attributes=raw, is_layer=is_layer, not_hair=why)
     rule_ids = list(options.rules) or plugins.names("rules")
     findings: list[Finding] = []
     for rule_id in rule_ids:

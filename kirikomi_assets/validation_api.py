@@ -45,11 +45,15 @@ class ViewMeasure:
     off_hair: int
     on_black: int
     columns: int
+    band_place_pixels: int = 0
+    covered_by: list[dict] = field(default_factory=list)
+    off_hair_parts: list[str] = field(default_factory=list)
 
 
 @dataclass
 class SweepContext:
-    """Everything rules look at for one asset."""
+    """Everything rules look at for one asset. ``detected_hair`` lists the setup's hair parts; which of their
+    pieces are hair is the geometry's call (``not_hair``), never the names'."""
 
     path: str
     character: object
@@ -59,6 +63,8 @@ class SweepContext:
     images: dict[str, np.ndarray]
     raw_attributes: dict[str, object]
     is_layer: bool
+    #: hair parts with pieces that are not hair by their geometry -> why (see ``validate.not_hair_faces``)
+    not_hair: dict[str, str] = field(default_factory=dict)
 
     def view(self, yaw: float, pitch: float) -> ViewMeasure | None:
         for v in self.views:

@@ -46,10 +46,65 @@ def test_findings_match_the_committed_baseline(report):
     assert got == BASELINE
 
 
-def test_each_bad_file_breaks_exactly_one_rule():
+def test_each_bad_file_breaks_exactly_one_rule_and_every_rule_has_one():
+    from kirikomi_assets import plugins
+
     bad = [k for k in BASELINE if k.startswith("bad/")]
-    assert len(bad) >= 6 and all(len(BASELINE[k]) == 1 for k in bad)
-    assert len({BASELINE[k][0] for k in bad}) == len(bad), "each bad file shows a different rule"
+    assert all(len(BASELINE[k]) == 1 for k in bad)
+    assert {BASELINE[k][0] for k in bad} == set(plugins.names("rules")), "every built-in rule has a bad file"
+
+
+def test_a_band_on_eyebrows_named_like_hair_is_caught_by_geometry(report):
+    """The brows' material is Hair_02: the names call them hair (as the old gate's detection did)."""
+    from kirikomi_assets.fit import NameDetector
+    from kirikomi_assets.io.usd import read_usd
+
+    layer = VALIDATION / "bad" / "band_on_eyebrows.usda"
+    roles = {c.part: c.role for c in NameDetector().classify(read_usd(layer))}
+    assert roles["Object_7"] == roles["Object_8"] == "hair"
+    _, data, _ = report
+    asset = next(a for a in data["assets"] if a["path"].endswith("band_on_eyebrows.usda"))
+    (finding,) = [f for f in asset["findings"] if f["severity"] == "error"]
+    assert finding["rule"] == "band-on-hair-and-mask" and "face_down" in finding["views"]
+    assert "'Object_7'" in finding["message"] and "eyebrows or lashes" in finding["message"]
+    down = next(v for v in asset["views"] if v["name"] == "face_down")
+    assert down["off_hair_parts"] == ["Object_7", "Object_8"] and down["off_hair"] > 5
+
+
+def test_a_missing_band_names_what_hides_it(report):
+    _, data, _ = report
+    by_name = {a["path"].split("validation/", 1)[1]: a for a in data["assets"]}
+    hat = [f for f in by_name["bad/band_under_hat.usda"]["findings"] if f["severity"] == "error"]
+    assert {tuple(f["views"]) for f in hat} == {("front",), ("back",)}
+    assert all("covered by 'Head_Band'" in f["message"] for f in hat)
+    zero = [f for f in by_name["bad/width_zero.usda"]["findings"] if f["severity"] == "error"]
+    assert zero and all("no extent" in f["message"] for f in zero)
+    front = next(v for v in by_name["bad/band_under_hat.usda"]["views"] if v["name"] == "front")
+    assert front["band_place_pixels"] > 100 and front["covered_by"][0]["kind"] == "occluder"
+
+
+def test_setup_sane_flags_a_sphere_far_larger_than_the_hair_and_one_off_the_head_joint():
+    import dataclasses
+
+    from kirikomi_assets.io import load
+    from kirikomi_assets.pipeline import load_setup
+    from kirikomi_assets.setup import Sphere
+    from kirikomi_assets.validate import validate_setup
+
+    r = validate_asset(VALIDATION / "bad" / "sphere_too_large.usda", ValidateOptions(rules=("setup-sane",),
+                                                                                    size=64, keep_images=False))
+    (finding,) = r["findings"]
+    assert "x the hair's half-width at the head" in finding["message"] and finding["value"] > 1.4
+    # a skeleton's head joint: the sphere on the head passes, the same sphere moved up by 1.2 radii does not
+    c, setup, _ = load_setup(FIXTURES / "variants" / "hair_in_face.glb", None)
+    options = ValidateOptions(rules=("setup-sane",), sweep=("yaw=0", "pitch=0"), size=48, keep_images=False)
+    assert validate_setup(c, setup, options)["findings"] == []
+    lifted = dataclasses.replace(setup, sphere=Sphere(center=setup.sphere.center + [0, 1.2 * setup.sphere.radius, 0],
+                                                      radius=setup.sphere.radius))
+    messages = [f["message"] for f in validate_setup(c, lifted, options)["findings"]]
+    assert any("the head joint 'Head'" in m for m in messages)
+    # a mesh node named Head is not a joint: the unrigged demo has nothing to compare with
+    assert load(FIXTURES / "demo_small.glb").joints == []
 
 
 def test_json_report_follows_its_schema(report):
@@ -102,10 +157,9 @@ def test_texture_painted_band_is_saw_toothed_and_kirikomi_is_not():
     clean = VALIDATION / "clean" / "demo.usda"
     character, setup, _, _ = prepare(str(clean), ValidateOptions())
     views = _sweep_views(setup, ("yaw=-90:90:45", "pitch=-30:30:30"))
-    kirikomi, _ = measure_sweep(character, setup, views, 192, ["Hair"])
+    kirikomi, _ = measure_sweep(character, setup, views, 192)
     _, painted_setup, _, _ = prepare(str(VALIDATION / "bad" / "painted_band.usda"), ValidateOptions())
-    painted, _ = measure_sweep(read_usd(VALIDATION / "bad" / "painted_band.usda"), painted_setup, views, 192,
-                               ["Hair"])
+    painted, _ = measure_sweep(read_usd(VALIDATION / "bad" / "painted_band.usda"), painted_setup, views, 192)
     k = max(v.roughness for v in kirikomi if v.roughness is not None)
     p = max(v.roughness for v in painted if v.roughness is not None)
     assert k < 1.2 < p, (k, p)

@@ -451,7 +451,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("fit", "find head and hair and fit the highlight sphere",
             "Find the head and hair meshes and fit the highlight sphere to the head; prints what was chosen "
-            "and why. The sphere is in the asset's own world coordinates and units.", cmd_fit,
+            "and why (names propose, geometry checks: headwear, eyebrows, strands), what lies over the hair, and "
+            "whether the band shows on visible hair from the front, with an offset and limits that put it there "
+            "when it does not (--auto-place uses them). The sphere is in the asset's own world coordinates and "
+            "units.", cmd_fit,
             "kirikomi fit character.glb --hair Hair_front --hair Hair_back --exclude Eyebrows")
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")

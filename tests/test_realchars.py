@@ -8,6 +8,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from kirikomi_assets.fit import detect_and_fit
 from kirikomi_assets.highlight import HighlightParams
@@ -230,3 +232,87 @@ def test_godette_layer_previews_like_the_asset(tmp_path):
                                 RenderOptions(width=96, height=96)), tmp_path / "layer")
     for mean, off in _previews_differ(tmp_path / "o", tmp_path / "layer", views):
         assert mean < 4.0 and off < 0.15, (mean, off)
+
+
+# -- the CLI: exit codes, the warning, --auto-place stored as ordinary parameters -----------------------------
+def test_cli_fit_and_process_report_a_hidden_band_and_auto_place_stores_the_proposal(tmp_path, capsys):
+    import json
+
+    from pxr import Usd
+
+    from kirikomi_assets.cli import main
+
+    cap = str(VARIANTS / "cap_over_hair.glb")
+    assert main(["fit", cap, "--json"]) == 0
+    placement = json.loads(capsys.readouterr().out)["placement"]
+    assert placement["hidden"] and not placement["applied"] and placement["hidden_by"][0]["part"] == "Cap"
+    assert main(["fit", cap]) == 0
+    out = capsys.readouterr().out
+    assert "over the hair: Cap" in out and "band:   the band at offset 0.45" in out
+    args = ["process", cap, "--views", "front", "--size", "64", "--mask-size", "128", "-q"]
+    assert main([*args, "-o", str(tmp_path / "plain")]) == 0
+    assert "--auto-place applies them" in capsys.readouterr().err
+    assert main([*args, "-o", str(tmp_path / "placed"), "--auto-place"]) == 0
+    summary = json.loads((tmp_path / "placed" / "summary.json").read_text())
+    proposal = summary["placement"]["proposal"]
+    assert summary["placement"]["applied"] and summary["parameters"]["offset"] == proposal["offset"]
+    stage = Usd.Stage.Open(str(tmp_path / "placed" / "kirikomi.usda"))
+    prim = stage.GetDefaultPrim()
+    for name in ("offset", "upper_limit", "lower_limit"):
+        assert prim.GetAttribute(f"kirikomi:{name}").Get() == pytest.approx(proposal[name])
+    assert summary["occluders"][0]["part"] == "Cap"
+    # bad input still exits 2 with --auto-place, and writes nothing
+    assert main(["process", str(FIXTURES / "bad" / "not_a_model.glb"), "-o", str(tmp_path / "bad"),
+                 "--auto-place", "-q"]) == 2
+    assert not (tmp_path / "bad").exists()
+
+
+# -- invariants -------------------------------------------------------------------------------------------
+@settings(max_examples=20, deadline=None, derandomize=True)
+@given(pieces=st.lists(st.integers(1, 12), min_size=1, max_size=6), seed=st.integers(0, 2**16))
+def test_face_components_finds_each_disjoint_piece_whatever_the_order(pieces, seed):
+    from kirikomi_assets.fit import face_components
+
+    rng = np.random.default_rng(seed)
+    faces, truth, base = [], [], 0
+    for k, n in enumerate(pieces):  # a strip of n triangles sharing edges, vertices base..base+n+1
+        strip = np.stack([np.arange(n), np.arange(n) + 1, np.arange(n) + 2], axis=1) + base
+        faces.append(strip)
+        truth += [k] * n
+        base += n + 2
+    faces, truth = np.concatenate(faces), np.array(truth)
+    order = rng.permutation(len(faces))
+    relabel = rng.permutation(base)  # vertex numbering says nothing
+    labels = face_components(relabel[faces[order]], base)
+    assert labels.max() + 1 == len(pieces)
+    for k in range(len(pieces)):
+        assert len(np.unique(labels[truth[order] == k])) == 1
+
+
+@settings(max_examples=3, deadline=None, derandomize=True)
+@given(angles=st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3), scale=st.floats(0.01, 100.0),
+       shift=st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3))
+def test_geometric_checks_move_with_the_character(angles, scale, shift):
+    """Headwear and eyebrows are found the same way however the character is placed, turned and sized."""
+    a, b, g = angles
+    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    rz = np.array([[np.cos(g), -np.sin(g), 0], [np.sin(g), np.cos(g), 0], [0, 0, 1]])
+    m = rz @ ry @ rx
+    for name in ("hat_parts_named_head.glb", "eyebrows_named_hair.glb"):
+        ref_c = load(VARIANTS / name)
+        ref = detect_and_fit(ref_c)
+        c = load(VARIANTS / name)
+        for part in c.parts:
+            part.vertices = scale * part.vertices @ m.T + shift
+            part.normals = None
+        hint = c.head_hint
+        hint.up, hint.forward = m @ hint.up, m @ hint.forward
+        if hint.joint_position is not None:
+            hint.joint_position = scale * m @ hint.joint_position + shift
+        c.world_up = m @ c.world_up
+        fit = detect_and_fit(c)
+        assert fit.hair_parts == ref.hair_parts and fit.head_parts == ref.head_parts
+        assert [o["part"] for o in fit.occluders] == [o["part"] for o in ref.occluders]
+        assert np.allclose(fit.sphere.center, scale * m @ ref.sphere.center + shift, atol=1e-6 * scale + 1e-6)
+        assert fit.sphere.radius == pytest.approx(scale * ref.sphere.radius, rel=1e-6)

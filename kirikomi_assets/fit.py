@@ -388,14 +388,18 @@ def welded_components(part: MeshPart, faces: np.ndarray | None = None) -> np.nda
     used = np.unique(faces)
     pts = part.rest[used]
     scale = float(np.ptp(pts, axis=0).max()) or 1.0
-    key = np.round((pts - pts.min(axis=0)) / (scale * 1e-6)).astype(np.int64)
+    grid = np.round((pts - pts.min(axis=0)) / (scale * 1e-6)).astype(np.int64)  # each axis in 0..1e6
+    key = (grid[:, 0] * 1_000_003 + grid[:, 1]) * 1_000_003 + grid[:, 2]  # one int64 per position: a 1-D unique
     weld = np.full(len(part.rest), -1, dtype=np.int64)
-    weld[used] = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+    weld[used] = np.unique(key, return_inverse=True)[1].reshape(-1)
     return face_components(weld[faces], int(weld.max()) + 1)
 
 
-def segments_cross(starts: np.ndarray, ends: np.ndarray, triangles: np.ndarray, chunk: int = 2048) -> np.ndarray:
+def segments_cross(starts: np.ndarray, ends: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Whether each segment crosses any triangle (Moller-Trumbore), ends excluded.
+
+    Each segment is tested only against the triangles whose bounding boxes overlap its own, so a few dozen
+    segments against a 60k-triangle hair take milliseconds, not seconds.
 
     Args:
         starts, ends: shape (R, 3), float64, world space.
@@ -404,23 +408,36 @@ def segments_cross(starts: np.ndarray, ends: np.ndarray, triangles: np.ndarray, 
         shape (R,), bool.
     """
     starts = np.asarray(starts, dtype=np.float64)
-    d = np.asarray(ends, dtype=np.float64) - starts
+    ends = np.asarray(ends, dtype=np.float64)
     hit = np.zeros(len(starts), dtype=bool)
     if len(starts) == 0 or len(triangles) == 0:
         return hit
-    for t0 in range(0, len(triangles), chunk):
-        tri = np.asarray(triangles[t0:t0 + chunk], dtype=np.float64)
-        v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        p = np.cross(d[:, None, :], e2[None, :, :])  # (R, T, 3)
-        det = np.einsum("rtk,tk->rt", p, e1)
+    tri = np.asarray(triangles, dtype=np.float64)
+    seg_lo, seg_hi = np.minimum(starts, ends), np.maximum(starts, ends)
+    tri = tri[np.all(tri.max(axis=1) >= seg_lo.min(axis=0), axis=1) & np.all(tri.min(axis=1) <= seg_hi.max(axis=0),
+                                                                              axis=1)]
+    lo = [np.ascontiguousarray(c) for c in tri.min(axis=1).T]  # per-axis columns: 6 flat comparisons per
+    hi = [np.ascontiguousarray(c) for c in tri.max(axis=1).T]  # segment beat an (T, 3) all() reduction 5x
+    for r in range(len(starts)):
+        overlap = (hi[0] >= seg_lo[r, 0]) & (lo[0] <= seg_hi[r, 0])
+        for axis in (1, 2):
+            overlap &= (hi[axis] >= seg_lo[r, axis]) & (lo[axis] <= seg_hi[r, axis])
+        near = np.flatnonzero(overlap)
+        if len(near) == 0:
+            continue
+        t3 = tri[near]
+        d = ends[r] - starts[r]
+        v0, e1, e2 = t3[:, 0], t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]
+        p = np.cross(d, e2)
+        det = np.einsum("tk,tk->t", p, e1)
         ok = np.abs(det) > 1e-18
         inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
-        sv = starts[:, None, :] - v0[None, :, :]
-        u = np.einsum("rtk,rtk->rt", sv, p) * inv
-        q = np.cross(sv, e1[None, :, :])
-        v = np.einsum("rtk,rk->rt", q, d) * inv
-        t = np.einsum("rtk,tk->rt", q, e2) * inv
-        hit |= (ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-4) & (t < 1 - 1e-4)).any(axis=1)
+        sv = starts[r] - v0
+        u = np.einsum("tk,tk->t", sv, p) * inv
+        q = np.cross(sv, e1)
+        v = (q @ d) * inv
+        t = np.einsum("tk,tk->t", q, e2) * inv
+        hit[r] = bool(np.any(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-4) & (t < 1 - 1e-4)))
     return hit
 
 
@@ -516,29 +533,31 @@ def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame) 
         if len(part.faces) == 0:
             continue
         labels = welded_components(part)
-        drop = np.zeros(len(part.faces), dtype=bool)
-        found = []
-        for k in range(int(labels.max()) + 1):
-            sel = labels == k
-            faces = part.faces[sel]
-            area = _area(part, faces)
-            if area > FACIAL_AREA * total:
-                continue
-            rel = (part.rest[np.unique(faces)] - sphere.center) / sphere.radius
-            top = float((rel @ frame.up).max())
-            direction = rel.mean(axis=0)
-            forward = float(direction @ frame.forward / max(np.linalg.norm(direction), 1e-300))
-            inside = float(np.linalg.norm(rel, axis=1).max())
-            if top < FACIAL_TOP and forward >= FACIAL_FORWARD and inside <= FACIAL_INSIDE:
-                drop |= sel
-                found.append((area / total, top, forward, inside))
-        if drop.any():
-            a, top, forward, inside = max(found)
-            pieces = f"{len(found)} small piece{'s' if len(found) > 1 else ''}"
-            out[part.name] = (drop, f"{pieces} ({a:.1%} of the hair's area) on the face: top {top:.2f} radii over "
-                                    f"the sphere's centre (below the scalp, {FACIAL_TOP}), facing forward "
-                                    f"{forward:.2f}, on the face's surface ({inside:.2f} radii out): eyebrows or "
-                                    "lashes, not hair")
+        k = int(labels.max()) + 1
+        tri = (part.rest[part.faces] - sphere.center) / sphere.radius  # (F, 3, 3), sphere-relative, radii
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        piece_area = np.bincount(labels, weights=area, minlength=k)
+        order = np.argsort(labels, kind="stable")
+        starts = np.searchsorted(labels[order], np.arange(k))  # every label 0..k-1 has a triangle
+        top = np.maximum.reduceat((tri @ frame.up).max(axis=1)[order], starts)
+        reach = np.maximum.reduceat(np.linalg.norm(tri, axis=2).max(axis=1)[order], starts)
+        mid = tri.mean(axis=1)
+        centroid = np.stack([np.bincount(labels, weights=mid[:, i], minlength=k) for i in range(3)], axis=1)
+        forward = (centroid @ frame.forward) / np.maximum(np.linalg.norm(centroid, axis=1), 1e-300)
+        scale2 = sphere.radius**2  # piece_area is in radii^2; total in world units^2
+        facial = ((piece_area * scale2 <= FACIAL_AREA * total) & (top < FACIAL_TOP) & (forward >= FACIAL_FORWARD)
+                  & (reach <= FACIAL_INSIDE))
+        if not facial.any():
+            continue
+        drop = facial[labels]
+        biggest = int(np.flatnonzero(facial)[np.argmax(piece_area[facial])])
+        count = int(facial.sum())
+        pieces = f"{count} small piece{'s' if count > 1 else ''}"
+        share = piece_area[biggest] * scale2 / total
+        out[part.name] = (drop, f"{pieces} ({share:.1%} of the hair's area) on the face: "
+                                f"top {top[biggest]:.2f} radii over the sphere's centre (below the scalp, "
+                                f"{FACIAL_TOP}), facing forward {forward[biggest]:.2f}, on the face's surface "
+                                f"({reach[biggest]:.2f} radii out): eyebrows or lashes, not hair")
     return out
 
 
@@ -660,8 +679,15 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         if not head_parts:
             head_parts = [by_name[c.part] for c in candidates if c.role == "face" and c.taken]
             method = "no mesh named head; fitted to the face mesh " + ", ".join(f"'{p.name}'" for p in head_parts)
-        # the skull, not what it wears: head-named parts lying over the hair are headwear
-        worn = find_headwear(character, head_parts, hair_parts, frame)
+        # the skull, not what it wears: head-named parts lying over the hair are headwear (one ray test for
+        # them and for the other parts near the hair, which are reported when they cover it)
+        hair_names = {p.name for p in hair_parts}
+        hair_tri = _triangles(hair_parts).reshape(-1, 3)
+        bounds = (hair_tri.min(axis=0), hair_tri.max(axis=0))
+        near = [by_name[c.part] for c in candidates if c.part not in hair_names
+                and c.part not in {p.name for p in head_parts} and _near_head(by_name[c.part], bounds)]
+        over = find_headwear(character, head_parts + near, hair_parts, frame)
+        worn = {n: why for n, why in over.items() if n in {p.name for p in head_parts}}
         if worn and len(worn) < len(head_parts):
             head_parts = [p for p in head_parts if p.name not in worn]
             method = (method.split(" mesh", 1)[0] + " mesh" + ("es " if len(head_parts) > 1 else " ")
@@ -671,11 +697,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                 if c.part in worn:
                     c.role, c.taken, c.reason = "headwear", False, f"{c.reason}; but {worn[c.part]}"
                     occluders.append({"part": c.part, "reason": worn[c.part]})
-        hair_names = {p.name for p in hair_parts}
-        near = [by_name[c.part] for c in candidates if c.part not in hair_names and c.role != "headwear"
-                and c.part not in {p.name for p in head_parts}]
-        for name, why in find_headwear(character, [p for p in near if _near_head(p, hair_parts)], hair_parts,
-                                       frame).items():
+        for name, why in over.items():
+            if name in worn:
+                continue
             occluders.append({"part": name, "reason": why})
             c = next(c for c in candidates if c.part == name)
             c.reason = f"{c.reason}; {why}"
@@ -737,9 +761,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                      occluders=occluders)
 
 
-def _near_head(part: MeshPart, hair_parts: list[MeshPart]) -> bool:
-    """Whether a part's bounds overlap the hair's (only those can cover it)."""
+def _near_head(part: MeshPart, hair_bounds: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Whether a part's bounds overlap the hair's (``(lo, hi)``, world space): only those can cover it."""
     if len(part.faces) == 0:
         return False
-    pts, hair = part.used_vertices, _points(hair_parts)
-    return bool(np.all(pts.min(axis=0) <= hair.max(axis=0)) and np.all(pts.max(axis=0) >= hair.min(axis=0)))
+    pts = part.rest[part.faces].reshape(-1, 3)
+    return bool(np.all(pts.min(axis=0) <= hair_bounds[1]) and np.all(pts.max(axis=0) >= hair_bounds[0]))

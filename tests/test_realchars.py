@@ -316,3 +316,20 @@ def test_geometric_checks_move_with_the_character(angles, scale, shift):
         assert [o["part"] for o in fit.occluders] == [o["part"] for o in ref.occluders]
         assert np.allclose(fit.sphere.center, scale * m @ ref.sphere.center + shift, atol=1e-6 * scale + 1e-6)
         assert fit.sphere.radius == pytest.approx(scale * ref.sphere.radius, rel=1e-6)
+
+
+# -- glTF out: the split and moved triangles are written back validly -----------------------------------------
+from .test_gltf import gltf_validator  # noqa: E402,F401  (the Khronos validator fixture)
+
+
+@pytest.mark.parametrize("name", ["eyebrows_named_hair.glb", "forelock_in_face.glb", "textured_hair.glb",
+                                  "hat_parts_named_head.glb"])
+def test_gltf_outputs_of_the_real_character_cases_pass_the_khronos_validator(tmp_path, gltf_validator, name):  # noqa: F811
+    from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
+
+    summary = process(VARIANTS / name, tmp_path / "o", ProcessOptions(
+        render=RenderOptions(width=48, height=48), views=ViewSpec(names=("front",)), mask=SMALL_MASKS,
+        fit=FitOptions(auto_place=True)))
+    before, after = gltf_validator(VARIANTS / name, tmp_path / "o" / summary["files"]["gltf"])
+    assert after["errors"] == 0, after["error_messages"]
+    assert set(after["warning_codes"]) <= set(before["warning_codes"])

@@ -52,10 +52,10 @@ def pixel_cover(fb, setup, part_names: list[str]) -> dict:
         visible (whatever its mask); ``in_front`` (N,) bool, the visible surface lies
         nearer the camera than the sphere's; ``names``, the part index's names; ``terms``, the view's band terms.
     """
-    from .render.buffers import PASSES, intersect_sphere
+    from .render.buffers import intersect_sphere
     from .render.effects import sample_hair_textures
 
-    rays = PASSES["rays"](fb)
+    rays = fb.get("rays")  # the render's own rays (cached)
     hit, normal = intersect_sphere(fb.eye, rays, setup.sphere.radius)
     n = fb.width * fb.height
     part = np.full(n, -1, dtype=np.int64)

@@ -56,14 +56,21 @@ def pixel_cover(fb, setup, part_names: list[str]) -> dict:
     from .render.effects import sample_hair_textures
 
     rays = fb.get("rays")  # the render's own rays (cached)
-    hit, normal = intersect_sphere(fb.eye, rays, setup.sphere.radius)
     n = fb.width * fb.height
+    # only rays inside the sphere's cone can meet it (a quarter of the frame at the usual framing)
+    to_centre = -fb.eye / np.linalg.norm(fb.eye)
+    cone = np.sqrt(max(0.0, 1.0 - (setup.sphere.radius / np.linalg.norm(fb.eye)) ** 2))
+    sel = np.flatnonzero(rays @ to_centre.astype(np.float32) >= cone - 1e-4)
+    hit = np.zeros(n, dtype=bool)
+    normal = np.zeros((3, n), dtype=np.float32)
+    hit[sel], normal[:, sel] = intersect_sphere(fb.eye, rays[sel], setup.sphere.radius)
     part = np.full(n, -1, dtype=np.int64)
     px = fb.get("pixels")
     part[px["index"]] = px["part"]
     hits = fb.get("hits")
     # the sphere's near surface along each ray, head-relative: p = R N, t = (p - eye) . d
-    t_sphere = ((normal.T * setup.sphere.radius - fb.eye[None, :]) * rays).sum(axis=1)
+    t_sphere = np.full(n, np.inf)
+    t_sphere[sel] = ((normal[:, sel].T * setup.sphere.radius - fb.eye[None, :]) * rays[sel]).sum(axis=1)
     in_front = (hits.face >= 0) & (hits.t < t_sphere - 1e-3 * setup.sphere.radius)
     hair_visible = np.zeros(n, dtype=bool)
     hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)

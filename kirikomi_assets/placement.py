@@ -98,7 +98,7 @@ def cover_of(view: dict, place: np.ndarray, total: int | None = None) -> list[di
     for (p, k), count in zip(*np.unique(np.stack([part, kind], axis=1), axis=0, return_counts=True), strict=True):
         name = view["names"][p] if p >= 0 else "(nothing)"
         out.append({"part": name, "kind": ("occluder", "off the hair", "black mask")[k],
-                    "share": round(count / max(total, 1), 4)})
+                    "share": round(float(count) / max(total, 1), 4)})
     return sorted(out, key=lambda c: -c["share"])
 
 

@@ -166,6 +166,24 @@ def test_a_hidden_band_is_reported_and_auto_place_puts_it_on_visible_hair(name, 
     assert on.get("Hair", 0) > 60 and sum(v for k, v in on.items() if k != "Hair") == 0
 
 
+def test_a_band_off_the_hair_is_named_so_and_moved_onto_it():
+    """Short hair that leaves the crown bare: the band's place at the default offset is the skin, not an
+    occluder; the proposal moves it down onto the hair."""
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+
+    c = generate_demo(DemoOptions(seed=1, faces=4000))
+    hair = c.part("Hair")
+    hair.faces = hair.faces[(hair.vertices[hair.faces][:, :, 1] < 1.555).all(axis=1)]  # no hair above 1.555 m
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit, _ = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
+    placement = fit.placement
+    assert placement["hidden"] and placement["hidden_by"][0] == {"part": "Head", "kind": "off the hair",
+                                                                  "share": placement["hidden_by"][0]["share"]}
+    assert placement["proposal"]["offset"] < HighlightParams().offset
+    assert placement["proposal"]["shown_pixels"] >= 0.9 * placement["best_pixels"]
+
+
 def test_a_visible_band_is_left_where_it_is():
     c = load(FIXTURES / "demo_small.glb")
     fit, setup = build_setup(c, HighlightParams(), FitOptions(auto_place=True), SMALL_MASKS)

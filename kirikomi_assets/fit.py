@@ -5,6 +5,13 @@ character and returns one :class:`Candidate` per mesh with a role and a reason. 
 ``names`` detector matches mesh and material names by whole words, so ``HairBack`` and ``kami`` are
 hair while ``Eyebrow_hair`` and ``HairHat`` are not.
 
+Names propose, geometry checks (:func:`detect_and_fit`; thresholds in "Geometry" below, all in radii of
+the sphere or shares of the hair's area, so they hold at any scale): head-named parts that lie over the
+hair are headwear, left out of the fit and reported as occluders (:func:`find_headwear`); pieces of
+hair-named meshes that are eyebrows or lashes by their size and place are split off
+(:func:`facial_pieces`, which the validator also uses); where hair was split out of a shared mesh by skin
+weights, strands that grow from the scalp and lie over the skin join it (:func:`scalp_strands`).
+
 Fit (the thesis lets the user place the sphere by hand; we fit it, and ``--set`` can override):
 the head's vertices are taken in the head frame (G, A, B); strays farther than
 ``STRAY_FACTOR`` x the median distance from the median point are dropped; the radius is the larger

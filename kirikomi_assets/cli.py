@@ -55,6 +55,9 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
                    "units of the asset) instead of the fitted one")
     g.add_argument("--detector", default="names", metavar="NAME",
                    help="head/hair detector plugin (entry-point group kirikomi_assets.detectors; built in: names)")
+    g.add_argument("--auto-place", action="store_true",
+                   help="when the band hides from the front (under a hat, off the hair), use the offset and "
+                        "limits the check proposes (stored as ordinary parameters)")
 
 
 def _add_mask_options(p: argparse.ArgumentParser) -> None:
@@ -126,7 +129,7 @@ def _fit_options(args):
         if len(sphere) != 4:
             raise ParameterError(f"--sphere '{args.sphere}' needs four numbers X,Y,Z,R")
     return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
-                      detector=args.detector)
+                      detector=args.detector, auto_place=args.auto_place)
 
 
 def _overrides(args) -> dict:
@@ -209,13 +212,15 @@ def cmd_inspect(args) -> int:
 
 def cmd_fit(args) -> int:
     from .fit import detect_and_fit
-    from .pipeline import apply_sphere_override, load_character
+    from .highlight import HighlightParams
+    from .pipeline import apply_sphere_override, fit_placement, load_character
 
     character = load_character(args.asset)
     options = _fit_options(args)
     fit = detect_and_fit(character, head=options.head, hair=list(options.hair) or None,
                          exclude=list(options.exclude), detector=options.detector)
     apply_sphere_override(fit, options.sphere)
+    fit_placement(character, fit, HighlightParams(), options.auto_place)
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))
         return 0
@@ -226,6 +231,9 @@ def cmd_fit(args) -> int:
           f"(source world units)")
     print(f"frame:  up A {fit.frame.up.round(4).tolist()}  forward B {fit.frame.forward.round(4).tolist()}")
     print(f"how:    {fit.method}")
+    if fit.occluders:
+        print("over the hair: " + "; ".join(f"{o['part']} ({o['reason']})" for o in fit.occluders))
+    print(f"band:   {fit.placement['message']}")
     print("why:")
     for cand in fit.candidates:
         print(f"  {'+' if cand.taken else '-'} {cand.part}: {cand.role}; {cand.reason}")
@@ -258,7 +266,8 @@ def cmd_attach(args) -> int:
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
     with staged_directory(out.parent) as stage:
         files = attach(character, setup, stage / out.name)
-    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files["masks"]]
+    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files.get("textures", []),
+               *files["masks"]]
     print(f"wrote {', '.join(str(out.parent / f) for f in written)}; the layer references "
           f"{files.get('geometry', character.source)}")
     return 0
@@ -297,7 +306,8 @@ def cmd_process(args) -> int:
     print(f"sphere centre ({c[0]:.5g}, {c[1]:.5g}, {c[2]:.5g}) radius {summary['sphere']['radius']:.5g}")
     written = [files["layer"], *([files["geometry"]] if "geometry" in files else []),
                *([files["gltf"]] if "gltf" in files else []), files["contact_sheet"], files["summary"]]
-    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks and "
+    textures = f", {len(files['textures'])} textures" if files.get("textures") else ""
+    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks{textures} and "
           f"{len(files['previews'])} previews")
     return 0
 
@@ -451,7 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("fit", "find head and hair and fit the highlight sphere",
             "Find the head and hair meshes and fit the highlight sphere to the head; prints what was chosen "
-            "and why. The sphere is in the asset's own world coordinates and units.", cmd_fit,
+            "and why (names propose, geometry checks: headwear, eyebrows, strands), what lies over the hair, and "
+            "whether the band shows on visible hair from the front, with an offset and limits that put it there "
+            "when it does not (--auto-place uses them). The sphere is in the asset's own world coordinates and "
+            "units.", cmd_fit,
             "kirikomi fit character.glb --hair Hair_front --hair Hair_back --exclude Eyebrows")
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")

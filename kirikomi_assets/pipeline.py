@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .band_color import auto_band_color
 from .character import Character
 from .demo import DemoOptions, generate_demo
 from .errors import InputError
 from .fit import FitResult, detect_and_fit
 from .highlight import HighlightParams
 from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
+from .parameters import AUTO
 from .render.camera import THESIS_VIEWS, Camera, named_camera
 from .render.images import contact_sheet, write_exr, write_png, write_rgb8_png
 from .render.renderer import RenderOptions, RenderResult, render_view
@@ -39,13 +41,17 @@ def _no_progress(_msg: str, _i: int, _n: int) -> None:
 @dataclass(frozen=True)
 class FitOptions:
     """Overrides of detection: ``head`` mesh, ``hair`` meshes, meshes to ``exclude``, and the ``sphere``
-    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand)."""
+    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand); ``auto_place``
+    moves a band that hides from the front onto visible hair."""
 
     head: str | None = None
     hair: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
     sphere: tuple[float, float, float, float] | None = None
     detector: str = "names"
+    #: when the band at the given offset hides from the front (under headwear, off the hair), apply the
+    #: offset and limits :func:`~kirikomi_assets.placement.band_placement` proposes
+    auto_place: bool = False
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
@@ -106,9 +112,42 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
                          exclude=list(fit_options.exclude), detector=fit_options.detector)
     apply_sphere_override(fit, fit_options.sphere)
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
+    auto_color, note = auto_band_color(character, hair)
+    fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
+    setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
+                           hair=hair, head_parts=fit.head_parts, auto_color=auto_color)
+    fit.placement = check_placement(character, setup, fit_options.auto_place)
+    return fit, setup
+
+
+def check_placement(character: Character, setup: HighlightSetup, auto_place: bool) -> dict:
+    """:func:`~kirikomi_assets.placement.band_placement` of the setup as rendered (posed at the character's
+    time); a hidden band is a warning, or with ``auto_place`` its proposal becomes the setup's parameters."""
+    from .placement import band_placement, placed_params
+
+    placement = band_placement(character, render_setup(character, setup))
+    if placement["hidden"]:
+        if auto_place and placement["proposal"]:
+            setup.params = placed_params(setup.params, placement)
+            placement["applied"] = True
+            placement["message"] += " (applied: --auto-place)"
+        else:
+            _warn(placement["message"] + "; --auto-place applies them")
+    return placement
+
+
+def fit_placement(character: Character, fit: FitResult, params: HighlightParams, auto_place: bool = False) -> dict:
+    """:func:`check_placement` for a fit alone (``kirikomi fit``): the hair without masks (all allowed)."""
+    from .setup import HairTarget
+
+    hair = [HairTarget(part=name, usd_path="", material="", uvs=np.zeros((len(character.part(name).vertices), 2)),
+                       uv_source="source", mask=np.ones((1, 1), np.float32)) for name in fit.hair_parts]
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
                            hair=hair, head_parts=fit.head_parts)
-    return fit, setup
+    fit.placement = check_placement(character, setup, auto_place)
+    if fit.placement["applied"]:
+        fit.placement["parameters"] = {k: getattr(setup.params, k) for k in ("offset", "upper_limit", "lower_limit")}
+    return fit.placement
 
 
 def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
@@ -128,8 +167,11 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
 
         character = read_usd(asset, time=time)
         setup = read_setup(Usd.Stage.Open(str(asset)), character)
+        setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
+        if fit_options is not None and fit_options.auto_place:
+            check_placement(character, setup, True)
         return character, setup, None
     character = load_character(asset, time=time)
     base = params or HighlightParams()
@@ -222,9 +264,12 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
         assign_usd_paths(character, "/Character")
         for hair in setup.hair:
             hair.usd_path = character.part(hair.part).usd_path
-        geometry = write_usd_geometry(character, out_dir / "geometry.usdc")
+        textures: list[Path] = []
+        geometry = write_usd_geometry(character, out_dir / "geometry.usdc", written=textures)
         geometry_root = "/Character"
         files["geometry"] = str(geometry.relative_to(out_dir))
+        if textures:
+            files["textures"] = [str(t.relative_to(out_dir)) for t in textures]
     files["masks"] = write_masks(setup, out_dir)
     generated = {h.usd_path: (*generated_face_varying_uvs(character, h),
                               character.part(h.part).usd_mesh_path or h.usd_path)
@@ -316,6 +361,9 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
         "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
         "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist()},
         "parameters": setup.params.to_dict(),
+        "band_color": (fit.band_color if fit else None) or {"auto": False, "color": list(setup.params.color)},
+        "placement": fit.placement if fit else {},
+        "occluders": fit.occluders if fit else [],
         "views": [c.to_dict() for c in cameras],
         "files": files,
         "candidates": [c.__dict__ for c in fit.candidates] if fit else [],

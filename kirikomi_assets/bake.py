@@ -474,24 +474,42 @@ def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: di
     """
     from pathlib import Path
 
+    from .pipeline import is_kirikomi_layer, load_setup
+
+    options = options or BakeOptions()
+    parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
+    progress("loading and preparing the setup", 0, 1)
+    character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)
+    base_layer = Path(asset) if is_kirikomi_layer(asset) else None
+    return bake_setup(character, setup, out_dir, options, base_layer=base_layer, progress=progress)
+
+
+def bake_setup(character, setup: HighlightSetup, out_dir, options: BakeOptions | None = None, *,
+               base_layer=None, home=None, progress=lambda m, i, n: None) -> dict:
+    """Bake a setup already in memory (rest pose; posed here at the character's time) into ``out_dir``,
+    with the outputs of :func:`bake_asset`; returns the bake index.
+
+    ``base_layer``: an existing kirikomi layer to sublayer (a layer input); None writes
+    ``out_dir/kirikomi.usda`` and, for glTF sources, the GLB copy. ``home``: the folder ``out_dir``'s
+    files will be read from when ``out_dir`` is a batch store (see :func:`pipeline.attach`).
+    """
+    from pathlib import Path
+
     from .files import staged_directory
-    from .pipeline import GLTF_FORMATS, attach, attach_gltf, is_kirikomi_layer, load_setup, render_setup
+    from .pipeline import GLTF_FORMATS, attach, attach_gltf, render_setup
 
     options = options or BakeOptions()
     views = parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
-    progress("loading and preparing the setup", 0, 1)
-    character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)
     posed = render_setup(character, setup)
     out = Path(out_dir)
-    layer_input = is_kirikomi_layer(asset)
     with staged_directory(out) as stage:
-        base_layer = Path(asset) if layer_input else stage / "kirikomi.usda"
-        if not layer_input:
-            attach(character, setup, base_layer)
+        layer = Path(base_layer) if base_layer is not None else stage / "kirikomi.usda"
+        if base_layer is None:
+            attach(character, setup, layer, home=home)
         index = bake_to_dir(character, posed, views, options.size, stage, exr=options.exr, progress=progress,
                             existing=out)
-        write_bake_layer(stage / "kirikomi_bake.usda", base_layer, index, setup)
-        if not layer_input and character.format in GLTF_FORMATS:
+        write_bake_layer(stage / "kirikomi_bake.usda", layer, index, setup)
+        if base_layer is None and character.format in GLTF_FORMATS:
             by_mask: dict[str, list[bytes]] = {}
             for t in index["textures"]:  # unchanged textures stay in OUT, new ones are in the stage
                 src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]

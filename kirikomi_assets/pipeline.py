@@ -178,18 +178,30 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
     return results
 
 
-def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
-    """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
-    files: dict[str, list[str] | str] = {"previews": []}
+def write_view_images(results: list[RenderResult], out_dir: Path, *, exr: bool = False) -> dict:
+    """Write one PNG (and EXR) per view under ``out_dir/previews/``; returns the files written."""
+    files: dict[str, list[str]] = {"previews": []}
     for r in results:
         png = write_png(out_dir / "previews" / f"{r.camera.name}.png", r.color)
         files["previews"].append(str(png.relative_to(out_dir)))
         if exr:
             e = write_exr(out_dir / "previews" / f"{r.camera.name}.exr", r.color, r.highlight)
             files.setdefault("previews_exr", []).append(str(e.relative_to(out_dir)))
-    sheet = contact_sheet([(r.camera.name, r.color) for r in results], title=title,
-                          columns=min(5, len(results)), tile=256 if results[0].color.shape[2] > 256 else None)
-    files["contact_sheet"] = str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
+    return files
+
+
+def write_contact_sheet(views: list[tuple[str, np.ndarray]], out_dir: Path, title: str = "") -> str:
+    """Write ``out_dir/contact_sheet.png``: the labelled views, (name, (3, H, W) linear RGB) pairs, in order
+    (tiles of 256 px when the views are larger); returns its path relative to ``out_dir``."""
+    sheet = contact_sheet(views, title=title, columns=min(5, len(views)),
+                          tile=256 if views[0][1].shape[2] > 256 else None)
+    return str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
+
+
+def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
+    """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
+    files: dict[str, list[str] | str] = dict(write_view_images(results, out_dir, exr=exr))
+    files["contact_sheet"] = write_contact_sheet([(r.camera.name, r.color) for r in results], out_dir, title)
     return files
 
 
@@ -202,11 +214,12 @@ def write_masks(setup: HighlightSetup, out_dir: Path) -> list[str]:
     return written
 
 
-def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dict:
+def attach(character: Character, setup: HighlightSetup, layer_path: Path, home: Path | None = None) -> dict:
     """Write the parameter layer beside its geometry and masks; returns the files written.
 
     USD sources are referenced where they are; any other source is converted to ``geometry.usdc``
-    beside the layer.
+    beside the layer. ``home`` is the folder the layer will be read from when it is written elsewhere
+    first (a batch store): the reference to a USD source is made relative to it.
     """
     from .io.usd import assign_usd_paths, write_usd_geometry
     from .usd_schema import write_parameter_layer
@@ -232,7 +245,7 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
     up_axis = "Z" if abs(setup.world_up[2]) > 0.5 else "Y"
     write_parameter_layer(layer_path, setup, geometry=geometry, geometry_root=geometry_root,
                           layer_root=geometry_root, up_axis=up_axis, meters_per_unit=character.meters_per_unit,
-                          generated_uvs=generated)
+                          generated_uvs=generated, home=home)
     files["layer"] = str(layer_path.relative_to(out_dir))
     return files
 
@@ -323,11 +336,47 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
     }
 
 
-def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options: ProcessOptions | None = None,
-            overrides: dict | None = None, progress: Progress = _no_progress) -> dict:
-    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary."""
-    from .files import staged_directory, write_text_atomic
+@dataclass
+class PreparedAsset:
+    """An asset loaded and set up, with its views resolved: everything ``process`` computes before it writes.
 
+    Attributes:
+        asset: the source path (None: the built-in demo).
+        character: the loaded character, posed at ``options.time`` when one was given.
+        fit: the detection and sphere fit.
+        setup: the rest-pose setup (what the layer stores); ``posed``: the setup at the character's time.
+        cameras: the resolved views, in the order they are rendered and shown.
+        timings: seconds of ``load`` and ``fit_and_masks``.
+    """
+
+    asset: str | None
+    character: Character
+    fit: FitResult
+    setup: HighlightSetup
+    posed: HighlightSetup
+    cameras: list[Camera]
+    timings: dict[str, float]
+    _scene: RenderScene | None = field(default=None, repr=False)
+
+    def scene(self) -> RenderScene:
+        """The render scene of the posed setup, built on first use and kept (the BVH is the costly part)."""
+        if self._scene is None:
+            self._scene = RenderScene(self.character, self.posed)
+        return self._scene
+
+    @property
+    def title(self) -> str:
+        """The contact sheet's title, as ``process`` writes it."""
+        name = Path(self.character.source).name if self.asset else "demo character"
+        return f"kirikomi - {name}"
+
+
+def prepare_asset(asset: str | os.PathLike | None, options: ProcessOptions | None = None,
+                  overrides: dict | None = None, progress: Progress = _no_progress) -> PreparedAsset:
+    """Load ``asset`` (the demo when None), fit, build masks and resolve the views; writes nothing.
+
+    Refused parameters, detection and cameras fail here, before any output exists.
+    """
     options = options or ProcessOptions()
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -341,32 +390,57 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
     fit, setup = build_setup(character, params, options.fit, options.mask)
     timings["fit_and_masks"] = time.perf_counter() - t
     posed = render_setup(character, setup)
-    cameras = options.views.resolve(posed)  # refused cameras fail here, before anything is written
+    cameras = options.views.resolve(posed)
+    return PreparedAsset(asset=None if asset is None else str(asset), character=character, fit=fit, setup=setup,
+                         posed=posed, cameras=cameras, timings=timings)
 
+
+def write_setup_files(prepared: PreparedAsset, out_dir: Path, layer_name: str = "kirikomi.usda",
+                      home: Path | None = None) -> dict:
+    """The layer, masks, converted geometry and (glTF/VRM sources) the glTF copy; returns the files written.
+    ``home``: see :func:`attach`."""
+    files = attach(prepared.character, prepared.setup, out_dir / layer_name, home=home)
+    if prepared.character.format in GLTF_FORMATS:
+        files["gltf"] = attach_gltf(prepared.character, prepared.setup, out_dir)
+    return files
+
+
+def process_summary(prepared: PreparedAsset, files: dict, timings: dict) -> dict:
+    """``summary.json`` of a processed asset (``files`` relative to its folder, ``timings`` in seconds)."""
+    character, posed = prepared.character, prepared.posed
+    summary = summary_dict(character, prepared.fit, prepared.setup, files, prepared.cameras, timings)
+    if character.time is not None:
+        summary["time_s"] = character.time
+        summary["sphere_at_time"] = {"center": posed.sphere.center.tolist(), "radius": posed.sphere.radius}
+        summary["head_frame_at_time"] = {"up": posed.frame.up.tolist(), "forward": posed.frame.forward.tolist()}
+    return summary
+
+
+def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options: ProcessOptions | None = None,
+            overrides: dict | None = None, progress: Progress = _no_progress) -> dict:
+    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary."""
+    from .files import staged_directory, write_text_atomic
+
+    options = options or ProcessOptions()
+    prepared = prepare_asset(asset, options, overrides, progress)  # refusals happen before anything is written
+    timings = dict(prepared.timings)
     out_dir = Path(out_dir)
     with staged_directory(out_dir) as stage_dir:
         t = time.perf_counter()
         progress("writing the USD layer and masks", 2, 5)
-        files = attach(character, setup, stage_dir / options.layer_name)
-        if character.format in GLTF_FORMATS:
-            files["gltf"] = attach_gltf(character, setup, stage_dir)
+        files = write_setup_files(prepared, stage_dir, options.layer_name)
         timings["attach"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        results = render_views(character, posed, cameras, options.render,
+        results = render_views(prepared.character, prepared.posed, prepared.cameras, options.render,
                                progress=lambda m, i, n: progress(m, 3, 5))
         timings["render"] = time.perf_counter() - t
         t = time.perf_counter()
         progress("writing previews", 4, 5)
-        name = Path(character.source).name if asset else "demo character"
-        files.update(write_previews(results, stage_dir, exr=options.exr, title=f"kirikomi - {name}"))
+        files.update(write_previews(results, stage_dir, exr=options.exr, title=prepared.title))
         timings["write_previews"] = time.perf_counter() - t
         files["summary"] = "summary.json"
-        summary = summary_dict(character, fit, setup, files, cameras, timings)
-        if character.time is not None:
-            summary["time_s"] = character.time
-            summary["sphere_at_time"] = {"center": posed.sphere.center.tolist(), "radius": posed.sphere.radius}
-            summary["head_frame_at_time"] = {"up": posed.frame.up.tolist(), "forward": posed.frame.forward.tolist()}
+        summary = process_summary(prepared, files, timings)
         write_text_atomic(stage_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     progress("done", 5, 5)
     return summary

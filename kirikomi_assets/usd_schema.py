@@ -83,7 +83,8 @@ def _relpath(target: Path, start_dir: Path) -> str:
 
 def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geometry: str | os.PathLike,
                           geometry_root: str, layer_root: str, up_axis: str, meters_per_unit: float,
-                          generated_uvs: dict[str, tuple[np.ndarray, int]] | None = None) -> Path:
+                          generated_uvs: dict[str, tuple[np.ndarray, int]] | None = None,
+                          home: str | os.PathLike | None = None) -> Path:
     """Write the kirikomi parameter layer (usda or usdc by extension), atomically.
 
     Args:
@@ -97,6 +98,9 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
         generated_uvs: hair usd_path -> (face-varying UVs in image convention, shape (corners, 2);
             total corner count; the Mesh prim holding the primvar) to write as ``primvars:kirikomi:st``
             where UVs were generated (on the mesh, also when the hair is a GeomSubset of it).
+        home: the folder the layer will be read from when it is written elsewhere first (a batch
+            store whose files are linked into place later): a geometry outside the layer's own folder
+            is referenced relative to ``home``; one inside it moves with the layer.
     """
     from pxr import Gf, Sdf, Vt
 
@@ -111,7 +115,9 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     root = Sdf.CreatePrimInLayer(layer, layer_root)
     root.specifier = Sdf.SpecifierDef
     root.typeName = "Xform"
-    root.referenceList.Prepend(Sdf.Reference(_relpath(Path(geometry), out.parent), geometry_root))
+    moves_with_layer = Path(geometry).resolve().is_relative_to(out.parent.resolve())
+    base = out.parent if home is None or moves_with_layer else Path(home)
+    root.referenceList.Prepend(Sdf.Reference(_relpath(Path(geometry), base), geometry_root))
     root.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[HIGHLIGHT_API]))
 
     def attr(spec, name: str, type_name: str, value, uniform: bool = False):

@@ -362,11 +362,104 @@ def cmd_validate(args) -> int:
     return exit_code(results, args.strict)
 
 
+class _BatchProgress:
+    """A one-line progress bar on a terminal (tasks, assets per second, time left); asset lines elsewhere;
+    nothing with --quiet."""
+
+    def __init__(self, quiet: bool, stream=None):
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def __call__(self, event: dict) -> None:
+        if self.quiet:
+            return
+        kind = event["kind"]
+        if kind == "start":
+            if event["units"]:
+                print(f"kirikomi batch: {event['units']} units for {event['assets']} assets to run "
+                      f"({event['cached']} done before) on {event['scheduler']}", file=self.stream, flush=True)
+            if event.get("dashboard"):
+                print(f"dashboard: {event['dashboard']}", file=self.stream, flush=True)
+            elif event.get("note") and event["units"]:
+                print(event["note"], file=self.stream, flush=True)
+        elif kind == "unit" and self.tty:
+            done, total, elapsed = event["done"], event["total"], event["elapsed"]
+            width = 28
+            filled = int(width * done / max(total, 1))
+            rate = event["assets_done"] / elapsed if elapsed > 0 else 0.0
+            left = elapsed / done * (total - done) if done else 0.0
+            line = (f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} tasks  "
+                    f"{event['assets_done']}/{event['assets_total']} assets  {rate:.2f} assets/s  "
+                    f"{int(left) // 60}:{int(left) % 60:02d} left ")
+            print(line, end="\n" if done == total else "", file=self.stream, flush=True)
+        elif kind == "asset" and not self.tty:
+            why = f"  {event['message']}" if event["message"] else ""
+            print(f"[batch] {event['name']}: {event['status']}{why}", file=self.stream, flush=True)
+
+
+def _batch_settings(args):
+    from .bake import BakeOptions
+    from .batch import BatchSettings, ValidationSettings
+    from .validate import DEFAULT_SWEEP
+
+    config = None
+    if args.config:
+        try:
+            config = json.loads(Path(args.config).read_text())
+        except (OSError, ValueError) as exc:
+            raise KirikomiError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    steps = tuple(s.strip() for s in args.steps.split(",") if s.strip())
+    rules = tuple(r.strip() for r in args.rules.split(",") if r.strip()) if args.rules else ()
+    validation = ValidationSettings(sweep=tuple(_split_items(args.validate_sweep)) or tuple(
+        (config or {}).get("sweep", DEFAULT_SWEEP)), size=args.validate_size, rules=rules, config=config,
+        strict=args.strict)
+    bake = BakeOptions(views=args.bake_views, sweep=tuple(_split_items(args.bake_sweep)), size=args.bake_size,
+                       distance=args.bake_distance, fov_y=args.bake_fov, exr=args.bake_exr, time=_time(args))
+    return BatchSettings(steps=steps, overrides=_overrides(args), fit=_fit_options(args), mask=_mask_options(args),
+                         render=_render_options(args), views=_view_spec(args), exr=args.exr, time=_time(args),
+                         validation=validation, bake=bake, chunk=args.chunk)
+
+
+def cmd_batch(args) -> int:
+    from .batch import BatchOptions, run_batch, write_plan
+
+    settings = _batch_settings(args)
+    out = Path(args.output)
+    if args.plan:
+        plan = write_plan(args.paths, out, args.plan, settings)
+        units = [t for t in plan["tasks"] if t["kind"] != "report"]
+        print(f"wrote {args.plan}: {len(units)} units for {len(plan['assets'])} assets and a report unit; run each "
+              f"task's command once its depends_on have finished, e.g. {' '.join(plan['tasks'][0]['command'])}")
+        return 0
+    options = BatchOptions(scheduler=args.scheduler, workers=args.workers, retries=args.retries)
+    result = run_batch(args.paths, out, settings, options, events=_BatchProgress(args.quiet))
+    for e in result.report["assets"]:
+        why = f"  {e['message']}" if e["message"] else ""
+        print(f"{e['status']:<9} {e['name']}{why}")
+    s = result.report["summary"]
+    print(f"{s['assets']} assets: {s['ok']} ok, {s['cached']} cached, {s['findings']} with findings, {s['error']} "
+          f"errors ({s['units_run']} of {s['units']} units run, {result.report['seconds']:.1f} s); wrote "
+          f"{out / 'batch.json'}, {out / 'batch.html'}")
+    return result.exit_code
+
+
+def cmd_batch_unit(args) -> int:
+    from .batch import run_plan_unit
+
+    return run_plan_unit(args.plan, args.unit)
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
     progress = _Progress(args.quiet)
-    if args.bench == "bake":
+    if args.bench == "batch":
+        from .batch.bench import bench_batch
+
+        report = bench_batch(assets=args.assets, faces=args.faces, views=args.views, size=args.size,
+                             repeat=args.repeat, noop_tasks=args.noop_tasks, progress=progress)
+    elif args.bench == "bake":
         report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
                                   plot=args.plot, k=args.k, progress=progress)
     elif args.bench == "accuracy":
@@ -516,7 +609,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
 
-    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake)",
+    p = add("batch", "run process/validate/bake over many assets on Dask, resumable and fault-tolerant",
+            "Run the steps on every asset of the PATHs (assets; folders, searched recursively for every file a loader "
+            "reads; JSON or CSV manifests of assets with per-asset parameters) as small units on a Dask cluster: a "
+            "local one of --workers processes, or a running scheduler. Each asset's outputs go to OUT/<name>/ as the "
+            "single commands write them (process into the folder, validation.json/.html, bake into baked/); "
+            "OUT/batch.json (schemas/kirikomi_batch.schema.json) and OUT/batch.html roll them up. A re-run with "
+            "unchanged inputs runs nothing; a changed option re-runs only what depends on it. Exit codes: 0 all ok, "
+            "1 any findings or errors, 2 the batch could not start.", cmd_batch,
+            "kirikomi batch characters/ -o out --steps process,validate --workers 2 --set width=0.25", params=True)
+    p.add_argument("paths", nargs="+", metavar="PATH", help="assets, folders or manifests (.json, .csv)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    g = p.add_argument_group("batch")
+    g.add_argument("--steps", default="process", metavar="STEPS", help="comma list of process, validate, bake "
+                   "(process)")
+    g.add_argument("--scheduler", default="local", metavar="local|ADDRESS",
+                   help="local: a LocalCluster on this machine; or a Dask scheduler address, tcp://host:8786 (local)")
+    g.add_argument("--workers", type=int, metavar="N", help="local worker processes (the machine's cores)")
+    g.add_argument("--retries", type=int, default=1, metavar="N",
+                   help="times a failed unit, or one whose worker died, is run again (1)")
+    g.add_argument("--chunk", type=int, default=5, metavar="N", help="views per render unit (5)")
+    g.add_argument("--plan", metavar="FILE", help="write the units as JSON commands with their dependencies (for "
+                   "farms without Dask: OpenCue, Deadline, Open Job Description) instead of running them")
+    _add_setup_options(p)
+    _add_view_options(p)
+    g = p.add_argument_group("validate step (as kirikomi validate)")
+    g.add_argument("--validate-sweep", action="append", metavar="AXIS=A:B:S",
+                   help="the sweep (yaw=-180:180:45 pitch=-30:30:30)")
+    g.add_argument("--validate-size", type=int, default=192, metavar="PX", help="sweep image size (192)")
+    g.add_argument("--rules", metavar="ID,...", help="only these rules")
+    g.add_argument("--config", metavar="FILE", help="studio rule config (JSON)")
+    g.add_argument("--strict", action="store_true", help="warnings count as findings")
+    g = p.add_argument_group("bake step (as kirikomi bake, into OUT/<name>/baked/)")
+    g.add_argument("--bake-views", default="thesis", metavar="SET", help="thesis | fibonacci:N | grid | names")
+    g.add_argument("--bake-sweep", action="append", metavar="AXIS=A:B:S", help="for --bake-views grid")
+    g.add_argument("--bake-size", type=int, default=1024, metavar="N", help="texture size (1024)")
+    g.add_argument("--bake-distance", type=float, default=6.76, metavar="RADII", help="camera distance (6.76)")
+    g.add_argument("--bake-fov", type=float, default=30.0, metavar="DEG", help="vertical field of view (30)")
+    g.add_argument("--bake-exr", action="store_true", help="also write EXR textures")
+
+    p = add("batch-unit", "run one unit of a batch plan (the commands kirikomi batch --plan writes)",
+            "Run one unit of a plan written by kirikomi batch --plan, on any machine that sees OUT and the assets at "
+            "the paths of the plan. Exit codes: 0 the unit ran and recorded its result (an asset's own error is in "
+            "its record and in batch.json), 2 a dependency has not run or the plan is unreadable, other: retry it. "
+            "The 'report' unit writes OUT/batch.json and OUT/batch.html and exits 1 when any asset has findings or "
+            "errors.", cmd_batch_unit, "kirikomi batch-unit plan.json hero/prepare")
+    p.add_argument("plan", help="the plan (JSON) written by kirikomi batch --plan")
+    p.add_argument("unit", help="a unit id from the plan's tasks, or 'report'")
+
+    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake | batch)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "
                                    "its own options: kirikomi bench render --help.",
                        epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
@@ -554,6 +695,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="texture sizes (256 512 1024 2048)")
     b.add_argument("--k", type=int, default=3, help="nearest baked views blended by the look-up (3)")
     b.add_argument("--plot", metavar="PNG", help="write error vs bake time as a plot")
+    b = add_bench("batch", "batch throughput with 1 and 2 workers, and the scheduler's overhead per task",
+                  "Assets x views per second of kirikomi batch (process step) on generated demo variants with a "
+                  "LocalCluster of 1 and of 2 workers, runs interleaved, medians; and the scheduler's overhead per "
+                  "task from no-op tasks and from the batch's own units.",
+                  "kirikomi bench batch --assets 6 --views 10 --json batch.json", 20000)
+    b.add_argument("--assets", type=int, default=6, help="demo variants (6)")
+    b.add_argument("--views", type=int, default=10, help="views per asset, a yaw sweep (10)")
+    b.add_argument("--size", type=int, default=256, metavar="PX", help="preview size (256)")
+    b.add_argument("--repeat", type=int, default=3, help="runs per worker count (3)")
+    b.add_argument("--noop-tasks", type=int, default=2000, metavar="N", help="no-op tasks for the overhead (2000)")
     return parser
 
 

@@ -1,0 +1,473 @@
+"""Running a batch: the unit graph, Dask (a local cluster or any scheduler), retries, progress, the roll-up.
+
+| symbol | what |
+|---|---|
+| :class:`BatchOptions` | where to run: ``local`` (a :class:`distributed.LocalCluster`) or a scheduler address |
+| :func:`plan_units` | inputs + settings -> every unit with its key and dependencies (what ``--plan`` writes) |
+| :func:`run_batch` | collect, skip what is done, run the rest on Dask, write ``batch.json``/``batch.html`` |
+| :func:`write_plan` / :func:`run_plan_unit` | the same units as CLI commands for farms without Dask |
+
+Decisions:
+
+* What is done is decided before the cluster starts, from the store (see :mod:`.units`): units whose
+  outputs exist for their key are not submitted, and a re-run with nothing to do starts no cluster.
+* Dask's ``retries`` re-run a unit that raised something other than a :class:`KirikomiError` (a full
+  disk, a lost NFS mount); a worker that dies mid-unit makes the scheduler move its units to another
+  worker, at most ``retries + 1`` times (``distributed.scheduler.allowed-failures`` of the local cluster;
+  a remote scheduler keeps its own setting). Outputs are renamed into place complete, and a unit run
+  twice writes the same names, so neither a retry nor a death leaves a half-written or duplicate file.
+* The settings are sent to the workers once (scattered, broadcast); each unit sends its paths and keys
+  (about 1 KB) and returns a record of about as much. Geometry never goes through the scheduler.
+* Units are submitted asset by asset; Dask runs earlier submissions first, so a worker that prepared an
+  asset usually takes its views next, from its cache.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.util
+import json
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import __version__
+from ..errors import DependencyError, InputError, KirikomiError, ParameterError
+from .inputs import BatchInput, collect_inputs
+from .settings import BatchSettings, DigestCache, unit_keys
+from .units import STORE, cached_record, execute, record_path, store_dir
+
+Events = Callable[[dict], None]
+
+
+def _quiet(_event: dict) -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """Where a batch runs.
+
+    Attributes:
+        scheduler: ``local`` (a LocalCluster of ``workers`` processes on this machine) or the address of a
+            running Dask scheduler (``tcp://host:8786``; its workers must see OUT and the assets at the
+            same paths, and have kirikomi_assets installed).
+        workers: local worker processes (default: the machine's cores), one thread each.
+        retries: times a failed unit is run again.
+    """
+
+    scheduler: str = "local"
+    workers: int | None = None
+    retries: int = 1
+
+    def __post_init__(self) -> None:
+        if self.workers is not None and not 1 <= self.workers <= 512:
+            raise ParameterError(f"--workers must be in 1..512, got {self.workers}")
+        if not 0 <= self.retries <= 100:
+            raise ParameterError(f"--retries must be in 0..100, got {self.retries}")
+
+
+@dataclass
+class BatchResult:
+    """What a batch did: ``report`` is ``batch.json``; ``exit_code`` 0 all ok, 1 findings or errors."""
+
+    report: dict
+    exit_code: int
+
+
+# ---------------------------------------------------------------------------------------------------
+# the graph
+# ---------------------------------------------------------------------------------------------------
+def _problem_message(inp: BatchInput, exc: Exception) -> str:
+    """The message the single command gives for an asset that cannot even be hashed."""
+    if isinstance(exc, KirikomiError):
+        return str(exc)
+    from ..io import identify
+
+    try:
+        identify(inp.asset)
+    except KirikomiError as err:
+        return str(err)
+    return f"{inp.asset}: cannot be read ({getattr(exc, 'strerror', None) or exc})"
+
+
+def plan_units(inputs: list[BatchInput], settings: BatchSettings, out: Path, cache: DigestCache | None = None,
+               threads: int = 8) -> dict:
+    """Every unit of the batch with its key and dependencies, asset by asset.
+
+    Returns ``{"assets": [{"input", "problem"}], "units": [unit, ...]}``; an asset whose content or
+    overrides are refused up front has a ``problem`` and no units.
+    """
+    from ..io import identify
+
+    cache = cache or DigestCache()
+
+    def keys_of(inp: BatchInput):
+        if inp.problem:
+            return inp.problem
+        try:
+            identify(inp.asset)  # 512 bytes: a missing file or one no loader reads is refused without a unit
+            return unit_keys(settings, inp.asset, inp.overrides, inp.fit, cache)
+        except (KirikomiError, OSError) as exc:
+            return _problem_message(inp, exc)
+
+    with ThreadPoolExecutor(max_workers=threads) as pool:  # hashing is I/O and hashlib frees the GIL
+        all_keys = list(pool.map(keys_of, inputs))
+    assets, units = [], []
+    for inp, keys in zip(inputs, all_keys, strict=True):
+        if isinstance(keys, str):
+            assets.append({"input": inp.to_json(), "problem": keys})
+            continue
+        assets.append({"input": inp.to_json(), "problem": ""})
+        base = {"name": inp.name, "out": str(out), "input": inp.to_json(),
+                "keys": {"setup": keys["setup"], "rest": keys["rest"]}}
+
+        def unit(kind: str, key: str, deps: list[dict], base=base, **extra) -> dict:
+            u = {**base, "id": f"{base['name']}/{kind}", "kind": kind, "key": key,
+                 "deps": [d["id"] for d in deps], "dep_kinds": [d["kind"] for d in deps], **extra}
+            units.append(u)
+            return u
+
+        done = []
+        prepare = None
+        if "process" in settings.steps:
+            prepare = unit("prepare", keys["prepare"], [])
+            done.append(prepare)
+            indices = list(range(len(keys["views"])))
+            for c in range(0, len(indices), settings.chunk):
+                chunk = indices[c:c + settings.chunk]
+                view_keys = [keys["views"][i] for i in chunk]
+                u = unit("views", "-".join(view_keys), [prepare], views=chunk, view_keys=view_keys)
+                u["id"] = f"{inp.name}/views-{c // settings.chunk}"
+                done.append(u)
+        for kind in ("validate", "bake"):
+            if kind in settings.steps:
+                done.append(unit(kind, keys[kind], [prepare] if prepare else []))
+        unit("finish", keys["finish"], done)
+    return {"assets": assets, "units": units}
+
+
+# ---------------------------------------------------------------------------------------------------
+# the roll-up
+# ---------------------------------------------------------------------------------------------------
+def _entry(asset: dict, units: list[dict], records: dict[str, dict], settings: BatchSettings) -> dict:
+    inp = asset["input"]
+    entry = {"asset": inp["asset"], "name": inp["name"], "given": inp["given"], "status": "ok", "message": "",
+             "outputs": {"folder": inp["name"], "files": []}, "seconds": 0.0, "worker": "", "units": [],
+             "overrides": inp["overrides"]}
+    if asset["problem"]:
+        entry.update(status="error", message=asset["problem"])
+        return entry
+    recs = [(u, records.get(u["id"]) or {"status": "error", "message": f"unit {u['id']} did not run"})
+            for u in units]
+    entry["units"] = [{"unit": u["id"], "status": r["status"], "seconds": round(r.get("seconds", 0.0), 4),
+                       "worker": r.get("worker", "")} for u, r in recs]
+    entry["seconds"] = round(sum(r.get("seconds", 0.0) for _, r in recs), 4)
+    workers = [r.get("worker", "") for _, r in recs if r["status"] == "done" and r.get("worker")]
+    entry["worker"] = workers[0] if workers else ""
+    errors = [r for _, r in recs if r["status"] == "error"]
+    validation = next((r for u, r in recs if u["kind"] == "validate" and "validation" in r), None)
+    if validation:
+        entry["validation"] = {k: validation[k] for k in ("validation", "errors", "warnings", "findings")}
+    finish = next((r for u, r in recs if u["kind"] == "finish"), {})
+    entry["outputs"]["files"] = finish.get("files", [])
+    if errors:
+        entry.update(status="error", message=errors[0]["message"])
+    elif validation and (validation["validation"] == "failed"
+                         or (settings.validation.strict and validation["validation"] == "warnings")):
+        entry.update(status="findings", message=f"{validation['errors']} errors, {validation['warnings']} warnings")
+    elif all(r["status"] == "cached" for _, r in recs):
+        entry["status"] = "cached"
+    return entry
+
+
+def build_report(plan: dict, records: dict[str, dict], settings: BatchSettings, *, scheduler: str, seconds: float,
+                 started: str, submitted: int) -> dict:
+    """``batch.json``: one entry per asset (schema ``schemas/kirikomi_batch.schema.json``)."""
+    by_asset: dict[str, list[dict]] = {}
+    for u in plan["units"]:
+        by_asset.setdefault(u["name"], []).append(u)
+    entries = [_entry(a, by_asset.get(a["input"]["name"], []), records, settings) for a in plan["assets"]]
+    statuses = ("ok", "findings", "error", "cached")
+    return {"version": 1, "tool": f"kirikomi_assets {__version__}", "started": started, "seconds": round(seconds, 3),
+            "scheduler": scheduler, "steps": list(settings.steps), "settings": settings.to_json(),
+            "summary": {"assets": len(entries), **{s: sum(e["status"] == s for e in entries) for s in statuses},
+                        "units": len(plan["units"]), "units_run": submitted},
+            "assets": entries}
+
+
+def exit_code(report: dict) -> int:
+    """0 every asset ok or cached, 1 any findings or errors."""
+    return 0 if all(e["status"] in ("ok", "cached") for e in report["assets"]) else 1
+
+
+def write_report(out: Path, report: dict) -> None:
+    from ..files import write_text_atomic
+    from .report import batch_html
+
+    write_text_atomic(out / "batch.json", json.dumps(report, indent=2) + "\n")
+    write_text_atomic(out / "batch.html", batch_html(report, out))
+
+
+def _remove_stale_staging(out: Path, names: list[str]) -> None:
+    """Staging folders of commits that a killed worker left beside OUT/<name> (nothing runs by now)."""
+    for name in names:
+        for stale in out.glob(f".{name}.staging.*"):
+            shutil.rmtree(stale, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Dask
+# ---------------------------------------------------------------------------------------------------
+def _dask():
+    try:
+        import dask
+        import distributed
+    except ImportError as exc:  # pragma: no cover - a dependency of the package
+        raise DependencyError("kirikomi batch runs on Dask: pip install 'dask[distributed]' (or write a plan "
+                              "with --plan and run its units on your farm)") from exc
+    return dask, distributed
+
+
+def start_client(options: BatchOptions):
+    """A Dask client: on a new LocalCluster, or connected to ``options.scheduler``. Returns (client, cluster,
+    description, dashboard link or None, a note when there is no dashboard)."""
+    import logging
+
+    dask, distributed = _dask()
+    has_bokeh = importlib.util.find_spec("bokeh") is not None
+    note = "" if has_bokeh else "no Dask dashboard: it needs bokeh (pip install bokeh)"
+    if options.scheduler == "local":
+        workers = options.workers or os.cpu_count() or 1
+        with dask.config.set({"distributed.scheduler.allowed-failures": options.retries}):
+            cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                               dashboard_address=":0" if has_bokeh else None,
+                                               silence_logs=logging.ERROR)
+            client = distributed.Client(cluster)
+        description = f"local ({workers} worker processes)"
+    else:
+        cluster = None
+        try:
+            client = distributed.Client(options.scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(f"cannot reach the Dask scheduler at {options.scheduler} ({exc})") from exc
+        description = f"{options.scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
+    link = None
+    if has_bokeh or cluster is None:
+        try:
+            link = client.dashboard_link if "dashboard" in client.scheduler_info().get("services", {}) else None
+        except (KeyError, AttributeError):
+            link = None
+        if cluster is None and link is None:
+            note = "the scheduler serves no dashboard"
+    return client, cluster, description, link, note
+
+
+def _describe_failure(unit: dict, exc: BaseException) -> str:
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return (f"{unit['id']}: the workers running it died (killed or out of memory) every time it was tried; "
+                f"raise --retries or the workers' memory")
+    return f"{unit['id']}: {name}: {exc}"
+
+
+def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings | None = None,
+              options: BatchOptions | None = None, *, client=None, events: Events = _quiet) -> BatchResult:
+    """``kirikomi batch``: run ``settings.steps`` on every asset of ``paths`` into ``out``.
+
+    ``client``: an existing :class:`distributed.Client` to run on (its cluster is left running); otherwise
+    one is started as ``options`` say, and closed at the end. ``events`` receives dicts: ``start`` (units,
+    cached, scheduler, dashboard, note), ``unit`` (done, total, assets_done, assets_total, elapsed, unit,
+    status) and ``asset`` (name, status, message).
+
+    Raises:
+        KirikomiError: the batch cannot start (no assets, bad options, OUT not writable, no scheduler).
+    """
+    settings = settings or BatchSettings()
+    options = options or BatchOptions()
+    t0 = time.perf_counter()
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    out = Path(out).absolute()
+    inputs = collect_inputs(paths, exclude=out)
+    if not inputs:
+        raise InputError(f"no assets found in {', '.join(map(str, paths))}")
+    if "validate" in settings.steps:
+        from ..validate import check_options
+
+        check_options(settings.validation.options())
+    try:
+        (out / STORE).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write the batch here ({exc.strerror})") from exc
+    cache = DigestCache(out / STORE / "digests.json")
+    plan = plan_units(inputs, settings, out, cache)
+    cache.save()
+
+    records: dict[str, dict] = {}
+    pending: list[dict] = []
+    for u in plan["units"]:
+        failed = next((records[d] for d in u["deps"] if records.get(d, {}).get("status") in ("error", "skipped")),
+                      None)
+        rec = cached_record(u) if failed is None and all(d in records for d in u["deps"]) else None
+        if failed is not None:
+            records[u["id"]] = {"status": "skipped", "message": failed["message"], "unit": u["id"], "kind": u["kind"],
+                                "key": u["key"], "seconds": 0.0, "worker": ""}
+        elif rec is not None and rec.get("status") == "error":
+            records[u["id"]] = {**rec, "unit": u["id"], "kind": u["kind"], "key": u["key"], "seconds": 0.0,
+                                "worker": "", "cached": True}
+        elif rec is not None:
+            records[u["id"]] = {**rec, "status": "cached", "unit": u["id"], "kind": u["kind"], "key": u["key"],
+                                "seconds": 0.0, "worker": ""}
+        else:
+            pending.append(u)
+    names_with_work = {u["name"] for u in pending}
+    assets_total = len(names_with_work)
+    scheduler, own = "none (nothing to run)", None
+    if pending:
+        own_cluster = None
+        if client is None:
+            client, own_cluster, scheduler, link, note = start_client(options)
+            own = (client, own_cluster)
+        else:
+            scheduler, link, note = f"{client.scheduler.address} (given client)", None, ""
+        events({"kind": "start", "units": len(pending), "cached": len(records), "assets": assets_total,
+                "scheduler": scheduler, "dashboard": link, "note": note})
+        try:
+            _run_on_dask(client, plan, pending, records, settings, options, assets_total, events, t0)
+        finally:
+            if own is not None:
+                own[0].close()
+                if own[1] is not None:
+                    own[1].close()
+    else:
+        events({"kind": "start", "units": 0, "cached": len(records), "assets": 0, "scheduler": scheduler,
+                "dashboard": None, "note": ""})
+    _remove_stale_staging(out, [i.name for i in inputs])
+    report = build_report(plan, records, settings, scheduler=scheduler, seconds=time.perf_counter() - t0,
+                          started=started, submitted=len(pending))
+    write_report(out, report)
+    return BatchResult(report=report, exit_code=exit_code(report))
+
+
+def _run_on_dask(client, plan, pending, records, settings, options, assets_total, events, t0) -> None:
+    _, distributed = _dask()
+    run = uuid.uuid4().hex[:8]
+    shared = client.scatter(settings.to_json(), broadcast=True)
+    futures: dict[str, object] = {}
+    for u in pending:
+        deps = [futures[d] if d in futures else records[d] for d in u["deps"]]
+        futures[u["id"]] = client.submit(execute, u, shared, *deps, key=f"{u['kind']}-{u['name']}-{run}",
+                                         retries=options.retries, pure=False)
+    by_key = {f.key: u for u, f in zip(pending, futures.values(), strict=True)}
+    done = assets_done = 0
+    for future in distributed.as_completed(list(futures.values())):
+        unit = by_key[future.key]
+        if future.status == "finished":
+            rec = future.result()
+        else:
+            rec = {"status": "error", "message": _describe_failure(unit, future.exception()), "unit": unit["id"],
+                   "kind": unit["kind"], "seconds": 0.0, "worker": ""}
+        records[unit["id"]] = rec
+        done += 1
+        if unit["kind"] == "finish":  # every unit of the asset has a record by now
+            assets_done += 1
+            asset = next(a for a in plan["assets"] if a["input"]["name"] == unit["name"])
+            entry = _entry(asset, [u for u in plan["units"] if u["name"] == unit["name"]], records, settings)
+            events({"kind": "asset", "name": unit["name"], "status": entry["status"], "message": entry["message"]})
+        events({"kind": "unit", "done": done, "total": len(pending), "assets_done": assets_done,
+                "assets_total": assets_total, "elapsed": time.perf_counter() - t0, "unit": unit["id"],
+                "status": rec["status"]})
+    for f in futures.values():
+        f.release()
+
+
+# ---------------------------------------------------------------------------------------------------
+# plans for farms without Dask
+# ---------------------------------------------------------------------------------------------------
+def write_plan(paths: list[str], out: str | os.PathLike, plan_path: str | os.PathLike,
+               settings: BatchSettings | None = None, command: tuple[str, ...] = ("kirikomi",)) -> dict:
+    """``kirikomi batch --plan``: write every unit as a CLI command with its dependencies, as JSON.
+
+    Each unit's ``command`` (``kirikomi batch-unit PLAN UNIT``) runs it on any machine that sees OUT and
+    the assets; ``depends_on`` lists the units that must have finished first; the last unit, ``report``,
+    writes ``batch.json`` and ``batch.html``. Units that are already done find their outputs and return
+    at once. Returns the plan (also written to ``plan_path``).
+    """
+    from ..files import write_text_atomic
+
+    settings = settings or BatchSettings()
+    out = Path(out).absolute()
+    plan_file = Path(plan_path).absolute()
+    inputs = collect_inputs(paths, exclude=out)
+    if not inputs:
+        raise InputError(f"no assets found in {', '.join(map(str, paths))}")
+    (out / STORE).mkdir(parents=True, exist_ok=True)
+    cache = DigestCache(out / STORE / "digests.json")
+    graph = plan_units(inputs, settings, out, cache)
+    cache.save()
+    finishes = [u["id"] for u in graph["units"] if u["kind"] == "finish"]
+    tasks = [{"id": u["id"], "kind": u["kind"], "asset": u["name"], "depends_on": u["deps"],
+              "command": [*command, "batch-unit", str(plan_file), u["id"]], "unit": u} for u in graph["units"]]
+    tasks.append({"id": "report", "kind": "report", "asset": "", "depends_on": finishes,
+                  "command": [*command, "batch-unit", str(plan_file), "report"]})
+    plan = {"version": 1, "tool": f"kirikomi_assets {__version__}", "out": str(out),
+            "exit_codes": "units: 0 recorded (an asset's own error is in its record), 2 a dependency has not "
+                          "run, other: retry; report: 0 all ok, 1 findings or errors",
+            "settings": settings.to_json(), "assets": graph["assets"], "tasks": tasks}
+    write_text_atomic(plan_file, json.dumps(plan, indent=1) + "\n")
+    return plan
+
+
+def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
+    """``kirikomi batch-unit PLAN UNIT``: run one unit of a plan; returns the exit code (see the plan)."""
+    try:
+        plan = json.loads(Path(plan_path).read_text())
+        tasks = {t["id"]: t for t in plan["tasks"]}
+        settings = BatchSettings.from_json(plan["settings"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{plan_path}: not a readable kirikomi batch plan ({exc})") from exc
+    if unit_id not in tasks:
+        raise InputError(f"{plan_path}: no unit '{unit_id}' (units are listed under 'tasks')")
+    out = Path(plan["out"])
+    units = [t["unit"] for t in plan["tasks"] if "unit" in t]
+    if unit_id == "report":
+        records = {}
+        for u in units:
+            rec = _load_record(out, u)
+            if rec is not None:
+                records[u["id"]] = rec
+        _remove_stale_staging(out, [a["input"]["name"] for a in plan["assets"]])
+        report = build_report({"assets": plan["assets"], "units": units}, records, settings,
+                              scheduler="plan " + str(plan_path), seconds=0.0,
+                              started=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                              submitted=len(units))
+        write_report(out, report)
+        return exit_code(report)
+    unit = tasks[unit_id]["unit"]
+    deps = []
+    for dep in unit["deps"]:
+        rec = _load_record(out, tasks[dep]["unit"])
+        if rec is None:
+            raise InputError(f"unit {unit_id} needs {dep}, which has not run (no record at "
+                             f"{record_path(out, unit['name'], dep)})")
+        deps.append(rec)
+    execute(unit, settings, *deps)
+    return 0
+
+
+def _load_record(out: Path, unit: dict) -> dict | None:
+    """A unit's record when it ran for this plan's key (a record of other inputs does not count)."""
+    try:
+        rec = json.loads(record_path(out, unit["name"], unit["id"]).read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and rec.get("key") == unit["key"] else None
+
+
+__all__ = ["BatchOptions", "BatchResult", "build_report", "exit_code", "plan_units", "run_batch", "run_plan_unit",
+           "start_client", "store_dir", "write_plan"]

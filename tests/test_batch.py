@@ -1,0 +1,341 @@
+"""kirikomi batch on a real 2-worker LocalCluster (processes): outputs as the single commands write them, the
+roll-up against its schema, resumability, a worker killed mid-unit, plans run as CLI commands, inputs."""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kirikomi_assets.bake import BakeOptions
+from kirikomi_assets.batch import BatchSettings, ValidationSettings, collect_inputs, run_batch
+from kirikomi_assets.batch.inputs import BatchInput, unique_names
+from kirikomi_assets.cli import _BatchProgress, main
+from kirikomi_assets.errors import KirikomiError
+from kirikomi_assets.masks import MaskOptions
+from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
+from kirikomi_assets.render.renderer import RenderOptions
+
+from .conftest import FIXTURES, ROOT
+
+distributed = pytest.importorskip("distributed")
+
+SCHEMA = json.loads((ROOT / "schemas" / "kirikomi_batch.schema.json").read_text())
+SMALL = {"render": RenderOptions(width=64, height=64), "mask": MaskOptions(size=256)}
+CLI_SMALL = ["--size", "64", "--mask-size", "256", "-q"]
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A real LocalCluster: 2 worker processes, one thread each; a dead worker's units move once."""
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 2}):
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                           silence_logs=logging.ERROR)
+        c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _leftovers(out: Path) -> list[str]:
+    """Anything half-written: staging folders or temporaries, anywhere under OUT."""
+    return [str(p) for p in out.rglob("*") if ".staging." in p.name or ".tmp" in p.name]
+
+
+def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp_path):
+    out = tmp_path / "out"
+    settings = BatchSettings(steps=("process", "validate", "bake"), validation=ValidationSettings(
+        size=48, sweep=("yaw=-180:180:90",)), bake=BakeOptions(size=64), **SMALL)
+    assets = [FIXTURES / "demo_small.glb", FIXTURES / "variants" / "zup_subtree.usda",
+              FIXTURES / "bad" / "truncated.glb"]
+    result = run_batch([str(a) for a in assets], out, settings, client=client)
+    assert result.exit_code == 1  # the truncated asset
+    report = json.loads((out / "batch.json").read_text())
+    jsonschema.validate(report, SCHEMA)
+    entries = {e["name"]: e for e in report["assets"]}
+    assert [entries[n]["status"] for n in ("demo_small", "zup_subtree", "truncated")] == ["ok", "ok", "error"]
+    # the message is the one kirikomi process gives for the same file
+    err = io.StringIO()
+    sys_stderr, sys.stderr = sys.stderr, err
+    try:
+        assert main(["process", str(assets[2]), "-o", str(tmp_path / "single_bad"), "-q"]) == 2
+    finally:
+        sys.stderr = sys_stderr
+    assert err.getvalue().strip() == f"kirikomi process: error: {entries['truncated']['message']}"
+    assert not (out / "truncated").exists()
+
+    # every file process writes, byte for byte (summary.json: the same but timings and the absolute source)
+    for name, asset in (("demo_small", assets[0]), ("zup_subtree", assets[1])):
+        single = tmp_path / "single" / name  # same depth below its parent as OUT/<name>
+        process(str(asset), single, ProcessOptions(**SMALL))
+        mine, theirs = _files(out / name), _files(single)
+        assert set(theirs) <= set(mine)
+        for rel in theirs:
+            if rel == "summary.json":
+                a, b = json.loads(mine[rel]), json.loads(theirs[rel])
+                for d in (a, b):
+                    d.pop("timings_s")
+                    d.pop("source")
+                assert a == b
+            else:
+                assert mine[rel] == theirs[rel], f"{name}/{rel} differs from kirikomi process's"
+        assert {"validation.json", "validation.html", "baked/kirikomi_bake.usda", "baked/bake/index.json"} <= set(mine)
+        assert sorted(entries[name]["outputs"]["files"]) == sorted(mine)
+        assert entries[name]["validation"]["validation"] in ("passed", "warnings")  # warnings count with --strict
+    assert _leftovers(out) == []
+    page = (out / "batch.html").read_text()
+    assert page.count("<img alt='contact sheet of") == 2 and "sort" in page and "truncated" in page
+
+
+def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client, tmp_path):
+    out = tmp_path / "out"
+    assets = [str(FIXTURES / "demo_small.glb"), str(FIXTURES / "variants" / "vrm1.vrm")]
+    base = BatchSettings(steps=("process", "validate"), validation=ValidationSettings(size=32, sweep=("yaw=0",)),
+                         **SMALL)
+    first = run_batch(assets, out, base, client=client)
+    assert first.exit_code == 0 and first.report["summary"]["ok"] == 2
+    sheet = (out / "vrm1" / "contact_sheet.png").read_bytes()
+
+    again = run_batch(assets, out, base)  # no client: nothing to run must start no cluster
+    assert again.exit_code == 0
+    assert again.report["summary"]["units_run"] == 0 and again.report["scheduler"].startswith("none")
+    assert [e["status"] for e in again.report["assets"]] == ["cached", "cached"]
+    assert (out / "vrm1" / "contact_sheet.png").read_bytes() == sheet
+
+    def statuses(report):
+        return {u["unit"].split("/")[1]: u["status"] for e in report["assets"] for u in e["units"]}
+
+    # the preview size touches views and the commit only
+    bigger = BatchSettings(steps=base.steps, validation=base.validation, render=RenderOptions(width=80, height=80),
+                           mask=base.mask)
+    r = run_batch(assets, out, bigger, client=client)
+    assert statuses(r.report) == {"prepare": "cached", "views-0": "done", "validate": "cached", "finish": "done"}
+    from PIL import Image
+
+    with Image.open(out / "vrm1" / "previews" / "front.png") as img:
+        assert img.size == (80, 80)
+    # a band parameter touches everything
+    r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, render=bigger.render,
+                                             mask=base.mask, overrides={"width": 0.2}), client=client)
+    assert set(statuses(r.report).values()) == {"done"}
+    assert json.loads((out / "vrm1" / "summary.json").read_text())["parameters"]["width"] == 0.2
+    # the store keeps only what the committed outputs come from
+    store = out / ".batch" / "vrm1"
+    assert len([p for p in store.iterdir() if p.name.startswith("view-")]) == 5
+    assert len([p for p in store.iterdir() if p.name.startswith("prepare-")]) == 1
+
+
+class KillOnce(distributed.WorkerPlugin):
+    """Kill this worker's process (SIGKILL, as the OOM killer does) once the first views unit is half done:
+    when one of its views is in the store and the others are not."""
+
+    def __init__(self, store: str, marker: str):
+        self.store, self.marker = store, marker
+
+    def transition(self, key, start, finish, **kwargs):
+        import threading
+
+        if finish != "executing" or not str(key).startswith("views-"):
+            return
+        try:
+            fd = os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+
+        def kill_when_half_done():
+            import glob
+            import signal
+            import time
+
+            done = []
+            for _ in range(2000):
+                done = glob.glob(os.path.join(self.store, "*", "view-*"))
+                if done:
+                    break
+                time.sleep(0.002)
+            with open(self.marker + ".views", "w") as fh:
+                fh.write(str(len(done)))
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        threading.Thread(target=kill_when_half_done, daemon=True).start()
+
+
+def test_a_worker_killed_mid_unit_loses_nothing_and_duplicates_nothing(client, tmp_path):
+    out = tmp_path / "out"
+    marker = tmp_path / "killed"
+    views = ViewSpec(sweep=("yaw=-180:135:45",))  # 8 views in one unit
+    settings = BatchSettings(steps=("process",), views=views, chunk=8, **SMALL)
+    pids_before = set(client.run(os.getpid).values())
+    client.register_plugin(KillOnce(str(out / ".batch"), str(marker)), name="kill-once")
+    try:
+        result = run_batch([str(FIXTURES / "demo_small.glb")], out, settings, client=client)
+    finally:
+        client.unregister_worker_plugin("kill-once")
+    killed = int(marker.read_text())
+    assert killed in pids_before  # a worker did die, in the middle of the views unit:
+    assert 1 <= int(Path(str(marker) + ".views").read_text()) < 8  # some of its views were stored, not all
+    client.wait_for_workers(2, timeout=30)
+    assert killed not in set(client.run(os.getpid).values())
+    assert result.exit_code == 0, result.report["assets"][0]["message"]
+    entry = result.report["assets"][0]
+    assert entry["status"] == "ok"
+    previews = sorted(p.name for p in (out / "demo_small" / "previews").iterdir())
+    assert len(previews) == 8 and len(set(previews)) == 8
+    assert len([p for p in (out / ".batch" / "demo_small").iterdir() if p.name.startswith("view-")]) == 8
+    summary = json.loads((out / "demo_small" / "summary.json").read_text())
+    assert sorted(Path(p).name for p in summary["files"]["previews"]) == previews
+    assert _leftovers(out) == []
+    # and the same bytes as a run nobody interrupted
+    clean = tmp_path / "clean"
+    run_batch([str(FIXTURES / "demo_small.glb")], clean, settings, client=client)
+    a, b = _files(out / "demo_small"), _files(clean / "demo_small")
+    assert set(a) == set(b)
+    assert all(a[k] == b[k] for k in a if k != "summary.json")
+
+
+def test_plan_units_run_as_cli_commands_in_dependency_order(tmp_path):
+    out, plan_file = tmp_path / "out", tmp_path / "plan.json"
+    assets = [str(FIXTURES / "demo_small.glb"), str(FIXTURES / "bad" / "not_a_model.glb")]
+    assert main(["batch", *assets, "-o", str(out), "--plan", str(plan_file), "--views", "front,side", *CLI_SMALL]) == 0
+    plan = json.loads(plan_file.read_text())
+    tasks = {t["id"]: t for t in plan["tasks"]}
+    assert tasks["demo_small/views-0"]["depends_on"] == ["demo_small/prepare"]
+    assert set(tasks["report"]["depends_on"]) == {"demo_small/finish"}
+    assert not any(t["asset"] == "not_a_model" for t in plan["tasks"])  # refused up front, reported by 'report'
+    assert not (out / "demo_small").exists()  # a plan runs nothing
+
+    finish = tasks["demo_small/finish"]["command"]
+    assert main(finish[1:]) == 2  # its dependencies have not run
+    done: set[str] = set()
+    while len(done) < len(tasks) - 1:
+        for t in plan["tasks"]:
+            if t["id"] not in done and t["id"] != "report" and set(t["depends_on"]) <= done:
+                assert t["command"][:2] == ["kirikomi", "batch-unit"]
+                assert main(t["command"][1:]) == 0
+                done.add(t["id"])
+    # the report as the farm would run it: a separate process
+    r = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", *tasks["report"]["command"][1:]],
+                       capture_output=True, text=True)
+    assert r.returncode == 1, r.stderr  # the asset that is not a model
+    report = json.loads((out / "batch.json").read_text())
+    jsonschema.validate(report, SCHEMA)
+    statuses = {e["name"]: e["status"] for e in report["assets"]}
+    assert statuses == {"demo_small": "ok", "not_a_model": "error"}
+    assert sorted(p.name for p in (out / "demo_small" / "previews").iterdir()) == ["front.png", "side.png"]
+    # run again: every unit finds its outputs
+    for t in plan["tasks"][:-1]:
+        assert main(t["command"][1:]) == 0
+    rec = json.loads((out / ".batch" / "demo_small" / "records" / "views-0.json").read_text())
+    assert rec["status"] == "cached"
+
+
+def test_cli_batch_exit_codes_and_findings_from_a_manifest(client, tmp_path):
+    address = client.scheduler.address
+    manifest = tmp_path / "assets.csv"
+    demo = FIXTURES / "demo_small.glb"
+    manifest.write_text(f"asset,name,width\n{demo},wide,0.3\n{demo},no_band,0\n")
+    out = tmp_path / "out"
+    args = ["batch", str(manifest), "-o", str(out), "--scheduler", address, "--steps", "validate",
+            "--validate-size", "48", "--validate-sweep", "yaw=0", *CLI_SMALL]
+    assert main(args) == 1  # width 0: the band is not visible
+    report = json.loads((out / "batch.json").read_text())
+    jsonschema.validate(report, SCHEMA)
+    by_name = {e["name"]: e for e in report["assets"]}
+    assert by_name["wide"]["status"] == "ok"
+    assert by_name["no_band"]["status"] == "findings"
+    assert any(f["rule"] == "band-visible-front-back" for f in by_name["no_band"]["validation"]["findings"])
+    assert main(args) == 1  # findings stay findings on a re-run that runs nothing
+    assert json.loads((out / "batch.json").read_text())["summary"]["units_run"] == 0
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["batch", str(empty), "-o", str(tmp_path / "o2"), "-q"]) == 2
+    assert main(["batch", str(demo), "-o", str(tmp_path / "o3"), "--steps", "render", "-q"]) == 2
+    assert main(["batch", str(demo), "-o", str(tmp_path / "o4"), "--set", "width=-1", "-q"]) == 2
+    assert main(["batch", str(tmp_path / "nothing.txt"), "-o", str(tmp_path / "o5"), "-q"]) == 2
+    assert main(["batch", str(demo), "-o", str(tmp_path / "o6"), "--scheduler", address, "--views", "front",
+                 *CLI_SMALL]) == 0
+
+
+def test_inputs_folders_manifests_and_unique_names(tmp_path):
+    for sub in ("v1", "v2", ".hidden", "out"):
+        (tmp_path / "chars" / sub).mkdir(parents=True)
+        shutil.copy(FIXTURES / "demo_small.glb", tmp_path / "chars" / sub / "hero.glb")
+    (tmp_path / "chars" / "notes.txt").write_text("not an asset")
+    found = collect_inputs([str(tmp_path / "chars")], exclude=tmp_path / "chars" / "out")
+    assert sorted(i.name for i in found) == ["v1_hero", "v2_hero"]
+
+    manifest = tmp_path / "m.json"
+    manifest.write_text(json.dumps({"assets": ["chars/v1/hero.glb", {"asset": "chars/v1/hero.glb", "name": "loud",
+                                                                     "overrides": {"width": 0.4},
+                                                                     "hair": ["Hair"], "sphere": [0, 1.5, 0, 0.1]}]}))
+    items = {i.name: i for i in collect_inputs([str(manifest)])}
+    assert set(items) == {"hero", "loud"} and items["loud"].overrides == {"width": 0.4}
+    assert items["loud"].fit == {"hair": ["Hair"], "sphere": [0.0, 1.5, 0.0, 0.1]}
+    assert items["hero"].asset == str(tmp_path / "chars" / "v1" / "hero.glb")
+
+    csv_file = tmp_path / "m.csv"
+    csv_file.write_text("asset,width,color\nchars/v1/hero.glb,0.2,#ffeedd\nchars/v2/hero.glb,wide,\n")
+    rows = collect_inputs([str(csv_file)])
+    assert rows[0].overrides == {"width": 0.2, "color": "#ffeedd"} and rows[0].problem == ""
+    assert "m.csv:3" in rows[1].problem and "not a number" in rows[1].problem  # that asset's error, not the batch's
+    for bad in ('{"assets": [{"asset": "a.glb", "colour": 1}]}', "[1, 2]", "not json"):
+        manifest.write_text(bad)
+        with pytest.raises(KirikomiError, match="m.json"):
+            collect_inputs([str(manifest)])
+    csv_file.write_text("file,width\na.glb,0.2\n")
+    with pytest.raises(KirikomiError, match="'asset' column"):
+        collect_inputs([str(csv_file)])
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["a", "b", "A", "a_b", "x y"]), st.sampled_from(["hero", "Hero", "h.1"]),
+                          st.sampled_from([{}, {"width": 0.1}])), min_size=1, max_size=8, unique_by=repr),
+       st.randoms(use_true_random=False))
+def test_names_are_unique_safe_and_independent_of_order(items, rnd):
+    inputs = [BatchInput(asset=f"/assets/{d}/{s}.glb", name="", overrides=o) for d, s, o in items]
+    names = {i.asset + json.dumps(i.overrides): i.name for i in unique_names(inputs)}
+    assert len({n.lower() for n in names.values()}) == len(inputs)
+    assert all("/" not in n and not n.startswith(".") for n in names.values())
+    shuffled = list(inputs)
+    rnd.shuffle(shuffled)
+    assert {i.asset + json.dumps(i.overrides): i.name for i in unique_names(shuffled)} == names
+
+
+def test_progress_bar_on_a_terminal_and_quiet():
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    screen = Terminal()
+    bar = _BatchProgress(False, screen)
+    bar({"kind": "start", "units": 4, "cached": 1, "assets": 2, "scheduler": "local (2 worker processes)",
+         "dashboard": "http://127.0.0.1:8787/status", "note": ""})
+    for k in range(1, 5):
+        bar({"kind": "unit", "done": k, "total": 4, "assets_done": k // 2, "assets_total": 2, "elapsed": k * 0.5,
+             "unit": "a/prepare", "status": "done"})
+    text = screen.getvalue()
+    assert "dashboard: http://127.0.0.1:8787/status" in text
+    assert "\r[" in text and "4/4 tasks" in text and "2/2 assets" in text and "assets/s" in text and "left" in text
+    quiet = Terminal()
+    q = _BatchProgress(True, quiet)
+    q({"kind": "start", "units": 4, "cached": 0, "assets": 2, "scheduler": "x", "dashboard": None, "note": "n"})
+    assert quiet.getvalue() == ""

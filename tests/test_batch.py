@@ -107,7 +107,7 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     out = tmp_path / "out"
     assets = [str(FIXTURES / "demo_small.glb"), str(FIXTURES / "variants" / "vrm1.vrm")]
     base = BatchSettings(steps=("process", "validate"), validation=ValidationSettings(size=32, sweep=("yaw=0",)),
-                         **SMALL)
+                         chunk=2, **SMALL)  # the five views in three units
     first = run_batch(assets, out, base, client=client)
     assert first.exit_code == 0 and first.report["summary"]["ok"] == 2
     sheet = (out / "vrm1" / "contact_sheet.png").read_bytes()
@@ -123,16 +123,18 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
 
     # the preview size touches views and the commit only
     bigger = BatchSettings(steps=base.steps, validation=base.validation, render=RenderOptions(width=80, height=80),
-                           mask=base.mask)
+                           mask=base.mask, chunk=2)
     r = run_batch(assets, out, bigger, client=client)
-    assert statuses(r.report) == {"prepare": "cached", "views-0": "done", "validate": "cached", "finish": "done"}
+    assert statuses(r.report) == {"prepare": "cached", "views-0": "done", "views-1": "done", "views-2": "done",
+                                  "validate": "cached", "finish": "done"}
+    assert len(list((out / "vrm1" / "previews").glob("*.png"))) == 5
     from PIL import Image
 
     with Image.open(out / "vrm1" / "previews" / "front.png") as img:
         assert img.size == (80, 80)
     # a band parameter touches everything
     r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, render=bigger.render,
-                                             mask=base.mask, overrides={"width": 0.2}), client=client)
+                                             mask=base.mask, chunk=2, overrides={"width": 0.2}), client=client)
     assert set(statuses(r.report).values()) == {"done"}
     assert json.loads((out / "vrm1" / "summary.json").read_text())["parameters"]["width"] == 0.2
     # the store keeps only what the committed outputs come from

@@ -20,7 +20,7 @@ THUMB = 640
 _STYLE = """body{font-family:sans-serif;margin:1.5em;background:#fafafa;color:#222}
 table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px;font-size:13px;vertical-align:top}
 th{background:#eee;cursor:pointer;user-select:none}th:after{content:" \\2195";color:#999}
-.ok,.cached{color:#070}.findings{color:#a60}.error{color:#b00}img{border:1px solid #ddd;max-width:640px}
+.ok,.cached{color:#070}.findings{color:#a60}.error{color:#b00}img{border:1px solid #ddd;max-width:480px}
 ul{margin:0;padding-left:1.2em}.msg{max-width:28em}"""
 
 _SORT = """document.querySelectorAll('th').forEach((th, col) => th.addEventListener('click', () => {

@@ -246,7 +246,7 @@ def start_client(options: BatchOptions):
         workers = options.workers or os.cpu_count() or 1
         with dask.config.set({"distributed.scheduler.allowed-failures": options.retries}):
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                               dashboard_address=":0" if has_bokeh else None,
+                                               dashboard_address=":0",  # a free port: no clash with other clusters
                                                silence_logs=logging.ERROR)
             client = distributed.Client(cluster)
         description = f"local ({workers} worker processes)"
@@ -361,7 +361,7 @@ def _run_on_dask(client, plan, pending, records, settings, options, assets_total
     futures: dict[str, object] = {}
     for u in pending:
         deps = [futures[d] if d in futures else records[d] for d in u["deps"]]
-        futures[u["id"]] = client.submit(execute, u, shared, *deps, key=f"{u['kind']}-{u['name']}-{run}",
+        futures[u["id"]] = client.submit(execute, u, shared, *deps, key=f"{u['kind']}-{run}-{u['id']}",
                                          retries=options.retries, pure=False)
     by_key = {f.key: u for u, f in zip(pending, futures.values(), strict=True)}
     done = assets_done = 0

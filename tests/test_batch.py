@@ -341,3 +341,13 @@ def test_progress_bar_on_a_terminal_and_quiet():
     q = _BatchProgress(True, quiet)
     q({"kind": "start", "units": 4, "cached": 0, "assets": 2, "scheduler": "x", "dashboard": None, "note": "n"})
     assert quiet.getvalue() == ""
+
+
+def test_batch_help_teaches_and_bench_batch_is_listed(capsys):
+    for argv in (["batch", "--help"], ["batch-unit", "--help"], ["bench", "batch", "--help"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert "usage: kirikomi batch" in text and "--scheduler" in text and "--plan" in text and "width [e]" in text
+    assert "usage: kirikomi batch-unit" in text and "usage: kirikomi bench batch" in text

@@ -13,6 +13,7 @@ of a run, so it is an upper bound.
 
 from __future__ import annotations
 
+import os
 import statistics
 import tempfile
 import time
@@ -56,6 +57,7 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
     mask = MaskOptions(size=512)
     settings = BatchSettings(steps=("process",), render=render, views=view_spec, mask=mask)
     rows: dict[str, list[dict]] = {"loop": [], "1": [], "2": []}
+    load_before = os.getloadavg()[0]  # the machine is shared: the figures mean little without it
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         progress(f"writing {assets} demo variants of {faces} faces", 0, 1)
@@ -102,13 +104,15 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
         finally:
             for c in (*clients.values(), *clusters.values()):
                 c.close()
+    load_after = os.getloadavg()[0]
     med = {k: {f: statistics.median(r[f] for r in v) for f in v[0]} for k, v in rows.items()}
     frames = assets * views
     data = {"assets": assets, "views": views, "faces": faces, "size": size, "repeat": repeat, "runs": rows,
             "median": med, "frames": frames,
             "frames_per_s": {k: frames / m["wall_s"] for k, m in med.items()},
             "speedup_2_over_1": med["1"]["wall_s"] / med["2"]["wall_s"],
-            "noop_task_ms": 1000 * statistics.median(noop), "noop_tasks": noop_tasks}
+            "noop_task_ms": 1000 * statistics.median(noop), "noop_tasks": noop_tasks,
+            "load_average": [load_before, load_after], "cores": os.cpu_count()}
     lines = [f"kirikomi bench batch: {assets} demo variants x {views} views at {size}^2 ({faces} faces, masks 512^2, "
              f"process step, chunks of 5 views); median of {repeat}, runs interleaved, each cold",
              f"{'run':>22} {'wall s':>8} {'frames/s':>9} {'units':>6} {'work s':>7} {'ovh/unit ms':>12} "
@@ -122,4 +126,6 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
     lines.append(f"2 workers / 1 worker: {data['speedup_2_over_1']:.2f}x; a no-op task through the scheduler "
                  f"(2 workers, {noop_tasks} tasks): {data['noop_task_ms']:.2f} ms; re-run = same inputs again "
                  "(everything cached, no task submitted)")
+    lines.append(f"machine: {os.cpu_count()} cores, load average {load_before:.1f} before and {load_after:.1f} after "
+                 "(other work on the machine takes cores from the workers)")
     return BenchReport(text="\n".join(lines), data=data)

@@ -139,8 +139,20 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     assert json.loads((out / "vrm1" / "summary.json").read_text())["parameters"]["width"] == 0.2
     # the store keeps only what the committed outputs come from
     store = out / ".batch" / "vrm1"
-    assert len([p for p in store.iterdir() if p.name.startswith("view-")]) == 5
+    before = {p.name: p.stat().st_mtime_ns for p in store.iterdir() if p.name.startswith("view-")}
+    assert len(before) == 5
     assert len([p for p in store.iterdir() if p.name.startswith("prepare-")]) == 1
+    # one more view renders that view alone
+    names = ("front", "face_up", "face_down", "side", "diagonal", "back")
+    r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, render=bigger.render,
+                                             mask=base.mask, chunk=2, overrides={"width": 0.2},
+                                             views=ViewSpec(names=names)), client=client)
+    assert statuses(r.report)["prepare"] == "cached" and statuses(r.report)["validate"] == "cached"
+    after = {p.name: p.stat().st_mtime_ns for p in store.iterdir() if p.name.startswith("view-")}
+    assert len(after) == 6 and all(after[k] == v for k, v in before.items())
+    summary = json.loads((out / "vrm1" / "summary.json").read_text())
+    assert [v["name"] for v in summary["views"]] == list(names)
+    assert len(summary["files"]["previews"]) == 6
 
 
 class KillOnce(distributed.WorkerPlugin):

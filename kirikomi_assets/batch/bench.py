@@ -81,18 +81,20 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
                     wall = time.perf_counter() - t
                     units = [u for e in result.report["assets"] for u in e["units"]]
                     work = sum(u["seconds"] for u in units)
+                    cpu = sum(u["cpu_seconds"] for u in units)
                     t = time.perf_counter()
                     again = run_batch(paths, out, settings, client=clients[n])
                     rerun = time.perf_counter() - t
                     if again.report["summary"]["cached"] != assets:  # the re-run figure would mean nothing
                         raise RuntimeError(f"re-run did not find every asset done: {again.report['summary']}")
-                    rows[str(n)].append({"wall_s": wall, "work_s": work, "units": len(units), "rerun_s": rerun,
+                    rows[str(n)].append({"wall_s": wall, "work_s": work, "cpu_s": cpu, "units": len(units),
+                                         "rerun_s": rerun,
                                          "overhead_per_unit_ms": 1000 * (wall * n - work) / len(units)})
                 progress(f"run {r + 1}/{repeat}: plain process loop", r, repeat)
-                t = time.perf_counter()
+                t, cpu = time.perf_counter(), time.process_time()
                 for k, p in enumerate(paths):
                     process(p, folder / f"loop{r}" / str(k), ProcessOptions(render=render, views=view_spec, mask=mask))
-                rows["loop"].append({"wall_s": time.perf_counter() - t})
+                rows["loop"].append({"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - cpu})
             progress(f"{noop_tasks} no-op tasks", 0, 1)
             noop = []
             for _ in range(3):
@@ -115,14 +117,17 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
             "load_average": [load_before, load_after], "cores": os.cpu_count()}
     lines = [f"kirikomi bench batch: {assets} demo variants x {views} views at {size}^2 ({faces} faces, masks 512^2, "
              f"process step, chunks of 5 views); median of {repeat}, runs interleaved, each cold",
-             f"{'run':>22} {'wall s':>8} {'frames/s':>9} {'units':>6} {'work s':>7} {'ovh/unit ms':>12} "
-             f"{'re-run s':>9}"]
+             f"{'run':>22} {'wall s':>8} {'frames/s':>9} {'CPU s':>7} {'frames/CPU s':>13} {'units':>6} "
+             f"{'work s':>7} {'ovh/unit ms':>12} {'re-run s':>9}"]
     labels = {"loop": "process loop (no Dask)", "1": "batch, 1 worker", "2": "batch, 2 workers"}
     for k in ("loop", "1", "2"):
         m = med[k]
         extra = (f" {m['units']:>6.0f} {m['work_s']:>7.2f} {m['overhead_per_unit_ms']:>12.1f} {m['rerun_s']:>9.2f}"
                  if k != "loop" else "")
-        lines.append(f"{labels[k]:>22} {m['wall_s']:>8.2f} {frames / m['wall_s']:>9.2f}{extra}")
+        lines.append(f"{labels[k]:>22} {m['wall_s']:>8.2f} {frames / m['wall_s']:>9.2f} {m['cpu_s']:>7.2f} "
+                     f"{frames / m['cpu_s']:>13.2f}{extra}")
+    lines.append("CPU s = CPU seconds of the worker processes (of this process for the loop): what the work costs, "
+                 "whatever else runs on the machine; work s = wall seconds of the units")
     lines.append(f"2 workers / 1 worker: {data['speedup_2_over_1']:.2f}x; a no-op task through the scheduler "
                  f"(2 workers, {noop_tasks} tasks): {data['noop_task_ms']:.2f} ms; re-run = same inputs again "
                  "(everything cached, no task submitted)")

@@ -166,7 +166,8 @@ def _entry(asset: dict, units: list[dict], records: dict[str, dict], settings: B
     recs = [(u, records.get(u["id"]) or {"status": "error", "message": f"unit {u['id']} did not run"})
             for u in units]
     entry["units"] = [{"unit": u["id"], "status": r["status"], "seconds": round(r.get("seconds", 0.0), 4),
-                       "worker": r.get("worker", "")} for u, r in recs]
+                       "cpu_seconds": round(r.get("cpu_seconds", 0.0), 4), "worker": r.get("worker", "")}
+                      for u, r in recs]
     entry["seconds"] = round(sum(r.get("seconds", 0.0) for _, r in recs), 4)
     workers = [r.get("worker", "") for _, r in recs if r["status"] == "done" and r.get("worker")]
     entry["worker"] = workers[0] if workers else ""

@@ -231,7 +231,7 @@ def _run_views(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[
             t_write = time.perf_counter()
             with _staged_store(unit["out"], inp.name, folder) as stage:
                 files = write_view_images([result], stage, exr=settings.exr)
-                rec = {"store": folder, "index": index, "name": camera.name, "files": files,
+                rec = {"store": folder, "index": index, "name": camera.name, "camera": camera.to_dict(), "files": files,
                        "timings": {"render": t_write - t, "write": time.perf_counter() - t_write}}
                 _write_json(stage / "record.json", rec)
         views.append(rec)
@@ -338,6 +338,7 @@ def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list
             files["summary"] = "summary.json"
             summary = json.loads(json.dumps(prepare["summary"]))
             summary["files"] = files
+            summary["views"] = [v["camera"] for v in views]  # a cached prepare may have resolved other views
             summary["timings_s"].update({"render": round(render_s, 4),
                                          "write_previews": round(write_s + time.perf_counter() - t_sheet, 4)})
             (stage / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")  # as process writes it
@@ -384,7 +385,7 @@ def execute(unit: dict, settings: dict | BatchSettings, *deps: dict) -> dict:
     """
     settings = settings if isinstance(settings, BatchSettings) else BatchSettings.from_json(settings)
     inp = BatchInput.from_json(unit["input"])
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     failed = next((d for d in deps if d.get("status") in ("error", "skipped")), None)
     if failed is not None:
         record = {"status": "skipped", "message": failed.get("message", "")}
@@ -402,7 +403,9 @@ def execute(unit: dict, settings: dict | BatchSettings, *deps: dict) -> dict:
                 record = {"status": "error", "message": message}
                 if not isinstance(exc, DependencyError):  # installing the dependency may mend it: not kept
                     _write_json(_error_path(unit), {"message": message})
+    # CPU seconds of the whole worker process (the renderer's threads included): unlike wall seconds, what
+    # other work on a shared machine takes does not show in them
     record.update(unit=unit["id"], kind=unit["kind"], key=unit["key"], seconds=time.perf_counter() - t,
-                  worker=worker_name())
+                  cpu_seconds=time.process_time() - cpu, worker=worker_name())
     _write_json(record_path(unit["out"], inp.name, unit["id"]), record)
     return record

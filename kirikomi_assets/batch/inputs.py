@@ -99,7 +99,7 @@ def _fit_values(entry: dict, where: str) -> dict:
 
 def _resolve(asset: str, base: Path) -> str:
     path = Path(os.path.expanduser(asset))
-    return str((path if path.is_absolute() else base / path).absolute())
+    return os.path.abspath(path if path.is_absolute() else base / path)
 
 
 def read_manifest(path: str | os.PathLike) -> list[BatchInput]:
@@ -117,7 +117,7 @@ def read_manifest(path: str | os.PathLike) -> list[BatchInput]:
     from ..parameters import parse_set
 
     path = Path(path)
-    base = path.absolute().parent
+    base = Path(os.path.abspath(path)).parent
     try:
         text = path.read_text(encoding="utf-8-sig")
     except OSError as exc:
@@ -232,9 +232,10 @@ def collect_inputs(paths: list[str], exclude: str | os.PathLike | None = None) -
     for given in paths:
         path = Path(given)
         if path.is_dir():
-            items += [BatchInput(asset=str(f.absolute()), name="", given=str(f)) for f in _search(path, suffixes, skip)]
+            found = _search(path, suffixes, skip)
+            items += [BatchInput(asset=os.path.abspath(f), name="", given=str(f)) for f in found]
         elif path.suffix.lower() in suffixes:
-            items.append(BatchInput(asset=str(path.absolute()), name="", given=given))
+            items.append(BatchInput(asset=os.path.abspath(path), name="", given=given))
         elif path.suffix.lower() in MANIFEST_SUFFIXES:
             if not path.is_file():
                 raise InputError(f"{path}: no such manifest")

@@ -293,7 +293,7 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
     options = options or BatchOptions()
     t0 = time.perf_counter()
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    out = Path(out).absolute()
+    out = Path(os.path.abspath(out))
     inputs = collect_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")
@@ -402,8 +402,8 @@ def write_plan(paths: list[str], out: str | os.PathLike, plan_path: str | os.Pat
     from ..files import write_text_atomic
 
     settings = settings or BatchSettings()
-    out = Path(out).absolute()
-    plan_file = Path(plan_path).absolute()
+    out = Path(os.path.abspath(out))
+    plan_file = Path(os.path.abspath(plan_path))
     inputs = collect_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")

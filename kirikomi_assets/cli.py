@@ -362,6 +362,10 @@ def cmd_validate(args) -> int:
     return exit_code(results, args.strict)
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 class _BatchProgress:
     """A one-line progress bar on a terminal (tasks, assets per second, time left); asset lines elsewhere;
     nothing with --quiet."""
@@ -377,8 +381,8 @@ class _BatchProgress:
         kind = event["kind"]
         if kind == "start":
             if event["units"]:
-                print(f"kirikomi batch: {event['units']} units for {event['assets']} assets to run "
-                      f"({event['cached']} done before) on {event['scheduler']}", file=self.stream, flush=True)
+                print(f"kirikomi batch: {_count(event['units'], 'unit')} of {_count(event['assets'], 'asset')} to "
+                      f"run ({event['cached']} done before) on {event['scheduler']}", file=self.stream, flush=True)
             if event.get("dashboard"):
                 print(f"dashboard: {event['dashboard']}", file=self.stream, flush=True)
             elif event.get("note") and event["units"]:

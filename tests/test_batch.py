@@ -285,6 +285,7 @@ def test_cli_batch_exit_codes_and_findings_from_a_manifest(client, tmp_path):
     assert main(["batch", str(demo), "-o", str(tmp_path / "o3"), "--steps", "render", "-q"]) == 2
     assert main(["batch", str(demo), "-o", str(tmp_path / "o4"), "--set", "width=-1", "-q"]) == 2
     assert main(["batch", str(tmp_path / "nothing.txt"), "-o", str(tmp_path / "o5"), "-q"]) == 2
+    assert main(["batch", str(demo), "-o", str(tmp_path / "o7"), "--scheduler", address, "--workers", "3", "-q"]) == 2
     assert main(["batch", str(demo), "-o", str(tmp_path / "o6"), "--scheduler", address, "--views", "front",
                  *CLI_SMALL]) == 0
 
@@ -349,6 +350,16 @@ def test_progress_bar_on_a_terminal_and_quiet():
     text = screen.getvalue()
     assert "dashboard: http://127.0.0.1:8787/status" in text
     assert "\r[" in text and "4/4 tasks" in text and "2/2 assets" in text and "assets/s" in text and "left" in text
+    log = io.StringIO()  # not a terminal: a line per asset, and the note when there is no dashboard
+    plain = _BatchProgress(False, log)
+    plain({"kind": "start", "units": 1, "cached": 0, "assets": 1, "scheduler": "local (1 worker process)",
+           "dashboard": None, "note": "no Dask dashboard: it needs bokeh (pip install bokeh)"})
+    plain({"kind": "unit", "done": 1, "total": 1, "assets_done": 1, "assets_total": 1, "elapsed": 1.0,
+           "unit": "a/finish", "status": "done"})
+    plain({"kind": "asset", "name": "a", "status": "error", "message": "a.glb: found no hair"})
+    assert log.getvalue().splitlines() == [
+        "kirikomi batch: 1 unit of 1 asset to run (0 done before) on local (1 worker process)",
+        "no Dask dashboard: it needs bokeh (pip install bokeh)", "[batch] a: error  a.glb: found no hair"]
     quiet = Terminal()
     q = _BatchProgress(True, quiet)
     q({"kind": "start", "units": 4, "cached": 0, "assets": 2, "scheduler": "x", "dashboard": None, "note": "n"})

@@ -68,6 +68,9 @@ class BatchOptions:
     def __post_init__(self) -> None:
         if self.workers is not None and not 1 <= self.workers <= 512:
             raise ParameterError(f"--workers must be in 1..512, got {self.workers}")
+        if self.workers is not None and self.scheduler != "local":
+            raise ParameterError(f"--workers is the size of a local cluster; the cluster at {self.scheduler} has "
+                                 "its own workers")
         if not 0 <= self.retries <= 100:
             raise ParameterError(f"--retries must be in 0..100, got {self.retries}")
 
@@ -250,7 +253,7 @@ def start_client(options: BatchOptions):
                                                dashboard_address=":0",  # a free port: no clash with other clusters
                                                silence_logs=logging.ERROR)
             client = distributed.Client(cluster)
-        description = f"local ({workers} worker processes)"
+        description = f"local ({workers} worker process{'' if workers == 1 else 'es'})"
     else:
         cluster = None
         try:

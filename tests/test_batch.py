@@ -142,8 +142,8 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     before = {p.name: p.stat().st_mtime_ns for p in store.iterdir() if p.name.startswith("view-")}
     assert len(before) == 5
     assert len([p for p in store.iterdir() if p.name.startswith("prepare-")]) == 1
-    # one more view renders that view alone
-    names = ("front", "face_up", "face_down", "side", "diagonal", "back")
+    # the views in another order and one more: that view alone renders, and the outputs follow the new order
+    names = ("diagonal", "side", "back", "face_down", "face_up", "front")
     r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, render=bigger.render,
                                              mask=base.mask, chunk=2, overrides={"width": 0.2},
                                              views=ViewSpec(names=names)), client=client)
@@ -152,7 +152,7 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     assert len(after) == 6 and all(after[k] == v for k, v in before.items())
     summary = json.loads((out / "vrm1" / "summary.json").read_text())
     assert [v["name"] for v in summary["views"]] == list(names)
-    assert len(summary["files"]["previews"]) == 6
+    assert summary["files"]["previews"] == [f"previews/{n}.png" for n in names]
 
 
 class KillOnce(distributed.WorkerPlugin):

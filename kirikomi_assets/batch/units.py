@@ -153,11 +153,11 @@ def cached_record(unit: dict) -> dict | None:
         return {"status": "error", "message": refused.get("message", "")}
     if kind == "views":
         views = []
-        for key in unit["view_keys"]:
+        for index, key in zip(unit["views"], unit["view_keys"], strict=True):
             rec = _stored(out, name, f"view-{key}")
             if rec is None:
                 return None
-            views.append(rec)
+            views.append({**rec, "index": index})  # the same view may sit elsewhere in this run's list
         return {"views": views}
     if kind == "finish":
         rec = _read_json(store_dir(out, name) / "finish.json")
@@ -234,13 +234,13 @@ def _run_views(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[
                 rec = {"store": folder, "index": index, "name": camera.name, "camera": camera.to_dict(), "files": files,
                        "timings": {"render": t_write - t, "write": time.perf_counter() - t_write}}
                 _write_json(stage / "record.json", rec)
-        views.append(rec)
+        views.append({**rec, "index": index})
     return {"views": views}
 
 
 def _run_validate(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[dict]) -> dict:
-    from ..report import html_report
-    from ..validate import report_json, validate_setup
+    from ..report import write_html_report
+    from ..validate import report_json, validate_setup, write_json_report
 
     options = settings.validation.options()
     if _is_layer(inp):  # as kirikomi validate reads a layer: its stored setup, out-of-range values clamped
@@ -257,8 +257,8 @@ def _run_validate(unit: dict, inp: BatchInput, settings: BatchSettings, deps: li
     report = report_json([result])
     folder = f"validate-{unit['key']}"
     with _staged_store(unit["out"], inp.name, folder) as stage:
-        _write_json(stage / "validation.json", report)
-        (stage / "validation.html").write_text(html_report([result], report))
+        write_json_report(str(stage / "validation.json"), [result])  # as kirikomi validate --json/--html write them
+        write_html_report(str(stage / "validation.html"), [result], report)
         counted = {s: sum(f["severity"] == s for f in result["findings"]) for s in ("error", "warning")}
         record = {"store": folder, "files": ["validation.json", "validation.html"],
                   "validation": result["status"], "errors": counted["error"], "warnings": counted["warning"],

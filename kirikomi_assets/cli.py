@@ -493,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Then:        kirikomi process character.vrm -o out --views front,side --set width=0.25\n"
                "             kirikomi validate characters/ --html report.html --jobs 2\n"
                "             kirikomi bake out/kirikomi.usda -o baked --views fibonacci:64 --size 512\n"
+               "             kirikomi batch characters/ -o farm_out --steps process,validate --workers 2\n"
                "Each command has --help with an example. " + EXIT_CODES + ".",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"kirikomi_assets {__version__}")

@@ -279,6 +279,11 @@ def test_cli_batch_exit_codes_and_findings_from_a_manifest(client, tmp_path):
     assert main(args) == 1  # findings stay findings on a re-run that runs nothing
     assert json.loads((out / "batch.json").read_text())["summary"]["units_run"] == 0
 
+    from kirikomi_assets.batch.runner import batch_lock
+
+    with batch_lock(out):  # another batch is driving this OUT
+        assert main(args) == 2
+
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main(["batch", str(empty), "-o", str(tmp_path / "o2"), "-q"]) == 2

@@ -18,20 +18,23 @@ Decisions:
   twice writes the same names, so neither a retry nor a death leaves a half-written or duplicate file.
 * The settings are sent to the workers once (scattered, broadcast); each unit sends its paths and keys
   (about 1 KB) and returns a record of about as much. Geometry never goes through the scheduler.
+* One batch drives an OUT at a time (:func:`batch_lock`).
 * Units are submitted asset by asset; Dask runs earlier submissions first, so a worker that prepared an
   asset usually takes its views next, from its cache.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import importlib.util
 import json
 import os
 import shutil
+import socket
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,6 +228,35 @@ def _remove_stale_staging(out: Path, names: list[str]) -> None:
             shutil.rmtree(stale, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def batch_lock(out: Path) -> Iterator[None]:
+    """Hold ``OUT/.batch/lock`` while a batch drives OUT: a second batch into the same OUT (two check-in
+    hooks at once) is refused instead of interleaving its commits. An advisory ``flock``, released by the
+    kernel when the process dies, so a killed batch leaves no stale lock. Units run under a plan are not
+    locked: they are meant to run at once."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        yield
+        return
+    path = out / STORE / "lock"
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise InputError(f"{out}: another kirikomi batch is running into it ({holder}); wait for it to end or "
+                         "give another -o") from exc
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Dask
 # ---------------------------------------------------------------------------------------------------
@@ -308,6 +340,11 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
         (out / STORE).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot write the batch here ({exc.strerror})") from exc
+    with batch_lock(out):
+        return _run_locked(inputs, out, settings, options, client, events, t0, started)
+
+
+def _run_locked(inputs, out, settings, options, client, events, t0, started) -> BatchResult:
     cache = DigestCache(out / STORE / "digests.json")
     plan = plan_units(inputs, settings, out, cache)
     cache.save()

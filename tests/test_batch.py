@@ -180,7 +180,7 @@ class KillOnce(distributed.WorkerPlugin):
             import time
 
             done = []
-            for _ in range(2000):
+            for _ in range(15000):  # up to 30 s: the asset may have to load on this worker first
                 done = glob.glob(os.path.join(self.store, "*", "view-*"))
                 if done:
                     break
@@ -196,7 +196,9 @@ def test_a_worker_killed_mid_unit_loses_nothing_and_duplicates_nothing(client, t
     out = tmp_path / "out"
     marker = tmp_path / "killed"
     views = ViewSpec(sweep=("yaw=-180:135:45",))  # 8 views in one unit
-    settings = BatchSettings(steps=("process",), views=views, chunk=8, **SMALL)
+    # 9 rays a pixel: each view takes long enough for the watcher to see the first one stored, not all eight
+    settings = BatchSettings(steps=("process",), views=views, chunk=8, mask=SMALL["mask"],
+                             render=RenderOptions(width=64, height=64, samples=3))
     pids_before = set(client.run(os.getpid).values())
     client.register_plugin(KillOnce(str(out / ".batch"), str(marker)), name="kill-once")
     try:

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kirikomi_assets.bake import BakeOptions
+from kirikomi_assets.bake import BakeOptions, bake_asset
 from kirikomi_assets.batch import BatchSettings, ValidationSettings, collect_inputs, run_batch
 from kirikomi_assets.batch.inputs import BatchInput, unique_names
 from kirikomi_assets.cli import _BatchProgress, main
@@ -96,6 +96,10 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
             else:
                 assert mine[rel] == theirs[rel], f"{name}/{rel} differs from kirikomi process's"
         assert {"validation.json", "validation.html", "baked/kirikomi_bake.usda", "baked/bake/index.json"} <= set(mine)
+        bake_asset(str(asset), single / "baked", BakeOptions(size=64), mask_options=SMALL["mask"])  # kirikomi bake
+        baked = _files(single / "baked")
+        assert {f"baked/{rel}": data for rel, data in baked.items()} == {k: v for k, v in mine.items()
+                                                                         if k.startswith("baked/")}
         assert sorted(entries[name]["outputs"]["files"]) == sorted(mine)
         assert entries[name]["validation"]["validation"] in ("passed", "warnings")  # warnings count with --strict
     assert _leftovers(out) == []

@@ -19,8 +19,10 @@ Decisions:
 * The settings are sent to the workers once (scattered, broadcast); each unit sends its paths and keys
   (about 1 KB) and returns a record of about as much. Geometry never goes through the scheduler.
 * One batch drives an OUT at a time (:func:`batch_lock`).
-* Units are submitted asset by asset; Dask runs earlier submissions first, so a worker that prepared an
-  asset usually takes its views next, from its cache.
+* Assets are dealt round the workers and an asset's units prefer its worker (a loose restriction), so its
+  views, validation and bake find the geometry in that worker's cache; work stealing still moves units to
+  idle workers, and a dead worker's units go elsewhere. Units are submitted asset by asset and Dask runs
+  earlier submissions first, so a worker finishes an asset before it starts many others.
 """
 
 from __future__ import annotations
@@ -399,11 +401,17 @@ def _run_on_dask(client, plan, pending, records, settings, options, assets_total
     _, distributed = _dask()
     run = uuid.uuid4().hex[:8]
     shared = client.scatter(settings.to_json(), broadcast=True)
+    # an asset's units prefer one worker (assets dealt round the workers), where its geometry stays loaded;
+    # the preference is loose, so an idle worker steals units from a busy one and a dead one's go elsewhere
+    workers = sorted(client.scheduler_info().get("workers", {}))
+    home = {name: workers[k % len(workers)] for k, name in enumerate(dict.fromkeys(u["name"] for u in pending))} \
+        if workers else {}
     futures: dict[str, object] = {}
     for u in pending:
         deps = [futures[d] if d in futures else records[d] for d in u["deps"]]
+        where = {"workers": [home[u["name"]]], "allow_other_workers": True} if u["name"] in home else {}
         futures[u["id"]] = client.submit(execute, u, shared, *deps, key=f"{u['kind']}-{run}-{u['id']}",
-                                         retries=options.retries, pure=False)
+                                         retries=options.retries, pure=False, **where)
     by_key = {f.key: u for u, f in zip(pending, futures.values(), strict=True)}
     done = assets_done = 0
     for future in distributed.as_completed(list(futures.values())):

@@ -19,10 +19,12 @@ Decisions:
 * The settings are sent to the workers once (scattered, broadcast); each unit sends its paths and keys
   (about 1 KB) and returns a record of about as much. Geometry never goes through the scheduler.
 * One batch drives an OUT at a time (:func:`batch_lock`).
-* Assets are dealt round the workers and an asset's units prefer its worker (a loose restriction), so its
-  views, validation and bake find the geometry in that worker's cache; work stealing still moves units to
-  idle workers, and a dead worker's units go elsewhere. Units are submitted asset by asset and Dask runs
-  earlier submissions first, so a worker finishes an asset before it starts many others.
+* With at least as many assets as workers, assets are dealt round the workers and an asset's units prefer
+  its worker (a loose restriction), so its views, validation and bake find the geometry in that worker's
+  cache; work stealing still moves units to idle workers, and a dead worker's units go elsewhere. With
+  fewer assets than workers (a few huge characters) the views spread freely, each worker loading once.
+  Units are submitted asset by asset and Dask runs earlier submissions first, so a worker finishes an
+  asset before it starts many others.
 """
 
 from __future__ import annotations
@@ -401,11 +403,13 @@ def _run_on_dask(client, plan, pending, records, settings, options, assets_total
     _, distributed = _dask()
     run = uuid.uuid4().hex[:8]
     shared = client.scatter(settings.to_json(), broadcast=True)
-    # an asset's units prefer one worker (assets dealt round the workers), where its geometry stays loaded;
-    # the preference is loose, so an idle worker steals units from a busy one and a dead one's go elsewhere
+    # with at least as many assets as workers, an asset's units prefer one worker (assets dealt round them),
+    # where its geometry stays loaded; the preference is loose, so an idle worker steals units from a busy one
+    # and a dead one's go elsewhere. Fewer assets than workers: their views spread freely over the farm.
     workers = sorted(client.scheduler_info().get("workers", {}))
-    home = {name: workers[k % len(workers)] for k, name in enumerate(dict.fromkeys(u["name"] for u in pending))} \
-        if workers else {}
+    names = list(dict.fromkeys(u["name"] for u in pending))
+    home = {name: workers[k % len(workers)] for k, name in enumerate(names)} \
+        if workers and len(names) >= len(workers) else {}
     futures: dict[str, object] = {}
     for u in pending:
         deps = [futures[d] if d in futures else records[d] for d in u["deps"]]

@@ -21,7 +21,7 @@ _STYLE = """body{font-family:sans-serif;margin:1.5em;background:#fafafa;color:#2
 table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px;font-size:13px;vertical-align:top}
 th{background:#eee;cursor:pointer;user-select:none}th:after{content:" \\2195";color:#999}
 .ok,.cached{color:#070}.findings{color:#a60}.error{color:#b00}img{border:1px solid #ddd;max-width:480px}
-ul{margin:0;padding-left:1.2em}.msg{max-width:28em}"""
+ul{margin:0;padding-left:1.2em}.msg{max-width:28em}td.findings{min-width:22em}"""
 
 _SORT = """document.querySelectorAll('th').forEach((th, col) => th.addEventListener('click', () => {
   const body = th.closest('table').tBodies[0], rows = Array.from(body.rows);
@@ -74,7 +74,7 @@ def batch_html(report: dict, out: Path) -> str:
             f"<td class='{e['status']}'>{e['status']}{message}</td>"
             f"<td data-sort='{esc(e['name'])}'>" + (f"<img alt='contact sheet of {esc(e['name'])}' src='{sheet}'>"
                                                      if sheet else "") + "</td>"
-            f"<td>{findings}</td><td>{v.get('errors', '')}</td><td>{v.get('warnings', '')}</td>"
+            f"<td class='findings'>{findings}</td><td>{v.get('errors', '')}</td><td>{v.get('warnings', '')}</td>"
             f"<td>{e['seconds']:.2f}</td><td>{esc(e['worker'])}</td></tr>")
     parts.append("</tbody></table>")
     parts.append("<script type='application/json' id='batch'>" + esc(json.dumps(report)) + "</script>")

@@ -31,60 +31,148 @@ class BenchReport:
     data: dict
 
 
-def bench_render(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repeat: int = 7,
-                 progress=lambda m, i, n: None) -> BenchReport:
-    """Median time of a whole view and its parts vs embree primary visibility alone for the same rays."""
-    progress(f"building a {faces}-face demo character", 0, 1)
-    character = generate_demo(DemoOptions(faces=faces))
-    _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
-    t0 = time.perf_counter()
-    scene = RenderScene(character, setup)
-    bvh_time = time.perf_counter() - t0
-    camera = named_camera("front", setup.frame, setup.sphere)
-    rows = []
+def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = (512, 1024), repeat: int = 7,
+                 gl: bool = True, progress=lambda m, i, n: None) -> BenchReport:
+    """Median time of a whole view and its parts vs embree primary visibility alone for the same rays, with the
+    rasteriser backend, the numpy passes and (when moderngl is installed) an OpenGL peer on llvmpipe, all
+    measured interleaved in one run."""
+    import dataclasses
+    from functools import partial
+
+    from .render.gl_peer import GLPeer, gl_available
+    from .render.renderer import compiled_kernels
+    from .render.scene import EmbreeVisibility, embree_available
+
+    face_counts = (faces,) if isinstance(faces, int) else tuple(faces)
+    kernels = compiled_kernels()
+    if kernels is not None:
+        kernels.warm_up()  # numba's import and the kernels' loading are start-up costs, not a view's
+    gl_note = gl_available() if gl else "GL peer not asked for"
+    rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for size in sizes:
-            options = RenderOptions(width=size, height=size)
-            fb = FrameBuffers(scene, setup, camera, size, size)
-            directions = fb.get("rays")
-            origins = np.broadcast_to((camera.eye - scene.offset).astype(np.float32), directions.shape)
-            render_view(scene, setup, camera, options)  # warm-up
-            scene.visibility.first_hits(origins, directions, threads=1)
-            samples: dict[str, list[float]] = {k: [] for k in
-                                               ("view", "render", "visibility", "effects", "composite", "write",
-                                                "embree")}
-            for k in range(repeat):
-                progress(f"{size}x{size}: run {k + 1}/{repeat}", k, repeat)
-                t = time.perf_counter()
-                result = render_view(scene, setup, camera, options)
-                t_write = time.perf_counter()
-                write_png(Path(tmp) / "view.png", result.color)
-                end = time.perf_counter()
-                samples["view"].append(end - t)
-                samples["render"].append(t_write - t)
-                samples["write"].append(end - t_write)
-                for part in ("visibility", "effects", "composite"):
-                    samples[part].append(result.timings[part])
-                t = time.perf_counter()
-                scene.visibility.first_hits(origins, directions, threads=1)  # one embree call, one thread
-                samples["embree"].append(time.perf_counter() - t)
-            med = {k: statistics.median(v) for k, v in samples.items()}
-            rows.append({"size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()},
-                         "ratio_render_to_embree": med["render"] / med["embree"],
-                         "ratio_view_to_embree": med["view"] / med["embree"]})
-    header = (f"kirikomi bench render: demo character {scene.face_count} triangles, front view, 1 ray/pixel, "
-              f"analytic band edge, effects {','.join(setup.params.effects)}; median of {repeat} "
-              f"(BVH build {1000 * bvh_time:.0f} ms, once per character)")
-    cols = {"size": "size", "view_ms": "view ms", "render_ms": "render ms", "visibility_ms": "visibility",
-            "effects_ms": "effects", "composite_ms": "composite", "write_ms": "PNG write", "embree_ms": "embree alone",
-            "ratio_render_to_embree": "render/embree", "ratio_view_to_embree": "view/embree"}
-    lines = [header, "  ".join(f"{label:>13}" for label in cols.values())]
+        for count in face_counts:
+            progress(f"building a {count}-face demo character", 0, 1)
+            character = generate_demo(DemoOptions(faces=count))
+            _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
+            t0 = time.perf_counter()
+            scene = RenderScene(character, setup)
+            bvh_time = time.perf_counter() - t0
+            raster = RenderScene(character, setup, backend="raster")
+            baseline = scene.visibility if embree_available() else None
+            if baseline is not None and not isinstance(baseline, EmbreeVisibility):
+                baseline = EmbreeVisibility(scene.vertices, scene.faces)
+            peer = GLPeer(scene, setup) if not gl_note else None
+            camera = named_camera("front", setup.frame, setup.sphere)
+            notes.append(f"{scene.face_count} triangles: BVH build {1000 * bvh_time:.0f} ms, once per character")
+            for size in sizes:
+                options = RenderOptions(width=size, height=size, fused=True)
+                numpy_options = dataclasses.replace(options, fused=False)
+                fb = FrameBuffers(scene, setup, camera, size, size)
+                directions = fb.get("rays")
+                origins = np.broadcast_to((camera.eye - scene.offset).astype(np.float32), directions.shape)
+                steps = {
+                    "view": None,  # render + PNG write, timed below
+                    "embree": partial(baseline.first_hits, origins, directions, threads=1) if baseline else None,
+                    "raster": partial(render_view, raster, setup, camera, options),
+                    "numpy": partial(render_view, scene, setup, camera, numpy_options),
+                    "gl": partial(peer.render, camera, size) if peer else None,
+                }
+                render_view(scene, setup, camera, options)  # warm-up
+                for step in steps.values():
+                    if step:
+                        step()
+                samples: dict[str, list[float]] = {k: [] for k in ("view", "render", "visibility", "effects",
+                                                                   "composite", "write", "render_cpu",
+                                                                   "embree_cpu", *steps)}
+                for k in range(repeat):
+                    progress(f"{scene.face_count} triangles, {size}x{size}: run {k + 1}/{repeat}", k, repeat)
+                    t, cpu = time.perf_counter(), time.process_time()
+                    result = render_view(scene, setup, camera, options)
+                    samples["render_cpu"].append(time.process_time() - cpu)
+                    t_write = time.perf_counter()
+                    write_png(Path(tmp) / "view.png", result.color)
+                    end = time.perf_counter()
+                    samples["view"].append(end - t)
+                    samples["render"].append(t_write - t)
+                    samples["write"].append(end - t_write)
+                    for part in ("visibility", "effects", "composite"):
+                        samples[part].append(result.timings[part])
+                    for name, step in steps.items():
+                        if name != "view" and step:
+                            t, cpu = time.perf_counter(), time.process_time()
+                            step()
+                            samples[name].append(time.perf_counter() - t)
+                            if name == "embree":
+                                samples["embree_cpu"].append(time.process_time() - cpu)
+                med = {k: statistics.median(v) if v else float("nan") for k, v in samples.items()}
+                row = {"faces": scene.face_count, "size": size, **{f"{k}_ms": 1000 * v for k, v in med.items()}}
+                for name in ("render", "view", "raster", "numpy", "gl"):
+                    row[f"ratio_{name}_to_embree"] = med[name] / med["embree"]
+                row["ratio_render_to_gl"] = med["render"] / med["gl"]
+                row["ratio_render_cpu_to_embree_cpu"] = med["render_cpu"] / med["embree_cpu"]
+                rows.append(row)
+    header = (f"kirikomi bench render: demo character, front view, 1 ray/pixel, analytic band edge, effects "
+              f"{','.join(HighlightParams().effects)}; median of {repeat}, interleaved")
+    cols = {"faces": "triangles", "size": "size", "view_ms": "view ms", "render_ms": "render ms",
+            "visibility_ms": "visibility", "effects_ms": "effects", "write_ms": "PNG write",
+            "embree_ms": "embree alone", "ratio_render_to_embree": "render/embree",
+            "ratio_view_to_embree": "view/embree", "ratio_render_cpu_to_embree_cpu": "CPU render/e.",
+            "numpy_ms": "numpy passes", "raster_ms": "raster render",
+            "ratio_raster_to_embree": "raster/embree", "gl_ms": "GL peer", "ratio_gl_to_embree": "GL/embree",
+            "ratio_render_to_gl": "render/GL"}
+    lines = [header, " ".join(f"{label:>13}" for label in cols.values())]
     for r in rows:
-        lines.append("  ".join(f"{r[c]:>13.2f}" if isinstance(r[c], float) else f"{r[c]:>13}" for c in cols))
-    lines.append("render = rays + visibility + G-buffer + sphere + band + mask + composite (in memory); "
-                 "view = render + PNG write; embree alone = the same rays in one embree call on one thread, "
-                 "interleaved (the renderer's visibility splits the rays over the cores).")
-    return BenchReport(text="\n".join(lines), data={"faces": scene.face_count, "repeat": repeat, "rows": rows})
+        lines.append(" ".join(f"{r[c]:>13.2f}" if isinstance(r[c], float) else f"{r[c]:>13}" for c in cols))
+    lines.append("render = rays + visibility + the whole composite, in memory (the compiled kernel, row bands on the "
+                 "cores); view = render + PNG write; embree alone = the same rays in one embree call on one thread; "
+                 "numpy passes = the same view through the generic numpy passes; raster render = the same view with "
+                 "the rasteriser backend (where embree is missing); GL peer = the view as a fragment shader on Mesa "
+                 "llvmpipe, read back. Visibility/effects split the render's wall time in proportion to their "
+                 "thread time. CPU render/e. = the render's CPU time (all threads) over embree alone's: the work "
+                 "ratio, which machine load does not skew; render/embree below it is the cores' doing.")
+    lines += notes
+    if gl_note:
+        lines.append(gl_note)
+    return BenchReport(text="\n".join(lines), data={"repeat": repeat, "rows": rows, "gl": gl_note or "measured"})
+
+
+# ---------------------------------------------------------------------------------------------------
+# short commands against the imports they cannot avoid
+# ---------------------------------------------------------------------------------------------------
+def bench_startup(repeat: int = 5, progress=lambda m, i, n: None) -> BenchReport:
+    """Wall time of ``kirikomi process`` (the built-in demo) and ``kirikomi validate`` (its layer), each a fresh
+    process, against a process that only imports numpy, Pillow and pxr; interleaved, medians and ratios."""
+    import subprocess
+    import sys
+
+    exe = [sys.executable, "-c", "import sys; from kirikomi_assets.cli import main; sys.exit(main(sys.argv[1:]))"]
+    with tempfile.TemporaryDirectory() as tmp:
+        commands = {
+            "imports": [sys.executable, "-c", "import numpy, PIL.Image, pxr.Usd"],
+            "process": [*exe, "process", "-q", "-o", f"{tmp}/out"],
+            "validate": [*exe, "validate", "-q", f"{tmp}/out/kirikomi.usda"],
+            "validate_glb": [*exe, "validate", "-q", f"{tmp}/demo.glb"],
+        }
+        subprocess.run([*exe, "demo", "-o", f"{tmp}/demo.glb"], check=True, capture_output=True)
+        for cmd in commands.values():  # warm the disk caches and numba's
+            subprocess.run(cmd, check=True, capture_output=True)
+        samples: dict[str, list[float]] = {k: [] for k in commands}
+        for k in range(repeat):
+            progress(f"run {k + 1}/{repeat}", k, repeat)
+            for name, cmd in commands.items():
+                t = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True)
+                samples[name].append(time.perf_counter() - t)
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    lines = [f"kirikomi bench startup: fresh processes, median of {repeat}, interleaved",
+             f"{'command':>34} {'s':>7} {'x imports':>10}"]
+    labels = {"imports": "import numpy, PIL.Image, pxr.Usd", "process": "kirikomi process -o OUT (demo)",
+              "validate": "kirikomi validate OUT/kirikomi.usda", "validate_glb": "kirikomi validate demo.glb"}
+    for name, label in labels.items():
+        lines.append(f"{label:>34} {med[name]:>7.3f} {med[name] / med['imports']:>10.2f}")
+    return BenchReport(text="\n".join(lines), data={"repeat": repeat, "median_s": med,
+                                                     "ratio_to_imports": {k: v / med["imports"]
+                                                                          for k, v in med.items()}})
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -188,9 +276,13 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
 
     from PIL import Image
 
-    from .bake import BakedView, bake_view, blend_baked, fibonacci_views, head_direction, lookup_weights
+    from .bake import BakedView, bake_to_dir, bake_view, blend_baked, fibonacci_views, head_direction, lookup_weights
     from .render.images import linear_to_srgb
+    from .render.renderer import compiled_kernels
 
+    kernels = compiled_kernels()
+    if kernels is not None:
+        kernels.warm_up()  # a bake of many views runs compiled: measure that, without numba's start-up
     character = generate_demo(DemoOptions(faces=faces))
     _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
     scene = RenderScene(character, setup)
@@ -205,7 +297,7 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
     mask_file = setup.hair[0].mask_file
     rows = []
     total = len(sizes) * len(counts)
-    setup_times = {}
+    setup_times, files_ms = {}, {}
     for si, size in enumerate(sizes):
         surfaces: dict = {}
         # the UV rasterisation, mask resampling and dilation map are per layout, not per view: paid once
@@ -243,11 +335,24 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
             rows.append({"views": n, "size": size, "mean_error": float(np.mean(errors)),
                          "p95_error": float(np.mean(p95s)), "band_iou": float(np.mean(ious)), "bake_s": bake_s,
                          "mbytes": float(np.mean(nbytes)) * n / 1e6})
+        # the whole per-view step of `kirikomi bake` (band, dilation, input hash, PNG, index), layout excluded:
+        # N views minus one view, over N - 1
+        views = fibonacci_views(max(counts), 6.76, 30.0)
+        if len(views) > 1:
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                bake_to_dir(character, setup, views[:1], size, Path(tmp) / "one")
+                one = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                bake_to_dir(character, setup, views, size, Path(tmp) / "all")
+                files_ms[size] = 1000 * (time.perf_counter() - t0 - one) / (len(views) - 1)
     header = (f"kirikomi bench bake: demo {scene.face_count} triangles; {held_out} held-out random views (yaw any, "
               f"pitch -40..40) at {image}^2; look-up = {k} nearest of a Fibonacci view set, inverse-angle weights; "
               "errors of the band opacity over hair pixels; bytes = PNG (mean of up to 4 textures x views); "
               "bake s excludes the once-per-layout UV rasterisation: "
-              + ", ".join(f"{sz}^2 {t:.2f} s" for sz, t in setup_times.items()))
+              + ", ".join(f"{sz}^2 {t:.2f} s" for sz, t in setup_times.items())
+              + "; with files (band, dilation, input hash, PNG, index; layout excluded): "
+              + ", ".join(f"{sz}^2 {t:.1f} ms/view" for sz, t in files_ms.items()))
     lines = [header, f"{'views':>6} {'size':>6} {'mean err':>9} {'p95 err':>8} {'band IoU':>9} {'bake s':>8} "
                      f"{'MB':>8}"]
     for r in rows:
@@ -257,7 +362,7 @@ def bench_bake(counts=(4, 8, 16, 32, 64), sizes=(256, 512, 1024, 2048), held_out
         write_bake_plot(rows, plot, header.split(";")[0])
         lines.append(f"plot: {plot}")
     return BenchReport(text="\n".join(lines), data={"rows": rows, "held_out": held_out, "k": k,
-                                                     "layout_setup_s": setup_times})
+                                                     "layout_setup_s": setup_times, "files_ms_per_view": files_ms})
 
 
 def write_bake_plot(rows: list[dict], path: str, title: str = "") -> None:

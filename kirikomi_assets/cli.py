@@ -90,7 +90,14 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--band-edge", choices=("analytic", "hard"), default="analytic",
                    help="analytic: anti-aliased band edge from its screen derivative; hard: thesis test")
     g.add_argument("--exr", action="store_true", help="also write linear half-float EXR previews")
+    _add_backend_option(g)
     _add_time_options(p)
+
+
+def _add_backend_option(g) -> None:
+    g.add_argument("--backend", choices=("auto", "embree", "raster"), default="auto",
+                   help="primary visibility: embree, or the compiled rasteriser (the same hits; for machines "
+                        "without embree, e.g. ARM); auto = embree where installed (auto)")
 
 
 def _add_time_options(p: argparse.ArgumentParser) -> None:
@@ -131,7 +138,8 @@ def _overrides(args) -> dict:
 def _render_options(args):
     from .render.renderer import RenderOptions
 
-    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge)
+    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge,
+                         backend=args.backend)
 
 
 def _time(args) -> float | None:
@@ -335,7 +343,7 @@ def cmd_validate(args) -> int:
     overrides = _overrides(args) or None
     sweep = tuple(_split_items(args.sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
-                              keep_images=bool(args.html))
+                              keep_images=bool(args.html), backend=args.backend)
     results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
     if not results:
         raise KirikomiError(f"no assets found in {', '.join(args.paths)}")
@@ -466,12 +474,14 @@ def cmd_bench(args) -> int:
     elif args.bench == "bake":
         report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
                                   plot=args.plot, k=args.k, progress=progress)
+    elif args.bench == "startup":
+        report = bench.bench_startup(repeat=args.repeat, progress=progress)
     elif args.bench == "accuracy":
         report = bench.bench_accuracy(size=args.size, repeat=args.repeat, reference_samples=args.reference_samples,
                                       faces=args.faces, plot=args.plot, progress=progress)
     else:
-        report = bench.bench_render(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat,
-                                    progress=progress)
+        report = bench.bench_render(faces=tuple(args.faces), sizes=tuple(args.sizes), repeat=args.repeat,
+                                    gl=not args.no_gl, progress=progress)
     print(report.text)
     if args.json:
         from .files import write_text_atomic
@@ -611,6 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="warnings fail too")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="validate N assets at once in processes (1)")
     p.add_argument("--size", type=int, default=192, metavar="PX", help="sweep image size (192)")
+    _add_backend_option(p)
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
 
@@ -662,7 +673,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("plan", help="the plan (JSON) written by kirikomi batch --plan")
     p.add_argument("unit", help="a unit id from the plan's tasks, or 'report'")
 
-    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake | batch)",
+    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | startup | accuracy | bake | "
+                                     "batch)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "
                                    "its own options: kirikomi bench render --help.",
                        epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
@@ -671,16 +683,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add_bench(name, help_text, description, example, faces):
         b = add(name, help_text, description, cmd_bench, example, parent=benches)
-        b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
+        if isinstance(faces, list):
+            b.add_argument("--faces", type=int, nargs="+", default=faces, metavar="N",
+                           help=f"demo character triangle counts ({' '.join(map(str, faces))})")
+        else:
+            b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
         b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
         return b
 
     b = add_bench("render", "time per view vs embree visibility",
                   "Median time of a whole view and its parts at each size, next to embree's primary visibility "
-                  "alone for the same rays (one call, one thread), measured side by side in one run.",
-                  "kirikomi bench render --faces 320000 --sizes 512 1024", 80000)
+                  "alone for the same rays (one call, one thread), the rasteriser backend, the numpy passes and an "
+                  "OpenGL peer on llvmpipe (when moderngl is installed: pip install -e '.[gl]'), measured side by "
+                  "side in one run.",
+                  "kirikomi bench render --faces 80000 320000 --sizes 512 1024", [80000])
     b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="image sizes (512 1024)")
     b.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
+    b.add_argument("--no-gl", action="store_true", help="leave out the OpenGL peer")
+    b = add("startup", "time of short commands vs importing numpy, Pillow and pxr",
+            "Wall time of kirikomi process on the built-in demo and kirikomi validate on its layer (and on the demo "
+            "as a GLB), each a fresh process, next to a process that only imports numpy, Pillow and pxr; "
+            "interleaved, medians and ratios.", cmd_bench, "kirikomi bench startup --repeat 7", parent=benches)
+    b.add_argument("--repeat", type=int, default=5, help="timed repetitions of each command (5)")
+    b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b = add_bench("accuracy", "band-edge error of each anti-aliasing setting, and its time",
                   "For each band-edge setting (hard/analytic x rays per pixel), the error of the band against a "
                   "high-sample reference on edge pixels, time per view and ratio to the cheapest.",

@@ -169,7 +169,7 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
                  progress: Progress = _no_progress) -> list[RenderResult]:
     for cam in cameras:
         cam.check_outside(setup.sphere)
-    scene = RenderScene(character, setup)
+    scene = RenderScene(character, setup, backend=options.backend)
     results = []
     for k, cam in enumerate(cameras):
         progress(f"rendering view '{cam.name}'", k, len(cameras))
@@ -357,11 +357,14 @@ class PreparedAsset:
     cameras: list[Camera]
     timings: dict[str, float]
     _scene: RenderScene | None = field(default=None, repr=False)
+    _scene_backend: str = field(default="", repr=False)
 
-    def scene(self) -> RenderScene:
-        """The render scene of the posed setup, built on first use and kept (the BVH is the costly part)."""
-        if self._scene is None:
-            self._scene = RenderScene(self.character, self.posed)
+    def scene(self, backend: str = "auto") -> RenderScene:
+        """The render scene of the posed setup with visibility ``backend`` (``RenderOptions.backend``), built on
+        first use and kept (the BVH is the costly part)."""
+        if self._scene is None or self._scene_backend != backend:
+            self._scene = RenderScene(self.character, self.posed, backend=backend)
+            self._scene_backend = backend
         return self._scene
 
     @property

@@ -31,7 +31,9 @@ from .conftest import FIXTURES, ROOT
 distributed = pytest.importorskip("distributed")
 
 SCHEMA = json.loads((ROOT / "schemas" / "kirikomi_batch.schema.json").read_text())
-SMALL = {"render": RenderOptions(width=64, height=64), "mask": MaskOptions(size=256)}
+# one render path everywhere (the compiled and numpy paths agree within 1/255, and a process picks by its own
+# history): byte comparisons across processes then compare the batch's plumbing, not that choice
+SMALL = {"render": RenderOptions(width=64, height=64, fused=False), "mask": MaskOptions(size=256)}
 CLI_SMALL = ["--size", "64", "--mask-size", "256", "-q"]
 
 
@@ -202,7 +204,7 @@ def test_a_worker_killed_mid_unit_loses_nothing_and_duplicates_nothing(client, t
     views = ViewSpec(sweep=("yaw=-180:135:45",))  # 8 views in one unit
     # 9 rays a pixel: each view takes long enough for the watcher to see the first one stored, not all eight
     settings = BatchSettings(steps=("process",), views=views, chunk=8, mask=SMALL["mask"],
-                             render=RenderOptions(width=64, height=64, samples=3))
+                             render=RenderOptions(width=64, height=64, samples=3, fused=False))
     pids_before = set(client.run(os.getpid).values())
     client.register_plugin(KillOnce(str(out / ".batch"), str(marker)), name="kill-once")
     try:

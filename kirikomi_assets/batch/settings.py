@@ -303,7 +303,8 @@ def unit_keys(settings: BatchSettings, asset: str, per_asset_overrides: dict, pe
         done += [keys["prepare"], *keys["views"]]
     if "validate" in settings.steps:
         v = settings.validation
-        keys["validate"] = digest("validate", keys["rest"], list(v.sweep), v.size, list(v.rules), v.config)
+        keys["validate"] = digest("validate", keys["rest"], list(v.sweep), v.size, list(v.rules), v.config,
+                                  settings.render.backend)
         done.append(keys["validate"])
     if "bake" in settings.steps:
         keys["bake"] = digest("bake", keys["setup"], dataclasses.asdict(settings.bake))

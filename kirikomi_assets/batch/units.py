@@ -28,6 +28,7 @@ single command would print; any other exception propagates so that the scheduler
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -93,8 +94,6 @@ def setup_digest(prepared) -> str:
 
 def _prepared(inp: BatchInput, settings: BatchSettings, key: str, time_s: float | None):
     """The prepared asset for ``key`` from this worker's cache, or loaded and set up now."""
-    import dataclasses
-
     from ..pipeline import prepare_asset
     from .settings import digest
 
@@ -227,7 +226,7 @@ def _run_views(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[
         if rec is None:  # views of a chunk are cached one by one: a changed view list renders only the new ones
             camera = prepared.cameras[index]
             t = time.perf_counter()
-            result = render_view(prepared.scene(), prepared.posed, camera, settings.render)
+            result = render_view(prepared.scene(settings.render.backend), prepared.posed, camera, settings.render)
             t_write = time.perf_counter()
             with _staged_store(unit["out"], inp.name, folder) as stage:
                 files = write_view_images([result], stage, exr=settings.exr)
@@ -242,14 +241,12 @@ def _run_validate(unit: dict, inp: BatchInput, settings: BatchSettings, deps: li
     from ..report import write_html_report
     from ..validate import report_json, validate_setup, write_json_report
 
-    options = settings.validation.options()
+    options = dataclasses.replace(settings.validation.options(), backend=settings.render.backend)
     if _is_layer(inp):  # as kirikomi validate reads a layer: its stored setup, out-of-range values clamped
-        from dataclasses import replace
-
         from ..validate import prepare
 
         overrides = {**settings.overrides, **inp.overrides} or None
-        character, setup, raw, _ = prepare(inp.asset, replace(options, overrides=overrides))
+        character, setup, raw, _ = prepare(inp.asset, dataclasses.replace(options, overrides=overrides))
         result = validate_setup(character, setup, options, path=inp.asset, raw_attributes=raw, is_layer=True)
     else:
         prepared = _prepared(inp, settings, unit["keys"]["rest"], None)

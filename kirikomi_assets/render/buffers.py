@@ -11,14 +11,13 @@ Spatial quantities are in head-relative world coordinates (world minus the spher
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 
 from ..setup import HighlightSetup
 from .camera import Camera
-from .scene import RenderScene
+from .scene import PixelGrid, RenderScene
 
 
 class FrameBuffers:
@@ -38,6 +37,7 @@ class FrameBuffers:
         self.width = width
         self.height = height
         self.eye = camera.eye - scene.offset  # head-relative, float64
+        self.grid = PixelGrid.of(camera, scene.offset, width, height)
         self.passes_run: list[str] = []
         self.allowed: set[str] | None = None
         self._cache: dict[str, object] = {}
@@ -55,23 +55,23 @@ class FrameBuffers:
 
 
 def _rays(fb: FrameBuffers) -> np.ndarray:
-    """Unit ray directions, shape (N, 3), float32, world orientation (pixel centres, row 0 at the top)."""
-    cam = fb.camera
-    tan = math.tan(math.radians(cam.fov_y) / 2)
-    aspect = fb.width / fb.height
-    xs = ((np.arange(fb.width, dtype=np.float32) + 0.5) / fb.width * 2 - 1) * np.float32(tan * aspect)
-    ys = (1 - (np.arange(fb.height, dtype=np.float32) + 0.5) / fb.height * 2) * np.float32(tan)
+    """Unit ray directions, shape (N, 3), float32, world orientation (pixel centres, row 0 at the top);
+    the same float32 arithmetic as the kernels' rays (see :class:`.scene.PixelGrid`)."""
+    grid = fb.grid
+    xs = ((np.arange(fb.width, dtype=np.float32) + 0.5) / fb.width * 2 - 1) * grid.tan_x
+    ys = (1 - (np.arange(fb.height, dtype=np.float32) + 0.5) / fb.height * 2) * grid.tan_y
     # forward, right and up are orthonormal, so |f + x r + y u| = sqrt(1 + x^2 + y^2)
     inv = 1.0 / np.sqrt(1.0 + xs[None, :] ** 2 + ys[:, None] ** 2)
     d = np.empty((fb.height, fb.width, 3), dtype=np.float32)
-    for k, (f, r, u) in enumerate(zip(cam.forward.astype(np.float32), cam.right.astype(np.float32),
-                                      cam.true_up.astype(np.float32), strict=True)):
+    for k, (f, r, u) in enumerate(zip(grid.forward, grid.right, grid.up, strict=True)):
         d[..., k] = (f + xs[None, :] * r + ys[:, None] * u) * inv
     return d.reshape(-1, 3)
 
 
 def _hits(fb: FrameBuffers):
     d = fb.get("rays")
+    if not hasattr(fb.scene.visibility, "first_hits"):  # a backend that makes its own pixel rays (a rasteriser)
+        return fb.scene.visibility.view_hits(fb.grid, 0, fb.height)[1]
     origins = np.broadcast_to(fb.eye.astype(np.float32), d.shape)
     return fb.scene.visibility.first_hits(origins, d)
 
@@ -128,12 +128,37 @@ def _hair_uvs(fb: FrameBuffers) -> np.ndarray:
     return _interpolate(fb, fb.scene.mask_uvs_t, px["face"][sel], px["index"][sel])
 
 
-def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """First hits of rays from one eye on a sphere centred at the origin.
+def sphere_hit_point(ox, oy, oz, c, dx, dy, dz):
+    """First hit of a ray on the unit sphere at the origin: the one definition of the stable intersection.
 
-    Uses the stable form of Haines et al. (Ray Tracing Gems, 2019, ch. 7): the discriminant from the
-    squared distance of the centre to the ray line, and the near root as c/q, so grazing rays and
-    distant cameras keep their precision. Math runs in units of the radius.
+    The stable form of Haines et al. (Ray Tracing Gems, 2019, ch. 7): the discriminant from the squared
+    distance of the centre to the ray line, and the near root as ``c / q``, so grazing rays and distant
+    cameras keep their precision. Arithmetic and numpy ufuncs only, so numpy runs it on arrays and numba
+    compiles it for scalars inside the per-pixel kernels.
+
+    Args:
+        ox, oy, oz: the eye in units of the radius, sphere-centre-relative (outside the sphere), scalars.
+        c: ``|o|^2 - 1``, a scalar of the same dtype.
+        dx, dy, dz: unit ray direction components, world orientation: arrays of one shape or scalars.
+    Returns:
+        ``(hit, px, py, pz)``: whether the ray hits, and the hit point, which is the unit outward normal
+        (0 where the ray misses).
+    """
+    b = -(dx * ox + dy * oy + dz * oz)
+    qx, qy, qz = ox + b * dx, oy + b * dy, oz + b * dz  # closest point of the ray's line to the centre
+    disc = 1.0 - (qx * qx + qy * qy + qz * qz)
+    hit = (disc >= 0) & (b > 0)
+    q = b + np.sqrt(np.maximum(disc, 0.0))  # >= b > 0 on a hit
+    # selections are products with the hit flag (np.where gives numba 0-d arrays, not scalars)
+    t = c / np.maximum(q, 1e-30) * hit
+    # o + t d lies on the unit sphere to rounding: it is the unit normal already
+    return hit, (ox + t * dx) * hit, (oy + t * dy) * hit, (oz + t * dz) * hit
+
+
+def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """First hits of rays from one eye on a sphere centred at the origin (:func:`sphere_hit_point`).
+
+    Math runs in units of the radius.
 
     Args:
         eye: shape (3,), float64, sphere-centre-relative world coordinates (outside the sphere).
@@ -146,18 +171,12 @@ def intersect_sphere(eye: np.ndarray, directions: np.ndarray, radius: float) -> 
     # float32 keeps ~1e-6 of the unit discriminant while the eye is within 64 radii; farther, float64
     dtype = np.float32 if float(np.abs(o).max()) < 64 else np.float64
     d = np.asarray(directions, dtype=dtype)
-    o = o.astype(dtype)
-    b = -(d @ o)
-    perp = o[None, :] + b[:, None] * d  # closest point of each ray's line to the centre
-    disc = 1.0 - np.einsum("ij,ij->i", perp, perp)
-    hit = (disc >= 0) & (b > 0)
     c = dtype(o @ o - 1.0)
-    q = b + np.sqrt(np.maximum(disc, 0.0))
-    t = np.divide(c, q, out=np.zeros_like(q), where=hit)
-    p = o[None, :] + t[:, None] * d
-    p[~hit] = 0.0
-    # o + t d lies on the unit sphere to rounding: it is the unit normal already
-    return hit, np.ascontiguousarray(p.T, dtype=np.float32)
+    o = [dtype(v) for v in o]
+    hit, px, py, pz = sphere_hit_point(*o, c, d[:, 0], d[:, 1], d[:, 2])
+    normal = np.empty((3, len(d)), dtype=np.float32)
+    normal[0], normal[1], normal[2] = px, py, pz
+    return hit, normal
 
 
 def _texture_uvs(fb: FrameBuffers) -> dict[str, np.ndarray]:

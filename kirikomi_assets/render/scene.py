@@ -3,11 +3,13 @@
 A :class:`RenderScene` is built once per character and setup: all meshes concatenated, in
 **head-relative coordinates** (world minus the sphere centre) so that a head 1e6 units from the origin
 renders like one at the origin, in float32 for the ray tracer. Visibility backends are chosen at run
-time; embree (through embreex) is the default and the only exact one shipped now.
+time (``backend``): embree (through embreex) where it is installed, else a compiled rasteriser giving the
+same hits (ARM, or chosen with ``--backend raster``).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..character import Character
-from ..errors import DependencyError, InputError
+from ..errors import DependencyError, InputError, ParameterError
 from ..setup import HighlightSetup
 
 
@@ -33,6 +35,37 @@ class Hits:
     u: np.ndarray
     v: np.ndarray
     t: np.ndarray
+
+
+@dataclass(frozen=True)
+class PixelGrid:
+    """The primary rays of a view: one pinhole eye and the pixel centres of a width x height image.
+
+    Attributes:
+        eye: shape (3,), float64, head-relative world coordinates.
+        forward, right, up: shape (3,), float32, unit, world orientation (the camera's H, right and C).
+        tan_x, tan_y: float32, half the field of view's tangent across and up the image.
+        width, height: image size in samples.
+    Pixel (row, col)'s ray is ``normalize(forward + x right + y up)`` with ``x = ((col + 0.5)/width*2 - 1) tan_x``
+    and ``y = (1 - (row + 0.5)/height*2) tan_y``, in float32 (:func:`.buffers._rays`).
+    """
+
+    eye: np.ndarray
+    forward: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    tan_x: np.float32
+    tan_y: np.float32
+    width: int
+    height: int
+
+    @classmethod
+    def of(cls, camera, offset: np.ndarray, width: int, height: int) -> PixelGrid:
+        """The grid of ``camera`` (world space) seen from head-relative coordinates (world minus ``offset``)."""
+        tan = math.tan(math.radians(camera.fov_y) / 2)
+        return cls(eye=np.asarray(camera.eye - offset, dtype=np.float64), forward=camera.forward.astype(np.float32),
+                   right=camera.right.astype(np.float32), up=camera.true_up.astype(np.float32),
+                   tan_x=np.float32(tan * (width / height)), tan_y=np.float32(tan), width=width, height=height)
 
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))
@@ -69,7 +102,12 @@ class EmbreeVisibility:
         Large bundles are split over ``threads`` (default: the machine's cores, at most 4): embreex
         releases the GIL while embree traces, so threads run in parallel (2 cores: ~1.9x on 512^2).
         """
-        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        origins = np.asarray(origins, dtype=np.float32)
+        if origins.ndim == 2 and origins.strides[0] == 0:  # one eye for every ray: a stride-0 view, no copy
+            eye = np.ascontiguousarray(origins[:1])
+            origins = np.lib.stride_tricks.as_strided(eye, shape=origins.shape, strides=(0, 4), writeable=True)
+        else:
+            origins = np.ascontiguousarray(origins)
         directions = np.ascontiguousarray(directions, dtype=np.float32)
         n = len(directions)
         workers = min(threads or _WORKERS, _WORKERS, max(1, n // 32768))
@@ -81,6 +119,71 @@ class EmbreeVisibility:
                                                              output=1), zip(bounds[:-1], bounds[1:], strict=True)))
         return Hits(**{k: np.concatenate([c[key] for c in chunks])
                        for k, key in (("face", "primID"), ("u", "u"), ("v", "v"), ("t", "tfar"))})
+
+    def view_hits(self, grid: PixelGrid, row0: int, row1: int, tiles: np.ndarray | None = None,
+                  tile: int = 8) -> tuple[np.ndarray, Hits]:
+        """First hits of the rays through the pixel centres of rows [row0, row1) of ``grid``, on this thread.
+
+        Only rays in ``tiles`` (see ``kernels.covered_tiles``; None = all) are traced: the others cannot hit.
+        The rays are made by a compiled kernel straight into embree's input; every ray shares one origin (a
+        stride-0 view, no copy). Returns (pixel index within the rows of each traced ray, ascending; hits).
+        """
+        from . import kernels
+
+        n = (row1 - row0) * grid.width
+        directions = np.empty((n, 3), dtype=np.float32)
+        if tiles is None:
+            kernels.primary_rays(row0, row1, grid.width, grid.height, grid.tan_x, grid.tan_y, grid.forward,
+                                 grid.right, grid.up, directions)
+            local = np.arange(n)
+        else:
+            local = np.empty(n, dtype=np.int64)
+            n = kernels.tile_rays(row0, row1, grid.width, grid.height, grid.tan_x, grid.tan_y, grid.forward,
+                                  grid.right, grid.up, tiles, tile, directions, local)
+            directions, local = directions[:n], local[:n]
+        eye = grid.eye.astype(np.float32).reshape(1, 3)
+        origins = np.lib.stride_tricks.as_strided(eye, shape=directions.shape, strides=(0, 4), writeable=True)
+        out = self._scene.run(origins, directions, output=1)
+        return local, Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])
+
+
+class RasterVisibility:
+    """Exact first hits without embree: a compiled rasteriser (``kernels.raster_rows``) tests every pixel in
+    each triangle's projected bounds with the exact ray-triangle intersection. The same hits as embree up to
+    rounding at shared edges; its cost grows with triangles and their screen area (see ``bench render``)."""
+
+    name = "raster"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        from .renderer import compiled_kernels
+
+        if compiled_kernels() is None:
+            raise DependencyError("the rasteriser visibility backend needs numba: pip install numba")
+        self._vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+        self._faces = np.ascontiguousarray(faces, dtype=np.int32)
+
+    def view_hits(self, grid: PixelGrid, row0: int, row1: int, tiles: np.ndarray | None = None,
+                  tile: int = 8) -> tuple[np.ndarray, Hits]:
+        """First hits of the pixel-centre rays of rows [row0, row1) (every pixel; ``tiles`` is not needed)."""
+        from . import kernels
+
+        n = (row1 - row0) * grid.width
+        hits = Hits(face=np.empty(n, np.int32), u=np.empty(n, np.float32), v=np.empty(n, np.float32),
+                    t=np.empty(n, np.float32))
+        kernels.raster_rows(self._vertices, self._faces, grid.eye, row0, row1, grid.width, grid.height, grid.tan_x,
+                            grid.tan_y, grid.forward, grid.right, grid.up, np.empty((n, 3), np.float32), hits.face,
+                            hits.u, hits.v, hits.t)
+        return np.arange(n), hits
+
+
+#: visibility backends by name; ``auto`` is embree where it can be imported, else the rasteriser
+BACKENDS = ("auto", "embree", "raster")
+
+
+def embree_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("embreex") is not None
 
 
 class RenderScene:
@@ -100,7 +203,7 @@ class RenderScene:
             index into ``textures`` or -1; texture_uvs_t: shape (2, V), float32, the source UVs.
     """
 
-    def __init__(self, character: Character, setup: HighlightSetup, backend: str = "embree"):
+    def __init__(self, character: Character, setup: HighlightSetup, backend: str = "auto"):
         self.offset = setup.sphere.center.copy()
         hair_slots = {h.part: k for k, h in enumerate(setup.hair)}
         verts, faces, face_part, normals, uvs, tex_uvs = [], [], [], [], [], []
@@ -147,9 +250,37 @@ class RenderScene:
         self.hair_slot = np.asarray(slot, dtype=np.int16)
         self.face_is_hair = self.part_is_hair[self.face_part]
         self.masks = [h.mask for h in setup.hair]
-        if backend != "embree":
-            raise DependencyError(f"unknown visibility backend '{backend}'; available: embree")
-        self.visibility = EmbreeVisibility(self.vertices, self.faces)
+        if backend not in BACKENDS:
+            raise ParameterError(f"unknown visibility backend '{backend}'; choose one of {', '.join(BACKENDS)}")
+        if backend == "auto":
+            backend = "embree" if embree_available() else "raster"
+        self.visibility = (EmbreeVisibility if backend == "embree" else RasterVisibility)(self.vertices, self.faces)
+
+    def packed_textures(self):
+        """The base colour textures packed for the compiled kernel (see ``kernels.pack_images``), once."""
+        if getattr(self, "_packed_textures", None) is None:
+            from .kernels import pack_images
+
+            self._packed_textures = pack_images(self.textures, 3)
+        return self._packed_textures
+
+    def packed_masks(self):
+        """The hair masks (one per ``setup.hair`` slot) packed for the compiled kernel, once."""
+        if getattr(self, "_packed_masks", None) is None:
+            from .kernels import pack_images
+
+            self._packed_masks = pack_images(self.masks, 1)
+        return self._packed_masks
+
+    def covered_tiles(self, grid: PixelGrid, tile: int = 8) -> np.ndarray | None:
+        """The screen tiles of ``grid`` whose rays may hit the scene ((rows, cols) bool), or None when every
+        ray must be traced (a triangle crosses the eye's plane). Costs one pass over the vertices and faces."""
+        from .kernels import covered_tiles
+
+        tiles = np.zeros((-(-grid.height // tile), -(-grid.width // tile)), dtype=bool)
+        ok = covered_tiles(self.vertices, self.faces, grid.eye, grid.forward, grid.right, grid.up, float(grid.tan_x),
+                           float(grid.tan_y), grid.width, grid.height, tile, tiles)
+        return tiles if ok else None
 
     @property
     def face_count(self) -> int:

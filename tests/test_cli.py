@@ -35,12 +35,23 @@ def test_process_on_the_builtin_demo_writes_everything(tmp_path):
         assert img.size == (128, 128) and img.mode == "RGB"
 
 
+def help_text(*args) -> str:
+    """``kirikomi ARGS --help`` in this process: its stdout (argparse exits 0 after printing)."""
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_info:
+        main([*args, "--help"])
+    assert exit_info.value.code == 0
+    return out.getvalue()
+
+
 def test_every_command_has_help_that_teaches():
-    for cmd in ("process", "demo", "inspect", "fit", "mask", "attach", "preview", "bench"):
-        result = run(cmd, "--help")
-        assert result.returncode == 0
-        assert "usage: kirikomi " + cmd in result.stdout
-    assert "width [e]" in run("process", "--help").stdout
+    for cmd in ("process", "demo", "inspect", "fit", "mask", "attach", "preview", "bench", "bake", "validate"):
+        assert "usage: kirikomi " + cmd in help_text(cmd)
+    assert "width [e]" in help_text("process")
+    assert run("process", "--help").returncode == 0  # and as a real command line
 
 
 def test_demo_fit_inspect_mask_attach_preview_chain(tmp_path):
@@ -158,13 +169,13 @@ def test_options_with_values_do_not_swallow_the_asset(tmp_path):
 
 def test_help_lists_only_options_the_command_takes_and_an_example():
     for cmd in ("demo", "inspect", "fit", "mask"):
-        text = run(cmd, "--help").stdout
+        text = help_text(cmd)
         assert "--set" not in text and "band parameters" not in text, cmd
         assert "example:\n  kirikomi " + cmd in text, cmd
     for cmd in ("process", "attach", "preview", "bake", "validate"):
-        text = run(cmd, "--help").stdout
+        text = help_text(cmd)
         assert "--set" in text and "width [e]" in text and "example:\n  kirikomi " + cmd in text, cmd
-    bench = run("bench", "render", "--help").stdout
+    bench = help_text("bench", "render")
     assert "--sizes" in bench and "--counts" not in bench and "--reference-samples" not in bench
 
 

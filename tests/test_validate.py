@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import io
 import json
 import re
-import subprocess
-import sys
+from dataclasses import dataclass
 
 import jsonschema
 import numpy as np
 import pytest
 from PIL import Image
 
+from kirikomi_assets.cli import main
 from kirikomi_assets.validate import ValidateOptions, measure_sweep, validate_asset
 
 from .conftest import FIXTURES, ROOT
@@ -23,9 +24,19 @@ VALIDATION = FIXTURES / "validation"
 BASELINE = json.loads((ROOT / "tests" / "validation_baseline.json").read_text())
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "validate", *map(str, args)],
-                          capture_output=True, text=True)
+@dataclass
+class Ran:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run(*args) -> Ran:
+    """``kirikomi validate ARGS`` as a user runs it, in this process (the CLI is a thin layer: no subprocess)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["validate", *map(str, args)])
+    return Ran(code, out.getvalue(), err.getvalue())
 
 
 @pytest.fixture(scope="module")

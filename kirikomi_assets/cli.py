@@ -362,6 +362,41 @@ def cmd_validate(args) -> int:
     return exit_code(results, args.strict)
 
 
+def cmd_studio(args) -> int:
+    import signal
+    import threading
+
+    from .studio.server import StudioServer
+    from .studio.session import StudioOptions, StudioSession
+
+    progress = _Progress(args.quiet)
+    progress(f"loading {args.asset}, fitting the sphere, building masks", 0, 2)
+    options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
+                            mask=_mask_options(args))
+    session = StudioSession(args.asset, options)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    server = StudioServer(session, port=args.port,
+                          log=None if args.quiet else lambda line: print(line, file=sys.stderr, flush=True))
+    try:
+        server.start()
+        print(f"studio: {server.url}", flush=True)
+        progress("serving until Ctrl+C (SIGINT) or SIGTERM", 1, 2)
+        if not args.no_browser:
+            import webbrowser
+
+            webbrowser.open(server.url)
+        while not stop.wait(0.25):
+            pass
+    finally:
+        server.stop()
+        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    progress("stopped", 2, 2)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -515,6 +550,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, default=192, metavar="PX", help="sweep image size (192)")
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
+
+    p = add("studio", "live tuning page: the band drawn by WebGL2 while you move the camera or a control",
+            "Load, fit and mask ASSET as process does (.vrm, .glb, .gltf, .usd*, or a kirikomi layer), serve the "
+            "tuning page on 127.0.0.1 and open it in the default browser. The first line on stdout is "
+            "'studio: http://127.0.0.1:PORT/?token=TOKEN'; every request needs the token. The page takes camera=, "
+            "view=, size=, set=name=value and ui=0 in its address. Save writes OUT/kirikomi.usda, OUT/masks/, "
+            "OUT/params.json and the glTF/VRM copy. Serves until SIGINT or SIGTERM, then exits 0.", cmd_studio,
+            "kirikomi studio character.vrm -o tuned --no-browser", params=True)
+    p.add_argument("asset", help="character asset or kirikomi layer")
+    p.add_argument("-o", "--output", default="tuned", metavar="OUT", help="where Save writes (tuned)")
+    p.add_argument("--port", type=int, default=0, metavar="N", help="port on 127.0.0.1 (0: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="only print the address")
+    _add_setup_options(p)
 
     p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "

@@ -1,0 +1,265 @@
+"""One studio session: an asset loaded, fitted and masked as ``process`` does, the page's copy of it, and the
+steps the page asks for (refit, live checks, save), each through the library functions ``process`` uses.
+
+The page draws the glTF copy that carries the ``KIRIKOMI_hair_highlight`` extension: for glTF/VRM sources
+the same copy ``process`` writes (:func:`~kirikomi_assets.pipeline.attach_gltf`), for USD sources and
+kirikomi layers a GLB converted from the loaded character (one mesh per part, the hair's mask UVs as
+``TEXCOORD_0``). Band parameters and the sphere change live in the page; the page sends them with every
+request that needs them (``settings``: ``{"params": {...}, "sphere": {"center": [x, y, z], "radius": r}}``,
+world space of the asset), and the session checks them before it uses them.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError, ParameterError
+from ..highlight import HighlightParams
+from ..masks import MaskOptions
+from ..parameters import check_params_dict, table
+from ..pipeline import GLTF_FORMATS, FitOptions, attach, attach_gltf, build_setup, load_setup, write_masks
+from ..setup import HighlightSetup, Sphere
+
+#: what the validator's live checks sweep (its default) at a size that answers within seconds
+LIVE_CHECK_SIZE = 128
+
+
+@dataclass(frozen=True)
+class StudioOptions:
+    """Options of a studio session.
+
+    Attributes:
+        out_dir: where Save writes (``kirikomi.usda``, ``masks/``, ``params.json``, the glTF/VRM copy).
+        overrides: band parameters to start from (``--params``/``--set``), names or thesis symbols.
+        fit: detection overrides (``--hair``, ``--exclude``, ``--sphere`` ...).
+        mask: mask options.
+        live_check_size: image size of the live checks' sweep.
+    """
+
+    out_dir: Path = Path("tuned")
+    overrides: dict = field(default_factory=dict)
+    fit: FitOptions = field(default_factory=FitOptions)
+    mask: MaskOptions = field(default_factory=MaskOptions)
+    live_check_size: int = LIVE_CHECK_SIZE
+
+
+def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != length or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value):
+        raise ParameterError(f"{where} must be {length} finite numbers, got {value!r}")
+    return np.asarray(value, dtype=np.float64)
+
+
+class StudioSession:
+    """The asset, its setup, and the page's copy of it. Thread-safe: the server calls it from its threads."""
+
+    def __init__(self, asset: str | os.PathLike, options: StudioOptions | None = None):
+        self.options = options or StudioOptions()
+        self.asset = Path(asset)
+        if not self.asset.is_file():
+            raise InputError(f"{self.asset}: no such file")
+        self._lock = threading.RLock()
+        self._work = Path(tempfile.mkdtemp(prefix="kirikomi-studio-"))
+        self.character, self.setup, self.fit = load_setup(self.asset, None, self.options.overrides or None,
+                                                          self.options.fit, self.options.mask)
+        self.is_layer = self.fit is None
+        self.fitted_sphere = self.setup.sphere
+        self.hair_override: tuple[str, ...] = tuple(self.options.fit.hair)
+        self.exclude_override: tuple[str, ...] = tuple(self.options.fit.exclude)
+        self.version = 0
+        self.model_bytes = b""
+        self.model_name = ""
+        self._build_model()
+
+    # ------------------------------------------------------------------------------------------------
+    def close(self) -> None:
+        shutil.rmtree(self._work, ignore_errors=True)
+
+    @property
+    def converted(self) -> bool:
+        """True when the page draws a GLB converted from a USD source rather than the source's own copy."""
+        return self.character.format not in GLTF_FORMATS
+
+    def _build_model(self) -> None:
+        """The GLB (or VRM) the page loads: the source's copy with the extension, or a converted one."""
+        out = self._work / f"model{self.version}"
+        out.mkdir()
+        write_masks(self.setup, out)
+        if not self.converted:
+            name = attach_gltf(self.character, self.setup, out)
+        else:
+            from ..io.gltf import write_glb
+
+            character = copy.copy(self.character)
+            character.parts = [copy.copy(p) for p in self.character.parts]
+            hair = {h.part: h for h in self.setup.hair}
+            for k, part in enumerate(character.parts):
+                part.gltf_primitive = (k, 0)  # write_glb writes one mesh per part, in order
+                part.source_faces = None
+                part.unwrap_vmapping = None
+                if part.name in hair:
+                    part.uvs = hair[part.name].uvs  # the mask's layout becomes the part's own TEXCOORD_0
+            glb = write_glb(character, out / "converted.glb")
+            character.source = str(glb)
+            character.format = "gltf"
+            setup = replace(self.setup, hair=[replace(h, uv_source="source") for h in self.setup.hair])
+            name = attach_gltf(character, setup, out)
+        self.model_bytes = (out / name).read_bytes()
+        self.model_name = "model.vrm" if name.endswith(".vrm") else "model.glb"
+        shutil.rmtree(out, ignore_errors=True)
+
+    # ------------------------------------------------------------------------------------------------
+    def state(self) -> dict:
+        """What the page starts from: the parameter table, the setup, the parts and their roles."""
+        with self._lock:
+            setup = self.setup
+            hair = {h.part for h in setup.hair}
+            parts = []
+            for part in self.character.parts:
+                role = "hair" if part.name in hair else ("head" if part.name in setup.head_parts else "other")
+                parts.append({"name": part.name, "path": part.path, "role": role, "triangles": int(len(part.faces)),
+                              "excluded": part.name in self.exclude_override,
+                              "gltf": None if self.converted or part.gltf_primitive is None
+                              else list(part.gltf_primitive)})
+            if self.converted:
+                for k, entry in enumerate(parts):
+                    entry["gltf"] = [k, 0]
+            return {
+                "version": self.version,
+                "source": self.asset.name,
+                "format": self.character.format,
+                "is_layer": self.is_layer,
+                "out_dir": str(self.options.out_dir),
+                "model": f"/asset/{self.model_name}?v={self.version}",
+                "parameters": table(),
+                "params": setup.params.to_dict(),
+                "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
+                "fitted_sphere": {"center": self.fitted_sphere.center.tolist(), "radius": self.fitted_sphere.radius},
+                "frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist(),
+                          "side": setup.frame.side.tolist()},
+                "world_up": setup.world_up.tolist(),
+                "parts": parts,
+                "hair_override": list(self.hair_override),
+                "exclude_override": list(self.exclude_override),
+                "fit_method": self.fit.method if self.fit else "read from the layer",
+            }
+
+    # ------------------------------------------------------------------------------------------------
+    def settings_setup(self, settings: Any, where: str = "request") -> HighlightSetup:
+        """The session's setup with the page's parameters and sphere: checked against the parameter schema
+        and the sphere's rules, or :class:`ParameterError` naming the field (nothing is changed)."""
+        if not isinstance(settings, dict):
+            raise ParameterError(f"{where}: expected a JSON object with 'params' and 'sphere'")
+        unknown = set(settings) - {"params", "sphere"}
+        if unknown:
+            raise ParameterError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}; expected params, sphere")
+        with self._lock:
+            setup = self.setup
+            params = setup.params
+            if "params" in settings:
+                values = check_params_dict(settings["params"], f"{where} 'params'")
+                params = HighlightParams.from_dict(values, base=params)
+            sphere = setup.sphere
+            if "sphere" in settings:
+                s = settings["sphere"]
+                if not isinstance(s, dict) or set(s) != {"center", "radius"}:
+                    raise ParameterError(f"{where}: 'sphere' must be {{\"center\": [x, y, z], \"radius\": r}}")
+                center = _vector(s["center"], f"{where} 'sphere.center'")
+                radius = s["radius"]
+                if not isinstance(radius, (int, float)) or isinstance(radius, bool):
+                    raise ParameterError(f"{where}: 'sphere.radius' must be a number, got {radius!r}")
+                sphere = Sphere(center=center, radius=float(radius))
+            return replace(setup, params=params, sphere=sphere)
+
+    def refit(self, hair: list[str], exclude: list[str]) -> dict:
+        """Detect and fit again with parts marked hair (``--hair``) or excluded (``--exclude``); the sphere
+        goes back to the new fit. Returns the new state (its model has a new version)."""
+        known = {p.name for p in self.character.parts}
+        for name in [*hair, *exclude]:
+            if not isinstance(name, str) or name not in known:
+                raise ParameterError(f"refit: unknown part {name!r}; parts: {', '.join(sorted(known))}")
+        with self._lock:
+            fit_options = replace(self.options.fit, hair=tuple(hair), exclude=tuple(exclude), sphere=None)
+            character = self._fresh_character()
+            fit, setup = build_setup(character, self.setup.params, fit_options, self.options.mask)
+            self.character, self.setup, self.fit = character, setup, fit
+            self.fitted_sphere = setup.sphere
+            self.hair_override, self.exclude_override = tuple(hair), tuple(exclude)
+            self.version += 1
+            self._build_model()
+            return self.state()
+
+    def _fresh_character(self):
+        """The asset loaded again (detection splits and unwraps parts in place, so a refit starts over)."""
+        if self.is_layer:
+            from ..io.usd import read_usd
+
+            return read_usd(self.asset)
+        from ..pipeline import load_character
+
+        return load_character(self.asset)
+
+    def pick(self, mesh: Any, primitive: Any, face: Any) -> str:
+        """The part drawn by triangle ``face`` of glTF primitive (``mesh``, ``primitive``) of the page's model."""
+        for name, value in (("mesh", mesh), ("primitive", primitive), ("face", face)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ParameterError(f"pick: '{name}' must be an integer >= 0, got {value!r}")
+        with self._lock:
+            if self.converted:
+                if mesh >= len(self.character.parts) or primitive != 0:
+                    raise ParameterError(f"pick: the model has no primitive ({mesh}, {primitive})")
+                return self.character.parts[mesh].name
+            candidates = [p for p in self.character.parts if p.gltf_primitive == (mesh, primitive)]
+            for part in candidates:
+                if face in set(part.triangle_ids().tolist()):
+                    return part.name
+            if candidates:
+                return candidates[0].name
+            raise ParameterError(f"pick: no part is drawn by primitive ({mesh}, {primitive})")
+
+    # ------------------------------------------------------------------------------------------------
+    def validate(self, settings: Any) -> dict:
+        """The validator's rules over its default sweep for these settings (in memory, nothing written)."""
+        from ..validate import ValidateOptions, validate_setup
+
+        setup = self.settings_setup(settings)
+        with self._lock:
+            character = self.character
+        result = validate_setup(character, setup, ValidateOptions(size=self.options.live_check_size,
+                                                                  keep_images=False),
+                                path=self.asset.name, is_layer=self.is_layer)
+        failing = sorted({v for f in result["findings"] if f["severity"] in ("error", "warning")
+                          for v in f.get("views", [])})
+        return {"status": result["status"], "findings": result["findings"], "failing_views": failing,
+                "views": [{k: v.get(k) for k in ("name", "yaw", "pitch", "length", "position", "band_pixels")}
+                          for v in result["views"]]}
+
+    def save(self, settings: Any) -> dict:
+        """Write OUT/kirikomi.usda (+ geometry, masks), OUT/params.json and the glTF/VRM copy, staged and
+        renamed into place as ``process`` writes them. Returns the files written, relative to OUT."""
+        from ..files import staged_directory, write_text_atomic
+
+        setup = self.settings_setup(settings)
+        out = Path(self.options.out_dir)
+        with self._lock:
+            character = self.character
+            with staged_directory(out) as stage:
+                files = attach(character, setup, stage / "kirikomi.usda")
+                if not self.converted:
+                    files["gltf"] = attach_gltf(character, setup, stage)
+                params = setup.params.to_dict()
+                check_params_dict(params, "params.json")  # what is written is valid against the schema
+                write_text_atomic(stage / "params.json", json.dumps(params, indent=2) + "\n")
+                files["params"] = "params.json"
+            self.setup = setup
+        return {"out_dir": str(out), "files": files}

@@ -1,0 +1,725 @@
+// The kirikomi studio page: the character shaded as `kirikomi preview` shades it, the band drawn live by the
+// shader of kirikomi_highlight.js (the same module an integrator uses), controls built from the package's
+// parameter table, and the server's refit / live checks / save.
+//
+// Contract (README "Studio"): URL parameters camera= (the --camera syntax) or view=, size=N, set=name=value
+// (repeatable), ui=0; the canvas is #kirikomi-view; once the frame for those settings is drawn,
+// document.documentElement.dataset.kirikomiReady = "1".
+import * as THREE from 'three';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+import { VRMLoaderPlugin } from '@pixiv/three-vrm';
+import { KirikomiHighlightPlugin, BACKGROUND, linearToSrgb, headFrame } from './kirikomi_highlight.js';
+
+const query = new URLSearchParams(location.search);
+const TOKEN = query.get('token') || '';
+const SHOW_UI = query.get('ui') !== '0';
+const THESIS_VIEWS = { front: [0, 0], face_up: [0, -30], face_down: [0, 30], side: [90, 0], diagonal: [45, 0] };
+const EXTRA_VIEWS = { back: [180, 0], top: [0, 89] };
+const FOV = 30;
+
+const canvas = document.getElementById('kirikomi-view');
+const statusLine = document.getElementById('status');
+const renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: true, alpha: false });
+renderer.setPixelRatio(1);
+renderer.outputColorSpace = THREE.SRGBColorSpace;
+renderer.setClearColor(new THREE.Color().setRGB(...BACKGROUND.map(linearToSrgb), THREE.SRGBColorSpace));
+const scene = new THREE.Scene();
+const camera = new THREE.PerspectiveCamera(FOV, 1, 0.01, 100);
+const controls = new OrbitControls(camera, canvas);
+controls.enableDamping = false;
+controls.addEventListener('change', () => { if (!applyingCamera) { sweepBox && (sweepBox.checked = false); } requestRender(); });
+
+let state = null;           // the server's /api/state
+let spec = {};              // parameter table by name
+let band = null;            // KirikomiHighlight of the loaded model
+let gltf = null;
+let model = null;           // the loaded scene root
+let mixer = null;
+let clips = [];
+let playing = false;
+let procedural = false;
+let animTime = 0;
+let settings = null;        // {params, sphere: {center, radius}}: what the page shows
+let history = [];
+let future = [];
+let applyingCamera = false;
+let sweepBox = null;
+let sphereOverlay = null;
+let overlayUntil = 0;
+let pickMode = '';
+let marks = { hair: new Set(), exclude: new Set() };
+let checkTimer = null;
+let needsRender = true;
+let lastFrame = performance.now();
+
+const api = async (path, body) => {
+  const response = await fetch(path, {
+    method: body === undefined ? 'GET' : 'POST',
+    headers: { 'X-Kirikomi-Token': TOKEN, ...(body === undefined ? {} : { 'Content-Type': 'application/json' }) },
+    body: body === undefined ? undefined : JSON.stringify(body),
+  });
+  const data = await response.json();
+  if (!response.ok) throw new Error(data.error || `${response.status}`);
+  return data;
+};
+
+function setStatus(text) { statusLine.textContent = text; }
+function requestRender() { needsRender = true; }
+const clone = (v) => JSON.parse(JSON.stringify(v));
+
+// ------------------------------------------------------------------------------------------------
+// cameras: the reference renderer's named views and --camera syntax
+// ------------------------------------------------------------------------------------------------
+function restFrame() {
+  const f = headFrame(state.frame.up, state.frame.forward);
+  const g = [f.up[1] * f.forward[2] - f.up[2] * f.forward[1], f.up[2] * f.forward[0] - f.up[0] * f.forward[2],
+    f.up[0] * f.forward[1] - f.up[1] * f.forward[0]];
+  return { up: f.up, forward: f.forward, side: g };
+}
+
+/** render/camera.py orbit_camera: yaw from B towards G, pitch along A, framing 1.75 radii in half the height. */
+function orbitCamera(yaw, pitch, sphere = settings.sphere, fov = FOV) {
+  const fr = restFrame();
+  const dist = 1.75 * sphere.radius / Math.sin(THREE.MathUtils.degToRad(fov) / 2);
+  const y = THREE.MathUtils.degToRad(yaw);
+  const p = THREE.MathUtils.degToRad(pitch);
+  const horizontal = [0, 1, 2].map((k) => Math.cos(y) * fr.forward[k] + Math.sin(y) * fr.side[k]);
+  const direction = [0, 1, 2].map((k) => Math.cos(p) * horizontal[k] + Math.sin(p) * fr.up[k]);
+  const up = [0, 1, 2].map((k) => -Math.sin(p) * horizontal[k] + Math.cos(p) * fr.up[k]);
+  const c = sphere.center;
+  return { eye: [0, 1, 2].map((k) => c[k] + dist * direction[k]), target: [...c], up, fov };
+}
+
+/** render/camera.py parse_camera: "eye=x,y,z target=x,y,z [up=x,y,z] [fov=deg]". */
+function parseCamera(text) {
+  const out = { up: state.world_up, fov: FOV };
+  for (const item of text.trim().split(/\s+/)) {
+    const [key, value] = [item.slice(0, item.indexOf('=')), item.slice(item.indexOf('=') + 1)];
+    if (['eye', 'target', 'up'].includes(key)) {
+      const v = value.split(',').map(Number);
+      if (v.length !== 3 || v.some((x) => !Number.isFinite(x))) throw new Error(`camera ${key}='${value}' is not x,y,z`);
+      out[key] = v;
+    } else if (key === 'fov') {
+      out.fov = Number(value);
+    } else if (key !== 'name') {
+      throw new Error(`camera takes eye=, target=, up=, fov=; got '${item}'`);
+    }
+  }
+  if (!out.eye || !out.target) throw new Error('camera needs eye=x,y,z and target=x,y,z');
+  return out;
+}
+
+function applyCamera(cam) {
+  applyingCamera = true;
+  camera.fov = cam.fov;
+  camera.position.set(...cam.eye);
+  camera.up.set(...cam.up);
+  controls.target.set(...cam.target);
+  camera.lookAt(controls.target);
+  const dist = camera.position.distanceTo(controls.target);
+  camera.near = Math.max(dist * 0.01, 1e-6);
+  camera.far = dist * 100 + 10 * settings.sphere.radius;
+  camera.updateProjectionMatrix();
+  controls.update();
+  // OrbitControls keeps its own up: restore the camera's exact look-at basis after its update
+  camera.up.set(...cam.up);
+  camera.position.set(...cam.eye);
+  camera.lookAt(controls.target);
+  camera.updateMatrixWorld();
+  applyingCamera = false;
+  requestRender();
+}
+
+function showView(name) {
+  const [yaw, pitch] = { ...THESIS_VIEWS, ...EXTRA_VIEWS }[name];
+  applyCamera(orbitCamera(yaw, pitch));
+}
+
+// ------------------------------------------------------------------------------------------------
+// loading
+// ------------------------------------------------------------------------------------------------
+async function loadModel() {
+  const loader = new GLTFLoader();
+  loader.register((parser) => new KirikomiHighlightPlugin(parser));
+  const isVrm = state.model.includes('.vrm');
+  if (isVrm) loader.register((parser) => new VRMLoaderPlugin(parser));
+  try {
+    return await loader.loadAsync(state.model);
+  } catch (error) {
+    if (!isVrm) throw error;
+    // a VRM three-vrm cannot read (old or minimal meta) is still a glTF: draw it as one
+    const plain = new GLTFLoader();
+    plain.register((parser) => new KirikomiHighlightPlugin(parser));
+    return await plain.loadAsync(state.model);
+  }
+}
+
+async function installModel() {
+  if (model) scene.remove(model);
+  gltf = await loadModel();
+  model = gltf.scene;
+  band = gltf.userData.kirikomi;
+  if (!band) throw new Error('the model has no KIRIKOMI_hair_highlight extension');
+  scene.add(model);
+  model.updateMatrixWorld(true);
+  band.captureRest();
+  band.usePreviewShading(model);
+  mixer = null;
+  clips = gltf.animations || [];
+  if (clips.length) mixer = new THREE.AnimationMixer(model);
+  procedural = false;
+  buildAnimationControls();
+  band.setSphere(settings.sphere.center, settings.sphere.radius);
+  band.setParams(settings.params, settings.params.effects);
+  buildSphereOverlay();
+}
+
+// ------------------------------------------------------------------------------------------------
+// settings, undo and redo
+// ------------------------------------------------------------------------------------------------
+function applySettings() {
+  band.setParams(settings.params, settings.params.effects);
+  band.setSphere(settings.sphere.center, settings.sphere.radius);
+  updateSphereOverlay();
+  refreshControls();
+  requestRender();
+}
+
+/** Commit the current settings as one undo step (called when a drag or an edit ends). */
+function commit() {
+  const last = history[history.length - 1];
+  if (last && JSON.stringify(last) === JSON.stringify(settings)) return;
+  history.push(clone(settings));
+  future = [];
+  updateUndoButtons();
+  scheduleCheck();
+}
+
+function undo() {
+  if (history.length < 2) return;
+  future.push(history.pop());
+  settings = clone(history[history.length - 1]);
+  applySettings();
+  updateUndoButtons();
+}
+
+function redo() {
+  if (!future.length) return;
+  history.push(future.pop());
+  settings = clone(history[history.length - 1]);
+  applySettings();
+  updateUndoButtons();
+}
+
+function updateUndoButtons() {
+  if (!SHOW_UI) return;
+  document.getElementById('undo').disabled = history.length < 2;
+  document.getElementById('redo').disabled = !future.length;
+}
+
+// ------------------------------------------------------------------------------------------------
+// controls built from the parameter table
+// ------------------------------------------------------------------------------------------------
+const refreshers = [];
+function refreshControls() { for (const r of refreshers) r(); }
+
+function decimals(step) { return Math.max(0, Math.ceil(-Math.log10(step))); }
+
+function numberControl(parent, { id, label, symbol, help, min, max, step, get, set, reset }) {
+  const row = document.createElement('div');
+  row.className = 'param';
+  row.innerHTML = `<label for="${id}" title="${help}">${label}${symbol ? `<span class="sym">${symbol}</span>` : ''}</label>`
+    + `<input type="range" id="${id}" min="${min}" max="${max}" step="${step}">`
+    + `<input type="number" id="${id}-value" min="${min}" max="${max}" step="${step}">`
+    + `<button class="reset" title="reset to the default">↺</button><div class="help">${help}</div>`;
+  parent.appendChild(row);
+  const slider = row.querySelector('input[type=range]');
+  const field = row.querySelector('input[type=number]');
+  const show = () => { const v = get(); slider.value = v; field.value = Number(v).toFixed(decimals(step)); };
+  slider.addEventListener('input', () => { set(Number(slider.value)); field.value = Number(slider.value).toFixed(decimals(step)); requestRender(); });
+  slider.addEventListener('change', commit);
+  field.addEventListener('change', () => {
+    const v = Number(field.value);
+    if (Number.isFinite(v)) { set(Math.min(Math.max(v, min), max)); show(); requestRender(); commit(); }
+  });
+  row.querySelector('.reset').addEventListener('click', () => { reset(); show(); requestRender(); commit(); });
+  refreshers.push(show);
+  show();
+  return slider;
+}
+
+function buildParamControls() {
+  const box = document.getElementById('params');
+  box.innerHTML = '';
+  for (const p of state.parameters) {
+    if (p.kind === 'number') {
+      const [lo, hi] = p.ui_range || [p.minimum, p.maximum];
+      numberControl(box, {
+        id: `param-${p.name}`, label: p.name, symbol: p.symbol, min: lo, max: hi, step: p.ui_step,
+        help: `${p.help}${p.equation ? ` (eq ${p.equation})` : ''}; range ${p.minimum ?? '−∞'}…${p.maximum ?? '∞'}, default ${p.default}`,
+        get: () => settings.params[p.name],
+        set: (v) => { settings.params[p.name] = limitsRule(p.name, v); band.setParams(settings.params); },
+        reset: () => { settings.params[p.name] = p.default; band.setParams(settings.params); },
+      });
+    } else if (p.kind === 'choice') {
+      const row = document.createElement('div');
+      row.className = 'param';
+      row.innerHTML = `<label for="param-${p.name}" title="${p.help}">${p.name}</label><select id="param-${p.name}">`
+        + p.choices.map((c) => `<option value="${c}">${c}</option>`).join('') + `</select><button class="reset" title="reset to the default">↺</button><div class="help">${p.help}</div>`;
+      box.appendChild(row);
+      const select = row.querySelector('select');
+      select.addEventListener('change', () => { settings.params[p.name] = select.value; band.setParams(settings.params); requestRender(); commit(); });
+      row.querySelector('.reset').addEventListener('click', () => { settings.params[p.name] = p.default; band.setParams(settings.params); refreshControls(); requestRender(); commit(); });
+      refreshers.push(() => { select.value = settings.params[p.name]; });
+    } else if (p.kind === 'names') {
+      const row = document.createElement('div');
+      row.className = 'param';
+      const known = p.default;
+      row.innerHTML = `<label title="${p.help}">${p.name}</label><div style="grid-column: 2 / span 3">`
+        + known.map((c) => `<label><input type="checkbox" value="${c}"> ${c}</label> `).join('') + `</div><div class="help">${p.help}</div>`;
+      box.appendChild(row);
+      const boxes = [...row.querySelectorAll('input')];
+      for (const b of boxes) {
+        b.addEventListener('change', () => {
+          settings.params.effects = boxes.filter((x) => x.checked).map((x) => x.value);
+          band.setParams(settings.params, settings.params.effects); requestRender(); commit();
+        });
+      }
+      refreshers.push(() => { for (const b of boxes) b.checked = settings.params.effects.includes(b.value); });
+    } else if (p.kind === 'color') {
+      buildColorControl(p);
+    }
+  }
+}
+
+/** The one rule across parameters (parameters._check_limits): j <= i, kept while dragging either. */
+function limitsRule(name, value) {
+  if (name === 'upper_limit') return Math.max(value, settings.params.lower_limit);
+  if (name === 'lower_limit') return Math.min(value, settings.params.upper_limit);
+  return value;
+}
+
+// colour circle: hue and saturation on a disc, value on a slider, a hex field (sRGB); the band colour is linear
+function hsvToRgb(h, s, v) {
+  const f = (n) => { const k = (n + h / 60) % 6; return v - v * s * Math.max(0, Math.min(k, 4 - k, 1)); };
+  return [f(5), f(3), f(1)];
+}
+function rgbToHsv([r, g, b]) {
+  const max = Math.max(r, g, b); const min = Math.min(r, g, b); const d = max - min;
+  let h = 0;
+  if (d > 0) h = max === r ? 60 * (((g - b) / d) % 6) : max === g ? 60 * ((b - r) / d + 2) : 60 * ((r - g) / d + 4);
+  return [(h + 360) % 360, max > 0 ? d / max : 0, max];
+}
+const srgbToLinear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
+const toHex = (linear) => '#' + linear.map((c) => Math.round(linearToSrgb(c) * 255).toString(16).padStart(2, '0')).join('');
+
+function buildColorControl(p) {
+  const box = document.getElementById('color-control');
+  const size = 120;
+  box.innerHTML = `<div class="param"><label title="${p.help}">color</label><span class="note" style="grid-column: 2 / span 3">${p.help}</span></div>`
+    + `<div class="color"><canvas id="color-wheel" width="${size}" height="${size}" title="hue (angle) and saturation (radius)"></canvas>`
+    + `<div><div class="swatch" id="color-swatch"></div><div class="row">value <input type="range" id="color-value" min="0" max="1" step="0.005"></div>`
+    + `<div class="row">hex (sRGB) <input type="text" id="color-hex" maxlength="7" spellcheck="false"></div>`
+    + `<button class="reset" id="color-reset">↺ default</button></div></div>`;
+  const wheel = box.querySelector('#color-wheel');
+  const ctx = wheel.getContext('2d');
+  const valueSlider = box.querySelector('#color-value');
+  const hex = box.querySelector('#color-hex');
+  const swatch = box.querySelector('#color-swatch');
+  let hsv = rgbToHsv(settings.params.color.map(linearToSrgb));
+  const draw = () => {
+    const img = ctx.createImageData(size, size);
+    for (let y = 0; y < size; y++) {
+      for (let x = 0; x < size; x++) {
+        const dx = (x + 0.5) / size * 2 - 1; const dy = (y + 0.5) / size * 2 - 1;
+        const r = Math.hypot(dx, dy);
+        const i = (y * size + x) * 4;
+        if (r > 1) { img.data[i + 3] = 0; continue; }
+        const rgb = hsvToRgb((Math.atan2(dy, dx) * 180 / Math.PI + 360) % 360, r, hsv[2]);
+        img.data[i] = rgb[0] * 255; img.data[i + 1] = rgb[1] * 255; img.data[i + 2] = rgb[2] * 255; img.data[i + 3] = 255;
+      }
+    }
+    ctx.putImageData(img, 0, 0);
+    const a = hsv[0] * Math.PI / 180;
+    ctx.beginPath();
+    ctx.arc((1 + Math.cos(a) * hsv[1]) * size / 2, (1 + Math.sin(a) * hsv[1]) * size / 2, 5, 0, 2 * Math.PI);
+    ctx.strokeStyle = hsv[2] > 0.5 ? '#000' : '#fff';
+    ctx.lineWidth = 2;
+    ctx.stroke();
+  };
+  const setFromHsv = () => {
+    settings.params.color = hsvToRgb(...hsv).map(srgbToLinear);
+    band.setParams(settings.params);
+    show(false);
+    requestRender();
+  };
+  const show = (fromSettings = true) => {
+    if (fromSettings) hsv = rgbToHsv(settings.params.color.map(linearToSrgb));
+    valueSlider.value = hsv[2];
+    hex.value = toHex(settings.params.color);
+    swatch.style.background = hex.value;
+    draw();
+  };
+  let dragging = false;
+  const pick = (event) => {
+    const rect = wheel.getBoundingClientRect();
+    const dx = (event.clientX - rect.left) / rect.width * 2 - 1;
+    const dy = (event.clientY - rect.top) / rect.height * 2 - 1;
+    hsv = [(Math.atan2(dy, dx) * 180 / Math.PI + 360) % 360, Math.min(Math.hypot(dx, dy), 1), hsv[2]];
+    setFromHsv();
+  };
+  wheel.addEventListener('pointerdown', (e) => { dragging = true; wheel.setPointerCapture(e.pointerId); pick(e); });
+  wheel.addEventListener('pointermove', (e) => { if (dragging) pick(e); });
+  wheel.addEventListener('pointerup', () => { dragging = false; commit(); });
+  valueSlider.addEventListener('input', () => { hsv[2] = Number(valueSlider.value); setFromHsv(); });
+  valueSlider.addEventListener('change', commit);
+  hex.addEventListener('change', () => {
+    if (!/^#[0-9a-fA-F]{6}$/.test(hex.value)) { show(); return; }
+    settings.params.color = [1, 3, 5].map((k) => srgbToLinear(parseInt(hex.value.slice(k, k + 2), 16) / 255));
+    band.setParams(settings.params); show(); requestRender(); commit();
+  });
+  box.querySelector('#color-reset').addEventListener('click', () => {
+    settings.params.color = [...p.default]; band.setParams(settings.params); show(); requestRender(); commit();
+  });
+  refreshers.push(() => show(true));
+  show();
+}
+
+// sphere: centre as offsets along G, A, B from the fitted centre (world units), radius
+function buildSphereControls() {
+  const box = document.getElementById('sphere');
+  box.innerHTML = '';
+  const fitted = state.fitted_sphere;
+  const r = fitted.radius;
+  const axes = [['side', 'G', 'centre along G = A × B (the head\'s side)'], ['up', 'A', 'centre along A (head up)'],
+    ['forward', 'B', 'centre along B (head forward)']];
+  const fr = restFrame();
+  const offset = (axis) => [0, 1, 2].reduce((s, k) => s + (settings.sphere.center[k] - fitted.center[k]) * fr[axis][k], 0);
+  const step = Number((r / 200).toPrecision(1));
+  for (const [axis, symbol, help] of axes) {
+    numberControl(box, {
+      id: `sphere-${axis}`, label: 'centre', symbol, help: `${help}, world units from the fitted centre`,
+      min: -r, max: r, step, get: () => offset(axis),
+      set: (v) => {
+        const d = v - offset(axis);
+        settings.sphere.center = settings.sphere.center.map((c, k) => c + d * fr[axis][k]);
+        band.setSphere(settings.sphere.center, settings.sphere.radius);
+        showOverlayBriefly();
+      },
+      reset: () => {
+        const d = -offset(axis);
+        settings.sphere.center = settings.sphere.center.map((c, k) => c + d * fr[axis][k]);
+        band.setSphere(settings.sphere.center, settings.sphere.radius);
+      },
+    });
+  }
+  numberControl(box, {
+    id: 'sphere-radius', label: 'radius', symbol: '', help: 'the highlight sphere\'s radius, world units of the asset',
+    min: r * 0.5, max: r * 1.6, step, get: () => settings.sphere.radius,
+    set: (v) => { settings.sphere.radius = v; band.setSphere(settings.sphere.center, v); showOverlayBriefly(); },
+    reset: () => { settings.sphere.radius = r; band.setSphere(settings.sphere.center, r); },
+  });
+}
+
+function buildSphereOverlay() {
+  if (sphereOverlay) scene.remove(sphereOverlay);
+  const geometry = new THREE.WireframeGeometry(new THREE.SphereGeometry(1, 24, 16));
+  sphereOverlay = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ color: 0xffd24a, transparent: true, opacity: 0.55, depthTest: false }));
+  sphereOverlay.visible = false;
+  sphereOverlay.renderOrder = 10;
+  scene.add(sphereOverlay);
+  updateSphereOverlay();
+}
+
+function updateSphereOverlay() {
+  if (!sphereOverlay || !band) return;
+  const posed = band.posed();
+  sphereOverlay.position.set(...posed.center);
+  sphereOverlay.scale.setScalar(posed.radius);
+  const f = posed.frame;
+  const g = new THREE.Vector3(...f.up).cross(new THREE.Vector3(...f.forward));
+  sphereOverlay.quaternion.setFromRotationMatrix(new THREE.Matrix4().makeBasis(g, new THREE.Vector3(...f.up), new THREE.Vector3(...f.forward)));
+  const always = SHOW_UI && document.getElementById('show-sphere').checked;
+  sphereOverlay.visible = always || performance.now() < overlayUntil;
+}
+
+function showOverlayBriefly() { overlayUntil = performance.now() + 1500; }
+
+// ------------------------------------------------------------------------------------------------
+// animation: the asset's clips, else a procedural head turn and nod about the sphere centre
+// ------------------------------------------------------------------------------------------------
+function buildAnimationControls() {
+  if (!SHOW_UI) return;
+  const select = document.getElementById('clip');
+  select.innerHTML = clips.map((c, k) => `<option value="${k}">${c.name || `clip ${k}`} (${c.duration.toFixed(2)} s)</option>`).join('')
+    + '<option value="procedural">procedural head turn and nod</option>';
+  select.value = clips.length ? '0' : 'procedural';
+  const time = document.getElementById('time');
+  time.max = clips.length ? clips[0].duration : 8;
+  select.onchange = () => { setTime(0); time.max = select.value === 'procedural' ? 8 : clips[Number(select.value)].duration; };
+}
+
+function currentClip() {
+  if (!SHOW_UI) return clips.length ? 0 : 'procedural';
+  const v = document.getElementById('clip').value;
+  return v === 'procedural' ? 'procedural' : Number(v);
+}
+
+function setTime(t) {
+  animTime = t;
+  const which = currentClip();
+  if (which === 'procedural') {
+    procedural = true;
+    if (mixer) mixer.stopAllAction();
+    const c = new THREE.Vector3(...state.fitted_sphere.center);
+    const fr = restFrame();
+    const yaw = THREE.MathUtils.degToRad(25) * Math.sin(2 * Math.PI * t / 4);
+    const nod = THREE.MathUtils.degToRad(12) * Math.sin(2 * Math.PI * t / 2.7);
+    const m = new THREE.Matrix4().makeTranslation(c.x, c.y, c.z)
+      .multiply(new THREE.Matrix4().makeRotationAxis(new THREE.Vector3(...fr.up), yaw))
+      .multiply(new THREE.Matrix4().makeRotationAxis(new THREE.Vector3(...fr.side), nod))
+      .multiply(new THREE.Matrix4().makeTranslation(-c.x, -c.y, -c.z));
+    model.matrixAutoUpdate = false;
+    model.matrix.copy(m);
+  } else {
+    if (procedural) { model.matrixAutoUpdate = true; model.position.set(0, 0, 0); model.quaternion.identity(); model.scale.set(1, 1, 1); procedural = false; }
+    mixer.stopAllAction();
+    const action = mixer.clipAction(clips[which]);
+    action.play();
+    mixer.setTime(t);
+  }
+  model.updateMatrixWorld(true);
+  if (SHOW_UI) {
+    document.getElementById('time').value = t;
+    document.getElementById('time-readout').textContent = `${t.toFixed(2)} s`;
+  }
+  requestRender();
+}
+
+// ------------------------------------------------------------------------------------------------
+// parts: click to mark hair or excluded, then refit on the server
+// ------------------------------------------------------------------------------------------------
+function buildParts() {
+  const list = document.getElementById('parts');
+  list.innerHTML = '';
+  for (const p of state.parts) {
+    const li = document.createElement('li');
+    const role = marks.exclude.has(p.name) ? 'excluded' : (marks.hair.has(p.name) || p.role === 'hair' ? 'hair' : p.role);
+    li.className = role + (marks.hair.has(p.name) || marks.exclude.has(p.name) ? ' marked' : '');
+    li.dataset.part = p.name;
+    li.innerHTML = `<span>${p.name}</span><span class="note">${role} · ${p.triangles} tris</span>`;
+    li.title = 'click to cycle: marked hair / marked excluded / unmarked';
+    li.addEventListener('click', () => {
+      if (marks.hair.has(p.name)) { marks.hair.delete(p.name); marks.exclude.add(p.name); } else if (marks.exclude.has(p.name)) { marks.exclude.delete(p.name); } else { marks.hair.add(p.name); }
+      buildParts();
+    });
+    list.appendChild(li);
+  }
+}
+
+const raycaster = new THREE.Raycaster();
+let downAt = null;
+canvas.addEventListener('pointerdown', (e) => { downAt = [e.clientX, e.clientY]; });
+canvas.addEventListener('pointerup', async (e) => {
+  if (!pickMode || !downAt || Math.hypot(e.clientX - downAt[0], e.clientY - downAt[1]) > 4) return;
+  const rect = canvas.getBoundingClientRect();
+  const ndc = new THREE.Vector2((e.clientX - rect.left) / rect.width * 2 - 1, 1 - (e.clientY - rect.top) / rect.height * 2);
+  raycaster.setFromCamera(ndc, camera);
+  const hit = raycaster.intersectObject(model, true).find((h) => h.object.isMesh);
+  if (!hit) return;
+  const ref = gltf.parser.associations.get(hit.object);
+  if (!ref || ref.meshes === undefined) return;
+  try {
+    const { part } = await api('/api/pick', { mesh: ref.meshes, primitive: ref.primitives ?? 0, face: hit.faceIndex ?? 0 });
+    marks[pickMode].add(part);
+    marks[pickMode === 'hair' ? 'exclude' : 'hair'].delete(part);
+    buildParts();
+    setStatus(`marked ${part} as ${pickMode}; press Refit`);
+  } catch (error) { setStatus(`pick: ${error.message}`); }
+});
+
+async function refit() {
+  setStatus('refitting…');
+  try {
+    const hair = [...new Set([...state.parts.filter((p) => p.role === 'hair' && !marks.exclude.has(p.name)).map((p) => p.name), ...marks.hair])];
+    state = await api('/api/refit', { hair: marks.hair.size ? hair : [], exclude: [...marks.exclude] });
+    settings.sphere = clone(state.sphere);
+    await installModel();
+    buildSphereControls();
+    marks = { hair: new Set(), exclude: new Set() };
+    buildParts();
+    applySettings();
+    commit();
+    setStatus(`refitted: ${state.fit_method}`);
+  } catch (error) { setStatus(`refit: ${error.message}`); }
+}
+
+// ------------------------------------------------------------------------------------------------
+// live checks and save
+// ------------------------------------------------------------------------------------------------
+function scheduleCheck() {
+  if (!SHOW_UI || !document.getElementById('auto-check').checked) return;
+  clearTimeout(checkTimer);
+  checkTimer = setTimeout(runChecks, 900);
+}
+
+let checkSerial = 0;
+async function runChecks() {
+  const box = document.getElementById('checks');
+  const serial = ++checkSerial;
+  box.innerHTML = '<span class="note">checking…</span>';
+  try {
+    const result = await api('/api/validate', settings);
+    if (serial !== checkSerial) return;
+    const findings = result.findings.filter((f) => f.severity !== 'info');
+    box.innerHTML = `<div class="${result.status}">${result.status}</div>`
+      + (result.failing_views.length ? `<div>failing views: ${result.failing_views.map((v) => `<button class="view-link" data-view="${v}">${v}</button>`).join(' ')}</div>` : '')
+      + `<ul>${findings.map((f) => `<li class="${f.severity}"><b>${f.rule}</b>: ${f.message}</li>`).join('')}</ul>`;
+    for (const b of box.querySelectorAll('.view-link')) b.addEventListener('click', () => showNamedOrSweepView(b.dataset.view));
+  } catch (error) {
+    if (serial === checkSerial) box.innerHTML = `<div class="error">could not check: ${error.message}</div>`;
+  }
+}
+
+function showNamedOrSweepView(name) {
+  const all = { ...THESIS_VIEWS, ...EXTRA_VIEWS };
+  if (all[name]) { showView(name); return; }
+  const m = /^yaw([+-]\d+)_pitch([+-]\d+)$/.exec(name);
+  if (m) applyCamera(orbitCamera(Number(m[1]), Number(m[2])));
+}
+
+async function save() {
+  const out = document.getElementById('save-result');
+  out.textContent = 'saving…';
+  try {
+    const result = await api('/api/save', settings);
+    const f = result.files;
+    out.textContent = `wrote ${result.out_dir}: ${[f.layer, f.params, f.gltf, ...(f.masks || [])].filter(Boolean).join(', ')}`;
+  } catch (error) { out.textContent = `save failed: ${error.message}`; }
+}
+
+// ------------------------------------------------------------------------------------------------
+// the frame loop: draw only when something changed (or while animating)
+// ------------------------------------------------------------------------------------------------
+let sweepPhase = 0;
+function frame(now) {
+  const dt = Math.min((now - lastFrame) / 1000, 0.1);
+  lastFrame = now;
+  if (playing) {
+    const max = SHOW_UI ? Number(document.getElementById('time').max) : 1;
+    setTime((animTime + dt) % max);
+  }
+  if (sweepBox && sweepBox.checked) {
+    sweepPhase += dt;
+    applyCamera(orbitCamera(180 * Math.sin(2 * Math.PI * sweepPhase / 12), 30 * Math.sin(2 * Math.PI * sweepPhase / 5)));
+  }
+  if (sphereOverlay && sphereOverlay.visible !== (SHOW_UI && (document.getElementById('show-sphere').checked || now < overlayUntil))) needsRender = true;
+  if (needsRender && band) {
+    needsRender = false;
+    draw();
+  }
+  requestAnimationFrame(frame);
+}
+
+function draw() {
+  const terms = band.update(camera, renderer);
+  updateSphereOverlay();
+  renderer.render(scene, camera);
+  if (SHOW_UI) {
+    const e = camera.position;
+    document.getElementById('camera-readout').textContent = `eye=${e.x.toFixed(4)},${e.y.toFixed(4)},${e.z.toFixed(4)} `
+      + `target=${controls.target.toArray().map((v) => v.toFixed(4)).join(',')}  f=${terms.f.toFixed(3)} m=${terms.m.toFixed(3)} k=${terms.k.toFixed(3)}`;
+  }
+  return terms;
+}
+
+// for tests and scripts: draw now and give the per-view terms
+window.kirikomi = {
+  get band() { return band; },
+  get settings() { return clone(settings); },
+  get history() { return history.length; },
+  draw: () => draw(),
+  undo, redo,
+  setTime,
+  applyCamera: (cam) => applyCamera(cam),
+  orbitCamera,
+};
+
+// ------------------------------------------------------------------------------------------------
+async function start() {
+  if (!SHOW_UI) document.body.classList.add('canvas-only');
+  else document.getElementById('panel').hidden = false;
+  state = await api('/api/state');
+  spec = Object.fromEntries(state.parameters.map((p) => [p.name, p]));
+  settings = { params: clone(state.params), sphere: clone(state.sphere) };
+  // set=name=value (repeatable, as --set), typed by the parameter's kind, checked by the server's schema
+  const sets = {};
+  for (const item of query.getAll('set')) {
+    const at = item.indexOf('=');
+    if (at < 1) throw new Error(`set= expects name=value, got '${item}'`);
+    const key = item.slice(0, at).trim(); const value = item.slice(at + 1).trim();
+    const name = state.parameters.find((p) => p.name === key || p.symbol === key);
+    if (!name) throw new Error(`set=: unknown parameter '${key}'`);
+    // as parameters.parse_set + parse_color: numbers, comma lists; a colour 'r,g,b' is linear, '#rrggbb' sRGB
+    if (name.kind === 'number') sets[key] = Number(value);
+    else if (name.kind === 'names') sets[key] = value.split(',').map((s) => s.trim()).filter(Boolean);
+    else if (name.kind === 'color' && !value.startsWith('#')) sets[key] = value.split(',').map(Number);
+    else sets[key] = value;
+  }
+  if (Object.keys(sets).length) {
+    const checked = await api('/api/check', { params: sets });
+    settings.params = checked.params;
+  }
+  const size = Number(query.get('size')) || Math.max(256, Math.min(window.innerHeight - 16, window.innerWidth - (SHOW_UI ? 400 : 16)));
+  renderer.setSize(size, size, true);
+  camera.aspect = 1;
+  await installModel();
+  if (query.get('camera')) applyCamera(parseCamera(query.get('camera')));
+  else showView(query.get('view') || 'front');
+  if (SHOW_UI) {
+    document.getElementById('source').innerHTML = `<span class="mono">${state.source}</span> <span class="note">[${state.format}] → Save writes ${state.out_dir}/</span>`;
+    buildParamControls();
+    buildSphereControls();
+    buildParts();
+    const views = document.getElementById('views');
+    for (const name of [...Object.keys(THESIS_VIEWS), 'back']) {
+      const b = document.createElement('button');
+      b.textContent = name.replace('_', ' ');
+      b.id = `view-${name}`;
+      b.addEventListener('click', () => { sweepBox.checked = false; showView(name); });
+      views.appendChild(b);
+    }
+    sweepBox = document.getElementById('sweep');
+    document.getElementById('show-sphere').addEventListener('change', requestRender);
+    document.getElementById('reset-sphere').addEventListener('click', () => { settings.sphere = clone(state.fitted_sphere); applySettings(); commit(); });
+    document.getElementById('undo').addEventListener('click', undo);
+    document.getElementById('redo').addEventListener('click', redo);
+    document.getElementById('save').addEventListener('click', save);
+    document.getElementById('check').addEventListener('click', runChecks);
+    document.getElementById('refit').addEventListener('click', refit);
+    document.getElementById('play').addEventListener('click', (e) => { playing = !playing; e.target.textContent = playing ? 'Pause' : 'Play'; });
+    document.getElementById('time').addEventListener('input', (e) => setTime(Number(e.target.value)));
+    for (const r of document.querySelectorAll('input[name=pick]')) r.addEventListener('change', () => { pickMode = r.checked ? r.value : pickMode; controls.enabled = !pickMode || true; });
+    window.addEventListener('keydown', (e) => {
+      if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
+      if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }
+    });
+  }
+  history = [clone(settings)];
+  updateUndoButtons();
+  refreshControls();
+  draw();
+  needsRender = false;
+  setStatus(`${state.source}: ${state.parts.filter((p) => p.role === 'hair').map((p) => p.name).join(', ')} as hair`);
+  requestAnimationFrame(() => {
+    document.documentElement.dataset.kirikomiReady = '1';
+    requestAnimationFrame(frame);
+  });
+}
+
+start().catch((error) => {
+  setStatus(`error: ${error.message}`);
+  document.documentElement.dataset.kirikomiError = error.message;
+  console.error(error);
+});

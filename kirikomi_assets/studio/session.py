@@ -54,6 +54,7 @@ class StudioOptions:
 
 
 def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
+    """A JSON list of ``length`` finite numbers as float64, or :class:`ParameterError` naming ``where``."""
     if not isinstance(value, (list, tuple)) or len(value) != length or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value):
         raise ParameterError(f"{where} must be {length} finite numbers, got {value!r}")
@@ -209,6 +210,18 @@ class StudioSession:
 
         return load_character(self.asset)
 
+    def set_frame(self, up: Any, forward: Any) -> dict:
+        """Set the head frame (A, B in world space) by hand, for a rig whose head is tilted away from the
+        asset's conventions; the model is rebuilt so the page follows it. Returns the new state."""
+        from ..setup import HeadFrame
+
+        frame = HeadFrame(up=_vector(list(up), "head up A"), forward=_vector(list(forward), "head forward B"))
+        with self._lock:
+            self.setup = replace(self.setup, frame=frame)
+            self.version += 1
+            self._build_model()
+            return self.state()
+
     def pick(self, mesh: Any, primitive: Any, face: Any) -> str:
         """The part drawn by triangle ``face`` of glTF primitive (``mesh``, ``primitive``) of the page's model."""
         for name, value in (("mesh", mesh), ("primitive", primitive), ("face", face)):
@@ -261,5 +274,4 @@ class StudioSession:
                 check_params_dict(params, "params.json")  # what is written is valid against the schema
                 write_text_atomic(stage / "params.json", json.dumps(params, indent=2) + "\n")
                 files["params"] = "params.json"
-            self.setup = setup
         return {"out_dir": str(out), "files": files}

@@ -1,0 +1,495 @@
+"""The live tuning studio: the page's band against the reference renderer in a real browser (headless Chromium,
+WebGL2 through SwiftShader, driven by Playwright), the command's contract, the server's security and Save."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kirikomi_assets.errors import ParameterError
+from kirikomi_assets.masks import MaskOptions
+from kirikomi_assets.render.camera import THESIS_VIEWS, Camera, named_camera
+from kirikomi_assets.render.images import to_rgb8
+from kirikomi_assets.render.renderer import RenderOptions, render_view
+from kirikomi_assets.render.scene import RenderScene
+from kirikomi_assets.studio import browser
+from kirikomi_assets.studio.server import MAX_BODY_BYTES, StudioServer
+from kirikomi_assets.studio.session import StudioOptions, StudioSession
+
+from .conftest import FIXTURES, PROBE
+
+SIZE = 192
+NO_BROWSER = browser.missing()
+needs_browser = pytest.mark.skipif(bool(NO_BROWSER), reason=f"no headless browser here: {NO_BROWSER}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------------
+def probe_mask(rgb8: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels showing the pure-green probe band, in an (H, W, 3) uint8 sRGB image."""
+    return (rgb8[..., 1] > 216) & (rgb8[..., 0] < 96) & (rgb8[..., 2] < 96)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = int((a | b).sum())
+    return 1.0 if union == 0 else int((a & b).sum()) / union
+
+
+def cpu_image(session: StudioSession, camera: Camera, params: dict | None = None, sphere=None) -> np.ndarray:
+    """The reference renderer's picture of the session's setup: (H, W, 3) uint8 sRGB."""
+    settings = {}
+    if params:
+        settings["params"] = params
+    if sphere:
+        settings["sphere"] = sphere
+    setup = session.settings_setup(settings)
+    result = render_view(RenderScene(session.character, setup), setup, camera, RenderOptions(width=SIZE, height=SIZE))
+    return to_rgb8(result.color)
+
+
+def compare(gpu: np.ndarray, cpu: np.ndarray) -> tuple[float, float, int]:
+    """(band IoU, mean colour difference on band pixels in 1/255, band pixels) of two probe images.
+
+    Band pixels are where either image shows the band with any coverage: the CPU's composite differs from
+    its no-band picture there (edge pixels included, so the colour figure covers the anti-aliased edge).
+    """
+    a, b = probe_mask(gpu), probe_mask(cpu)
+    band = a | b
+    diff = np.abs(gpu.astype(np.int32) - cpu.astype(np.int32)).mean(axis=2)
+    return iou(a, b), float(diff[band].mean()) if band.any() else 0.0, int(band.sum())
+
+
+def camera_query(camera: Camera) -> str:
+    return "camera=" + "+".join([f"eye={','.join(f'{v:.9g}' for v in camera.eye)}",
+                                 f"target={','.join(f'{v:.9g}' for v in camera.target)}",
+                                 f"up={','.join(f'{v:.9g}' for v in camera.up)}", f"fov={camera.fov_y:g}"])
+
+
+def random_cameras(session: StudioSession, count: int, seed: int) -> list[Camera]:
+    """Cameras around the head at random directions, distances, targets near the head and rolls."""
+    rng = np.random.default_rng(seed)
+    sphere = session.setup.sphere
+    cams = []
+    while len(cams) < count:
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        if abs(direction @ session.setup.frame.up) > 0.8:
+            continue
+        eye = sphere.center + direction * sphere.radius * rng.uniform(5.0, 9.0)
+        target = sphere.center + rng.normal(size=3) * sphere.radius * 0.25
+        up = session.setup.frame.up + rng.normal(size=3) * 0.2
+        cams.append(Camera(eye=eye, target=target, up=up, fov_y=float(rng.uniform(24, 40)), name=f"random{len(cams)}"))
+    return cams
+
+
+def page_camera(page, camera: Camera) -> np.ndarray:
+    page.evaluate("(c) => { window.kirikomi.applyCamera(c); window.kirikomi.draw(); }",
+                  {"eye": camera.eye.tolist(), "target": camera.target.tolist(), "up": camera.up.tolist(),
+                   "fov": camera.fov_y})
+    return browser.canvas_pixels(page)
+
+
+def probe_query() -> str:
+    return "&".join(f"set={k}={','.join(map(str, v)) if isinstance(v, list) else v}" for k, v in PROBE.items())
+
+
+def tilted_hair_in_face_glb(path: Path) -> tuple[Path, np.ndarray]:
+    """The hard case: hair inside the face mesh (known by skin weights only), its UVs collapsed (so they are
+    generated) and the whole character tilted 20 degrees sideways and 12 forward. Returns (file, rotation)."""
+    from kirikomi_assets.fixtures import _rotation_x, skinned_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = skinned_demo(merge_hair_into_face=True)
+    face = character.part("Face")
+    face.uvs = np.full_like(face.uvs, 0.5)
+    a, b = np.radians(20.0), np.radians(12.0)
+    roll = np.array([[np.cos(a), -np.sin(a), 0, 0], [np.sin(a), np.cos(a), 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    pivot = np.eye(4)
+    pivot[:3, 3] = (0, 1.4, 0)
+    turn = pivot @ roll @ _rotation_x(np.degrees(b)) @ np.linalg.inv(pivot)
+    for part in character.parts:
+        part.vertices = part.vertices @ turn[:3, :3].T + turn[:3, 3]
+    for joint in character.joints:
+        joint.rest = turn @ joint.rest
+        joint.posed = joint.rest.copy()
+    return write_glb(character, path), turn[:3, :3]
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    if NO_BROWSER:
+        pytest.skip(f"no headless browser here: {NO_BROWSER}")
+    with browser.browser_context() as context:
+        yield context
+
+
+@pytest.fixture(scope="module")
+def demo_studio(tmp_path_factory):
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    folder = tmp_path_factory.mktemp("studio_demo")
+    asset = write_glb(generate_demo(DemoOptions(seed=0, faces=12000)), folder / "demo.glb")
+    session = StudioSession(asset, StudioOptions(out_dir=folder / "tuned", mask=MaskOptions(size=256)))
+    with StudioServer(session) as server:
+        yield session, server, folder
+    session.close()
+
+
+@pytest.fixture(scope="module")
+def hard_studio(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("studio_hard")
+    asset, rotation = tilted_hair_in_face_glb(folder / "tilted_hair_in_face.glb")
+    session = StudioSession(asset, StudioOptions(out_dir=folder / "tuned", mask=MaskOptions(size=256)))
+    session.set_frame(rotation @ session.setup.frame.up, rotation @ session.setup.frame.forward)
+    with StudioServer(session) as server:
+        yield session, server, folder
+    session.close()
+
+
+def open_page(chromium, server: StudioServer, extra: str, size: int = SIZE, ui: bool = False):
+    page = chromium.new_page()
+    page.goto(f"{server.url}&size={size}{'' if ui else '&ui=0'}&{extra}")
+    browser.wait_ready(page)
+    return page
+
+
+# ---------------------------------------------------------------------------------------------------
+# parity with the reference renderer
+# ---------------------------------------------------------------------------------------------------
+FIGURES: dict[str, tuple[float, float, int]] = {}
+
+
+@needs_browser
+@pytest.mark.parametrize("view", [*THESIS_VIEWS, "back"])
+def test_demo_thesis_views_match_the_reference_renderer(chromium, demo_studio, view):
+    session, server, _ = demo_studio
+    page = open_page(chromium, server, f"view={view}&{probe_query()}")
+    gpu = browser.canvas_pixels(page)
+    page.close()
+    assert gpu.shape == (SIZE, SIZE, 3)
+    cpu = cpu_image(session, named_camera(view, session.setup.frame, session.setup.sphere), PROBE)
+    band_iou, colour, pixels = compare(gpu, cpu)
+    FIGURES[f"demo {view}"] = (band_iou, colour, pixels)
+    assert pixels > 30, "the probe band should show from every thesis view of the demo"
+    assert band_iou >= 0.97, f"{view}: band IoU {band_iou:.4f}"
+    assert colour <= 2.0, f"{view}: mean colour difference {colour:.2f}/255 on band pixels"
+
+
+@needs_browser
+def test_demo_random_cameras_and_the_default_colour_match(chromium, demo_studio):
+    session, server, _ = demo_studio
+    cams = random_cameras(session, 4, seed=7)
+    page = open_page(chromium, server, f"{camera_query(cams[0])}&{probe_query()}")
+    for k, cam in enumerate(cams):
+        gpu = browser.canvas_pixels(page) if k == 0 else page_camera(page, cam)
+        band_iou, colour, pixels = compare(gpu, cpu_image(session, cam, PROBE))
+        FIGURES[f"demo random {k}"] = (band_iou, colour, pixels)
+        assert band_iou >= 0.97 and colour <= 2.0, (cam.to_dict(), band_iou, colour)
+    page.close()
+    # the default semi-transparent tint: compare colours wherever the CPU composite shows the band
+    page = open_page(chromium, server, "view=diagonal")
+    gpu = browser.canvas_pixels(page)
+    page.close()
+    cam = named_camera("diagonal", session.setup.frame, session.setup.sphere)
+    cpu = cpu_image(session, cam)
+    plain = cpu_image(session, cam, {"effects": ["base"]})
+    band = np.abs(cpu.astype(int) - plain.astype(int)).max(axis=2) > 0
+    colour = float(np.abs(gpu.astype(int) - cpu.astype(int)).mean(axis=2)[band].mean())
+    FIGURES["demo diagonal, default colour"] = (float("nan"), colour, int(band.sum()))
+    assert band.sum() > 30 and colour <= 2.0
+    # and the whole picture, not only the band, is the preview's
+    assert float(np.abs(gpu.astype(int) - cpu.astype(int)).mean()) < 1.0
+
+
+@needs_browser
+def test_hard_fixture_matches_the_reference_renderer(chromium, hard_studio):
+    """Tilted head frame, hair inside the face mesh (split by skin weights), generated UVs (TEXCOORD_1)."""
+    session, server, _ = hard_studio
+    hair = session.setup.hair[0]
+    assert hair.uv_source == "xatlas" and session.character.part(hair.part).split_reason
+    assert abs(session.setup.frame.up @ np.array([0.0, 1.0, 0.0])) < 0.95  # really tilted
+    cams = [named_camera(v, session.setup.frame, session.setup.sphere) for v in THESIS_VIEWS]
+    cams += random_cameras(session, 3, seed=11)
+    page = open_page(chromium, server, f"view=front&{probe_query()}")
+    for k, cam in enumerate(cams):
+        gpu = browser.canvas_pixels(page) if k == 0 else page_camera(page, cam)
+        band_iou, colour, pixels = compare(gpu, cpu_image(session, cam, PROBE))
+        FIGURES[f"hard {cam.name}"] = (band_iou, colour, pixels)
+        if k < len(THESIS_VIEWS):
+            assert pixels > 30, cam.name
+        assert band_iou >= 0.97 and colour <= 2.0, (cam.name, band_iou, colour)
+    page.close()
+
+
+@needs_browser
+def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio):
+    from kirikomi_assets.highlight import view_terms_for
+
+    session, server, _ = demo_studio
+    page = open_page(chromium, server, "view=face_up&set=cut_side=left&set=width_mode=mirrored&set=offset=0.3")
+    terms = page.evaluate("() => window.kirikomi.band.lastTerms")
+    page.close()
+    setup = session.settings_setup({"params": {"cut_side": "left", "width_mode": "mirrored", "offset": 0.3}})
+    ref = view_terms_for(setup, named_camera("face_up", setup.frame, setup.sphere))
+    assert terms["f"] == pytest.approx(ref.f, abs=1e-9)
+    assert terms["m"] == pytest.approx(ref.m, abs=1e-9)
+    assert terms["kb"] == pytest.approx(ref.kb, abs=1e-9)
+    assert np.allclose(terms["F"], ref.cut_direction, atol=1e-9)
+
+
+@needs_browser
+def test_a_mouse_drag_on_a_control_changes_the_picture_as_the_renderer_predicts(chromium, demo_studio):
+    session, server, _ = demo_studio
+    page = open_page(chromium, server, f"view=front&{probe_query()}", ui=True)
+    before = browser.canvas_pixels(page)
+    slider = page.locator("#param-width")
+    box = slider.bounding_box()
+    start = page.evaluate("() => window.kirikomi.settings.params.width")
+    # grab the thumb where the value puts it and drag it to the left
+    spec = page.evaluate("() => [Number(document.getElementById('param-width').min), "
+                         "Number(document.getElementById('param-width').max)]")
+    x0 = box["x"] + box["width"] * (start - spec[0]) / (spec[1] - spec[0])
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(x0, y)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(x0 - 2 * k, y)
+    page.mouse.up()
+    page.wait_for_timeout(100)
+    width = page.evaluate("() => window.kirikomi.settings.params.width")
+    assert start - 0.25 < width < start - 0.03, (start, width)
+    page.evaluate("() => window.kirikomi.draw()")
+    after = browser.canvas_pixels(page)
+    assert page.evaluate("() => window.kirikomi.history") == 2  # one drag, one undo step
+    page.evaluate("() => { window.kirikomi.undo(); }")
+    assert page.evaluate("() => window.kirikomi.settings.params.width") == pytest.approx(start)
+    page.evaluate("() => { window.kirikomi.redo(); }")
+    assert page.evaluate("() => window.kirikomi.settings.params.width") == pytest.approx(width)
+    page.close()
+    cam = named_camera("front", session.setup.frame, session.setup.sphere)
+    predicted = cpu_image(session, cam, {**PROBE, "width": width})
+    assert probe_mask(after).sum() < probe_mask(before).sum() * 0.95  # a narrower band
+    band_iou, colour, _ = compare(after, predicted)
+    FIGURES["demo front after a drag of width"] = (band_iou, colour, int(probe_mask(after).sum()))
+    assert band_iou >= 0.97 and colour <= 2.0
+
+
+@needs_browser
+def test_save_round_trips_through_kirikomi_preview(chromium, demo_studio, tmp_path):
+    from kirikomi_assets.cli import main
+    from kirikomi_assets.parameters import load_params_file
+
+    session, server, folder = demo_studio
+    sphere = {"center": (session.setup.sphere.center + [0.0, 0.01, 0.0]).tolist(),
+              "radius": session.setup.sphere.radius * 1.05}
+    settings = {"params": {**PROBE, "offset": 0.38, "width": 0.22, "cut_side": "left"}, "sphere": sphere}
+    page = open_page(chromium, server, "view=front")
+    saved = page.evaluate("""async (settings) => {
+        const token = new URLSearchParams(location.search).get('token');
+        const r = await fetch('/api/save', {method: 'POST', body: JSON.stringify(settings),
+            headers: {'Content-Type': 'application/json', 'X-Kirikomi-Token': token}});
+        return await r.json(); }""", settings)
+    out = Path(saved["out_dir"])
+    assert (out / "kirikomi.usda").is_file() and (out / "params.json").is_file()
+    assert (out / saved["files"]["gltf"]).is_file() and all((out / m).is_file() for m in saved["files"]["masks"])
+    assert load_params_file(out / "params.json")["offset"] == 0.38  # valid against the schema
+    page.close()
+    # what the page shows with those settings (it starts from the same sphere through its state) ...
+    page = open_page(chromium, server, "view=front&" + "&".join(
+        f"set={k}={','.join(map(str, v)) if isinstance(v, list) else v}" for k, v in settings["params"].items()))
+    page.evaluate("(s) => { window.kirikomi.band.setSphere(s.center, s.radius); window.kirikomi.draw(); }", sphere)
+    gpu = browser.canvas_pixels(page)
+    page.close()
+    # ... is what `kirikomi preview tuned/kirikomi.usda` renders
+    cam = named_camera("front", session.setup.frame, session.setup.sphere)
+    spec = camera_query(cam)[len("camera="):].replace("+", " ")
+    assert main(["preview", str(out / "kirikomi.usda"), "-o", str(tmp_path / "shots"), "--size", str(SIZE),
+                 "--camera", spec + " name=front", "-q"]) == 0
+    from PIL import Image
+
+    cpu = np.asarray(Image.open(tmp_path / "shots" / "previews" / "front.png").convert("RGB"))
+    band_iou, colour, pixels = compare(gpu, cpu)
+    FIGURES["saved layer, kirikomi preview"] = (band_iou, colour, pixels)
+    assert pixels > 30 and band_iou >= 0.97 and colour <= 2.0
+
+
+def test_figures_are_reported():
+    """Print the measured parity figures (pytest -s shows them); runs last in this module."""
+    for name, (band_iou, colour, pixels) in FIGURES.items():
+        print(f"{name:<40} IoU {band_iou:.4f}  mean colour diff {colour:.3f}/255  band px {pixels}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# the server's security, in-process
+# ---------------------------------------------------------------------------------------------------
+def _request(url: str, body: bytes | None = None, headers: dict | None = None, method: str | None = None):
+    req = urllib.request.Request(url, data=body, headers=headers or {}, method=method)
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read(), dict(r.headers)
+    except urllib.error.HTTPError as e:
+        return e.code, e.read(), dict(e.headers)
+
+
+def test_token_host_and_paths(demo_studio):
+    _, server, _ = demo_studio
+    base = f"http://127.0.0.1:{server.port}"
+    token = server.token
+    status, body, headers = _request(server.url)
+    assert status == 200 and b'id="kirikomi-view"' in body
+    assert f"kirikomi_{server.port}={token}" in headers["Set-Cookie"] and "HttpOnly" in headers["Set-Cookie"]
+    assert _request(base + "/")[0] == 403
+    assert _request(base + "/?token=wrong")[0] == 403
+    assert _request(base + "/static/studio.js")[0] == 403
+    assert _request(base + "/static/studio.js", headers={"Cookie": f"kirikomi_{server.port}={token}"})[0] == 200
+    assert _request(base + "/api/state", headers={"X-Kirikomi-Token": token})[0] == 200
+    for path in ("/static/../server.py", "/static/%2e%2e/server.py", "/static/vendor/../../session.py",
+                 "/static/.hidden", "/etc/passwd", "/asset/other.glb", "/static/", "/static/vendor"):
+        assert _request(f"{base}{path}?token={token}")[0] == 404, path
+    status, body, _ = _request(f"{base}/asset/model.glb?token={token}")
+    assert status == 200 and body[:4] == b"glTF" and b"KIRIKOMI_hair_highlight" in body
+    # another Host (DNS rebinding) is refused even with the token
+    assert _request(server.url, headers={"Host": f"evil.example:{server.port}"})[0] == 403
+
+
+def test_request_bodies_are_limited_and_schema_checked_and_nothing_is_written(demo_studio):
+    session, server, folder = demo_studio
+    base = f"http://127.0.0.1:{server.port}"
+    json_headers = {"X-Kirikomi-Token": server.token, "Content-Type": "application/json"}
+    out = Path(session.options.out_dir)
+    before = sorted(out.rglob("*")) if out.exists() else []
+
+    def post(path, body, headers=json_headers):
+        return _request(base + path, body if isinstance(body, bytes) else json.dumps(body).encode(), headers)
+
+    # a cookie alone cannot post (another site could make the browser send it)
+    assert post("/api/save", {"params": {}}, {"Cookie": f"kirikomi_{server.port}={server.token}",
+                                              "Content-Type": "application/json"})[0] == 403
+    cases = [
+        b"x" * (MAX_BODY_BYTES + 1),
+        b"{not json",
+        {"params": {"width": -1}},
+        {"params": {"width": "wide"}},
+        {"params": {"upper_limit": 0.1, "lower_limit": 0.5}},
+        {"params": {"colour": [1, 1, 1]}},
+        {"params": {}, "sphere": {"center": [0, 1, 0], "radius": -1}},
+        {"params": {}, "sphere": {"center": [0, "a", 0], "radius": 1}},
+        {"params": {}, "path": "/etc"},
+        [1, 2, 3],
+    ]
+    for body in cases:
+        status, answer, _ = post("/api/save", body)
+        assert status == 400, body
+        assert json.loads(answer)["error"], body
+    assert (sorted(out.rglob("*")) if out.exists() else []) == before
+    assert post("/api/nothing", {})[0] == 404
+    status, answer, _ = post("/api/check", {"params": {"e": 0.2, "color": "#ff0000"}})
+    assert status == 200 and json.loads(answer)["params"]["width"] == 0.2
+    assert json.loads(answer)["params"]["color"] == [1.0, 0.0, 0.0]
+
+
+def test_live_checks_report_the_validators_rules(demo_studio):
+    session, _, _ = demo_studio
+    good = session.validate({"params": {}})
+    assert good["status"] in ("passed", "warnings") and good["views"]
+    bad = session.validate({"params": {"width": 0.0}})
+    assert bad["status"] == "failed"
+    assert "band-visible-front-back" in {f["rule"] for f in bad["findings"]}
+    assert "front" in bad["failing_views"]
+
+
+def test_refit_and_pick(hard_studio):
+    session, _, _ = hard_studio
+    state = session.state()
+    hair = [p for p in state["parts"] if p["role"] == "hair"]
+    assert hair and hair[0]["gltf"] is not None
+    mesh, primitive = hair[0]["gltf"]
+    hair_part = session.character.part(hair[0]["name"])
+    assert session.pick(mesh, primitive, int(hair_part.triangle_ids()[0])) == hair[0]["name"]
+    with pytest.raises(ParameterError):
+        session.pick(mesh, primitive, -1)
+    with pytest.raises(ParameterError):
+        session.refit(["no such part"], [])
+    # excluding the hair leaves no hair: refused, and the session keeps its setup
+    version = session.version
+    with pytest.raises(Exception, match="hair"):
+        session.refit([], [hair[0]["name"]])
+    assert session.version == version
+
+
+def test_sessions_accept_usd_sources_and_kirikomi_layers(tmp_path):
+    from kirikomi_assets.gltf_ext import EXTENSION, read_container
+    from kirikomi_assets.pipeline import ProcessOptions, process
+
+    for asset in (FIXTURES / "demo_small.usda", FIXTURES / "variants" / "usdskel_hair_in_face.usda"):
+        session = StudioSession(asset, StudioOptions(out_dir=tmp_path / "t", mask=MaskOptions(size=128)))
+        assert session.converted and session.model_bytes[:4] == b"glTF"
+        glb = tmp_path / "m.glb"
+        glb.write_bytes(session.model_bytes)
+        doc, _ = read_container(glb)
+        assert doc["extensions"][EXTENSION]["hair"]
+        session.close()
+    summary = process(FIXTURES / "demo_small.glb", tmp_path / "p",
+                      replace(ProcessOptions(), views=replace(ProcessOptions().views, names=("front",)),
+                              mask=MaskOptions(size=128)))
+    layer = tmp_path / "p" / summary["files"]["layer"]
+    session = StudioSession(layer, StudioOptions(out_dir=tmp_path / "t2", mask=MaskOptions(size=128)))
+    assert session.is_layer and session.state()["fit_method"] == "read from the layer"
+    files = session.save({"params": {"width": 0.2}})["files"]
+    assert (tmp_path / "t2" / files["layer"]).is_file()
+    session.close()
+
+
+# ---------------------------------------------------------------------------------------------------
+# the command's contract, as scripts and CI use it
+# ---------------------------------------------------------------------------------------------------
+def _studio_process(asset: Path, out: Path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "kirikomi_assets.cli", "studio", str(asset), "-o", str(out),
+                             "--no-browser", "--mask-size", "256"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    deadline = time.monotonic() + 30
+    line = ""
+    while time.monotonic() < deadline and not line:
+        line = proc.stdout.readline()
+    return proc, line.strip()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_command_prints_the_address_first_and_stops_cleanly(tmp_path, sig):
+    proc, first = _studio_process(FIXTURES / "demo_small.glb", tmp_path / "tuned")
+    try:
+        assert first.startswith("studio: http://127.0.0.1:"), first
+        url = first.split(" ", 1)[1]
+        assert "/?token=" in url
+        assert _request(url)[0] == 200
+        assert _request(url.split("?")[0])[0] == 403
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert not (tmp_path / "tuned").exists()  # nothing is written until Save
+
+
+def test_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
+    from kirikomi_assets.cli import main
+
+    assert main(["studio", str(tmp_path / "missing.glb"), "--no-browser"]) == 2
+    assert "missing.glb" in capsys.readouterr().err
+    assert main(["studio", str(FIXTURES / "bad" / "not_a_model.glb"), "--no-browser"]) == 2
+    assert main(["studio", str(FIXTURES / "demo_small.glb"), "--no-browser", "--set", "width=-3"]) == 2

@@ -401,7 +401,11 @@ def cmd_bench(args) -> int:
     from . import bench
 
     progress = _Progress(args.quiet)
-    if args.bench == "bake":
+    if args.bench == "studio":
+        from .studio.bench import bench_studio
+
+        report = bench_studio(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat, progress=progress)
+    elif args.bench == "bake":
         report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
                                   plot=args.plot, k=args.k, progress=progress)
     elif args.bench == "accuracy":
@@ -564,7 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-browser", action="store_true", help="only print the address")
     _add_setup_options(p)
 
-    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake)",
+    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake | studio)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "
                                    "its own options: kirikomi bench render --help.",
                        epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
@@ -602,6 +606,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="texture sizes (256 512 1024 2048)")
     b.add_argument("--k", type=int, default=3, help="nearest baked views blended by the look-up (3)")
     b.add_argument("--plot", metavar="PNG", help="write error vs bake time as a plot")
+    b = add_bench("studio", "the studio page's ms per frame vs the reference renderer",
+                  "Median milliseconds per frame of the studio page (headless Chromium, WebGL2 through SwiftShader, "
+                  "draw + GPU finish) next to the reference renderer's time for the same view and size, measured "
+                  "interleaved in one run, with the band IoU between the two pictures.",
+                  "kirikomi bench studio --sizes 512 1024", 80000)
+    b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="canvas sizes (512 1024)")
+    b.add_argument("--repeat", type=int, default=7, help="timed frames per size (7)")
     return parser
 
 

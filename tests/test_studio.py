@@ -235,6 +235,23 @@ def test_hard_fixture_matches_the_reference_renderer(chromium, hard_studio):
 
 
 @needs_browser
+def test_the_minimal_example_page_patches_the_hair_materials(chromium, demo_studio):
+    _, server, _ = demo_studio
+    page = chromium.new_page()
+    page.set_viewport_size({"width": 320, "height": 320})
+    page.goto(server.url.replace("/?", "/example.html?"))
+    browser.wait_ready(page)
+    before = browser.canvas_pixels(page)
+    page.evaluate("(p) => kirikomiBand.setParams(p)", PROBE)
+    page.wait_for_function("() => true")
+    page.wait_for_timeout(200)
+    after = browser.canvas_pixels(page)
+    page.close()
+    assert probe_mask(before).sum() == 0
+    assert probe_mask(after).sum() > 30  # the band, on the hair's own lit material
+
+
+@needs_browser
 def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio):
     from kirikomi_assets.highlight import view_terms_for
 

@@ -640,6 +640,14 @@ window.kirikomi = {
   get settings() { return clone(settings); },
   get history() { return history.length; },
   draw: () => draw(),
+  /** Draw one frame and wait for the GPU to finish it (a one-pixel read): milliseconds, for the benchmark. */
+  frameMs: () => {
+    const gl = renderer.getContext();
+    const t0 = performance.now();
+    draw();
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
+    return performance.now() - t0;
+  },
   undo, redo,
   setTime,
   applyCamera: (cam) => applyCamera(cam),

@@ -343,6 +343,36 @@ def test_save_round_trips_through_kirikomi_preview(chromium, demo_studio, tmp_pa
     assert pixels > 30 and band_iou >= 0.97 and colour <= 2.0
 
 
+@needs_browser
+@pytest.mark.parametrize("asset, time", [("variants/animated.glb", 0.6), ("variants/usd_time_samples.usda", 0.5),
+                                         ("variants/usdskel_nod.usda", 0.5), ("variants/vrm0.vrm", None),
+                                         ("variants/vrm1.vrm", None)])
+def test_animation_and_vrm_match_kirikomi_preview_at_a_time(chromium, tmp_path, asset, time):
+    """glTF clips (AnimationMixer), USD time samples and UsdSkel (sampled by the server), VRM 0.x/1.0 through
+    three-vrm: the sphere and head frame follow the head as --time does."""
+    from kirikomi_assets.pipeline import load_setup, render_setup
+
+    session = StudioSession(FIXTURES / asset, StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=256)))
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, f"view=front&{probe_query()}" + (f"&time={time}" if time else ""))
+            gpu = browser.canvas_pixels(page)
+            page.close()
+        character, setup, _ = load_setup(FIXTURES / asset, None, PROBE, mask_options=MaskOptions(size=256),
+                                         time=time)
+        posed = render_setup(character, setup)
+        cam = named_camera("front", posed.frame, posed.sphere)
+        result = render_view(RenderScene(character, posed), posed, cam, RenderOptions(width=SIZE, height=SIZE))
+        cpu = to_rgb8(result.color)
+        if time:  # the pose really moved the head
+            assert np.linalg.norm(posed.sphere.center - setup.sphere.center) > 1e-3 * setup.sphere.radius
+        band_iou, colour, pixels = compare(gpu, cpu)
+        FIGURES[f"{asset} at {time}"] = (band_iou, colour, pixels)
+        assert pixels > 30 and band_iou >= 0.97 and colour <= 2.0, (band_iou, colour, pixels)
+    finally:
+        session.close()
+
+
 def test_figures_are_reported():
     """Print the measured parity figures (pytest -s shows them); runs last in this module."""
     for name, (band_iou, colour, pixels) in FIGURES.items():

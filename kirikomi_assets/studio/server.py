@@ -243,7 +243,7 @@ class _Handler(BaseHTTPRequestHandler):
     def _post(self) -> None:
         path, _ = self._guard(post=True)
         routes = {"/api/validate": self._validate, "/api/save": self._save, "/api/refit": self._refit,
-                  "/api/pick": self._pick, "/api/check": self._check}
+                  "/api/pick": self._pick, "/api/check": self._check, "/api/pose": self._pose}
         if path not in routes:
             raise RequestError(HTTPStatus.NOT_FOUND, "not found")
         body = self._body()
@@ -267,6 +267,9 @@ class _Handler(BaseHTTPRequestHandler):
         if set(body) - {"hair", "exclude"} or not isinstance(hair, list) or not isinstance(exclude, list):
             raise RequestError(HTTPStatus.BAD_REQUEST, "refit takes {\"hair\": [part, ...], \"exclude\": [part, ...]}")
         return self.studio.session.refit(hair, exclude)
+
+    def _pose(self, body: dict) -> dict:
+        return self.studio.session.pose(body.get("time"))
 
     def _pick(self, body: dict) -> dict:
         return {"part": self.studio.session.pick(body.get("mesh"), body.get("primitive"), body.get("face"))}

@@ -81,6 +81,7 @@ class StudioSession:
         self.model_bytes = b""
         self.model_name = ""
         self._build_model()
+        self.usd_animation = self._usd_time_range()
 
     # ------------------------------------------------------------------------------------------------
     def close(self) -> None:
@@ -119,6 +120,51 @@ class StudioSession:
         self.model_name = "model.vrm" if name.endswith(".vrm") else "model.glb"
         shutil.rmtree(out, ignore_errors=True)
 
+    def _usd_time_range(self) -> dict | None:
+        """The USD stage's animated range in seconds ({"start", "end", "fps"}), or None (static, or glTF:
+        glTF/VRM clips play in the page itself)."""
+        if not self.converted:
+            return None
+        from pxr import Usd
+
+        stage = Usd.Stage.Open(str(self.asset))
+        start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+        per_second = stage.GetTimeCodesPerSecond() or 24.0
+        if not (stage.HasAuthoredTimeCodeRange() and end > start):
+            return None
+        return {"start": start / per_second, "end": end / per_second, "fps": stage.GetFramesPerSecond() or 24.0}
+
+    def pose(self, time: Any) -> dict:
+        """USD time samples and UsdSkel, sampled on the server: every part's vertices and normals at ``time``
+        seconds (world space, float32, base64, in the page model's mesh order) and the head's motion from rest
+        (4x4, column-major), computed as ``kirikomi preview --time`` computes them (the asset loaded at that
+        time, the same detection, :func:`~kirikomi_assets.pipeline.head_motion`)."""
+        import base64
+
+        from ..pipeline import head_motion
+
+        if self.usd_animation is None:
+            raise ParameterError(f"{self.asset.name}: has no USD animation to sample")
+        if not isinstance(time, (int, float)) or isinstance(time, bool) or not np.isfinite(time):
+            raise ParameterError(f"pose: 'time' must be a finite number of seconds, got {time!r}")
+        time = min(max(float(time), self.usd_animation["start"]), self.usd_animation["end"])
+        with self._lock:
+            fit_options = replace(self.options.fit, hair=self.hair_override, exclude=self.exclude_override)
+            parts = self.character.parts
+        # the asset at that time through the same steps, so parts split or unwrapped at rest are again
+        character, setup, _ = load_setup(self.asset, None, None, fit_options, MaskOptions(size=16), time=time)
+        if [p.name for p in character.parts] != [p.name for p in parts] or any(
+                len(a.vertices) != len(b.vertices) for a, b in zip(character.parts, parts, strict=True)):
+            raise InputError(f"{self.asset.name}: the parts at {time:g} s differ from the rest pose's")
+
+        def b64(a: np.ndarray) -> str:
+            return base64.b64encode(np.ascontiguousarray(a, dtype=np.float32).tobytes()).decode("ascii")
+
+        motion = head_motion(character, setup)
+        return {"time": time, "motion": motion.T.reshape(-1).tolist(),
+                "parts": [{"positions": b64(p.vertices), "normals": b64(p.vertex_normals())}
+                          for p in character.parts]}
+
     # ------------------------------------------------------------------------------------------------
     def state(self) -> dict:
         """What the page starts from: the parameter table, the setup, the parts and their roles."""
@@ -153,6 +199,7 @@ class StudioSession:
                 "hair_override": list(self.hair_override),
                 "exclude_override": list(self.exclude_override),
                 "fit_method": self.fit.method if self.fit else "read from the layer",
+                "usd_animation": self.usd_animation,
             }
 
     # ------------------------------------------------------------------------------------------------

@@ -4,7 +4,8 @@
 //
 // Contract (README "Studio"): URL parameters camera= (the --camera syntax) or view=, size=N, set=name=value
 // (repeatable), ui=0; the canvas is #kirikomi-view; once the frame for those settings is drawn,
-// document.documentElement.dataset.kirikomiReady = "1".
+// document.documentElement.dataset.kirikomiReady = "1". Besides the contract: time=SECONDS poses the asset
+// (its first glTF clip, its USD time samples, or the procedural turn and nod) before the view is placed.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
@@ -79,8 +80,12 @@ function restFrame() {
 }
 
 /** render/camera.py orbit_camera: yaw from B towards G, pitch along A, framing 1.75 radii in half the height. */
-function orbitCamera(yaw, pitch, sphere = settings.sphere, fov = FOV) {
-  const fr = restFrame();
+function orbitCamera(yaw, pitch, fov = FOV) {
+  // around the sphere and head frame where the head is now (at rest: the settings' sphere), as the CPU's views
+  const posed = band ? band.posed() : null;
+  const sphere = posed ? { center: posed.center, radius: posed.radius } : settings.sphere;
+  const f = posed ? posed.frame : restFrame();
+  const fr = { up: f.up, forward: f.forward, side: new THREE.Vector3(...f.up).cross(new THREE.Vector3(...f.forward)).toArray() };
   const dist = 1.75 * sphere.radius / Math.sin(THREE.MathUtils.degToRad(fov) / 2);
   const y = THREE.MathUtils.degToRad(yaw);
   const p = THREE.MathUtils.degToRad(pitch);
@@ -165,6 +170,7 @@ async function installModel() {
   model.updateMatrixWorld(true);
   band.captureRest();
   band.usePreviewShading(model);
+  model.traverse((object) => { if (object.isMesh) object.frustumCulled = false; }); // posed by animation
   mixer = null;
   clips = gltf.animations || [];
   if (clips.length) mixer = new THREE.AnimationMixer(model);
@@ -452,24 +458,79 @@ function showOverlayBriefly() { overlayUntil = performance.now() + 1500; }
 function buildAnimationControls() {
   if (!SHOW_UI) return;
   const select = document.getElementById('clip');
+  const usd = state.usd_animation;
   select.innerHTML = clips.map((c, k) => `<option value="${k}">${c.name || `clip ${k}`} (${c.duration.toFixed(2)} s)</option>`).join('')
+    + (usd ? `<option value="usd">USD time samples (${usd.start.toFixed(2)}–${usd.end.toFixed(2)} s, sampled by the server)</option>` : '')
     + '<option value="procedural">procedural head turn and nod</option>';
-  select.value = clips.length ? '0' : 'procedural';
+  select.value = String(defaultClip());
   const time = document.getElementById('time');
-  time.max = clips.length ? clips[0].duration : 8;
-  select.onchange = () => { setTime(0); time.max = select.value === 'procedural' ? 8 : clips[Number(select.value)].duration; };
+  const duration = () => (select.value === 'procedural' ? 8 : select.value === 'usd' ? usd.end : clips[Number(select.value)].duration);
+  time.min = select.value === 'usd' ? usd.start : 0;
+  time.max = duration();
+  select.onchange = () => { time.min = select.value === 'usd' ? usd.start : 0; time.max = duration(); setTime(Number(time.min)); };
 }
 
+function defaultClip() { return clips.length ? 0 : state.usd_animation ? 'usd' : 'procedural'; }
+
 function currentClip() {
-  if (!SHOW_UI) return clips.length ? 0 : 'procedural';
+  if (!SHOW_UI) return defaultClip();
   const v = document.getElementById('clip').value;
-  return v === 'procedural' ? 'procedural' : Number(v);
+  return v === 'procedural' || v === 'usd' ? v : Number(v);
+}
+
+// USD time samples and UsdSkel: the server poses the asset at a time as `kirikomi preview --time` does
+let poseBusy = null;
+let poseWanted = null;
+function usdPose(t) {
+  poseWanted = t;
+  if (!poseBusy) {
+    poseBusy = (async () => {
+      try {
+        while (poseWanted !== null) {
+          const want = poseWanted;
+          poseWanted = null;
+          applyPose(await api('/api/pose', { time: want }));
+        }
+      } catch (error) { setStatus(`pose: ${error.message}`); } finally { poseBusy = null; }
+    })();
+  }
+  return poseBusy;
+}
+
+function decodeFloats(text) {
+  const bytes = Uint8Array.from(atob(text), (c) => c.charCodeAt(0));
+  return new Float32Array(bytes.buffer);
+}
+
+function applyPose(pose) {
+  model.traverse((object) => {
+    const ref = gltf.parser.associations.get(object);
+    if (!object.isMesh || !ref || ref.meshes === undefined || !pose.parts[ref.meshes]) return;
+    const part = pose.parts[ref.meshes];
+    for (const [name, data] of [['position', part.positions], ['normal', part.normals]]) {
+      const attribute = object.geometry.getAttribute(name);
+      attribute.array.set(decodeFloats(data));
+      attribute.needsUpdate = true;
+    }
+    object.geometry.computeBoundingSphere();
+  });
+  band.motion = new THREE.Matrix4().fromArray(pose.motion);
+  requestRender();
 }
 
 function setTime(t) {
   animTime = t;
   const which = currentClip();
-  if (which === 'procedural') {
+  let done = Promise.resolve();
+  if (which !== 'usd') band.motion = null;
+  if (which !== 'procedural' && procedural) {
+    model.matrixAutoUpdate = true;
+    model.matrix.identity();
+    procedural = false;
+  }
+  if (which === 'usd') {
+    done = usdPose(t);
+  } else if (which === 'procedural') {
     procedural = true;
     if (mixer) mixer.stopAllAction();
     const c = new THREE.Vector3(...state.fitted_sphere.center);
@@ -483,7 +544,6 @@ function setTime(t) {
     model.matrixAutoUpdate = false;
     model.matrix.copy(m);
   } else {
-    if (procedural) { model.matrixAutoUpdate = true; model.position.set(0, 0, 0); model.quaternion.identity(); model.scale.set(1, 1, 1); procedural = false; }
     mixer.stopAllAction();
     const action = mixer.clipAction(clips[which]);
     action.play();
@@ -495,6 +555,7 @@ function setTime(t) {
     document.getElementById('time-readout').textContent = `${t.toFixed(2)} s`;
   }
   requestRender();
+  return done;
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -606,9 +667,10 @@ let sweepPhase = 0;
 function frame(now) {
   const dt = Math.min((now - lastFrame) / 1000, 0.1);
   lastFrame = now;
-  if (playing) {
+  if (playing && !poseBusy) {
+    const min = SHOW_UI ? Number(document.getElementById('time').min) : 0;
     const max = SHOW_UI ? Number(document.getElementById('time').max) : 1;
-    setTime((animTime + dt) % max);
+    setTime(min + ((animTime - min + dt) % Math.max(max - min, 1e-6)));
   }
   if (sweepBox && sweepBox.checked) {
     sweepPhase += dt;
@@ -683,6 +745,7 @@ async function start() {
   renderer.setSize(size, size, true);
   camera.aspect = 1;
   await installModel();
+  if (query.get('time')) await setTime(Number(query.get('time')));
   if (query.get('camera')) applyCamera(parseCamera(query.get('camera')));
   else showView(query.get('view') || 'front');
   if (SHOW_UI) {

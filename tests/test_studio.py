@@ -343,6 +343,33 @@ def test_save_round_trips_through_kirikomi_preview(chromium, demo_studio, tmp_pa
     assert pixels > 30 and band_iou >= 0.97 and colour <= 2.0
 
 
+def _at_a_time(chromium, path: Path, time: float | None, tmp_path: Path, hair: tuple[str, ...] = (),
+               head_moves: bool = True):
+    from kirikomi_assets.pipeline import FitOptions, load_setup, render_setup
+
+    fit = FitOptions(hair=hair)
+    session = StudioSession(path, StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=256), fit=fit))
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, f"view=front&{probe_query()}" + (f"&time={time}" if time else ""))
+            gpu = browser.canvas_pixels(page)
+            page.close()
+        character, setup, _ = load_setup(path, None, PROBE, fit, mask_options=MaskOptions(size=256), time=time)
+        posed = render_setup(character, setup)
+        cam = named_camera("front", posed.frame, posed.sphere)
+        result = render_view(RenderScene(character, posed), posed, cam, RenderOptions(width=SIZE, height=SIZE))
+        cpu = to_rgb8(result.color)
+        if time and head_moves:  # the pose really moved the head
+            assert np.linalg.norm(posed.sphere.center - setup.sphere.center) > 1e-3 * setup.sphere.radius
+        whole = float(np.abs(gpu.astype(int) - cpu.astype(int)).mean())
+        band_iou, colour, pixels = compare(gpu, cpu)
+        FIGURES[f"{path.name} at {time}"] = (band_iou, colour, pixels)
+        assert pixels > 30 and band_iou >= 0.97 and colour <= 2.0, (band_iou, colour, pixels)
+        assert whole < 1.0, f"the whole picture differs by {whole:.2f}/255 on average (textures? shading?)"
+    finally:
+        session.close()
+
+
 @needs_browser
 @pytest.mark.parametrize("asset, time", [("variants/animated.glb", 0.6), ("variants/usd_time_samples.usda", 0.5),
                                          ("variants/usdskel_nod.usda", 0.5), ("variants/vrm0.vrm", None),
@@ -350,27 +377,18 @@ def test_save_round_trips_through_kirikomi_preview(chromium, demo_studio, tmp_pa
 def test_animation_and_vrm_match_kirikomi_preview_at_a_time(chromium, tmp_path, asset, time):
     """glTF clips (AnimationMixer), USD time samples and UsdSkel (sampled by the server), VRM 0.x/1.0 through
     three-vrm: the sphere and head frame follow the head as --time does."""
-    from kirikomi_assets.pipeline import load_setup, render_setup
+    _at_a_time(chromium, FIXTURES / asset, time, tmp_path)
 
-    session = StudioSession(FIXTURES / asset, StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=256)))
-    try:
-        with StudioServer(session) as server:
-            page = open_page(chromium, server, f"view=front&{probe_query()}" + (f"&time={time}" if time else ""))
-            gpu = browser.canvas_pixels(page)
-            page.close()
-        character, setup, _ = load_setup(FIXTURES / asset, None, PROBE, mask_options=MaskOptions(size=256),
-                                         time=time)
-        posed = render_setup(character, setup)
-        cam = named_camera("front", posed.frame, posed.sphere)
-        result = render_view(RenderScene(character, posed), posed, cam, RenderOptions(width=SIZE, height=SIZE))
-        cpu = to_rgb8(result.color)
-        if time:  # the pose really moved the head
-            assert np.linalg.norm(posed.sphere.center - setup.sphere.center) > 1e-3 * setup.sphere.radius
-        band_iou, colour, pixels = compare(gpu, cpu)
-        FIGURES[f"{asset} at {time}"] = (band_iou, colour, pixels)
-        assert pixels > 30 and band_iou >= 0.97 and colour <= 2.0, (band_iou, colour, pixels)
-    finally:
-        session.close()
+
+@needs_browser
+@pytest.mark.parametrize("name, time, hair", [("godette_lowpoly.vrm", None, ()),
+                                              ("cesiumman.usdz", 0.5, ("Cesium_Man_2",))])
+def test_real_characters_match_kirikomi_preview(chromium, tmp_path, name, time, hair):
+    """A textured VRM with hair split out of shared meshes; a textured, walking UsdSkel character (USDZ)."""
+    from .conftest import shared_asset
+
+    # Cesium Man has no head joint or head mesh: the sphere stays where it was fitted while he walks
+    _at_a_time(chromium, shared_asset(name), time, tmp_path, hair, head_moves=False)
 
 
 def test_figures_are_reported():

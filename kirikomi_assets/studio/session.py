@@ -61,6 +61,63 @@ def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
     return np.asarray(value, dtype=np.float64)
 
 
+def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> None:
+    """What :func:`~kirikomi_assets.io.gltf.write_glb` leaves out of a GLB converted from USD and the page needs
+    to shade as the preview does: the base colour textures (as the loader decoded them, sRGB PNG, nearest
+    sampling, repeat wrap) and, where a hair part's mask UVs are not its own UVs, the mask's layout as a new
+    ``TEXCOORD_n`` named by the extension."""
+    import io
+
+    from PIL import Image
+
+    from ..gltf_ext import EXTENSION, read_container, write_container
+    from ..render.images import linear_to_srgb
+
+    doc, blob = read_container(path)
+
+    def append(data: bytes, target: int | None = None) -> int:
+        blob.extend(b"\0" * (-len(blob) % 4))
+        view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        blob.extend(data)
+        doc["bufferViews"].append(view)
+        doc["buffers"][0]["byteLength"] = len(blob)
+        return len(doc["bufferViews"]) - 1
+
+    sampler = None
+    for k, material in enumerate(character.materials):
+        if material.texture is None or k >= len(doc.get("materials", [])):
+            continue
+        if sampler is None:
+            doc.setdefault("samplers", []).append({"magFilter": 9728, "minFilter": 9728, "wrapS": 10497,
+                                                   "wrapT": 10497})
+            sampler = len(doc["samplers"]) - 1
+        rgb8 = np.round(linear_to_srgb(material.texture) * 255).astype(np.uint8)
+        png = io.BytesIO()
+        Image.fromarray(rgb8, mode="RGB").save(png, format="PNG")
+        doc.setdefault("images", []).append({"bufferView": append(png.getvalue()), "mimeType": "image/png"})
+        doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
+        pbr = doc["materials"][k].setdefault("pbrMetallicRoughness", {})
+        pbr["baseColorTexture"] = {"index": len(doc["textures"]) - 1}
+    targets = {h.part: h for h in setup.hair}
+    for entry in doc["extensions"][EXTENSION]["hair"]:
+        part = character.parts[entry["mesh"]]
+        target = targets[part.name]
+        if part.uvs is not None and part.uvs.shape == target.uvs.shape and np.array_equal(part.uvs, target.uvs):
+            continue
+        attributes = doc["meshes"][entry["mesh"]]["primitives"][0]["attributes"]
+        n = 0
+        while f"TEXCOORD_{n}" in attributes:
+            n += 1
+        uvs = np.ascontiguousarray(target.uvs, dtype=np.float32)
+        doc["accessors"].append({"bufferView": append(uvs.tobytes(), 34962), "componentType": 5126,
+                                 "count": len(uvs), "type": "VEC2"})
+        attributes[f"TEXCOORD_{n}"] = len(doc["accessors"]) - 1
+        entry["mask"]["texCoord"] = n
+    write_container(path, doc, blob)
+
+
 class StudioSession:
     """The asset, its setup, and the page's copy of it. Thread-safe: the server calls it from its threads."""
 
@@ -104,18 +161,16 @@ class StudioSession:
 
             character = copy.copy(self.character)
             character.parts = [copy.copy(p) for p in self.character.parts]
-            hair = {h.part: h for h in self.setup.hair}
             for k, part in enumerate(character.parts):
                 part.gltf_primitive = (k, 0)  # write_glb writes one mesh per part, in order
                 part.source_faces = None
                 part.unwrap_vmapping = None
-                if part.name in hair:
-                    part.uvs = hair[part.name].uvs  # the mask's layout becomes the part's own TEXCOORD_0
             glb = write_glb(character, out / "converted.glb")
             character.source = str(glb)
             character.format = "gltf"
             setup = replace(self.setup, hair=[replace(h, uv_source="source") for h in self.setup.hair])
             name = attach_gltf(character, setup, out)
+            _complete_converted_model(out / name, character, self.setup)
         self.model_bytes = (out / name).read_bytes()
         self.model_name = "model.vrm" if name.endswith(".vrm") else "model.glb"
         shutil.rmtree(out, ignore_errors=True)

@@ -268,6 +268,49 @@ def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio
 
 
 @needs_browser
+def test_the_modules_view_terms_equal_highlight_view_terms_on_random_and_degenerate_views(chromium, demo_studio):
+    """viewTerms() in kirikomi_highlight.js against highlight.view_terms: random frames and cameras, both width
+    modes and cut sides, and cameras looking straight along A or within 1e-6 of it (the K^.B blend)."""
+    from kirikomi_assets.highlight import HighlightParams, view_terms
+
+    _, server, _ = demo_studio
+    rng = np.random.default_rng(3)
+    cases = []
+    for k in range(120):
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        b = rng.normal(size=3)
+        b -= (b @ a) * a
+        b /= np.linalg.norm(b)
+        p = rng.normal(size=3)
+        if k % 4 == 0:  # along A, exactly or nearly: E x A and K vanish
+            h = -a + (rng.normal(size=3) * 1e-6 if k % 8 else 0)
+        else:
+            h = rng.normal(size=3)
+        h /= np.linalg.norm(h)
+        o = p - h * rng.uniform(0.5, 5)
+        c = np.cross(np.cross(h, rng.normal(size=3)), h)
+        lower = float(rng.uniform(-1, 0.5))
+        params = {"offset": float(rng.uniform(-1, 1)), "upper_limit": float(rng.uniform(lower, 1)),
+                  "lower_limit": lower, "profile_length": float(rng.uniform(0, 1)),
+                  "width_mode": ["paper", "mirrored"][k % 2], "cut_side": ["right", "left"][(k // 2) % 2]}
+        vectors = [np.asarray(v, float).tolist() for v in (a, b, [0, 1, 0], o, p, c, h)]
+        cases.append({"params": params, "vectors": vectors})
+    page = open_page(chromium, server, "view=front")
+    got = page.evaluate("""async (cases) => {
+        const m = await import('/static/kirikomi_highlight.js');
+        return cases.map((c) => m.viewTerms(c.params, ...c.vectors)); }""", cases)
+    page.close()
+    for case, js in zip(cases, got, strict=True):
+        ref = view_terms(HighlightParams.from_dict(case["params"]), *case["vectors"])
+        assert js["f"] == pytest.approx(ref.f, abs=1e-12)
+        assert js["m"] == pytest.approx(ref.m, abs=1e-12)
+        assert js["k"] == pytest.approx(ref.k, abs=1e-12)
+        assert js["kb"] == pytest.approx(ref.kb, abs=1e-9)
+        assert np.allclose(js["F"], ref.cut_direction, atol=1e-12)
+
+
+@needs_browser
 def test_a_mouse_drag_on_a_control_changes_the_picture_as_the_renderer_predicts(chromium, demo_studio):
     session, server, _ = demo_studio
     page = open_page(chromium, server, f"view=front&{probe_query()}", ui=True)
@@ -558,3 +601,15 @@ def test_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
     assert "missing.glb" in capsys.readouterr().err
     assert main(["studio", str(FIXTURES / "bad" / "not_a_model.glb"), "--no-browser"]) == 2
     assert main(["studio", str(FIXTURES / "demo_small.glb"), "--no-browser", "--set", "width=-3"]) == 2
+
+
+@needs_browser
+def test_bench_studio_runs_and_reports_both_timings(tmp_path, capsys):
+    from kirikomi_assets.cli import main
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "studio", "--faces", "3000", "--sizes", "64", "--repeat", "1", "--json", str(out),
+                 "-q"]) == 0
+    assert "page ms/frame" in capsys.readouterr().out
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["size"] == 64 and row["page_ms"] > 0 and row["cpu_ms"] > 0 and row["band_iou"] >= 0.97

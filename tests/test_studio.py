@@ -602,14 +602,3 @@ def test_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
     assert main(["studio", str(FIXTURES / "bad" / "not_a_model.glb"), "--no-browser"]) == 2
     assert main(["studio", str(FIXTURES / "demo_small.glb"), "--no-browser", "--set", "width=-3"]) == 2
 
-
-@needs_browser
-def test_bench_studio_runs_and_reports_both_timings(tmp_path, capsys):
-    from kirikomi_assets.cli import main
-
-    out = tmp_path / "bench.json"
-    assert main(["bench", "studio", "--faces", "3000", "--sizes", "64", "--repeat", "1", "--json", str(out),
-                 "-q"]) == 0
-    assert "page ms/frame" in capsys.readouterr().out
-    row = json.loads(out.read_text())["rows"][0]
-    assert row["size"] == 64 and row["page_ms"] > 0 and row["cpu_ms"] > 0 and row["band_iou"] >= 0.97

@@ -440,6 +440,26 @@ def test_figures_are_reported():
         print(f"{name:<40} IoU {band_iou:.4f}  mean colour diff {colour:.3f}/255  band px {pixels}")
 
 
+@needs_browser
+def test_names_from_the_asset_are_text_not_html(chromium, tmp_path):
+    """A mesh named like markup (an untrusted file) shows as its name; nothing is injected into the page."""
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(seed=1, faces=3000))
+    character.part("Body").name = '<img id="injected" src="x">'
+    asset = write_glb(character, tmp_path / "markup.glb")
+    session = StudioSession(asset, StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=128)))
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, "view=front", ui=True)
+            assert page.locator("#injected").count() == 0
+            assert '<img id="injected" src="x">' in page.inner_text("#parts")
+            page.close()
+    finally:
+        session.close()
+
+
 # ---------------------------------------------------------------------------------------------------
 # the server's security, in-process
 # ---------------------------------------------------------------------------------------------------

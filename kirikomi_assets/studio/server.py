@@ -155,6 +155,8 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Referrer-Policy", "no-referrer")
         for key, value in (extra or {}).items():
             self.send_header(key, value)
+        if self.close_connection:
+            self.send_header("Connection", "close")
         self.end_headers()
         if self.command != "HEAD":
             self.wfile.write(body)
@@ -177,10 +179,10 @@ class _Handler(BaseHTTPRequestHandler):
     def _handle(self, method: Callable[[], None]) -> None:
         try:
             method()
-        except RequestError as exc:
-            self._error(exc.status, str(exc))
-        except KirikomiError as exc:
-            self._error(HTTPStatus.BAD_REQUEST, str(exc))
+        except (RequestError, KirikomiError) as exc:
+            # an unread or bad body may still sit in the socket: answer, then close the connection
+            self.close_connection = True
+            self._error(exc.status if isinstance(exc, RequestError) else HTTPStatus.BAD_REQUEST, str(exc))
         except (BrokenPipeError, ConnectionResetError):
             pass
 

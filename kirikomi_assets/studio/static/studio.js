@@ -66,6 +66,8 @@ const api = async (path, body) => {
 };
 
 function setStatus(text) { statusLine.textContent = text; }
+/** Text from the asset (part names, file names, findings) is untrusted: escape it before it goes into HTML. */
+const esc = (text) => String(text).replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' })[c]);
 function requestRender() { needsRender = true; }
 const clone = (v) => JSON.parse(JSON.stringify(v));
 
@@ -161,7 +163,10 @@ async function loadModel() {
 }
 
 async function installModel() {
-  if (model) scene.remove(model);
+  if (model) {
+    scene.remove(model);
+    model.traverse((object) => { if (object.isMesh) { object.geometry.dispose(); object.material.dispose(); } });
+  }
   gltf = await loadModel();
   model = gltf.scene;
   band = gltf.userData.kirikomi;
@@ -227,8 +232,9 @@ function updateUndoButtons() {
 // ------------------------------------------------------------------------------------------------
 // controls built from the parameter table
 // ------------------------------------------------------------------------------------------------
-const refreshers = [];
-function refreshControls() { for (const r of refreshers) r(); }
+// one refresher per control, by id, so rebuilt controls (the sphere's after a refit) replace their old ones
+const refreshers = new Map();
+function refreshControls() { for (const r of refreshers.values()) r(); }
 
 function decimals(step) { return Math.max(0, Math.ceil(-Math.log10(step))); }
 
@@ -250,7 +256,7 @@ function numberControl(parent, { id, label, symbol, help, min, max, step, get, s
     if (Number.isFinite(v)) { set(Math.min(Math.max(v, min), max)); show(); requestRender(); commit(); }
   });
   row.querySelector('.reset').addEventListener('click', () => { reset(); show(); requestRender(); commit(); });
-  refreshers.push(show);
+  refreshers.set(id, show);
   show();
   return slider;
 }
@@ -277,7 +283,7 @@ function buildParamControls() {
       const select = row.querySelector('select');
       select.addEventListener('change', () => { settings.params[p.name] = select.value; band.setParams(settings.params); requestRender(); commit(); });
       row.querySelector('.reset').addEventListener('click', () => { settings.params[p.name] = p.default; band.setParams(settings.params); refreshControls(); requestRender(); commit(); });
-      refreshers.push(() => { select.value = settings.params[p.name]; });
+      refreshers.set(p.name, () => { select.value = settings.params[p.name]; });
     } else if (p.kind === 'names') {
       const row = document.createElement('div');
       row.className = 'param';
@@ -292,7 +298,7 @@ function buildParamControls() {
           band.setParams(settings.params, settings.params.effects); requestRender(); commit();
         });
       }
-      refreshers.push(() => { for (const b of boxes) b.checked = settings.params.effects.includes(b.value); });
+      refreshers.set(p.name, () => { for (const b of boxes) b.checked = settings.params.effects.includes(b.value); });
     } else if (p.kind === 'color') {
       buildColorControl(p);
     }
@@ -388,7 +394,7 @@ function buildColorControl(p) {
   box.querySelector('#color-reset').addEventListener('click', () => {
     settings.params.color = [...p.default]; band.setParams(settings.params); show(); requestRender(); commit();
   });
-  refreshers.push(() => show(true));
+  refreshers.set('color', () => show(true));
   show();
 }
 
@@ -459,7 +465,7 @@ function buildAnimationControls() {
   if (!SHOW_UI) return;
   const select = document.getElementById('clip');
   const usd = state.usd_animation;
-  select.innerHTML = clips.map((c, k) => `<option value="${k}">${c.name || `clip ${k}`} (${c.duration.toFixed(2)} s)</option>`).join('')
+  select.innerHTML = clips.map((c, k) => `<option value="${k}">${esc(c.name || `clip ${k}`)} (${c.duration.toFixed(2)} s)</option>`).join('')
     + (usd ? `<option value="usd">USD time samples (${usd.start.toFixed(2)}–${usd.end.toFixed(2)} s, sampled by the server)</option>` : '')
     + '<option value="procedural">procedural head turn and nod</option>';
   select.value = String(defaultClip());
@@ -569,7 +575,7 @@ function buildParts() {
     const role = marks.exclude.has(p.name) ? 'excluded' : (marks.hair.has(p.name) || p.role === 'hair' ? 'hair' : p.role);
     li.className = role + (marks.hair.has(p.name) || marks.exclude.has(p.name) ? ' marked' : '');
     li.dataset.part = p.name;
-    li.innerHTML = `<span>${p.name}</span><span class="note">${role} · ${p.triangles} tris</span>`;
+    li.innerHTML = `<span>${esc(p.name)}</span><span class="note">${role} · ${p.triangles} tris</span>`;
     li.title = 'click to cycle: marked hair / marked excluded / unmarked';
     li.addEventListener('click', () => {
       if (marks.hair.has(p.name)) { marks.hair.delete(p.name); marks.exclude.add(p.name); } else if (marks.exclude.has(p.name)) { marks.exclude.delete(p.name); } else { marks.hair.add(p.name); }
@@ -634,12 +640,12 @@ async function runChecks() {
     const result = await api('/api/validate', settings);
     if (serial !== checkSerial) return;
     const findings = result.findings.filter((f) => f.severity !== 'info');
-    box.innerHTML = `<div class="${result.status}">${result.status}</div>`
-      + (result.failing_views.length ? `<div>failing views: ${result.failing_views.map((v) => `<button class="view-link" data-view="${v}">${v}</button>`).join(' ')}</div>` : '')
-      + `<ul>${findings.map((f) => `<li class="${f.severity}"><b>${f.rule}</b>: ${f.message}</li>`).join('')}</ul>`;
+    box.innerHTML = `<div class="${esc(result.status)}">${esc(result.status)}</div>`
+      + (result.failing_views.length ? `<div>failing views: ${result.failing_views.map((v) => `<button class="view-link" data-view="${esc(v)}">${esc(v)}</button>`).join(' ')}</div>` : '')
+      + `<ul>${findings.map((f) => `<li class="${esc(f.severity)}"><b>${esc(f.rule)}</b>: ${esc(f.message)}</li>`).join('')}</ul>`;
     for (const b of box.querySelectorAll('.view-link')) b.addEventListener('click', () => showNamedOrSweepView(b.dataset.view));
   } catch (error) {
-    if (serial === checkSerial) box.innerHTML = `<div class="error">could not check: ${error.message}</div>`;
+    if (serial === checkSerial) box.innerHTML = `<div class="error">could not check: ${esc(error.message)}</div>`;
   }
 }
 
@@ -749,7 +755,7 @@ async function start() {
   if (query.get('camera')) applyCamera(parseCamera(query.get('camera')));
   else showView(query.get('view') || 'front');
   if (SHOW_UI) {
-    document.getElementById('source').innerHTML = `<span class="mono">${state.source}</span> <span class="note">[${state.format}] → Save writes ${state.out_dir}/</span>`;
+    document.getElementById('source').innerHTML = `<span class="mono">${esc(state.source)}</span> <span class="note">[${esc(state.format)}] → Save writes ${esc(state.out_dir)}/</span>`;
     buildParamControls();
     buildSphereControls();
     buildParts();
@@ -771,7 +777,7 @@ async function start() {
     document.getElementById('refit').addEventListener('click', refit);
     document.getElementById('play').addEventListener('click', (e) => { playing = !playing; e.target.textContent = playing ? 'Pause' : 'Play'; });
     document.getElementById('time').addEventListener('input', (e) => setTime(Number(e.target.value)));
-    for (const r of document.querySelectorAll('input[name=pick]')) r.addEventListener('change', () => { pickMode = r.checked ? r.value : pickMode; controls.enabled = !pickMode || true; });
+    for (const r of document.querySelectorAll('input[name=pick]')) r.addEventListener('change', () => { if (r.checked) pickMode = r.value; });
     window.addEventListener('keydown', (e) => {
       if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
       if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }

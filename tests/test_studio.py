@@ -252,6 +252,55 @@ def test_the_minimal_example_page_patches_the_hair_materials(chromium, demo_stud
 
 
 @needs_browser
+def test_the_plugin_patches_mtoon_materials_of_a_real_vrm(chromium, tmp_path):
+    """Integrator mode on a VRM loaded through three-vrm: MToon (with its outline as a second material) gets
+    the band before its tone mapping."""
+    from .conftest import shared_asset
+
+    session = StudioSession(shared_asset("godette_lowpoly.vrm"), StudioOptions(out_dir=tmp_path / "t"))
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, "view=front", size=64)
+            result = page.evaluate("""async () => {
+              const THREE = await import('three');
+              const { GLTFLoader } = await import('three/addons/loaders/GLTFLoader.js');
+              const { VRMLoaderPlugin } = await import('@pixiv/three-vrm');
+              const { KirikomiHighlightPlugin } = await import('/static/kirikomi_highlight.js');
+              const loader = new GLTFLoader();
+              loader.register((p) => new KirikomiHighlightPlugin(p));
+              loader.register((p) => new VRMLoaderPlugin(p));
+              const gltf = await loader.loadAsync('/asset/model.vrm');
+              const band = gltf.userData.kirikomi;
+              band.patchMaterials();
+              band.setParams({ color: [0, 1, 0], opacity: 1 });
+              const canvas = document.createElement('canvas');
+              canvas.width = canvas.height = 256;
+              const renderer = new THREE.WebGLRenderer({ canvas, preserveDrawingBuffer: true });
+              const scene = new THREE.Scene();
+              scene.add(gltf.scene, new THREE.AmbientLight(0xffffff, 2));
+              const camera = new THREE.PerspectiveCamera(30, 1, 0.01, 100);
+              const c = band.restSphere.center, f = band.restFrame.forward;
+              const d = 1.75 * band.restSphere.radius / Math.sin(Math.PI / 12);
+              camera.position.set(c[0] + d * f[0], c[1] + d * f[1], c[2] + d * f[2]);
+              camera.lookAt(...c);
+              band.update(camera, renderer);
+              renderer.render(scene, camera);
+              const gl = renderer.getContext();
+              const px = new Uint8Array(256 * 256 * 4);
+              gl.readPixels(0, 0, 256, 256, gl.RGBA, gl.UNSIGNED_BYTE, px);
+              let green = 0;
+              for (let i = 0; i < px.length; i += 4) if (px[i + 1] > 216 && px[i] < 96 && px[i + 2] < 96) green++;
+              const types = band.materials.map((m) => (m.isMToonMaterial ? 'MToonMaterial' : m.type));
+              return { green, types, vrm: !!gltf.userData.vrm };
+            }""")
+            page.close()
+    finally:
+        session.close()
+    assert result["vrm"] and "MToonMaterial" in result["types"]
+    assert result["green"] > 100, result
+
+
+@needs_browser
 def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio):
     from kirikomi_assets.highlight import view_terms_for
 
@@ -438,6 +487,60 @@ def test_figures_are_reported():
     """Print the measured parity figures (pytest -s shows them); runs last in this module."""
     for name, (band_iou, colour, pixels) in FIGURES.items():
         print(f"{name:<40} IoU {band_iou:.4f}  mean colour diff {colour:.3f}/255  band px {pixels}")
+
+
+@needs_browser
+def test_the_panel_marks_parts_refits_checks_picks_colours_and_saves(chromium, tmp_path):
+    """The page's own controls, clicked as a user clicks them."""
+    session = StudioSession(FIXTURES / "demo_small.glb", StudioOptions(out_dir=tmp_path / "tuned",
+                                                                       mask=MaskOptions(size=128)))
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, "view=front", size=320, ui=True)
+            canvas = page.locator("#kirikomi-view").bounding_box()
+            # click the body in "mark excluded" mode, then Refit on the server
+            page.check("input[name=pick][value=exclude]")
+            page.mouse.click(canvas["x"] + canvas["width"] * 0.5, canvas["y"] + canvas["height"] * 0.97)
+            page.wait_for_function("() => document.querySelector('#parts li.excluded')")
+            assert page.inner_text("#parts li.excluded").startswith("Body")
+            page.click("#refit")
+            page.wait_for_function("() => document.getElementById('status').textContent.startsWith('refitted')")
+            assert session.exclude_override == ("Body",) and session.version == 1
+            # the colour circle: a click on the disc's left edge (hue 180) gives a cyan band colour
+            wheel = page.locator("#color-wheel").bounding_box()
+            page.mouse.click(wheel["x"] + 3, wheel["y"] + wheel["height"] / 2)
+            color = page.evaluate("() => window.kirikomi.settings.params.color")
+            assert color[0] < 0.05 and color[1] > 0.5 and color[2] > 0.5, color
+            from kirikomi_assets.parameters import parse_color
+
+            assert parse_color(page.input_value("#color-hex")) == pytest.approx(color, abs=0.01)  # sRGB hex
+            # the sphere: a drag of the radius slider changes the band's sphere and shows the wireframe
+            radius = page.evaluate("() => window.kirikomi.band.restSphere.radius")
+            box = page.locator("#sphere-radius").bounding_box()
+            page.mouse.move(box["x"] + box["width"] * 0.4, box["y"] + box["height"] / 2)
+            page.mouse.down()
+            page.mouse.move(box["x"] + box["width"] * 0.9, box["y"] + box["height"] / 2, steps=5)
+            page.mouse.up()
+            assert page.evaluate("() => window.kirikomi.band.restSphere.radius") > radius
+            # a thesis view button puts the camera where render.camera puts it
+            page.click("#view-side")
+            eye = page.evaluate("() => window.kirikomi.orbitCamera(90, 0).eye")
+            side = named_camera("side", session.setup.frame, session.settings_setup(
+                {"sphere": page.evaluate("() => window.kirikomi.settings.sphere")}).sphere)
+            assert np.allclose(eye, side.eye, atol=1e-9)
+            # live checks on demand, and Save
+            page.click("#check")
+            page.wait_for_function("() => /passed|warnings|failed/.test(document.getElementById('checks').textContent)",
+                                   timeout=120_000)
+            page.click("#save")
+            page.wait_for_function("() => document.getElementById('save-result').textContent.startsWith('wrote')",
+                                   timeout=120_000)
+            assert (tmp_path / "tuned" / "kirikomi.usda").is_file()
+            saved = json.loads((tmp_path / "tuned" / "params.json").read_text())
+            assert saved["color"] == pytest.approx(color)
+            page.close()
+    finally:
+        session.close()
 
 
 @needs_browser

@@ -419,9 +419,27 @@ export class KirikomiHighlight {
   patchMaterials() {
     for (const h of this.hair) {
       ensureAttribute(h.mesh.geometry, 'kirikomiUv', h.uvAttribute);
-      const material = h.mesh.material.clone();
       const uniforms = { ...this.uniforms, kirikomiMask: { value: h.mask } };
-      material.onBeforeCompile = (shader) => {
+      // a mesh may draw with several materials (three-vrm adds MToon outlines as a second one): patch each
+      const sources = Array.isArray(h.mesh.material) ? h.mesh.material : [h.mesh.material];
+      const patched = sources.map((source) => this._patched(source, uniforms));
+      h.mesh.material = Array.isArray(h.mesh.material) ? patched : patched[0];
+    }
+  }
+
+  _patched(source, uniforms) {
+    {
+      const material = source.clone();
+      const own = material.onBeforeCompile; // MToon sets its defines there: run it first
+      material.onBeforeCompile = (shader, renderer) => {
+        if (own) own.call(material, shader, renderer);
+        // three.js's lit materials and three-vrm's MToon all end in <tonemapping_fragment> with gl_FragColor
+        // holding the linear lit colour: the band goes in just before tone mapping and output encoding
+        const hooks = ['#include <common>', '#include <begin_vertex>', '#include <tonemapping_fragment>'];
+        if (!hooks.every((h) => (shader.vertexShader + shader.fragmentShader).includes(h))) {
+          throw new Error(`${EXTENSION}: cannot patch material '${material.name}' (${material.type}): its shader lacks `
+            + hooks.join(', '));
+        }
         Object.assign(shader.uniforms, uniforms);
         shader.vertexShader = shader.vertexShader
           .replace('#include <common>', '#include <common>\nattribute vec2 kirikomiUv;\nvarying vec2 vKirikomiUv;')
@@ -429,12 +447,13 @@ export class KirikomiHighlight {
         shader.fragmentShader = shader.fragmentShader
           .replace('#include <common>', `#include <common>\n${BAND_UNIFORMS_GLSL}\nvarying vec2 vKirikomiUv;\n`
             + BAND_FUNCTIONS_GLSL)
-          .replace('#include <opaque_fragment>', '#include <opaque_fragment>\n'
-            + 'gl_FragColor.rgb += (kirikomiColor - gl_FragColor.rgb) * kirikomiAlpha(vKirikomiUv);');
+          .replace('#include <tonemapping_fragment>', 'gl_FragColor.rgb += (kirikomiColor - gl_FragColor.rgb) '
+            + '* kirikomiAlpha(vKirikomiUv);\n#include <tonemapping_fragment>');
       };
-      material.customProgramCacheKey = () => 'kirikomi-hair';
-      h.mesh.material = material;
+      const key = source.customProgramCacheKey ? source.customProgramCacheKey() : '';
+      material.customProgramCacheKey = () => `${key}|kirikomi-hair`;
       this.materials.push(material);
+      return material;
     }
   }
 

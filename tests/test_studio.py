@@ -24,6 +24,8 @@ from kirikomi_assets.render.images import to_rgb8
 from kirikomi_assets.render.renderer import RenderOptions, render_view
 from kirikomi_assets.render.scene import RenderScene
 from kirikomi_assets.studio import browser
+from kirikomi_assets.studio.bench import band_iou as iou
+from kirikomi_assets.studio.bench import probe_pixels as probe_mask
 from kirikomi_assets.studio.server import MAX_BODY_BYTES, StudioServer
 from kirikomi_assets.studio.session import StudioOptions, StudioSession
 
@@ -37,16 +39,6 @@ needs_browser = pytest.mark.skipif(bool(NO_BROWSER), reason=f"no headless browse
 # ---------------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------------
-def probe_mask(rgb8: np.ndarray) -> np.ndarray:
-    """(H, W) bool: pixels showing the pure-green probe band, in an (H, W, 3) uint8 sRGB image."""
-    return (rgb8[..., 1] > 216) & (rgb8[..., 0] < 96) & (rgb8[..., 2] < 96)
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = int((a | b).sum())
-    return 1.0 if union == 0 else int((a & b).sum()) / union
-
-
 def cpu_image(session: StudioSession, camera: Camera, params: dict | None = None, sphere=None) -> np.ndarray:
     """The reference renderer's picture of the session's setup: (H, W, 3) uint8 sRGB."""
     settings = {}

@@ -22,10 +22,14 @@ from .server import StudioServer
 from .session import StudioOptions, StudioSession
 
 
-def _band(rgb8: np.ndarray, cpu: np.ndarray) -> float:
-    """IoU of the pixels where the composite differs from the background-free picture: the band, by probe."""
-    a = (rgb8[..., 1] > 216) & (rgb8[..., 0] < 96) & (rgb8[..., 2] < 96)
-    b = (cpu[..., 1] > 216) & (cpu[..., 0] < 96) & (cpu[..., 2] < 96)
+def probe_pixels(rgb8: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels showing the pure-green probe band (colour 0,1,0, opacity 1) in an (H, W, 3) uint8 sRGB
+    image; edge pixels mostly covered by the band count, the anti-aliased fringe does not."""
+    return (rgb8[..., 1] > 216) & (rgb8[..., 0] < 96) & (rgb8[..., 2] < 96)
+
+
+def band_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two (H, W) bool masks (1 when both are empty)."""
     union = int((a | b).sum())
     return 1.0 if union == 0 else int((a & b).sum()) / union
 
@@ -60,7 +64,7 @@ def bench_studio(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
                         t = time.perf_counter()
                         cpu = render_view(scene, setup, camera, options)
                         cpu_ms.append(1000 * (time.perf_counter() - t))
-                    iou = _band(browser.canvas_pixels(page), to_rgb8(cpu.color))
+                    iou = band_iou(probe_pixels(browser.canvas_pixels(page)), probe_pixels(to_rgb8(cpu.color)))
                     page.close()
                     g, c = statistics.median(gpu_ms), statistics.median(cpu_ms)
                     rows.append({"size": size, "page_ms": g, "cpu_ms": c, "ratio_cpu_to_page": c / g,

@@ -293,6 +293,20 @@ def test_the_plugin_patches_mtoon_materials_of_a_real_vrm(chromium, tmp_path):
 
 
 @needs_browser
+@pytest.mark.parametrize("query, message", [("view=nowhere", "unknown view"), ("size=3", "size=3"),
+                                            ("set=width=-1", "width"), ("set=nothing=1", "unknown parameter"),
+                                            ("camera=eye=0,1,2", "target")])
+def test_bad_page_addresses_say_what_is_wrong_and_never_claim_ready(chromium, demo_studio, query, message):
+    _, server, _ = demo_studio
+    page = chromium.new_page()
+    page.goto(f"{server.url}&ui=0&{query}")
+    with pytest.raises(RuntimeError, match=message):
+        browser.wait_ready(page)
+    assert page.evaluate("() => document.documentElement.dataset.kirikomiReady") is None
+    page.close()
+
+
+@needs_browser
 def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio):
     from kirikomi_assets.highlight import view_terms_for
 

@@ -139,7 +139,9 @@ function applyCamera(cam) {
 }
 
 function showView(name) {
-  const [yaw, pitch] = { ...THESIS_VIEWS, ...EXTRA_VIEWS }[name];
+  const views = { ...THESIS_VIEWS, ...EXTRA_VIEWS };
+  if (!views[name]) throw new Error(`unknown view '${name}'; known: ${Object.keys(views).join(', ')}`);
+  const [yaw, pitch] = views[name];
   applyCamera(orbitCamera(yaw, pitch));
 }
 
@@ -747,7 +749,12 @@ async function start() {
     const checked = await api('/api/check', { params: sets });
     settings.params = checked.params;
   }
-  const size = Number(query.get('size')) || Math.max(256, Math.min(window.innerHeight - 16, window.innerWidth - (SHOW_UI ? 400 : 16)));
+  let size = Math.max(256, Math.min(window.innerHeight - 16, window.innerWidth - (SHOW_UI ? 400 : 16)));
+  if (query.has('size')) {
+    size = Number(query.get('size'));
+    // the reference renderer's limits (RenderOptions)
+    if (!Number.isInteger(size) || size < 8 || size > 8192) throw new Error(`size=${query.get('size')}: must be an integer in [8, 8192]`);
+  }
   renderer.setSize(size, size, true);
   camera.aspect = 1;
   await installModel();

@@ -54,7 +54,8 @@ def bench_studio(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
                     page.goto(f"{server.url}&ui=0&size={size}&view=front&set=color=0,1,0&set=opacity=1")
                     browser.wait_ready(page)
                     load = time.perf_counter() - t
-                    options = RenderOptions(width=size, height=size)
+                    # the renderer's steady state: its compiled kernel (a long session loads it anyway)
+                    options = RenderOptions(width=size, height=size, fused=True)
                     cpu = render_view(scene, setup, camera, options)  # warm-up both
                     page.evaluate("() => window.kirikomi.frameMs()")
                     gpu_ms, cpu_ms = [], []
@@ -72,8 +73,8 @@ def bench_studio(faces: int = 80000, sizes: tuple[int, ...] = (512, 1024), repea
         finally:
             session.close()
     header = (f"kirikomi bench studio: demo character {scene.face_count} triangles, front view, page = headless "
-              f"Chromium WebGL2 on SwiftShader (draw + GPU finish), CPU = the reference renderer in memory; median of "
-              f"{repeat}, interleaved")
+              f"Chromium WebGL2 on SwiftShader (draw + GPU finish), CPU = the reference renderer in memory (compiled "
+              f"kernel); median of {repeat}, interleaved")
     cols = {"size": "size", "page_ms": "page ms/frame", "cpu_ms": "CPU ms/view", "ratio_cpu_to_page": "CPU/page",
             "page_load_s": "page load s", "band_iou": "band IoU"}
     lines = [header, "  ".join(f"{label:>14}" for label in cols.values())]

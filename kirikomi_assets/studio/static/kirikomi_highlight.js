@@ -238,12 +238,12 @@ void main() {
 
 const PREVIEW_FRAGMENT = /* glsl */ `
 ${BAND_UNIFORMS_GLSL}
+// KIRIKOMI_HAIR and KIRIKOMI_MAP are compile-time: a software rasteriser (SwiftShader) runs both sides of a
+// branch on a uniform, so the band costs nothing on other meshes only when it is not compiled into them
 uniform vec3 baseColor;        // material colour, linear
-uniform float hasMap;
 uniform sampler2D baseMap;     // base colour texture (sRGB texture: texelFetch returns linear)
 uniform vec3 keyLight;         // camera-fixed key light, unit
 uniform float shade;           // 1: two-tone toon (effect 'base'); 0: flat material colours
-uniform float isHair;
 varying vec3 vWorldNormal;
 varying vec2 vBaseUv;
 varying vec2 vMaskUv;
@@ -254,11 +254,11 @@ vec3 kirikomiEncodeSrgb(vec3 c) {
 }
 void main() {
   vec3 base = baseColor;
-  if (hasMap > 0.5) {
-    ivec2 size = textureSize(baseMap, 0);
-    ivec2 texel = clamp(ivec2(floor(fract(vBaseUv) * vec2(size))), ivec2(0), size - 1);
-    base *= texelFetch(baseMap, texel, 0).rgb;
-  }
+#ifdef KIRIKOMI_MAP
+  ivec2 size = textureSize(baseMap, 0);
+  ivec2 texel = clamp(ivec2(floor(fract(vBaseUv) * vec2(size))), ivec2(0), size - 1);
+  base *= texelFetch(baseMap, texel, 0).rgb;
+#endif
   vec3 c = base;
   if (shade > 0.5) {
     vec2 ndc = (gl_FragCoord.xy - kirikomiViewport.xy) / kirikomiViewport.zw * 2.0 - 1.0;
@@ -266,10 +266,13 @@ void main() {
     vec3 n = normalize(vWorldNormal);
     if (dot(n, ray) > 0.0) n = -n;  // facing the camera, as the reference renderer's normals
     float tone = dot(keyLight, n) > 0.1 ? 1.0 : 0.62;
-    float rim = pow(clamp(1.0 + dot(kirikomiForward, n), 0.0, 1.0), 4.0) * 0.12;
+    float r = clamp(1.0 + dot(kirikomiForward, n), 0.0, 1.0);
+    float rim = (r * r) * (r * r) * 0.12;
     c = base * tone + rim;
   }
-  if (isHair > 0.5) c += (kirikomiColor - c) * kirikomiAlpha(vMaskUv);
+#ifdef KIRIKOMI_HAIR
+  c += (kirikomiColor - c) * kirikomiAlpha(vMaskUv);
+#endif
   gl_FragColor = vec4(kirikomiEncodeSrgb(c), 1.0);
 }
 `;
@@ -481,12 +484,11 @@ export class KirikomiHighlight {
           ...this.uniforms,
           kirikomiMask: { value: hair ? hair.mask : null },
           baseColor: { value: new THREE.Vector3(color.r, color.g, color.b) },
-          hasMap: { value: map ? 1 : 0 },
           baseMap: { value: map },
           keyLight: { value: new THREE.Vector3(0, 0, 1) },
           shade: { value: 1 },
-          isHair: { value: hair ? 1 : 0 },
         },
+        defines: { ...(hair ? { KIRIKOMI_HAIR: '' } : {}), ...(map ? { KIRIKOMI_MAP: '' } : {}) },
         side: THREE.DoubleSide, // the reference renderer's rays see both faces
       });
       material.userData.kirikomiSource = source;

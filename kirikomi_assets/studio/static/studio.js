@@ -707,6 +707,8 @@ function draw() {
 // for tests and scripts: draw now and give the per-view terms
 window.kirikomi = {
   get band() { return band; },
+  get scene() { return scene; },
+  get renderer() { return renderer; },
   get settings() { return clone(settings); },
   get history() { return history.length; },
   draw: () => draw(),

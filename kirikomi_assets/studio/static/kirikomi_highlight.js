@@ -310,9 +310,13 @@ export class KirikomiHighlight {
    *   the hair primitives with their mask texture and the attribute holding the mask's TEXCOORD set.
    * @param {THREE.Object3D} follow the object whose motion the sphere and head frame follow (the head node,
    *   else the scene root), as the reference renderer's --time does.
+   * @param {function} materialIndex optional: a three.js material -> its glTF material index (undefined for a
+   *   primitive without a material, which the preview draws in the reference renderer's 0.8 grey).
    */
-  constructor(extension, hair, follow) {
+  constructor(extension, hair, follow, materialIndex = null) {
     this.extension = extension;
+    // the glTF material index of a three.js material, undefined for GLTFLoader's default material
+    this.materialIndex = materialIndex;
     this.hair = hair;
     this.follow = follow || null;
     this.params = { ...extension.parameters };
@@ -476,7 +480,9 @@ export class KirikomiHighlight {
       ensureAttribute(object.geometry, 'kirikomiBaseUv', map ? uvAttributeName(source.map.channel || 0) : null);
       ensureAttribute(object.geometry, 'kirikomiUv', hair ? hair.uvAttribute : null);
       if (!object.geometry.getAttribute('normal')) object.geometry.computeVertexNormals();
-      const color = source && source.color ? source.color : new THREE.Color(0.8, 0.8, 0.8);
+      // a primitive without a material: glTF's default is white, the reference renderer's 0.8 grey
+      const unmaterialed = this.materialIndex && source && this.materialIndex(source) === undefined;
+      const color = source && source.color && !unmaterialed ? source.color : new THREE.Color(0.8, 0.8, 0.8);
       const material = new THREE.ShaderMaterial({
         vertexShader: PREVIEW_VERTEX,
         fragmentShader: PREVIEW_FRAGMENT,
@@ -528,6 +534,7 @@ export class KirikomiHighlightPlugin {
         if (m.mesh === entry.mesh && m.primitive === entry.primitive) hair.push({ mesh: m.object, mask, uvAttribute, entry });
       }
     }
-    result.userData.kirikomi = new KirikomiHighlight(extension, hair, follow || result.scene);
+    const materialIndex = (material) => (associations.get(material) || {}).materials;
+    result.userData.kirikomi = new KirikomiHighlight(extension, hair, follow || result.scene, materialIndex);
   }
 }

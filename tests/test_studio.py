@@ -479,10 +479,11 @@ def test_animation_and_vrm_match_kirikomi_preview_at_a_time(chromium, tmp_path, 
 
 
 @needs_browser
-@pytest.mark.parametrize("asset", ["variants/zup_subtree.usda", "variants/zup_centimetres.usda", "variants/fbx_x100.glb",
-                                   "variants/tall_23_units.glb", "variants/skinned_ignored_transform.glb",
-                                   "variants/eyebrow_and_hat.glb", "variants/usd_material_subsets.usda",
-                                   "demo_collapsed_uv.glb", "validation/clean/demo_mirrored.usda"])
+@pytest.mark.parametrize("asset", ["variants/zup_subtree.usda", "variants/zup_centimetres.usda",
+                                   "variants/fbx_x100.glb", "variants/tall_23_units.glb",
+                                   "variants/skinned_ignored_transform.glb", "variants/eyebrow_and_hat.glb",
+                                   "variants/usd_material_subsets.usda", "demo_collapsed_uv.glb",
+                                   "validation/clean/demo_mirrored.usda"])
 def test_every_kind_of_fixture_matches_kirikomi_preview(chromium, tmp_path, asset):
     """Z-up stages in centimetres, a Z-up subtree without materials, FBX x100 roots, 23-unit characters, skinned
     meshes whose node transform must be ignored, eyebrows and hats named like hair, USD material subsets,

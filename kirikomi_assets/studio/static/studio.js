@@ -32,7 +32,6 @@ controls.enableDamping = false;
 controls.addEventListener('change', () => { if (!applyingCamera) { sweepBox && (sweepBox.checked = false); } requestRender(); });
 
 let state = null;           // the server's /api/state
-let spec = {};              // parameter table by name
 let band = null;            // KirikomiHighlight of the loaded model
 let gltf = null;
 let model = null;           // the loaded scene root
@@ -731,7 +730,6 @@ async function start() {
   if (!SHOW_UI) document.body.classList.add('canvas-only');
   else document.getElementById('panel').hidden = false;
   state = await api('/api/state');
-  spec = Object.fromEntries(state.parameters.map((p) => [p.name, p]));
   settings = { params: clone(state.params), sphere: clone(state.sphere) };
   // set=name=value (repeatable, as --set), typed by the parameter's kind, checked by the server's schema
   const sets = {};

@@ -306,6 +306,14 @@ def test_bad_page_addresses_say_what_is_wrong_and_never_claim_ready(chromium, de
     page.close()
 
 
+def assert_same_terms(js: dict, ref, tolerance: float) -> None:
+    """The page's per-view terms (a JSON object) equal :class:`~kirikomi_assets.highlight.ViewTerms`."""
+    for name in ("f", "m", "k"):
+        assert js[name] == pytest.approx(getattr(ref, name), abs=tolerance), name
+    assert js["kb"] == pytest.approx(ref.kb, abs=max(tolerance, 1e-9))  # a quotient near the blend: 1e-9
+    assert np.allclose(js["F"], ref.cut_direction, atol=tolerance)
+
+
 @needs_browser
 def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio):
     from kirikomi_assets.highlight import view_terms_for
@@ -316,10 +324,7 @@ def test_view_terms_in_the_page_equal_highlight_view_terms(chromium, demo_studio
     page.close()
     setup = session.settings_setup({"params": {"cut_side": "left", "width_mode": "mirrored", "offset": 0.3}})
     ref = view_terms_for(setup, named_camera("face_up", setup.frame, setup.sphere))
-    assert terms["f"] == pytest.approx(ref.f, abs=1e-9)
-    assert terms["m"] == pytest.approx(ref.m, abs=1e-9)
-    assert terms["kb"] == pytest.approx(ref.kb, abs=1e-9)
-    assert np.allclose(terms["F"], ref.cut_direction, atol=1e-9)
+    assert_same_terms(terms, ref, 1e-9)
 
 
 @needs_browser
@@ -358,11 +363,7 @@ def test_the_modules_view_terms_equal_highlight_view_terms_on_random_and_degener
     page.close()
     for case, js in zip(cases, got, strict=True):
         ref = view_terms(HighlightParams.from_dict(case["params"]), *case["vectors"])
-        assert js["f"] == pytest.approx(ref.f, abs=1e-12)
-        assert js["m"] == pytest.approx(ref.m, abs=1e-12)
-        assert js["k"] == pytest.approx(ref.k, abs=1e-12)
-        assert js["kb"] == pytest.approx(ref.kb, abs=1e-9)
-        assert np.allclose(js["F"], ref.cut_direction, atol=1e-12)
+        assert_same_terms(js, ref, 1e-12)
 
 
 @needs_browser

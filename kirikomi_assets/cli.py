@@ -382,10 +382,14 @@ def cmd_studio(args) -> int:
     options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
                             mask=_mask_options(args))
     session = StudioSession(args.asset, options)
+    try:
+        server = StudioServer(session, port=args.port,
+                              log=None if args.quiet else lambda line: print(line, file=sys.stderr, flush=True))
+    except KirikomiError:
+        session.close()  # a taken port: nothing served, nothing left behind
+        raise
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    server = StudioServer(session, port=args.port,
-                          log=None if args.quiet else lambda line: print(line, file=sys.stderr, flush=True))
     try:
         server.start()
         print(f"studio: {server.url}", flush=True)

@@ -744,4 +744,13 @@ def test_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
     assert "missing.glb" in capsys.readouterr().err
     assert main(["studio", str(FIXTURES / "bad" / "not_a_model.glb"), "--no-browser"]) == 2
     assert main(["studio", str(FIXTURES / "demo_small.glb"), "--no-browser", "--set", "width=-3"]) == 2
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["studio", str(FIXTURES / "demo_small.glb"), "--no-browser", "--port", str(port),
+                     "--mask-size", "64", "-q"]) == 2
+    assert f"127.0.0.1:{port}" in capsys.readouterr().err
 

@@ -70,20 +70,11 @@ def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> N
 
     from PIL import Image
 
-    from ..gltf_ext import EXTENSION, read_container, write_container
-    from ..render.images import linear_to_srgb
+    # the extension writer's own GLB editing helpers (aligned buffer views, accessors)
+    from ..gltf_ext import EXTENSION, _add_accessor, _append_view, read_container, write_container
+    from ..render.images import to_rgb8
 
     doc, blob = read_container(path)
-
-    def append(data: bytes, target: int | None = None) -> int:
-        blob.extend(b"\0" * (-len(blob) % 4))
-        view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
-        if target is not None:
-            view["target"] = target
-        blob.extend(data)
-        doc["bufferViews"].append(view)
-        doc["buffers"][0]["byteLength"] = len(blob)
-        return len(doc["bufferViews"]) - 1
 
     sampler = None
     for k, material in enumerate(character.materials):
@@ -93,10 +84,11 @@ def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> N
             doc.setdefault("samplers", []).append({"magFilter": 9728, "minFilter": 9728, "wrapS": 10497,
                                                    "wrapT": 10497})
             sampler = len(doc["samplers"]) - 1
-        rgb8 = np.round(linear_to_srgb(material.texture) * 255).astype(np.uint8)
+        rgb8 = to_rgb8(np.moveaxis(material.texture, -1, 0))  # back to the file's 8-bit sRGB
         png = io.BytesIO()
         Image.fromarray(rgb8, mode="RGB").save(png, format="PNG")
-        doc.setdefault("images", []).append({"bufferView": append(png.getvalue()), "mimeType": "image/png"})
+        doc.setdefault("images", []).append({"bufferView": _append_view(doc, blob, png.getvalue()),
+                                             "mimeType": "image/png"})
         doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
         pbr = doc["materials"][k].setdefault("pbrMetallicRoughness", {})
         pbr["baseColorTexture"] = {"index": len(doc["textures"]) - 1}
@@ -110,10 +102,7 @@ def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> N
         n = 0
         while f"TEXCOORD_{n}" in attributes:
             n += 1
-        uvs = np.ascontiguousarray(target.uvs, dtype=np.float32)
-        doc["accessors"].append({"bufferView": append(uvs.tobytes(), 34962), "componentType": 5126,
-                                 "count": len(uvs), "type": "VEC2"})
-        attributes[f"TEXCOORD_{n}"] = len(doc["accessors"]) - 1
+        attributes[f"TEXCOORD_{n}"] = _add_accessor(doc, blob, target.uvs.astype(np.float32), None, 34962)
         entry["mask"]["texCoord"] = n
     write_container(path, doc, blob)
 

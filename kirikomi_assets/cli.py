@@ -472,6 +472,45 @@ def cmd_batch_unit(args) -> int:
     return run_plan_unit(args.plan, args.unit)
 
 
+def cmd_studio(args) -> int:
+    import signal
+    import threading
+
+    from .studio.server import StudioServer
+    from .studio.session import StudioOptions, StudioSession
+
+    progress = _Progress(args.quiet)
+    progress(f"loading {args.asset}, fitting the sphere, building masks", 0, 2)
+    options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
+                            mask=_mask_options(args))
+    session = StudioSession(args.asset, options)
+    try:
+        server = StudioServer(session, port=args.port,
+                              log=None if args.quiet else lambda line: print(line, file=sys.stderr, flush=True))
+    except KirikomiError:
+        session.close()  # a taken port: nothing served, nothing left behind
+        raise
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.start()
+        print(f"studio: {server.url}", flush=True)
+        progress("serving until Ctrl+C (SIGINT) or SIGTERM", 1, 2)
+        if not args.no_browser:
+            import webbrowser
+
+            webbrowser.open(server.url)
+        while not stop.wait(0.25):
+            pass
+    finally:
+        server.stop()
+        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    progress("stopped", 2, 2)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -481,6 +520,10 @@ def cmd_bench(args) -> int:
 
         report = bench_batch(assets=args.assets, faces=args.faces, views=args.views, size=args.size,
                              repeat=args.repeat, noop_tasks=args.noop_tasks, progress=progress)
+    elif args.bench == "studio":
+        from .studio.bench import bench_studio
+
+        report = bench_studio(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat, progress=progress)
     elif args.bench == "bake":
         report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
                                   plot=args.plot, k=args.k, progress=progress)
@@ -686,8 +729,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("plan", help="the plan (JSON) written by kirikomi batch --plan")
     p.add_argument("unit", help="a unit id from the plan's tasks, or 'report'")
 
+    p = add("studio", "live tuning page: the band drawn by WebGL2 while you move the camera or a control",
+            "Load, fit and mask ASSET as process does (.vrm, .glb, .gltf, .usd*, or a kirikomi layer), serve the "
+            "tuning page on 127.0.0.1 and open it in the default browser. The first line on stdout is "
+            "'studio: http://127.0.0.1:PORT/?token=TOKEN'; every request needs the token. The page takes camera=, "
+            "view=, size=, set=name=value and ui=0 in its address. Save writes OUT/kirikomi.usda, OUT/masks/, "
+            "OUT/params.json and the glTF/VRM copy. Serves until SIGINT or SIGTERM, then exits 0.", cmd_studio,
+            "kirikomi studio character.vrm -o tuned --no-browser", params=True)
+    p.add_argument("asset", help="character asset or kirikomi layer")
+    p.add_argument("-o", "--output", default="tuned", metavar="OUT", help="where Save writes (tuned)")
+    p.add_argument("--port", type=int, default=0, metavar="N", help="port on 127.0.0.1 (0: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="only print the address")
+    _add_setup_options(p)
+
     p = sub.add_parser("bench", help="measure speed and accuracy (bench render | startup | accuracy | bake | "
-                                     "batch)",
+                                     "batch | studio)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "
                                    "its own options: kirikomi bench render --help.",
                        epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
@@ -748,6 +804,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--size", type=int, default=256, metavar="PX", help="preview size (256)")
     b.add_argument("--repeat", type=int, default=3, help="runs per worker count (3)")
     b.add_argument("--noop-tasks", type=int, default=2000, metavar="N", help="no-op tasks for the overhead (2000)")
+    b = add_bench("studio", "the studio page's ms per frame vs the reference renderer",
+                  "Median milliseconds per frame of the studio page (headless Chromium, WebGL2 through SwiftShader, "
+                  "draw + GPU finish) next to the reference renderer's time for the same view and size, measured "
+                  "interleaved in one run, with the band IoU between the two pictures.",
+                  "kirikomi bench studio --sizes 512 1024", 80000)
+    b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="canvas sizes (512 1024)")
+    b.add_argument("--repeat", type=int, default=7, help="timed frames per size (7)")
     return parser
 
 

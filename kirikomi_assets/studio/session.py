@@ -1,0 +1,368 @@
+"""One studio session: an asset loaded, fitted and masked as ``process`` does, the page's copy of it, and the
+steps the page asks for (refit, live checks, save), each through the library functions ``process`` uses.
+
+The page draws the glTF copy that carries the ``KIRIKOMI_hair_highlight`` extension: for glTF/VRM sources
+the same copy ``process`` writes (:func:`~kirikomi_assets.pipeline.attach_gltf`), for USD sources and
+kirikomi layers a GLB converted from the loaded character (one mesh per part, the hair's mask UVs as
+``TEXCOORD_0``). Band parameters and the sphere change live in the page; the page sends them with every
+request that needs them (``settings``: ``{"params": {...}, "sphere": {"center": [x, y, z], "radius": r}}``,
+world space of the asset), and the session checks them before it uses them.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError, ParameterError
+from ..highlight import HighlightParams
+from ..masks import MaskOptions
+from ..parameters import check_params_dict, table
+from ..pipeline import GLTF_FORMATS, FitOptions, attach, attach_gltf, build_setup, load_setup, write_masks
+from ..setup import HighlightSetup, Sphere
+
+#: what the validator's live checks sweep (its default) at a size that answers within seconds
+LIVE_CHECK_SIZE = 128
+
+
+@dataclass(frozen=True)
+class StudioOptions:
+    """Options of a studio session.
+
+    Attributes:
+        out_dir: where Save writes (``kirikomi.usda``, ``masks/``, ``params.json``, the glTF/VRM copy).
+        overrides: band parameters to start from (``--params``/``--set``), names or thesis symbols.
+        fit: detection overrides (``--hair``, ``--exclude``, ``--sphere`` ...).
+        mask: mask options.
+        live_check_size: image size of the live checks' sweep.
+    """
+
+    out_dir: Path = Path("tuned")
+    overrides: dict = field(default_factory=dict)
+    fit: FitOptions = field(default_factory=FitOptions)
+    mask: MaskOptions = field(default_factory=MaskOptions)
+    live_check_size: int = LIVE_CHECK_SIZE
+
+
+def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
+    """A JSON list of ``length`` finite numbers as float64, or :class:`ParameterError` naming ``where``."""
+    if not isinstance(value, (list, tuple)) or len(value) != length or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value):
+        raise ParameterError(f"{where} must be {length} finite numbers, got {value!r}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> None:
+    """What :func:`~kirikomi_assets.io.gltf.write_glb` leaves out of a GLB converted from USD and the page needs
+    to shade as the preview does: the base colour textures (as the loader decoded them, sRGB PNG, nearest
+    sampling, repeat wrap) and, where a hair part's mask UVs are not its own UVs, the mask's layout as a new
+    ``TEXCOORD_n`` named by the extension."""
+    import io
+
+    from PIL import Image
+
+    # the extension writer's own GLB editing helpers (aligned buffer views, accessors)
+    from ..gltf_ext import EXTENSION, _add_accessor, _append_view, read_container, write_container
+    from ..render.images import to_rgb8
+
+    doc, blob = read_container(path)
+
+    sampler = None
+    for k, material in enumerate(character.materials):
+        if material.texture is None or k >= len(doc.get("materials", [])):
+            continue
+        if sampler is None:
+            doc.setdefault("samplers", []).append({"magFilter": 9728, "minFilter": 9728, "wrapS": 10497,
+                                                   "wrapT": 10497})
+            sampler = len(doc["samplers"]) - 1
+        rgb8 = to_rgb8(np.moveaxis(material.texture, -1, 0))  # back to the file's 8-bit sRGB
+        png = io.BytesIO()
+        Image.fromarray(rgb8, mode="RGB").save(png, format="PNG")
+        doc.setdefault("images", []).append({"bufferView": _append_view(doc, blob, png.getvalue()),
+                                             "mimeType": "image/png"})
+        doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
+        pbr = doc["materials"][k].setdefault("pbrMetallicRoughness", {})
+        pbr["baseColorTexture"] = {"index": len(doc["textures"]) - 1}
+    targets = {h.part: h for h in setup.hair}
+    for entry in doc["extensions"][EXTENSION]["hair"]:
+        part = character.parts[entry["mesh"]]
+        target = targets[part.name]
+        if part.uvs is not None and part.uvs.shape == target.uvs.shape and np.array_equal(part.uvs, target.uvs):
+            continue
+        attributes = doc["meshes"][entry["mesh"]]["primitives"][0]["attributes"]
+        n = 0
+        while f"TEXCOORD_{n}" in attributes:
+            n += 1
+        attributes[f"TEXCOORD_{n}"] = _add_accessor(doc, blob, target.uvs.astype(np.float32), None, 34962)
+        entry["mask"]["texCoord"] = n
+    write_container(path, doc, blob)
+
+
+class StudioSession:
+    """The asset, its setup, and the page's copy of it. Thread-safe: the server calls it from its threads."""
+
+    def __init__(self, asset: str | os.PathLike, options: StudioOptions | None = None):
+        self.options = options or StudioOptions()
+        self.asset = Path(asset)
+        if not self.asset.is_file():
+            raise InputError(f"{self.asset}: no such file")
+        self._lock = threading.RLock()
+        self._work = Path(tempfile.mkdtemp(prefix="kirikomi-studio-"))
+        self.character, self.setup, self.fit = load_setup(self.asset, None, self.options.overrides or None,
+                                                          self.options.fit, self.options.mask)
+        self.is_layer = self.fit is None
+        self.fitted_sphere = self.setup.sphere
+        self.hair_override: tuple[str, ...] = tuple(self.options.fit.hair)
+        self.exclude_override: tuple[str, ...] = tuple(self.options.fit.exclude)
+        self.version = 0
+        self.model_bytes = b""
+        self.model_name = ""
+        self._build_model()
+        self.usd_animation = self._usd_time_range()
+
+    # ------------------------------------------------------------------------------------------------
+    def close(self) -> None:
+        shutil.rmtree(self._work, ignore_errors=True)
+
+    @property
+    def converted(self) -> bool:
+        """True when the page draws a GLB converted from a USD source rather than the source's own copy."""
+        return self.character.format not in GLTF_FORMATS
+
+    def _build_model(self) -> None:
+        """The GLB (or VRM) the page loads: the source's copy with the extension, or a converted one."""
+        out = self._work / f"model{self.version}"
+        out.mkdir()
+        write_masks(self.setup, out)
+        if not self.converted:
+            name = attach_gltf(self.character, self.setup, out)
+        else:
+            from ..io.gltf import write_glb
+
+            character = copy.copy(self.character)
+            character.parts = [copy.copy(p) for p in self.character.parts]
+            for k, part in enumerate(character.parts):
+                part.gltf_primitive = (k, 0)  # write_glb writes one mesh per part, in order
+                part.source_faces = None
+                part.unwrap_vmapping = None
+            glb = write_glb(character, out / "converted.glb")
+            character.source = str(glb)
+            character.format = "gltf"
+            setup = replace(self.setup, hair=[replace(h, uv_source="source") for h in self.setup.hair])
+            name = attach_gltf(character, setup, out)
+            _complete_converted_model(out / name, character, self.setup)
+        self.model_bytes = (out / name).read_bytes()
+        self.model_name = "model.vrm" if name.endswith(".vrm") else "model.glb"
+        shutil.rmtree(out, ignore_errors=True)
+
+    def _usd_time_range(self) -> dict | None:
+        """The USD stage's animated range in seconds ({"start", "end", "fps"}), or None (static, or glTF:
+        glTF/VRM clips play in the page itself)."""
+        if not self.converted:
+            return None
+        from pxr import Usd
+
+        stage = Usd.Stage.Open(str(self.asset))
+        start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+        per_second = stage.GetTimeCodesPerSecond() or 24.0
+        if not (stage.HasAuthoredTimeCodeRange() and end > start):
+            return None
+        return {"start": start / per_second, "end": end / per_second, "fps": stage.GetFramesPerSecond() or 24.0}
+
+    def pose(self, time: Any) -> dict:
+        """USD time samples and UsdSkel, sampled on the server: every part's vertices and normals at ``time``
+        seconds (world space, float32, base64, in the page model's mesh order) and the head's motion from rest
+        (4x4, column-major), computed as ``kirikomi preview --time`` computes them (the asset loaded at that
+        time, the same detection, :func:`~kirikomi_assets.pipeline.head_motion`)."""
+        import base64
+
+        from ..pipeline import head_motion
+
+        if self.usd_animation is None:
+            raise ParameterError(f"{self.asset.name}: has no USD animation to sample")
+        if not isinstance(time, (int, float)) or isinstance(time, bool) or not np.isfinite(time):
+            raise ParameterError(f"pose: 'time' must be a finite number of seconds, got {time!r}")
+        time = min(max(float(time), self.usd_animation["start"]), self.usd_animation["end"])
+        with self._lock:
+            fit_options = replace(self.options.fit, hair=self.hair_override, exclude=self.exclude_override)
+            parts = self.character.parts
+        # the asset at that time through the same steps, so parts split or unwrapped at rest are again
+        character, setup, _ = load_setup(self.asset, None, None, fit_options, MaskOptions(size=16), time=time)
+        if [p.name for p in character.parts] != [p.name for p in parts] or any(
+                len(a.vertices) != len(b.vertices) for a, b in zip(character.parts, parts, strict=True)):
+            raise InputError(f"{self.asset.name}: the parts at {time:g} s differ from the rest pose's")
+
+        def b64(a: np.ndarray) -> str:
+            return base64.b64encode(np.ascontiguousarray(a, dtype=np.float32).tobytes()).decode("ascii")
+
+        motion = head_motion(character, setup)
+        return {"time": time, "motion": motion.T.reshape(-1).tolist(),
+                "parts": [{"positions": b64(p.vertices), "normals": b64(p.vertex_normals())}
+                          for p in character.parts]}
+
+    # ------------------------------------------------------------------------------------------------
+    def state(self) -> dict:
+        """What the page starts from: the parameter table, the setup, the parts and their roles."""
+        with self._lock:
+            setup = self.setup
+            hair = {h.part for h in setup.hair}
+            parts = []
+            for part in self.character.parts:
+                role = "hair" if part.name in hair else ("head" if part.name in setup.head_parts else "other")
+                parts.append({"name": part.name, "path": part.path, "role": role, "triangles": int(len(part.faces)),
+                              "excluded": part.name in self.exclude_override,
+                              "gltf": None if self.converted or part.gltf_primitive is None
+                              else list(part.gltf_primitive)})
+            if self.converted:
+                for k, entry in enumerate(parts):
+                    entry["gltf"] = [k, 0]
+            return {
+                "version": self.version,
+                "source": self.asset.name,
+                "format": self.character.format,
+                "is_layer": self.is_layer,
+                "out_dir": str(self.options.out_dir),
+                "model": f"/asset/{self.model_name}?v={self.version}",
+                "parameters": table(),
+                "params": setup.params.to_dict(),
+                "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
+                "fitted_sphere": {"center": self.fitted_sphere.center.tolist(), "radius": self.fitted_sphere.radius},
+                "frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist(),
+                          "side": setup.frame.side.tolist()},
+                "world_up": setup.world_up.tolist(),
+                "parts": parts,
+                "hair_override": list(self.hair_override),
+                "exclude_override": list(self.exclude_override),
+                "fit_method": self.fit.method if self.fit else "read from the layer",
+                "usd_animation": self.usd_animation,
+            }
+
+    # ------------------------------------------------------------------------------------------------
+    def settings_setup(self, settings: Any, where: str = "request") -> HighlightSetup:
+        """The session's setup with the page's parameters and sphere: checked against the parameter schema
+        and the sphere's rules, or :class:`ParameterError` naming the field (nothing is changed)."""
+        if not isinstance(settings, dict):
+            raise ParameterError(f"{where}: expected a JSON object with 'params' and 'sphere'")
+        unknown = set(settings) - {"params", "sphere"}
+        if unknown:
+            raise ParameterError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}; expected params, sphere")
+        with self._lock:
+            setup = self.setup
+            params = setup.params
+            if "params" in settings:
+                values = check_params_dict(settings["params"], f"{where} 'params'")
+                params = HighlightParams.from_dict(values, base=params)
+            sphere = setup.sphere
+            if "sphere" in settings:
+                s = settings["sphere"]
+                if not isinstance(s, dict) or set(s) != {"center", "radius"}:
+                    raise ParameterError(f"{where}: 'sphere' must be {{\"center\": [x, y, z], \"radius\": r}}")
+                center = _vector(s["center"], f"{where} 'sphere.center'")
+                radius = s["radius"]
+                if not isinstance(radius, (int, float)) or isinstance(radius, bool):
+                    raise ParameterError(f"{where}: 'sphere.radius' must be a number, got {radius!r}")
+                sphere = Sphere(center=center, radius=float(radius))
+            return replace(setup, params=params, sphere=sphere)
+
+    def refit(self, hair: list[str], exclude: list[str]) -> dict:
+        """Detect and fit again with parts marked hair (``--hair``) or excluded (``--exclude``); the sphere
+        goes back to the new fit. Returns the new state (its model has a new version)."""
+        known = {p.name for p in self.character.parts}
+        for name in [*hair, *exclude]:
+            if not isinstance(name, str) or name not in known:
+                raise ParameterError(f"refit: unknown part {name!r}; parts: {', '.join(sorted(known))}")
+        with self._lock:
+            fit_options = replace(self.options.fit, hair=tuple(hair), exclude=tuple(exclude), sphere=None)
+            character = self._fresh_character()
+            fit, setup = build_setup(character, self.setup.params, fit_options, self.options.mask)
+            self.character, self.setup, self.fit = character, setup, fit
+            self.fitted_sphere = setup.sphere
+            self.hair_override, self.exclude_override = tuple(hair), tuple(exclude)
+            self.version += 1
+            self._build_model()
+            return self.state()
+
+    def _fresh_character(self):
+        """The asset loaded again (detection splits and unwraps parts in place, so a refit starts over)."""
+        if self.is_layer:
+            from ..io.usd import read_usd
+
+            return read_usd(self.asset)
+        from ..pipeline import load_character
+
+        return load_character(self.asset)
+
+    def set_frame(self, up: Any, forward: Any) -> dict:
+        """Set the head frame (A, B in world space) by hand, for a rig whose head is tilted away from the
+        asset's conventions; the model is rebuilt so the page follows it. Returns the new state."""
+        from ..setup import HeadFrame
+
+        frame = HeadFrame(up=_vector(list(up), "head up A"), forward=_vector(list(forward), "head forward B"))
+        with self._lock:
+            self.setup = replace(self.setup, frame=frame)
+            self.version += 1
+            self._build_model()
+            return self.state()
+
+    def pick(self, mesh: Any, primitive: Any, face: Any) -> str:
+        """The part drawn by triangle ``face`` of glTF primitive (``mesh``, ``primitive``) of the page's model."""
+        for name, value in (("mesh", mesh), ("primitive", primitive), ("face", face)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ParameterError(f"pick: '{name}' must be an integer >= 0, got {value!r}")
+        with self._lock:
+            if self.converted:
+                if mesh >= len(self.character.parts) or primitive != 0:
+                    raise ParameterError(f"pick: the model has no primitive ({mesh}, {primitive})")
+                return self.character.parts[mesh].name
+            candidates = [p for p in self.character.parts if p.gltf_primitive == (mesh, primitive)]
+            for part in candidates:
+                if face in set(part.triangle_ids().tolist()):
+                    return part.name
+            if candidates:
+                return candidates[0].name
+            raise ParameterError(f"pick: no part is drawn by primitive ({mesh}, {primitive})")
+
+    # ------------------------------------------------------------------------------------------------
+    def validate(self, settings: Any) -> dict:
+        """The validator's rules over its default sweep for these settings (in memory, nothing written)."""
+        from ..validate import ValidateOptions, validate_setup
+
+        setup = self.settings_setup(settings)
+        with self._lock:
+            character = self.character
+        result = validate_setup(character, setup, ValidateOptions(size=self.options.live_check_size,
+                                                                  keep_images=False),
+                                path=self.asset.name, is_layer=self.is_layer)
+        failing = sorted({v for f in result["findings"] if f["severity"] in ("error", "warning")
+                          for v in f.get("views", [])})
+        return {"status": result["status"], "findings": result["findings"], "failing_views": failing,
+                "views": [{k: v.get(k) for k in ("name", "yaw", "pitch", "length", "position", "band_pixels")}
+                          for v in result["views"]]}
+
+    def save(self, settings: Any) -> dict:
+        """Write OUT/kirikomi.usda (+ geometry, masks), OUT/params.json and the glTF/VRM copy, staged and
+        renamed into place as ``process`` writes them. Returns the files written, relative to OUT."""
+        from ..files import staged_directory, write_text_atomic
+
+        setup = self.settings_setup(settings)
+        out = Path(self.options.out_dir)
+        with self._lock:
+            character = self.character
+            with staged_directory(out) as stage:
+                files = attach(character, setup, stage / "kirikomi.usda")
+                if not self.converted:
+                    files["gltf"] = attach_gltf(character, setup, stage)
+                params = setup.params.to_dict()
+                check_params_dict(params, "params.json")  # what is written is valid against the schema
+                write_text_atomic(stage / "params.json", json.dumps(params, indent=2) + "\n")
+                files["params"] = "params.json"
+        return {"out_dir": str(out), "files": files}

@@ -56,6 +56,9 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
                    "units of the asset) instead of the fitted one")
     g.add_argument("--detector", default="names", metavar="NAME",
                    help="head/hair detector plugin (entry-point group kirikomi_assets.detectors; built in: names)")
+    g.add_argument("--auto-place", action="store_true",
+                   help="when the band hides from the front (under a hat, off the hair), use the offset and "
+                        "limits the check proposes (stored as ordinary parameters)")
 
 
 def _add_mask_options(p: argparse.ArgumentParser) -> None:
@@ -91,7 +94,14 @@ def _add_view_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--band-edge", choices=("analytic", "hard"), default="analytic",
                    help="analytic: anti-aliased band edge from its screen derivative; hard: thesis test")
     g.add_argument("--exr", action="store_true", help="also write linear half-float EXR previews")
+    _add_backend_option(g)
     _add_time_options(p)
+
+
+def _add_backend_option(g) -> None:
+    g.add_argument("--backend", choices=("auto", "embree", "raster"), default="auto",
+                   help="primary visibility: embree, or the compiled rasteriser (the same hits; for machines "
+                        "without embree, e.g. ARM); auto = embree where installed (auto)")
 
 
 def _add_time_options(p: argparse.ArgumentParser) -> None:
@@ -120,7 +130,7 @@ def _fit_options(args):
         if len(sphere) != 4 or not all(math.isfinite(v) for v in sphere):
             raise ParameterError(f"--sphere '{args.sphere}' needs four finite numbers X,Y,Z,R")
     return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
-                      detector=args.detector)
+                      detector=args.detector, auto_place=args.auto_place)
 
 
 def _overrides(args) -> dict:
@@ -132,7 +142,8 @@ def _overrides(args) -> dict:
 def _render_options(args):
     from .render.renderer import RenderOptions
 
-    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge)
+    return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge,
+                         backend=args.backend)
 
 
 def _time(args) -> float | None:
@@ -206,13 +217,15 @@ def cmd_inspect(args) -> int:
 
 def cmd_fit(args) -> int:
     from .fit import detect_and_fit
-    from .pipeline import apply_sphere_override, load_character
+    from .highlight import HighlightParams
+    from .pipeline import apply_sphere_override, fit_placement, load_character
 
     character = load_character(args.asset)
     options = _fit_options(args)
     fit = detect_and_fit(character, head=options.head, hair=list(options.hair) or None,
                          exclude=list(options.exclude), detector=options.detector)
     apply_sphere_override(fit, options.sphere)
+    fit_placement(character, fit, HighlightParams(), options.auto_place)
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))
         return 0
@@ -223,6 +236,9 @@ def cmd_fit(args) -> int:
           f"(source world units)")
     print(f"frame:  up A {fit.frame.up.round(4).tolist()}  forward B {fit.frame.forward.round(4).tolist()}")
     print(f"how:    {fit.method}")
+    if fit.occluders:
+        print("over the hair: " + "; ".join(f"{o['part']} ({o['reason']})" for o in fit.occluders))
+    print(f"band:   {fit.placement['message']}")
     print("why:")
     for cand in fit.candidates:
         print(f"  {'+' if cand.taken else '-'} {cand.part}: {cand.role}; {cand.reason}")
@@ -266,7 +282,8 @@ def cmd_attach(args) -> int:
     inputs = run_inputs(args.asset, _mask_options(args), (args.params,))
     with staged_files(out.parent, out.name, inputs) as stage:
         files = attach(character, setup, stage / out.name)
-    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files["masks"]]
+    written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files.get("textures", []),
+               *files["masks"]]
     print(f"wrote {', '.join(str(out.parent / f) for f in written)}; the layer references "
           f"{files.get('geometry', character.source)}")
     return 0
@@ -314,7 +331,8 @@ def cmd_process(args) -> int:
     print(f"sphere centre ({c[0]:.5g}, {c[1]:.5g}, {c[2]:.5g}) radius {summary['sphere']['radius']:.5g}")
     written = [files["layer"], *([files["geometry"]] if "geometry" in files else []),
                *([files["gltf"]] if "gltf" in files else []), files["contact_sheet"], files["summary"]]
-    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks and "
+    textures = f", {len(files['textures'])} textures" if files.get("textures") else ""
+    print(f"wrote {', '.join(str(out / f) for f in written)}, {len(files['masks'])} masks{textures} and "
           f"{len(files['previews'])} previews")
     return 0
 
@@ -363,7 +381,7 @@ def cmd_validate(args) -> int:
     overrides = _overrides(args) or None
     sweep = tuple(_split_items(args.sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
-                              keep_images=bool(args.html))
+                              keep_images=bool(args.html), backend=args.backend)
     from .files import check_output_file
     from .validate import expand_paths
 
@@ -398,19 +416,161 @@ def cmd_validate(args) -> int:
     return exit_code(results, args.strict)
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+class _BatchProgress:
+    """A one-line progress bar on a terminal (tasks, assets per second, time left); asset lines elsewhere;
+    nothing with --quiet."""
+
+    def __init__(self, quiet: bool, stream=None):
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def __call__(self, event: dict) -> None:
+        if self.quiet:
+            return
+        kind = event["kind"]
+        if kind == "start":
+            if event["units"]:
+                print(f"kirikomi batch: {_count(event['units'], 'unit')} of {_count(event['assets'], 'asset')} to "
+                      f"run ({event['cached']} done before) on {event['scheduler']}", file=self.stream, flush=True)
+            if event.get("dashboard"):
+                print(f"dashboard: {event['dashboard']}", file=self.stream, flush=True)
+            elif event.get("note") and event["units"]:
+                print(event["note"], file=self.stream, flush=True)
+        elif kind == "unit" and self.tty:
+            done, total, elapsed = event["done"], event["total"], event["elapsed"]
+            width = 28
+            filled = int(width * done / max(total, 1))
+            rate = event["assets_done"] / elapsed if elapsed > 0 else 0.0
+            left = elapsed / done * (total - done) if done else 0.0
+            line = (f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} tasks  "
+                    f"{event['assets_done']}/{event['assets_total']} assets  {rate:.2f} assets/s  "
+                    f"{int(left) // 60}:{int(left) % 60:02d} left ")
+            print(line, end="\n" if done == total else "", file=self.stream, flush=True)
+        elif kind == "asset" and not self.tty:
+            why = f"  {event['message']}" if event["message"] else ""
+            print(f"[batch] {event['name']}: {event['status']}{why}", file=self.stream, flush=True)
+
+
+def _batch_settings(args):
+    from .bake import BakeOptions
+    from .batch import BatchSettings, ValidationSettings
+    from .validate import DEFAULT_SWEEP
+
+    config = None
+    if args.config:
+        try:
+            config = json.loads(Path(args.config).read_text())
+        except (OSError, ValueError) as exc:
+            raise KirikomiError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    steps = tuple(s.strip() for s in args.steps.split(",") if s.strip())
+    rules = tuple(r.strip() for r in args.rules.split(",") if r.strip()) if args.rules else ()
+    validation = ValidationSettings(sweep=tuple(_split_items(args.validate_sweep)) or tuple(
+        (config or {}).get("sweep", DEFAULT_SWEEP)), size=args.validate_size, rules=rules, config=config,
+        strict=args.strict)
+    bake = BakeOptions(views=args.bake_views, sweep=tuple(_split_items(args.bake_sweep)), size=args.bake_size,
+                       distance=args.bake_distance, fov_y=args.bake_fov, exr=args.bake_exr, time=_time(args))
+    return BatchSettings(steps=steps, overrides=_overrides(args), fit=_fit_options(args), mask=_mask_options(args),
+                         render=_render_options(args), views=_view_spec(args), exr=args.exr, time=_time(args),
+                         validation=validation, bake=bake, chunk=args.chunk)
+
+
+def cmd_batch(args) -> int:
+    from .batch import BatchOptions, run_batch, write_plan
+
+    settings = _batch_settings(args)
+    out = Path(args.output)
+    if args.plan:
+        plan = write_plan(args.paths, out, args.plan, settings)
+        units = [t for t in plan["tasks"] if t["kind"] != "report"]
+        print(f"wrote {args.plan}: {len(units)} units for {len(plan['assets'])} assets and a report unit; run each "
+              f"task's command once its depends_on have finished, e.g. {' '.join(plan['tasks'][0]['command'])}")
+        return 0
+    options = BatchOptions(scheduler=args.scheduler, workers=args.workers, retries=args.retries)
+    result = run_batch(args.paths, out, settings, options, events=_BatchProgress(args.quiet))
+    for e in result.report["assets"]:
+        why = f"  {e['message']}" if e["message"] else ""
+        print(f"{e['status']:<9} {e['name']}{why}")
+    s = result.report["summary"]
+    print(f"{s['assets']} assets: {s['ok']} ok, {s['cached']} cached, {s['findings']} with findings, {s['error']} "
+          f"errors ({s['units_run']} of {s['units']} units run, {result.report['seconds']:.1f} s); wrote "
+          f"{out / 'batch.json'}, {out / 'batch.html'}")
+    return result.exit_code
+
+
+def cmd_batch_unit(args) -> int:
+    from .batch import run_plan_unit
+
+    return run_plan_unit(args.plan, args.unit)
+
+
+def cmd_studio(args) -> int:
+    import signal
+    import threading
+
+    from .studio.server import StudioServer
+    from .studio.session import StudioOptions, StudioSession
+
+    progress = _Progress(args.quiet)
+    progress(f"loading {args.asset}, fitting the sphere, building masks", 0, 2)
+    options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
+                            mask=_mask_options(args))
+    session = StudioSession(args.asset, options)
+    try:
+        server = StudioServer(session, port=args.port,
+                              log=None if args.quiet else lambda line: print(line, file=sys.stderr, flush=True))
+    except KirikomiError:
+        session.close()  # a taken port: nothing served, nothing left behind
+        raise
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.start()
+        print(f"studio: {server.url}", flush=True)
+        progress("serving until Ctrl+C (SIGINT) or SIGTERM", 1, 2)
+        if not args.no_browser:
+            import webbrowser
+
+            webbrowser.open(server.url)
+        while not stop.wait(0.25):
+            pass
+    finally:
+        server.stop()
+        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    progress("stopped", 2, 2)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
     progress = _Progress(args.quiet)
-    if args.bench == "bake":
+    if args.bench == "batch":
+        from .batch.bench import bench_batch
+
+        report = bench_batch(assets=args.assets, faces=args.faces, views=args.views, size=args.size,
+                             repeat=args.repeat, noop_tasks=args.noop_tasks, progress=progress)
+    elif args.bench == "studio":
+        from .studio.bench import bench_studio
+
+        report = bench_studio(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat, progress=progress)
+    elif args.bench == "bake":
         report = bench.bench_bake(sizes=tuple(args.sizes), counts=tuple(args.counts), faces=args.faces,
                                   plot=args.plot, k=args.k, progress=progress)
+    elif args.bench == "startup":
+        report = bench.bench_startup(repeat=args.repeat, progress=progress)
     elif args.bench == "accuracy":
         report = bench.bench_accuracy(size=args.size, repeat=args.repeat, reference_samples=args.reference_samples,
                                       faces=args.faces, plot=args.plot, progress=progress)
     else:
-        report = bench.bench_render(faces=args.faces, sizes=tuple(args.sizes), repeat=args.repeat,
-                                    progress=progress)
+        report = bench.bench_render(faces=tuple(args.faces), sizes=tuple(args.sizes), repeat=args.repeat,
+                                    gl=not args.no_gl, progress=progress)
     print(report.text)
     if args.json:
         from .files import write_text_atomic
@@ -432,6 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
                "Then:        kirikomi process character.vrm -o out --views front,side --set width=0.25\n"
                "             kirikomi validate characters/ --html report.html --jobs 2\n"
                "             kirikomi bake out/kirikomi.usda -o baked --views fibonacci:64 --size 512\n"
+               "             kirikomi batch characters/ -o farm_out --steps process,validate --workers 2\n"
                "Each command has --help with an example. " + EXIT_CODES + ".",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"kirikomi_assets {__version__}")
@@ -477,7 +638,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("fit", "find head and hair and fit the highlight sphere",
             "Find the head and hair meshes and fit the highlight sphere to the head; prints what was chosen "
-            "and why. The sphere is in the asset's own world coordinates and units.", cmd_fit,
+            "and why (names propose, geometry checks: headwear, eyebrows, strands), what lies over the hair, and "
+            "whether the band shows on visible hair from the front, with an offset and limits that put it there "
+            "when it does not (--auto-place uses them). The sphere is in the asset's own world coordinates and "
+            "units.", cmd_fit,
             "kirikomi fit character.glb --hair Hair_front --hair Hair_back --exclude Eyebrows")
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -549,10 +713,73 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="warnings fail too")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="validate N assets at once in processes (1)")
     p.add_argument("--size", type=int, default=192, metavar="PX", help="sweep image size (192)")
+    _add_backend_option(p)
     p.add_argument("-v", "--verbose", action="store_true", help="also print info findings")
     _add_param_options(p)
 
-    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | accuracy | bake)",
+    p = add("batch", "run process/validate/bake over many assets on Dask, resumable and fault-tolerant",
+            "Run the steps on every asset of the PATHs (assets; folders, searched recursively for every file a loader "
+            "reads; JSON or CSV manifests of assets with per-asset parameters) as small units on a Dask cluster: a "
+            "local one of --workers processes, or a running scheduler. Each asset's outputs go to OUT/<name>/ as the "
+            "single commands write them (process into the folder, validation.json/.html, bake into baked/); "
+            "OUT/batch.json (schemas/kirikomi_batch.schema.json) and OUT/batch.html roll them up. A re-run with "
+            "unchanged inputs runs nothing; a changed option re-runs only what depends on it. Exit codes: 0 all ok, "
+            "1 any findings or errors, 2 the batch could not start.", cmd_batch,
+            "kirikomi batch characters/ -o out --steps process,validate --workers 2 --set width=0.25", params=True)
+    p.add_argument("paths", nargs="+", metavar="PATH", help="assets, folders or manifests (.json, .csv)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    g = p.add_argument_group("batch")
+    g.add_argument("--steps", default="process", metavar="STEPS", help="comma list of process, validate, bake "
+                   "(process)")
+    g.add_argument("--scheduler", default="local", metavar="local|ADDRESS",
+                   help="local: a LocalCluster on this machine; or a Dask scheduler address, tcp://host:8786 (local)")
+    g.add_argument("--workers", type=int, metavar="N", help="local worker processes (the machine's cores)")
+    g.add_argument("--retries", type=int, default=1, metavar="N",
+                   help="times a failed unit, or one whose worker died, is run again (1)")
+    g.add_argument("--chunk", type=int, default=5, metavar="N", help="views per render unit (5)")
+    g.add_argument("--plan", metavar="FILE", help="write the units as JSON commands with their dependencies (for "
+                   "farms without Dask: OpenCue, Deadline, Open Job Description) instead of running them")
+    _add_setup_options(p)
+    _add_view_options(p)
+    g = p.add_argument_group("validate step (as kirikomi validate)")
+    g.add_argument("--validate-sweep", action="append", metavar="AXIS=A:B:S",
+                   help="the sweep (yaw=-180:180:45 pitch=-30:30:30)")
+    g.add_argument("--validate-size", type=int, default=192, metavar="PX", help="sweep image size (192)")
+    g.add_argument("--rules", metavar="ID,...", help="only these rules")
+    g.add_argument("--config", metavar="FILE", help="studio rule config (JSON)")
+    g.add_argument("--strict", action="store_true", help="warnings count as findings")
+    g = p.add_argument_group("bake step (as kirikomi bake, into OUT/<name>/baked/)")
+    g.add_argument("--bake-views", default="thesis", metavar="SET", help="thesis | fibonacci:N | grid | names")
+    g.add_argument("--bake-sweep", action="append", metavar="AXIS=A:B:S", help="for --bake-views grid")
+    g.add_argument("--bake-size", type=int, default=1024, metavar="N", help="texture size (1024)")
+    g.add_argument("--bake-distance", type=float, default=6.76, metavar="RADII", help="camera distance (6.76)")
+    g.add_argument("--bake-fov", type=float, default=30.0, metavar="DEG", help="vertical field of view (30)")
+    g.add_argument("--bake-exr", action="store_true", help="also write EXR textures")
+
+    p = add("batch-unit", "run one unit of a batch plan (the commands kirikomi batch --plan writes)",
+            "Run one unit of a plan written by kirikomi batch --plan, on any machine that sees OUT and the assets at "
+            "the paths of the plan. Exit codes: 0 the unit ran and recorded its result (an asset's own error is in "
+            "its record and in batch.json), 2 a dependency has not run or the plan is unreadable, other: retry it. "
+            "The 'report' unit writes OUT/batch.json and OUT/batch.html and exits 1 when any asset has findings or "
+            "errors.", cmd_batch_unit, "kirikomi batch-unit plan.json hero/prepare")
+    p.add_argument("plan", help="the plan (JSON) written by kirikomi batch --plan")
+    p.add_argument("unit", help="a unit id from the plan's tasks, or 'report'")
+
+    p = add("studio", "live tuning page: the band drawn by WebGL2 while you move the camera or a control",
+            "Load, fit and mask ASSET as process does (.vrm, .glb, .gltf, .usd*, or a kirikomi layer), serve the "
+            "tuning page on 127.0.0.1 and open it in the default browser. The first line on stdout is "
+            "'studio: http://127.0.0.1:PORT/?token=TOKEN'; every request needs the token. The page takes camera=, "
+            "view=, size=, set=name=value and ui=0 in its address. Save writes OUT/kirikomi.usda, OUT/masks/, "
+            "OUT/params.json and the glTF/VRM copy. Serves until SIGINT or SIGTERM, then exits 0.", cmd_studio,
+            "kirikomi studio character.vrm -o tuned --no-browser", params=True)
+    p.add_argument("asset", help="character asset or kirikomi layer")
+    p.add_argument("-o", "--output", default="tuned", metavar="OUT", help="where Save writes (tuned)")
+    p.add_argument("--port", type=int, default=0, metavar="N", help="port on 127.0.0.1 (0: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="only print the address")
+    _add_setup_options(p)
+
+    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | startup | accuracy | bake | "
+                                     "batch | studio)",
                        description="Benchmarks: medians and ratios measured side by side in one run. Each has "
                                    "its own options: kirikomi bench render --help.",
                        epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
@@ -561,16 +788,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add_bench(name, help_text, description, example, faces):
         b = add(name, help_text, description, cmd_bench, example, parent=benches)
-        b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
+        if isinstance(faces, list):
+            b.add_argument("--faces", type=int, nargs="+", default=faces, metavar="N",
+                           help=f"demo character triangle counts ({' '.join(map(str, faces))})")
+        else:
+            b.add_argument("--faces", type=int, default=faces, help=f"demo character triangle count ({faces})")
         b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
         return b
 
     b = add_bench("render", "time per view vs embree visibility",
                   "Median time of a whole view and its parts at each size, next to embree's primary visibility "
-                  "alone for the same rays (one call, one thread), measured side by side in one run.",
-                  "kirikomi bench render --faces 320000 --sizes 512 1024", 80000)
+                  "alone for the same rays (one call, one thread), the rasteriser backend, the numpy passes and an "
+                  "OpenGL peer on llvmpipe (when moderngl is installed: pip install -e '.[gl]'), measured side by "
+                  "side in one run.",
+                  "kirikomi bench render --faces 80000 320000 --sizes 512 1024", [80000])
     b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="image sizes (512 1024)")
     b.add_argument("--repeat", type=int, default=7, help="timed repetitions per measurement (7)")
+    b.add_argument("--no-gl", action="store_true", help="leave out the OpenGL peer")
+    b = add("startup", "time of short commands vs importing numpy, Pillow and pxr",
+            "Wall time of kirikomi process on the built-in demo and kirikomi validate on its layer (and on the demo "
+            "as a GLB), each a fresh process, next to a process that only imports numpy, Pillow and pxr; "
+            "interleaved, medians and ratios.", cmd_bench, "kirikomi bench startup --repeat 7", parent=benches)
+    b.add_argument("--repeat", type=int, default=5, help="timed repetitions of each command (5)")
+    b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b = add_bench("accuracy", "band-edge error of each anti-aliasing setting, and its time",
                   "For each band-edge setting (hard/analytic x rays per pixel), the error of the band against a "
                   "high-sample reference on edge pixels, time per view and ratio to the cheapest.",
@@ -590,6 +830,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="texture sizes (256 512 1024 2048)")
     b.add_argument("--k", type=int, default=3, help="nearest baked views blended by the look-up (3)")
     b.add_argument("--plot", metavar="PNG", help="write error vs bake time as a plot")
+    b = add_bench("batch", "batch throughput with 1 and 2 workers, and the scheduler's overhead per task",
+                  "Assets x views per second of kirikomi batch (process step) on generated demo variants with a "
+                  "LocalCluster of 1 and of 2 workers, runs interleaved, medians; and the scheduler's overhead per "
+                  "task from no-op tasks and from the batch's own units.",
+                  "kirikomi bench batch --assets 6 --views 10 --json batch.json", 20000)
+    b.add_argument("--assets", type=int, default=6, help="demo variants (6)")
+    b.add_argument("--views", type=int, default=10, help="views per asset, a yaw sweep (10)")
+    b.add_argument("--size", type=int, default=256, metavar="PX", help="preview size (256)")
+    b.add_argument("--repeat", type=int, default=3, help="runs per worker count (3)")
+    b.add_argument("--noop-tasks", type=int, default=2000, metavar="N", help="no-op tasks for the overhead (2000)")
+    b = add_bench("studio", "the studio page's ms per frame vs the reference renderer",
+                  "Median milliseconds per frame of the studio page (headless Chromium, WebGL2 through SwiftShader, "
+                  "draw + GPU finish) next to the reference renderer's time for the same view and size, measured "
+                  "interleaved in one run, with the band IoU between the two pictures.",
+                  "kirikomi bench studio --sizes 512 1024", 80000)
+    b.add_argument("--sizes", type=int, nargs="+", default=[512, 1024], metavar="PX", help="canvas sizes (512 1024)")
+    b.add_argument("--repeat", type=int, default=7, help="timed frames per size (7)")
     return parser
 
 

@@ -36,7 +36,7 @@ from pathlib import Path
 from .errors import InputError
 
 MANIFEST = ".kirikomi-output.json"
-_STAGE_TAG = "kirikomi-stage"
+_STAGE_TAG = "staging"  # ".staging." in the name: what kirikomi batch's garbage collection looks for
 _TRASH_TAG = "kirikomi-trash"
 _LOCK_TAG = "kirikomi-lock"
 _FILES_TAG = "kirikomi-files"
@@ -230,7 +230,7 @@ def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
 
 def _cleanup_stale(final: Path) -> None:
     """Delete staging and trash folders that earlier runs on ``final`` left (the caller holds the lock)."""
-    for prefix in (f".{final.name}.{_STAGE_TAG}.", f".{final.name}.{_TRASH_TAG}.", f".{final.name}.staging."):
+    for prefix in (f".{final.name}.{_STAGE_TAG}.", f".{final.name}.{_TRASH_TAG}."):
         for leftover in final.parent.glob(glob_escape(prefix) + "*"):
             if leftover.is_dir() and not leftover.is_symlink():
                 shutil.rmtree(leftover, ignore_errors=True)
@@ -279,13 +279,34 @@ def _manifest(stage: Path) -> dict:
 
 
 @contextlib.contextmanager
-def staged_directory(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathLike] = ()) -> Iterator[Path]:
+def staged_directory(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathLike] = (), *,
+                     store: bool = False) -> Iterator[Path]:
     """Yield a staging folder beside ``out_dir``; on success it becomes ``out_dir`` in one rename.
 
     ``inputs``: every file the run reads (the asset, its layers, option files): an OUT holding one is
     refused. The previous OUT (a kirikomi output or an empty folder) is replaced whole, with no stale file
     left; on an exception nothing changes. See the module docstring for the rules.
+
+    ``store``: ``out_dir`` is a folder of kirikomi's own store (``kirikomi batch``'s ``OUT/.batch/``), not a
+    user's output: it is committed the same way, but without the user-folder checks, the lock (identical
+    retries of a unit may commit the same content concurrently; the last one wins whole), the manifest or
+    the clean-up of stale staging (the store's owner collects its garbage).
     """
+    if store:
+        final = Path(os.path.abspath(out_dir))
+        if final.exists() and not final.is_dir():
+            raise InputError(f"{final}: a file stands where kirikomi's store keeps a folder")
+        _make_parent(final, "store folder")
+        stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_STAGE_TAG}.{os.getpid()}.", dir=final.parent))
+        try:
+            yield stage
+            for sub in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
+                _publish_mode(sub, directory=True)
+            commit_directory(stage, final)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
+        return
     final = Path(os.path.abspath(check_output_dir(out_dir, inputs)))
     _make_parent(final, "-o")
     with OutputLock(final):

@@ -52,11 +52,11 @@ def prim_name(name: str) -> str:
 
 
 
-_UNSAFE_FILE = re.compile(r"[^A-Za-z0-9_.\-]+")
+_UNSAFE_FILE = re.compile(r"[^A-Za-z0-9_.+\-]+")
 
 
 def file_stem(name: str, fallback: str = "item") -> str:
-    """A name that is safe as one file-name component: letters, digits, ``_``, ``-`` and inner dots.
+    """A name that is safe as one file-name component: letters, digits, ``_``, ``-``, ``+`` and inner dots.
 
     Whatever a user or an asset names (a view, a hair mesh, a material) can become a file name in an
     output folder; this keeps it to one component (no ``/``, ``..`` or leading dot) of at most 100

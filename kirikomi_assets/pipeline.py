@@ -17,12 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .band_color import auto_band_color
 from .character import Character
 from .demo import DemoOptions, generate_demo
 from .errors import InputError
 from .fit import FitResult, detect_and_fit
 from .highlight import HighlightParams
 from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
+from .parameters import AUTO
 from .render.camera import THESIS_VIEWS, Camera, named_camera
 from .render.images import contact_sheet, write_exr, write_png, write_rgb8_png
 from .render.renderer import RenderOptions, RenderResult, render_view
@@ -39,13 +41,17 @@ def _no_progress(_msg: str, _i: int, _n: int) -> None:
 @dataclass(frozen=True)
 class FitOptions:
     """Overrides of detection: ``head`` mesh, ``hair`` meshes, meshes to ``exclude``, and the ``sphere``
-    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand)."""
+    itself as (x, y, z, radius) in the asset's world coordinates (the thesis sets it by hand); ``auto_place``
+    moves a band that hides from the front onto visible hair."""
 
     head: str | None = None
     hair: tuple[str, ...] = ()
     exclude: tuple[str, ...] = ()
     sphere: tuple[float, float, float, float] | None = None
     detector: str = "names"
+    #: when the band at the given offset hides from the front (under headwear, off the hair), apply the
+    #: offset and limits :func:`~kirikomi_assets.placement.band_placement` proposes
+    auto_place: bool = False
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
@@ -116,9 +122,42 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
                          exclude=list(fit_options.exclude), detector=fit_options.detector)
     apply_sphere_override(fit, fit_options.sphere)
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
+    auto_color, note = auto_band_color(character, hair)
+    fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
+    setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
+                           hair=hair, head_parts=fit.head_parts, auto_color=auto_color)
+    fit.placement = check_placement(character, setup, fit_options.auto_place)
+    return fit, setup
+
+
+def check_placement(character: Character, setup: HighlightSetup, auto_place: bool) -> dict:
+    """:func:`~kirikomi_assets.placement.band_placement` of the setup as rendered (posed at the character's
+    time); a hidden band is a warning, or with ``auto_place`` its proposal becomes the setup's parameters."""
+    from .placement import band_placement, placed_params
+
+    placement = band_placement(character, render_setup(character, setup))
+    if placement["hidden"]:
+        if auto_place and placement["proposal"]:
+            setup.params = placed_params(setup.params, placement)
+            placement["applied"] = True
+            placement["message"] += " (applied: --auto-place)"
+        else:
+            _warn(placement["message"] + "; --auto-place applies them")
+    return placement
+
+
+def fit_placement(character: Character, fit: FitResult, params: HighlightParams, auto_place: bool = False) -> dict:
+    """:func:`check_placement` for a fit alone (``kirikomi fit``): the hair without masks (all allowed)."""
+    from .setup import HairTarget
+
+    hair = [HairTarget(part=name, usd_path="", material="", uvs=np.zeros((len(character.part(name).vertices), 2)),
+                       uv_source="source", mask=np.ones((1, 1), np.float32)) for name in fit.hair_parts]
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
                            hair=hair, head_parts=fit.head_parts)
-    return fit, setup
+    fit.placement = check_placement(character, setup, auto_place)
+    if fit.placement["applied"]:
+        fit.placement["parameters"] = {k: getattr(setup.params, k) for k in ("offset", "upper_limit", "lower_limit")}
+    return fit.placement
 
 
 def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
@@ -136,8 +175,11 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
 
         character = read_usd(asset, time=time)
         setup = read_setup(open_stage(asset), character)
+        setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
+        if fit_options is not None and fit_options.auto_place:
+            check_placement(character, setup, True)
         return character, setup, None
     character = load_character(asset, time=time)
     base = params or HighlightParams()
@@ -177,7 +219,7 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
                  progress: Progress = _no_progress) -> list[RenderResult]:
     for cam in cameras:
         cam.check_outside(setup.sphere)
-    scene = RenderScene(character, setup)
+    scene = RenderScene(character, setup, backend=options.backend)
     results = []
     for k, cam in enumerate(cameras):
         progress(f"rendering view '{cam.name}'", k, len(cameras))
@@ -186,11 +228,11 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
     return results
 
 
-def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
-    """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
+def write_view_images(results: list[RenderResult], out_dir: Path, *, exr: bool = False) -> dict:
+    """Write one PNG (and EXR) per view under ``out_dir/previews/``; returns the files written."""
     from .naming import unique_file_stems
 
-    files: dict[str, list[str] | str] = {"previews": []}
+    files: dict[str, list[str]] = {"previews": []}
     # view names come from users (--camera name=...): one safe, distinct file name each
     for r, stem in zip(results, unique_file_stems([r.camera.name for r in results], "view"), strict=True):
         png = write_png(out_dir / "previews" / f"{stem}.png", r.color)
@@ -198,9 +240,21 @@ def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = Fa
         if exr:
             e = write_exr(out_dir / "previews" / f"{stem}.exr", r.color, r.highlight)
             files.setdefault("previews_exr", []).append(str(e.relative_to(out_dir)))
-    sheet = contact_sheet([(r.camera.name, r.color) for r in results], title=title,
-                          columns=min(5, len(results)), tile=256 if results[0].color.shape[2] > 256 else None)
-    files["contact_sheet"] = str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
+    return files
+
+
+def write_contact_sheet(views: list[tuple[str, np.ndarray]], out_dir: Path, title: str = "") -> str:
+    """Write ``out_dir/contact_sheet.png``: the labelled views, (name, (3, H, W) linear RGB) pairs, in order
+    (tiles of 256 px when the views are larger); returns its path relative to ``out_dir``."""
+    sheet = contact_sheet(views, title=title, columns=min(5, len(views)),
+                          tile=256 if views[0][1].shape[2] > 256 else None)
+    return str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
+
+
+def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
+    """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
+    files: dict[str, list[str] | str] = dict(write_view_images(results, out_dir, exr=exr))
+    files["contact_sheet"] = write_contact_sheet([(r.camera.name, r.color) for r in results], out_dir, title)
     return files
 
 
@@ -218,11 +272,12 @@ def write_masks(setup: HighlightSetup, out_dir: Path) -> list[str]:
     return written
 
 
-def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dict:
+def attach(character: Character, setup: HighlightSetup, layer_path: Path, home: Path | None = None) -> dict:
     """Write the parameter layer beside its geometry and masks; returns the files written.
 
     USD sources are referenced where they are; any other source is converted to ``geometry.usdc``
-    beside the layer.
+    beside the layer. ``home`` is the folder the layer will be read from when it is written elsewhere
+    first (a batch store): the reference to a USD source is made relative to it.
     """
     from .io.usd import assign_usd_paths, write_usd_geometry
     from .usd_schema import write_parameter_layer
@@ -238,9 +293,12 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
         assign_usd_paths(character, "/Character")
         for hair in setup.hair:
             hair.usd_path = character.part(hair.part).usd_path
-        geometry = write_usd_geometry(character, out_dir / "geometry.usdc")
+        textures: list[Path] = []
+        geometry = write_usd_geometry(character, out_dir / "geometry.usdc", written=textures)
         geometry_root = "/Character"
         files["geometry"] = str(geometry.relative_to(out_dir))
+        if textures:
+            files["textures"] = [str(t.relative_to(out_dir)) for t in textures]
     files["masks"] = write_masks(setup, out_dir)
     generated = {h.usd_path: (*generated_face_varying_uvs(character, h),
                               character.part(h.part).usd_mesh_path or h.usd_path)
@@ -248,7 +306,7 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path) -> dic
     up_axis = "Z" if abs(setup.world_up[2]) > 0.5 else "Y"
     write_parameter_layer(layer_path, setup, geometry=geometry, geometry_root=geometry_root,
                           layer_root=geometry_root, up_axis=up_axis, meters_per_unit=character.meters_per_unit,
-                          generated_uvs=generated)
+                          generated_uvs=generated, home=home)
     files["layer"] = str(layer_path.relative_to(out_dir))
     return files
 
@@ -333,11 +391,97 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
         "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
         "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist()},
         "parameters": setup.params.to_dict(),
+        "band_color": (fit.band_color if fit else None) or {"auto": False, "color": list(setup.params.color)},
+        "placement": fit.placement if fit else {},
+        "occluders": fit.occluders if fit else [],
         "views": [c.to_dict() for c in cameras],
         "files": files,
         "candidates": [c.__dict__ for c in fit.candidates] if fit else [],
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }
+
+
+@dataclass
+class PreparedAsset:
+    """An asset loaded and set up, with its views resolved: everything ``process`` computes before it writes.
+
+    Attributes:
+        asset: the source path (None: the built-in demo).
+        character: the loaded character, posed at ``options.time`` when one was given.
+        fit: the detection and sphere fit.
+        setup: the rest-pose setup (what the layer stores); ``posed``: the setup at the character's time.
+        cameras: the resolved views, in the order they are rendered and shown.
+        timings: seconds of ``load`` and ``fit_and_masks``.
+    """
+
+    asset: str | None
+    character: Character
+    fit: FitResult
+    setup: HighlightSetup
+    posed: HighlightSetup
+    cameras: list[Camera]
+    timings: dict[str, float]
+    _scene: RenderScene | None = field(default=None, repr=False)
+    _scene_backend: str = field(default="", repr=False)
+
+    def scene(self, backend: str = "auto") -> RenderScene:
+        """The render scene of the posed setup with visibility ``backend`` (``RenderOptions.backend``), built on
+        first use and kept (the BVH is the costly part)."""
+        if self._scene is None or self._scene_backend != backend:
+            self._scene = RenderScene(self.character, self.posed, backend=backend)
+            self._scene_backend = backend
+        return self._scene
+
+    @property
+    def title(self) -> str:
+        """The contact sheet's title, as ``process`` writes it."""
+        name = Path(self.character.source).name if self.asset else "demo character"
+        return f"kirikomi - {name}"
+
+
+def prepare_asset(asset: str | os.PathLike | None, options: ProcessOptions | None = None,
+                  overrides: dict | None = None, progress: Progress = _no_progress) -> PreparedAsset:
+    """Load ``asset`` (the demo when None), fit, build masks and resolve the views; writes nothing.
+
+    Refused parameters, detection and cameras fail here, before any output exists.
+    """
+    options = options or ProcessOptions()
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    progress("loading " + (str(asset) if asset else "the built-in demo character"), 0, 5)
+    params = HighlightParams.from_dict(overrides, base=options.params) if overrides else options.params
+    character = load_character(asset, time=options.time)
+    timings["load"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    progress("finding head and hair, fitting the sphere, building masks", 1, 5)
+    fit, setup = build_setup(character, params, options.fit, options.mask)
+    timings["fit_and_masks"] = time.perf_counter() - t
+    posed = render_setup(character, setup)
+    cameras = options.views.resolve(posed)
+    return PreparedAsset(asset=None if asset is None else str(asset), character=character, fit=fit, setup=setup,
+                         posed=posed, cameras=cameras, timings=timings)
+
+
+def write_setup_files(prepared: PreparedAsset, out_dir: Path, layer_name: str = "kirikomi.usda",
+                      home: Path | None = None) -> dict:
+    """The layer, masks, converted geometry and (glTF/VRM sources) the glTF copy; returns the files written.
+    ``home``: see :func:`attach`."""
+    files = attach(prepared.character, prepared.setup, out_dir / layer_name, home=home)
+    if prepared.character.format in GLTF_FORMATS:
+        files["gltf"] = attach_gltf(prepared.character, prepared.setup, out_dir)
+    return files
+
+
+def process_summary(prepared: PreparedAsset, files: dict, timings: dict) -> dict:
+    """``summary.json`` of a processed asset (``files`` relative to its folder, ``timings`` in seconds)."""
+    character, posed = prepared.character, prepared.posed
+    summary = summary_dict(character, prepared.fit, prepared.setup, files, prepared.cameras, timings)
+    if character.time is not None:
+        summary["time_s"] = character.time
+        summary["sphere_at_time"] = {"center": posed.sphere.center.tolist(), "radius": posed.sphere.radius}
+        summary["head_frame_at_time"] = {"up": posed.frame.up.tolist(), "forward": posed.frame.forward.tolist()}
+    return summary
 
 
 def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options: ProcessOptions | None = None,
@@ -359,48 +503,30 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
 def _process(asset, out_dir, options: ProcessOptions, overrides, progress: Progress, extra_inputs) -> dict:
     from .files import staged_directory, write_text_atomic
 
-    timings: dict[str, float] = {}
-    t = time.perf_counter()
-    progress("loading " + (str(asset) if asset else "the built-in demo character"), 0, 5)
-    params = HighlightParams.from_dict(overrides, base=options.params) if overrides else options.params
-    character = load_character(asset, time=options.time)
-    timings["load"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    progress("finding head and hair, fitting the sphere, building masks", 1, 5)
-    fit, setup = build_setup(character, params, options.fit, options.mask)
-    timings["fit_and_masks"] = time.perf_counter() - t
-    posed = render_setup(character, setup)
-    cameras = options.views.resolve(posed)  # refused cameras fail here, before anything is written
-
+    prepared = prepare_asset(asset, options, overrides, progress)  # refusals happen before anything is written
+    timings = dict(prepared.timings)
     out_dir = Path(out_dir)
     with staged_directory(out_dir, run_inputs(asset, options.mask, extra_inputs)) as stage_dir:
         t = time.perf_counter()
         progress("writing the USD layer and masks", 2, 5)
-        files = attach(character, setup, stage_dir / options.layer_name)
-        if character.format in GLTF_FORMATS:
-            files["gltf"] = attach_gltf(character, setup, stage_dir)
+        files = write_setup_files(prepared, stage_dir, options.layer_name)
         timings["attach"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        results = render_views(character, posed, cameras, options.render,
+        results = render_views(prepared.character, prepared.posed, prepared.cameras, options.render,
                                progress=lambda m, i, n: progress(m, 3, 5))
         timings["render"] = time.perf_counter() - t
         t = time.perf_counter()
         progress("writing previews", 4, 5)
-        name = Path(character.source).name if asset else "demo character"
-        files.update(write_previews(results, stage_dir, exr=options.exr, title=f"kirikomi - {name}"))
+        files.update(write_previews(results, stage_dir, exr=options.exr, title=prepared.title))
         timings["write_previews"] = time.perf_counter() - t
         files["summary"] = "summary.json"
-        summary = summary_dict(character, fit, setup, files, cameras, timings)
-        if character.time is not None:
-            summary["time_s"] = character.time
-            summary["sphere_at_time"] = {"center": posed.sphere.center.tolist(), "radius": posed.sphere.radius}
-            summary["head_frame_at_time"] = {"up": posed.frame.up.tolist(), "forward": posed.frame.forward.tolist()}
+        summary = process_summary(prepared, files, timings)
         try:
             text = json.dumps(summary, indent=2, allow_nan=False)
         except ValueError as exc:  # a NaN reached the summary: refuse rather than write invalid JSON
-            raise InputError(f"{character.source}: the summary holds a value that is not a number ({exc})") from exc
+            raise InputError(f"{prepared.character.source}: the summary holds a value that is not a number "
+                             f"({exc})") from exc
         write_text_atomic(stage_dir / "summary.json", text + "\n")
     progress("done", 5, 5)
     return summary

@@ -13,6 +13,7 @@ import io
 import json
 import signal
 import struct
+import sys
 from pathlib import Path
 
 from kirikomi_assets.cli import main
@@ -26,14 +27,21 @@ class Hang(BaseException):
 
 @contextlib.contextmanager
 def time_limit(seconds: float):
+    """Raise :class:`Hang` after ``seconds``; if the run is stuck inside C code (a FIFO opened by USD), where
+    the signal cannot raise, end the whole test process after three times as long, with every thread's
+    traceback, rather than let the suite hang."""
+    import faulthandler
+
     def fire(_signum, _frame):
         raise Hang(f"still running after {seconds} s")
 
     old = signal.signal(signal.SIGALRM, fire)
     signal.setitimer(signal.ITIMER_REAL, seconds)
+    faulthandler.dump_traceback_later(3 * seconds + 10, exit=True, file=sys.__stderr__)
     try:
         yield
     finally:
+        faulthandler.cancel_dump_traceback_later()
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
 

@@ -944,3 +944,21 @@ def test_the_hardened_reader_keeps_the_spec_defaults(tmp_path):
     assert character.materials[0].base_color == (1.0, 1.0, 1.0)
     assert character.materials[1].base_color == (0.8, 0.8, 0.8)
     assert character.materials[2].base_color == pytest.approx((0.1, 0.16, 0.42))
+
+
+def test_batch_planning_never_opens_a_fifo_layer(tmp_path):
+    """kirikomi batch hashes an asset's dependencies before any unit runs: a FIFO sublayer must not hang it."""
+    from kirikomi_assets.batch.settings import asset_files
+    from kirikomi_assets.io import input_files
+
+    (tmp_path / "pipe.usda").parent.mkdir(exist_ok=True)
+    os.mkfifo(tmp_path / "pipe.usda")
+    asset = tmp_path / "a.usda"
+    asset.write_text(DEMO_USDA.read_text().replace('defaultPrim = "Character"',
+                                                   'defaultPrim = "Character"\n    subLayers = [@./pipe.usda@]'))
+    from .hostile import time_limit
+
+    with time_limit(20):
+        assert asset_files(asset) == [asset]  # the loader reports the FIFO; planning just does not hang
+        with pytest.raises(Exception, match="FIFO"):
+            input_files(asset)

@@ -212,6 +212,9 @@ def asset_files(path: str | os.PathLike) -> list[Path]:
         try:
             from pxr import Sdf, UsdUtils
 
+            from ..io.usd import composed_layer_files
+
+            composed_layer_files(path)  # a FIFO or device named as a layer would hang USD: refused first
             layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(path)))
             candidates += [Path(layer.realPath) for layer in layers if layer.realPath]
             candidates += [Path(str(a)) for a in assets]

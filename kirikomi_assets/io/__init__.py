@@ -58,6 +58,9 @@ def input_files(path: str | os.PathLike) -> list[str]:
     if name == "usd":
         from pxr import UsdUtils
 
+        from .usd import composed_layer_files
+
+        composed_layer_files(path)  # a FIFO or device named as a layer would hang USD: refused first
         layers, assets, _ = UsdUtils.ComputeAllDependencies(str(path))
         files += [layer.realPath.split("[", 1)[0] for layer in layers if layer.realPath]
         files += [asset.split("[", 1)[0] for asset in assets]

@@ -59,7 +59,7 @@ def open_stage(path: str | os.PathLike, load_all: bool = True):
     from pxr import Tf, Usd
 
     path = Path(path)
-    layers = _composed_layer_files(path)  # held open until the stage is, so USD reuses them
+    layers = composed_layer_files(path)  # held open until the stage is, so USD reuses them
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all else Usd.Stage.LoadNone)
     except Tf.ErrorException as exc:
@@ -82,11 +82,13 @@ def _tf_message(exc: Exception) -> str:
     return text[:400] or type(exc).__name__
 
 
-def _composed_layer_files(path: Path) -> list:
+def composed_layer_files(path: str | os.PathLike) -> list:
     """Every layer reachable from ``path`` by sublayers, references and payloads, each checked to be a
-    regular file before it is opened (package-internal layers of a .usdz are read from the zip)."""
+    regular file before it is opened (package-internal layers of a .usdz are read from the zip). Call it
+    before anything else in USD opens the file's dependencies (``UsdUtils.ComputeAllDependencies`` too)."""
     from pxr import Ar, Sdf, Tf
 
+    path = Path(path)
     from .resources import read_head
 
     read_head(path, 1)  # the root itself: a regular file

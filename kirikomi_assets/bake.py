@@ -364,7 +364,8 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     import json
     from pathlib import Path
 
-    from .files import write_text_atomic
+    from .files import link_or_copy, write_text_atomic
+    from .naming import file_stem
     from .render.images import write_exr
 
     out_dir = Path(out_dir)
@@ -386,8 +387,8 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     group_keys = {m: "-".join(_setup_key(character, setup, t, size) for t in group) for m, group in groups.items()}
     for k, (mask_file, view) in enumerate(jobs):
         group = groups[mask_file]
-        name = Path(mask_file).stem.removesuffix("_mask")
-        rel = f"bake/{name}/{view.name}.png"
+        name = file_stem(Path(mask_file).stem.removesuffix("_mask"), "hair")  # a layer may name any mask file
+        rel = f"bake/{name}/{file_stem(view.name, 'view')}.png"
         key = group_keys[mask_file] + f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
         entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
                  "hair": [t.usd_path or t.part for t in group]}
@@ -395,6 +396,10 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
             entry["exr"] = rel[:-4] + ".exr"
         textures.append(entry)
         if old.get(rel) == key and (existing / rel).is_file() and (not exr or (existing / entry["exr"]).is_file()):
+            if existing != out_dir:  # the stage replaces OUT whole: carry the unchanged texture over
+                for name in (rel, entry.get("exr")):
+                    if name:
+                        link_or_copy(existing / name, out_dir / name)
             continue
         progress(f"baking {name} from view '{view.name}'", k, len(jobs))
         sub = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
@@ -516,49 +521,65 @@ class BakeOptions:
     time: float | None = None
 
     def __post_init__(self) -> None:
+        from .limits import BAKE_BYTES_PER_TEXEL, check_memory
+
         if not isinstance(self.size, int) or not 16 <= self.size <= 8192:
             raise ParameterError(f"bake option 'size' must be an integer in 16..8192, got {self.size!r}")
+        if not (math.isfinite(self.fov_y) and 1.0 <= self.fov_y <= 170.0):
+            raise ParameterError(f"bake option 'fov' must lie in [1, 170] degrees, got {self.fov_y}")
+        check_memory(self.size**2 * BAKE_BYTES_PER_TEXEL, f"baking {self.size} x {self.size} textures",
+                     "lower --size")
 
 
 def bake_asset(asset, out_dir, options: BakeOptions | None = None, overrides: dict | None = None,
-               fit_options=None, mask_options=None, progress=lambda m, i, n: None) -> dict:
+               fit_options=None, mask_options=None, progress=lambda m, i, n: None, extra_inputs=()) -> dict:
     """``kirikomi bake``: an asset or a kirikomi layer -> ``out_dir`` with ``bake/`` (textures and
     ``index.json``), ``kirikomi_bake.usda`` (sublayering the setup layer, which is written too for a raw
     asset) and, for glTF sources, the GLB copy listing the textures. Returns the bake index.
 
     Textures whose inputs did not change since the last bake into ``out_dir`` are not baked again.
     """
-    from pathlib import Path
-
-    from .pipeline import is_kirikomi_layer, load_setup
+    from .files import OutputLock, check_output_dir
 
     options = options or BakeOptions()
+    check_output_dir(out_dir, [asset, *extra_inputs])  # fail fast, before the setup is built
+    with OutputLock(out_dir):  # a second writer of this OUT is refused now, not after the long work
+        return _bake_asset(asset, out_dir, options, overrides, fit_options, mask_options, progress, extra_inputs)
+
+
+def _bake_asset(asset, out_dir, options: BakeOptions, overrides, fit_options, mask_options, progress,
+                extra_inputs) -> dict:
+    from pathlib import Path
+
+    from .pipeline import is_kirikomi_layer, load_setup, run_inputs
+
     parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
     progress("loading and preparing the setup", 0, 1)
     character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)
     base_layer = Path(asset) if is_kirikomi_layer(asset) else None
-    return bake_setup(character, setup, out_dir, options, base_layer=base_layer, progress=progress)
+    return bake_setup(character, setup, out_dir, options, base_layer=base_layer, progress=progress,
+                      inputs=run_inputs(asset, mask_options, tuple(extra_inputs)))
 
 
 def bake_setup(character, setup: HighlightSetup, out_dir, options: BakeOptions | None = None, *,
-               base_layer=None, home=None, progress=lambda m, i, n: None) -> dict:
+               base_layer=None, home=None, progress=lambda m, i, n: None, inputs=()) -> dict:
     """Bake a setup already in memory (rest pose; posed here at the character's time) into ``out_dir``,
     with the outputs of :func:`bake_asset`; returns the bake index.
 
     ``base_layer``: an existing kirikomi layer to sublayer (a layer input); None writes
     ``out_dir/kirikomi.usda`` and, for glTF sources, the GLB copy. ``home``: the folder ``out_dir``'s
-    files will be read from when ``out_dir`` is a batch store (see :func:`pipeline.attach`).
+    files will be read from when ``out_dir`` is a batch store (see :func:`pipeline.attach`). ``inputs``: the
+    files the run read, which the committed ``out_dir`` must not hold (see :func:`files.staged_directory`).
     """
     from pathlib import Path
 
     from .files import staged_directory
     from .pipeline import GLTF_FORMATS, attach, attach_gltf, render_setup
 
-    options = options or BakeOptions()
     views = parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
     posed = render_setup(character, setup)
     out = Path(out_dir)
-    with staged_directory(out) as stage:
+    with staged_directory(out, inputs) as stage:
         layer = Path(base_layer) if base_layer is not None else stage / "kirikomi.usda"
         if base_layer is None:
             attach(character, setup, layer, home=home)
@@ -567,8 +588,7 @@ def bake_setup(character, setup: HighlightSetup, out_dir, options: BakeOptions |
         write_bake_layer(stage / "kirikomi_bake.usda", layer, index, setup)
         if base_layer is None and character.format in GLTF_FORMATS:
             by_mask: dict[str, list[bytes]] = {}
-            for t in index["textures"]:  # unchanged textures stay in OUT, new ones are in the stage
-                src = stage / t["file"] if (stage / t["file"]).is_file() else out / t["file"]
-                by_mask.setdefault(t["mask"], []).append(src.read_bytes())
+            for t in index["textures"]:  # every texture is in the stage (unchanged ones linked from OUT)
+                by_mask.setdefault(t["mask"], []).append((stage / t["file"]).read_bytes())
             index["gltf"] = attach_gltf(character, setup, stage, bake={"views": index["views"], "png": by_mask})
     return index

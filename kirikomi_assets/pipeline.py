@@ -85,12 +85,22 @@ def is_kirikomi_layer(path: str | os.PathLike) -> bool:
 
     if identify(path) != "usd":
         return False
-    from pxr import Usd
-
+    from .io.usd import open_stage
     from .usd_schema import find_highlight_prim
 
-    stage = Usd.Stage.Open(str(path))
-    return stage is not None and find_highlight_prim(stage) is not None
+    return find_highlight_prim(open_stage(path)) is not None
+
+
+def run_inputs(asset: str | os.PathLike | None, mask_options: MaskOptions | None = None,
+               extra: tuple[str | os.PathLike | None, ...] = ()) -> list[str]:
+    """Every file a run reads: the asset and what it names, a painted mask, option files (``extra``).
+    An output must never replace one of them."""
+    from .io import input_files
+
+    files = input_files(asset) if asset is not None else []
+    if mask_options is not None and mask_options.artist_mask:
+        files.append(str(mask_options.artist_mask))
+    return files + [str(f) for f in extra if f]
 
 
 def apply_sphere_override(fit: FitResult, sphere: tuple[float, float, float, float] | None) -> FitResult:
@@ -160,13 +170,11 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
     Render with ``render_setup(character, setup)`` so the sphere follows the head at ``time``.
     """
     if asset is not None and is_kirikomi_layer(asset):
-        from pxr import Usd
-
-        from .io.usd import read_usd
+        from .io.usd import open_stage, read_usd
         from .usd_schema import read_setup
 
         character = read_usd(asset, time=time)
-        setup = read_setup(Usd.Stage.Open(str(asset)), character)
+        setup = read_setup(open_stage(asset), character)
         setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
@@ -222,12 +230,15 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
 
 def write_view_images(results: list[RenderResult], out_dir: Path, *, exr: bool = False) -> dict:
     """Write one PNG (and EXR) per view under ``out_dir/previews/``; returns the files written."""
+    from .naming import unique_file_stems
+
     files: dict[str, list[str]] = {"previews": []}
-    for r in results:
-        png = write_png(out_dir / "previews" / f"{r.camera.name}.png", r.color)
+    # view names come from users (--camera name=...): one safe, distinct file name each
+    for r, stem in zip(results, unique_file_stems([r.camera.name for r in results], "view"), strict=True):
+        png = write_png(out_dir / "previews" / f"{stem}.png", r.color)
         files["previews"].append(str(png.relative_to(out_dir)))
         if exr:
-            e = write_exr(out_dir / "previews" / f"{r.camera.name}.exr", r.color, r.highlight)
+            e = write_exr(out_dir / "previews" / f"{stem}.exr", r.color, r.highlight)
             files.setdefault("previews_exr", []).append(str(e.relative_to(out_dir)))
     return files
 
@@ -248,8 +259,13 @@ def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = Fa
 
 
 def write_masks(setup: HighlightSetup, out_dir: Path) -> list[str]:
+    """Write each hair mask at its ``mask_file`` under ``out_dir``; a name that is not a plain relative path
+    inside it is refused (mask names come from assets and layers)."""
     written = []
     for hair in setup.hair:
+        parts = Path(hair.mask_file).parts
+        if not parts or Path(hair.mask_file).is_absolute() or ".." in parts or "\\" in hair.mask_file:
+            raise InputError(f"mask file name '{hair.mask_file}' of {hair.part} is not a path inside the output")
         if hair.mask_file not in written:
             write_png(out_dir / hair.mask_file, hair.mask)
             written.append(hair.mask_file)
@@ -302,10 +318,11 @@ def attach_gltf(character: Character, setup: HighlightSetup, out_dir: Path, bake
     """Write ``<source stem>_kirikomi.glb`` (``.vrm`` for VRM) with the glTF extension; masks must exist in
     ``out_dir``. ``bake`` (see :func:`~kirikomi_assets.gltf_ext.write_gltf_with_highlight`) embeds baked views."""
     from .gltf_ext import write_gltf_with_highlight
+    from .naming import file_stem
 
     source = Path(character.source)
     suffix = ".vrm" if character.format.startswith("vrm") or source.suffix.lower() == ".vrm" else ".glb"
-    out = out_dir / f"{source.stem}_kirikomi{suffix}"
+    out = out_dir / f"{file_stem(source.stem, 'asset')}_kirikomi{suffix}"
     masks = {h.mask_file: (out_dir / h.mask_file).read_bytes() for h in setup.hair}
     write_gltf_with_highlight(character, setup, out, masks, bake=bake)
     return str(out.relative_to(out_dir))
@@ -468,15 +485,28 @@ def process_summary(prepared: PreparedAsset, files: dict, timings: dict) -> dict
 
 
 def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options: ProcessOptions | None = None,
-            overrides: dict | None = None, progress: Progress = _no_progress) -> dict:
-    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary."""
-    from .files import staged_directory, write_text_atomic
+            overrides: dict | None = None, progress: Progress = _no_progress,
+            extra_inputs: tuple[str | os.PathLike | None, ...] = ()) -> dict:
+    """Run the whole pipeline on ``asset`` (the demo when None) into ``out_dir``; returns the summary.
+
+    ``out_dir`` is committed whole (:func:`~kirikomi_assets.files.staged_directory`); ``extra_inputs`` are
+    other files the caller read (a parameter file), which the output must not replace either.
+    """
+    from .files import OutputLock, check_output_dir
 
     options = options or ProcessOptions()
+    check_output_dir(out_dir, [asset, *extra_inputs] if asset is not None else extra_inputs)  # fail fast
+    with OutputLock(out_dir):  # a second writer of this OUT is refused now, not after the long work
+        return _process(asset, out_dir, options, overrides, progress, extra_inputs)
+
+
+def _process(asset, out_dir, options: ProcessOptions, overrides, progress: Progress, extra_inputs) -> dict:
+    from .files import staged_directory, write_text_atomic
+
     prepared = prepare_asset(asset, options, overrides, progress)  # refusals happen before anything is written
     timings = dict(prepared.timings)
     out_dir = Path(out_dir)
-    with staged_directory(out_dir) as stage_dir:
+    with staged_directory(out_dir, run_inputs(asset, options.mask, extra_inputs)) as stage_dir:
         t = time.perf_counter()
         progress("writing the USD layer and masks", 2, 5)
         files = write_setup_files(prepared, stage_dir, options.layer_name)
@@ -492,7 +522,12 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
         timings["write_previews"] = time.perf_counter() - t
         files["summary"] = "summary.json"
         summary = process_summary(prepared, files, timings)
-        write_text_atomic(stage_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        try:
+            text = json.dumps(summary, indent=2, allow_nan=False)
+        except ValueError as exc:  # a NaN reached the summary: refuse rather than write invalid JSON
+            raise InputError(f"{prepared.character.source}: the summary holds a value that is not a number "
+                             f"({exc})") from exc
+        write_text_atomic(stage_dir / "summary.json", text + "\n")
     progress("done", 5, 5)
     return summary
 
@@ -540,13 +575,14 @@ def write_mask_files(character: Character, setup: HighlightSetup, out_dir: Path)
     """The hair masks, plus each generated UV layout as an image (``masks/<hair>_xatlas_layout.png``) so an
     artist can paint a mask over it; returns the files written, relative to ``out_dir``."""
     from .masks import rasterize_uv_triangles
-    from .naming import file_stem
+    from .naming import unique_file_stems
 
     files = write_masks(setup, out_dir)
-    for hair in setup.hair:
+    unwrapped = [hair for hair in setup.hair if hair.uv_source == "xatlas"]
+    for hair, stem in zip(unwrapped, unique_file_stems([h.part for h in unwrapped], "hair"), strict=True):
         if hair.uv_source == "xatlas":
             size = hair.mask.shape[0]
             layout = rasterize_uv_triangles(hair.uvs, character.part(hair.part).faces, size)
-            path = write_png(out_dir / "masks" / f"{file_stem(hair.part, 'hair')}_xatlas_layout.png", layout)
+            path = write_png(out_dir / "masks" / f"{stem}_xatlas_layout.png", layout)
             files.append(str(path.relative_to(out_dir)))
     return files

@@ -22,6 +22,7 @@ from kirikomi_assets.batch import BatchSettings, ValidationSettings, collect_inp
 from kirikomi_assets.batch.inputs import BatchInput, unique_names
 from kirikomi_assets.cli import _BatchProgress, main
 from kirikomi_assets.errors import KirikomiError
+from kirikomi_assets.files import MANIFEST
 from kirikomi_assets.masks import MaskOptions
 from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
 from kirikomi_assets.render.renderer import RenderOptions
@@ -89,6 +90,8 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
         mine, theirs = _files(out / name), _files(single)
         assert set(theirs) <= set(mine)
         for rel in theirs:
+            if rel.endswith(MANIFEST):  # each output's manifest lists its own files (the batch writes more)
+                continue
             if rel == "summary.json":
                 a, b = json.loads(mine[rel]), json.loads(theirs[rel])
                 for d in (a, b):
@@ -102,7 +105,7 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
         baked = _files(single / "baked")
         assert {f"baked/{rel}": data for rel, data in baked.items()} == {k: v for k, v in mine.items()
                                                                          if k.startswith("baked/")}
-        assert sorted(entries[name]["outputs"]["files"]) == sorted(mine)
+        assert sorted(entries[name]["outputs"]["files"]) == sorted(r for r in mine if r != MANIFEST)  # + the commit's
         assert entries[name]["validation"]["validation"] in ("passed", "warnings")  # warnings count with --strict
     assert _leftovers(out) == []
     page = (out / "batch.html").read_text()

@@ -175,7 +175,7 @@ def cached_record(unit: dict) -> dict | None:
 def _staged_store(out: str, name: str, folder: str):
     from ..files import staged_directory
 
-    return staged_directory(store_dir(out, name) / folder)
+    return staged_directory(store_dir(out, name) / folder, store=True)
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -71,7 +71,7 @@ def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> N
     from PIL import Image
 
     # the extension writer's own GLB editing helpers (aligned buffer views, accessors)
-    from ..gltf_ext import EXTENSION, _add_accessor, _append_view, read_container, write_container
+    from ..gltf_ext import EXTENSION, _add_accessor, append_view, read_container, write_container
     from ..render.images import to_rgb8
 
     doc, blob = read_container(path)
@@ -87,7 +87,7 @@ def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> N
         rgb8 = to_rgb8(np.moveaxis(material.texture, -1, 0))  # back to the file's 8-bit sRGB
         png = io.BytesIO()
         Image.fromarray(rgb8, mode="RGB").save(png, format="PNG")
-        doc.setdefault("images", []).append({"bufferView": _append_view(doc, blob, png.getvalue()),
+        doc.setdefault("images", []).append({"bufferView": append_view(doc, blob, png.getvalue()),
                                              "mimeType": "image/png"})
         doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
         pbr = doc["materials"][k].setdefault("pbrMetallicRoughness", {})

@@ -83,7 +83,10 @@ class MeshPart:
             (kept through splits, unwraps and dropped degenerate triangles), or None for "0..F-1".
         unwrap_vmapping: after an xatlas unwrap, shape (V',), int64: the source vertex of each vertex.
         usd_mesh_path: the USD Mesh prim holding this part's points and primvars when ``usd_path`` is a
-            GeomSubset of it; "" when they are the same prim.
+            GeomSubset of it, or when the part was split out of it; "" when they are the same prim.
+        polygons: shape (F,), int64, the source polygon (USD face index) each triangle came from, or None
+            where the triangles are the source's own faces (glTF). A part split out of a USD mesh is written
+            back as a GeomSubset of these polygons.
     """
 
     name: str
@@ -105,6 +108,7 @@ class MeshPart:
     source_faces: np.ndarray | None = None
     unwrap_vmapping: np.ndarray | None = None
     usd_mesh_path: str = ""
+    polygons: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)
@@ -142,7 +146,9 @@ class MeshPart:
                         corner_index=None if self.corner_index is None else self.corner_index[face_mask],
                         corner_count=self.corner_count, extra_uvs=dict(self.extra_uvs),
                         rest_vertices=self.rest_vertices, skin_joints=self.skin_joints,
-                        skin_weights=self.skin_weights, gltf_primitive=self.gltf_primitive)
+                        skin_weights=self.skin_weights, gltf_primitive=self.gltf_primitive,
+                        usd_mesh_path=self.usd_mesh_path or self.usd_path,
+                        polygons=None if self.polygons is None else self.polygons[face_mask])
 
     def vertex_normals(self) -> np.ndarray:
         """Unit vertex normals, shape (V, 3), float64, world space (area-weighted when not given)."""
@@ -280,6 +286,8 @@ def check_geometry(character: Character) -> Character:
                 part.faces = part.faces[~degenerate]
                 if part.corner_index is not None:
                     part.corner_index = part.corner_index[~degenerate]
+                if part.polygons is not None:
+                    part.polygons = part.polygons[~degenerate]
         if len(part.faces) == 0:
             character.warnings.append(f"mesh '{part.path}': no triangles, skipped")
             continue

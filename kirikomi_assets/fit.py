@@ -616,6 +616,8 @@ def _move_faces(src: MeshPart, dst: MeshPart, take: np.ndarray) -> MeshPart:
     dst.source_faces = np.concatenate([dst.triangle_ids(), src.triangle_ids()[take]])
     if dst.corner_index is not None and src.corner_index is not None:
         dst.corner_index = np.concatenate([dst.corner_index, src.corner_index[take]])
+    if dst.polygons is not None and src.polygons is not None:
+        dst.polygons = np.concatenate([dst.polygons, src.polygons[take]])
     rest = src.subset(~take, src.name, src.path)
     rest.usd_path, rest.usd_mesh_path, rest.split_reason = src.usd_path, src.usd_mesh_path, src.split_reason
     return rest

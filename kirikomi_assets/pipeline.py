@@ -284,11 +284,13 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path, home: 
 
     out_dir = layer_path.parent
     files: dict = {}
+    new_subsets: dict[str, tuple[str, np.ndarray]] = {}
     if character.format == "usd":
         geometry = Path(character.source)
         geometry_root = character.usd_root
         if not geometry_root:
             raise InputError(f"{character.source}: the stage has no root prim to reference")
+        new_subsets = split_hair_subsets(character, setup)
     else:
         assign_usd_paths(character, "/Character")
         for hair in setup.hair:
@@ -306,9 +308,39 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path, home: 
     up_axis = "Z" if abs(setup.world_up[2]) > 0.5 else "Y"
     write_parameter_layer(layer_path, setup, geometry=geometry, geometry_root=geometry_root,
                           layer_root=geometry_root, up_axis=up_axis, meters_per_unit=character.meters_per_unit,
-                          generated_uvs=generated, home=home)
+                          generated_uvs=generated, home=home, new_subsets=new_subsets)
     files["layer"] = str(layer_path.relative_to(out_dir))
     return files
+
+
+def split_hair_subsets(character: Character, setup: HighlightSetup) -> dict[str, tuple[str, np.ndarray]]:
+    """GeomSubsets for hair that detection split out of a shared USD mesh (no prim of its own in the source).
+
+    Each such hair target gets the path ``<mesh>/kirikomi_<name>`` (set on the target and its part, so the
+    layer can apply ``KirikomiHairAPI`` there); returns ``{path: (mesh path, polygon indices)}`` for the layer
+    to author as ``GeomSubset``s of family ``kirikomi:hair``, which the USD reader reads back as the same part.
+    A polygon joins the hair when any of its triangles did (a subset holds whole faces).
+    """
+    from .io.usd import HAIR_SUBSET_FAMILY  # noqa: F401  (the family the layer writes; named there)
+    from .naming import prim_name
+
+    out: dict[str, tuple[str, np.ndarray]] = {}
+    for hair in setup.hair:
+        part = character.part(hair.part)
+        if hair.usd_path or part.usd_path:
+            hair.usd_path = hair.usd_path or part.usd_path
+            continue
+        if not part.usd_mesh_path or part.polygons is None:
+            raise InputError(f"{character.source}: hair mesh '{part.name}' was split out of a mesh that cannot "
+                             "hold a GeomSubset (no USD mesh or polygons)")
+        base = f"{part.usd_mesh_path}/kirikomi_{prim_name(part.name)}"
+        path, k = base, 1
+        while path in out or any(p.usd_path == path for p in character.parts):
+            k += 1
+            path = f"{base}_{k}"
+        part.usd_path = hair.usd_path = path
+        out[path] = (part.usd_mesh_path, np.unique(part.polygons))
+    return out
 
 
 GLTF_FORMATS = ("gltf", "vrm0", "vrm1")

@@ -87,7 +87,8 @@ def _relpath(target: Path, start_dir: Path) -> str:
 def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geometry: str | os.PathLike,
                           geometry_root: str, layer_root: str, up_axis: str, meters_per_unit: float,
                           generated_uvs: dict[str, tuple[np.ndarray, int]] | None = None,
-                          home: str | os.PathLike | None = None) -> Path:
+                          home: str | os.PathLike | None = None,
+                          new_subsets: dict[str, tuple[str, np.ndarray]] | None = None) -> Path:
     """Write the kirikomi parameter layer (usda or usdc by extension), atomically.
 
     Args:
@@ -104,6 +105,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
         home: the folder the layer will be read from when it is written elsewhere first (a batch
             store whose files are linked into place later): a geometry outside the layer's own folder
             is referenced relative to ``home``; one inside it moves with the layer.
+        new_subsets: hair usd_path -> (its mesh's path, polygon indices (P,) int): hair split out of a shared
+            mesh, authored here as a face ``GeomSubset`` of family ``kirikomi:hair`` under the mesh.
     """
     from pxr import Gf, Sdf, Vt
 
@@ -117,7 +120,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
 
     root = Sdf.CreatePrimInLayer(layer, layer_root)
     root.specifier = Sdf.SpecifierDef
-    root.typeName = "Xform"
+    # no typeName: the referenced root's type (Xform, SkelRoot ...) composes through; authoring one here would
+    # be the stronger opinion and turn a SkelRoot into an Xform, unbinding its skeleton in every DCC
     moves_with_layer = Path(geometry).resolve().is_relative_to(out.parent.resolve())
     base = out.parent if home is None or moves_with_layer else Path(home)
     root.referenceList.Prepend(Sdf.Reference(_relpath(Path(geometry), base), geometry_root))
@@ -150,6 +154,18 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     for hair in setup.hair:
         spec = Sdf.CreatePrimInLayer(layer, rerooted(hair.usd_path))
         spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[HAIR_API]))
+        if new_subsets and hair.usd_path in new_subsets:
+            from .io.usd import HAIR_SUBSET_FAMILY
+
+            _mesh, polygons = new_subsets[hair.usd_path]
+            spec.specifier = Sdf.SpecifierDef
+            spec.typeName = "GeomSubset"
+            for name, type_name, value in (("elementType", "Token", "face"), ("familyName", "Token",
+                                                                              HAIR_SUBSET_FAMILY)):
+                a = Sdf.AttributeSpec(spec, name, getattr(Sdf.ValueTypeNames, type_name), Sdf.VariabilityUniform)
+                a.default = value
+            Sdf.AttributeSpec(spec, "indices", Sdf.ValueTypeNames.IntArray).default = Vt.IntArray(
+                [int(i) for i in polygons])
         attr(spec, "mask", "Asset", Sdf.AssetPath(hair.mask_file))
         if getattr(hair, "baked_file", ""):
             attr(spec, "baked", "Asset", Sdf.AssetPath(hair.baked_file))

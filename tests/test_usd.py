@@ -107,3 +107,44 @@ def test_generated_uvs_are_written_as_a_face_varying_primvar(tmp_path):
     character, setup, fit = load_setup(out / "kirikomi.usda", None)
     assert fit is None and setup.hair[0].uv_source == "xatlas"
     assert validate_stage(out / "kirikomi.usda") == []
+
+
+def test_hair_split_out_of_a_shared_usd_mesh_is_a_geomsubset_the_layer_reads_back(tmp_path):
+    """UsdSkel hair inside the face mesh, found by skin weights: the layer authors it as a face GeomSubset of family
+    kirikomi:hair under the mesh (it has no prim of its own), keeps the SkelRoot a SkelRoot, and reading the layer
+    back gives the same hair triangles, so the layer's preview is the asset's."""
+    from pxr import UsdGeom
+
+    from kirikomi_assets.masks import MaskOptions
+    from kirikomi_assets.render.renderer import RenderOptions
+
+    source = FIXTURES / "variants" / "usdskel_hair_in_face.usda"
+    options = ProcessOptions(mask=MaskOptions(size=128), render=RenderOptions(width=96, height=96),
+                             views=ViewSpec(names=("front", "face_down")))
+    process(source, tmp_path / "out", options)
+    layer = tmp_path / "out" / "kirikomi.usda"
+    stage = Usd.Stage.Open(str(layer))
+    root = stage.GetDefaultPrim()
+    assert root.GetTypeName() == "SkelRoot"
+    (target,) = root.GetRelationship("kirikomi:hair").GetTargets()
+    subset = UsdGeom.Subset(stage.GetPrimAtPath(target))
+    assert subset and subset.GetFamilyNameAttr().Get() == "kirikomi:hair" and subset.GetPrim().HasAPI(HAIR_API)
+    assert validate_stage(layer) == []
+
+    asset_character, asset_setup, _ = load_setup(source, None)
+    layer_character, layer_setup, _ = load_setup(layer, None)
+    a = asset_character.part(asset_setup.hair[0].part)
+    b = layer_character.part(layer_setup.hair[0].part)
+    assert len(a.faces) == len(b.faces) > 0
+    assert np.allclose(np.sort(a.rest[a.faces].reshape(-1, 9), axis=0), np.sort(b.rest[b.faces].reshape(-1, 9),
+                                                                                 axis=0))
+    preview = tmp_path / "p"
+    from kirikomi_assets.cli import main
+
+    assert main(["preview", str(layer), "-o", str(preview), "--size", "96", "--views", "front,face_down", "-q"]) == 0
+    from PIL import Image
+
+    for view in ("front", "face_down"):
+        x = np.asarray(Image.open(tmp_path / "out" / "previews" / f"{view}.png"), dtype=float)
+        y = np.asarray(Image.open(preview / "previews" / f"{view}.png"), dtype=float)
+        assert np.abs(x - y).mean() < 1.0, view

@@ -19,6 +19,9 @@ from ..errors import InputError
 from ..files import atomic_path
 from ..naming import is_head_joint_name, prim_name
 
+#: familyName of the GeomSubsets a kirikomi layer authors for hair split out of a shared mesh
+HAIR_SUBSET_FAMILY = "kirikomi:hair"
+
 
 def _pxr():
     from pxr import Sdf, Usd, UsdGeom, UsdShade
@@ -374,27 +377,36 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         whole = MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
                          material=material_of(prim), usd_path=str(prim.GetPath()), corner_index=corners,
                          corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
-                         skin_joints=skin_joints, skin_weights=skin_weights)
-        subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
-        if not subsets:
+                         skin_joints=skin_joints, skin_weights=skin_weights, polygons=polygon_of_tri)
+        material_subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
+        # hair a kirikomi layer split out of this mesh (found inside a shared mesh by skin weights or geometry)
+        hair_subsets = [g for g in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Imageable(prim))
+                        if g.GetFamilyNameAttr().Get() == HAIR_SUBSET_FAMILY]
+        if not material_subsets and not hair_subsets:
             parts.append(whole)
             continue
-        # one part per material subset (DCC exports put several materials on one mesh); faces left over stay
+        # one part per material subset (DCC exports put several materials on one mesh), a kirikomi hair subset
+        # carved out of them first; faces left over stay in a part named after the mesh
+        material_of_tri = np.full(len(tris), whole.material, dtype=np.int64)
+        for subset in material_subsets:
+            faces_in = _values(subset.GetIndicesAttr().Get() or [], np.int64, None, f"{subset.GetPath()} indices")
+            material_of_tri[np.isin(polygon_of_tri, faces_in)] = material_of(subset.GetPrim())
         claimed = np.zeros(len(tris), dtype=bool)
-        for subset in subsets:
+        for subset in [*hair_subsets, *material_subsets]:
             faces_in = _values(subset.GetIndicesAttr().Get() or [], np.int64, None, f"{subset.GetPath()} indices")
             sel = np.isin(polygon_of_tri, faces_in) & ~claimed
             if not sel.any():
                 continue
             claimed |= sel
             sub = whole.subset(sel, f"{prim.GetName()}_{subset.GetPrim().GetName()}", str(subset.GetPath()))
-            sub.material = material_of(subset.GetPrim())
+            sub.material = int(np.bincount(material_of_tri[sel] + 1).argmax()) - 1  # its triangles' material
             sub.usd_path = str(subset.GetPath())
             sub.usd_mesh_path = str(prim.GetPath())
             parts.append(sub)
         if (~claimed).any():
             rest_part = whole.subset(~claimed, prim.GetName(), str(prim.GetPath()))
             rest_part.usd_path = str(prim.GetPath())
+            rest_part.usd_mesh_path = ""
             parts.append(rest_part)
 
     head = next((k for k, j in enumerate(skel.joints) if is_head_joint_name(j.name)), None)

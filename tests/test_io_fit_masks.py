@@ -237,3 +237,12 @@ def test_parameter_file_must_be_json(tmp_path):
     (tmp_path / "p.json").write_text("{width: 1")
     with pytest.raises(InputError, match="not valid JSON"):
         load_params_file(tmp_path / "p.json")
+
+
+def test_a_mesh_node_named_head_is_not_a_head_joint():
+    """An unrigged file's mesh called Head sits at its node's origin: taking it for the skull-base joint put the
+    'joint' 13 sphere radii from the head. Rig names count on joints and plain transform nodes only."""
+    unrigged = load(FIXTURES / "demo_small.glb")
+    assert any(p.name == "Head" for p in unrigged.parts) and unrigged.head_hint.joint_position is None
+    rigged = load(FIXTURES / "variants" / "animated.glb")
+    assert rigged.head_hint.joint_name == "Head" and rigged.head_hint.joint_position is not None

@@ -725,10 +725,18 @@ def _head_joint(data: GltfDocument, world: dict[int, np.ndarray], head_node: int
                 flavour: str) -> tuple[int | None, str]:
     if head_node is not None and head_node in world:
         return head_node, f"VRM {'0.x' if flavour == 'vrm0' else '1.0'} humanoid bone 'head'"
-    for idx in sorted(world):
-        name = data.item("nodes", idx).get("name")
-        if isinstance(name, str) and is_head_joint_name(name):
-            return idx, f"rig name '{name}'"
+    # a rig name on a skin joint first, then on a plain transform node; never on a mesh node: an unrigged file's
+    # mesh called "Head" has its node's origin (often the scene's) where a joint would sit at the skull base
+    skin_joints = set()
+    for k in range(len(data.array("skins"))):
+        joints = data.item("skins", k).get("joints")
+        skin_joints |= {j for j in joints if _is_int(j)} if isinstance(joints, list) else set()
+    for candidates in (sorted(skin_joints & set(world)), sorted(world)):
+        for idx in candidates:
+            node = data.item("nodes", idx)
+            name = node.get("name")
+            if isinstance(name, str) and is_head_joint_name(name) and node.get("mesh") is None:
+                return idx, f"rig name '{name}'"
     return None, ""
 
 

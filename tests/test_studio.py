@@ -207,6 +207,15 @@ def test_demo_random_cameras_and_the_default_colour_match(chromium, demo_studio)
 
 
 @needs_browser
+def test_set_color_auto_in_the_address_is_the_hair_colour(chromium, demo_studio):
+    session, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front&set=color=auto&set=opacity=0.9")
+    params = page.evaluate("() => window.kirikomi.settings.params")
+    page.close()
+    assert params["color"] == pytest.approx(list(session.setup.auto_color), abs=1e-6) and params["opacity"] == 0.9
+
+
+@needs_browser
 def test_hard_fixture_matches_the_reference_renderer(chromium, hard_studio):
     """Tilted head frame, hair inside the face mesh (split by skin weights), generated UVs (TEXCOORD_1)."""
     session, server, _ = hard_studio
@@ -534,6 +543,11 @@ def test_the_panel_marks_parts_refits_checks_picks_colours_and_saves(chromium, t
             from kirikomi_assets.parameters import parse_color
 
             assert parse_color(page.input_value("#color-hex")) == pytest.approx(color, abs=0.01)  # sRGB hex
+            # the colour's default is auto: the reset goes back to the colour derived from the hair
+            page.click("#color-reset")
+            assert page.evaluate("() => window.kirikomi.settings.params.color") == pytest.approx(
+                list(session.setup.auto_color), abs=1e-6)
+            page.mouse.click(wheel["x"] + 3, wheel["y"] + wheel["height"] / 2)
             # the sphere: a drag of the radius slider changes the band's sphere and shows the wireframe
             radius = page.evaluate("() => window.kirikomi.band.restSphere.radius")
             box = page.locator("#sphere-radius").bounding_box()

@@ -26,7 +26,7 @@ import numpy as np
 from ..errors import InputError, ParameterError
 from ..highlight import HighlightParams
 from ..masks import MaskOptions
-from ..parameters import check_params_dict, table
+from ..parameters import AUTO_COLOR_FALLBACK, check_params_dict, table
 from ..pipeline import GLTF_FORMATS, FitOptions, attach, attach_gltf, build_setup, load_setup, write_masks
 from ..setup import HighlightSetup, Sphere
 
@@ -234,6 +234,8 @@ class StudioSession:
                 "model": f"/asset/{self.model_name}?v={self.version}",
                 "parameters": table(),
                 "params": setup.params.to_dict(),
+                # color=auto resolved against this asset's hair: what the page's colour reset goes back to
+                "auto_color": list(setup.auto_color or AUTO_COLOR_FALLBACK),
                 "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
                 "fitted_sphere": {"center": self.fitted_sphere.center.tolist(), "radius": self.fitted_sphere.radius},
                 "frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist(),

@@ -334,7 +334,7 @@ function buildColorControl(p) {
     + `<div class="color"><canvas id="color-wheel" width="${size}" height="${size}" title="hue (angle) and saturation (radius)"></canvas>`
     + `<div><div class="swatch" id="color-swatch"></div><div class="row">value <input type="range" id="color-value" min="0" max="1" step="0.005"></div>`
     + `<div class="row">hex (sRGB) <input type="text" id="color-hex" maxlength="7" spellcheck="false"></div>`
-    + `<button class="reset" id="color-reset">↺ default</button></div></div>`;
+    + `<button class="reset" id="color-reset" title="the colour derived from the hair (color=auto)">↺ auto</button></div></div>`;
   const wheel = box.querySelector('#color-wheel');
   const ctx = wheel.getContext('2d');
   const valueSlider = box.querySelector('#color-value');
@@ -393,7 +393,9 @@ function buildColorControl(p) {
     band.setParams(settings.params); show(); requestRender(); commit();
   });
   box.querySelector('#color-reset').addEventListener('click', () => {
-    settings.params.color = [...p.default]; band.setParams(settings.params); show(); requestRender(); commit();
+    // the default 'auto' is the colour the server derived from the hair (parameters.py: the formula)
+    settings.params.color = p.default === 'auto' ? [...state.auto_color] : [...p.default];
+    band.setParams(settings.params); show(); requestRender(); commit();
   });
   refreshers.set('color', () => show(true));
   show();
@@ -742,7 +744,7 @@ async function start() {
     // as parameters.parse_set + parse_color: numbers, comma lists; a colour 'r,g,b' is linear, '#rrggbb' sRGB
     if (name.kind === 'number') sets[key] = Number(value);
     else if (name.kind === 'names') sets[key] = value.split(',').map((s) => s.trim()).filter(Boolean);
-    else if (name.kind === 'color' && !value.startsWith('#')) sets[key] = value.split(',').map(Number);
+    else if (name.kind === 'color' && value !== 'auto' && !value.startsWith('#')) sets[key] = value.split(',').map(Number);
     else sets[key] = value;
   }
   if (Object.keys(sets).length) {

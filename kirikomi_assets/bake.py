@@ -385,9 +385,20 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     jobs = [(mask_file, v) for mask_file in groups for v in views]
     # the inputs' hash does not depend on the view: once per texture, not once per view
     group_keys = {m: "-".join(_setup_key(character, setup, t, size) for t in group) for m, group in groups.items()}
+    # one folder per texture, named after its hair prim; hair prims sharing one mask (one material, one UV
+    # layout) share its textures, in a folder named after the mask (a layer may name any mask file)
+    folders: dict[str, str] = {}
+    for mask_file, group in groups.items():
+        hair_name = (group[0].usd_path.rsplit("/", 1)[-1] or group[0].part) if len(group) == 1 else ""
+        base = file_stem(hair_name or Path(mask_file).stem.removesuffix("_mask"), "hair")
+        name, n = base, 1
+        while name in folders.values():
+            n += 1
+            name = f"{base}_{n}"
+        folders[mask_file] = name
     for k, (mask_file, view) in enumerate(jobs):
         group = groups[mask_file]
-        name = file_stem(Path(mask_file).stem.removesuffix("_mask"), "hair")  # a layer may name any mask file
+        name = folders[mask_file]
         rel = f"bake/{name}/{file_stem(view.name, 'view')}.png"
         key = group_keys[mask_file] + f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
         entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,

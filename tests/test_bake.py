@@ -147,3 +147,11 @@ def test_bake_from_a_written_layer(tmp_path):
     stage = Usd.Stage.Open(str(out / "kirikomi_bake.usda"))
     assert stage.GetPrimAtPath("/Character/Hair").GetAttribute("kirikomi:bake:textures").Get()
     assert (out / "bake" / "Hair" / "front.exr").is_file()
+
+
+def test_bake_folders_are_named_after_the_hair_prim(tmp_path):
+    """Hair split out of the face mesh (material 'Face'): its textures go to bake/Face_hair/, not bake/Face/."""
+    out = tmp_path / "b"
+    assert main(["bake", str(FIXTURES / "variants" / "hair_in_face.glb"), "-o", str(out), "--views", "front",
+                 "--size", "32", "--mask-size", "64", "-q"]) == 0
+    assert sorted(p.name for p in (out / "bake").iterdir() if p.is_dir()) == ["Face_hair"]

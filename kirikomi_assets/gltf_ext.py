@@ -238,8 +238,21 @@ def _free_black_uv(mask: np.ndarray) -> tuple[float, float]:
     return ((xs[0] + 0.5) / w, (ys[0] + 0.5) / h)
 
 
+def _own_uv_set(part):
+    """``part`` (a subset of its glTF primitive, on the primitive's own UVs) as an 'unwrap' onto copies of the
+    vertices its triangles use: ``unwrap_vmapping`` (the source vertex of each copy), ``faces`` into the copies,
+    ``uvs`` at the copies (image convention), and its ``triangle_ids`` in the primitive."""
+    from types import SimpleNamespace
+
+    used, faces = np.unique(part.faces, return_inverse=True)
+    return SimpleNamespace(gltf_primitive=part.gltf_primitive, unwrap_vmapping=used,
+                           faces=faces.reshape(-1, 3), uvs=part.uvs[used], triangle_ids=part.triangle_ids)
+
+
 def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarray) -> int:
-    """Extend ``part``'s source primitive with the unwrap's seam copies and a new TEXCOORD set; returns n."""
+    """Extend ``part``'s source primitive with copies of the vertices ``part.unwrap_vmapping`` names and a new
+    TEXCOORD set holding ``target.uvs`` (or ``part.uvs``) at the copies and a black mask texel everywhere else;
+    the part's triangles are re-indexed onto the copies. Returns the new set's number n (``TEXCOORD_n``)."""
     mesh_i, prim_i = part.gltf_primitive
     prim = doc["meshes"][mesh_i]["primitives"][prim_i]
     attrs = prim["attributes"]
@@ -259,7 +272,7 @@ def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarra
         k += 1
     uv = np.empty((n_old + len(vmapping), 2), np.float32)
     uv[:n_old] = _free_black_uv(mask)  # the rest of the primitive samples a black texel
-    uv[n_old:] = target.uvs
+    uv[n_old:] = target.uvs if target.uv_source == "xatlas" else part.uvs
     attrs[f"TEXCOORD_{k}"] = _add_accessor(doc, blob, uv, None, 34962)
     if "indices" in prim:
         tris = read_accessor(doc, blob, prim["indices"]).reshape(-1).astype(np.int64)
@@ -315,7 +328,16 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
                                                  "name": f"kirikomi mask {target.mask_file}"})
             doc.setdefault("textures", []).append({"source": len(doc["images"]) - 1, "sampler": sampler})
             textures[target.mask_file] = len(doc["textures"]) - 1
-        tex_coord = _add_generated_uvs(doc, blob, part, target, target.mask) if target.uv_source == "xatlas" else 0
+        if target.uv_source == "xatlas":
+            tex_coord = _add_generated_uvs(doc, blob, part, target, target.mask)
+        elif any(p is not part and p.gltf_primitive == part.gltf_primitive for p in character.parts):
+            # hair split out of a shared primitive (hair inside the face material): the primitive's own UVs
+            # would let its other triangles sample white mask texels wherever their UVs meet the hair's (a
+            # shared colour swatch, the mask's dilation), so the hair gets a TEXCOORD set of its own and the
+            # rest of the primitive a black texel, as for generated UVs
+            tex_coord = _add_generated_uvs(doc, blob, _own_uv_set(part), target, target.mask)
+        else:
+            tex_coord = 0
         ref = {"mesh": part.gltf_primitive[0], "primitive": part.gltf_primitive[1],
                "mask": {"index": textures[target.mask_file], "texCoord": tex_coord},
                "uv_source": target.uv_source, "name": part.name}

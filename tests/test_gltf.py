@@ -163,6 +163,39 @@ def test_generated_uvs_become_a_new_texcoord_set_on_the_hair_primitive(tmp_path)
     assert len(uv) == len(pos_b) and uv[n_old:].min() >= 0 and uv[n_old:].max() <= 1
 
 
+@pytest.mark.parametrize("name", ["variants/hair_in_face.glb", "shared:godette_lowpoly.vrm"])
+def test_hair_split_out_of_a_shared_primitive_has_a_uv_set_where_only_its_triangles_see_white(tmp_path, name):
+    """Hair inside the face (or body) primitive: an engine applies the extension's mask to the whole primitive, so
+    the mask's UV set must map every non-hair triangle onto black, whatever the source UVs share with the hair
+    (on Godette the body primitive's own UVs put 816 of its 2,188 other triangles on white mask texels)."""
+    from kirikomi_assets.fit import detect_and_fit
+    from kirikomi_assets.io import load
+
+    from .conftest import shared_asset
+
+    source = shared_asset(name.split(":", 1)[1]) if name.startswith("shared:") else FIXTURES / name
+    summary, out = run(source, tmp_path / "o")
+    doc, blob = read_container(out)
+    character = load(source)
+    detect_and_fit(character)
+    for hair in read_highlight_extension(out)["hair"]:
+        assert hair["mask"]["texCoord"] >= 1  # a set of its own (generated, or copied for the split)
+        prim = doc["meshes"][hair["mesh"]]["primitives"][hair["primitive"]]
+        uv = read_accessor(doc, blob, prim["attributes"][f"TEXCOORD_{hair['mask']['texCoord']}"])
+        tris = read_accessor(doc, blob, prim["indices"]).reshape(-1, 3)
+        mask_file = next(h["mask"] for h in summary["hair"] if h["part"] == hair["name"])
+        mask = np.asarray(Image.open(tmp_path / "o" / mask_file).convert("L"), dtype=float) / 255
+        h, w = mask.shape
+        centre = uv[tris].mean(axis=1)
+        seen = mask[np.clip((centre[:, 1] * h).astype(int), 0, h - 1),
+                    np.clip((centre[:, 0] * w).astype(int), 0, w - 1)]
+        is_hair = np.zeros(len(tris), dtype=bool)
+        is_hair[character.part(hair["name"]).triangle_ids()] = True  # the output keeps the triangle order
+        assert 0 < is_hair.sum() < len(tris)
+        assert seen[~is_hair].max() == 0, f"{hair['name']}: a non-hair triangle samples white mask texels"
+        assert (seen[is_hair] > 0.5).mean() > 0.9
+
+
 def _to_gltf_with_external_files(glb, folder):
     """A .gltf + .bin + image files copy of a GLB, as exporters write them."""
     doc, blob = read_container(glb)

@@ -2,7 +2,8 @@
 
 The library never prints and never exits; ``kirikomi_assets.cli`` is the thin command line on top.
 Importing the package registers the kirikomi USD schemas, so that every stage opened afterwards
-knows ``KirikomiHighlightAPI`` and ``KirikomiHairAPI``.
+knows ``KirikomiHighlightAPI`` and ``KirikomiHairAPI``, and the kirikomi ``pxr.UsdValidation`` validators
+(registered once ``pxr.UsdValidation`` is imported: see ``usd_validators``).
 """
 
 from .highlight import HighlightParams, band_signed_distance, view_terms

@@ -47,9 +47,9 @@ def register_schema() -> None:
 
     Plug.Registry().RegisterPlugins(str(schema_dir()))
     _registered = True
-    from .usd_validators import register_validators
+    from .usd_validators import register_when_imported
 
-    register_validators()
+    register_when_imported()
 
 
 #: the band parameters stored on KirikomiHighlightAPI, from the one parameter table

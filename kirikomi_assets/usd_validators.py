@@ -1,8 +1,11 @@
 """kirikomi setup checks as ``pxr.UsdValidation`` validators, so any USD pipeline's validation run checks them.
 
-Registered (Python registration in the ``ValidationRegistry``, keyword ``kirikomi``) when the schema plugin is
-registered, i.e. before any stage is opened by this package. A pipeline that validates with every registered
-validator (``ValidationContext(registry.GetOrLoadAllValidators())``) or by keyword (``kirikomi``) then finds:
+Registered (Python registration in the ``ValidationRegistry``, keyword ``kirikomi``) as soon as both this package
+and ``pxr.UsdValidation`` are imported, in either order: importing ``pxr.UsdValidation`` costs ~0.12 s, which most
+commands (``process``, ``preview`` ...) never need, so the package does not import it; :func:`register_when_imported`
+registers at once when it is already imported and otherwise the moment anything imports it. A pipeline that
+validates with every registered validator (``ValidationContext(registry.GetOrLoadAllValidators())``) or by keyword
+(``kirikomi``) has imported it by then, and finds:
 
 ==============================  ===============================================================================
 validator                       checks
@@ -195,3 +198,42 @@ def register_validators() -> list[str]:
         registry.RegisterPrimValidator(metadata, fn)
     _registered = True
     return names
+
+
+class _RegisterAfterImport:
+    """A meta-path finder that lets ``pxr.UsdValidation`` load as usual and registers the validators right after."""
+
+    name = "pxr.UsdValidation"
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != self.name:
+            return None
+        import importlib.util
+        import sys
+
+        sys.meta_path.remove(self)  # find the real module; this hook has done its one job
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None:
+            return spec
+        loader = spec.loader
+
+        class _Loader:
+            def create_module(self, spec):
+                return loader.create_module(spec)
+
+            def exec_module(self, module):
+                loader.exec_module(module)
+                register_validators()
+
+        spec.loader = _Loader()
+        return spec
+
+
+def register_when_imported() -> None:
+    """Register the validators now if ``pxr.UsdValidation`` is imported, else the moment it is (idempotent)."""
+    import sys
+
+    if "pxr.UsdValidation" in sys.modules:
+        register_validators()
+    elif not any(isinstance(f, _RegisterAfterImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _RegisterAfterImport())

@@ -93,3 +93,20 @@ def test_a_broken_setup_gets_a_kirikomi_error_from_a_plain_validation_run(tmp_pa
     found = errors_of(path)
     assert any(needle in message for _, message in found), found
 
+
+
+@pytest.mark.parametrize("first, then", [("kirikomi_assets", "pxr.UsdValidation"),
+                                         ("pxr.UsdValidation", "kirikomi_assets")])
+def test_validators_are_registered_whichever_is_imported_first(first, then):
+    import subprocess
+    import sys
+
+    code = (f"import sys, importlib; importlib.import_module('{first}');"
+            "print('pxr.UsdValidation' in sys.modules);"
+            f"importlib.import_module('{then}'); from pxr import UsdValidation;"
+            "print(sorted(m.name for m in UsdValidation.ValidationRegistry().GetValidatorMetadataForKeyword("
+            "'kirikomi')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    # importing the package alone does not pay for pxr.UsdValidation (~0.12 s)
+    assert out[0] == ("False" if first == "kirikomi_assets" else "True")
+    assert out[1] == str(sorted(f"kirikomi:{name}" for name, *_ in VALIDATORS))

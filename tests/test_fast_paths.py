@@ -69,6 +69,30 @@ def test_compiled_kernel_draws_the_numpy_passes_picture(textured, effects, edge,
             assert fast.highlight.max() > 0.3, "a picture with no band proves nothing"
 
 
+@pytest.mark.parametrize("cull", [True, False])
+def test_ray_culling_on_or_off_gives_the_same_picture(demo_setup, monkeypatch, cull):
+    """The renderer culls screen tiles only for scenes with fewer triangles than pixels: both ways, one picture."""
+    from kirikomi_assets.render import renderer
+
+    character, setup = demo_setup
+    scene = RenderScene(character, setup)
+    cam = orbit_camera(setup.frame, setup.sphere, 35, 20)
+    options = RenderOptions(width=96, height=96, fused=True)
+    monkeypatch.setattr(renderer, "CULL_FACES_PER_PIXEL", 1e9 if cull else 0.0)
+    called = []
+    original = RenderScene.covered_tiles
+
+    def counted(self, *args):
+        called.append(1)
+        return original(self, *args)
+
+    monkeypatch.setattr(RenderScene, "covered_tiles", counted)
+    fast = render_view(scene, setup, cam, options)
+    slow = render_view(scene, setup, cam, dataclasses.replace(options, fused=False))
+    assert bool(called) == cull
+    assert rgb8_difference(fast, slow).max() <= 1 and np.array_equal(fast.hair, slow.hair)
+
+
 def test_compiled_kernel_draws_a_baked_band_like_the_numpy_passes(demo_setup):
     character, setup = demo_setup
     cam = named_camera("diagonal", setup.frame, setup.sphere)

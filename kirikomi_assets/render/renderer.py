@@ -107,6 +107,8 @@ FUSED_EFFECTS = {BaseShading: "base", KirikomiHighlight: "highlight", HairMask: 
 _KERNELS: list = []
 #: screen tile size (pixels) of the ray culling: tiles no triangle's projected bounds touch are not traced
 TILE = 8
+#: the culling runs only for scenes with fewer triangles than this times the pixels (see render_view)
+CULL_FACES_PER_PIXEL = 1.0
 
 
 def fusable(effects) -> bool:
@@ -210,7 +212,10 @@ def _render_fused(fb: FrameBuffers, effects, options: RenderOptions, keep_buffer
         return t1 - t0, time.perf_counter() - t1, (r0, local, hits)
 
     t0 = time.perf_counter()
-    tiles = scene.covered_tiles(grid, TILE)
+    # the culling pass visits every triangle on one thread before the traced bands start: it pays while the
+    # triangles are fewer than the pixels (80k at 512^2: even; 80k at 1024^2: -17 %), not beyond (320k at 512^2:
+    # +17 %), where embree's own BVH skips the empty tiles' rays nearly as fast
+    tiles = scene.covered_tiles(grid, TILE) if scene.face_count < CULL_FACES_PER_PIXEL * w * h else None
     cull = time.perf_counter() - t0
     bands = _row_bands(h, w)
     spent = [rows(b) for b in bands] if len(bands) == 1 else list(_pool().map(rows, bands))

@@ -366,7 +366,6 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
 
     from .files import link_or_copy, write_text_atomic
     from .naming import file_stem
-    from .render.images import write_exr
 
     out_dir = Path(out_dir)
     existing = Path(existing) if existing is not None else out_dir
@@ -396,6 +395,11 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
             n += 1
             name = f"{base}_{n}"
         folders[mask_file] = name
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kirikomi-bake-write")
+    pending: deque = deque()
     for k, (mask_file, view) in enumerate(jobs):
         group = groups[mask_file]
         name = folders[mask_file]
@@ -408,18 +412,23 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
         textures.append(entry)
         if old.get(rel) == key and (existing / rel).is_file() and (not exr or (existing / entry["exr"]).is_file()):
             if existing != out_dir:  # the stage replaces OUT whole: carry the unchanged texture over
-                for name in (rel, entry.get("exr")):
-                    if name:
-                        link_or_copy(existing / name, out_dir / name)
+                for file in (rel, entry.get("exr")):
+                    if file:
+                        link_or_copy(existing / file, out_dir / file)
             continue
         progress(f"baking {name} from view '{view.name}'", k, len(jobs))
         sub = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
                              hair=group, head_parts=setup.head_parts)
         rgba = bake_view(character, sub, view.camera(setup.frame, setup.sphere), size, surfaces, dilate)[mask_file]
-        write_rgba_png(out_dir / rel, rgba)
-        if exr:
-            write_exr(out_dir / entry["exr"], np.moveaxis(rgba[..., :3], -1, 0), rgba[..., 3])
+        # the files are encoded on a writer thread while the next view bakes (zlib releases the GIL); a few
+        # textures in flight at most, so a long view set does not pile up in memory
+        while len(pending) >= 4:
+            pending.popleft().result()
+        pending.append(writer.submit(_write_baked_files, out_dir, rel, entry.get("exr"), rgba))
         baked_count += 1
+    for job in pending:
+        job.result()  # a failed write raises here, before the index claims the texture
+    writer.shutdown()
     index = {"version": 1, "alpha": "straight", "png_color": "sRGB 8-bit, alpha linear",
              "exr_color": "linear half float", "size": size,
              "views": [{"name": v.name, "yaw": v.yaw, "pitch": v.pitch, "distance": v.distance, "fov_y": v.fov_y}
@@ -429,6 +438,15 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     write_text_atomic(out_dir / "bake" / "index.json", json.dumps(index, indent=2) + "\n")
     progress(f"baked {baked_count} textures ({len(textures) - baked_count} unchanged)", len(jobs), len(jobs))
     return index
+
+
+def _write_baked_files(out_dir, rel: str, exr_rel: str | None, rgba: np.ndarray) -> None:
+    """One baked texture's files: the PNG (sRGB 8-bit, linear alpha) and, when asked, the linear EXR."""
+    from .render.images import write_exr
+
+    write_rgba_png(out_dir / rel, rgba)
+    if exr_rel:
+        write_exr(out_dir / exr_rel, np.moveaxis(rgba[..., :3], -1, 0), rgba[..., 3])
 
 
 def write_rgba_png(path, rgba: np.ndarray):

@@ -398,37 +398,38 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
-    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kirikomi-bake-write")
-    pending: deque = deque()
-    for k, (mask_file, view) in enumerate(jobs):
-        group = groups[mask_file]
-        name = folders[mask_file]
-        rel = f"bake/{name}/{file_stem(view.name, 'view')}.png"
-        key = group_keys[mask_file] + f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
-        entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
-                 "hair": [t.usd_path or t.part for t in group]}
-        if exr:
-            entry["exr"] = rel[:-4] + ".exr"
-        textures.append(entry)
-        if old.get(rel) == key and (existing / rel).is_file() and (not exr or (existing / entry["exr"]).is_file()):
-            if existing != out_dir:  # the stage replaces OUT whole: carry the unchanged texture over
-                for file in (rel, entry.get("exr")):
-                    if file:
-                        link_or_copy(existing / file, out_dir / file)
-            continue
-        progress(f"baking {name} from view '{view.name}'", k, len(jobs))
-        sub = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
-                             hair=group, head_parts=setup.head_parts)
-        rgba = bake_view(character, sub, view.camera(setup.frame, setup.sphere), size, surfaces, dilate)[mask_file]
-        # the files are encoded on a writer thread while the next view bakes (zlib releases the GIL); a few
-        # textures in flight at most, so a long view set does not pile up in memory
-        while len(pending) >= 4:
-            pending.popleft().result()
-        pending.append(writer.submit(_write_baked_files, out_dir, rel, entry.get("exr"), rgba))
-        baked_count += 1
-    for job in pending:
-        job.result()  # a failed write raises here, before the index claims the texture
-    writer.shutdown()
+    # leaving the block waits for the writes in flight, also when a view fails: none of them may land in the
+    # staging folder after it is removed
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kirikomi-bake-write") as writer:
+        pending: deque = deque()
+        for k, (mask_file, view) in enumerate(jobs):
+            group = groups[mask_file]
+            name = folders[mask_file]
+            rel = f"bake/{name}/{file_stem(view.name, 'view')}.png"
+            key = group_keys[mask_file] + f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
+            entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
+                     "hair": [t.usd_path or t.part for t in group]}
+            if exr:
+                entry["exr"] = rel[:-4] + ".exr"
+            textures.append(entry)
+            if old.get(rel) == key and (existing / rel).is_file() and (not exr or (existing / entry["exr"]).is_file()):
+                if existing != out_dir:  # the stage replaces OUT whole: carry the unchanged texture over
+                    for file in (rel, entry.get("exr")):
+                        if file:
+                            link_or_copy(existing / file, out_dir / file)
+                continue
+            progress(f"baking {name} from view '{view.name}'", k, len(jobs))
+            sub = HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
+                                 hair=group, head_parts=setup.head_parts)
+            rgba = bake_view(character, sub, view.camera(setup.frame, setup.sphere), size, surfaces, dilate)[mask_file]
+            # the files are encoded on a writer thread while the next view bakes (zlib releases the GIL); a few
+            # textures in flight at most, so a long view set does not pile up in memory
+            while len(pending) >= 4:
+                pending.popleft().result()
+            pending.append(writer.submit(_write_baked_files, out_dir, rel, entry.get("exr"), rgba))
+            baked_count += 1
+        for job in pending:
+            job.result()  # a failed write raises here, before the index claims the texture
     index = {"version": 1, "alpha": "straight", "png_color": "sRGB 8-bit, alpha linear",
              "exr_color": "linear half float", "size": size,
              "views": [{"name": v.name, "yaw": v.yaw, "pitch": v.pitch, "distance": v.distance, "fov_y": v.fov_y}

@@ -155,3 +155,35 @@ def test_bake_folders_are_named_after_the_hair_prim(tmp_path):
     assert main(["bake", str(FIXTURES / "variants" / "hair_in_face.glb"), "-o", str(out), "--views", "front",
                  "--size", "32", "--mask-size", "64", "-q"]) == 0
     assert sorted(p.name for p in (out / "bake").iterdir() if p.is_dir()) == ["Face_hair"]
+
+
+def test_a_bake_that_fails_mid_way_leaves_nothing_beside_out(tmp_path, monkeypatch, demo_setup):
+    """Textures are written on a thread while the next view bakes: when a later view fails, the writes in flight
+    finish before the staging folder is removed, so none of them recreates it beside OUT."""
+    import time
+
+    from kirikomi_assets import bake
+    from kirikomi_assets.bake import BakeOptions, bake_setup
+
+    character, setup = demo_setup
+    write = bake._write_baked_files
+
+    def slow_write(*args):
+        time.sleep(0.3)  # still writing when the next view fails
+        write(*args)
+
+    calls = []
+
+    def failing_view(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise ParameterError("the second view fails")
+        return bake_view(*args, **kwargs)
+
+    monkeypatch.setattr(bake, "_write_baked_files", slow_write)
+    monkeypatch.setattr(bake, "bake_view", failing_view)
+    out = tmp_path / "out"
+    with pytest.raises(ParameterError, match="second view"):
+        bake_setup(character, setup, out, BakeOptions(views="front,side", size=32))
+    time.sleep(0.5)  # a write left running would land by now
+    assert sorted(p.name for p in tmp_path.iterdir()) == [], "a write in flight recreated the staging folder"

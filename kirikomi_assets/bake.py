@@ -309,7 +309,7 @@ DEFAULT_DISTANCE = 1.75 / math.sin(math.radians(15.0))  # the previews' framing,
 def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float = 30.0,
                    sweep: tuple[str, ...] = ()) -> list[BakedView]:
     """``thesis`` | ``fibonacci:N`` | ``grid`` (with ``sweep`` yaw=/pitch= ranges) | comma list of view names."""
-    from .render.camera import EXTRA_VIEWS, THESIS_VIEWS, parse_sweep
+    from .render.camera import EXTRA_VIEWS, THESIS_VIEWS, sweep_angles
 
     if not (math.isfinite(distance) and distance > 1.0):
         raise ParameterError(f"bake distance must be > 1 sphere radius, got {distance}")
@@ -324,9 +324,8 @@ def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float =
         if not 1 <= n <= 1024:
             raise ParameterError(f"--views {spec}: N must be in 1..1024")
         return fibonacci_views(n, distance, fov_y)
-    if spec == "grid":
-        yaws, pitches = parse_sweep(sweep)
-        return [BakedView(f"yaw{y:+.0f}_pitch{p:+.0f}", y, p, distance, fov_y) for p in pitches for y in yaws]
+    if spec == "grid":  # each distinct view once, as the validator's sweep
+        return [BakedView(f"yaw{y:+.0f}_pitch{p:+.0f}", y, p, distance, fov_y) for y, p in sweep_angles(sweep)]
     table = {**THESIS_VIEWS, **EXTRA_VIEWS}
     out = []
     for name in (n.strip() for n in spec.split(",") if n.strip()):
@@ -365,7 +364,7 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     from pathlib import Path
 
     from .files import link_or_copy, write_text_atomic
-    from .naming import file_stem
+    from .naming import unique_file_stems
 
     out_dir = Path(out_dir)
     existing = Path(existing) if existing is not None else out_dir
@@ -381,20 +380,16 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     groups: dict[str, list] = {}
     for target in setup.hair:
         groups.setdefault(target.mask_file, []).append(target)
-    jobs = [(mask_file, v) for mask_file in groups for v in views]
     # the inputs' hash does not depend on the view: once per texture, not once per view
     group_keys = {m: "-".join(_setup_key(character, setup, t, size) for t in group) for m, group in groups.items()}
     # one folder per texture, named after its hair prim; hair prims sharing one mask (one material, one UV
     # layout) share its textures, in a folder named after the mask (a layer may name any mask file)
-    folders: dict[str, str] = {}
-    for mask_file, group in groups.items():
-        hair_name = (group[0].usd_path.rsplit("/", 1)[-1] or group[0].part) if len(group) == 1 else ""
-        base = file_stem(hair_name or Path(mask_file).stem.removesuffix("_mask"), "hair")
-        name, n = base, 1
-        while name in folders.values():
-            n += 1
-            name = f"{base}_{n}"
-        folders[mask_file] = name
+    folder_names = [((group[0].usd_path.rsplit("/", 1)[-1] or group[0].part) if len(group) == 1 else "")
+                    or Path(mask_file).stem.removesuffix("_mask") for mask_file, group in groups.items()]
+    folders = dict(zip(groups, unique_file_stems(folder_names, "hair"), strict=True))
+    # one file per view, also where two view names give one file name (a fine grid's yaw+0 for 0 and 0.5)
+    view_files = unique_file_stems([v.name for v in views], "view")
+    jobs = [(mask_file, v, f) for mask_file in groups for v, f in zip(views, view_files, strict=True)]
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
@@ -402,10 +397,10 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
     # staging folder after it is removed
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kirikomi-bake-write") as writer:
         pending: deque = deque()
-        for k, (mask_file, view) in enumerate(jobs):
+        for k, (mask_file, view, view_file) in enumerate(jobs):
             group = groups[mask_file]
             name = folders[mask_file]
-            rel = f"bake/{name}/{file_stem(view.name, 'view')}.png"
+            rel = f"bake/{name}/{view_file}.png"
             key = group_keys[mask_file] + f"-{view.yaw:.6f}-{view.pitch:.6f}-{view.distance:.6f}-{view.fov_y:.6f}"
             entry = {"file": rel, "key": key, "mask": mask_file, "view": view.name,
                      "hair": [t.usd_path or t.part for t in group]}

@@ -187,3 +187,18 @@ def test_a_bake_that_fails_mid_way_leaves_nothing_beside_out(tmp_path, monkeypat
         bake_setup(character, setup, out, BakeOptions(views="front,side", size=32))
     time.sleep(0.5)  # a write left running would land by now
     assert sorted(p.name for p in tmp_path.iterdir()) == [], "a write in flight recreated the staging folder"
+
+
+def test_a_grid_bakes_each_view_once_into_its_own_file(tmp_path):
+    """A yaw sweep over the full circle names one view twice (-180 and 180), as the validator's sweep knows;
+    the poles are one view whatever the yaw; views whose names round alike still get files of their own."""
+    yaws = [v.yaw for v in parse_view_set("grid", sweep=("yaw=-180:180:90",))]
+    assert yaws == [-180.0, -90.0, 0.0, 90.0]
+    assert len(parse_view_set("grid", sweep=("yaw=-90:90:45", "pitch=0:90:90"))) == 5 + 1
+    out = tmp_path / "b"
+    assert main(["bake", str(FIXTURES / "demo_small.glb"), "-o", str(out), "--views", "grid", "--sweep",
+                 "yaw=0:1:0.5", "--size", "32", "--mask-size", "64", "-q"]) == 0
+    index = json.loads((out / "bake" / "index.json").read_text())
+    files = [t["file"] for t in index["textures"]]
+    assert [v["yaw"] for v in index["views"]] == [0.0, 0.5, 1.0]  # named yaw+0, yaw+0 and yaw+1
+    assert len(set(files)) == 3 and all((out / f).is_file() for f in files)

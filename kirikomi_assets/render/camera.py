@@ -163,10 +163,13 @@ def parse_sweep(spec) -> tuple[list[float], list[float]]:
     return yaws, pitches
 
 
-def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: float = 30.0) -> list[Camera]:
-    """Cameras for ``["yaw=A:B:S", "pitch=A:B:S"]`` (either may be omitted: yaw 0 / pitch 0)."""
+def sweep_angles(spec) -> list[tuple[float, float]]:
+    """The distinct views of ``["yaw=A:B:S", "pitch=A:B:S"]`` as (yaw, pitch) in degrees, pitch by pitch.
+
+    Yaw is periodic: -180 and 180 (or 0 and 360) are one view, kept once. At the poles every yaw looks from
+    the same direction (the views differ only by roll): one is kept.
+    """
     yaws, pitches = parse_sweep(spec)
-    # yaw is periodic: -180 and 180 (or 0 and 360) are one view, rendered once
     seen: set[float] = set()
     unique = []
     for y in yaws:
@@ -175,11 +178,13 @@ def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: floa
         if key not in seen:
             seen.add(key)
             unique.append(y)
-    cams = []
-    for p in pitches:
-        poles = abs(abs(p) - 90.0) < 1e-9  # at the poles every yaw is the same view up to roll: one is enough
-        cams += [orbit_camera(frame, sphere, y, p, fov_y=fov_y) for y in (unique[:1] if poles else unique)]
-    return cams
+    return [(y, p) for p in pitches for y in (unique[:1] if abs(abs(p) - 90.0) < 1e-9 else unique)]
+
+
+def sweep_cameras(frame: HeadFrame, sphere: Sphere, spec: list[str], fov_y: float = 30.0) -> list[Camera]:
+    """Cameras for ``["yaw=A:B:S", "pitch=A:B:S"]`` (either may be omitted: yaw 0 / pitch 0), each distinct
+    view once (:func:`sweep_angles`)."""
+    return [orbit_camera(frame, sphere, y, p, fov_y=fov_y) for y, p in sweep_angles(spec)]
 
 
 def parse_camera(spec: list[str], fov_y: float = 30.0, name: str = "custom",

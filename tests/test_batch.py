@@ -390,3 +390,14 @@ def test_batch_help_teaches_and_bench_batch_is_listed(capsys):
     text = capsys.readouterr().out
     assert "usage: kirikomi batch" in text and "--scheduler" in text and "--plan" in text and "width [e]" in text
     assert "usage: kirikomi batch-unit" in text and "usage: kirikomi bench batch" in text
+
+
+def test_the_plan_counts_the_views_process_renders_for_a_full_circle_sweep(demo_setup):
+    """-180 and 180 are one view (and at the poles one yaw is enough): the plan's view list must agree, or
+    every asset's prepare unit fails with 'N views resolved, N + 1 planned'."""
+    from kirikomi_assets.batch.settings import view_definitions
+
+    _, setup = demo_setup
+    for sweep in (("yaw=-180:180:90",), ("yaw=-180:180:45", "pitch=-30:90:60")):
+        views = ViewSpec(sweep=sweep)
+        assert len(view_definitions(views)) == len(views.resolve(setup)), sweep

@@ -38,7 +38,7 @@ from ..errors import ParameterError
 from ..highlight import HighlightParams
 from ..masks import MaskOptions
 from ..pipeline import FitOptions, ProcessOptions, ViewSpec
-from ..render.camera import THESIS_VIEWS, parse_sweep
+from ..render.camera import THESIS_VIEWS, sweep_angles
 from ..render.renderer import RenderOptions
 from ..validate import DEFAULT_SWEEP, ValidateOptions
 
@@ -158,8 +158,7 @@ def view_definitions(views: ViewSpec) -> list[list]:
     """
     defs: list[list] = [["name", n] for n in views.names]
     if views.sweep:
-        yaws, pitches = parse_sweep(list(views.sweep))
-        defs += [["orbit", y, p] for p in pitches for y in yaws]
+        defs += [["orbit", y, p] for y, p in sweep_angles(list(views.sweep))]
     defs += [["camera", k, list(spec)] for k, spec in enumerate(views.cameras)]
     return defs or [["name", n] for n in THESIS_VIEWS]
 

@@ -518,7 +518,7 @@ def cmd_studio(args) -> int:
     progress = _Progress(args.quiet)
     progress(f"loading {args.asset}, fitting the sphere, building masks", 0, 2)
     options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
-                            mask=_mask_options(args))
+                            mask=_mask_options(args), extra_inputs=(args.params,))
     session = StudioSession(args.asset, options)
     try:
         server = StudioServer(session, port=args.port,

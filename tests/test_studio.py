@@ -768,3 +768,30 @@ def test_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
                      "--mask-size", "64", "-q"]) == 2
     assert f"127.0.0.1:{port}" in capsys.readouterr().err
 
+
+
+def test_save_never_replaces_the_folder_the_asset_lives_in(tmp_path):
+    """A layer an earlier Save wrote, tuned again with -o its own folder: Save would replace that folder whole
+    (the layer, its geometry and masks, the inputs of this very session). Refused when the session starts, so
+    no tuning is lost, and again at Save."""
+    from kirikomi_assets.errors import InputError
+
+    first = StudioSession(FIXTURES / "demo_small.glb", StudioOptions(out_dir=tmp_path / "tuned",
+                                                                     mask=MaskOptions(size=64)))
+    try:
+        first.save({"params": {"width": 0.2}})
+    finally:
+        first.close()
+    layer = tmp_path / "tuned" / "kirikomi.usda"
+    before = {p: p.read_bytes() for p in sorted((tmp_path / "tuned").rglob("*")) if p.is_file()}
+    with pytest.raises(InputError, match="holds the input"):
+        StudioSession(layer, StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=64)))
+    session = StudioSession(layer, StudioOptions(out_dir=tmp_path / "elsewhere", mask=MaskOptions(size=64)))
+    try:
+        session.options = replace(session.options, out_dir=tmp_path / "tuned")  # the folder named after the start
+        with pytest.raises(InputError, match="holds the input"):
+            session.save({"params": {"width": 0.3}})
+    finally:
+        session.close()
+    assert {p: p.read_bytes() for p in sorted((tmp_path / "tuned").rglob("*")) if p.is_file()} == before
+

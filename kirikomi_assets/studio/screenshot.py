@@ -20,7 +20,7 @@ from .session import StudioOptions, StudioSession
 def take_screenshot(out: Path, width: int = 1360, height: int = 860) -> Path:
     with tempfile.TemporaryDirectory() as tmp:
         asset = write_glb(generate_demo(DemoOptions(seed=0, faces=20000)), Path(tmp) / "demo.glb")
-        session = StudioSession(asset, StudioOptions(out_dir=Path("tuned")))  # Save is not pressed
+        session = StudioSession(asset, StudioOptions(out_dir=Path(tmp) / "tuned"))  # Save is not pressed
         try:
             with StudioServer(session) as server, browser.browser_context(width, height) as context:
                 page = context.new_page()

@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, ParameterError
+from ..files import check_output_dir
 from ..highlight import HighlightParams
 from ..masks import MaskOptions
 from ..parameters import AUTO_COLOR_FALLBACK, check_params_dict, table
-from ..pipeline import GLTF_FORMATS, FitOptions, attach, attach_gltf, build_setup, load_setup, write_masks
+from ..pipeline import GLTF_FORMATS, FitOptions, attach, attach_gltf, build_setup, load_setup, run_inputs, write_masks
 from ..setup import HighlightSetup, Sphere
 
 #: what the validator's live checks sweep (its default) at a size that answers within seconds
@@ -44,6 +45,7 @@ class StudioOptions:
         fit: detection overrides (``--hair``, ``--exclude``, ``--sphere`` ...).
         mask: mask options.
         live_check_size: image size of the live checks' sweep.
+        extra_inputs: files read besides the asset (the ``--params`` file): like the asset, OUT must not hold one.
     """
 
     out_dir: Path = Path("tuned")
@@ -51,6 +53,7 @@ class StudioOptions:
     fit: FitOptions = field(default_factory=FitOptions)
     mask: MaskOptions = field(default_factory=MaskOptions)
     live_check_size: int = LIVE_CHECK_SIZE
+    extra_inputs: tuple = ()
 
 
 def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
@@ -115,6 +118,10 @@ class StudioSession:
         self.asset = Path(asset)
         if not self.asset.is_file():
             raise InputError(f"{self.asset}: no such file")
+        # Save replaces OUT whole: an OUT that holds an input (a layer tuned again into its own folder) is
+        # refused now, before any tuning, and again at Save
+        self.inputs = run_inputs(self.asset, self.options.mask, self.options.extra_inputs)
+        check_output_dir(self.options.out_dir, self.inputs)
         self._lock = threading.RLock()
         self._work = Path(tempfile.mkdtemp(prefix="kirikomi-studio-"))
         self.character, self.setup, self.fit = load_setup(self.asset, None, self.options.overrides or None,
@@ -359,7 +366,7 @@ class StudioSession:
         out = Path(self.options.out_dir)
         with self._lock:
             character = self.character
-            with staged_directory(out) as stage:
+            with staged_directory(out, self.inputs) as stage:
                 files = attach(character, setup, stage / "kirikomi.usda")
                 if not self.converted:
                     files["gltf"] = attach_gltf(character, setup, stage)

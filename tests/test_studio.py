@@ -795,3 +795,17 @@ def test_save_never_replaces_the_folder_the_asset_lives_in(tmp_path):
         session.close()
     assert {p: p.read_bytes() for p in sorted((tmp_path / "tuned").rglob("*")) if p.is_file()} == before
 
+
+
+def test_a_session_that_cannot_start_leaves_no_work_folder(tmp_path, monkeypatch):
+    """An asset that reads but cannot be set up (here: --hair names no part) exits 2 with nothing left behind."""
+    import tempfile
+
+    from kirikomi_assets.pipeline import FitOptions
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    with pytest.raises(ParameterError, match="no_such_part"):
+        StudioSession(FIXTURES / "demo_small.glb", StudioOptions(out_dir=tmp_path / "tuned",
+                                                                 fit=FitOptions(hair=("no_such_part",))))
+    assert list((tmp_path / "tmp").iterdir()) == []

@@ -123,7 +123,6 @@ class StudioSession:
         self.inputs = run_inputs(self.asset, self.options.mask, self.options.extra_inputs)
         check_output_dir(self.options.out_dir, self.inputs)
         self._lock = threading.RLock()
-        self._work = Path(tempfile.mkdtemp(prefix="kirikomi-studio-"))
         self.character, self.setup, self.fit = load_setup(self.asset, None, self.options.overrides or None,
                                                           self.options.fit, self.options.mask)
         self.is_layer = self.fit is None
@@ -133,8 +132,14 @@ class StudioSession:
         self.version = 0
         self.model_bytes = b""
         self.model_name = ""
-        self._build_model()
-        self.usd_animation = self._usd_time_range()
+        # the caller closes a session it got; one that fails to start removes its work folder itself
+        self._work = Path(tempfile.mkdtemp(prefix="kirikomi-studio-"))
+        try:
+            self._build_model()
+            self.usd_animation = self._usd_time_range()
+        except BaseException:
+            self.close()
+            raise
 
     # ------------------------------------------------------------------------------------------------
     def close(self) -> None:

@@ -252,10 +252,6 @@ def tolerant_values(stored: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _srgb_to_linear(c: float) -> float:
-    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
-
-
 def parse_color(value: Any) -> tuple[float, float, float]:
     """Colour from ``[r, g, b]`` (linear), ``"r,g,b"`` (linear) or ``"#rrggbb"`` (sRGB, converted); ``"auto"``
     is passed through (resolved later, against the hair)."""
@@ -270,7 +266,9 @@ def parse_color(value: Any) -> tuple[float, float, float]:
                 srgb = [int(text[k:k + 2], 16) / 255.0 for k in (1, 3, 5)]
             except ValueError as exc:
                 raise ParameterError(f"parameter 'color': '{value}' is not #rrggbb") from exc
-            return tuple(_srgb_to_linear(c) for c in srgb)  # type: ignore[return-value]
+            from .srgb import srgb_to_linear
+
+            return tuple(float(c) for c in srgb_to_linear(srgb))  # type: ignore[return-value]
         try:
             parts = [float(p) for p in text.split(",")]
         except ValueError as exc:

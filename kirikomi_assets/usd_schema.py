@@ -324,7 +324,7 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
                                                                                   f"{target}"))
             if baked.shape[-1] == 3:
                 baked = np.concatenate([baked, np.ones_like(baked[..., :1])], axis=-1)
-            from .render.images import srgb_to_linear
+            from .srgb import srgb_to_linear
 
             baked[..., :3] = srgb_to_linear(baked[..., :3])
         hair.append(HairTarget(part=part.name, usd_path=str(target), material=character.material_name(part),

@@ -557,7 +557,7 @@ def _write_texture(image: np.ndarray, path: Path) -> Path:
     """A base colour texture (H, W, 3) float32 linear RGB as an 8-bit sRGB PNG, atomically."""
     from PIL import Image
 
-    from ..render.images import linear_to_srgb
+    from ..srgb import linear_to_srgb
 
     rgb8 = np.round(linear_to_srgb(np.asarray(image)[..., :3]) * 255.0).astype(np.uint8)
     with atomic_path(path) as tmp:

@@ -10,17 +10,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from ..errors import DependencyError, InputError
 from ..files import atomic_path
-
-
-def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
-    """sRGB transfer function; any shape, float, values clipped to [0, 1]."""
-    c = np.clip(linear, 0.0, 1.0)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-
-
-def srgb_to_linear(srgb: np.ndarray) -> np.ndarray:
-    c = np.clip(srgb, 0.0, 1.0)
-    return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
+from ..srgb import linear_to_srgb, srgb_to_linear  # the one definition; importable from here too
 
 
 def _to_rgb8_numpy(color: np.ndarray) -> np.ndarray:

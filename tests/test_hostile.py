@@ -163,6 +163,9 @@ GLTF_CASES = [
     ("required-draco", lambda d, b: (_set(["extensionsRequired"], ["KHR_draco_mesh_compression"])(d, b)),
      "KHR_draco_mesh_compression"),
     ("extensions-not-object", _set(["extensions"], [1, 2]), None),
+    # the spec forbids normalized 32-bit integers: there is no divisor to scale them by
+    ("normalized-uint32", lambda d, b: _set(["accessors", 6, "normalized"], True)(
+        *_set(["accessors", 6, "componentType"], 5125)(d, b)), "accessors[6].normalized"),
 ]
 
 
@@ -191,6 +194,8 @@ ANIMATION_CASES = [
      "animations[0].samplers[0]"),
     ("interpolation", _set(["animations", 0, "samplers", 0, "interpolation"], "QUADRATIC"),
      "animations[0].samplers[0].interpolation"),
+    ("target-path-list", _set(["animations", 0, "channels", 0, "target", "path"], ["rotation"]),
+     "animations[0].channels[0].target.path"),
     ("skin-joint", _set(["skins", 0, "joints"], [0, 1, 2, 3, 99]), "skins[0].joints"),
     ("skin-ibm-type", _set(["accessors", 0, "type"], "VEC4"), "skins[0].inverseBindMatrices"),
     ("skin-ibm-count", _set(["accessors", 0, "count"], 2), "skins[0].inverseBindMatrices"),

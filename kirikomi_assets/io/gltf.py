@@ -354,6 +354,9 @@ class GltfDocument:
         if ctype == 5126:
             return out.astype(np.float64)
         if acc.get("normalized") is True:
+            if ctype not in _NORMALIZE_DIVISORS:
+                raise self.fail(f"accessors[{index}].normalized", f"is true for componentType {ctype}; only 8- and "
+                                                                  f"16-bit integers are normalized")
             return np.maximum(out.astype(np.float64) / _NORMALIZE_DIVISORS[ctype], -1.0)
         return out.astype(np.float64)
 
@@ -546,6 +549,8 @@ def _sample_animation(data: GltfDocument, animation: int, time: float) -> dict[t
             raise data.fail(where, f"must be an object, got {_describe(ch)}")
         target = data.obj(ch, "target", where)
         path = target.get("path")
+        if path is not None and not isinstance(path, str):
+            raise data.fail(f"{where}.target.path", f"is {_describe(path)}, not a string")
         if path not in _CHANNEL_TYPES:
             continue  # morph weights and pointer channels do not move the skeleton
         node = data.ref(target, "node", "nodes", f"{where}.target")

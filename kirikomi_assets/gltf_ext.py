@@ -75,48 +75,71 @@ def write_container(path: str | os.PathLike, doc: dict, blob: bytes) -> Path:
 # ---------------------------------------------------------------------------------------------------
 # compaction: nothing the edit leaves unreferenced stays in the file
 # ---------------------------------------------------------------------------------------------------
-def _accessor_slots(doc: dict) -> list[tuple[object, object]]:
+def _accessor_slots(doc: dict, source: str = "<memory>") -> list[tuple[dict, str]]:
     """Every (container, key) in the JSON that holds an accessor index, as far as core glTF and the
-    extensions kirikomi knows define them."""
-    slots = []
-    for mesh in doc.get("meshes", []):
-        for prim in mesh.get("primitives", []):
-            attrs = prim.get("attributes", {})
-            slots += [(attrs, k) for k in attrs]
-            if "indices" in prim:
-                slots.append((prim, "indices"))
-            for target in prim.get("targets", []):
-                slots += [(target, k) for k in target]
-    for skin in doc.get("skins", []):
-        if "inverseBindMatrices" in skin:
-            slots.append((skin, "inverseBindMatrices"))
-    for anim in doc.get("animations", []):
-        for sampler in anim.get("samplers", []):
-            slots += [(sampler, k) for k in ("input", "output") if k in sampler]
-    for node in doc.get("nodes", []):
-        instancing = (node.get("extensions") or {}).get("EXT_mesh_gpu_instancing") or {}
-        attrs = instancing.get("attributes") or {}
-        slots += [(attrs, k) for k in attrs]
+    extensions kirikomi knows define them.
+
+    The edit renumbers every one of them, so each is checked to be an index into ``accessors`` (and every
+    container on the way to be of its type): a malformed one, which the loader never read (a morph target, an
+    instancing attribute), is refused naming its field (``source`` names the file) before anything is written.
+    """
+    data = GltfDocument(Path(source), doc)
+    slots: list[tuple[dict, str]] = []
+
+    def add(container: dict, key: str, where: str) -> None:
+        if container.get(key) is not None:
+            data.ref(container, key, "accessors", where)
+            slots.append((container, key))
+
+    for m in range(len(data.array("meshes"))):
+        for p, prim in enumerate(data.objects(data.item("meshes", m), "primitives", f"meshes[{m}]")):
+            where = f"meshes[{m}].primitives[{p}]"
+            attrs = data.obj(prim, "attributes", where)
+            for key in attrs:
+                add(attrs, key, f"{where}.attributes")
+            add(prim, "indices", where)
+            for k, target in enumerate(data.objects(prim, "targets", where)):
+                for key in target:
+                    add(target, key, f"{where}.targets[{k}]")
+    for s in range(len(data.array("skins"))):
+        add(data.item("skins", s), "inverseBindMatrices", f"skins[{s}]")
+    for a in range(len(data.array("animations"))):
+        for s, sampler in enumerate(data.objects(data.item("animations", a), "samplers", f"animations[{a}]")):
+            for key in ("input", "output"):
+                add(sampler, key, f"animations[{a}].samplers[{s}]")
+    for n in range(len(data.array("nodes"))):
+        where = f"nodes[{n}].extensions"
+        instancing = data.obj(data.obj(data.item("nodes", n), "extensions", f"nodes[{n}]"), "EXT_mesh_gpu_instancing",
+                              where)
+        attrs = data.obj(instancing, "attributes", f"{where}.EXT_mesh_gpu_instancing")
+        for key in attrs:
+            add(attrs, key, f"{where}.EXT_mesh_gpu_instancing.attributes")
     return slots
 
 
-def _view_slots(doc: dict) -> list[tuple[object, object]]:
-    slots = []
-    for acc in doc.get("accessors", []):
-        if "bufferView" in acc:
-            slots.append((acc, "bufferView"))
-        sparse = acc.get("sparse") or {}
+def _view_slots(doc: dict, source: str = "<memory>") -> list[tuple[dict, str]]:
+    """Every (container, key) that holds a buffer view index, each checked as :func:`_accessor_slots` checks."""
+    data = GltfDocument(Path(source), doc)
+    slots: list[tuple[dict, str]] = []
+
+    def add(container: dict, key: str, where: str) -> None:
+        if container.get(key) is not None:
+            data.ref(container, key, "bufferViews", where)
+            slots.append((container, key))
+
+    for a in range(len(data.array("accessors"))):
+        acc = data.item("accessors", a)
+        add(acc, "bufferView", f"accessors[{a}]")
+        sparse = data.obj(acc, "sparse", f"accessors[{a}]")
         for part in ("indices", "values"):
-            if "bufferView" in (sparse.get(part) or {}):
-                slots.append((sparse[part], "bufferView"))
-    for image in doc.get("images", []):
-        if "bufferView" in image:
-            slots.append((image, "bufferView"))
+            add(data.obj(sparse, part, f"accessors[{a}].sparse"), "bufferView", f"accessors[{a}].sparse.{part}")
+    for i in range(len(data.array("images"))):
+        add(data.item("images", i), "bufferView", f"images[{i}]")
     return slots
 
 
 def _referenced(slots) -> set[int]:
-    return {c[k] for c, k in slots if isinstance(c[k], int)}
+    return {c[k] for c, k in slots}
 
 
 def _drop(doc: dict, key: str, remove: set[int], slots) -> None:
@@ -262,7 +285,7 @@ def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarra
         old = read_accessor(doc, blob, attrs[name])
         attrs[name] = _add_accessor(doc, blob, np.concatenate([old, old[vmapping]]), doc["accessors"][attrs[name]],
                                     34962, with_bounds=name == "POSITION")
-    for morph in prim.get("targets", []):
+    for morph in prim.get("targets") or []:
         for name in list(morph):
             old = read_accessor(doc, blob, morph[name])
             morph[name] = _add_accessor(doc, blob, np.concatenate([old, old[vmapping]]),
@@ -274,7 +297,7 @@ def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarra
     uv[:n_old] = _free_black_uv(mask)  # the rest of the primitive samples a black texel
     uv[n_old:] = target.uvs if target.uv_source == "xatlas" else part.uvs
     attrs[f"TEXCOORD_{k}"] = _add_accessor(doc, blob, uv, None, 34962)
-    if "indices" in prim:
+    if prim.get("indices") is not None:
         tris = read_accessor(doc, blob, prim["indices"]).reshape(-1).astype(np.int64)
     else:
         tris = np.arange(n_old, dtype=np.int64)
@@ -295,6 +318,18 @@ def extension_object(character, setup, hair_refs: list[dict]) -> dict:
             "hair": hair_refs}
 
 
+def _check_appendable(doc: dict, source: Path) -> None:
+    """Refuse a file whose arrays the edit appends to (samplers, images, textures, extensionsUsed) are not
+    arrays of their items."""
+    data = GltfDocument(source, doc)
+    for key in ("samplers", "images", "textures"):
+        for k in range(len(data.array(key))):
+            data.item(key, k)
+    used = data.array("extensionsUsed")
+    if not all(isinstance(name, str) for name in used):
+        raise data.fail("extensionsUsed", "must be an array of extension names")
+
+
 def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mask_png: dict[str, bytes],
                               bake: dict | None = None) -> Path:
     """Write a GLB copy of ``character.source`` with the extension and its masks.
@@ -309,8 +344,10 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
     doc.setdefault("accessors", [])
     if not doc.get("buffers"):
         doc["buffers"] = [{"byteLength": 0}]
-    before = (_referenced(_accessor_slots(doc)), _referenced(_view_slots(doc)), len(doc["accessors"]),
-              len(doc.get("bufferViews", [])))
+    # what the edit walks, renumbers or appends to is checked first: a malformed file is refused, not half-edited
+    before = (_referenced(_accessor_slots(doc, str(source))), _referenced(_view_slots(doc, str(source))),
+              len(doc["accessors"]), len(doc.get("bufferViews", [])))
+    _check_appendable(doc, source)
     textures: dict[str, int] = {}
     sampler = None
     refs = []

@@ -217,6 +217,40 @@ def test_malformed_skins_and_animations_are_refused_cleanly(tmp_path, case_id, m
     assert not (tmp_path / "out").exists()
 
 
+WRITER_CASES = [
+    # fields the loader never reads but the extension writer walks, renumbers or appends to
+    ("targets-number", _set(["meshes", 2, "primitives", 0, "targets"], 5), "meshes[2].primitives[0].targets"),
+    ("target-string", _set(["meshes", 2, "primitives", 0, "targets"], [{"POSITION": "x"}]),
+     "meshes[2].primitives[0].targets[0].POSITION"),
+    ("target-out-of-range", _set(["meshes", 2, "primitives", 0, "targets"], [{"POSITION": 999}]),
+     "meshes[2].primitives[0].targets[0].POSITION"),
+    ("instancing-list", _set(["nodes", 0, "extensions"], {"EXT_mesh_gpu_instancing": [1]}),
+     "nodes[0].extensions.EXT_mesh_gpu_instancing"),
+    ("unused-skin-ibm", _set(["skins"], [{"joints": [0], "inverseBindMatrices": "a"}]),
+     "skins[0].inverseBindMatrices"),
+    ("unread-sampler-input", _set(["animations"], [{"samplers": [{"input": 99, "output": 0}], "channels": []}]),
+     "animations[0].samplers[0].input"),
+    ("unused-image-view", _set(["images"], [{"bufferView": "x"}]), "images[0].bufferView"),
+    ("images-object", _set(["images"], {"a": 1}), "images"),
+    ("samplers-object", _set(["samplers"], {"a": 1}), "samplers"),
+    ("textures-object", _set(["textures"], {"a": 1}), "textures"),
+    ("extensionsUsed-string", _set(["extensionsUsed"], "abc"), "extensionsUsed"),
+    ("extensionsUsed-numbers", _set(["extensionsUsed"], [1, 2]), "extensionsUsed"),
+]
+
+
+@pytest.mark.parametrize("case_id, mutate, needle", WRITER_CASES, ids=[c[0] for c in WRITER_CASES])
+def test_malformed_gltf_is_refused_cleanly_by_the_extension_writer(tmp_path, case_id, mutate, needle):
+    doc, blob = read_glb(DEMO)
+    doc, blob = mutate(doc, blob)
+    path = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
+    before = snapshot(tmp_path / "in")
+    code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
+    refused(code, err, "asset.glb", needle)
+    assert not (tmp_path / "out").exists()
+    assert snapshot(tmp_path / "in") == before
+
+
 @pytest.mark.parametrize("vrm", [
     {"VRM": []}, {"VRM": {"humanoid": {"humanBones": [{"bone": "head", "node": 999}]}}},
     {"VRM": {"humanoid": {"humanBones": [{"bone": "head", "node": "two"}]}}},

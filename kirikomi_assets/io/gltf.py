@@ -200,6 +200,18 @@ class GltfDocument:
                                                 f"; must be {count} finite numbers")
         return [float(v) for v in value]
 
+    def objects(self, parent: dict, field: str, where: str, required: bool = False) -> list[dict]:
+        """``parent[field]`` as an array of objects (``meshes[0].primitives``); absent is empty unless required."""
+        value = parent.get(field)
+        if value is None and not required:
+            return []
+        if not isinstance(value, list):
+            raise self.fail(f"{where}.{field}", f"must be an array, got {_describe(value)}")
+        for k, item in enumerate(value):
+            if not isinstance(item, dict):
+                raise self.fail(f"{where}.{field}[{k}]", f"must be an object, got {_describe(item)}")
+        return value
+
     def obj(self, parent: dict, field: str, where: str) -> dict:
         value = parent.get(field, {})
         if value is None:
@@ -391,8 +403,9 @@ class GltfDocument:
             view["byteOffset"] = offset + starts[buffer]
             view["buffer"] = 0
         doc["buffers"] = [{"byteLength": len(blob)}] if blob else []
-        for k, image in enumerate(doc.get("images", [])):
-            if image.get("bufferView") is None and image.get("uri") is not None:
+        for k in range(len(self.array("images"))):
+            image = doc["images"][k]
+            if self.item("images", k).get("bufferView") is None and image.get("uri") is not None:
                 data = self.image_bytes(k)
                 image.pop("uri")
                 image["bufferView"] = append_view(doc, blob, data)
@@ -857,18 +870,13 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         if mesh_index is None:
             continue
         mesh = data.item("meshes", mesh_index)
-        primitives = mesh.get("primitives")
-        if not isinstance(primitives, list):
-            raise data.fail(f"meshes[{mesh_index}].primitives", f"must be an array, got {_describe(primitives)}")
+        primitives = data.objects(mesh, "primitives", f"meshes[{mesh_index}]", required=True)
         skin_index = data.ref(node, "skin", "skins", f"nodes[{idx}]")
         skin = skins.get(skin_index) if skin_index is not None else None
         mesh_name = mesh.get("name") if isinstance(mesh.get("name"), str) else ""
         node_name = node.get("name") if isinstance(node.get("name"), str) else ""
-        for pi in range(len(primitives)):
+        for pi, prim in enumerate(primitives):
             where = f"meshes[{mesh_index}].primitives[{pi}]"
-            prim = primitives[pi]
-            if not isinstance(prim, dict):
-                raise data.fail(where, f"must be an object, got {_describe(prim)}")
             if data.integer(prim, "mode", where, default=4, hi=6) != 4:
                 continue
             geometry = _primitive_geometry(data, mesh_index, pi, prim)

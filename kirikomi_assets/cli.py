@@ -352,17 +352,26 @@ def cmd_bake(args) -> int:
     return 0
 
 
+def _validation_choices(config_file: str | None, rules_text: str | None, sweep: list[str] | None
+                        ) -> tuple[dict | None, tuple[str, ...], tuple[str, ...]]:
+    """``--config``, ``--rules`` and ``--sweep`` of a validation (``validate``, ``batch``'s validate step): the studio
+    config read and checked, the rules (each a known one) and the sweep (the option's, else the config's, else the
+    default)."""
+    from . import plugins
+    from .validate import DEFAULT_SWEEP, load_config
+
+    config = load_config(config_file) if config_file else None
+    rules = tuple(r.strip() for r in rules_text.split(",") if r.strip()) if rules_text else ()
+    known = plugins.names("rules")
+    for r in rules:
+        if r not in known:
+            raise KirikomiError(f"unknown rule '{r}'; see kirikomi validate --list-rules")
+    return config, rules, tuple(_split_items(sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
+
+
 def cmd_validate(args) -> int:
     from . import plugins
-    from .validate import (
-        DEFAULT_SWEEP,
-        ValidateOptions,
-        exit_code,
-        load_config,
-        report_json,
-        validate_paths,
-        write_json_report,
-    )
+    from .validate import ValidateOptions, exit_code, report_json, validate_paths, write_json_report
 
     if args.list_rules:
         for name in plugins.names("rules"):
@@ -372,14 +381,8 @@ def cmd_validate(args) -> int:
         return 0
     if not args.paths:
         raise KirikomiError("give one or more assets, layers or folders to validate (or --list-rules)")
-    config = load_config(args.config) if args.config else None
-    rules = tuple(r.strip() for r in args.rules.split(",") if r.strip()) if args.rules else ()
-    known = plugins.names("rules")
-    for r in rules:
-        if r not in known:
-            raise KirikomiError(f"unknown rule '{r}'; see kirikomi validate --list-rules")
+    config, rules, sweep = _validation_choices(args.config, args.rules, args.sweep)
     overrides = _overrides(args) or None
-    sweep = tuple(_split_items(args.sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
                               keep_images=bool(args.html), backend=args.backend)
     from .files import check_output_file
@@ -459,19 +462,11 @@ class _BatchProgress:
 def _batch_settings(args):
     from .bake import BakeOptions
     from .batch import BatchSettings, ValidationSettings
-    from .validate import DEFAULT_SWEEP
 
-    config = None
-    if args.config:
-        try:
-            config = json.loads(Path(args.config).read_text())
-        except (OSError, ValueError) as exc:
-            raise KirikomiError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    config, rules, sweep = _validation_choices(args.config, args.rules, args.validate_sweep)
     steps = tuple(s.strip() for s in args.steps.split(",") if s.strip())
-    rules = tuple(r.strip() for r in args.rules.split(",") if r.strip()) if args.rules else ()
-    validation = ValidationSettings(sweep=tuple(_split_items(args.validate_sweep)) or tuple(
-        (config or {}).get("sweep", DEFAULT_SWEEP)), size=args.validate_size, rules=rules, config=config,
-        strict=args.strict)
+    validation = ValidationSettings(sweep=sweep, size=args.validate_size, rules=rules, config=config,
+                                    strict=args.strict)
     bake = BakeOptions(views=args.bake_views, sweep=tuple(_split_items(args.bake_sweep)), size=args.bake_size,
                        distance=args.bake_distance, fov_y=args.bake_fov, exr=args.bake_exr, time=_time(args))
     return BatchSettings(steps=steps, overrides=_overrides(args), fit=_fit_options(args), mask=_mask_options(args),

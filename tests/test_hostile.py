@@ -821,6 +821,30 @@ def test_bad_validate_configs_are_refused(tmp_path, config):
     f.write_text(config)
     code, _, err = cli("validate", DEMO, "--config", f, "--size", "32")
     refused(code, err, "c.json")
+    # kirikomi batch's validate step reads its --config the same way, before it plans anything
+    code, _, err = cli("batch", DEMO, "-o", tmp_path / "o", "--steps", "validate", "--config", f,
+                       "--plan", tmp_path / "plan.json")
+    refused(code, err, "c.json")
+    assert not (tmp_path / "plan.json").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_batch_config_that_is_a_special_file_is_refused_without_hanging(tmp_path, kind):
+    target = tmp_path / "c.json"
+    if kind == "fifo":
+        os.mkfifo(target)
+    else:
+        target.symlink_to("/dev/zero")
+    code, _, err = cli("batch", DEMO, "-o", tmp_path / "o", "--config", target, "--plan", tmp_path / "plan.json",
+                       timeout=20)
+    refused(code, err, "c.json")
+
+
+def test_batch_refuses_an_unknown_rule_before_it_plans(tmp_path):
+    code, _, err = cli("batch", DEMO, "-o", tmp_path / "o", "--steps", "validate", "--rules", "no-such-rule",
+                       "--plan", tmp_path / "plan.json")
+    refused(code, err, "no-such-rule")
+    assert not (tmp_path / "plan.json").exists()
 
 
 # ---------------------------------------------------------------------------------------------------

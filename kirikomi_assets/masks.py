@@ -183,16 +183,19 @@ def dilate(mask: np.ndarray, texels: int) -> np.ndarray:
     return img.astype(np.float32) / 255.0
 
 
-def load_artist_mask(path: str | os.PathLike, size: int) -> np.ndarray:
-    """A painted mask resized to (size, size), float32; 0 where black (max channel < 1/255)."""
+def load_artist_mask(path: str | os.PathLike, size: int | None = None) -> np.ndarray:
+    """A painted mask resized to (size, size) (None: its own height), float32; 0 where black (max channel < 1/255)."""
     from .render.images import read_image
 
     img = read_image(path)
+    size = img.shape[0] if size is None else size
     if img.shape[-1] == 4:
         rgb = img[..., :3] * img[..., 3:4]
     else:
         rgb = img[..., :3]
-    allowed = (rgb.max(axis=-1) >= 0.5 / 255.0).astype(np.uint8) * 255
+    # the channels' maximum pairwise: numpy's reduction over a 3-long last axis is ~7x slower at 1024^2
+    brightest = rgb[..., 0] if rgb.shape[-1] == 1 else np.maximum(np.maximum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+    allowed = (brightest >= 0.5 / 255.0).astype(np.uint8) * 255
     resized = Image.fromarray(allowed, mode="L").resize((size, size), Image.Resampling.NEAREST)
     return (np.asarray(resized) > 127).astype(np.float32)
 

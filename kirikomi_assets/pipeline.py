@@ -79,16 +79,23 @@ class KirikomiWarning(UserWarning):
     """Something in an input a user should know about that did not stop the work."""
 
 
-def is_kirikomi_layer(path: str | os.PathLike) -> bool:
-    """True when ``path`` is a USD file whose stage has KirikomiHighlightAPI applied."""
+def kirikomi_layer_stage(path: str | os.PathLike):
+    """The composed stage of ``path`` when it is a kirikomi layer (a USD file whose stage has KirikomiHighlightAPI
+    applied), else None; callers read the character and the setup from this one stage."""
     from .io import identify
 
     if identify(path) != "usd":
-        return False
+        return None
     from .io.usd import open_stage
     from .usd_schema import find_highlight_prim
 
-    return find_highlight_prim(open_stage(path)) is not None
+    stage = open_stage(path)
+    return stage if find_highlight_prim(stage) is not None else None
+
+
+def is_kirikomi_layer(path: str | os.PathLike) -> bool:
+    """True when ``path`` is a USD file whose stage has KirikomiHighlightAPI applied."""
+    return kirikomi_layer_stage(path) is not None
 
 
 def run_inputs(asset: str | os.PathLike | None, mask_options: MaskOptions | None = None,
@@ -169,12 +176,13 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
     For a layer, ``overrides`` (a dict from --params/--set) are applied over the stored parameters.
     Render with ``render_setup(character, setup)`` so the sphere follows the head at ``time``.
     """
-    if asset is not None and is_kirikomi_layer(asset):
-        from .io.usd import open_stage, read_usd
+    stage = kirikomi_layer_stage(asset) if asset is not None else None
+    if stage is not None:
+        from .io.usd import read_usd
         from .usd_schema import read_setup
 
-        character = read_usd(asset, time=time)
-        setup = read_setup(open_stage(asset), character)
+        character = read_usd(asset, time=time, stage=stage)
+        setup = read_setup(stage, character)
         setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)

@@ -148,3 +148,16 @@ def test_hair_split_out_of_a_shared_usd_mesh_is_a_geomsubset_the_layer_reads_bac
         x = np.asarray(Image.open(tmp_path / "out" / "previews" / f"{view}.png"), dtype=float)
         y = np.asarray(Image.open(preview / "previews" / f"{view}.png"), dtype=float)
         assert np.abs(x - y).mean() < 1.0, view
+
+
+def test_a_layer_is_opened_once_to_load_its_setup(processed, monkeypatch):
+    """load_setup reads the character and the stored setup from the one stage it checked is a layer."""
+    import kirikomi_assets.io.usd as usd_io
+
+    out, _, params = processed
+    opened = []
+    real = usd_io.open_stage
+    monkeypatch.setattr(usd_io, "open_stage", lambda *a, **k: opened.append(a[0]) or real(*a, **k))
+    character, setup, fit = load_setup(out / "kirikomi.usda", None)
+    assert fit is None and setup.params.width == pytest.approx(params.width)
+    assert len(opened) == 1, opened

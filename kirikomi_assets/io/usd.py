@@ -236,18 +236,20 @@ def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray 
     return texture
 
 
-def read_usd(path: str | os.PathLike, time: float | None = None) -> Character:
+def read_usd(path: str | os.PathLike, time: float | None = None, stage=None) -> Character:
     """Load a USD file into a :class:`Character` (world space).
 
     Args:
         time: seconds to evaluate xforms and points at (times the stage's timeCodesPerSecond gives the
             time code); None: the default time, the rest pose (kept in ``rest_vertices`` when a time is
             given). Meshes bound to a UsdSkel skeleton are skinned by it at that time.
+        stage: the stage of ``path`` when the caller has opened it already (:func:`open_stage`); else it is
+            opened here.
     """
     from pxr import Tf
 
     path = Path(path)
-    stage = open_stage(path)
+    stage = stage if stage is not None else open_stage(path)
     try:
         return _read_stage(stage, path, time)
     except Tf.ErrorException as exc:  # USD refusing data it cannot evaluate (skinning, xforms ...)

@@ -29,6 +29,7 @@ import errno
 import json
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -84,6 +85,7 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
         if source and final.exists() and _same_file(final, Path(source)):
             raise InputError(f"{what} '{final}' is the input '{source}': inputs are never modified; write "
                              f"elsewhere")
+        # 'sub/../X.usda' names the input though 'sub' does not exist yet (so exists() is False)
         if source and os.path.realpath(final) == os.path.realpath(source):
             raise InputError(f"{what} '{final}' is the input '{source}': inputs are never modified")
     _make_parent(final, what)
@@ -171,8 +173,6 @@ class OutputLock:
             if same:  # else the previous holder removed the file between our open and lock: retry
                 break
             os.close(fd)
-        import sys
-
         os.ftruncate(fd, 0)
         os.write(fd, f"pid {os.getpid()}: {' '.join(sys.argv[:1] + sys.argv[1:3])}".encode())
         self.fd = fd

@@ -26,7 +26,7 @@ import numpy as np
 
 from .errors import InputError
 from .files import atomic_path
-from .io.gltf import COMPONENT_DTYPES, GLB_BIN, GLB_JSON, GltfDocument, append_view, packed_document
+from .io.gltf import COMPONENT_DTYPES, GLB_BIN, GLB_JSON, GltfDocument, append_view
 
 EXTENSION = "KIRIKOMI_hair_highlight"
 SCHEMA_NAME = f"{EXTENSION}.schema.json"
@@ -56,7 +56,7 @@ def read_container(path: str | os.PathLike) -> tuple[dict, bytearray]:
 
 def read_accessor(doc: dict, blob: bytes | bytearray, index: int, where: str = "<memory>") -> np.ndarray:
     """An accessor of a packed (doc, blob) pair in its own component type, shape (count, components)."""
-    return packed_document(Path(where), doc, blob).accessor(index)
+    return GltfDocument(Path(where), doc, blob).accessor(index)  # a fresh one: the edit renumbers views
 
 
 def write_container(path: str | os.PathLike, doc: dict, blob: bytes) -> Path:

@@ -1012,9 +1012,9 @@ def test_the_hardened_reader_keeps_the_spec_defaults(tmp_path):
 def test_batch_planning_never_opens_a_fifo_layer(tmp_path):
     """kirikomi batch hashes an asset's dependencies before any unit runs: a FIFO sublayer must not hang it."""
     from kirikomi_assets.batch.settings import asset_files
+    from kirikomi_assets.errors import InputError
     from kirikomi_assets.io import input_files
 
-    (tmp_path / "pipe.usda").parent.mkdir(exist_ok=True)
     os.mkfifo(tmp_path / "pipe.usda")
     asset = tmp_path / "a.usda"
     asset.write_text(DEMO_USDA.read_text().replace('defaultPrim = "Character"',
@@ -1023,5 +1023,5 @@ def test_batch_planning_never_opens_a_fifo_layer(tmp_path):
 
     with time_limit(20):
         assert asset_files(asset) == [asset]  # the loader reports the FIFO; planning just does not hang
-        with pytest.raises(Exception, match="FIFO"):
+        with pytest.raises(InputError, match="FIFO"):
             input_files(asset)

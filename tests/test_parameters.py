@@ -71,10 +71,14 @@ def test_file_schema_accepts_the_defaults_and_aliases_and_refuses_out_of_range()
 
 
 def test_every_parameter_is_in_the_cli_help_with_its_symbol_and_default():
-    text = cli_help()
+    lines = cli_help().splitlines()
     for spec in PARAMETERS:
         label = spec.name + (f" [{spec.symbol}]" if spec.symbol else "")
-        assert label in text
+        (line,) = [ln for ln in lines if ln.split()[:1] == [spec.name]]
+        assert line.lstrip().startswith(label), line
+        default = spec.default if isinstance(spec.default, str) else (
+            f"{spec.default:g}" if spec.kind == "number" else ",".join(map(str, spec.default)))
+        assert line.endswith(f"(default {default})"), line
     assert set(ALIASES) == {"e", "h", "i", "j", "n", "r"}
 
 

@@ -429,11 +429,6 @@ def append_view(doc: dict, blob: bytearray, data: bytes, target: int | None = No
     return len(doc["bufferViews"]) - 1
 
 
-def packed_document(path: Path, doc: dict, blob: bytearray) -> GltfDocument:
-    """A :class:`GltfDocument` over a packed (doc, blob) pair: reads see the blob as it grows."""
-    return GltfDocument(path, doc, blob)
-
-
 # ---------------------------------------------------------------------------------------------------
 # the scene: VRM data, node transforms, animation
 # ---------------------------------------------------------------------------------------------------

@@ -96,6 +96,29 @@ def inside(path: str | os.PathLike, roots: list[Path], where: str) -> Path:
                      + "; only files inside it are read")
 
 
+def _open_regular(path: str | os.PathLike, where: str) -> tuple[int, os.stat_result]:
+    """A read-only, non-blocking descriptor of ``path`` and its ``stat``, once the path is known to be a regular
+    file: checked before it is opened (a FIFO is never opened, so nothing blocks) and again on the descriptor
+    (the same inode, still regular). The caller closes the descriptor."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError as exc:
+        raise InputError(f"{where}: no such file") from exc
+    except OSError as exc:
+        raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{where}: is {_kind(st.st_mode)}; only regular files are read")
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc
+    now = os.fstat(fd)
+    if (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino) or not stat.S_ISREG(now.st_mode):
+        os.close(fd)
+        raise InputError(f"{where}: was replaced while being opened")
+    return fd, st
+
+
 def read_regular_file(path: str | os.PathLike, where: str, *, expected: int | None = None,
                       limit: int = MAX_RESOURCE_BYTES) -> bytes:
     """The bytes of a regular file, refusing FIFOs, devices, sockets and directories before opening them.
@@ -105,27 +128,13 @@ def read_regular_file(path: str | os.PathLike, where: str, *, expected: int | No
             is refused, and only that many bytes are read.
         limit: the most bytes this kind of file may hold.
     """
+    fd, st = _open_regular(path, where)
     try:
-        st = os.stat(path)
-    except FileNotFoundError as exc:
-        raise InputError(f"{where}: no such file") from exc
-    except OSError as exc:
-        raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{where}: is {_kind(st.st_mode)}; only regular files are read")
-    want = st.st_size if expected is None else expected
-    if expected is not None and st.st_size < expected:
-        raise InputError(f"{where}: holds {st.st_size} bytes, fewer than the {expected} its byteLength declares")
-    if want > limit:
-        raise InputError(f"{where}: {want} bytes is more than kirikomi reads for one such file ({limit} bytes)")
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except OSError as exc:
-        raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc
-    try:
-        now = os.fstat(fd)
-        if (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino) or not stat.S_ISREG(now.st_mode):
-            raise InputError(f"{where}: was replaced while being opened")
+        want = st.st_size if expected is None else expected
+        if expected is not None and st.st_size < expected:
+            raise InputError(f"{where}: holds {st.st_size} bytes, fewer than the {expected} its byteLength declares")
+        if want > limit:
+            raise InputError(f"{where}: {want} bytes is more than kirikomi reads for one such file ({limit} bytes)")
         chunks, left = [], want
         while left > 0:
             chunk = os.read(fd, min(left, 64 * 1024**2))
@@ -168,21 +177,8 @@ def read_option_file(path: str | os.PathLike, what: str, limit: int = MAX_OPTION
 def read_head(path: str | os.PathLike, count: int, where: str | None = None) -> bytes:
     """The first ``count`` bytes of a regular file (to identify its format), refusing special files."""
     where = where or str(path)
+    fd, _ = _open_regular(path, where)
     try:
-        st = os.stat(path)
-    except FileNotFoundError as exc:
-        raise InputError(f"{where}: no such file") from exc
-    except OSError as exc:
-        raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{where}: is {_kind(st.st_mode)}, not a file kirikomi can read")
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except OSError as exc:
-        raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise InputError(f"{where}: was replaced while being opened")
         return os.read(fd, count)
     except OSError as exc:
         raise InputError(f"{where}: cannot be read ({exc.strerror})") from exc

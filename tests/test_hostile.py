@@ -163,6 +163,9 @@ GLTF_CASES = [
     ("required-draco", lambda d, b: (_set(["extensionsRequired"], ["KHR_draco_mesh_compression"])(d, b)),
      "KHR_draco_mesh_compression"),
     ("extensions-not-object", _set(["extensions"], [1, 2]), None),
+    # the spec forbids normalized 32-bit integers: there is no divisor to scale them by
+    ("normalized-uint32", lambda d, b: _set(["accessors", 6, "normalized"], True)(
+        *_set(["accessors", 6, "componentType"], 5125)(d, b)), "accessors[6].normalized"),
 ]
 
 
@@ -191,6 +194,8 @@ ANIMATION_CASES = [
      "animations[0].samplers[0]"),
     ("interpolation", _set(["animations", 0, "samplers", 0, "interpolation"], "QUADRATIC"),
      "animations[0].samplers[0].interpolation"),
+    ("target-path-list", _set(["animations", 0, "channels", 0, "target", "path"], ["rotation"]),
+     "animations[0].channels[0].target.path"),
     ("skin-joint", _set(["skins", 0, "joints"], [0, 1, 2, 3, 99]), "skins[0].joints"),
     ("skin-ibm-type", _set(["accessors", 0, "type"], "VEC4"), "skins[0].inverseBindMatrices"),
     ("skin-ibm-count", _set(["accessors", 0, "count"], 2), "skins[0].inverseBindMatrices"),
@@ -210,6 +215,40 @@ def test_malformed_skins_and_animations_are_refused_cleanly(tmp_path, case_id, m
     code, _, err = cli("preview", path, "-o", tmp_path / "out", "--time", "0.5", *SMALL, timeout=60)
     refused(code, err, "animated.glb", needle)
     assert not (tmp_path / "out").exists()
+
+
+WRITER_CASES = [
+    # fields the loader never reads but the extension writer walks, renumbers or appends to
+    ("targets-number", _set(["meshes", 2, "primitives", 0, "targets"], 5), "meshes[2].primitives[0].targets"),
+    ("target-string", _set(["meshes", 2, "primitives", 0, "targets"], [{"POSITION": "x"}]),
+     "meshes[2].primitives[0].targets[0].POSITION"),
+    ("target-out-of-range", _set(["meshes", 2, "primitives", 0, "targets"], [{"POSITION": 999}]),
+     "meshes[2].primitives[0].targets[0].POSITION"),
+    ("instancing-list", _set(["nodes", 0, "extensions"], {"EXT_mesh_gpu_instancing": [1]}),
+     "nodes[0].extensions.EXT_mesh_gpu_instancing"),
+    ("unused-skin-ibm", _set(["skins"], [{"joints": [0], "inverseBindMatrices": "a"}]),
+     "skins[0].inverseBindMatrices"),
+    ("unread-sampler-input", _set(["animations"], [{"samplers": [{"input": 99, "output": 0}], "channels": []}]),
+     "animations[0].samplers[0].input"),
+    ("unused-image-view", _set(["images"], [{"bufferView": "x"}]), "images[0].bufferView"),
+    ("images-object", _set(["images"], {"a": 1}), "images"),
+    ("samplers-object", _set(["samplers"], {"a": 1}), "samplers"),
+    ("textures-object", _set(["textures"], {"a": 1}), "textures"),
+    ("extensionsUsed-string", _set(["extensionsUsed"], "abc"), "extensionsUsed"),
+    ("extensionsUsed-numbers", _set(["extensionsUsed"], [1, 2]), "extensionsUsed"),
+]
+
+
+@pytest.mark.parametrize("case_id, mutate, needle", WRITER_CASES, ids=[c[0] for c in WRITER_CASES])
+def test_malformed_gltf_is_refused_cleanly_by_the_extension_writer(tmp_path, case_id, mutate, needle):
+    doc, blob = read_glb(DEMO)
+    doc, blob = mutate(doc, blob)
+    path = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
+    before = snapshot(tmp_path / "in")
+    code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
+    refused(code, err, "asset.glb", needle)
+    assert not (tmp_path / "out").exists()
+    assert snapshot(tmp_path / "in") == before
 
 
 @pytest.mark.parametrize("vrm", [
@@ -782,6 +821,30 @@ def test_bad_validate_configs_are_refused(tmp_path, config):
     f.write_text(config)
     code, _, err = cli("validate", DEMO, "--config", f, "--size", "32")
     refused(code, err, "c.json")
+    # kirikomi batch's validate step reads its --config the same way, before it plans anything
+    code, _, err = cli("batch", DEMO, "-o", tmp_path / "o", "--steps", "validate", "--config", f,
+                       "--plan", tmp_path / "plan.json")
+    refused(code, err, "c.json")
+    assert not (tmp_path / "plan.json").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_batch_config_that_is_a_special_file_is_refused_without_hanging(tmp_path, kind):
+    target = tmp_path / "c.json"
+    if kind == "fifo":
+        os.mkfifo(target)
+    else:
+        target.symlink_to("/dev/zero")
+    code, _, err = cli("batch", DEMO, "-o", tmp_path / "o", "--config", target, "--plan", tmp_path / "plan.json",
+                       timeout=20)
+    refused(code, err, "c.json")
+
+
+def test_batch_refuses_an_unknown_rule_before_it_plans(tmp_path):
+    code, _, err = cli("batch", DEMO, "-o", tmp_path / "o", "--steps", "validate", "--rules", "no-such-rule",
+                       "--plan", tmp_path / "plan.json")
+    refused(code, err, "no-such-rule")
+    assert not (tmp_path / "plan.json").exists()
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -949,9 +1012,9 @@ def test_the_hardened_reader_keeps_the_spec_defaults(tmp_path):
 def test_batch_planning_never_opens_a_fifo_layer(tmp_path):
     """kirikomi batch hashes an asset's dependencies before any unit runs: a FIFO sublayer must not hang it."""
     from kirikomi_assets.batch.settings import asset_files
+    from kirikomi_assets.errors import InputError
     from kirikomi_assets.io import input_files
 
-    (tmp_path / "pipe.usda").parent.mkdir(exist_ok=True)
     os.mkfifo(tmp_path / "pipe.usda")
     asset = tmp_path / "a.usda"
     asset.write_text(DEMO_USDA.read_text().replace('defaultPrim = "Character"',
@@ -960,5 +1023,5 @@ def test_batch_planning_never_opens_a_fifo_layer(tmp_path):
 
     with time_limit(20):
         assert asset_files(asset) == [asset]  # the loader reports the FIFO; planning just does not hang
-        with pytest.raises(Exception, match="FIFO"):
+        with pytest.raises(InputError, match="FIFO"):
             input_files(asset)

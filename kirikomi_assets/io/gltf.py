@@ -200,6 +200,18 @@ class GltfDocument:
                                                 f"; must be {count} finite numbers")
         return [float(v) for v in value]
 
+    def objects(self, parent: dict, field: str, where: str, required: bool = False) -> list[dict]:
+        """``parent[field]`` as an array of objects (``meshes[0].primitives``); absent is empty unless required."""
+        value = parent.get(field)
+        if value is None and not required:
+            return []
+        if not isinstance(value, list):
+            raise self.fail(f"{where}.{field}", f"must be an array, got {_describe(value)}")
+        for k, item in enumerate(value):
+            if not isinstance(item, dict):
+                raise self.fail(f"{where}.{field}[{k}]", f"must be an object, got {_describe(item)}")
+        return value
+
     def obj(self, parent: dict, field: str, where: str) -> dict:
         value = parent.get(field, {})
         if value is None:
@@ -354,6 +366,9 @@ class GltfDocument:
         if ctype == 5126:
             return out.astype(np.float64)
         if acc.get("normalized") is True:
+            if ctype not in _NORMALIZE_DIVISORS:
+                raise self.fail(f"accessors[{index}].normalized", f"is true for componentType {ctype}; only 8- and "
+                                                                  f"16-bit integers are normalized")
             return np.maximum(out.astype(np.float64) / _NORMALIZE_DIVISORS[ctype], -1.0)
         return out.astype(np.float64)
 
@@ -388,8 +403,9 @@ class GltfDocument:
             view["byteOffset"] = offset + starts[buffer]
             view["buffer"] = 0
         doc["buffers"] = [{"byteLength": len(blob)}] if blob else []
-        for k, image in enumerate(doc.get("images", [])):
-            if image.get("bufferView") is None and image.get("uri") is not None:
+        for k in range(len(self.array("images"))):
+            image = doc["images"][k]
+            if self.item("images", k).get("bufferView") is None and image.get("uri") is not None:
                 data = self.image_bytes(k)
                 image.pop("uri")
                 image["bufferView"] = append_view(doc, blob, data)
@@ -411,11 +427,6 @@ def append_view(doc: dict, blob: bytearray, data: bytes, target: int | None = No
         doc["buffers"] = [{"byteLength": 0}]
     doc["buffers"][0]["byteLength"] = len(blob)
     return len(doc["bufferViews"]) - 1
-
-
-def packed_document(path: Path, doc: dict, blob: bytearray) -> GltfDocument:
-    """A :class:`GltfDocument` over a packed (doc, blob) pair: reads see the blob as it grows."""
-    return GltfDocument(path, doc, blob)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -546,6 +557,8 @@ def _sample_animation(data: GltfDocument, animation: int, time: float) -> dict[t
             raise data.fail(where, f"must be an object, got {_describe(ch)}")
         target = data.obj(ch, "target", where)
         path = target.get("path")
+        if path is not None and not isinstance(path, str):
+            raise data.fail(f"{where}.target.path", f"is {_describe(path)}, not a string")
         if path not in _CHANNEL_TYPES:
             continue  # morph weights and pointer channels do not move the skeleton
         node = data.ref(target, "node", "nodes", f"{where}.target")
@@ -852,18 +865,13 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         if mesh_index is None:
             continue
         mesh = data.item("meshes", mesh_index)
-        primitives = mesh.get("primitives")
-        if not isinstance(primitives, list):
-            raise data.fail(f"meshes[{mesh_index}].primitives", f"must be an array, got {_describe(primitives)}")
+        primitives = data.objects(mesh, "primitives", f"meshes[{mesh_index}]", required=True)
         skin_index = data.ref(node, "skin", "skins", f"nodes[{idx}]")
         skin = skins.get(skin_index) if skin_index is not None else None
         mesh_name = mesh.get("name") if isinstance(mesh.get("name"), str) else ""
         node_name = node.get("name") if isinstance(node.get("name"), str) else ""
-        for pi in range(len(primitives)):
+        for pi, prim in enumerate(primitives):
             where = f"meshes[{mesh_index}].primitives[{pi}]"
-            prim = primitives[pi]
-            if not isinstance(prim, dict):
-                raise data.fail(where, f"must be an object, got {_describe(prim)}")
             if data.integer(prim, "mode", where, default=4, hi=6) != 4:
                 continue
             geometry = _primitive_geometry(data, mesh_index, pi, prim)

@@ -78,6 +78,15 @@ def _plot(series: list, xlabel: str, ylabel: str, title: str, limits: tuple | No
     return np.asarray(Image.open(buf).convert("RGB"))
 
 
+def json_script(data, element_id: str) -> str:
+    """``data`` as a ``<script type='application/json'>`` element that a page's script reads with
+    ``JSON.parse(element.textContent)``. A script element's text is not HTML-decoded, so the JSON goes in as it
+    is (entities would stay ``&quot;`` and break the parse), with ``<``, ``>`` and ``&`` as JSON escapes so that
+    no ``</script>`` in a message can end the element early."""
+    text = json.dumps(data).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    return f"<script type='application/json' id='{element_id}'>{text}</script>"
+
+
 def html_report(results: list[dict], report: dict) -> str:
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>kirikomi validation</title><style>",
              "body{font-family:sans-serif;margin:1.5em;background:#fafafa}table{border-collapse:collapse}",
@@ -121,7 +130,7 @@ def html_report(results: list[dict], report: dict) -> str:
                          f"<td>{html.escape(', '.join(f['views']))}</td><td>{html.escape(f['prim'])}</td>"
                          f"<td>{value}</td><td>{threshold}</td><td>{html.escape(f['message'])}</td></tr>")
         parts.append("</table>")
-    parts.append("<script type='application/json' id='report'>" + html.escape(json.dumps(report)) + "</script>")
+    parts.append(json_script(report, "report"))
     parts.append("</body></html>")
     return "\n".join(parts)
 

@@ -7,6 +7,7 @@ import io
 import json
 import logging
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -110,6 +111,9 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
     assert _leftovers(out) == []
     page = (out / "batch.html").read_text()
     assert page.count("<img alt='contact sheet of") == 2 and "sort" in page and "truncated" in page
+    # the embedded roll-up as a page's script reads it (a script element's text is not HTML-decoded)
+    embedded = re.search(r"<script type='application/json' id='batch'>(.*?)</script", page, re.S).group(1)
+    assert json.loads(embedded)["summary"] == report["summary"]
 
 
 def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client, tmp_path):

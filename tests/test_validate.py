@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import contextlib
-import html
 import io
 import json
 import re
@@ -142,9 +141,18 @@ def test_html_is_self_contained_and_its_plots_match_the_data(report):
         assert [tuple(p) for p in series] == expected
         img = Image.open(io.BytesIO(png))
         assert img.size[0] > 200 and np.asarray(img.convert("L")).std() > 5  # a drawn plot, not a blank
-    embedded = json.loads(html.unescape(re.search(r"<script type='application/json' id='report'>(.*)</script>",
-                                                  page, re.S).group(1)))
+    # as a browser reads it: a script element's text up to the first "</script", not HTML-decoded
+    embedded = json.loads(re.search(r"<script type='application/json' id='report'>(.*?)</script", page, re.S).group(1))
     assert embedded["summary"] == data["summary"]
+
+
+def test_embedded_json_survives_markup_in_messages():
+    from kirikomi_assets.report import json_script
+
+    data = {"message": "a \"quoted\" </script><b>bold</b> & more", "n": [1, 2.5]}
+    element = json_script(data, "report")
+    text = re.fullmatch(r"<script type='application/json' id='report'>(.*?)</script>", element, re.S).group(1)
+    assert json.loads(text) == data
 
 
 def test_failing_views_are_marked_on_the_contact_sheet(report):

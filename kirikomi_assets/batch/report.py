@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 from pathlib import Path
 
 #: longest side of an embedded contact sheet, px (a thousand assets stay a page of tens of MB)
@@ -50,6 +49,8 @@ def _thumbnail(path: Path) -> str:
 
 def batch_html(report: dict, out: Path) -> str:
     """The page for ``report`` (``batch.json``), reading contact sheets from ``out/<name>/``."""
+    from ..report import json_script
+
     s = report["summary"]
     esc = html.escape
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>kirikomi batch</title>",
@@ -77,6 +78,6 @@ def batch_html(report: dict, out: Path) -> str:
             f"<td class='findings'>{findings}</td><td>{v.get('errors', '')}</td><td>{v.get('warnings', '')}</td>"
             f"<td>{e['seconds']:.2f}</td><td>{esc(e['worker'])}</td></tr>")
     parts.append("</tbody></table>")
-    parts.append("<script type='application/json' id='batch'>" + esc(json.dumps(report)) + "</script>")
+    parts.append(json_script(report, "batch"))
     parts.append(f"<script>{_SORT}</script></body></html>")
     return "\n".join(parts)

@@ -28,7 +28,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -181,52 +180,28 @@ def file_digest(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def _gltf_json(path: Path) -> dict | None:
-    """The JSON of a .gltf, or the JSON chunk of a .glb/.vrm; None when it is neither (the loader will say)."""
-    try:
-        with path.open("rb") as fh:
-            head = fh.read(20)
-            if head[:4] == b"glTF" and len(head) == 20:
-                length, kind = struct.unpack("<I4s", head[12:20])
-                return json.loads(fh.read(length)) if kind == b"JSON" and length < (1 << 30) else None
-            return json.loads(head + fh.read()) if head.lstrip()[:1] == b"{" else None
-    except (OSError, ValueError):
-        return None
-
-
 def asset_files(path: str | os.PathLike) -> list[Path]:
-    """``path`` and the files it references inside its own folder: glTF ``buffers``/``images`` URIs,
-    USD sublayers, references, payloads and asset paths (textures). Unreadable or absent references are
-    left to the loader to report; data: URIs are inside the file already."""
+    """``path`` and the files reading it reads (:func:`kirikomi_assets.io.input_files`: a glTF's buffers and
+    images, a USD stage's layers, references, payloads and the assets they name, such as textures and masks in a
+    shared folder beside the asset's), those that exist as regular files. What the loader would refuse (a URI out
+    of the asset's folder, a layer that is not a regular file) or cannot find is left to it to report."""
+    from ..io import input_files
+
     path = Path(path)
     found = [path]
     if not path.is_file():
         return found
-    folder = path.absolute().parent
-    data = _gltf_json(path) if path.suffix.lower() in (".gltf", ".glb", ".vrm") else None
-    uris = [] if data is None else [item.get("uri") for key in ("buffers", "images") for item in data.get(key) or []
-                                    if isinstance(item, dict)]
-    candidates = [folder / u for u in uris if isinstance(u, str) and u and not u.startswith("data:")
-                  and "://" not in u]
-    if path.suffix.lower() in (".usd", ".usda", ".usdc"):
+    try:
+        names = input_files(path)
+    except Exception:  # noqa: BLE001 -- the loader reports what it refuses, with its message, when the unit runs
+        return found
+    for name in names:
         try:
-            from pxr import Sdf, UsdUtils
-
-            from ..io.usd import composed_layer_files
-
-            composed_layer_files(path)  # a FIFO or device named as a layer would hang USD: refused first
-            layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(path)))
-            candidates += [Path(layer.realPath) for layer in layers if layer.realPath]
-            candidates += [Path(str(a)) for a in assets]
-        except Exception:  # noqa: BLE001 -- a stage USD cannot open is the loader's to report, with its message
-            pass
-    for c in candidates:
-        try:
-            c = c.resolve()
+            f = Path(name).resolve()
         except OSError:
             continue
-        if c.is_file() and c.is_relative_to(folder.resolve()) and c not in found and c != path.resolve():
-            found.append(c)
+        if f.is_file() and f not in found and f != path.resolve():
+            found.append(f)
     return found
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from .geometry import sample_nearest
 from .parameters import AUTO, AUTO_DESATURATE, AUTO_LIGHTEN, HighlightParams
+from .render.images import linear_to_srgb, srgb_to_linear
 
 #: v' = v + LIGHTEN * (1 - v), in sRGB HSV (the parameter table's constant, named here as the module doc does)
 LIGHTEN = AUTO_LIGHTEN
@@ -42,16 +43,6 @@ _SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3
                      [0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]])
 
 
-def _srgb(linear: np.ndarray) -> np.ndarray:
-    c = np.clip(linear, 0.0, 1.0)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-
-
-def _linear(srgb: np.ndarray) -> np.ndarray:
-    c = np.clip(srgb, 0.0, 1.0)
-    return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
-
-
 def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
     """The band colour for a hair colour (module doc, step 2).
 
@@ -60,10 +51,10 @@ def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
     Returns:
         linear RGB in [0, 1].
     """
-    r, g, b = _srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
+    r, g, b = linear_to_srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
     h, s, v = colorsys.rgb_to_hsv(float(r), float(g), float(b))
     out = colorsys.hsv_to_rgb(h, DESATURATE * s, v + LIGHTEN * (1.0 - v))
-    return tuple(float(c) for c in np.clip(_linear(np.array(out)), 0.0, 1.0))  # type: ignore[return-value]
+    return tuple(float(c) for c in np.clip(srgb_to_linear(np.array(out)), 0.0, 1.0))  # type: ignore[return-value]
 
 
 def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:

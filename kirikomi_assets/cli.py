@@ -315,13 +315,20 @@ def _cmd_preview(args) -> int:
     return 0
 
 
+def _process_options(args):
+    """``kirikomi process``'s options (also every asset's in ``kirikomi batch``); band parameters go separately."""
+    from .pipeline import ProcessOptions
+
+    return ProcessOptions(fit=_fit_options(args), mask=_mask_options(args), render=_render_options(args),
+                          views=_view_spec(args), exr=args.exr, time=_time(args))
+
+
 def cmd_process(args) -> int:
-    from .pipeline import ProcessOptions, process
+    from .pipeline import process
 
     progress = _Progress(args.quiet)
     overrides = _overrides(args)
-    options = ProcessOptions(fit=_fit_options(args), mask=_mask_options(args), render=_render_options(args),
-                             views=_view_spec(args), exr=args.exr, time=_time(args))
+    options = _process_options(args)
     summary = process(args.asset, args.output, options, overrides=overrides, progress=progress,
                       extra_inputs=(args.params,))
     out = Path(args.output)
@@ -474,8 +481,7 @@ def _batch_settings(args):
         strict=args.strict)
     bake = BakeOptions(views=args.bake_views, sweep=tuple(_split_items(args.bake_sweep)), size=args.bake_size,
                        distance=args.bake_distance, fov_y=args.bake_fov, exr=args.bake_exr, time=_time(args))
-    return BatchSettings(steps=steps, overrides=_overrides(args), fit=_fit_options(args), mask=_mask_options(args),
-                         render=_render_options(args), views=_view_spec(args), exr=args.exr, time=_time(args),
+    return BatchSettings(steps=steps, overrides=_overrides(args), process=_process_options(args),
                          validation=validation, bake=bake, chunk=args.chunk)
 
 

@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import jsonschema
@@ -35,7 +36,7 @@ distributed = pytest.importorskip("distributed")
 SCHEMA = json.loads((ROOT / "schemas" / "kirikomi_batch.schema.json").read_text())
 # one render path everywhere (the compiled and numpy paths agree within 1/255, and a process picks by its own
 # history): byte comparisons across processes then compare the batch's plumbing, not that choice
-SMALL = {"render": RenderOptions(width=64, height=64, fused=False), "mask": MaskOptions(size=256)}
+SMALL = ProcessOptions(render=RenderOptions(width=64, height=64, fused=False), mask=MaskOptions(size=256))
 CLI_SMALL = ["--size", "64", "--mask-size", "256", "-q"]
 
 
@@ -65,7 +66,7 @@ def _leftovers(out: Path) -> list[str]:
 def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp_path):
     out = tmp_path / "out"
     settings = BatchSettings(steps=("process", "validate", "bake"), validation=ValidationSettings(
-        size=48, sweep=("yaw=-180:180:90",)), bake=BakeOptions(size=64), **SMALL)
+        size=48, sweep=("yaw=-180:180:90",)), bake=BakeOptions(size=64), process=SMALL)
     assets = [FIXTURES / "demo_small.glb", FIXTURES / "variants" / "zup_subtree.usda",
               FIXTURES / "bad" / "truncated.glb"]
     result = run_batch([str(a) for a in assets], out, settings, client=client)
@@ -87,7 +88,7 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
     # every file process writes, byte for byte (summary.json: the same but timings and the absolute source)
     for name, asset in (("demo_small", assets[0]), ("zup_subtree", assets[1])):
         single = tmp_path / "single" / name  # same depth below its parent as OUT/<name>
-        process(str(asset), single, ProcessOptions(**SMALL))
+        process(str(asset), single, SMALL)
         mine, theirs = _files(out / name), _files(single)
         assert set(theirs) <= set(mine)
         for rel in theirs:
@@ -102,7 +103,7 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
             else:
                 assert mine[rel] == theirs[rel], f"{name}/{rel} differs from kirikomi process's"
         assert {"validation.json", "validation.html", "baked/kirikomi_bake.usda", "baked/bake/index.json"} <= set(mine)
-        bake_asset(str(asset), single / "baked", BakeOptions(size=64), mask_options=SMALL["mask"])  # kirikomi bake
+        bake_asset(str(asset), single / "baked", BakeOptions(size=64), mask_options=SMALL.mask)  # kirikomi bake
         baked = _files(single / "baked")
         assert {f"baked/{rel}": data for rel, data in baked.items()} == {k: v for k, v in mine.items()
                                                                          if k.startswith("baked/")}
@@ -120,7 +121,7 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     out = tmp_path / "out"
     assets = [str(FIXTURES / "demo_small.glb"), str(FIXTURES / "variants" / "vrm1.vrm")]
     base = BatchSettings(steps=("process", "validate"), validation=ValidationSettings(size=32, sweep=("yaw=0",)),
-                         chunk=2, **SMALL)  # the five views in three units
+                         chunk=2, process=SMALL)  # the five views in three units
     first = run_batch(assets, out, base, client=client)
     assert first.exit_code == 0 and first.report["summary"]["ok"] == 2
     sheet = (out / "vrm1" / "contact_sheet.png").read_bytes()
@@ -135,8 +136,8 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
         return {u["unit"].split("/")[1]: u["status"] for e in report["assets"] for u in e["units"]}
 
     # the preview size touches views and the commit only
-    bigger = BatchSettings(steps=base.steps, validation=base.validation, render=RenderOptions(width=80, height=80),
-                           mask=base.mask, chunk=2)
+    bigger = BatchSettings(steps=base.steps, validation=base.validation, chunk=2,
+                           process=replace(base.process, render=RenderOptions(width=80, height=80)))
     r = run_batch(assets, out, bigger, client=client)
     assert statuses(r.report) == {"prepare": "cached", "views-0": "done", "views-1": "done", "views-2": "done",
                                   "validate": "cached", "finish": "done"}
@@ -146,8 +147,8 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     with Image.open(out / "vrm1" / "previews" / "front.png") as img:
         assert img.size == (80, 80)
     # a band parameter touches everything
-    r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, render=bigger.render,
-                                             mask=base.mask, chunk=2, overrides={"width": 0.2}), client=client)
+    r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, process=bigger.process,
+                                             chunk=2, overrides={"width": 0.2}), client=client)
     assert set(statuses(r.report).values()) == {"done"}
     assert json.loads((out / "vrm1" / "summary.json").read_text())["parameters"]["width"] == 0.2
     # the store keeps only what the committed outputs come from
@@ -157,9 +158,9 @@ def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client,
     assert len([p for p in store.iterdir() if p.name.startswith("prepare-")]) == 1
     # the views in another order and one more: that view alone renders, and the outputs follow the new order
     names = ("diagonal", "side", "back", "face_down", "face_up", "front")
-    r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, render=bigger.render,
-                                             mask=base.mask, chunk=2, overrides={"width": 0.2},
-                                             views=ViewSpec(names=names)), client=client)
+    r = run_batch(assets, out, BatchSettings(steps=base.steps, validation=base.validation, chunk=2,
+                                             process=replace(bigger.process, views=ViewSpec(names=names)),
+                                             overrides={"width": 0.2}), client=client)
     assert statuses(r.report)["prepare"] == "cached" and statuses(r.report)["validate"] == "cached"
     after = {p.name: p.stat().st_mtime_ns for p in store.iterdir() if p.name.startswith("view-")}
     assert len(after) == 6 and all(after[k] == v for k, v in before.items())
@@ -210,8 +211,8 @@ def test_a_worker_killed_mid_unit_loses_nothing_and_duplicates_nothing(client, t
     marker = tmp_path / "killed"
     views = ViewSpec(sweep=("yaw=-180:135:45",))  # 8 views in one unit
     # 9 rays a pixel: each view takes long enough for the watcher to see the first one stored, not all eight
-    settings = BatchSettings(steps=("process",), views=views, chunk=8, mask=SMALL["mask"],
-                             render=RenderOptions(width=64, height=64, samples=3, fused=False))
+    settings = BatchSettings(steps=("process",), chunk=8, process=ProcessOptions(
+        views=views, mask=SMALL.mask, render=RenderOptions(width=64, height=64, samples=3, fused=False)))
     pids_before = set(client.run(os.getpid).values())
     client.register_plugin(KillOnce(str(out / ".batch"), str(marker)), name="kill-once")
     try:
@@ -329,6 +330,23 @@ def test_a_content_key_covers_the_files_a_layer_references_beside_its_folder(tmp
         assert asset_digest(layer, cache) != before, name
         f.write_bytes(original)
         assert asset_digest(layer, cache) == before
+
+
+def test_settings_go_to_the_workers_as_json_and_come_back_the_same():
+    from kirikomi_assets.highlight import HighlightParams
+    from kirikomi_assets.pipeline import FitOptions
+
+    settings = BatchSettings(
+        steps=("bake", "process"), overrides={"width": 0.2}, chunk=3, bake=BakeOptions(size=64, views="grid",
+                                                                                      sweep=("yaw=0:90:45",)),
+        validation=ValidationSettings(size=32, rules=("edges-smooth",), config={"rules": {}}, strict=True),
+        process=replace(SMALL, params=HighlightParams.from_dict({"color": "#ffeedd", "cut_side": "left"}), time=0.5,
+                        exr=True, fit=FitOptions(hair=("Hair",), sphere=(0.0, 1.5, 0.0, 0.1)),
+                        views=ViewSpec(names=("front",), cameras=(("eye=0,1.6,1", "target=0,1.5,0"),))))
+    assert settings.steps == ("process", "bake") and settings.bake.time == 0.5  # the bake poses as process does
+    data = json.loads(json.dumps(settings.to_json()))
+    assert BatchSettings.from_json(data) == settings
+    assert settings.params().width == 0.2 and settings.params().cut_side == "left"  # overrides over process.params
 
 
 def test_inputs_folders_manifests_and_unique_names(tmp_path):

@@ -55,7 +55,8 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
     view_spec = ViewSpec(sweep=(f"yaw=-180:{180 - step:g}:{step:g}",))
     render = RenderOptions(width=size, height=size)
     mask = MaskOptions(size=512)
-    settings = BatchSettings(steps=("process",), render=render, views=view_spec, mask=mask)
+    options = ProcessOptions(render=render, views=view_spec, mask=mask)  # the batch's and the plain loop's
+    settings = BatchSettings(steps=("process",), process=options)
     rows: dict[str, list[dict]] = {"loop": [], "1": [], "2": []}
     load_before = os.getloadavg()[0]  # the machine is shared: the figures mean little without it
     with tempfile.TemporaryDirectory() as tmp:
@@ -67,9 +68,9 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
         clients = {n: Client(c) for n, c in clusters.items()}
         try:
             for n, client in clients.items():  # workers import the package on their first unit: not timed
-                run_batch(paths[:1], folder / f"warm{n}", BatchSettings(render=RenderOptions(width=32, height=32),
-                                                                       views=ViewSpec(names=("front",)), mask=mask),
-                          client=client)
+                warm = ProcessOptions(render=RenderOptions(width=32, height=32), views=ViewSpec(names=("front",)),
+                                      mask=mask)
+                run_batch(paths[:1], folder / f"warm{n}", BatchSettings(process=warm), client=client)
             for r in range(repeat):
                 order = (1, 2) if r % 2 == 0 else (2, 1)
                 for n in order:
@@ -93,7 +94,7 @@ def bench_batch(assets: int = 6, faces: int = 20000, views: int = 10, size: int 
                 progress(f"run {r + 1}/{repeat}: plain process loop", r, repeat)
                 t, cpu = time.perf_counter(), time.process_time()
                 for k, p in enumerate(paths):
-                    process(p, folder / f"loop{r}" / str(k), ProcessOptions(render=render, views=view_spec, mask=mask))
+                    process(p, folder / f"loop{r}" / str(k), options)
                 rows["loop"].append({"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - cpu})
             progress(f"{noop_tasks} no-op tasks", 0, 1)
             noop = []

@@ -80,21 +80,18 @@ class BatchSettings:
 
     Attributes:
         steps: a subset of ``process``, ``validate``, ``bake``, run in that order per asset.
-        overrides: band parameters for every asset (``--params``/``--set``); a manifest adds per-asset ones.
-        fit, mask, render, views, exr, time, layer_name: as ``kirikomi process`` takes them.
-        validation: the validate step's options; bake: the bake step's (its ``time`` is ``time``).
+        overrides: band parameters for every asset (``--params``/``--set``), over ``process.params`` for source
+            assets and over the stored ones for kirikomi layers (as ``load_setup`` takes them); a manifest adds
+            per-asset ones on top.
+        process: the process step's options, as :func:`~kirikomi_assets.pipeline.process` takes them (detection,
+            masks, previews, views, EXR, time, layer name); ``time`` also poses the bake.
+        validation: the validate step's options; bake: the bake step's (its ``time`` is ``process.time``).
         chunk: views per render unit (so one character with many views spreads over the workers).
     """
 
     steps: tuple[str, ...] = ("process",)
     overrides: dict = field(default_factory=dict)
-    fit: FitOptions = field(default_factory=FitOptions)
-    mask: MaskOptions = field(default_factory=MaskOptions)
-    render: RenderOptions = field(default_factory=RenderOptions)
-    views: ViewSpec = field(default_factory=ViewSpec)
-    exr: bool = False
-    time: float | None = None
-    layer_name: str = "kirikomi.usda"
+    process: ProcessOptions = field(default_factory=ProcessOptions)
     validation: ValidationSettings = field(default_factory=ValidationSettings)
     bake: BakeOptions = field(default_factory=BakeOptions)
     chunk: int = 5
@@ -107,46 +104,48 @@ class BatchSettings:
         if not isinstance(self.chunk, int) or not 1 <= self.chunk <= 1024:
             raise ParameterError(f"batch option 'chunk' (views per unit) must be an integer in 1..1024, "
                                  f"got {self.chunk!r}")
-        HighlightParams.from_dict(self.overrides)  # a bad --set refuses the batch before it starts
+        self.params()  # a bad --set refuses the batch before it starts
         if "bake" in self.steps:
             parse_view_set(self.bake.views, distance=self.bake.distance, fov_y=self.bake.fov_y,
                            sweep=self.bake.sweep)
-        if self.time is not None and self.bake.time != self.time:
-            object.__setattr__(self, "bake", dataclasses.replace(self.bake, time=self.time))
+        if self.bake.time != self.process.time:
+            object.__setattr__(self, "bake", dataclasses.replace(self.bake, time=self.process.time))
 
     def to_json(self) -> dict:
-        out = {}
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
-        return json.loads(json.dumps(out))
+        return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @classmethod
     def from_json(cls, data: dict) -> BatchSettings:
-        kinds = {"fit": FitOptions, "mask": MaskOptions, "render": RenderOptions, "views": ViewSpec,
-                 "validation": ValidationSettings, "bake": BakeOptions}
-        values = {}
-        for f in dataclasses.fields(cls):
-            if f.name not in data:
-                continue
-            v = data[f.name]
-            values[f.name] = _build(kinds[f.name], v) if f.name in kinds else (v if isinstance(v, dict) else
-                                                                                _tuples(v))
+        values = {k: (v if isinstance(v, dict) else _tuples(v)) for k, v in data.items()
+                  if k in ("steps", "overrides", "chunk")}
+        if "process" in data:
+            process = dict(data["process"])
+            kinds = {"fit": FitOptions, "mask": MaskOptions, "render": RenderOptions, "views": ViewSpec}
+            for name, kind in kinds.items():
+                if name in process:
+                    process[name] = _build(kind, process[name])
+            if "params" in process:
+                process["params"] = HighlightParams.from_dict(process["params"])
+            values["process"] = _build(ProcessOptions, process)
+        for name, kind in (("validation", ValidationSettings), ("bake", BakeOptions)):
+            if name in data:
+                values[name] = _build(kind, data[name])
         return cls(**values)
 
     # ------------------------------------------------------------------ per asset
-    def fit_for(self, per_asset: dict) -> FitOptions:
-        values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in per_asset.items()}
-        return dataclasses.replace(self.fit, **values) if values else self.fit
-
     def params(self) -> HighlightParams:
-        """The batch-wide band parameters (defaults with ``overrides``); per-asset ones go on top."""
-        return HighlightParams.from_dict(self.overrides) if self.overrides else HighlightParams()
+        """The batch-wide band parameters of a source asset (``process.params`` with ``overrides``); per-asset
+        ones go on top."""
+        return HighlightParams.from_dict(self.overrides, base=self.process.params)
+
+    def fit_for(self, per_asset: dict) -> FitOptions:
+        """``process.fit`` with an asset's detection overrides (a manifest's ``head``, ``hair`` ...)."""
+        values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in per_asset.items()}
+        return dataclasses.replace(self.process.fit, **values) if values else self.process.fit
 
     def process_options(self, per_asset_fit: dict, time: float | None) -> ProcessOptions:
-        return ProcessOptions(params=self.params(), fit=self.fit_for(per_asset_fit), mask=self.mask,
-                              render=self.render, views=self.views, exr=self.exr, time=time,
-                              layer_name=self.layer_name)
+        """``process`` with the batch-wide parameters, an asset's detection overrides and ``time``."""
+        return dataclasses.replace(self.process, params=self.params(), fit=self.fit_for(per_asset_fit), time=time)
 
 
 def view_definitions(views: ViewSpec) -> list[list]:
@@ -262,27 +261,28 @@ def unit_keys(settings: BatchSettings, asset: str, per_asset_overrides: dict, pe
     for an asset that cannot be read.
     """
     params = HighlightParams.from_dict(per_asset_overrides, base=settings.params()).to_dict()
-    mask = dataclasses.asdict(settings.mask)
+    process = settings.process
+    mask = dataclasses.asdict(process.mask)
     mask.pop("cache_dir", None)
-    if settings.mask.artist_mask:
-        mask["artist_mask_digest"] = file_digest(settings.mask.artist_mask) if Path(
-            settings.mask.artist_mask).is_file() else "missing"
+    if process.mask.artist_mask:
+        mask["artist_mask_digest"] = file_digest(process.mask.artist_mask) if Path(
+            process.mask.artist_mask).is_file() else "missing"
     fit = dataclasses.asdict(settings.fit_for(per_asset_fit))
     content = asset_digest(asset, cache)
     base = [STORE_VERSION, __version__, content, fit, mask, params]
-    keys: dict = {"asset": content, "setup": digest("setup", *base, settings.time),
+    keys: dict = {"asset": content, "setup": digest("setup", *base, process.time),
                   "rest": digest("setup", *base, None)}
     done = []
     if "process" in settings.steps:
-        keys["prepare"] = digest("prepare", keys["setup"], settings.layer_name)
-        render = dataclasses.asdict(settings.render)
-        keys["views"] = [digest("view", keys["setup"], render, settings.exr, d)
-                         for d in view_definitions(settings.views)]
+        keys["prepare"] = digest("prepare", keys["setup"], process.layer_name)
+        render = dataclasses.asdict(process.render)
+        keys["views"] = [digest("view", keys["setup"], render, process.exr, d)
+                         for d in view_definitions(process.views)]
         done += [keys["prepare"], *keys["views"]]
     if "validate" in settings.steps:
         v = settings.validation
         keys["validate"] = digest("validate", keys["rest"], list(v.sweep), v.size, list(v.rules), v.config,
-                                  settings.render.backend)
+                                  process.render.backend)
         done.append(keys["validate"])
     if "bake" in settings.steps:
         keys["bake"] = digest("bake", keys["setup"], dataclasses.asdict(settings.bake))

@@ -98,7 +98,7 @@ def _prepared(inp: BatchInput, settings: BatchSettings, key: str, time_s: float 
     from .settings import digest
 
     # the prepared asset holds its resolved views too: another batch's view list must not hit it
-    key = digest(key, dataclasses.asdict(settings.views))
+    key = digest(key, dataclasses.asdict(settings.process.views))
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
@@ -194,14 +194,14 @@ def _run_prepare(unit: dict, inp: BatchInput, settings: BatchSettings, deps: lis
     if _is_layer(inp):
         raise InputError(f"{inp.asset}: is a kirikomi layer (written by process or attach); the process step takes "
                          "source assets: run --steps validate,bake on layers")
-    prepared = _prepared(inp, settings, unit["keys"]["setup"], settings.time)
-    expected = len(view_definitions(settings.views))
+    prepared = _prepared(inp, settings, unit["keys"]["setup"], settings.process.time)
+    expected = len(view_definitions(settings.process.views))
     if len(prepared.cameras) != expected:  # the batch's view keys must name the cameras process renders
         raise RuntimeError(f"{inp.asset}: {len(prepared.cameras)} views resolved, {expected} planned")
     t = time.perf_counter()
     folder = f"prepare-{unit['key']}"
     with _staged_store(unit["out"], inp.name, folder) as stage:
-        files = write_setup_files(prepared, stage, settings.layer_name, home=Path(unit["out"]) / inp.name)
+        files = write_setup_files(prepared, stage, settings.process.layer_name, home=Path(unit["out"]) / inp.name)
         timings = {**prepared.timings, "attach": time.perf_counter() - t}
         record = {"store": folder, "files": files, "digest": setup_digest(prepared),
                   "cameras": [c.to_dict() for c in prepared.cameras], "title": prepared.title,
@@ -214,7 +214,7 @@ def _run_views(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[
     from ..pipeline import write_view_images
     from ..render.renderer import render_view
 
-    prepared = _prepared(inp, settings, unit["keys"]["setup"], settings.time)
+    prepared = _prepared(inp, settings, unit["keys"]["setup"], settings.process.time)
     expected = deps[0].get("digest")
     if expected and setup_digest(prepared) != expected:
         raise RuntimeError(f"{inp.asset}: the setup rebuilt on {worker_name()} differs from the one prepare "
@@ -226,10 +226,11 @@ def _run_views(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[
         if rec is None:  # views of a chunk are cached one by one: a changed view list renders only the new ones
             camera = prepared.cameras[index]
             t = time.perf_counter()
-            result = render_view(prepared.scene(settings.render.backend), prepared.posed, camera, settings.render)
+            render = settings.process.render
+            result = render_view(prepared.scene(render.backend), prepared.posed, camera, render)
             t_write = time.perf_counter()
             with _staged_store(unit["out"], inp.name, folder) as stage:
-                files = write_view_images([result], stage, exr=settings.exr)
+                files = write_view_images([result], stage, exr=settings.process.exr)
                 rec = {"store": folder, "index": index, "name": camera.name, "camera": camera.to_dict(), "files": files,
                        "timings": {"render": t_write - t, "write": time.perf_counter() - t_write}}
                 _write_json(stage / "record.json", rec)
@@ -241,7 +242,7 @@ def _run_validate(unit: dict, inp: BatchInput, settings: BatchSettings, deps: li
     from ..report import write_html_report
     from ..validate import report_json, validate_setup, write_json_report
 
-    options = dataclasses.replace(settings.validation.options(), backend=settings.render.backend)
+    options = dataclasses.replace(settings.validation.options(), backend=settings.process.render.backend)
     if _is_layer(inp):  # as kirikomi validate reads a layer: its stored setup, out-of-range values clamped
         from ..validate import prepare
 
@@ -273,10 +274,10 @@ def _run_bake(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[d
         from ..pipeline import load_setup
 
         overrides = {**settings.overrides, **inp.overrides} or None
-        character, setup, _ = load_setup(inp.asset, None, overrides, time=settings.time)
+        character, setup, _ = load_setup(inp.asset, None, overrides, time=settings.process.time)
         base_layer = Path(inp.asset)
     else:
-        prepared = _prepared(inp, settings, unit["keys"]["setup"], settings.time)
+        prepared = _prepared(inp, settings, unit["keys"]["setup"], settings.process.time)
         character, setup = prepared.character, prepared.setup
     folder = f"bake-{unit['key']}"
     with _staged_store(unit["out"], inp.name, folder) as stage:

@@ -17,7 +17,8 @@ band (144, 166, 226), brown hair (97, 63, 39) a tan one (200, 147, 110), black h
 grey one (161, 161, 176); HSV keeps the hue readable where lightening in HLS washes it out to grey
 (compared on the demo and the shared VRM at 0.5/0.8, 0.65/0.75 and 0.75/0.6: the first hardly shows on
 mid-blue hair, the last is nearly white). Near-white hair
-gets a near-white band that hardly shows: set a colour by hand there. An explicit colour
+gets a near-white band that hardly shows: where the band differs from the hair by less than
+``MIN_AUTO_CONTRAST`` the pipeline warns (``problem`` in the note); set a colour by hand there. An explicit colour
 (``--set color=#ffeedd``) always wins; the resolved value is what the USD layer and the glTF extension store
 (both keep plain RGB).
 """
@@ -55,6 +56,29 @@ def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
     h, s, v = colorsys.rgb_to_hsv(float(r), float(g), float(b))
     out = colorsys.hsv_to_rgb(h, DESATURATE * s, v + LIGHTEN * (1.0 - v))
     return tuple(float(c) for c in np.clip(srgb_to_linear(np.array(out)), 0.0, 1.0))  # type: ignore[return-value]
+
+
+#: the least difference (sRGB, any channel, in 0..1) between an auto band colour and its hair colour below which
+#: the band hardly shows and the pipeline says so: near-white and very light hair, where v' = v + LIGHTEN (1 - v)
+#: has nowhere to go
+MIN_AUTO_CONTRAST = 24 / 255
+
+
+def contrast_problem(hair_linear, band_linear) -> str:
+    """Why an auto band colour will hardly show on its hair ("" when it shows).
+
+    Args:
+        hair_linear, band_linear: shape (3,), linear RGB in [0, 1].
+    """
+    hair = linear_to_srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
+    band = linear_to_srgb(np.asarray(band_linear, dtype=np.float64).reshape(3))
+    difference = float(np.abs(band - hair).max())
+    if difference >= MIN_AUTO_CONTRAST:
+        return ""
+    as8 = ",".join(str(int(round(c * 255))) for c in band)
+    return (f"the automatic band colour (sRGB {as8}) differs from the hair's "
+            f"({','.join(str(int(round(c * 255))) for c in hair)}) by {difference * 255:.0f}/255 at most: on hair "
+            f"this light the band hardly shows; set a colour by hand (--set color=#RRGGBB)")
 
 
 def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:
@@ -111,7 +135,7 @@ def auto_band_color(character, hair_targets) -> tuple[tuple[float, float, float]
     color = band_color_from_hair(hair)
     return color, {"auto": True, "color": list(color), "hair_color": [float(c) for c in hair],
                    "how": f"hair colour from the {how}; band: sRGB HSV value v + {LIGHTEN:g} (1 - v), "
-                          f"saturation x {DESATURATE:g}"}
+                          f"saturation x {DESATURATE:g}", "problem": contrast_problem(hair, color)}
 
 
 def resolve_band_color(params: HighlightParams, character, hair_targets) -> tuple[HighlightParams, dict]:

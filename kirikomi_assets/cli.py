@@ -513,9 +513,11 @@ def cmd_studio(args) -> int:
     import signal
     import threading
 
+    from .files import check_output_dir
     from .studio.server import StudioServer
     from .studio.session import StudioOptions, StudioSession
 
+    check_output_dir(args.output)  # before Path() turns -o '' into '.'; the session checks it against its inputs
     progress = _Progress(args.quiet)
     progress(f"loading {args.asset}, fitting the sphere, building masks", 0, 2)
     options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
@@ -581,10 +583,18 @@ def cmd_bench(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: the bad option and where the options are listed, not the whole usage
+    block (every other bad value is reported in one line too). Sub-command parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kirikomi",
         description="Kirikomi (cut-in) anime hair highlights for character assets: find the head and hair, "
                     "fit the highlight sphere, make UV hair masks, attach the setup to USD and glTF, preview it, "
@@ -859,7 +869,9 @@ def _accepts(parser: argparse.ArgumentParser, option: str) -> bool:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # named by the (sub-)command that refused them, whose --help lists what it takes
+        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

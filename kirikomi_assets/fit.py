@@ -725,9 +725,10 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     if dropped:
         method += f"; ignored {dropped} stray vertices"
     skull = sphere
+    fitted_to_head = method  # the refinement's own text holds "; ", so it is replaced whole, not split off
     if head_parts:
         sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
-        method += f"; {how}"
+        method = f"{fitted_to_head}; {how}"
 
     if not hair:  # geometry checks what the names (and skin weights) proposed
         changed = False
@@ -764,7 +765,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                                  cli_hint=("--hair", "name the hair meshes with --hair NAME"))
         if changed and head_parts:
             sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
-            method = method.rsplit("; ", 1)[0] + f"; {how}"
+            method = f"{fitted_to_head}; {how}"
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],
                      sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped,
                      occluders=occluders)

@@ -131,6 +131,8 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
     auto_color, note = auto_band_color(character, hair)
     fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
+    if params.color == AUTO and note["problem"]:
+        _warn(f"{character.source}: {note['problem']}")
     setup = HighlightSetup(sphere=fit.sphere, frame=fit.frame, params=params, world_up=character.world_up,
                            hair=hair, head_parts=fit.head_parts, auto_color=auto_color)
     fit.placement = check_placement(character, setup, fit_options.auto_place)

@@ -113,3 +113,22 @@ def test_auto_samples_the_hair_texture_under_the_mask(tmp_path):
     # the cap's brown with its strand lines (every 8th texel row at 0.8): nothing of the clumps' darker brown
     assert hair == pytest.approx(cap * (1 - 0.2 / 8), rel=0.03)
     assert setup.params.color == pytest.approx(band_color_from_hair(hair), abs=1e-6)
+
+
+def test_hair_too_light_for_its_automatic_band_is_warned_about(demo_character):
+    from kirikomi_assets.band_color import contrast_problem
+    from kirikomi_assets.pipeline import KirikomiWarning
+
+    dark_blue, white = (0.10, 0.16, 0.42), (0.8, 0.8, 0.8)
+    assert contrast_problem(dark_blue, band_color_from_hair(dark_blue)) == ""
+    assert "hardly shows" in contrast_problem(white, band_color_from_hair(white))
+    character = copy.deepcopy(demo_character)
+    character.materials[character.part("Hair").material].base_color = white
+    with pytest.warns(KirikomiWarning, match="hardly shows; set a colour by hand"):
+        fit, _ = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=128))
+    assert fit.band_color["problem"]
+    import warnings
+
+    with warnings.catch_warnings():  # an explicit colour on the same hair: nothing to say
+        warnings.simplefilter("error", KirikomiWarning)
+        build_setup(character, HighlightParams(color=(1.0, 0.9, 0.5)), mask_options=MaskOptions(size=128))

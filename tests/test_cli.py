@@ -202,3 +202,31 @@ def test_fit_json_into_a_closed_pipe_ends_quietly():
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait() == 0 and err == "", err
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["process", "--size", "abc"], "argument --size: invalid int value: 'abc'"),
+    (["process"], "the following arguments are required: -o/--output"),
+    (["bench", "render", "--bogus"], "kirikomi bench render: error: unrecognized arguments: --bogus"),
+    (["fit", str(FIXTURES / "demo_small.glb"), "--set", "width=0.2"], "kirikomi fit: error: unrecognized"),
+])
+def test_a_bad_option_is_one_line_naming_it_and_where_the_options_are_listed(argv, named, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2
+    assert err.count("\n") == 1 and named in err and "--help)" in err and "usage:" not in err, err
+
+
+def test_studio_refuses_an_empty_output_as_process_does(capsys):
+    assert main(["studio", str(FIXTURES / "demo_small.glb"), "-o", "", "--no-browser", "-q"]) == 2
+    assert "-o '' names no folder" in capsys.readouterr().err
+
+
+def test_an_unreadable_image_is_named_without_internals(tmp_path, capsys):
+    fake = tmp_path / "mask.png"
+    fake.write_text("not a picture\n")
+    assert main(["process", "-o", str(tmp_path / "out"), "--mask", str(fake), "--size", "32", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert f"{fake}: not an image kirikomi reads" in err and "BytesIO" not in err and "0x" not in err, err
+    assert not (tmp_path / "out").exists()

@@ -351,3 +351,18 @@ def test_gltf_outputs_of_the_real_character_cases_pass_the_khronos_validator(tmp
     before, after = gltf_validator(VARIANTS / name, tmp_path / "o" / summary["files"]["gltf"])
     assert after["errors"] == 0, after["error_messages"]
     assert set(after["warning_codes"]) <= set(before["warning_codes"])
+
+
+@pytest.mark.parametrize("name", ["eyebrows_named_hair.glb", "forelock_in_face.glb", "hat_parts_named_head.glb"])
+def test_the_fit_explains_itself_once_after_refitting(name):
+    """Where geometry changes the hair and the sphere is grown again, ``how`` says it once, brackets matched
+    (it said "grown to head + scalp hair (115 hair vertices; grown to head + scalp hair (126 ...")."""
+    fit = detect_and_fit(load(VARIANTS / name))
+    assert fit.method.count("grown to head + scalp hair") <= 1, fit.method
+    assert fit.method.count("(") == fit.method.count(")"), fit.method
+
+
+def test_godette_fit_explains_itself_once():
+    fit = detect_and_fit(load(shared_asset("godette_lowpoly.vrm")))
+    assert fit.method.count("grown to head + scalp hair") == 1, fit.method
+    assert fit.method.count("(") == fit.method.count(")"), fit.method

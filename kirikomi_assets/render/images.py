@@ -121,6 +121,9 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
                 return arr[..., None]
             arr = np.asarray(img.convert("RGBA" if "A" in mode else "RGB"), dtype=np.float32) / 255.0
             return arr
+    except Image.UnidentifiedImageError as exc:  # its message names the in-memory buffer, not the file
+        raise InputError(f"{path}: not an image kirikomi reads (PNG, JPEG, TIFF, BMP ...); a file of another "
+                         f"kind renamed?") from exc
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: not a readable image ({exc})") from exc
 

@@ -25,6 +25,15 @@ from .render.renderer import RenderOptions, render_view
 from .render.scene import RenderScene
 
 
+def plot_mark() -> dict:
+    """Matplotlib's PNG metadata for a plot: kirikomi's mark (see :func:`kirikomi_assets.files.written_by_kirikomi`),
+    so that a re-run may replace the plot and a user's file of the same name is refused."""
+    from . import __version__
+    from .files import WRITTEN_BY
+
+    return {"Software": f"{WRITTEN_BY} {__version__}"}
+
+
 @dataclass
 class BenchReport:
     text: str
@@ -259,7 +268,7 @@ def write_accuracy_plot(rows: list[dict], path: str, title: str = "") -> None:
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        fig.savefig(tmp, format="png", metadata=plot_mark())
     plt.close(fig)
 
 
@@ -389,5 +398,5 @@ def write_bake_plot(rows: list[dict], path: str, title: str = "") -> None:
     ax.set_title(title + " (labels: baked views)", fontsize=9)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        fig.savefig(tmp, format="png", metadata=plot_mark())
     plt.close(fig)

@@ -485,14 +485,14 @@ def cmd_batch(args) -> int:
 
     settings = _batch_settings(args)
     out = Path(args.output)
-    if args.plan:
-        plan = write_plan(args.paths, out, args.plan, settings)
+    if args.plan is not None:  # --plan '' is refused, not taken for no plan
+        plan = write_plan(args.paths, args.output, args.plan, settings)  # as given: -o '' names no folder
         units = [t for t in plan["tasks"] if t["kind"] != "report"]
         print(f"wrote {args.plan}: {len(units)} units for {len(plan['assets'])} assets and a report unit; run each "
               f"task's command once its depends_on have finished, e.g. {' '.join(plan['tasks'][0]['command'])}")
         return 0
     options = BatchOptions(scheduler=args.scheduler, workers=args.workers, retries=args.retries)
-    result = run_batch(args.paths, out, settings, options, events=_BatchProgress(args.quiet))
+    result = run_batch(args.paths, args.output, settings, options, events=_BatchProgress(args.quiet))
     for e in result.report["assets"]:
         why = f"  {e['message']}" if e["message"] else ""
         print(f"{e['status']:<9} {e['name']}{why}")
@@ -549,8 +549,12 @@ def cmd_studio(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from . import bench
+    from . import __version__, bench
+    from .files import WRITTEN_BY, check_output_file
 
+    for option, path in (("--json", args.json), ("--plot", getattr(args, "plot", None))):
+        if path is not None:  # refused now, not after minutes of measuring
+            check_output_file(path, what=option)
     progress = _Progress(args.quiet)
     if args.bench == "batch":
         from .batch.bench import bench_batch
@@ -576,7 +580,8 @@ def cmd_bench(args) -> int:
     if args.json:
         from .files import write_text_atomic
 
-        write_text_atomic(args.json, json.dumps(report.data, indent=2) + "\n")
+        write_text_atomic(args.json, json.dumps({"tool": f"{WRITTEN_BY} {__version__}", **report.data}, indent=2)
+                          + "\n")
     return 0
 
 

@@ -14,7 +14,14 @@ Rules (one place; the README's "what kirikomi reads and writes" states them for 
 * **What may be replaced**: only a folder kirikomi wrote (it has the manifest) or an empty one. An existing
   file, a path under a file, ``""``, a symlink, or a non-empty folder without the manifest (a user's folder,
   ``.``) is refused with a message; so is an OUT that holds one of the run's inputs (committing it would
-  delete the input). A single output file must not be an input either (``attach X.usda -o X.usda``).
+  delete the input). A single output file must not be an input either (``attach X.usda -o X.usda``), and an
+  existing one is replaced only when kirikomi wrote it (:func:`written_by_kirikomi`: every file kirikomi
+  writes where a user names it carries the mark ``kirikomi_assets``, in the place its format keeps such a
+  thing), so a re-run replaces its own file and a user's file of the same name is refused.
+* **A batch OUT** (``kirikomi batch -o OUT``) is written into, never replaced whole: its store, a folder per
+  asset (each committed as above) and the roll-up. It is a fresh or empty folder, or one a batch wrote, which
+  the batch marks with ``.kirikomi-batch.json`` before it writes anything else (:func:`check_batch_dir`,
+  :func:`mark_batch_dir`).
 * **One writer per OUT**: a lock file beside OUT (``flock``, non-blocking) names the process holding it; a
   second writer is refused with that process's id instead of interleaving.
 * **Interrupted runs**: a killed run leaves its staging folder behind; the next run that takes the lock on
@@ -37,6 +44,11 @@ from pathlib import Path
 from .errors import InputError
 
 MANIFEST = ".kirikomi-output.json"
+#: the mark of a folder ``kirikomi batch`` writes into (its OUT); see :func:`check_batch_dir`
+BATCH_MARKER = ".kirikomi-batch.json"
+#: what every file kirikomi writes under a name a user gives carries (JSON ``tool``, HTML ``generator`` meta,
+#: PNG ``Software`` text, glTF ``asset.generator``, USD layer documentation); see :func:`written_by_kirikomi`
+WRITTEN_BY = "kirikomi_assets"
 _STAGE_TAG = "staging"  # ".staging." in the name: what kirikomi batch's garbage collection looks for
 _TRASH_TAG = "kirikomi-trash"
 _LOCK_TAG = "kirikomi-lock"
@@ -73,7 +85,8 @@ def _make_parent(path: Path, what: str) -> None:
 
 
 def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLike] = (), what: str = "output") -> Path:
-    """Refuse an output file that is ``""``, a folder, under a file, or one of ``inputs``; returns it as a Path."""
+    """Refuse an output file that is ``""``, a folder, under a file, one of ``inputs``, or an existing file
+    kirikomi did not write (:func:`written_by_kirikomi`); returns it as a Path."""
     if str(path) == "":
         raise InputError(f"{what} '' names no file")
     final = Path(path)
@@ -88,8 +101,108 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
         # 'sub/../X.usda' names the input though 'sub' does not exist yet (so exists() is False)
         if source and os.path.realpath(final) == os.path.realpath(source):
             raise InputError(f"{what} '{final}' is the input '{source}': inputs are never modified")
+    if final.exists() and not written_by_kirikomi(final):
+        raise InputError(f"{what} '{final}' exists and was not written by kirikomi (it has no {WRITTEN_BY} "
+                         f"mark); inputs and other files are never replaced: write elsewhere")
     _make_parent(final, what)
     return final
+
+
+#: how much of an existing output file is read to find kirikomi's mark (reports and plans are JSON of a few MB)
+_MARK_READ_LIMIT = 64 * 1024 * 1024
+
+
+def _is_mark(value) -> bool:
+    return isinstance(value, str) and value.startswith(WRITTEN_BY)
+
+
+def _json_mark(data: bytes) -> bool:
+    try:
+        doc = json.loads(data)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return False
+    if not isinstance(doc, dict):
+        return False
+    asset = doc.get("asset")
+    return _is_mark(doc.get("tool")) or _is_mark(doc.get("written_by")) or (
+        isinstance(asset, dict) and _is_mark(asset.get("generator")))
+
+
+def _png_mark(f) -> bool:
+    """A ``tEXt`` chunk ``Software`` holding the mark, before the image data (where Pillow writes it)."""
+    f.seek(8)
+    while True:
+        header = f.read(8)
+        if len(header) < 8:
+            return False
+        length, kind = int.from_bytes(header[:4], "big"), header[4:]
+        if kind in (b"IDAT", b"IEND") or length > 1 << 20:
+            return False
+        body = f.read(length)
+        f.seek(4, os.SEEK_CUR)  # the CRC
+        if kind == b"tEXt" and b"\0" in body:
+            key, _, text = body.partition(b"\0")
+            if key == b"Software" and text.decode("latin-1").startswith(WRITTEN_BY):
+                return True
+
+
+def _glb_mark(f) -> bool:
+    """The JSON chunk (the first chunk of a GLB) with ``asset.generator`` holding the mark."""
+    f.seek(12)
+    header = f.read(8)
+    if len(header) < 8 or header[4:] != b"JSON":
+        return False
+    length = int.from_bytes(header[:4], "little")
+    return length <= _MARK_READ_LIMIT and _json_mark(f.read(length))
+
+
+def png_mark():
+    """The ``Software`` text for every PNG kirikomi writes (Pillow's ``pnginfo=``): kirikomi's mark."""
+    from PIL.PngImagePlugin import PngInfo
+
+    from . import __version__
+
+    info = PngInfo()
+    info.add_text("Software", f"{WRITTEN_BY} {__version__}")
+    return info
+
+
+def written_by_kirikomi(path: str | os.PathLike) -> bool:
+    """Whether the existing regular file ``path`` carries kirikomi's mark (:data:`WRITTEN_BY`), i.e. may be
+    replaced by a run that writes it again.
+
+    The mark sits where each format keeps its writer: a JSON object's ``tool`` or ``written_by`` (a glTF's
+    ``asset.generator``), an HTML ``<meta name='generator'>``, a PNG's ``Software`` text, a GLB's JSON
+    chunk, a USD layer's documentation (or a prim with the kirikomi schema applied, see
+    :func:`kirikomi_assets.usd_schema.is_kirikomi_usd`). Anything else, an unreadable file or a special file,
+    is not kirikomi's.
+    """
+    import stat
+
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return False
+    with os.fdopen(fd, "rb") as f:
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                return False
+            head = f.read(4096)
+            if head.startswith(b"\x89PNG\r\n\x1a\n"):
+                return _png_mark(f)
+            if head.startswith(b"glTF"):
+                return _glb_mark(f)
+            if head.startswith((b"#usda", b"PXR-USDC", b"PK\x03\x04")):
+                from .usd_schema import is_kirikomi_usd
+
+                return is_kirikomi_usd(path)
+            if head.lstrip().startswith(b"{"):
+                f.seek(0)
+                return _json_mark(f.read(_MARK_READ_LIMIT + 1)[:_MARK_READ_LIMIT])
+            lowered = head.lower()
+            return any(f"<meta name={q}generator{q} content={q}{WRITTEN_BY}".encode() in lowered for q in "'\"")
+        except OSError:
+            return False
 
 
 @contextlib.contextmanager
@@ -198,13 +311,11 @@ def _is_ours(folder: Path) -> bool:
     return (folder / MANIFEST).is_file()
 
 
-def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathLike] = ()) -> Path:
-    """Refuse an ``-o`` folder kirikomi must not replace (see the module docstring); returns it as a Path."""
+def _check_folder_path(out_dir: str | os.PathLike, why_not_here: str) -> Path:
+    """The checks every ``-o`` folder passes: not ``""``, not a file or under one, not the working folder."""
     if str(out_dir) == "":
         raise InputError("-o '' names no folder; give the output folder (it is created)")
     final = Path(out_dir)
-    if final.is_symlink():
-        raise InputError(f"-o '{final}' is a symbolic link; give the folder itself")
     if final.exists() and not final.is_dir():
         raise InputError(f"-o '{final}' is a file, not a folder; kirikomi writes a folder there")
     for parent in final.absolute().parents:
@@ -213,8 +324,17 @@ def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
     real_out = Path(os.path.realpath(final))
     cwd = Path(os.path.realpath(os.getcwd()))
     if cwd == real_out or cwd.is_relative_to(real_out):
-        raise InputError(f"-o '{final}' is the folder you are working in (or holds it); committing the output "
-                         f"replaces that folder whole: give a new folder")
+        raise InputError(f"-o '{final}' is the folder you are working in (or holds it); {why_not_here}: give a "
+                         f"new folder")
+    return final
+
+
+def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathLike] = ()) -> Path:
+    """Refuse an ``-o`` folder kirikomi must not replace (see the module docstring); returns it as a Path."""
+    if str(out_dir) != "" and Path(out_dir).is_symlink():
+        raise InputError(f"-o '{out_dir}' is a symbolic link; give the folder itself")
+    final = _check_folder_path(out_dir, "committing the output replaces that folder whole")
+    real_out = Path(os.path.realpath(final))
     for source in inputs:
         if not source:
             continue
@@ -222,9 +342,45 @@ def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
         if real == real_out or real.is_relative_to(real_out):
             raise InputError(f"-o '{final}' holds the input '{source}'; committing the output would delete it "
                              f"(inputs are never modified): write elsewhere")
+    if final.is_dir() and (final / BATCH_MARKER).is_file():
+        raise InputError(f"-o '{final}' is a kirikomi batch's folder (it has {BATCH_MARKER}); this command "
+                         f"replaces its output folder whole, so give a new or empty folder (or run kirikomi batch "
+                         f"into it)")
     if final.is_dir() and any(final.iterdir()) and not _is_ours(final):
         raise InputError(f"-o '{final}' is a folder kirikomi did not write (it has no {MANIFEST}); kirikomi "
                          f"replaces its output folder whole, so give a new or empty folder")
+    return final
+
+
+def check_batch_dir(out_dir: str | os.PathLike) -> Path:
+    """Refuse a batch ``-o`` folder kirikomi must not write into; returns it as a Path.
+
+    A batch writes into its OUT (``batch.json``, ``batch.html``, ``.batch/``, a folder per asset) instead of
+    replacing it, so OUT must be kirikomi's: missing, empty, or marked by an earlier batch
+    (:data:`BATCH_MARKER`, written by :func:`mark_batch_dir`). A symbolic link to such a folder is taken
+    (OUT itself is never renamed); ``""``, a file, the working folder and any other folder are refused.
+    """
+    final = _check_folder_path(out_dir, "a batch writes its reports and a folder per asset into OUT")
+    if final.is_dir() and not (final / BATCH_MARKER).is_file() and any(final.iterdir()):
+        if _is_ours(final):
+            raise InputError(f"-o '{final}' is the output of a single kirikomi command (it has {MANIFEST}, not "
+                             f"{BATCH_MARKER}); give the batch a new or empty folder")
+        raise InputError(f"-o '{final}' is a folder kirikomi did not write (it has no {BATCH_MARKER}); a batch "
+                         f"writes batch.json, batch.html, .batch/ and a folder per asset into OUT, so give a new or "
+                         f"empty folder")
+    return final
+
+
+def mark_batch_dir(out_dir: str | os.PathLike) -> Path:
+    """Create the batch OUT ``out_dir`` (checked by :func:`check_batch_dir`) and mark it as a batch's."""
+    from . import __version__
+
+    final = Path(out_dir)
+    if not (final / BATCH_MARKER).is_file():
+        write_text_atomic(final / BATCH_MARKER, json.dumps(
+            {"written_by": f"{WRITTEN_BY} {__version__}", "kind": "batch",
+             "note": "kirikomi batch writes into this folder; other kirikomi commands do not replace it"},
+            indent=1) + "\n")
     return final
 
 

@@ -87,8 +87,18 @@ def json_script(data, element_id: str) -> str:
     return f"<script type='application/json' id='{element_id}'>{text}</script>"
 
 
+def generator_meta() -> str:
+    """The ``<meta name='generator'>`` of every page kirikomi writes: its mark, which lets a re-run replace the
+    page (:func:`kirikomi_assets.files.written_by_kirikomi`)."""
+    from . import __version__
+    from .files import WRITTEN_BY
+
+    return f"<meta name='generator' content='{WRITTEN_BY} {__version__}'>"
+
+
 def html_report(results: list[dict], report: dict) -> str:
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>kirikomi validation</title><style>",
+    parts = ["<!doctype html><html><head><meta charset='utf-8'>", generator_meta(),
+             "<title>kirikomi validation</title><style>",
              "body{font-family:sans-serif;margin:1.5em;background:#fafafa}table{border-collapse:collapse}",
              "td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px}th{background:#eee}",
              ".error{color:#b00}.warning{color:#a60}.info{color:#666}.passed{color:#070}.failed{color:#b00}",

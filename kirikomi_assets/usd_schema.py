@@ -189,24 +189,41 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
 LAYER_DOCUMENTATION = "Kirikomi hair highlight setup, written by kirikomi_assets."
 
 
-def check_replaceable_layer(path: str | os.PathLike) -> None:
-    """Refuse to overwrite an existing file unless it is a layer :func:`write_parameter_layer` wrote."""
+def _layer_is_ours(path: str | os.PathLike, setup_only: bool = False) -> bool:
+    """A USD file :func:`write_parameter_layer` wrote (its documentation, or a prim with the schema applied), or
+    (unless ``setup_only``) any USD file kirikomi wrote (its documentation says "written by kirikomi_assets")."""
     from pxr import Sdf, Tf
 
+    from .files import WRITTEN_BY
+
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    except Tf.ErrorException:
+        return False
+    if layer is None:
+        return False
+    documentation = layer.documentation
+    if documentation == LAYER_DOCUMENTATION or (not setup_only and f"written by {WRITTEN_BY}" in documentation):
+        return True
+    return any(HIGHLIGHT_API in spec.GetInfo("apiSchemas").GetAddedOrExplicitItems() for spec in layer.rootPrims
+               if spec.HasInfo("apiSchemas"))
+
+
+def is_kirikomi_usd(path: str | os.PathLike) -> bool:
+    """Whether the USD file ``path`` was written by kirikomi (a setup layer, converted geometry, the demo), so a
+    re-run may replace it (:func:`kirikomi_assets.files.written_by_kirikomi`)."""
+    return _layer_is_ours(path)
+
+
+def check_replaceable_layer(path: str | os.PathLike) -> None:
+    """Refuse to overwrite an existing file unless it is a layer :func:`write_parameter_layer` wrote."""
     path = Path(path)
     if not path.exists():
         return
     from .io.resources import read_head
 
     read_head(path, 1, f"-o '{path}'")  # a regular file, not a FIFO or device
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(str(path))
-    except Tf.ErrorException:
-        layer = None
-    ours = layer is not None and (layer.documentation == LAYER_DOCUMENTATION or any(
-        HIGHLIGHT_API in spec.GetInfo("apiSchemas").GetAddedOrExplicitItems() for spec in layer.rootPrims
-        if spec.HasInfo("apiSchemas")))
-    if not ours:
+    if not _layer_is_ours(path, setup_only=True):
         raise InputError(f"-o '{path}' exists and was not written by kirikomi (not a kirikomi setup layer); "
                          f"inputs and other files are never replaced: write the layer elsewhere")
 

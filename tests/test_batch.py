@@ -286,6 +286,7 @@ def test_cli_batch_exit_codes_and_findings_from_a_manifest(client, tmp_path):
     args = ["batch", str(manifest), "-o", str(out), "--scheduler", address, "--steps", "validate",
             "--validate-size", "48", "--validate-sweep", "yaw=0", *CLI_SMALL]
     assert main(args) == 1  # width 0: the band is not visible
+    assert (out / ".kirikomi-batch.json").is_file()  # what lets the next batch write into OUT again
     report = json.loads((out / "batch.json").read_text())
     jsonschema.validate(report, SCHEMA)
     by_name = {e["name"]: e for e in report["assets"]}

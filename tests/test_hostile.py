@@ -548,6 +548,136 @@ def test_bad_output_paths_are_refused(tmp_path, command, monkeypatch):
         refused(code, err, "working in")
 
 
+def _no_cluster(monkeypatch) -> None:
+    """A refused batch must refuse before any Dask cluster starts."""
+    import kirikomi_assets.batch.runner as runner
+
+    def start_client(*_a, **_k):
+        raise AssertionError("a cluster was started for a batch that should have been refused")
+
+    monkeypatch.setattr(runner, "start_client", start_client)
+
+
+@pytest.mark.parametrize("plan", [False, True], ids=["run", "plan"])
+def test_batch_out_must_be_a_folder_a_batch_owns(tmp_path, monkeypatch, plan):
+    _no_cluster(monkeypatch)
+    (tmp_path / "file.txt").write_text("user data")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("user data")
+    (tmp_path / "mine2").mkdir()
+    (tmp_path / "mine2" / "batch.json").write_text('{"mine":1}')
+    assert cli("process", DEMO, "-o", tmp_path / "single", *SMALL)[0] == 0  # a process OUT is not a batch's
+    monkeypatch.chdir(tmp_path)
+    extra = ("--plan", tmp_path / "plan.json") if plan else ()
+    before = snapshot(tmp_path)
+    for out, needle in (("", "names no folder"), (".", "working in"), ("file.txt", "is a file"),
+                        ("file.txt/sub", "file.txt"), ("mine", "kirikomi did not write"),
+                        ("mine2", "kirikomi did not write"), ("single", "single kirikomi command")):
+        code, _, err = cli("batch", DEMO, "-o", out, *extra, *SMALL)
+        refused(code, err, needle)
+        assert snapshot(tmp_path) == before, out
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    monkeypatch.chdir(empty)
+    for out in (".", "..", str(tmp_path)):  # the working folder, even empty, and the folders holding it
+        code, _, err = cli("batch", DEMO, "-o", out, *extra, *SMALL)
+        refused(code, err, "working in")
+    assert list(empty.iterdir()) == []
+
+
+def test_a_batch_out_is_marked_and_only_a_batch_writes_into_it(tmp_path, monkeypatch):
+    _no_cluster(monkeypatch)
+    out, plan = tmp_path / "out", tmp_path / "plan.json"
+    (tmp_path / "fresh").mkdir()
+    for target in (out, tmp_path / "fresh"):  # a new folder and an empty one are taken, and marked
+        assert cli("batch", DEMO, "-o", target, "--plan", plan, *SMALL)[0] == 0
+        assert json.loads((target / ".kirikomi-batch.json").read_text())["kind"] == "batch"
+    assert cli("batch", DEMO, "-o", out, "--plan", plan, *SMALL)[0] == 0  # again: its own OUT, its own plan
+    before = snapshot(tmp_path)
+    code, _, err = cli("process", DEMO, "-o", out, *SMALL)  # a single command would replace it whole
+    refused(code, err, "batch")
+    assert snapshot(tmp_path) == before
+    # batch-unit writes only into the marked OUT its plan names
+    doc = json.loads(plan.read_text())
+    tampered = tmp_path / "tampered.json"
+    for edit, needle in ((lambda d: d.update(out=str(tmp_path / "mine")), "kirikomi batch --plan created"),
+                         (lambda d: d["tasks"][0]["unit"].update(out=str(tmp_path / "mine")), "not the plan's out")):
+        d = json.loads(json.dumps(doc))
+        edit(d)
+        tampered.write_text(json.dumps(d))
+        before = snapshot(tmp_path)
+        code, _, err = cli("batch-unit", tampered, d["tasks"][0]["id"])
+        refused(code, err, needle)
+        assert snapshot(tmp_path) == before
+
+
+def test_single_output_files_kirikomi_did_not_write_are_refused_and_its_own_replaced(tmp_path):
+    user = {"mine.glb": b"glTF my own model", "mine.usda": b"#usda 1.0\n", "mine.json": b'{"mine": 1}\n',
+            "mine.html": b"<!doctype html><html><body>my notes</body></html>\n", "mine.png": png_bytes()}
+    for name, data in user.items():
+        (tmp_path / name).write_bytes(data)
+    layer = tmp_path / "k.usda"
+    assert cli("attach", DEMO, "-o", layer, "--mask-size", "32")[0] == 0
+    commands = [("demo", "-o", "mine.glb"), ("demo", "-o", "mine.usda"),
+                ("validate", layer, "--json", "mine.json", "--size", "16", "--sweep", "yaw=0"),
+                ("validate", layer, "--html", "mine.html", "--size", "16", "--sweep", "yaw=0"),
+                ("batch", DEMO, "-o", "bout", "--plan", "mine.json", *SMALL),
+                ("bench", "startup", "--json", "mine.json"), ("bench", "accuracy", "--plot", "mine.png")]
+    before = snapshot(tmp_path)
+    for command in commands:
+        command = [tmp_path / c if str(c).startswith("mine") else c for c in command]
+        code, _, err = cli(*command)
+        refused(code, err, "mine.", "not written by kirikomi")
+        assert snapshot(tmp_path) == before, command
+    # what kirikomi wrote there before is replaced by the same command again
+    for command in [("demo", "-o", "d.glb", "--faces", "2000"), ("demo", "-o", "d.usdc", "--faces", "2000"),
+                    ("validate", layer, "--json", "r.json", "--html", "r.html", "--size", "16", "--sweep", "yaw=0"),
+                    ("batch", DEMO, "-o", "bout", "--plan", "plan.json", *SMALL)]:
+        command = [tmp_path / c if str(c)[:2] in ("d.", "r.", "pl", "bo") else c for c in command]
+        for _ in range(2):
+            code, _, err = cli(*command)
+            assert code in (0, 1), err  # validate: 1 is findings, the report written all the same
+
+
+def test_attach_leaves_a_users_file_where_its_mask_would_go(tmp_path):
+    ours = tmp_path / "ours"
+    assert cli("attach", DEMO, "-o", ours / "k.usda", "--mask-size", "32")[0] == 0
+    mask = next((ours / "masks").iterdir()).relative_to(ours)
+    shared = tmp_path / "shared"
+    (shared / mask).parent.mkdir(parents=True)
+    (shared / mask).write_bytes(png_bytes())  # the user's own picture of that name
+    before = snapshot(tmp_path)
+    code, _, err = cli("attach", DEMO, "-o", shared / "k.usda", "--mask-size", "32")
+    refused(code, err, mask.name, "not written by kirikomi")
+    assert snapshot(tmp_path) == before
+
+
+def test_what_kirikomi_writes_carries_its_mark_and_other_files_do_not(tmp_path):
+    from kirikomi_assets.bench import write_accuracy_plot
+    from kirikomi_assets.files import written_by_kirikomi
+
+    rows = [{"band_edge": e, "ms_per_view": t, "mean_edge_error": 0.1 / t, "rays_per_pixel": 1}
+            for e in ("hard", "analytic") for t in (1.0, 2.0)]
+    write_accuracy_plot(rows, str(tmp_path / "plot.png"))
+    assert cli("process", DEMO, "-o", tmp_path / "out", *SMALL)[0] == 0
+    # every kind of file a user may name as an output (summary.json only ever sits in an OUT its manifest marks)
+    ours = [tmp_path / "plot.png", *(p for p in (tmp_path / "out").rglob("*") if p.is_file()
+                                     and p.name != "summary.json")]
+    assert {p.suffix for p in ours} >= {".png", ".usda", ".usdc", ".json", ".glb"}
+    for path in ours:
+        assert written_by_kirikomi(path), path
+    (tmp_path / "user.gltf").write_text(json.dumps({"asset": {"version": "2.0", "generator": "Blender"}}))
+    (tmp_path / "user.png").write_bytes(png_bytes())
+    (tmp_path / "user.json").write_text('{"tool": "my tool", "note": "kirikomi_assets"}')
+    (tmp_path / "user.html").write_text("<html><head><meta name='generator' content='vim'>kirikomi_assets</head>")
+    (tmp_path / "user.usda").write_text('#usda 1.0\n(\n    doc = "my layer"\n)\ndef Xform "A" {}\n')
+    (tmp_path / "empty.json").write_text("")
+    os.mkfifo(tmp_path / "fifo.json")
+    for path in sorted(tmp_path.glob("user.*")) + [tmp_path / "empty.json", tmp_path / "fifo.json",
+                                                   tmp_path / "missing.json", DEMO.parent / "bad" / "truncated.glb"]:
+        assert not written_by_kirikomi(path), path
+
+
 # ---------------------------------------------------------------------------------------------------
 # Outputs: one atomic commit, no stale files, no staging left, a lock against a second writer
 # ---------------------------------------------------------------------------------------------------

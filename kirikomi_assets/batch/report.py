@@ -49,11 +49,11 @@ def _thumbnail(path: Path) -> str:
 
 def batch_html(report: dict, out: Path) -> str:
     """The page for ``report`` (``batch.json``), reading contact sheets from ``out/<name>/``."""
-    from ..report import json_script
+    from ..report import generator_meta, json_script
 
     s = report["summary"]
     esc = html.escape
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>kirikomi batch</title>",
+    parts = ["<!doctype html><html><head><meta charset='utf-8'>", generator_meta(), "<title>kirikomi batch</title>",
              f"<style>{_STYLE}</style></head><body><h1>kirikomi batch</h1>",
              f"<p>{s['assets']} assets: {s['ok']} ok, {s['cached']} cached, {s['findings']} with findings, "
              f"{s['error']} errors; {s['units_run']} of {s['units']} units run in {report['seconds']:.1f} s on "

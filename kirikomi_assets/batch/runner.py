@@ -232,6 +232,18 @@ def _remove_stale_staging(out: Path, names: list[str]) -> None:
             shutil.rmtree(stale, ignore_errors=True)
 
 
+def _make_store(out: Path) -> None:
+    """Mark OUT as a batch's (:func:`kirikomi_assets.files.mark_batch_dir`, first, so that a batch killed at
+    any point leaves a folder the next batch recognises) and create its store."""
+    from ..files import mark_batch_dir
+
+    try:
+        mark_batch_dir(out)
+        (out / STORE).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write the batch here ({exc.strerror})") from exc
+
+
 @contextlib.contextmanager
 def batch_lock(out: Path) -> Iterator[None]:
     """Hold ``OUT/.batch/lock`` while a batch drives OUT: a second batch into the same OUT (two check-in
@@ -328,11 +340,13 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
     Raises:
         KirikomiError: the batch cannot start (no assets, bad options, OUT not writable, no scheduler).
     """
+    from ..files import check_batch_dir
+
     settings = settings or BatchSettings()
     options = options or BatchOptions()
     t0 = time.perf_counter()
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    out = Path(os.path.abspath(out))
+    out = Path(os.path.abspath(check_batch_dir(out)))  # before anything is read, written or started
     inputs = collect_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")
@@ -340,10 +354,7 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
         from ..validate import check_options
 
         check_options(settings.validation.options())
-    try:
-        (out / STORE).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot write the batch here ({exc.strerror})") from exc
+    _make_store(out)
     with batch_lock(out):
         return _run_locked(inputs, out, settings, options, client, events, t0, started)
 
@@ -451,15 +462,15 @@ def write_plan(paths: list[str], out: str | os.PathLike, plan_path: str | os.Pat
     writes ``batch.json`` and ``batch.html``. Units that are already done find their outputs and return
     at once. Returns the plan (also written to ``plan_path``).
     """
-    from ..files import write_text_atomic
+    from ..files import check_batch_dir, check_output_file, write_text_atomic
 
     settings = settings or BatchSettings()
-    out = Path(os.path.abspath(out))
-    plan_file = Path(os.path.abspath(plan_path))
+    out = Path(os.path.abspath(check_batch_dir(out)))
     inputs = collect_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")
-    (out / STORE).mkdir(parents=True, exist_ok=True)
+    plan_file = Path(os.path.abspath(check_output_file(plan_path, [i.asset for i in inputs], what="--plan")))
+    _make_store(out)
     cache = DigestCache(out / STORE / "digests.json")
     graph = plan_units(inputs, settings, out, cache)
     cache.save()
@@ -488,6 +499,7 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         raise InputError(f"{plan_path}: no unit '{unit_id}' (units are listed under 'tasks')")
     out = Path(plan["out"])
     units = [t["unit"] for t in plan["tasks"] if "unit" in t]
+    _check_plan_out(plan_path, out, units)
     if unit_id == "report":
         records = {}
         for u in units:
@@ -511,6 +523,19 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         deps.append(rec)
     execute(unit, settings, *deps)
     return 0
+
+
+def _check_plan_out(plan_path, out: Path, units: list[dict]) -> None:
+    """A plan's units write only into the batch OUT that ``kirikomi batch --plan`` created and marked."""
+    from ..files import BATCH_MARKER
+
+    if not out.is_absolute() or not (out / BATCH_MARKER).is_file():
+        raise InputError(f"{plan_path}: its out '{out}' is not a folder kirikomi batch --plan created (no "
+                         f"{BATCH_MARKER} there); write the plan again with kirikomi batch --plan")
+    for u in units:
+        if not isinstance(u, dict) or u.get("out") != str(out):
+            raise InputError(f"{plan_path}: unit {u.get('id') if isinstance(u, dict) else u!r} writes to "
+                             f"{u.get('out') if isinstance(u, dict) else '?'!r}, not the plan's out '{out}'")
 
 
 def _load_record(out: Path, unit: dict) -> dict | None:

@@ -312,7 +312,7 @@ def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list
     final = Path(unit["out"]) / inp.name
     written: list[str] = []
     t = time.perf_counter()
-    with staged_directory(final) as stage:
+    with staged_directory(final, [inp.asset]) as stage:  # OUT/<name>/ holding its own asset is refused
         if prepare is not None:
             files = json.loads(json.dumps(prepare["files"]))
             for rel in [files["layer"], *files["masks"], *(files[k] for k in ("geometry", "gltf") if k in files)]:

@@ -551,6 +551,9 @@ def assign_usd_paths(character: Character, root: str = "/Character") -> None:
     character.usd_root = root
 
 
+#: the root layer documentation of :func:`write_usd_geometry`'s files: kirikomi's mark
+#: (:func:`kirikomi_assets.files.written_by_kirikomi`)
+GEOMETRY_DOCUMENTATION = "Character geometry, written by kirikomi_assets."
 #: where :func:`write_usd_geometry` puts base colour textures, relative to the geometry file
 TEXTURE_FOLDER = "textures"
 
@@ -559,11 +562,12 @@ def _write_texture(image: np.ndarray, path: Path) -> Path:
     """A base colour texture (H, W, 3) float32 linear RGB as an 8-bit sRGB PNG, atomically."""
     from PIL import Image
 
+    from ..files import png_mark
     from ..srgb import linear_to_srgb
 
     rgb8 = np.round(linear_to_srgb(np.asarray(image)[..., :3]) * 255.0).astype(np.uint8)
     with atomic_path(path) as tmp:
-        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", optimize=True)
+        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", optimize=True, pnginfo=png_mark())
     return path
 
 
@@ -662,5 +666,6 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
                 pv.Set(Vt.Vec2fArray.FromNumpy(st))
             if 0 <= part.material < len(usd_mats):
                 UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(usd_mats[part.material])
+        stage.GetRootLayer().documentation = GEOMETRY_DOCUMENTATION  # the mark that lets a re-run replace it
         stage.GetRootLayer().Export(str(tmp))
     return path

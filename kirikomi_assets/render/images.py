@@ -9,7 +9,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from ..errors import DependencyError, InputError
-from ..files import atomic_path
+from ..files import atomic_path, png_mark
 from ..srgb import linear_to_srgb, srgb_to_linear  # the one definition; importable from here too
 
 
@@ -71,7 +71,7 @@ def write_png(path: str | os.PathLike, color: np.ndarray) -> Path:
     else:
         img = Image.fromarray(to_rgb8(color), mode="RGB")
     with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG", compress_level=1)  # previews: speed over a few % of size
+        img.save(tmp, format="PNG", compress_level=1, pnginfo=png_mark())  # previews: speed over a few % of size
     return Path(path)
 
 
@@ -188,5 +188,6 @@ def contact_sheet(images: list[tuple[str, np.ndarray]], columns: int | None = No
 
 def write_rgb8_png(path: str | os.PathLike, rgb8: np.ndarray) -> Path:
     with atomic_path(path) as tmp:
-        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", compress_level=1)  # contact sheets: speed
+        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", compress_level=1,  # contact sheets: speed
+                                               pnginfo=png_mark())
     return Path(path)

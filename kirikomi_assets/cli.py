@@ -393,17 +393,18 @@ def cmd_validate(args) -> int:
     options = ValidateOptions(sweep=sweep, rules=rules, size=args.size, overrides=overrides, config=config,
                               keep_images=bool(args.html), backend=args.backend)
     from .files import check_output_file
-    from .validate import expand_paths
+    from .validate import walk_paths
 
-    inputs = [*expand_paths(args.paths), args.params, args.config]
+    files, skipped = walk_paths(args.paths)
+    inputs = [*files, *(s["path"] for s in skipped), args.params, args.config]
     for report_file in (args.json, args.html):
         if report_file is not None:
             check_output_file(report_file, inputs, what="report")
-    results = validate_paths(args.paths, options, jobs=args.jobs, progress=_Progress(args.quiet))
-    report = report_json(results)
+    results = validate_paths(files, options, jobs=args.jobs, progress=_Progress(args.quiet))
+    report = report_json(results, skipped)
     # the report is always written (CI reads it), also when nothing could be checked
     if args.json:
-        write_json_report(args.json, results)
+        write_json_report(args.json, results, skipped)
     if args.html:
         from .report import write_html_report
 
@@ -419,10 +420,12 @@ def cmd_validate(args) -> int:
             if f["severity"] != "info" or args.verbose:
                 views = f" [{', '.join(f['views'])}]" if f["views"] else ""
                 print(f"    {f['severity']:<7} {f['rule']}: {f['message']}{views}")
+    for item in skipped:
+        print(f"{'skipped':<9} {item['path']}  ({item['reason']})")
     s = report["summary"]
-    if len(results) > 1:
+    if len(results) > 1 or skipped:
         print(f"{s['assets']} assets: {s['passed']} passed, {s['warnings']} with warnings, {s['failed']} failed, "
-              f"{s['errors']} could not be checked")
+              f"{s['errors']} could not be checked" + (f"; {s['skipped']} skipped" if skipped else ""))
     return exit_code(results, args.strict)
 
 
@@ -461,6 +464,8 @@ class _BatchProgress:
                     f"{event['assets_done']}/{event['assets_total']} assets  {rate:.2f} assets/s  "
                     f"{int(left) // 60}:{int(left) % 60:02d} left ")
             print(line, end="\n" if done == total else "", file=self.stream, flush=True)
+        elif kind == "skipped":
+            print(f"[batch] skipped {event['path']}: {event['reason']}", file=self.stream, flush=True)
         elif kind == "asset" and not self.tty:
             why = f"  {event['message']}" if event["message"] else ""
             print(f"[batch] {event['name']}: {event['status']}{why}", file=self.stream, flush=True)

@@ -98,6 +98,58 @@ def is_kirikomi_layer(path: str | os.PathLike) -> bool:
     return kirikomi_layer_stage(path) is not None
 
 
+def _composes_anything(path: str) -> bool:
+    """Whether a USD file's own root layer names any sublayer, reference or payload (no stage is composed:
+    a file that names nothing cannot be a layer over other files)."""
+    from pxr import Sdf, Tf
+
+    try:
+        layer = Sdf.Layer.FindOrOpen(path)
+    except Tf.ErrorException:
+        return False
+    return layer is not None and bool(layer.GetCompositionAssetDependencies())
+
+
+def composed_by_layers(files: list[str]) -> dict[str, str]:
+    """Of ``files``, each one that a kirikomi layer among them composes -> that layer (as given in ``files``).
+
+    What a layer composes is every layer its stage uses (sublayers, references and payloads, recursively: the
+    converted geometry ``process`` writes beside it, a bake layer's base layer and that one's geometry). Those
+    files are parts of the layer's stage, not assets of their own: read alone, bare geometry would be fitted
+    afresh, and a VRM's hair known only by its skin weights would not be found. Files are matched by their real
+    paths. A file that cannot be read is no layer here; checking it on its own reports why. Composition cannot
+    be cyclic on a stage that opens, so a layer that no other layer composes always remains; a file composed by
+    several layers is attributed to one that no other layer composes (a bake layer over its base's geometry).
+    """
+    from .errors import KirikomiError
+    from .io import identify
+
+    composers: dict[str, list[str]] = {}  # real path -> the layers among files composing it
+    for f in files:
+        try:
+            # identify first: it refuses a FIFO or a device before USD opens anything
+            if identify(f) != "usd" or not _composes_anything(f):
+                continue
+            stage = kirikomi_layer_stage(f)
+        except KirikomiError:
+            continue
+        if stage is None:
+            continue
+        root = os.path.realpath(f)
+        for layer in stage.GetUsedLayers():
+            if layer.anonymous or not layer.realPath:
+                continue
+            real = os.path.realpath(layer.realPath.split("[", 1)[0])  # a .usdz's inner layer: the package
+            if real != root and f not in composers.setdefault(real, []):
+                composers[real].append(f)
+    out = {}
+    for f in files:
+        layers = composers.get(os.path.realpath(f))
+        if layers:
+            out[f] = next((c for c in layers if os.path.realpath(c) not in composers), layers[0])
+    return out
+
+
 def run_inputs(asset: str | os.PathLike | None, mask_options: MaskOptions | None = None,
                extra: tuple[str | os.PathLike | None, ...] = ()) -> list[str]:
     """Every file a run reads: the asset and what it names, a painted mask, option files (``extra``).

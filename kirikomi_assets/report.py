@@ -104,6 +104,10 @@ def html_report(results: list[dict], report: dict) -> str:
         parts.append(f"<tr><td><a href='#a{results.index(r)}'>{html.escape(r['path'])}</a></td>"
                      f"<td class='{r['status']}'>{r['status']}</td><td>{n_err}</td><td>{n_warn}</td></tr>")
     parts.append("</table>")
+    if report.get("skipped"):
+        parts.append("<p>Not checked on their own (parts of a kirikomi layer's stage):</p><ul>")
+        parts += [f"<li>{html.escape(item['path'])}: {html.escape(item['reason'])}</li>" for item in report["skipped"]]
+        parts.append("</ul>")
     for k, r in enumerate(results):
         parts.append(f"<h2 id='a{k}'>{html.escape(r['path'])} — <span class='{r['status']}'>{r['status']}</span></h2>")
         if r["status"] == "error":

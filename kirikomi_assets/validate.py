@@ -373,20 +373,44 @@ def _error_result(path: str, message: str) -> dict:
     return {"path": path, "status": "error", "findings": [], "views": [], "error": message}
 
 
-def expand_paths(paths: list[str]) -> list[str]:
-    """Files as given; directories expanded (recursively) to the files a registered loader reads, sorted."""
+def walk_paths(paths: list[str]) -> tuple[list[str], list[dict]]:
+    """PATHs -> (the files to check, the files found in folders and not checked on their own).
+
+    Files named are checked as given. Folders are expanded recursively to every file a registered loader reads,
+    sorted, except the files a kirikomi layer among the PATHs composes
+    (:func:`~kirikomi_assets.pipeline.composed_by_layers`: the layer's converted geometry, a bake layer's base):
+    those are checked as parts of that layer's stage. Each skipped file is ``{"path", "composed_by", "reason"}``.
+    """
     from .io import asset_suffixes
 
     suffixes = asset_suffixes()
-    out = []
+    found: list[tuple[str, bool]] = []  # (file, found in a folder)
     for p in paths:
         path = Path(p)
         if path.is_dir():
             # everything named like an asset that is not a folder: a FIFO or a dangling link gets its own error
-            out += sorted(str(f) for f in path.rglob("*") if f.suffix.lower() in suffixes and not f.is_dir())
+            found += sorted((str(f), True) for f in path.rglob("*") if f.suffix.lower() in suffixes and not f.is_dir())
         else:
-            out.append(str(path))
-    return out
+            found.append((str(path), False))
+    composed: dict[str, str] = {}
+    if any(walked for _, walked in found):
+        from .pipeline import composed_by_layers
+
+        composed = composed_by_layers([f for f, _ in found])
+    files, skipped = [], []
+    for f, walked in found:
+        if walked and f in composed:
+            skipped.append({"path": f, "composed_by": composed[f],
+                            "reason": f"composed by the kirikomi layer {composed[f]}, checked as part of its stage"})
+        else:
+            files.append(f)
+    return files, skipped
+
+
+def expand_paths(paths: list[str]) -> list[str]:
+    """The files :func:`walk_paths` checks: files as given, folders expanded (without the files their kirikomi
+    layers compose)."""
+    return walk_paths(paths)[0]
 
 
 def _worker(args):
@@ -452,19 +476,22 @@ def exit_code(results: list[dict], strict: bool) -> int:
     return 0
 
 
-def report_json(results: list[dict]) -> dict:
+def report_json(results: list[dict], skipped: list[dict] | None = None) -> dict:
+    """The JSON report (``schemas/kirikomi_validation.schema.json``); ``skipped``: the files a folder held that
+    were not checked on their own (:func:`walk_paths`)."""
     from . import __version__
 
     assets = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
     counts = {s: sum(1 for r in results for f in r["findings"] if f["severity"] == s) for s in SEVERITIES}
-    return {"version": 1, "tool": f"kirikomi_assets {__version__}", "assets": assets,
+    return {"version": 1, "tool": f"kirikomi_assets {__version__}", "assets": assets, "skipped": list(skipped or []),
             "summary": {"assets": len(results), "passed": sum(r["status"] == "passed" for r in results),
                         "warnings": sum(r["status"] == "warnings" for r in results),
                         "failed": sum(r["status"] == "failed" for r in results),
-                        "errors": sum(r["status"] == "error" for r in results), "findings": counts}}
+                        "errors": sum(r["status"] == "error" for r in results), "skipped": len(skipped or []),
+                        "findings": counts}}
 
 
-def write_json_report(path: str, results: list[dict]) -> None:
+def write_json_report(path: str, results: list[dict], skipped: list[dict] | None = None) -> None:
     from .files import write_text_atomic
 
-    write_text_atomic(path, json.dumps(report_json(results), indent=2) + "\n")
+    write_text_atomic(path, json.dumps(report_json(results, skipped), indent=2) + "\n")

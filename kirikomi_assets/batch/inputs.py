@@ -4,6 +4,7 @@
 |---|---|
 | :class:`BatchInput` | one asset of a batch: its path, output folder name, per-asset overrides |
 | :func:`collect_inputs` | PATHs -> inputs (folders searched recursively, manifests read), names made unique |
+| :func:`find_inputs` | the same, with the files found in folders that a kirikomi layer among them composes |
 | :func:`read_manifest` | a JSON or CSV manifest -> inputs |
 
 Decisions:
@@ -12,7 +13,9 @@ Decisions:
   "no such file", as ``kirikomi process`` would); a ``.json`` or ``.csv`` is a manifest; a folder is
   searched recursively for every suffix a loader reads (:func:`kirikomi_assets.io.asset_suffixes`),
   skipping hidden folders and the batch's own OUT, so a batch writing inside its input folder does not
-  pick up its outputs on the next run.
+  pick up its outputs on the next run. A file a kirikomi layer among the inputs composes (its converted
+  ``geometry.usdc``, a bake layer's base) is part of that layer's stage, not an asset: it is skipped, as
+  ``kirikomi validate`` skips it.
 * Output names are the asset's file stem. Where two assets share one (case-insensitively), each takes
   its parent folder's name in front (``v1_hero``, ``v2_hero``); where that is still not unique, a short hash
   of the path and its overrides follows. A name depends only on the set of inputs, not their order, so a
@@ -219,20 +222,32 @@ def unique_names(items: list[BatchInput]) -> list[BatchInput]:
 
 
 def collect_inputs(paths: list[str], exclude: str | os.PathLike | None = None) -> list[BatchInput]:
-    """PATHs (assets, folders, JSON/CSV manifests) -> the batch's inputs, duplicates dropped, names unique.
+    """PATHs (assets, folders, JSON/CSV manifests) -> the batch's inputs, duplicates dropped, names unique
+    (:func:`find_inputs` without the list of files skipped)."""
+    return find_inputs(paths, exclude)[0]
 
-    ``exclude`` (the batch's OUT) is never searched. Raises :class:`KirikomiError` for a PATH that is
-    neither (an unreadable manifest, a file of an unknown suffix): the batch cannot start.
+
+def find_inputs(paths: list[str], exclude: str | os.PathLike | None = None) -> tuple[list[BatchInput], list[dict]]:
+    """PATHs (assets, folders, JSON/CSV manifests) -> (the batch's inputs, duplicates dropped, names unique;
+    the files found in folders that are not inputs of their own).
+
+    ``exclude`` (the batch's OUT) is never searched. A file found in a folder that a kirikomi layer among the
+    inputs composes (its converted geometry, a bake layer's base) is part of that layer's stage, skipped as
+    ``kirikomi validate`` skips it (:func:`kirikomi_assets.validate.walk_paths`); each skipped file is
+    ``{"path", "composed_by", "reason"}``. Raises :class:`KirikomiError` for a PATH that is neither (an
+    unreadable manifest, a file of an unknown suffix): the batch cannot start.
     """
     from ..io import asset_suffixes
 
     suffixes = asset_suffixes()
     skip = Path(exclude) if exclude is not None else None
     items: list[BatchInput] = []
+    walked: set[int] = set()  # indices of the items found in folders
     for given in paths:
         path = Path(given)
         if path.is_dir():
             found = _search(path, suffixes, skip)
+            walked.update(range(len(items), len(items) + len(found)))
             items += [BatchInput(asset=os.path.abspath(f), name="", given=str(f)) for f in found]
         elif path.suffix.lower() in suffixes:
             items.append(BatchInput(asset=os.path.abspath(path), name="", given=given))
@@ -244,8 +259,23 @@ def collect_inputs(paths: list[str], exclude: str | os.PathLike | None = None) -
             raise InputError(f"{path}: no such file or folder")
         else:
             raise InputError(f"{path}: not an asset ({', '.join(suffixes)}), a folder or a manifest (.json, .csv)")
+    skipped: list[dict] = []
+    if walked:
+        from ..pipeline import composed_by_layers
+
+        composed = composed_by_layers(list(dict.fromkeys(it.asset for it in items)))
+        given = {it.asset: it.given for it in reversed(items)}  # a layer as the user gave or found it
+        kept = []
+        for k, it in enumerate(items):
+            if k in walked and it.asset in composed:
+                layer = given[composed[it.asset]]
+                skipped.append({"path": it.given, "composed_by": layer,
+                                "reason": f"composed by the kirikomi layer {layer}, run as part of its stage"})
+            else:
+                kept.append(it)
+        items = kept
     unique: dict[str, BatchInput] = {}
     for it in items:
         key = json.dumps([it.asset, it.name, it.overrides, it.fit], sort_keys=True)
         unique.setdefault(key, it)
-    return unique_names(list(unique.values()))
+    return unique_names(list(unique.values())), skipped

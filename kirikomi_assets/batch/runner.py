@@ -45,7 +45,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import DependencyError, InputError, KirikomiError, ParameterError
-from .inputs import BatchInput, collect_inputs
+from .inputs import BatchInput, collect_inputs, find_inputs
 from .settings import BatchSettings, DigestCache, unit_keys
 from .units import STORE, cached_record, execute, record_path, store_dir
 
@@ -323,7 +323,8 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
     ``client``: an existing :class:`distributed.Client` to run on (its cluster is left running); otherwise
     one is started as ``options`` say, and closed at the end. ``events`` receives dicts: ``start`` (units,
     cached, scheduler, dashboard, note), ``unit`` (done, total, assets_done, assets_total, elapsed, unit,
-    status) and ``asset`` (name, status, message).
+    status), ``asset`` (name, status, message) and, before them, ``skipped`` (path, composed_by, reason: a file
+    found in a folder that is part of a kirikomi layer's stage, see :func:`~kirikomi_assets.batch.inputs.find_inputs`).
 
     Raises:
         KirikomiError: the batch cannot start (no assets, bad options, OUT not writable, no scheduler).
@@ -333,9 +334,11 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
     t0 = time.perf_counter()
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     out = Path(os.path.abspath(out))
-    inputs = collect_inputs(paths, exclude=out)
+    inputs, skipped = find_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")
+    for item in skipped:  # parts of a layer's stage found in a folder: said, not run (as kirikomi validate says it)
+        events({"kind": "skipped", **item})
     if "validate" in settings.steps:
         from ..validate import check_options
 

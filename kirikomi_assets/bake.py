@@ -430,7 +430,7 @@ def bake_to_dir(character, setup: HighlightSetup, views: list[BakedView], size: 
              "views": [{"name": v.name, "yaw": v.yaw, "pitch": v.pitch, "distance": v.distance, "fov_y": v.fov_y}
                        for v in views],
              "lookup": "blend the k nearest views on the view sphere with weights 1/(angle + 1e-6), normalised",
-             "textures": textures, "baked_now": baked_count}
+             "parameters": setup.params.to_dict(), "textures": textures, "baked_now": baked_count}
     write_text_atomic(out_dir / "bake" / "index.json", json.dumps(index, indent=2) + "\n")
     progress(f"baked {baked_count} textures ({len(textures) - baked_count} unchanged)", len(jobs), len(jobs))
     return index
@@ -481,15 +481,75 @@ def blend_baked(textures: list[np.ndarray], weights: list[tuple[int, float]]) ->
     return np.concatenate([rgb, alpha[..., None]], axis=-1).astype(np.float32)
 
 
+def read_bake_view_sets(stage, setup: HighlightSetup) -> None:
+    """Give each hair target of ``setup`` the view set a bake layer on ``stage`` authors on its prim
+    (``kirikomi:bake:textures``, ``:views``, ``:distance``, ``:fov``), as ``HairTarget.bake_views`` and
+    ``bake_textures`` (RGBA (H, W, 4) float32, linear, straight alpha); targets without one are left alone.
+
+    Raises:
+        InputError: a texture is missing or outside the stage's folders, or the views do not match the textures.
+    """
+    import dataclasses
+
+    from .errors import InputError
+    from .io.usd import checked_asset_file, stage_roots
+    from .usd_schema import NS
+
+    roots = None
+    source = stage.GetRootLayer().identifier
+    for k, target in enumerate(setup.hair):
+        prim = stage.GetPrimAtPath(target.usd_path) if target.usd_path else None
+        files = prim.GetAttribute(NS + "bake:textures").Get() if prim and prim.HasAttribute(NS + "bake:textures") \
+            else None
+        if not files:
+            continue
+        where = f"{source}: prim {target.usd_path}"
+        views = prim.GetAttribute(NS + "bake:views").Get() if prim.HasAttribute(NS + "bake:views") else None
+        distance = prim.GetAttribute(NS + "bake:distance").Get() if prim.HasAttribute(NS + "bake:distance") else None
+        fov = prim.GetAttribute(NS + "bake:fov").Get() if prim.HasAttribute(NS + "bake:fov") else None
+        if views is None or len(views) != len(files) or distance is None or fov is None:
+            raise InputError(f"{where}: {NS}bake:textures lists {len(files)} textures, but {NS}bake:views "
+                             f"{'is missing' if views is None else f'lists {len(views)} views'} (or "
+                             f"{NS}bake:distance/fov are missing); bake it again")
+        roots = roots if roots is not None else stage_roots(stage)  # read only inside the stage's folders
+        textures = []
+        for asset in files:
+            if not asset.resolvedPath:
+                raise InputError(f"{where}: baked texture '{asset.path}' cannot be found")
+            textures.append(read_rgba_png(checked_asset_file(asset, roots, f"{where}: baked texture")))
+        baked_views = tuple(BakedView(f"view{j}", float(v[0]), float(v[1]), float(distance), float(fov))
+                            for j, v in enumerate(views))
+        setup.hair[k] = dataclasses.replace(target, bake_views=baked_views, bake_textures=tuple(textures))
+
+
+def baked_for_camera(setup: HighlightSetup, camera: Camera, k: int = 3) -> HighlightSetup:
+    """The setup to render ``camera`` with when the ``baked`` effect is on: each hair target without its own
+    ``baked`` texture but with a bake view set takes, as ``baked``, the blend of its ``k`` nearest baked views
+    (:func:`lookup_weights`, :func:`blend_baked`) for the camera's direction in the head frame. Otherwise
+    ``setup`` itself."""
+    import dataclasses
+
+    if "baked" not in setup.params.effects or not any(t.bake_views and t.baked is None for t in setup.hair):
+        return setup
+    direction = head_direction(setup.frame, setup.sphere, camera.eye)
+    hair = [dataclasses.replace(t, baked=blend_baked(list(t.bake_textures), lookup_weights(list(t.bake_views),
+                                                                                            direction, k)))
+            if t.bake_views and t.baked is None else t for t in setup.hair]
+    return HighlightSetup(sphere=setup.sphere, frame=setup.frame, params=setup.params, world_up=setup.world_up,
+                          hair=hair, head_parts=setup.head_parts, auto_color=setup.auto_color)
+
+
 def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
-    """A small USD layer that sublayers ``base_layer`` and adds the bake attributes to each hair prim."""
+    """A small USD layer that sublayers ``base_layer``, authors the band parameters the textures were baked with
+    on an ``over`` of its highlight prim (they compose over the base layer's: a bake with ``--set color=...``
+    previews as baked) and adds the bake attributes to each hair prim."""
     import os
     from pathlib import Path
 
     from pxr import Gf, Sdf, Vt
 
     from .files import atomic_path
-    from .usd_schema import NS, register_schema
+    from .usd_schema import NS, author_parameters, highlight_prim_path, register_schema
 
     register_schema()
     path = Path(path)
@@ -502,6 +562,9 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
     # or tools read a Z-up centimetre character as Y-up metres
     for key, fallback in (("upAxis", "Z" if abs(setup.world_up[2]) > 0.5 else "Y"), ("metersPerUnit", 1.0)):
         layer.pseudoRoot.SetInfo(key, base.pseudoRoot.GetInfo(key) if base.pseudoRoot.HasInfo(key) else fallback)
+    highlight = Sdf.CreatePrimInLayer(layer, highlight_prim_path(base_layer))
+    highlight.specifier = Sdf.SpecifierOver
+    author_parameters(highlight, setup.params)
     views = index["views"]
     for target in setup.hair:
         prim_path = target.usd_path

@@ -238,6 +238,10 @@ def load_setup(asset: str | os.PathLike | None, params: HighlightParams | None,
         setup.auto_color = auto_band_color(character, setup.hair)[0]  # for --set color=auto on a layer
         if overrides:
             setup.params = HighlightParams.from_dict(overrides, base=setup.params)
+        if "baked" in setup.params.effects:  # a bake layer's view sets, only when the effect reads them
+            from .bake import read_bake_view_sets
+
+            read_bake_view_sets(stage, setup)
         if fit_options is not None and fit_options.auto_place:
             check_placement(character, setup, True)
         return character, setup, None
@@ -277,13 +281,21 @@ def thesis_cameras(setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:
 
 def render_views(character: Character, setup: HighlightSetup, cameras: list[Camera], options: RenderOptions,
                  progress: Progress = _no_progress) -> list[RenderResult]:
+    from .bake import baked_for_camera
+
     for cam in cameras:
         cam.check_outside(setup.sphere)
+    if "baked" in setup.params.effects:
+        for t in setup.hair:
+            if t.baked is None and not t.bake_views:
+                _warn(f"the 'baked' effect is asked for, but hair prim {t.usd_path or t.part} has no kirikomi:baked "
+                      "texture (the one texture it maps) and no baked view set (kirikomi:bake:textures, which "
+                      "kirikomi bake authors in OUT/kirikomi_bake.usda): it shows no band there")
     scene = RenderScene(character, setup, backend=options.backend)
     results = []
     for k, cam in enumerate(cameras):
         progress(f"rendering view '{cam.name}'", k, len(cameras))
-        results.append(render_view(scene, setup, cam, options))
+        results.append(render_view(scene, baked_for_camera(setup, cam), cam, options))
     progress("rendered", len(cameras), len(cameras))
     return results
 

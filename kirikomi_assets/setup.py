@@ -80,6 +80,9 @@ class HairTarget:
         uv_reason: why the UVs were used or regenerated.
         baked: a baked band texture, shape (H, W, 4), float32 linear RGBA, straight alpha (for the
             ``baked`` effect: the band by plain texture mapping), or None.
+        bake_views: a bake layer's view set for this hair (``kirikomi:bake:*``), one :class:`~kirikomi_assets.bake.
+            BakedView` per texture of ``bake_textures`` (each like ``baked``); the ``baked`` effect blends the
+            nearest of them for each camera (:func:`~kirikomi_assets.pipeline.render_views`). Empty when none.
     """
 
     part: str
@@ -92,6 +95,8 @@ class HairTarget:
     uv_reason: str = ""
     baked: np.ndarray | None = None
     baked_file: str = ""
+    bake_views: tuple = ()
+    bake_textures: tuple = ()
 
 
 @dataclass

@@ -79,6 +79,18 @@ def _python_value(spec, value):
     return str(value)
 
 
+def author_parameters(prim_spec, params: HighlightParams) -> None:
+    """Author every band parameter of :data:`~kirikomi_assets.parameters.PARAMETERS` on a prim spec (the
+    highlight prim of a parameter layer, or an ``over`` of it in a layer above: a bake layer recording what it
+    baked with), each explicitly, typed and with the variability the table gives."""
+    from pxr import Sdf
+
+    for spec in PARAMETERS:
+        a = Sdf.AttributeSpec(prim_spec, NS + spec.name, getattr(Sdf.ValueTypeNames, spec.usd_type),
+                              Sdf.VariabilityUniform if spec.uniform else Sdf.VariabilityVarying)
+        a.default = _usd_value(spec, getattr(params, spec.name))
+
+
 def _relpath(target: Path, start_dir: Path) -> str:
     rel = os.path.relpath(target.resolve(), start_dir.resolve())
     return "./" + rel.replace(os.sep, "/") if not rel.startswith("..") else rel.replace(os.sep, "/")
@@ -139,8 +151,7 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     attr(root, "head:up", "Vector3d", Gf.Vec3d(*frame.up.tolist()))
     attr(root, "head:forward", "Vector3d", Gf.Vec3d(*frame.forward.tolist()))
     attr(root, "world_up", "Vector3d", Gf.Vec3d(*setup.world_up.tolist()))
-    for spec in PARAMETERS:
-        attr(root, spec.name, spec.usd_type, _usd_value(spec, getattr(setup.params, spec.name)), uniform=spec.uniform)
+    author_parameters(root, setup.params)
 
     def rerooted(p: str) -> str:
         if p == geometry_root or p.startswith(geometry_root.rstrip("/") + "/"):
@@ -243,6 +254,37 @@ def find_highlight_prim(stage):
         if prim.HasAPI(HIGHLIGHT_API):
             return prim
     return None
+
+
+def highlight_prim_path(layer_path: str | os.PathLike) -> str:
+    """The path of the prim a kirikomi layer applies KirikomiHighlightAPI to, read from its layer stack (the
+    file and its sublayers) without composing references: a layer written into a batch store references its
+    geometry relative to where it will be read from, which its staging folder is not.
+
+    Raises:
+        InputError: no layer of the stack applies the schema.
+    """
+    from pxr import Sdf
+
+    stack, seen = [str(layer_path)], set()
+    while stack:
+        layer = Sdf.Layer.FindOrOpen(stack.pop(0))
+        if layer is None or layer.identifier in seen:
+            continue
+        seen.add(layer.identifier)
+        found: list[str] = []
+
+        def visit(path, layer=layer, found=found):
+            spec = layer.GetPrimAtPath(path)
+            if spec is not None and spec.HasInfo("apiSchemas") and \
+                    HIGHLIGHT_API in spec.GetInfo("apiSchemas").GetAddedOrExplicitItems():
+                found.append(str(path))
+
+        layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+        if found:
+            return found[0]
+        stack += [layer.ComputeAbsolutePath(sub) for sub in layer.subLayerPaths]
+    raise InputError(f"{layer_path}: no prim of its layers applies {HIGHLIGHT_API}")
 
 
 def stored_params(prim) -> dict:

@@ -1,23 +1,29 @@
-"""Folders of process/bake OUTs: what a kirikomi layer composes is checked as part of it."""
+"""Folders of process/bake OUTs: what a kirikomi layer composes is checked as part of it; a bake layer records
+the parameters it baked with; the baked effect reads a bake's view set (and warns when there is nothing to read)."""
 
 from __future__ import annotations
 
 import contextlib
 import io
 import json
+import warnings
 
 import jsonschema
+import numpy as np
 import pytest
+from pxr import Usd
+from referencing import Registry, Resource
 
 from kirikomi_assets.bake import BakeOptions, bake_asset
 from kirikomi_assets.batch.inputs import find_inputs
 from kirikomi_assets.cli import main
 from kirikomi_assets.masks import MaskOptions
-from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
+from kirikomi_assets.pipeline import KirikomiWarning, ProcessOptions, ViewSpec, load_setup, process, render_views
+from kirikomi_assets.render.camera import orbit_camera
 from kirikomi_assets.render.renderer import RenderOptions
 from kirikomi_assets.validate import walk_paths
 
-from .conftest import FIXTURES, ROOT
+from .conftest import FIXTURES, ROOT, band_pixels
 
 SMALL = ProcessOptions(mask=MaskOptions(size=64), render=RenderOptions(width=32, height=32),
                        views=ViewSpec(names=("front",)))
@@ -88,3 +94,59 @@ def test_a_batch_walks_folders_as_validate_does(outs):
     inputs, skipped = find_inputs([str(outs / "a" / "run" / "kirikomi.usda"), str(outs / "c")])
     assert [i.asset for i in inputs] == [str(outs / "a" / "run" / "kirikomi.usda"), str(outs / "c" / "zup.usda")]
     assert skipped == []
+
+
+def test_the_bake_layer_and_index_record_the_parameters_baked_with(outs):
+    bake = outs / "b" / "bake"
+    base_stage = Usd.Stage.Open(str(outs / "a" / "run" / "kirikomi.usda"))
+    bake_stage = Usd.Stage.Open(str(bake / "kirikomi_bake.usda"))
+    base, layer = base_stage.GetPrimAtPath("/Character"), bake_stage.GetPrimAtPath("/Character")
+    assert tuple(base.GetAttribute("kirikomi:color").Get()) != (0.0, 1.0, 0.0)
+    assert tuple(layer.GetAttribute("kirikomi:color").Get()) == (0.0, 1.0, 0.0)
+    assert layer.GetAttribute("kirikomi:opacity").Get() == 1.0
+    # the parameters compose over the base layer's: a setup read from the bake layer is the one baked
+    _, setup, _ = load_setup(bake / "kirikomi_bake.usda", None)
+    assert setup.params.color == (0.0, 1.0, 0.0) and setup.params.opacity == 1.0
+    index = json.loads((bake / "bake" / "index.json").read_text())
+    assert index["parameters"] == setup.params.to_dict()
+    schemas = {name: json.loads((ROOT / "schemas" / name).read_text())
+               for name in ("kirikomi_bake_index.schema.json", "kirikomi_params.schema.json")}
+    registry = Registry().with_resources((s["$id"], Resource.from_contents(s)) for s in schemas.values())
+    validator = jsonschema.Draft202012Validator(schemas["kirikomi_bake_index.schema.json"], registry=registry)
+    validator.validate(index)
+    with pytest.raises(jsonschema.ValidationError):
+        validator.validate({**index, "parameters": {**index["parameters"], "width": -1}})
+
+
+def _render(setup, character, yaw: float):
+    camera = orbit_camera(setup.frame, setup.sphere, yaw, 0.0, name=f"yaw{yaw:g}")
+    return render_views(character, setup, [camera], RenderOptions(width=96, height=96))[0]
+
+
+def _band(setup, character, yaw: float) -> np.ndarray:
+    """(H, W) bool: pixels showing the pure-green band."""
+    return band_pixels(_render(setup, character, yaw).color)
+
+
+def test_the_baked_effect_blends_the_bake_view_set_for_the_camera(outs):
+    live_character, live, _ = load_setup(outs / "b" / "bake" / "kirikomi_bake.usda", None)
+    character, baked, _ = load_setup(outs / "b" / "bake" / "kirikomi_bake.usda", None,
+                                     {"effects": ["base", "baked"]})
+    assert all(len(t.bake_views) == 2 and len(t.bake_textures) == 2 for t in baked.hair)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", KirikomiWarning)
+        front = _band(baked, character, 0.0)
+        between = _render(baked, character, 45.0).highlight  # two views' bands blended: partly covered pixels
+    live_front = _band(live, live_character, 0.0)
+    assert live_front.sum() > 50
+    # from a baked view the texture lookup draws the live band (64-texel textures: edges differ a little)
+    assert (front & live_front).sum() / (front | live_front).sum() > 0.6
+    assert (between > 0.2).sum() > 20  # between the two baked views: their blend, not nothing
+
+
+def test_the_baked_effect_without_baked_textures_warns_naming_the_hair(outs):
+    character, setup, _ = load_setup(outs / "a" / "run" / "kirikomi.usda", None, {"effects": ["base", "baked"]})
+    with pytest.warns(KirikomiWarning, match=r"hair prim /Character/Hair has no kirikomi:baked texture .* no baked "
+                                             r"view set \(kirikomi:bake:textures"):
+        band = _band(setup, character, 0.0)
+    assert band.sum() == 0

@@ -117,14 +117,16 @@ def composed_by_layers(files: list[str]) -> dict[str, str]:
     converted geometry ``process`` writes beside it, a bake layer's base layer and that one's geometry). Those
     files are parts of the layer's stage, not assets of their own: read alone, bare geometry would be fitted
     afresh, and a VRM's hair known only by its skin weights would not be found. Files are matched by their real
-    paths. A file that cannot be read is no layer here; checking it on its own reports why. Composition cannot
-    be cyclic on a stage that opens, so a layer that no other layer composes always remains; a file composed by
-    several layers is attributed to one that no other layer composes (a bake layer over its base's geometry).
+    paths. A file that cannot be read is no layer here; checking it on its own reports why. A kirikomi layer is
+    never a mere part: a bake layer's base layer carries its own stored setup, which a gate must check too (the
+    bake layer may override it). A file composed by several layers is attributed to one that no other layer
+    composes (a bake layer over its base's geometry).
     """
     from .errors import KirikomiError
     from .io import identify
 
     composers: dict[str, list[str]] = {}  # real path -> the layers among files composing it
+    layers: set[str] = set()  # real paths of the kirikomi layers among files
     for f in files:
         try:
             # identify first: it refuses a FIFO or a device before USD opens anything
@@ -136,6 +138,7 @@ def composed_by_layers(files: list[str]) -> dict[str, str]:
         if stage is None:
             continue
         root = os.path.realpath(f)
+        layers.add(root)
         for layer in stage.GetUsedLayers():
             if layer.anonymous or not layer.realPath:
                 continue
@@ -144,9 +147,10 @@ def composed_by_layers(files: list[str]) -> dict[str, str]:
                 composers[real].append(f)
     out = {}
     for f in files:
-        layers = composers.get(os.path.realpath(f))
-        if layers:
-            out[f] = next((c for c in layers if os.path.realpath(c) not in composers), layers[0])
+        real = os.path.realpath(f)
+        by = composers.get(real)
+        if by and real not in layers:
+            out[f] = next((c for c in by if os.path.realpath(c) not in composers), by[0])
     return out
 
 

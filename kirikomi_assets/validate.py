@@ -378,7 +378,8 @@ def walk_paths(paths: list[str]) -> tuple[list[str], list[dict]]:
 
     Files named are checked as given. Folders are expanded recursively to every file a registered loader reads,
     sorted, except the files a kirikomi layer among the PATHs composes
-    (:func:`~kirikomi_assets.pipeline.composed_by_layers`: the layer's converted geometry, a bake layer's base):
+    (:func:`~kirikomi_assets.pipeline.composed_by_layers`: the layer's converted geometry; a kirikomi layer,
+    such as a bake layer's base, is always checked on its own):
     those are checked as parts of that layer's stage. Each skipped file is ``{"path", "composed_by", "reason"}``.
     """
     from .io import asset_suffixes

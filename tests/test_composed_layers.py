@@ -50,14 +50,14 @@ def test_a_folder_walk_skips_what_a_layer_composes_and_says_why(outs):
     assert skipped == [{"path": str(run / "geometry.usdc"), "composed_by": str(run / "kirikomi.usda"),
                         "reason": f"composed by the kirikomi layer {run / 'kirikomi.usda'}, checked as part of its "
                                   "stage"}]
-    # a bake layer composes its base layer and that one's geometry: both are attributed to the bake layer,
-    # which no layer composes; a plain USD character is an asset of its own
+    # a bake layer composes its base layer and that one's geometry: the geometry is attributed to the bake
+    # layer, which no layer composes; the base layer has its own stored setup and is checked too; a plain USD
+    # character is an asset of its own
     files, skipped = walk_paths([str(outs)])
-    assert files == [str(run / "demo_small_kirikomi.glb"), str(bake / "kirikomi_bake.usda"),
-                     str(outs / "c" / "zup.usda")]
+    assert files == [str(run / "demo_small_kirikomi.glb"), str(run / "kirikomi.usda"),
+                     str(bake / "kirikomi_bake.usda"), str(outs / "c" / "zup.usda")]
     assert {s["path"]: s["composed_by"] for s in skipped} == {
-        str(run / "geometry.usdc"): str(bake / "kirikomi_bake.usda"),
-        str(run / "kirikomi.usda"): str(bake / "kirikomi_bake.usda")}
+        str(run / "geometry.usdc"): str(bake / "kirikomi_bake.usda")}
     # named files are checked as given
     assert walk_paths([str(run / "geometry.usdc"), str(run)]) == (
         [str(run / "geometry.usdc"), str(run / "demo_small_kirikomi.glb"), str(run / "kirikomi.usda")],
@@ -89,7 +89,7 @@ def test_validate_on_an_out_folder_reports_the_skipped_geometry(outs, tmp_path):
 def test_a_batch_walks_folders_as_validate_does(outs):
     inputs, skipped = find_inputs([str(outs)])
     assert sorted(i.asset for i in inputs) == sorted(walk_paths([str(outs)])[0])
-    assert {s["path"] for s in skipped} == {str(outs / "a" / "run" / n) for n in ("geometry.usdc", "kirikomi.usda")}
+    assert {s["path"] for s in skipped} == {str(outs / "a" / "run" / "geometry.usdc")}
     # a layer named explicitly still makes the folder's copy of its geometry a part of it; the layer itself runs
     inputs, skipped = find_inputs([str(outs / "a" / "run" / "kirikomi.usda"), str(outs / "c")])
     assert [i.asset for i in inputs] == [str(outs / "a" / "run" / "kirikomi.usda"), str(outs / "c" / "zup.usda")]
@@ -150,3 +150,22 @@ def test_the_baked_effect_without_baked_textures_warns_naming_the_hair(outs):
                                              r"view set \(kirikomi:bake:textures"):
         band = _band(setup, character, 0.0)
     assert band.sum() == 0
+
+
+def test_a_batch_report_lists_what_its_folder_walk_skipped(outs, tmp_path):
+    """batch.json says, as validate's report does, which files of a folder were left to the layer composing them
+    (a batch plan carries them to the report unit too)."""
+    from kirikomi_assets.batch.runner import build_report
+
+    skipped = [{"path": "/x/geometry.usdc", "composed_by": "/x/kirikomi.usda", "reason": "composed by ..."}]
+    from kirikomi_assets.batch.settings import BatchSettings
+
+    report = build_report({"assets": [], "units": []}, {}, BatchSettings(), scheduler="none", seconds=0.0,
+                          started="2026-01-01T00:00:00+00:00", submitted=0, skipped=skipped)
+    assert report["skipped"] == skipped and report["summary"]["skipped"] == 1
+    schema = json.loads((ROOT / "schemas" / "kirikomi_batch.schema.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(report)
+    plan = tmp_path / "plan.json"
+    assert main(["batch", str(outs / "a"), "-o", str(tmp_path / "farm"), "--steps", "validate", "--plan", str(plan),
+                 "-q"]) == 0
+    assert [s["path"] for s in json.loads(plan.read_text())["skipped"]] == [str(outs / "a" / "run" / "geometry.usdc")]

@@ -45,7 +45,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import DependencyError, InputError, KirikomiError, ParameterError
-from .inputs import BatchInput, collect_inputs, find_inputs
+from .inputs import BatchInput, find_inputs
 from .settings import BatchSettings, DigestCache, unit_keys
 from .units import STORE, cached_record, execute, record_path, store_dir
 
@@ -198,8 +198,9 @@ def _entry(asset: dict, units: list[dict], records: dict[str, dict], settings: B
 
 
 def build_report(plan: dict, records: dict[str, dict], settings: BatchSettings, *, scheduler: str, seconds: float,
-                 started: str, submitted: int) -> dict:
-    """``batch.json``: one entry per asset (schema ``schemas/kirikomi_batch.schema.json``)."""
+                 started: str, submitted: int, skipped: list[dict] = ()) -> dict:
+    """``batch.json``: one entry per asset (schema ``schemas/kirikomi_batch.schema.json``); ``skipped``: the files
+    the folder walk found but left to the kirikomi layer composing them, as ``kirikomi validate`` lists them."""
     by_asset: dict[str, list[dict]] = {}
     for u in plan["units"]:
         by_asset.setdefault(u["name"], []).append(u)
@@ -208,8 +209,8 @@ def build_report(plan: dict, records: dict[str, dict], settings: BatchSettings, 
     return {"version": 1, "tool": f"kirikomi_assets {__version__}", "started": started, "seconds": round(seconds, 3),
             "scheduler": scheduler, "steps": list(settings.steps), "settings": settings.to_json(),
             "summary": {"assets": len(entries), **{s: sum(e["status"] == s for e in entries) for s in statuses},
-                        "units": len(plan["units"]), "units_run": submitted},
-            "assets": entries}
+                        "units": len(plan["units"]), "units_run": submitted, "skipped": len(skipped)},
+            "skipped": list(skipped), "assets": entries}
 
 
 def exit_code(report: dict) -> int:
@@ -359,10 +360,10 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
         check_options(settings.validation.options())
     _make_store(out)
     with batch_lock(out):
-        return _run_locked(inputs, out, settings, options, client, events, t0, started)
+        return _run_locked(inputs, out, settings, options, client, events, t0, started, skipped)
 
 
-def _run_locked(inputs, out, settings, options, client, events, t0, started) -> BatchResult:
+def _run_locked(inputs, out, settings, options, client, events, t0, started, skipped) -> BatchResult:
     cache = DigestCache(out / STORE / "digests.json")
     plan = plan_units(inputs, settings, out, cache)
     cache.save()
@@ -408,7 +409,7 @@ def _run_locked(inputs, out, settings, options, client, events, t0, started) -> 
                 "dashboard": None, "note": ""})
     _remove_stale_staging(out, [i.name for i in inputs])
     report = build_report(plan, records, settings, scheduler=scheduler, seconds=time.perf_counter() - t0,
-                          started=started, submitted=len(pending))
+                          started=started, submitted=len(pending), skipped=skipped)
     write_report(out, report)
     return BatchResult(report=report, exit_code=exit_code(report))
 
@@ -469,7 +470,7 @@ def write_plan(paths: list[str], out: str | os.PathLike, plan_path: str | os.Pat
 
     settings = settings or BatchSettings()
     out = Path(os.path.abspath(check_batch_dir(out)))
-    inputs = collect_inputs(paths, exclude=out)
+    inputs, skipped = find_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")
     plan_file = Path(os.path.abspath(check_output_file(plan_path, [i.asset for i in inputs], what="--plan")))
@@ -485,7 +486,7 @@ def write_plan(paths: list[str], out: str | os.PathLike, plan_path: str | os.Pat
     plan = {"version": 1, "tool": f"kirikomi_assets {__version__}", "out": str(out),
             "exit_codes": "units: 0 recorded (an asset's own error is in its record), 2 a dependency has not "
                           "run, other: retry; report: 0 all ok, 1 findings or errors",
-            "settings": settings.to_json(), "assets": graph["assets"], "tasks": tasks}
+            "settings": settings.to_json(), "assets": graph["assets"], "skipped": skipped, "tasks": tasks}
     write_text_atomic(plan_file, json.dumps(plan, indent=1) + "\n")
     return plan
 
@@ -513,7 +514,7 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         report = build_report({"assets": plan["assets"], "units": units}, records, settings,
                               scheduler="plan " + str(plan_path), seconds=0.0,
                               started=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                              submitted=len(units))
+                              submitted=len(units), skipped=plan.get("skipped", []))
         write_report(out, report)
         return exit_code(report)
     unit = tasks[unit_id]["unit"]

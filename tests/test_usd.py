@@ -161,3 +161,65 @@ def test_a_layer_is_opened_once_to_load_its_setup(processed, monkeypatch):
     character, setup, fit = load_setup(out / "kirikomi.usda", None)
     assert fit is None and setup.params.width == pytest.approx(params.width)
     assert len(opened) == 1, opened
+
+
+QUAD_USDA = """#usda 1.0
+(
+    upAxis = "Y"
+)
+def Xform "Root" (
+)
+{
+    matrix4d xformOp:transform = ( (0, 0, -2, 0), (0, 2, 0, 0), (2, 0, 0, 0), (1, 2, 3, 1) )
+    uniform token[] xformOpOrder = ["xformOp:transform"]
+    def Mesh "Quad"
+    {
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]
+        %s
+    }
+}
+"""
+
+
+@pytest.mark.parametrize("authored, expected", [
+    # vertex normals, tilted as an artist edits them for toon shading; the xform turns local +x into world -z
+    ('normal3f[] normals = [(1, 0, 0), (1, 0, 0), (0, 0, 1), (0, 0, 1)] (interpolation = "vertex")',
+     {(0.0, 0.0): (0, 0, -1), (1.0, 1.0): (1, 0, 0)}),
+    # primvars:normals wins over normals; face-varying, so the mesh is unwelded per corner
+    ('normal3f[] normals = [(0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1)] (interpolation = "vertex")\n'
+     '        normal3f[] primvars:normals = [(0, 1, 0), (0, 1, 0), (1, 0, 0), (1, 0, 0)] '
+     '(interpolation = "faceVarying")',
+     {(0.0, 0.0): (0, 1, 0), (1.0, 1.0): (0, 0, -1)}),
+])
+def test_authored_normals_are_read_and_placed_as_the_points(tmp_path, authored, expected):
+    """A USD mesh's own normals shade it (computed ones shaded Godette's layer differently from her VRM)."""
+    from kirikomi_assets.io.usd import read_usd
+
+    path = tmp_path / "quad.usda"
+    path.write_text(QUAD_USDA % authored)
+    (part,) = read_usd(path).parts
+    normals = part.vertex_normals()
+    local = (part.vertices - [1, 2, 3]) @ np.linalg.inv(np.array([[0, 0, -2], [0, 2, 0], [2, 0, 0]], float))
+    for (x, y), n in expected.items():
+        at = np.flatnonzero(np.all(np.abs(local[:, :2] - [x, y]) < 1e-9, axis=1))
+        assert len(at) and np.allclose(normals[at], n, atol=1e-9), (x, y, normals[at])
+
+
+def test_a_layer_shades_as_its_glTF_source(tmp_path):
+    """The geometry a layer carries keeps the source's normals: a preview of the layer equals one of the VRM."""
+    from kirikomi_assets.pipeline import render_views
+    from kirikomi_assets.render.renderer import RenderOptions
+
+    from .conftest import shared_asset
+
+    vrm = shared_asset("godette_lowpoly.vrm")
+    options = ProcessOptions(render=RenderOptions(width=96, height=96), views=ViewSpec(names=("front",)))
+    process(vrm, tmp_path / "out", options)
+    pictures = []
+    for asset in (vrm, tmp_path / "out" / "kirikomi.usda"):
+        character, setup, _ = load_setup(asset, HighlightParams())
+        (result,) = render_views(character, setup, options.views.resolve(setup), options.render)
+        pictures.append(result.color)
+    assert np.abs(pictures[0] - pictures[1]).max() < 1 / 255

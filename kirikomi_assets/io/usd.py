@@ -236,6 +236,37 @@ def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray 
     return texture
 
 
+def _authored_normals(mesh, prim, n_points: int, n_corners: int, where: str,
+                      warnings: list[str]) -> tuple[np.ndarray, str] | None:
+    """The mesh's authored normals (``primvars:normals`` over ``normals``, as USD ranks them) in its local
+    space, shape (n_points, 3) with kind "vertex" or (n_corners, 3) with kind "corner" (face-varying), float64;
+    None where none are authored or they fit neither count (the renderer then computes smooth ones). Artists
+    edit face normals for clean toon shading, so computed ones would shade a character differently."""
+    from pxr import UsdGeom
+
+    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals")
+    if primvar and primvar.HasValue():
+        raw, interp = primvar.ComputeFlattened(), primvar.GetInterpolation()
+    else:
+        attr = mesh.GetNormalsAttr()
+        if not attr or not attr.HasValue():
+            return None
+        raw, interp = attr.Get(), mesh.GetNormalsInterpolation()
+    try:
+        values = _values(raw, np.float64, 3, f"{where} normals")
+    except InputError as exc:
+        warnings.append(f"{exc}; normals are computed instead")
+        return None
+    if not np.isfinite(values).all():
+        warnings.append(f"{where} normals: not all finite; normals are computed instead")
+        return None
+    if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(values) == n_points:
+        return values, "vertex"
+    if interp == UsdGeom.Tokens.faceVarying and len(values) == n_corners:
+        return values, "corner"
+    return None
+
+
 def read_usd(path: str | os.PathLike, time: float | None = None, stage=None) -> Character:
     """Load a USD file into a :class:`Character` (world space).
 
@@ -346,8 +377,11 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
                     uv_sets[name] = (values, "corner")
                 elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(values) == len(points):
                     uv_sets[name] = (values, "vertex")
+        normal_set = None if skinned is not None or posed_points is not None else _authored_normals(
+            mesh, prim, len(points), len(indices), where, warnings)
         vertex_of_new = None
-        if any(kind == "corner" for _, kind in uv_sets.values()):
+        if any(kind == "corner" for _, kind in uv_sets.values()) or (normal_set is not None
+                                                                      and normal_set[1] == "corner"):
             vertex_of_new = tris.reshape(-1)
             pts = pts[vertex_of_new]
             rest = rest[vertex_of_new] if rest is not None else None
@@ -364,6 +398,13 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
                 v = values
             per_vertex[name] = np.stack([v[:, 0], 1.0 - v[:, 1]], axis=1)  # st (v up) -> image (v down)
         uvs = per_vertex.pop("st", None)
+        normals = None
+        if normal_set is not None:  # rotated as the points were placed (the inverse transpose, for any scale)
+            values, kind = normal_set
+            n = values[corners.reshape(-1)] if kind == "corner" else (
+                values[vertex_of_new] if vertex_of_new is not None else values)
+            placed = mp if time is not None else m
+            normals = n @ np.linalg.inv(placed[:3, :3]).T if abs(np.linalg.det(placed[:3, :3])) > 1e-300 else None
 
         def material_of(bound_prim) -> int:
             mat_prim = UsdShade.MaterialBindingAPI(bound_prim).ComputeBoundMaterial()[0]
@@ -377,8 +418,8 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             return material_index[key]
 
         whole = MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
-                         material=material_of(prim), usd_path=str(prim.GetPath()), corner_index=corners,
-                         corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
+                         normals=normals, material=material_of(prim), usd_path=str(prim.GetPath()),
+                         corner_index=corners, corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
                          skin_joints=skin_joints, skin_weights=skin_weights, polygons=polygon_of_tri)
         material_subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
         # hair a kirikomi layer split out of this mesh (found inside a shared mesh by skin weights or geometry)

@@ -22,12 +22,24 @@ def _hair_prims(ctx: SweepContext) -> str:
     return ", ".join(h.usd_path or h.part for h in ctx.setup.hair)
 
 
-def _what_hides(v) -> str:
-    """Why a view shows no band, from what covers its place (``ViewMeasure.covered_by``)."""
+def _what_hides(v, params, size: int) -> str:
+    """Why a view shows no band, from the parameters and what covers its place (``ViewMeasure.covered_by``).
+
+    Args:
+        params: the setup's :class:`~kirikomi_assets.highlight.HighlightParams`.
+        size: the check's image height in pixels (a band thinner than a pixel there draws no band pixel).
+    """
+    if params.opacity <= 1e-6:
+        return "opacity is 0: the band is drawn fully transparent"
     if v.band_place_pixels == 0:
         return ("the band has no extent at these parameters (width, cut and profile_length leave nothing of eq. "
-                "2.1 on the sphere)")
+                f"2.1 on the sphere), or it is thinner than a pixel of this {size}-pixel check")
     cover = v.covered_by
+    hidden = sum(c["share"] for c in cover)
+    if hidden < 0.5:  # most of its place is on visible hair: nothing hides it, it is too faint or thin to count
+        return (f"{1 - hidden:.0%} of its place is on visible hair, but no pixel there is half covered by it at "
+                f"{size} pixels: the band is thinner than about a pixel here (width e = {params.width:g}); widen "
+                "it, or check at a larger --size")
     occluders = [c for c in cover if c["kind"] == "occluder"]
     if occluders and sum(c["share"] for c in occluders) >= 0.5 * sum(c["share"] for c in cover):
         return "its place is covered by " + ", ".join(f"'{c['part']}' ({c['share']:.0%})" for c in occluders[:3])
@@ -55,7 +67,8 @@ class BandVisibleFrontBack(Rule):
             total = ctx.images[v.name].shape[1] * ctx.images[v.name].shape[2]
             fraction = v.band_pixels / total
             if fraction < t["min_band_fraction"]:
-                out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels): {_what_hides(v)}",
+                why = _what_hides(v, ctx.setup.params, ctx.images[v.name].shape[1])
+                out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels): {why}",
                                         [v.name], _hair_prims(ctx), fraction, t["min_band_fraction"]))
         return out
 

@@ -228,3 +228,18 @@ def test_stored_values_are_used_and_out_of_range_ones_clamped():
                                "width_mode": "sideways", "cut_side": "left", "color": [2, 0.5, -1]})
     assert got["offset"] == 0.33 and got["opacity"] == 1.0 and got["upper_limit"] == got["lower_limit"] == 0.4
     assert "width_mode" not in got and got["cut_side"] == "left" and got["color"] == (1.0, 0.5, 0.0)
+
+
+@pytest.mark.parametrize("overrides, says", [
+    ({"opacity": 0.0}, "opacity is 0: the band is drawn fully transparent"),
+    # the artist's case: a thin band the page shows, on visible hair, below half a pixel at the check's size
+    ({"offset": 0.95, "width": 0.02}, "is on visible hair, but no pixel there is half covered by it at 48 pixels"),
+])
+def test_a_band_nothing_hides_is_not_said_to_lie_off_the_hair(overrides, says):
+    """The front view shows no band pixel though nothing hides the band: the finding says why (it said "the band
+    lies off the hair, on nothing (8%)" for both)."""
+    r = validate_asset(FIXTURES / "demo_small.glb", ValidateOptions(
+        rules=("band-visible-front-back",), size=48, sweep=("yaw=0", "pitch=0"), keep_images=False,
+        overrides=overrides))
+    front = [f for f in r["findings"] if f["views"] == ["front"]]
+    assert front and says in front[0]["message"] and "off the hair" not in front[0]["message"], r["findings"]

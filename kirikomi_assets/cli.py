@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import KirikomiError
+from .errors import KirikomiError, ParameterError
 
 EXIT_CODES = "exit codes: 0 ok, 1 findings (validate), 2 bad input or usage"
 
@@ -491,7 +491,12 @@ def cmd_batch(args) -> int:
     settings = _batch_settings(args)
     out = Path(args.output)
     if args.plan is not None:  # --plan '' is refused, not taken for no plan
-        plan = write_plan(args.paths, args.output, args.plan, settings)  # as given: -o '' names no folder
+        import shlex
+
+        command = tuple(shlex.split(args.plan_command))
+        if not command:
+            raise ParameterError("--plan-command '' names no command; give how the nodes run kirikomi")
+        plan = write_plan(args.paths, args.output, args.plan, settings, command=command)  # -o as given
         units = [t for t in plan["tasks"] if t["kind"] != "report"]
         print(f"wrote {args.plan}: {len(units)} units for {len(plan['assets'])} assets and a report unit; run each "
               f"task's command once its depends_on have finished, e.g. {' '.join(plan['tasks'][0]['command'])}")
@@ -760,6 +765,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--chunk", type=int, default=5, metavar="N", help="views per render unit (5)")
     g.add_argument("--plan", metavar="FILE", help="write the units as JSON commands with their dependencies (for "
                    "farms without Dask: OpenCue, Deadline, Open Job Description) instead of running them")
+    g.add_argument("--plan-command", default="kirikomi", metavar="CMD",
+                   help="how the farm's nodes run kirikomi in the plan's commands, split as a shell would (kirikomi, "
+                        "on their PATH; e.g. '/opt/kirikomi/bin/kirikomi' or 'python3 -m kirikomi_assets.cli')")
     _add_setup_options(p)
     _add_view_options(p)
     g = p.add_argument_group("validate step (as kirikomi validate)")

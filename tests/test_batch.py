@@ -244,7 +244,9 @@ def test_a_worker_killed_mid_unit_loses_nothing_and_duplicates_nothing(client, t
 def test_plan_units_run_as_cli_commands_in_dependency_order(tmp_path):
     out, plan_file = tmp_path / "out", tmp_path / "plan.json"
     assets = [str(FIXTURES / "demo_small.glb"), str(FIXTURES / "bad" / "not_a_model.glb")]
-    assert main(["batch", *assets, "-o", str(out), "--plan", str(plan_file), "--views", "front,side", *CLI_SMALL]) == 0
+    node_command = [sys.executable, "-m", "kirikomi_assets.cli"]  # how the nodes run kirikomi (not on PATH here)
+    assert main(["batch", *assets, "-o", str(out), "--plan", str(plan_file), "--views", "front,side", *CLI_SMALL,
+                 "--plan-command", " ".join(node_command)]) == 0
     plan = json.loads(plan_file.read_text())
     tasks = {t["id"]: t for t in plan["tasks"]}
     assert tasks["demo_small/views-0"]["depends_on"] == ["demo_small/prepare"]
@@ -252,18 +254,18 @@ def test_plan_units_run_as_cli_commands_in_dependency_order(tmp_path):
     assert not any(t["asset"] == "not_a_model" for t in plan["tasks"])  # refused up front, reported by 'report'
     assert not (out / "demo_small").exists()  # a plan runs nothing
 
+    prefix = len(node_command)
     finish = tasks["demo_small/finish"]["command"]
-    assert main(finish[1:]) == 2  # its dependencies have not run
+    assert main(finish[prefix:]) == 2  # its dependencies have not run
     done: set[str] = set()
     while len(done) < len(tasks) - 1:
         for t in plan["tasks"]:
             if t["id"] not in done and t["id"] != "report" and set(t["depends_on"]) <= done:
-                assert t["command"][:2] == ["kirikomi", "batch-unit"]
-                assert main(t["command"][1:]) == 0
+                assert t["command"][:prefix + 1] == [*node_command, "batch-unit"]
+                assert main(t["command"][prefix:]) == 0
                 done.add(t["id"])
-    # the report as the farm would run it: a separate process
-    r = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", *tasks["report"]["command"][1:]],
-                       capture_output=True, text=True)
+    # the report as the farm runs it: its command exactly as the plan has it, in a process of its own
+    r = subprocess.run(tasks["report"]["command"], capture_output=True, text=True)
     assert r.returncode == 1, r.stderr  # the asset that is not a model
     report = json.loads((out / "batch.json").read_text())
     jsonschema.validate(report, SCHEMA)
@@ -272,7 +274,7 @@ def test_plan_units_run_as_cli_commands_in_dependency_order(tmp_path):
     assert sorted(p.name for p in (out / "demo_small" / "previews").iterdir()) == ["front.png", "side.png"]
     # run again: every unit finds its outputs
     for t in plan["tasks"][:-1]:
-        assert main(t["command"][1:]) == 0
+        assert main(t["command"][prefix:]) == 0
     rec = json.loads((out / ".batch" / "demo_small" / "records" / "views-0.json").read_text())
     assert rec["status"] == "cached"
 

@@ -578,6 +578,41 @@ def test_the_panel_marks_parts_refits_checks_picks_colours_and_saves(chromium, t
 
 
 @needs_browser
+def test_leaving_the_usd_pose_puts_the_character_back_at_rest(chromium, tmp_path):
+    """USD time samples pose the vertex data itself: the procedural turn (which starts at rest) must start from
+    the geometry as loaded, also when the USD pose is still on its way from the server when the clip changes."""
+    session = StudioSession(FIXTURES / "variants" / "usdskel_nod.usda",
+                            StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=128)))
+    positions = """() => { let sum = 0; window.kirikomi.scene.traverse((o) => { if (o.isMesh) {
+        for (const v of o.geometry.getAttribute('position').array) sum += Math.abs(v); } }); return sum; }"""
+    to_procedural = """() => { const clip = document.getElementById('clip'); clip.value = 'procedural';
+        clip.dispatchEvent(new Event('change')); }"""
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, f"view=front&{probe_query()}", size=96, ui=True)
+            assert page.input_value("#clip") == "usd"
+            rest, rest_sum = browser.canvas_pixels(page), page.evaluate(positions)
+            page.evaluate("async () => { await window.kirikomi.setTime(0.5); window.kirikomi.draw(); }")
+            posed = browser.canvas_pixels(page)
+            assert np.abs(posed.astype(int) - rest).mean() > 2.0, "the USD pose at 0.5 s should bow the head"
+            assert page.evaluate(positions) != pytest.approx(rest_sum, rel=1e-6)
+            page.evaluate(to_procedural)  # procedural at 0 s: the rest pose
+            page.evaluate("() => window.kirikomi.draw()")
+            assert page.evaluate(positions) == rest_sum
+            assert np.array_equal(browser.canvas_pixels(page), rest)
+            # back to USD, and away again before the server has answered: its late answer is not applied
+            page.select_option("#clip", "usd")
+            page.evaluate("async () => { await window.kirikomi.setTime(0.25); }")  # nothing in flight now
+            page.evaluate(f"""async () => {{ const pose = window.kirikomi.setTime(0.5); ({to_procedural})();
+                await pose; window.kirikomi.draw(); }}""")
+            assert page.evaluate(positions) == rest_sum
+            assert np.array_equal(browser.canvas_pixels(page), rest)
+            page.close()
+    finally:
+        session.close()
+
+
+@needs_browser
 def test_names_from_the_asset_are_text_not_html(chromium, tmp_path):
     """A mesh named like markup (an untrusted file) shows as its name; nothing is injected into the page."""
     from kirikomi_assets.demo import DemoOptions, generate_demo

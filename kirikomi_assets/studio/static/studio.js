@@ -170,6 +170,8 @@ async function installModel() {
   }
   gltf = await loadModel();
   model = gltf.scene;
+  restGeometry = new Map(); // a fresh model is at rest
+  poseGeneration += 1;
   band = gltf.userData.kirikomi;
   if (!band) throw new Error('the model has no KIRIKOMI_hair_highlight extension');
   scene.add(model);
@@ -490,6 +492,10 @@ function currentClip() {
 // USD time samples and UsdSkel: the server poses the asset at a time as `kirikomi preview --time` does
 let poseBusy = null;
 let poseWanted = null;
+// bumped whenever the USD pose is left: an answer the server sends after that is for a pose no longer shown
+let poseGeneration = 0;
+// mesh -> {position, normal}: copies of the vertex data as loaded, taken before a USD pose first overwrites it
+let restGeometry = new Map();
 function usdPose(t) {
   poseWanted = t;
   if (!poseBusy) {
@@ -497,8 +503,10 @@ function usdPose(t) {
       try {
         while (poseWanted !== null) {
           const want = poseWanted;
+          const generation = poseGeneration;
           poseWanted = null;
-          applyPose(await api('/api/pose', { time: want }));
+          const pose = await api('/api/pose', { time: want });
+          if (generation === poseGeneration) applyPose(pose);
         }
       } catch (error) { setStatus(`pose: ${error.message}`); } finally { poseBusy = null; }
     })();
@@ -516,6 +524,9 @@ function applyPose(pose) {
     const ref = gltf.parser.associations.get(object);
     if (!object.isMesh || !ref || ref.meshes === undefined || !pose.parts[ref.meshes]) return;
     const part = pose.parts[ref.meshes];
+    if (!restGeometry.has(object)) {
+      restGeometry.set(object, Object.fromEntries(['position', 'normal'].map((name) => [name, object.geometry.getAttribute(name).array.slice()])));
+    }
     for (const [name, data] of [['position', part.positions], ['normal', part.normals]]) {
       const attribute = object.geometry.getAttribute(name);
       attribute.array.set(decodeFloats(data));
@@ -527,21 +538,39 @@ function applyPose(pose) {
   requestRender();
 }
 
+/** Leave the USD pose: the vertex data as loaded and the head's rest, and drop any pose still on its way. */
+function restoreRestGeometry() {
+  poseGeneration += 1;
+  poseWanted = null;
+  band.motion = null;
+  for (const [object, arrays] of restGeometry) {
+    for (const [name, array] of Object.entries(arrays)) {
+      const attribute = object.geometry.getAttribute(name);
+      attribute.array.set(array);
+      attribute.needsUpdate = true;
+    }
+    object.geometry.computeBoundingSphere();
+  }
+  restGeometry = new Map();
+  requestRender();
+}
+
 function setTime(t) {
   animTime = t;
   const which = currentClip();
   let done = Promise.resolve();
-  if (which !== 'usd') band.motion = null;
+  // leave whatever posed the character before: each kind of animation starts from the rest pose
+  if (which !== 'usd') restoreRestGeometry();
   if (which !== 'procedural' && procedural) {
     model.matrixAutoUpdate = true;
     model.matrix.identity();
     procedural = false;
   }
+  if (typeof which !== 'number' && mixer) mixer.stopAllAction();
   if (which === 'usd') {
     done = usdPose(t);
   } else if (which === 'procedural') {
     procedural = true;
-    if (mixer) mixer.stopAllAction();
     const c = new THREE.Vector3(...state.fitted_sphere.center);
     const fr = restFrame();
     const yaw = THREE.MathUtils.degToRad(25) * Math.sin(2 * Math.PI * t / 4);

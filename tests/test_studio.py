@@ -613,6 +613,27 @@ def test_leaving_the_usd_pose_puts_the_character_back_at_rest(chromium, tmp_path
 
 
 @needs_browser
+def test_ctrl_z_in_a_text_field_is_the_fields_own_undo(chromium, demo_studio):
+    _, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+    page.fill("#param-offset-value", "0.3")
+    page.press("#param-offset-value", "Enter")  # one step on the page's history
+    assert page.evaluate("() => window.kirikomi.history") == 2
+    page.fill("#param-width-value", "0.4")  # typed, not yet committed
+    page.press("#param-width-value", "Control+z")
+    assert page.evaluate("() => window.kirikomi.history") == 2, "Ctrl+Z in a field undid a step of the page"
+    assert page.evaluate("() => window.kirikomi.settings.params.offset") == 0.3
+    page.press("#color-hex", "Control+z")  # another text field: the same
+    assert page.evaluate("() => window.kirikomi.history") == 2
+    page.evaluate("() => document.activeElement.blur()")
+    steps = page.evaluate("() => window.kirikomi.history")
+    page.focus("#param-width")  # a slider has no undo of its own: the page's undo
+    page.keyboard.press("Control+z")
+    assert page.evaluate("() => window.kirikomi.history") == steps - 1
+    page.close()
+
+
+@needs_browser
 def test_names_from_the_asset_are_text_not_html(chromium, tmp_path):
     """A mesh named like markup (an untrusted file) shows as its name; nothing is injected into the page."""
     from kirikomi_assets.demo import DemoOptions, generate_demo

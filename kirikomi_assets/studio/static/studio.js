@@ -42,6 +42,7 @@ let procedural = false;
 let animTime = 0;
 let settings = null;        // {params, sphere: {center, radius}}: what the page shows
 let history = [];
+let savedSettings = null;   // JSON of the settings as last saved (at first: as the page started)
 let future = [];
 let applyingCamera = false;
 let sweepBox = null;
@@ -225,6 +226,16 @@ function redo() {
   applySettings();
   updateUndoButtons();
 }
+
+/** Whether an element takes typed text (and so has the browser's own undo): not sliders, boxes or buttons. */
+function editsText(element) {
+  if (!element || !element.tagName) return false;
+  if (element.isContentEditable || element.tagName === 'TEXTAREA') return true;
+  return element.tagName === 'INPUT' && !['range', 'checkbox', 'radio', 'button', 'submit', 'reset', 'color', 'file', 'image'].includes(element.type);
+}
+
+/** Whether the settings differ from what was last saved (or loaded, before any Save). */
+const unsaved = () => savedSettings !== null && JSON.stringify(settings) !== savedSettings;
 
 function updateUndoButtons() {
   if (!SHOW_UI) return;
@@ -692,7 +703,9 @@ async function save() {
   const out = document.getElementById('save-result');
   out.textContent = 'saving…';
   try {
+    const sent = JSON.stringify(settings);
     const result = await api('/api/save', settings);
+    savedSettings = sent;
     const f = result.files;
     out.textContent = `wrote ${result.out_dir}: ${[f.layer, f.params, f.gltf, ...(f.masks || [])].filter(Boolean).join(', ')}`;
   } catch (error) { out.textContent = `save failed: ${error.message}`; }
@@ -741,6 +754,7 @@ window.kirikomi = {
   get renderer() { return renderer; },
   get settings() { return clone(settings); },
   get history() { return history.length; },
+  get unsaved() { return unsaved(); },
   draw: () => draw(),
   /** Draw one frame and wait for the GPU to finish it (a one-pixel read): milliseconds, for the benchmark. */
   frameMs: () => {
@@ -817,11 +831,19 @@ async function start() {
     document.getElementById('time').addEventListener('input', (e) => setTime(Number(e.target.value)));
     for (const r of document.querySelectorAll('input[name=pick]')) r.addEventListener('change', () => { if (r.checked) pickMode = r.value; });
     window.addEventListener('keydown', (e) => {
-      if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
-      if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }
+      if (!(e.ctrlKey || e.metaKey) || e.altKey || editsText(e.target)) return; // a text field keeps its own undo
+      if (e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
+      if (e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }
+    });
+    window.addEventListener('beforeunload', (e) => {
+      // a reload or a closed tab would lose the tuning: the browser asks first
+      if (!unsaved()) return;
+      e.preventDefault();
+      e.returnValue = '';
     });
   }
   history = [clone(settings)];
+  savedSettings = JSON.stringify(settings);
   updateUndoButtons();
   refreshControls();
   draw();

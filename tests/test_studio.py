@@ -634,6 +634,24 @@ def test_ctrl_z_in_a_text_field_is_the_fields_own_undo(chromium, demo_studio):
 
 
 @needs_browser
+def test_the_status_line_is_outside_the_canvas_and_unsaved_changes_warn_on_unload(chromium, demo_studio):
+    _, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+    page.evaluate("() => { document.getElementById('status').textContent = 'a long message '.repeat(40); }")
+    canvas, status = page.locator("#kirikomi-view").bounding_box(), page.locator("#status").bounding_box()
+    assert status["y"] >= canvas["y"] + canvas["height"], (canvas, status)
+    assert not page.evaluate("() => window.kirikomi.unsaved")
+    page.focus("#param-width")
+    page.keyboard.press("ArrowRight")
+    assert page.evaluate("() => window.kirikomi.unsaved")
+    dialogs = []
+    page.on("dialog", lambda dialog: (dialogs.append(dialog.type), dialog.accept()))
+    page.close(run_before_unload=True)
+    page.wait_for_event("close")
+    assert dialogs == ["beforeunload"]
+
+
+@needs_browser
 def test_names_from_the_asset_are_text_not_html(chromium, tmp_path):
     """A mesh named like markup (an untrusted file) shows as its name; nothing is injected into the page."""
     from kirikomi_assets.demo import DemoOptions, generate_demo

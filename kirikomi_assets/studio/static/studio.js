@@ -794,7 +794,9 @@ async function start() {
     const checked = await api('/api/check', { params: sets });
     settings.params = checked.params;
   }
-  let size = Math.max(256, Math.min(window.innerHeight - 16, window.innerWidth - (SHOW_UI ? 400 : 16)));
+  // the stage holds the canvas and, below it, the status line
+  const below = SHOW_UI ? statusLine.offsetHeight + 4 : 0;
+  let size = Math.max(256, Math.min(window.innerHeight - 16 - below, window.innerWidth - (SHOW_UI ? 400 : 16)));
   if (query.has('size')) {
     size = Number(query.get('size'));
     // the reference renderer's limits (RenderOptions)

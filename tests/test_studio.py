@@ -634,6 +634,36 @@ def test_ctrl_z_in_a_text_field_is_the_fields_own_undo(chromium, demo_studio):
 
 
 @needs_browser
+def test_sphere_sliders_sit_on_the_fitted_sphere_and_step_back_to_it_exactly(chromium, demo_studio):
+    session, server, _ = demo_studio
+    fitted = {"center": session.fitted_sphere.center.tolist(), "radius": session.fitted_sphere.radius}
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+    assert page.evaluate("() => window.kirikomi.settings.sphere") == fitted
+    frame = session.setup.frame
+    axes = {"side": frame.side, "up": frame.up, "forward": frame.forward}
+    for name in [*axes, "radius"]:
+        slider = f"#sphere-{name}"
+        # the thumb sits where the value is: the slider's position for the fitted value is the value itself
+        assert page.evaluate(f"() => document.querySelector('{slider}').value") == "0", name
+        assert float(page.input_value(f"{slider}-value")) == pytest.approx(
+            fitted["radius"] if name == "radius" else 0.0, abs=1e-4)
+        page.focus(slider)
+        page.keyboard.press("ArrowRight")
+        moved = page.evaluate("() => window.kirikomi.settings.sphere")
+        offset = np.asarray(moved["center"]) - fitted["center"]
+        if name == "radius":
+            assert moved["radius"] > fitted["radius"] and np.all(offset == 0)
+        else:
+            # one step along that axis of the head frame and along no other; the radius stays
+            assert moved["radius"] == fitted["radius"]
+            along = {k: float(offset @ v) for k, v in axes.items()}
+            assert along[name] > 0 and all(abs(along[k]) < 1e-12 for k in axes if k != name), along
+        page.keyboard.press("ArrowLeft")
+        assert page.evaluate("() => window.kirikomi.settings.sphere") == fitted, name
+    page.close()
+
+
+@needs_browser
 def test_the_status_line_is_outside_the_canvas_and_unsaved_changes_warn_on_unload(chromium, demo_studio):
     _, server, _ = demo_studio
     page = open_page(chromium, server, "view=front", size=96, ui=True)

@@ -252,18 +252,30 @@ function refreshControls() { for (const r of refreshers.values()) r(); }
 
 function decimals(step) { return Math.max(0, Math.ceil(-Math.log10(step))); }
 
-function numberControl(parent, { id, label, symbol, help, min, max, step, get, set, reset }) {
+/**
+ * A slider and a number field for one value. The slider's positions are whole steps from `origin` (default:
+ * `min`), so a value that is not a round number, such as the fitted radius, is itself a position: the thumb sits
+ * on it and a step away and back returns to it exactly. With an origin the slider counts steps (its own min, max
+ * and value are step counts); without, it holds the value itself.
+ */
+function numberControl(parent, { id, label, symbol, help, min, max, step, origin, get, set, reset }) {
+  const counted = origin !== undefined;
+  const [lo, hi, by] = counted ? [Math.ceil((min - origin) / step - 1e-9), Math.floor((max - origin) / step + 1e-9), 1] : [min, max, step];
+  const fromSlider = (position) => (counted ? origin + position * step : position);
+  const toSlider = (value) => (counted ? Math.round((value - origin) / step) : value);
   const row = document.createElement('div');
   row.className = 'param';
   row.innerHTML = `<label for="${id}" title="${help}">${label}${symbol ? `<span class="sym">${symbol}</span>` : ''}</label>`
-    + `<input type="range" id="${id}" min="${min}" max="${max}" step="${step}">`
-    + `<input type="number" id="${id}-value" min="${min}" max="${max}" step="${step}">`
+    + `<input type="range" id="${id}" min="${lo}" max="${hi}" step="${by}">`
+    // the field's spinner steps on the slider's grid: its step base is min, else its value attribute
+    + `<input type="number" id="${id}-value" ${counted ? `value="${origin}"` : `min="${min}" max="${max}"`} step="${step}">`
     + `<button class="reset" title="reset to the default">↺</button><div class="help">${help}</div>`;
   parent.appendChild(row);
   const slider = row.querySelector('input[type=range]');
   const field = row.querySelector('input[type=number]');
-  const show = () => { const v = get(); slider.value = v; field.value = Number(v).toFixed(decimals(step)); };
-  slider.addEventListener('input', () => { set(Number(slider.value)); field.value = Number(slider.value).toFixed(decimals(step)); requestRender(); });
+  // the slider shows the nearest position; only the user's own move of it changes the value
+  const show = () => { const v = get(); slider.value = toSlider(v); field.value = Number(v).toFixed(decimals(step)); };
+  slider.addEventListener('input', () => { const v = fromSlider(Number(slider.value)); set(v); field.value = v.toFixed(decimals(step)); requestRender(); });
   slider.addEventListener('change', commit);
   field.addEventListener('change', () => {
     const v = Number(field.value);
@@ -425,26 +437,26 @@ function buildSphereControls() {
   const fr = restFrame();
   const offset = (axis) => [0, 1, 2].reduce((s, k) => s + (settings.sphere.center[k] - fitted.center[k]) * fr[axis][k], 0);
   const step = Number((r / 200).toPrecision(1));
+  // an offset within rounding of a slider position is that position, so the fitted centre (all three at 0)
+  // comes back exactly, not a rounding error away, once every slider is back at 0
+  const snap = (o) => { const n = Math.round(o / step); return Math.abs(o - n * step) < 1e-9 * step ? n * step : o; };
+  // the centre from its three offsets: moving one slider changes that offset and no other
+  const setOffset = (axis, value) => {
+    const offsets = Object.fromEntries(axes.map(([a]) => [a, a === axis ? value : snap(offset(a))]));
+    settings.sphere.center = fitted.center.map((c, k) => c + axes.reduce((s, [a]) => s + offsets[a] * fr[a][k], 0));
+    band.setSphere(settings.sphere.center, settings.sphere.radius);
+  };
   for (const [axis, symbol, help] of axes) {
     numberControl(box, {
       id: `sphere-${axis}`, label: 'centre', symbol, help: `${help}, world units from the fitted centre`,
-      min: -r, max: r, step, get: () => offset(axis),
-      set: (v) => {
-        const d = v - offset(axis);
-        settings.sphere.center = settings.sphere.center.map((c, k) => c + d * fr[axis][k]);
-        band.setSphere(settings.sphere.center, settings.sphere.radius);
-        showOverlayBriefly();
-      },
-      reset: () => {
-        const d = -offset(axis);
-        settings.sphere.center = settings.sphere.center.map((c, k) => c + d * fr[axis][k]);
-        band.setSphere(settings.sphere.center, settings.sphere.radius);
-      },
+      min: -r, max: r, step, origin: 0, get: () => offset(axis),
+      set: (v) => { setOffset(axis, v); showOverlayBriefly(); },
+      reset: () => setOffset(axis, 0),
     });
   }
   numberControl(box, {
     id: 'sphere-radius', label: 'radius', symbol: '', help: 'the highlight sphere\'s radius, world units of the asset',
-    min: r * 0.5, max: r * 1.6, step, get: () => settings.sphere.radius,
+    min: r * 0.5, max: r * 1.6, step, origin: r, get: () => settings.sphere.radius,
     set: (v) => { settings.sphere.radius = v; band.setSphere(settings.sphere.center, v); showOverlayBriefly(); },
     reset: () => { settings.sphere.radius = r; band.setSphere(settings.sphere.center, r); },
   });

@@ -664,6 +664,33 @@ def test_sphere_sliders_sit_on_the_fitted_sphere_and_step_back_to_it_exactly(chr
 
 
 @needs_browser
+def test_the_hex_field_takes_six_or_three_digits_with_or_without_hash_and_says_what_else_is_wrong(
+        chromium, demo_studio):
+    from kirikomi_assets.parameters import parse_color
+
+    _, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+
+    def enter(text):
+        page.fill("#color-hex", text)
+        page.press("#color-hex", "Enter")
+        return page.evaluate("() => window.kirikomi.settings.params.color")
+
+    for text, srgb in [("ffd700", "#ffd700"), ("#FFF", "#ffffff"), ("0a8", "#00aa88"), (" #1E90FF ", "#1e90ff")]:
+        assert enter(text) == pytest.approx(parse_color(srgb), abs=1e-9), text
+        assert page.input_value("#color-hex") == srgb and page.inner_text("#color-hex-error") == ""
+    steps = page.evaluate("() => window.kirikomi.history")
+    for text in ("gold", "#ffd70", "ffd7000", "#12"):
+        assert enter(text) == pytest.approx(parse_color("#1e90ff"), abs=1e-9), text  # unchanged
+        assert "not a colour" in page.inner_text("#color-hex-error"), text
+        assert page.get_attribute("#color-hex", "aria-invalid") == "true"
+    assert page.evaluate("() => window.kirikomi.history") == steps
+    enter("fff")
+    assert page.inner_text("#color-hex-error") == ""
+    page.close()
+
+
+@needs_browser
 def test_the_status_line_is_outside_the_canvas_and_unsaved_changes_warn_on_unload(chromium, demo_studio):
     _, server, _ = demo_studio
     page = open_page(chromium, server, "view=front", size=96, ui=True)

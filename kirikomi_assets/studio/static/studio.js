@@ -350,6 +350,13 @@ function rgbToHsv([r, g, b]) {
   return [(h + 360) % 360, max > 0 ? d / max : 0, max];
 }
 const srgbToLinear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
+/** 'ffd700', '#FFD700', 'fff' or '#fff' -> sRGB [r, g, b] in 0..1; null for anything else. */
+function parseHex(text) {
+  const m = /^#?([0-9a-f]{3}|[0-9a-f]{6})$/i.exec(text.trim());
+  if (!m) return null;
+  const digits = m[1].length === 3 ? [...m[1]].map((c) => c + c).join('') : m[1];
+  return [0, 2, 4].map((k) => parseInt(digits.slice(k, k + 2), 16) / 255);
+}
 const toHex = (linear) => '#' + linear.map((c) => Math.round(linearToSrgb(c) * 255).toString(16).padStart(2, '0')).join('');
 
 function buildColorControl(p) {
@@ -358,7 +365,8 @@ function buildColorControl(p) {
   box.innerHTML = `<div class="param"><label title="${p.help}">color</label><span class="note" style="grid-column: 2 / span 3">${p.help}</span></div>`
     + `<div class="color"><canvas id="color-wheel" width="${size}" height="${size}" title="hue (angle) and saturation (radius)"></canvas>`
     + `<div><div class="swatch" id="color-swatch"></div><div class="row">value <input type="range" id="color-value" min="0" max="1" step="0.005"></div>`
-    + `<div class="row">hex (sRGB) <input type="text" id="color-hex" maxlength="7" spellcheck="false"></div>`
+    + `<div class="row">hex (sRGB) <input type="text" id="color-hex" maxlength="24" spellcheck="false" aria-describedby="color-hex-error"></div>`
+    + `<div id="color-hex-error" class="note bad" role="alert"></div>`
     + `<button class="reset" id="color-reset" title="the colour derived from the hair (color=auto)">↺ auto</button></div></div>`;
   const wheel = box.querySelector('#color-wheel');
   const ctx = wheel.getContext('2d');
@@ -392,7 +400,10 @@ function buildColorControl(p) {
     show(false);
     requestRender();
   };
+  const hexError = box.querySelector('#color-hex-error');
   const show = (fromSettings = true) => {
+    hexError.textContent = '';
+    hex.removeAttribute('aria-invalid');
     if (fromSettings) hsv = rgbToHsv(settings.params.color.map(linearToSrgb));
     valueSlider.value = hsv[2];
     hex.value = toHex(settings.params.color);
@@ -413,8 +424,14 @@ function buildColorControl(p) {
   valueSlider.addEventListener('input', () => { hsv[2] = Number(valueSlider.value); setFromHsv(); });
   valueSlider.addEventListener('change', commit);
   hex.addEventListener('change', () => {
-    if (!/^#[0-9a-fA-F]{6}$/.test(hex.value)) { show(); return; }
-    settings.params.color = [1, 3, 5].map((k) => srgbToLinear(parseInt(hex.value.slice(k, k + 2), 16) / 255));
+    const srgb = parseHex(hex.value);
+    if (!srgb) {
+      // keep what was typed, so it can be corrected; the colour stays as it was
+      hexError.textContent = `'${hex.value.trim()}' is not a colour: type 6 or 3 hex digits, with or without '#' (ffd700, #FFF)`;
+      hex.setAttribute('aria-invalid', 'true');
+      return;
+    }
+    settings.params.color = srgb.map(srgbToLinear);
     band.setParams(settings.params); show(); requestRender(); commit();
   });
   box.querySelector('#color-reset').addEventListener('click', () => {

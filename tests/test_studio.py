@@ -19,7 +19,7 @@ import pytest
 
 from kirikomi_assets.errors import ParameterError
 from kirikomi_assets.masks import MaskOptions
-from kirikomi_assets.render.camera import THESIS_VIEWS, Camera, named_camera
+from kirikomi_assets.render.camera import EXTRA_VIEWS, THESIS_VIEWS, Camera, named_camera
 from kirikomi_assets.render.images import to_rgb8
 from kirikomi_assets.render.renderer import RenderOptions, render_view
 from kirikomi_assets.render.scene import RenderScene
@@ -165,7 +165,7 @@ FIGURES: dict[str, tuple[float, float, int]] = {}
 
 
 @needs_browser
-@pytest.mark.parametrize("view", [*THESIS_VIEWS, "back"])
+@pytest.mark.parametrize("view", [*THESIS_VIEWS, *EXTRA_VIEWS])
 def test_demo_thesis_views_match_the_reference_renderer(chromium, demo_studio, view):
     session, server, _ = demo_studio
     page = open_page(chromium, server, f"view={view}&{probe_query()}")
@@ -309,8 +309,10 @@ def test_bad_page_addresses_say_what_is_wrong_and_never_claim_ready(chromium, de
     _, server, _ = demo_studio
     page = chromium.new_page()
     page.goto(f"{server.url}&ui=0&{query}")
-    with pytest.raises(RuntimeError, match=message):
+    with pytest.raises(RuntimeError, match=message) as failure:
         browser.wait_ready(page)
+    if query == "view=nowhere":  # the views render.camera knows by name, no more and no fewer
+        assert str(failure.value).endswith(f"known: {', '.join({**THESIS_VIEWS, **EXTRA_VIEWS})}")
     assert page.evaluate("() => document.documentElement.dataset.kirikomiReady") is None
     page.close()
 

@@ -29,6 +29,7 @@ from ..highlight import HighlightParams
 from ..masks import MaskOptions
 from ..parameters import AUTO_COLOR_FALLBACK, check_params_dict, table
 from ..pipeline import GLTF_FORMATS, FitOptions, attach, attach_gltf, build_setup, load_setup, run_inputs, write_masks
+from ..render.camera import EXTRA_VIEWS, THESIS_VIEWS
 from ..setup import HighlightSetup, Sphere
 
 #: what the validator's live checks sweep (its default) at a size that answers within seconds
@@ -258,6 +259,10 @@ class StudioSession:
                 "exclude_override": list(self.exclude_override),
                 "fit_method": self.fit.method if self.fit else "read from the layer",
                 "usd_animation": self.usd_animation,
+                # the named views as render.camera knows them (name -> [yaw, pitch] degrees in the head frame),
+                # so the page's view= and buttons never disagree with --views
+                "views": {"thesis": {k: list(v) for k, v in THESIS_VIEWS.items()},
+                          "extra": {k: list(v) for k, v in EXTRA_VIEWS.items()}},
             }
 
     # ------------------------------------------------------------------------------------------------

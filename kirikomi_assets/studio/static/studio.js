@@ -15,8 +15,6 @@ import { KirikomiHighlightPlugin, BACKGROUND, linearToSrgb, headFrame } from './
 const query = new URLSearchParams(location.search);
 const TOKEN = query.get('token') || '';
 const SHOW_UI = query.get('ui') !== '0';
-const THESIS_VIEWS = { front: [0, 0], face_up: [0, -30], face_down: [0, 30], side: [90, 0], diagonal: [45, 0] };
-const EXTRA_VIEWS = { back: [180, 0], top: [0, 89] };
 const FOV = 30;
 
 const canvas = document.getElementById('kirikomi-view');
@@ -138,8 +136,11 @@ function applyCamera(cam) {
   requestRender();
 }
 
+/** The named views, name -> [yaw, pitch] in degrees: render/camera.py's table, from the server's state. */
+const namedViews = () => ({ ...state.views.thesis, ...state.views.extra });
+
 function showView(name) {
-  const views = { ...THESIS_VIEWS, ...EXTRA_VIEWS };
+  const views = namedViews();
   if (!views[name]) throw new Error(`unknown view '${name}'; known: ${Object.keys(views).join(', ')}`);
   const [yaw, pitch] = views[name];
   applyCamera(orbitCamera(yaw, pitch));
@@ -722,8 +723,7 @@ async function runChecks() {
 }
 
 function showNamedOrSweepView(name) {
-  const all = { ...THESIS_VIEWS, ...EXTRA_VIEWS };
-  if (all[name]) { showView(name); return; }
+  if (namedViews()[name]) { showView(name); return; }
   const m = /^yaw([+-]\d+)_pitch([+-]\d+)$/.exec(name);
   if (m) applyCamera(orbitCamera(Number(m[1]), Number(m[2])));
 }
@@ -843,7 +843,7 @@ async function start() {
     buildSphereControls();
     buildParts();
     const views = document.getElementById('views');
-    for (const name of [...Object.keys(THESIS_VIEWS), 'back']) {
+    for (const name of Object.keys(namedViews())) {
       const b = document.createElement('button');
       b.textContent = name.replace('_', ' ');
       b.id = `view-${name}`;

@@ -19,7 +19,7 @@ import pytest
 
 from kirikomi_assets.errors import ParameterError
 from kirikomi_assets.masks import MaskOptions
-from kirikomi_assets.render.camera import THESIS_VIEWS, Camera, named_camera
+from kirikomi_assets.render.camera import EXTRA_VIEWS, THESIS_VIEWS, Camera, named_camera
 from kirikomi_assets.render.images import to_rgb8
 from kirikomi_assets.render.renderer import RenderOptions, render_view
 from kirikomi_assets.render.scene import RenderScene
@@ -165,7 +165,7 @@ FIGURES: dict[str, tuple[float, float, int]] = {}
 
 
 @needs_browser
-@pytest.mark.parametrize("view", [*THESIS_VIEWS, "back"])
+@pytest.mark.parametrize("view", [*THESIS_VIEWS, *EXTRA_VIEWS])
 def test_demo_thesis_views_match_the_reference_renderer(chromium, demo_studio, view):
     session, server, _ = demo_studio
     page = open_page(chromium, server, f"view={view}&{probe_query()}")
@@ -309,8 +309,10 @@ def test_bad_page_addresses_say_what_is_wrong_and_never_claim_ready(chromium, de
     _, server, _ = demo_studio
     page = chromium.new_page()
     page.goto(f"{server.url}&ui=0&{query}")
-    with pytest.raises(RuntimeError, match=message):
+    with pytest.raises(RuntimeError, match=message) as failure:
         browser.wait_ready(page)
+    if query == "view=nowhere":  # the views render.camera knows by name, no more and no fewer
+        assert str(failure.value).endswith(f"known: {', '.join({**THESIS_VIEWS, **EXTRA_VIEWS})}")
     assert page.evaluate("() => document.documentElement.dataset.kirikomiReady") is None
     page.close()
 
@@ -575,6 +577,137 @@ def test_the_panel_marks_parts_refits_checks_picks_colours_and_saves(chromium, t
             page.close()
     finally:
         session.close()
+
+
+@needs_browser
+def test_leaving_the_usd_pose_puts_the_character_back_at_rest(chromium, tmp_path):
+    """USD time samples pose the vertex data itself: the procedural turn (which starts at rest) must start from
+    the geometry as loaded, also when the USD pose is still on its way from the server when the clip changes."""
+    session = StudioSession(FIXTURES / "variants" / "usdskel_nod.usda",
+                            StudioOptions(out_dir=tmp_path / "tuned", mask=MaskOptions(size=128)))
+    positions = """() => { let sum = 0; window.kirikomi.scene.traverse((o) => { if (o.isMesh) {
+        for (const v of o.geometry.getAttribute('position').array) sum += Math.abs(v); } }); return sum; }"""
+    to_procedural = """() => { const clip = document.getElementById('clip'); clip.value = 'procedural';
+        clip.dispatchEvent(new Event('change')); }"""
+    try:
+        with StudioServer(session) as server:
+            page = open_page(chromium, server, f"view=front&{probe_query()}", size=96, ui=True)
+            assert page.input_value("#clip") == "usd"
+            rest, rest_sum = browser.canvas_pixels(page), page.evaluate(positions)
+            page.evaluate("async () => { await window.kirikomi.setTime(0.5); window.kirikomi.draw(); }")
+            posed = browser.canvas_pixels(page)
+            assert np.abs(posed.astype(int) - rest).mean() > 2.0, "the USD pose at 0.5 s should bow the head"
+            assert page.evaluate(positions) != pytest.approx(rest_sum, rel=1e-6)
+            page.evaluate(to_procedural)  # procedural at 0 s: the rest pose
+            page.evaluate("() => window.kirikomi.draw()")
+            assert page.evaluate(positions) == rest_sum
+            assert np.array_equal(browser.canvas_pixels(page), rest)
+            # back to USD, and away again before the server has answered: its late answer is not applied
+            page.select_option("#clip", "usd")
+            page.evaluate("async () => { await window.kirikomi.setTime(0.25); }")  # nothing in flight now
+            page.evaluate(f"""async () => {{ const pose = window.kirikomi.setTime(0.5); ({to_procedural})();
+                await pose; window.kirikomi.draw(); }}""")
+            assert page.evaluate(positions) == rest_sum
+            assert np.array_equal(browser.canvas_pixels(page), rest)
+            page.close()
+    finally:
+        session.close()
+
+
+@needs_browser
+def test_ctrl_z_in_a_text_field_is_the_fields_own_undo(chromium, demo_studio):
+    _, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+    page.fill("#param-offset-value", "0.3")
+    page.press("#param-offset-value", "Enter")  # one step on the page's history
+    assert page.evaluate("() => window.kirikomi.history") == 2
+    page.fill("#param-width-value", "0.4")  # typed, not yet committed
+    page.press("#param-width-value", "Control+z")
+    assert page.evaluate("() => window.kirikomi.history") == 2, "Ctrl+Z in a field undid a step of the page"
+    assert page.evaluate("() => window.kirikomi.settings.params.offset") == 0.3
+    page.press("#color-hex", "Control+z")  # another text field: the same
+    assert page.evaluate("() => window.kirikomi.history") == 2
+    page.evaluate("() => document.activeElement.blur()")
+    steps = page.evaluate("() => window.kirikomi.history")
+    page.focus("#param-width")  # a slider has no undo of its own: the page's undo
+    page.keyboard.press("Control+z")
+    assert page.evaluate("() => window.kirikomi.history") == steps - 1
+    page.close()
+
+
+@needs_browser
+def test_sphere_sliders_sit_on_the_fitted_sphere_and_step_back_to_it_exactly(chromium, demo_studio):
+    session, server, _ = demo_studio
+    fitted = {"center": session.fitted_sphere.center.tolist(), "radius": session.fitted_sphere.radius}
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+    assert page.evaluate("() => window.kirikomi.settings.sphere") == fitted
+    frame = session.setup.frame
+    axes = {"side": frame.side, "up": frame.up, "forward": frame.forward}
+    for name in [*axes, "radius"]:
+        slider = f"#sphere-{name}"
+        # the thumb sits where the value is: the slider's position for the fitted value is the value itself
+        assert page.evaluate(f"() => document.querySelector('{slider}').value") == "0", name
+        assert float(page.input_value(f"{slider}-value")) == pytest.approx(
+            fitted["radius"] if name == "radius" else 0.0, abs=1e-4)
+        page.focus(slider)
+        page.keyboard.press("ArrowRight")
+        moved = page.evaluate("() => window.kirikomi.settings.sphere")
+        offset = np.asarray(moved["center"]) - fitted["center"]
+        if name == "radius":
+            assert moved["radius"] > fitted["radius"] and np.all(offset == 0)
+        else:
+            # one step along that axis of the head frame and along no other; the radius stays
+            assert moved["radius"] == fitted["radius"]
+            along = {k: float(offset @ v) for k, v in axes.items()}
+            assert along[name] > 0 and all(abs(along[k]) < 1e-12 for k in axes if k != name), along
+        page.keyboard.press("ArrowLeft")
+        assert page.evaluate("() => window.kirikomi.settings.sphere") == fitted, name
+    page.close()
+
+
+@needs_browser
+def test_the_hex_field_takes_six_or_three_digits_with_or_without_hash_and_says_what_else_is_wrong(
+        chromium, demo_studio):
+    from kirikomi_assets.parameters import parse_color
+
+    _, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+
+    def enter(text):
+        page.fill("#color-hex", text)
+        page.press("#color-hex", "Enter")
+        return page.evaluate("() => window.kirikomi.settings.params.color")
+
+    for text, srgb in [("ffd700", "#ffd700"), ("#FFF", "#ffffff"), ("0a8", "#00aa88"), (" #1E90FF ", "#1e90ff")]:
+        assert enter(text) == pytest.approx(parse_color(srgb), abs=1e-9), text
+        assert page.input_value("#color-hex") == srgb and page.inner_text("#color-hex-error") == ""
+    steps = page.evaluate("() => window.kirikomi.history")
+    for text in ("gold", "#ffd70", "ffd7000", "#12"):
+        assert enter(text) == pytest.approx(parse_color("#1e90ff"), abs=1e-9), text  # unchanged
+        assert "not a colour" in page.inner_text("#color-hex-error"), text
+        assert page.get_attribute("#color-hex", "aria-invalid") == "true"
+    assert page.evaluate("() => window.kirikomi.history") == steps
+    enter("fff")
+    assert page.inner_text("#color-hex-error") == ""
+    page.close()
+
+
+@needs_browser
+def test_the_status_line_is_outside_the_canvas_and_unsaved_changes_warn_on_unload(chromium, demo_studio):
+    _, server, _ = demo_studio
+    page = open_page(chromium, server, "view=front", size=96, ui=True)
+    page.evaluate("() => { document.getElementById('status').textContent = 'a long message '.repeat(40); }")
+    canvas, status = page.locator("#kirikomi-view").bounding_box(), page.locator("#status").bounding_box()
+    assert status["y"] >= canvas["y"] + canvas["height"], (canvas, status)
+    assert not page.evaluate("() => window.kirikomi.unsaved")
+    page.focus("#param-width")
+    page.keyboard.press("ArrowRight")
+    assert page.evaluate("() => window.kirikomi.unsaved")
+    dialogs = []
+    page.on("dialog", lambda dialog: (dialogs.append(dialog.type), dialog.accept()))
+    page.close(run_before_unload=True)
+    page.wait_for_event("close")
+    assert dialogs == ["beforeunload"]
 
 
 @needs_browser

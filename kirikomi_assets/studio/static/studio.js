@@ -15,8 +15,6 @@ import { KirikomiHighlightPlugin, BACKGROUND, linearToSrgb, headFrame } from './
 const query = new URLSearchParams(location.search);
 const TOKEN = query.get('token') || '';
 const SHOW_UI = query.get('ui') !== '0';
-const THESIS_VIEWS = { front: [0, 0], face_up: [0, -30], face_down: [0, 30], side: [90, 0], diagonal: [45, 0] };
-const EXTRA_VIEWS = { back: [180, 0], top: [0, 89] };
 const FOV = 30;
 
 const canvas = document.getElementById('kirikomi-view');
@@ -42,6 +40,7 @@ let procedural = false;
 let animTime = 0;
 let settings = null;        // {params, sphere: {center, radius}}: what the page shows
 let history = [];
+let savedSettings = null;   // JSON of the settings as last saved (at first: as the page started)
 let future = [];
 let applyingCamera = false;
 let sweepBox = null;
@@ -137,8 +136,11 @@ function applyCamera(cam) {
   requestRender();
 }
 
+/** The named views, name -> [yaw, pitch] in degrees: render/camera.py's table, from the server's state. */
+const namedViews = () => ({ ...state.views.thesis, ...state.views.extra });
+
 function showView(name) {
-  const views = { ...THESIS_VIEWS, ...EXTRA_VIEWS };
+  const views = namedViews();
   if (!views[name]) throw new Error(`unknown view '${name}'; known: ${Object.keys(views).join(', ')}`);
   const [yaw, pitch] = views[name];
   applyCamera(orbitCamera(yaw, pitch));
@@ -170,6 +172,8 @@ async function installModel() {
   }
   gltf = await loadModel();
   model = gltf.scene;
+  restGeometry = new Map(); // a fresh model is at rest
+  poseGeneration += 1;
   band = gltf.userData.kirikomi;
   if (!band) throw new Error('the model has no KIRIKOMI_hair_highlight extension');
   scene.add(model);
@@ -224,6 +228,16 @@ function redo() {
   updateUndoButtons();
 }
 
+/** Whether an element takes typed text (and so has the browser's own undo): not sliders, boxes or buttons. */
+function editsText(element) {
+  if (!element || !element.tagName) return false;
+  if (element.isContentEditable || element.tagName === 'TEXTAREA') return true;
+  return element.tagName === 'INPUT' && !['range', 'checkbox', 'radio', 'button', 'submit', 'reset', 'color', 'file', 'image'].includes(element.type);
+}
+
+/** Whether the settings differ from what was last saved (or loaded, before any Save). */
+const unsaved = () => savedSettings !== null && JSON.stringify(settings) !== savedSettings;
+
 function updateUndoButtons() {
   if (!SHOW_UI) return;
   document.getElementById('undo').disabled = history.length < 2;
@@ -239,18 +253,30 @@ function refreshControls() { for (const r of refreshers.values()) r(); }
 
 function decimals(step) { return Math.max(0, Math.ceil(-Math.log10(step))); }
 
-function numberControl(parent, { id, label, symbol, help, min, max, step, get, set, reset }) {
+/**
+ * A slider and a number field for one value. The slider's positions are whole steps from `origin` (default:
+ * `min`), so a value that is not a round number, such as the fitted radius, is itself a position: the thumb sits
+ * on it and a step away and back returns to it exactly. With an origin the slider counts steps (its own min, max
+ * and value are step counts); without, it holds the value itself.
+ */
+function numberControl(parent, { id, label, symbol, help, min, max, step, origin, get, set, reset }) {
+  const counted = origin !== undefined;
+  const [lo, hi, by] = counted ? [Math.ceil((min - origin) / step - 1e-9), Math.floor((max - origin) / step + 1e-9), 1] : [min, max, step];
+  const fromSlider = (position) => (counted ? origin + position * step : position);
+  const toSlider = (value) => (counted ? Math.round((value - origin) / step) : value);
   const row = document.createElement('div');
   row.className = 'param';
   row.innerHTML = `<label for="${id}" title="${help}">${label}${symbol ? `<span class="sym">${symbol}</span>` : ''}</label>`
-    + `<input type="range" id="${id}" min="${min}" max="${max}" step="${step}">`
-    + `<input type="number" id="${id}-value" min="${min}" max="${max}" step="${step}">`
+    + `<input type="range" id="${id}" min="${lo}" max="${hi}" step="${by}">`
+    // the field's spinner steps on the slider's grid: its step base is min, else its value attribute
+    + `<input type="number" id="${id}-value" ${counted ? `value="${origin}"` : `min="${min}" max="${max}"`} step="${step}">`
     + `<button class="reset" title="reset to the default">↺</button><div class="help">${help}</div>`;
   parent.appendChild(row);
   const slider = row.querySelector('input[type=range]');
   const field = row.querySelector('input[type=number]');
-  const show = () => { const v = get(); slider.value = v; field.value = Number(v).toFixed(decimals(step)); };
-  slider.addEventListener('input', () => { set(Number(slider.value)); field.value = Number(slider.value).toFixed(decimals(step)); requestRender(); });
+  // the slider shows the nearest position; only the user's own move of it changes the value
+  const show = () => { const v = get(); slider.value = toSlider(v); field.value = Number(v).toFixed(decimals(step)); };
+  slider.addEventListener('input', () => { const v = fromSlider(Number(slider.value)); set(v); field.value = v.toFixed(decimals(step)); requestRender(); });
   slider.addEventListener('change', commit);
   field.addEventListener('change', () => {
     const v = Number(field.value);
@@ -325,6 +351,13 @@ function rgbToHsv([r, g, b]) {
   return [(h + 360) % 360, max > 0 ? d / max : 0, max];
 }
 const srgbToLinear = (c) => (c <= 0.04045 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4);
+/** 'ffd700', '#FFD700', 'fff' or '#fff' -> sRGB [r, g, b] in 0..1; null for anything else. */
+function parseHex(text) {
+  const m = /^#?([0-9a-f]{3}|[0-9a-f]{6})$/i.exec(text.trim());
+  if (!m) return null;
+  const digits = m[1].length === 3 ? [...m[1]].map((c) => c + c).join('') : m[1];
+  return [0, 2, 4].map((k) => parseInt(digits.slice(k, k + 2), 16) / 255);
+}
 const toHex = (linear) => '#' + linear.map((c) => Math.round(linearToSrgb(c) * 255).toString(16).padStart(2, '0')).join('');
 
 function buildColorControl(p) {
@@ -333,7 +366,8 @@ function buildColorControl(p) {
   box.innerHTML = `<div class="param"><label title="${p.help}">color</label><span class="note" style="grid-column: 2 / span 3">${p.help}</span></div>`
     + `<div class="color"><canvas id="color-wheel" width="${size}" height="${size}" title="hue (angle) and saturation (radius)"></canvas>`
     + `<div><div class="swatch" id="color-swatch"></div><div class="row">value <input type="range" id="color-value" min="0" max="1" step="0.005"></div>`
-    + `<div class="row">hex (sRGB) <input type="text" id="color-hex" maxlength="7" spellcheck="false"></div>`
+    + `<div class="row">hex (sRGB) <input type="text" id="color-hex" maxlength="24" spellcheck="false" aria-describedby="color-hex-error"></div>`
+    + `<div id="color-hex-error" class="note bad" role="alert"></div>`
     + `<button class="reset" id="color-reset" title="the colour derived from the hair (color=auto)">↺ auto</button></div></div>`;
   const wheel = box.querySelector('#color-wheel');
   const ctx = wheel.getContext('2d');
@@ -367,7 +401,10 @@ function buildColorControl(p) {
     show(false);
     requestRender();
   };
+  const hexError = box.querySelector('#color-hex-error');
   const show = (fromSettings = true) => {
+    hexError.textContent = '';
+    hex.removeAttribute('aria-invalid');
     if (fromSettings) hsv = rgbToHsv(settings.params.color.map(linearToSrgb));
     valueSlider.value = hsv[2];
     hex.value = toHex(settings.params.color);
@@ -388,8 +425,14 @@ function buildColorControl(p) {
   valueSlider.addEventListener('input', () => { hsv[2] = Number(valueSlider.value); setFromHsv(); });
   valueSlider.addEventListener('change', commit);
   hex.addEventListener('change', () => {
-    if (!/^#[0-9a-fA-F]{6}$/.test(hex.value)) { show(); return; }
-    settings.params.color = [1, 3, 5].map((k) => srgbToLinear(parseInt(hex.value.slice(k, k + 2), 16) / 255));
+    const srgb = parseHex(hex.value);
+    if (!srgb) {
+      // keep what was typed, so it can be corrected; the colour stays as it was
+      hexError.textContent = `'${hex.value.trim()}' is not a colour: type 6 or 3 hex digits, with or without '#' (ffd700, #FFF)`;
+      hex.setAttribute('aria-invalid', 'true');
+      return;
+    }
+    settings.params.color = srgb.map(srgbToLinear);
     band.setParams(settings.params); show(); requestRender(); commit();
   });
   box.querySelector('#color-reset').addEventListener('click', () => {
@@ -412,26 +455,26 @@ function buildSphereControls() {
   const fr = restFrame();
   const offset = (axis) => [0, 1, 2].reduce((s, k) => s + (settings.sphere.center[k] - fitted.center[k]) * fr[axis][k], 0);
   const step = Number((r / 200).toPrecision(1));
+  // an offset within rounding of a slider position is that position, so the fitted centre (all three at 0)
+  // comes back exactly, not a rounding error away, once every slider is back at 0
+  const snap = (o) => { const n = Math.round(o / step); return Math.abs(o - n * step) < 1e-9 * step ? n * step : o; };
+  // the centre from its three offsets: moving one slider changes that offset and no other
+  const setOffset = (axis, value) => {
+    const offsets = Object.fromEntries(axes.map(([a]) => [a, a === axis ? value : snap(offset(a))]));
+    settings.sphere.center = fitted.center.map((c, k) => c + axes.reduce((s, [a]) => s + offsets[a] * fr[a][k], 0));
+    band.setSphere(settings.sphere.center, settings.sphere.radius);
+  };
   for (const [axis, symbol, help] of axes) {
     numberControl(box, {
       id: `sphere-${axis}`, label: 'centre', symbol, help: `${help}, world units from the fitted centre`,
-      min: -r, max: r, step, get: () => offset(axis),
-      set: (v) => {
-        const d = v - offset(axis);
-        settings.sphere.center = settings.sphere.center.map((c, k) => c + d * fr[axis][k]);
-        band.setSphere(settings.sphere.center, settings.sphere.radius);
-        showOverlayBriefly();
-      },
-      reset: () => {
-        const d = -offset(axis);
-        settings.sphere.center = settings.sphere.center.map((c, k) => c + d * fr[axis][k]);
-        band.setSphere(settings.sphere.center, settings.sphere.radius);
-      },
+      min: -r, max: r, step, origin: 0, get: () => offset(axis),
+      set: (v) => { setOffset(axis, v); showOverlayBriefly(); },
+      reset: () => setOffset(axis, 0),
     });
   }
   numberControl(box, {
     id: 'sphere-radius', label: 'radius', symbol: '', help: 'the highlight sphere\'s radius, world units of the asset',
-    min: r * 0.5, max: r * 1.6, step, get: () => settings.sphere.radius,
+    min: r * 0.5, max: r * 1.6, step, origin: r, get: () => settings.sphere.radius,
     set: (v) => { settings.sphere.radius = v; band.setSphere(settings.sphere.center, v); showOverlayBriefly(); },
     reset: () => { settings.sphere.radius = r; band.setSphere(settings.sphere.center, r); },
   });
@@ -490,6 +533,10 @@ function currentClip() {
 // USD time samples and UsdSkel: the server poses the asset at a time as `kirikomi preview --time` does
 let poseBusy = null;
 let poseWanted = null;
+// bumped whenever the USD pose is left: an answer the server sends after that is for a pose no longer shown
+let poseGeneration = 0;
+// mesh -> {position, normal}: copies of the vertex data as loaded, taken before a USD pose first overwrites it
+let restGeometry = new Map();
 function usdPose(t) {
   poseWanted = t;
   if (!poseBusy) {
@@ -497,8 +544,10 @@ function usdPose(t) {
       try {
         while (poseWanted !== null) {
           const want = poseWanted;
+          const generation = poseGeneration;
           poseWanted = null;
-          applyPose(await api('/api/pose', { time: want }));
+          const pose = await api('/api/pose', { time: want });
+          if (generation === poseGeneration) applyPose(pose);
         }
       } catch (error) { setStatus(`pose: ${error.message}`); } finally { poseBusy = null; }
     })();
@@ -516,6 +565,9 @@ function applyPose(pose) {
     const ref = gltf.parser.associations.get(object);
     if (!object.isMesh || !ref || ref.meshes === undefined || !pose.parts[ref.meshes]) return;
     const part = pose.parts[ref.meshes];
+    if (!restGeometry.has(object)) {
+      restGeometry.set(object, Object.fromEntries(['position', 'normal'].map((name) => [name, object.geometry.getAttribute(name).array.slice()])));
+    }
     for (const [name, data] of [['position', part.positions], ['normal', part.normals]]) {
       const attribute = object.geometry.getAttribute(name);
       attribute.array.set(decodeFloats(data));
@@ -527,21 +579,39 @@ function applyPose(pose) {
   requestRender();
 }
 
+/** Leave the USD pose: the vertex data as loaded and the head's rest, and drop any pose still on its way. */
+function restoreRestGeometry() {
+  poseGeneration += 1;
+  poseWanted = null;
+  band.motion = null;
+  for (const [object, arrays] of restGeometry) {
+    for (const [name, array] of Object.entries(arrays)) {
+      const attribute = object.geometry.getAttribute(name);
+      attribute.array.set(array);
+      attribute.needsUpdate = true;
+    }
+    object.geometry.computeBoundingSphere();
+  }
+  restGeometry = new Map();
+  requestRender();
+}
+
 function setTime(t) {
   animTime = t;
   const which = currentClip();
   let done = Promise.resolve();
-  if (which !== 'usd') band.motion = null;
+  // leave whatever posed the character before: each kind of animation starts from the rest pose
+  if (which !== 'usd') restoreRestGeometry();
   if (which !== 'procedural' && procedural) {
     model.matrixAutoUpdate = true;
     model.matrix.identity();
     procedural = false;
   }
+  if (typeof which !== 'number' && mixer) mixer.stopAllAction();
   if (which === 'usd') {
     done = usdPose(t);
   } else if (which === 'procedural') {
     procedural = true;
-    if (mixer) mixer.stopAllAction();
     const c = new THREE.Vector3(...state.fitted_sphere.center);
     const fr = restFrame();
     const yaw = THREE.MathUtils.degToRad(25) * Math.sin(2 * Math.PI * t / 4);
@@ -653,8 +723,7 @@ async function runChecks() {
 }
 
 function showNamedOrSweepView(name) {
-  const all = { ...THESIS_VIEWS, ...EXTRA_VIEWS };
-  if (all[name]) { showView(name); return; }
+  if (namedViews()[name]) { showView(name); return; }
   const m = /^yaw([+-]\d+)_pitch([+-]\d+)$/.exec(name);
   if (m) applyCamera(orbitCamera(Number(m[1]), Number(m[2])));
 }
@@ -663,7 +732,9 @@ async function save() {
   const out = document.getElementById('save-result');
   out.textContent = 'saving…';
   try {
+    const sent = JSON.stringify(settings);
     const result = await api('/api/save', settings);
+    savedSettings = sent;
     const f = result.files;
     out.textContent = `wrote ${result.out_dir}: ${[f.layer, f.params, f.gltf, ...(f.masks || [])].filter(Boolean).join(', ')}`;
   } catch (error) { out.textContent = `save failed: ${error.message}`; }
@@ -712,6 +783,7 @@ window.kirikomi = {
   get renderer() { return renderer; },
   get settings() { return clone(settings); },
   get history() { return history.length; },
+  get unsaved() { return unsaved(); },
   draw: () => draw(),
   /** Draw one frame and wait for the GPU to finish it (a one-pixel read): milliseconds, for the benchmark. */
   frameMs: () => {
@@ -751,7 +823,9 @@ async function start() {
     const checked = await api('/api/check', { params: sets });
     settings.params = checked.params;
   }
-  let size = Math.max(256, Math.min(window.innerHeight - 16, window.innerWidth - (SHOW_UI ? 400 : 16)));
+  // the stage holds the canvas and, below it, the status line
+  const below = SHOW_UI ? statusLine.offsetHeight + 4 : 0;
+  let size = Math.max(256, Math.min(window.innerHeight - 16 - below, window.innerWidth - (SHOW_UI ? 400 : 16)));
   if (query.has('size')) {
     size = Number(query.get('size'));
     // the reference renderer's limits (RenderOptions)
@@ -769,7 +843,7 @@ async function start() {
     buildSphereControls();
     buildParts();
     const views = document.getElementById('views');
-    for (const name of [...Object.keys(THESIS_VIEWS), 'back']) {
+    for (const name of Object.keys(namedViews())) {
       const b = document.createElement('button');
       b.textContent = name.replace('_', ' ');
       b.id = `view-${name}`;
@@ -788,11 +862,19 @@ async function start() {
     document.getElementById('time').addEventListener('input', (e) => setTime(Number(e.target.value)));
     for (const r of document.querySelectorAll('input[name=pick]')) r.addEventListener('change', () => { if (r.checked) pickMode = r.value; });
     window.addEventListener('keydown', (e) => {
-      if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
-      if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }
+      if (!(e.ctrlKey || e.metaKey) || e.altKey || editsText(e.target)) return; // a text field keeps its own undo
+      if (e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
+      if (e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }
+    });
+    window.addEventListener('beforeunload', (e) => {
+      // a reload or a closed tab would lose the tuning: the browser asks first
+      if (!unsaved()) return;
+      e.preventDefault();
+      e.returnValue = '';
     });
   }
   history = [clone(settings)];
+  savedSettings = JSON.stringify(settings);
   updateUndoButtons();
   refreshControls();
   draw();

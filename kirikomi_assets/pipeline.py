@@ -145,11 +145,18 @@ def composed_by_layers(files: list[str]) -> dict[str, str]:
             real = os.path.realpath(layer.realPath.split("[", 1)[0])  # a .usdz's inner layer: the package
             if real != root and f not in composers.setdefault(real, []):
                 composers[real].append(f)
+    def checked_on_its_own(f: str) -> bool:
+        """A kirikomi layer of its own (also one naming no other file, as a flattened layer), or unreadable."""
+        try:
+            return kirikomi_layer_stage(f) is not None
+        except KirikomiError:
+            return True  # checking it on its own reports why it cannot be read
+
     out = {}
     for f in files:
         real = os.path.realpath(f)
         by = composers.get(real)
-        if by and real not in layers:
+        if by and real not in layers and not checked_on_its_own(f):
             out[f] = next((c for c in by if os.path.realpath(c) not in composers), by[0])
     return out
 

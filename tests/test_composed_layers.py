@@ -169,3 +169,21 @@ def test_a_batch_report_lists_what_its_folder_walk_skipped(outs, tmp_path):
     assert main(["batch", str(outs / "a"), "-o", str(tmp_path / "farm"), "--steps", "validate", "--plan", str(plan),
                  "-q"]) == 0
     assert [s["path"] for s in json.loads(plan.read_text())["skipped"]] == [str(outs / "a" / "run" / "geometry.usdc")]
+
+
+def test_a_self_contained_layer_under_a_bake_is_still_checked_on_its_own(outs, tmp_path):
+    """A flattened kirikomi layer names no other file; a bake layer over it must not make it a mere part (its own
+    stored setup, which the bake overrides, would pass the gate unchecked)."""
+    import shutil
+
+    folder = tmp_path / "fl"
+    shutil.copytree(outs / "a" / "run" / "masks", folder / "masks")
+    shutil.copy(outs / "a" / "run" / "kirikomi.usda", folder / "layer.usda")
+    shutil.copy(outs / "a" / "run" / "geometry.usdc", folder / "geometry.usdc")
+    Usd.Stage.Open(str(folder / "layer.usda")).Export(str(folder / "flat.usda"))  # flattened: names no file
+    (folder / "layer.usda").unlink()
+    (folder / "geometry.usdc").unlink()
+    bake_asset(folder / "flat.usda", folder / "baked", BakeOptions(size=32, views="front"))
+    files, skipped = walk_paths([str(folder)])
+    assert str(folder / "flat.usda") in files and str(folder / "baked" / "kirikomi_bake.usda") in files, files
+    assert skipped == []

@@ -272,7 +272,7 @@ def _cmd_mask(args) -> int:
 def cmd_attach(args) -> int:
     from .files import check_output_file, staged_files
     from .pipeline import attach, load_setup, run_inputs
-    from .usd_schema import check_replaceable_layer
+    from .usd_schema import check_replaceable_layer, refuse_files_of_other_layers
 
     out = check_output_file(args.output, [args.asset], what="-o")
     if out.suffix.lower() not in (".usda", ".usdc", ".usd"):
@@ -280,7 +280,8 @@ def cmd_attach(args) -> int:
     check_replaceable_layer(out)
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args))
     inputs = run_inputs(args.asset, _mask_options(args), (args.params,))
-    with staged_files(out.parent, out.name, inputs) as stage:
+    with staged_files(out.parent, out.name, inputs,
+                      check_replaced=lambda paths: refuse_files_of_other_layers(out, paths)) as stage:
         files = attach(character, setup, stage / out.name)
     written = [files["layer"], *([files["geometry"]] if "geometry" in files else []), *files.get("textures", []),
                *files["masks"]]
@@ -493,13 +494,16 @@ def cmd_batch(args) -> int:
     if args.plan is not None:  # --plan '' is refused, not taken for no plan
         import shlex
 
-        command = tuple(shlex.split(args.plan_command))
+        try:
+            command = tuple(shlex.split(args.plan_command))
+        except ValueError as exc:  # an unbalanced quote
+            raise ParameterError(f"--plan-command {args.plan_command!r}: {exc}") from exc
         if not command:
             raise ParameterError("--plan-command '' names no command; give how the nodes run kirikomi")
         plan = write_plan(args.paths, args.output, args.plan, settings, command=command)  # -o as given
         units = [t for t in plan["tasks"] if t["kind"] != "report"]
         print(f"wrote {args.plan}: {len(units)} units for {len(plan['assets'])} assets and a report unit; run each "
-              f"task's command once its depends_on have finished, e.g. {' '.join(plan['tasks'][0]['command'])}")
+              f"task's command once its depends_on have finished, e.g. {shlex.join(plan['tasks'][0]['command'])}")
         return 0
     options = BatchOptions(scheduler=args.scheduler, workers=args.workers, retries=args.retries)
     result = run_batch(args.paths, args.output, settings, options, events=_BatchProgress(args.quiet))

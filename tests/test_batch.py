@@ -447,3 +447,29 @@ def test_the_plan_counts_the_views_process_renders_for_a_full_circle_sweep(demo_
     for sweep in (("yaw=-180:180:90",), ("yaw=-180:180:45", "pitch=-30:90:60")):
         views = ViewSpec(sweep=sweep)
         assert len(view_definitions(views)) == len(views.resolve(setup)), sweep
+
+
+@pytest.mark.parametrize("name", ["ABSOLUTE", "../x", "../../x", "a/b", ""])
+def test_a_plan_whose_units_name_folders_outside_out_is_refused(tmp_path, name, capsys):
+    """A plan is a file a farm passes around: unit and asset names join onto OUT, so each must be one plain
+    folder name, as kirikomi batch --plan writes them."""
+    out, plan_file = tmp_path / "farm" / "out", tmp_path / "plan.json"
+    assert main(["batch", str(FIXTURES / "demo_small.glb"), "-o", str(out), "--plan", str(plan_file), "--views",
+                 "front", *CLI_SMALL]) == 0
+    plan = json.loads(plan_file.read_text())
+    name = str(tmp_path / "elsewhere") if name == "ABSOLUTE" else name
+    for t in plan["tasks"]:
+        if "unit" in t:
+            t["unit"]["name"] = t["unit"]["input"]["name"] = name
+            t["unit"]["id"] = f"{name}/{t['unit']['id'].split('/', 1)[1]}"
+    plan_file.write_text(json.dumps(plan))
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert main(["batch-unit", str(plan_file), plan["tasks"][0]["id"]]) == 2
+    assert "plain folder name" in capsys.readouterr().err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # elsewhere/ included
+
+
+def test_a_plan_command_with_an_unbalanced_quote_is_a_usage_error(tmp_path, capsys):
+    assert main(["batch", str(FIXTURES / "demo_small.glb"), "-o", str(tmp_path / "o"), "--plan",
+                 str(tmp_path / "p.json"), "--plan-command", "'"]) == 2
+    assert "--plan-command" in capsys.readouterr().err and not (tmp_path / "p.json").exists()

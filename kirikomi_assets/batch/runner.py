@@ -503,7 +503,7 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         raise InputError(f"{plan_path}: no unit '{unit_id}' (units are listed under 'tasks')")
     out = Path(plan["out"])
     units = [t["unit"] for t in plan["tasks"] if "unit" in t]
-    _check_plan_out(plan_path, out, units)
+    _check_plan_out(plan_path, out, units, plan.get("assets") if isinstance(plan.get("assets"), list) else [])
     if unit_id == "report":
         records = {}
         for u in units:
@@ -529,17 +529,33 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
     return 0
 
 
-def _check_plan_out(plan_path, out: Path, units: list[dict]) -> None:
+def _check_plan_out(plan_path, out: Path, units: list[dict], plan_assets: list[dict]) -> None:
     """A plan's units write only into the batch OUT that ``kirikomi batch --plan`` created and marked."""
     from ..files import BATCH_MARKER
 
     if not out.is_absolute() or not (out / BATCH_MARKER).is_file():
         raise InputError(f"{plan_path}: its out '{out}' is not a folder kirikomi batch --plan created (no "
                          f"{BATCH_MARKER} there); write the plan again with kirikomi batch --plan")
+    from ..naming import file_stem
+
+    def plain(name) -> bool:  # one safe file-name component, as unique_names makes them: never out of OUT
+        return isinstance(name, str) and name != "" and file_stem(name) == name
+
     for u in units:
         if not isinstance(u, dict) or u.get("out") != str(out):
             raise InputError(f"{plan_path}: unit {u.get('id') if isinstance(u, dict) else u!r} writes to "
                              f"{u.get('out') if isinstance(u, dict) else '?'!r}, not the plan's out '{out}'")
+        name, unit_id, given = u.get("name"), u.get("id"), u.get("input")
+        step = unit_id.split("/", 1)[1] if isinstance(unit_id, str) and "/" in unit_id else None
+        if not (plain(name) and plain(step) and unit_id == f"{name}/{step}" and isinstance(given, dict)
+                and given.get("name") == name):
+            raise InputError(f"{plan_path}: unit {unit_id!r} names its folder {name!r}: a plan's units are named "
+                             f"by plain folder names under its out (as kirikomi batch --plan writes them)")
+    for a in plan_assets:
+        given = a.get("input") if isinstance(a, dict) else None
+        if not (isinstance(given, dict) and plain(given.get("name"))):
+            raise InputError(f"{plan_path}: an asset of the plan is named "
+                             f"{given.get('name') if isinstance(given, dict) else given!r}, not a plain folder name")
 
 
 def _load_record(out: Path, unit: dict) -> dict | None:

@@ -35,7 +35,7 @@ def _what_hides(v, params, size: int) -> str:
         return ("the band has no extent at these parameters (width, cut and profile_length leave nothing of eq. "
                 f"2.1 on the sphere), or it is thinner than a pixel of this {size}-pixel check")
     cover = v.covered_by
-    hidden = sum(c["share"] for c in cover)
+    hidden = v.covered_share  # all that covers the place, not only the four parts named
     if hidden < 0.5:  # most of its place is on visible hair: nothing hides it, it is too faint or thin to count
         return (f"{1 - hidden:.0%} of its place is on visible hair, but no pixel there is half covered by it at "
                 f"{size} pixels: the band is thinner than about a pixel here (width e = {params.width:g}); widen "

@@ -20,8 +20,8 @@ renderer composited) and its G-buffer, in pixels:
   (:func:`~kirikomi_assets.fit.facial_pieces`, on the setup's own sphere), and every non-hair surface;
 * ``band_place_pixels`` / ``covered_by``: pixels of the band's place on the sphere (eq. 2.1 without the hair)
   and, where it does not show on visible hair, what covers it (an occluding part nearer than the sphere's
-  surface, a surface on or behind it where the band lies off the hair, or hair with a black mask texel),
-  so a missing band is reported with what hides it.
+  surface, a surface on or behind it where the band lies off the hair, or hair with a black mask texel; the
+  largest four), so a missing band is reported with what hides it; ``covered_share``: all of it together.
 """
 
 from __future__ import annotations
@@ -141,11 +141,12 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
     # the band's place on the sphere, hair or not, and what covers it where it does not show
     cover = pixel_cover(fb, setup, names)
     place = band_inside(cover["normal"], setup.frame.up, cover["terms"], setup.params) & cover["hit"]
-    covered_by = cover_of(cover, place)[:4]
+    cover_all = cover_of(cover, place)
+    covered_by, covered_share = cover_all[:4], min(1.0, round(sum(c["share"] for c in cover_all), 4))
     return ViewMeasure(name=name, yaw=yaw, pitch=pitch, band_pixels=count, length=length, position=position,
                        curvature=curvature, roughness=_edge_roughness(band), off_hair=off_hair, on_black=on_black,
                        columns=int(len(cols)), band_place_pixels=int(place.sum()) // max(s * s, 1),
-                       covered_by=covered_by, off_hair_parts=off_parts)
+                       covered_by=covered_by, covered_share=covered_share, off_hair_parts=off_parts)
 
 
 @dataclass(frozen=True)

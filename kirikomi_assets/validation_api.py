@@ -47,6 +47,7 @@ class ViewMeasure:
     columns: int
     band_place_pixels: int = 0
     covered_by: list[dict] = field(default_factory=list)
+    covered_share: float = 0.0
     off_hair_parts: list[str] = field(default_factory=list)
 
 

@@ -243,3 +243,17 @@ def test_a_band_nothing_hides_is_not_said_to_lie_off_the_hair(overrides, says):
         overrides=overrides))
     front = [f for f in r["findings"] if f["views"] == ["front"]]
     assert front and says in front[0]["message"] and "off the hair" not in front[0]["message"], r["findings"]
+
+
+def test_a_band_hidden_by_many_parts_is_said_to_be_hidden():
+    """The finding weighs everything that covers the band's place, not only the four parts it names."""
+    from kirikomi_assets.highlight import HighlightParams
+    from kirikomi_assets.rules import _what_hides
+    from kirikomi_assets.validation_api import ViewMeasure
+
+    cover = [{"part": f"Hat_{k}", "kind": "occluder", "share": 0.11} for k in range(8)]
+    v = ViewMeasure(name="front", yaw=0, pitch=0, band_pixels=0, length=0, position=None, curvature=None,
+                    roughness=None, off_hair=0, on_black=0, columns=0, band_place_pixels=500, covered_by=cover[:4],
+                    covered_share=0.88)
+    why = _what_hides(v, HighlightParams(), 128)
+    assert why.startswith("its place is covered by 'Hat_0'") and "thinner" not in why, why

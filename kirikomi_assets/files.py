@@ -361,7 +361,7 @@ def check_batch_dir(out_dir: str | os.PathLike) -> Path:
     (OUT itself is never renamed); ``""``, a file, the working folder and any other folder are refused.
     """
     final = _check_folder_path(out_dir, "a batch writes its reports and a folder per asset into OUT")
-    if final.is_dir() and not (final / BATCH_MARKER).is_file() and any(final.iterdir()):
+    if final.is_dir() and not (final / BATCH_MARKER).is_file() and any(final.iterdir()) and not _legacy_batch(final):
         if _is_ours(final):
             raise InputError(f"-o '{final}' is the output of a single kirikomi command (it has {MANIFEST}, not "
                              f"{BATCH_MARKER}); give the batch a new or empty folder")
@@ -369,6 +369,13 @@ def check_batch_dir(out_dir: str | os.PathLike) -> Path:
                          f"writes batch.json, batch.html, .batch/ and a folder per asset into OUT, so give a new or "
                          f"empty folder")
     return final
+
+
+def _legacy_batch(folder: Path) -> bool:
+    """A batch OUT written before batches marked theirs (0.1.0): its store and a batch.json kirikomi wrote. It
+    is taken (and marked), so its cache survives the upgrade."""
+    report = folder / "batch.json"
+    return (folder / ".batch").is_dir() and report.is_file() and written_by_kirikomi(report)
 
 
 def mark_batch_dir(out_dir: str | os.PathLike) -> Path:
@@ -490,12 +497,13 @@ def link_or_copy(source: Path, target: Path) -> None:
 
 
 @contextlib.contextmanager
-def staged_files(folder: str | os.PathLike, final_name: str, inputs: Iterable[str | os.PathLike] = ()
-                 ) -> Iterator[Path]:
+def staged_files(folder: str | os.PathLike, final_name: str, inputs: Iterable[str | os.PathLike] = (),
+                 check_replaced=None) -> Iterator[Path]:
     """For outputs that live in a folder the user shares (``attach -o setup.usda``): yield a staging folder;
     on success move each of its files into ``folder`` (each rename atomic, ``final_name`` last, so the layer
     never names a file that is not there yet). Files of ``folder`` the run does not write are left alone;
-    a file the run would overwrite must not be an input.
+    a file the run would overwrite must not be an input. ``check_replaced(paths)``, when given, sees the
+    existing files the run would replace first and may refuse (another layer in the folder uses them).
     """
     folder = Path(os.path.abspath(folder))
     _make_parent(folder / final_name, "-o")
@@ -513,6 +521,9 @@ def staged_files(folder: str | os.PathLike, final_name: str, inputs: Iterable[st
                            key=lambda p: (p.relative_to(stage) == Path(final_name), str(p)))
             for src in files:
                 check_output_file(folder / src.relative_to(stage), inputs)
+            if check_replaced is not None:
+                check_replaced([folder / src.relative_to(stage) for src in files
+                                if (folder / src.relative_to(stage)).exists()])
             for src in files:
                 dst = folder / src.relative_to(stage)
                 dst.parent.mkdir(parents=True, exist_ok=True)

@@ -226,6 +226,33 @@ def is_kirikomi_usd(path: str | os.PathLike) -> bool:
     return _layer_is_ours(path)
 
 
+def refuse_files_of_other_layers(layer_path: str | os.PathLike, replaced: list[Path]) -> None:
+    """Refuse to replace files another kirikomi setup layer in ``layer_path``'s folder uses (its
+    ``geometry.usdc``, masks, textures): two layers written into one folder would share them, and the first
+    would silently show the second's character."""
+    from pxr import Tf, UsdUtils
+
+    layer_path = Path(os.path.abspath(layer_path))
+    if not replaced:
+        return
+    wanted = {os.path.realpath(p): p for p in replaced}
+    for other in sorted(layer_path.parent.iterdir()):
+        if (other.suffix.lower() not in (".usda", ".usdc", ".usd") or other.name == layer_path.name
+                or os.path.realpath(other) in wanted or not other.is_file()
+                or not _layer_is_ours(other, setup_only=True)):
+            continue
+        try:
+            layers, assets, _ = UsdUtils.ComputeAllDependencies(str(other))
+        except Tf.ErrorException:
+            continue
+        used = {os.path.realpath(x.realPath) for x in layers if x.realPath} | {os.path.realpath(a) for a in assets}
+        shared = sorted(str(wanted[u]) for u in used if u in wanted)
+        if shared:
+            raise InputError(f"-o '{layer_path}': the kirikomi layer '{other}' in that folder uses "
+                             f"{', '.join(shared[:3])}{' ...' if len(shared) > 3 else ''}, which this layer would "
+                             f"replace (its geometry or masks); give this layer a folder of its own")
+
+
 def check_replaceable_layer(path: str | os.PathLike) -> None:
     """Refuse to overwrite an existing file unless it is a layer :func:`write_parameter_layer` wrote."""
     path = Path(path)

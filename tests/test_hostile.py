@@ -1155,3 +1155,36 @@ def test_batch_planning_never_opens_a_fifo_layer(tmp_path):
         assert asset_files(asset) == [asset]  # the loader reports the FIFO; planning just does not hang
         with pytest.raises(InputError, match="FIFO"):
             input_files(asset)
+
+
+def test_a_batch_out_written_before_batches_were_marked_is_still_taken(tmp_path, monkeypatch):
+    """0.1.0 batches left OUT/.batch and a batch.json kirikomi wrote, but no marker: a re-run keeps its cache."""
+    from kirikomi_assets.errors import InputError
+    from kirikomi_assets.files import check_batch_dir, mark_batch_dir
+
+    old = tmp_path / "old"
+    (old / ".batch").mkdir(parents=True)
+    (old / "batch.json").write_text(json.dumps({"version": 1, "tool": "kirikomi_assets 0.1.0"}))
+    assert check_batch_dir(old) == old
+    mark_batch_dir(old)
+    assert (old / ".kirikomi-batch.json").is_file()
+    fake = tmp_path / "fake"  # a user's folder that merely looks like one
+    (fake / ".batch").mkdir(parents=True)
+    (fake / "batch.json").write_text('{"mine": 1}')
+    with pytest.raises(InputError, match="kirikomi did not write"):
+        check_batch_dir(fake)
+
+
+def test_a_second_layer_in_a_folder_never_replaces_what_the_first_uses(tmp_path):
+    """attach A -o d/a.usda, then attach B -o d/b.usda: b's geometry.usdc and masks would replace a's, and a.usda
+    would show B's character. Refused naming a.usda; the same attach again still replaces its own files."""
+    folder = tmp_path / "d"
+    assert cli("attach", DEMO, "-o", folder / "a.usda", "--mask-size", "32", "-q")[0] == 0
+    before = snapshot(tmp_path)
+    code, _, err = cli("attach", FIXTURES / "variants" / "vrm1.vrm", "-o", folder / "b.usda", "--mask-size", "32",
+                       "-q")
+    refused(code, err, "a.usda", "geometry.usdc", "folder of its own")
+    assert snapshot(tmp_path) == before
+    assert cli("attach", DEMO, "-o", folder / "a.usda", "--mask-size", "32", "-q")[0] == 0
+    assert cli("attach", FIXTURES / "variants" / "vrm1.vrm", "-o", tmp_path / "e" / "b.usda", "--mask-size", "32",
+               "-q")[0] == 0

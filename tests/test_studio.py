@@ -240,7 +240,7 @@ def test_the_minimal_example_page_patches_the_hair_materials(chromium, demo_stud
     _, server, _ = demo_studio
     page = chromium.new_page()
     page.set_viewport_size({"width": 320, "height": 320})
-    page.goto(server.url.replace("/?", "/example.html?"))
+    page.goto(server.url.replace("/?", "/static/example.html?"))
     browser.wait_ready(page)
     before = browser.canvas_pixels(page)
     page.evaluate("(p) => kirikomiBand.setParams(p)", PROBE)
@@ -250,6 +250,51 @@ def test_the_minimal_example_page_patches_the_hair_materials(chromium, demo_stud
     page.close()
     assert probe_mask(before).sum() == 0
     assert probe_mask(after).sum() > 30  # the band, on the hair's own lit material
+
+
+@needs_browser
+def test_the_minimal_example_runs_from_any_static_server(chromium, tmp_path):
+    """An integrator copies the static folder and a *_kirikomi.glb to a plain web server and opens
+    example.html?model=...: the band is drawn; a file without the extension is drawn without it, with a message
+    and no page error."""
+    import functools
+    import http.server
+    import shutil
+    import threading
+
+    from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
+    from kirikomi_assets.studio.server import STATIC_ROOT
+
+    site = tmp_path / "site"
+    shutil.copytree(STATIC_ROOT, site)
+    process(FIXTURES / "demo_small.glb", tmp_path / "out", ProcessOptions(
+        mask=MaskOptions(size=128), render=RenderOptions(width=16, height=16), views=ViewSpec(names=("front",))))
+    shutil.copy(tmp_path / "out" / "demo_small_kirikomi.glb", site / "with.glb")
+    shutil.copy(FIXTURES / "demo_small.glb", site / "without.glb")
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(site))
+    handler.log_message = lambda *a, **k: None
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        shown = {}
+        for name in ("with", "without"):
+            page = chromium.new_page()
+            errors = []
+            page.on("pageerror", lambda e, errors=errors: errors.append(str(e)))
+            page.set_viewport_size({"width": 160, "height": 160})
+            page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/example.html?model={name}.glb")
+            browser.wait_ready(page)
+            if name == "with":
+                page.evaluate("(p) => kirikomiBand.setParams(p)", PROBE)
+                page.wait_for_timeout(200)
+            shown[name] = (probe_mask(browser.canvas_pixels(page)).sum(), page.inner_text("#kirikomi-message"),
+                           errors)
+            page.close()
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+    assert shown["with"][0] > 30 and shown["with"][2] == [], shown["with"]
+    assert "no KIRIKOMI_hair_highlight extension" in shown["without"][1] and shown["without"][2] == [], shown
 
 
 @needs_browser

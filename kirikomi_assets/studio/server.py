@@ -35,7 +35,9 @@ from .session import StudioSession
 HOST = "127.0.0.1"
 MAX_BODY_BYTES = 64 * 1024
 STATIC_ROOT = Path(str(resources.files("kirikomi_assets.studio").joinpath("static")))
-PAGES = {"/": "studio.html", "/index.html": "studio.html", "/example.html": "example.html"}
+# pages get the session cookie and a CSP naming their import map; the example sits among the static files, so
+# its relative paths work from here and from any plain web server of the static folder
+PAGES = {"/": "studio.html", "/index.html": "studio.html", "/static/example.html": "example.html"}
 CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                  ".css": "text/css; charset=utf-8", ".json": "application/json", ".png": "image/png",
                  ".md": "text/plain; charset=utf-8", "": "text/plain; charset=utf-8"}

@@ -20,27 +20,43 @@ const controls = new OrbitControls(camera, canvas);
 // 1. register the plugin: it reads parser.json.extensions.KIRIKOMI_hair_highlight
 const loader = new GLTFLoader();
 loader.register((parser) => new KirikomiHighlightPlugin(parser));
+// the studio serves its session's model at /asset/model.glb; from any other server name one with ?model=
 const url = new URLSearchParams(location.search).get('model') || '/asset/model.glb';
 const gltf = await loader.loadAsync(url);
 scene.add(gltf.scene);
 
-// 2. the band: gltf.userData.kirikomi holds the extension's sphere, head frame, parameters and hair primitives
+// 2. the band: gltf.userData.kirikomi holds the extension's sphere, head frame, parameters and hair primitives;
+// a file without the extension has none: it is drawn as it is (an engine must load it unchanged too)
 const band = gltf.userData.kirikomi;
-band.patchMaterials();
-window.kirikomiBand = band; // for the console: kirikomiBand.setParams({width: 0.2})
-
-// frame the head: the sphere centre, seen from the front (B) at the distance the previews use
-const { center, radius } = band.restSphere;
-const forward = band.restFrame.forward;
-const distance = 1.75 * radius / Math.sin(THREE.MathUtils.degToRad(15));
-controls.target.set(...center);
-camera.position.set(...center.map((c, k) => c + distance * forward[k]));
+if (band) {
+  band.patchMaterials();
+  window.kirikomiBand = band; // for the console: kirikomiBand.setParams({width: 0.2})
+  // frame the head: the sphere centre, seen from the front (B) at the distance the previews use
+  const { center, radius } = band.restSphere;
+  const forward = band.restFrame.forward;
+  const distance = 1.75 * radius / Math.sin(THREE.MathUtils.degToRad(15));
+  controls.target.set(...center);
+  camera.position.set(...center.map((c, k) => c + distance * forward[k]));
+} else {
+  document.getElementById('kirikomi-message').textContent =
+    `${url}: no KIRIKOMI_hair_highlight extension (run kirikomi process on it); drawn without the band`;
+  const box = new THREE.Box3().setFromObject(gltf.scene);
+  const size = box.getSize(new THREE.Vector3()).length() || 1;
+  controls.target.copy(box.getCenter(new THREE.Vector3()));
+  camera.position.copy(controls.target).add(new THREE.Vector3(0, 0, 1.5 * size));
+}
 controls.update();
+
+window.addEventListener('resize', () => {
+  renderer.setSize(window.innerWidth, window.innerHeight);
+  camera.aspect = window.innerWidth / window.innerHeight;
+  camera.updateProjectionMatrix();
+});
 
 // 3. every frame: per-view terms from the camera (eqs 2.2-2.9), then draw
 renderer.setAnimationLoop(() => {
   controls.update();
-  band.update(camera, renderer);
+  if (band) band.update(camera, renderer);
   renderer.render(scene, camera);
   document.documentElement.dataset.kirikomiReady = '1';
 });

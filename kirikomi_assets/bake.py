@@ -204,12 +204,12 @@ def bake_view(character, setup: HighlightSetup, camera: Camera, size: int,
         if dkey not in surfaces:
             surfaces[dkey] = dilation_map(covered[k].reshape(size, size), dilate)
         dst, src = surfaces[dkey]
-        # RGB is the band colour on every covered or dilated texel, whatever the view: only alpha varies
-        tkey = f"rgb:{k}@{size}:{dilate}:{color.tobytes().hex()}"
+        # RGB is the band colour on every texel, whatever the view: only alpha varies, so an engine's bilinear
+        # or mip filtering of straight alpha never mixes in a black texel beside the band (darker band edges)
+        tkey = f"rgb:{size}:{color.tobytes().hex()}"
         if tkey not in surfaces:
-            template = np.zeros((size * size, 4), dtype=np.float32)
-            template[covered[k], :3] = color
-            template[dst, :3] = color
+            template = np.empty((size * size, 4), dtype=np.float32)
+            template[:, :3] = color
             surfaces[tkey] = template
         rgba = surfaces[tkey].copy()
         alpha[dst] = alpha[src]

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 from pxr import Usd
 
 from kirikomi_assets.bake import (
@@ -120,6 +121,10 @@ def test_bake_command_writes_textures_index_layer_and_gltf_and_rebakes_nothing(t
     assert index["alpha"] == "straight" and len(index["views"]) == 4 and len(index["textures"]) == 4
     tex = read_rgba_png(out / index["textures"][0]["file"])
     assert tex.shape == (128, 128, 4) and tex[..., 3].max() > 0.5
+    # every texel carries the band colour (alpha alone varies): filtering straight alpha never darkens an edge
+    with Image.open(out / index["textures"][0]["file"]) as img:
+        rgb = np.asarray(img)[..., :3].reshape(-1, 3)
+    assert (rgb == rgb[0]).all() and rgb[0].sum() > 0
     stage = Usd.Stage.Open(str(out / "kirikomi_bake.usda"))
     hair = stage.GetPrimAtPath("/Character/Hair")
     assert len(hair.GetAttribute("kirikomi:bake:textures").Get()) == 4

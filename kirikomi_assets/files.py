@@ -460,31 +460,33 @@ def staged_directory(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
         if final.exists() and not final.is_dir():
             raise InputError(f"{final}: a file stands where kirikomi's store keeps a folder")
         _make_parent(final, "store folder")
-        stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_STAGE_TAG}.{os.getpid()}.", dir=final.parent))
-        try:
+        with _staged_commit(final, manifest=False) as stage:
             yield stage
-            for sub in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
-                _publish_mode(sub, directory=True)
-            commit_directory(stage, final)
-        except BaseException:
-            shutil.rmtree(stage, ignore_errors=True)
-            raise
         return
     final = Path(os.path.abspath(check_output_dir(out_dir, inputs)))
     _make_parent(final, "-o")
     with OutputLock(final):
         _cleanup_stale(final)
         check_output_dir(final, inputs)  # again, under the lock
-        stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_STAGE_TAG}.{os.getpid()}.", dir=final.parent))
-        try:
+        with _staged_commit(final, manifest=True) as stage:
             yield stage
+
+
+@contextlib.contextmanager
+def _staged_commit(final: Path, manifest: bool) -> Iterator[Path]:
+    """A staging folder beside ``final`` that becomes ``final`` (:func:`commit_directory`) when the block succeeds,
+    with the manifest written last when ``manifest``; removed when it fails."""
+    stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.{_STAGE_TAG}.{os.getpid()}.", dir=final.parent))
+    try:
+        yield stage
+        if manifest:
             (stage / MANIFEST).write_text(json.dumps(_manifest(stage), indent=1) + "\n")
-            for sub in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
-                _publish_mode(sub, directory=True)
-            commit_directory(stage, final)
-        except BaseException:
-            shutil.rmtree(stage, ignore_errors=True)
-            raise
+        for sub in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
+            _publish_mode(sub, directory=True)
+        commit_directory(stage, final)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
 
 
 def link_or_copy(source: Path, target: Path) -> None:

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DependencyError, InputError, KirikomiError
+from ..files import link_or_copy
 from .inputs import BatchInput
 from .settings import BatchSettings
 
@@ -289,15 +290,6 @@ def _run_bake(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[d
     return record
 
 
-def _link(src: Path, dst: Path) -> None:
-    """Put ``src`` at ``dst`` without copying its bytes where the filesystem allows (a hard link)."""
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
-
-
 def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[dict]) -> dict:
     from ..files import staged_directory
     from ..pipeline import write_contact_sheet
@@ -316,14 +308,14 @@ def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list
         if prepare is not None:
             files = json.loads(json.dumps(prepare["files"]))
             for rel in [files["layer"], *files["masks"], *(files[k] for k in ("geometry", "gltf") if k in files)]:
-                _link(store / prepare["store"] / rel, stage / rel)
+                link_or_copy(store / prepare["store"] / rel, stage / rel)
                 written.append(rel)
             sheet_items = []
             render_s = write_s = 0.0
             for v in views:
                 for kind in ("previews", "previews_exr"):
                     for rel in v["files"].get(kind, []):
-                        _link(store / v["store"] / rel, stage / rel)
+                        link_or_copy(store / v["store"] / rel, stage / rel)
                         files.setdefault(kind, []).append(rel)
                         written.append(rel)
                 png = store / v["store"] / v["files"]["previews"][0]
@@ -343,11 +335,11 @@ def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list
             written += [files["contact_sheet"], "summary.json"]
         if validate is not None:
             for rel in validate["files"]:
-                _link(store / validate["store"] / rel, stage / rel)
+                link_or_copy(store / validate["store"] / rel, stage / rel)
                 written.append(rel)
         if bake is not None:
             for rel in bake["files"]:
-                _link(store / bake["store"] / rel, stage / rel)
+                link_or_copy(store / bake["store"] / rel, stage / rel)
                 written.append(rel)
         sizes = _sizes(stage, written)
     record = {"key": unit["key"], "folder": inp.name, "files": written, "sizes": sizes,

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 from importlib import resources
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 
 from .errors import InputError
 from .files import atomic_path
-from .io.gltf import COMPONENT_DTYPES, GLB_BIN, GLB_JSON, GltfDocument, append_view
+from .io.gltf import COMPONENT_DTYPES, GltfDocument, append_view, pack_glb
 
 EXTENSION = "KIRIKOMI_hair_highlight"
 SCHEMA_NAME = f"{EXTENSION}.schema.json"
@@ -60,13 +59,7 @@ def read_accessor(doc: dict, blob: bytes | bytearray, index: int, where: str = "
 
 
 def write_container(path: str | os.PathLike, doc: dict, blob: bytes) -> Path:
-    text = json.dumps(doc, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode("utf-8")
-    text += b" " * (-len(text) % 4)
-    body = bytes(blob) + b"\0" * (-len(blob) % 4)
-    total = 12 + 8 + len(text) + (8 + len(body) if body else 0)
-    out = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(text), GLB_JSON) + text
-    if body:
-        out += struct.pack("<II", len(body), GLB_BIN) + body
+    out = pack_glb(json.dumps(doc, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode("utf-8"), blob)
     with atomic_path(path) as tmp:
         tmp.write_bytes(out)
     return Path(path)

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from kirikomi_assets.cli import main
+from kirikomi_assets.io.gltf import pack_glb
 
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
 
@@ -77,14 +78,8 @@ def read_glb(path: Path) -> tuple[dict, bytes]:
 
 
 def glb_bytes(doc: dict, blob: bytes, json_bytes: bytes | None = None) -> bytes:
-    text = json_bytes if json_bytes is not None else json.dumps(doc, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 4)
-    blob = bytes(blob) + b"\0" * (-len(blob) % 4)
-    total = 12 + 8 + len(text) + (8 + len(blob) if blob else 0)
-    out = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(text), _JSON) + text
-    if blob:
-        out += struct.pack("<II", len(blob), _BIN) + blob
-    return out
+    """A GLB of ``doc`` (or of raw ``json_bytes``, for malformed JSON) and ``blob``, packed as kirikomi packs one."""
+    return pack_glb(json_bytes if json_bytes is not None else json.dumps(doc, separators=(",", ":")).encode(), blob)
 
 
 def write_glb(path: Path, doc: dict, blob: bytes) -> Path:

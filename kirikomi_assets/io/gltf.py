@@ -413,6 +413,16 @@ class GltfDocument:
         return doc, blob
 
 
+def pack_glb(json_bytes: bytes, blob: bytes | bytearray = b"") -> bytes:
+    """A GLB container: the 12-byte header, the JSON chunk (space-padded) and, when ``blob`` is not empty, the
+    binary chunk (zero-padded), each chunk 4-byte aligned as the spec requires."""
+    text = bytes(json_bytes) + b" " * (-len(json_bytes) % 4)
+    body = bytes(blob) + b"\0" * (-len(blob) % 4)
+    total = 12 + 8 + len(text) + (8 + len(body) if body else 0)
+    out = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(text), GLB_JSON) + text
+    return out + struct.pack("<II", len(body), GLB_BIN) + body if body else out
+
+
 def append_view(doc: dict, blob: bytearray, data: bytes, target: int | None = None, stride: int | None = None) -> int:
     """Append ``data`` to the single binary chunk as a new bufferView (8-byte aligned); returns its index."""
     blob.extend(b"\0" * (-len(blob) % 8))

@@ -114,6 +114,16 @@ def _outcomes(test: str, codes: list[int]) -> None:
 TALLY = os.environ.get("FUZZ_TALLY")
 
 
+def _input(tmp_path_factory, prefix: str, name: str, data: bytes | str) -> tuple[Path, Path, Path]:
+    """(a fresh run folder, its input folder ``in/``, the input file ``in/<name>`` holding ``data``)."""
+    tmp = tmp_path_factory.mktemp(prefix)
+    folder = tmp / "in"
+    folder.mkdir()
+    path = folder / name
+    path.write_bytes(data.encode() if isinstance(data, str) else data)
+    return tmp, folder, path
+
+
 def _check_run(tmp_path: Path, folder: Path, args: list, timeout: float = 20.0) -> int:
     if TALLY:
         try:
@@ -157,11 +167,7 @@ def test_fuzz_gltf_json_structure(tmp_path_factory, name):
     @given(mutant=mutated_gltf(doc))
     def run(mutant):
         mutated, what = mutant
-        tmp = tmp_path_factory.mktemp("gltf")
-        folder = tmp / "in"
-        folder.mkdir()
-        path = folder / Path(name).name
-        path.write_bytes(glb_bytes(mutated, blob))
+        tmp, folder, path = _input(tmp_path_factory, "gltf", Path(name).name, glb_bytes(mutated, blob))
         args = ["inspect", path, "--json"]
         if "animations" in doc and len(tried) % 2:
             args = ["preview", path, "-o", tmp / "o", "--time", "0.3", "--size", "16", "--views", "front",
@@ -181,11 +187,7 @@ def test_fuzz_gltf_through_the_writer(tmp_path_factory):
     @given(mutant=mutated_gltf(doc))
     def run(mutant):
         mutated, _ = mutant
-        tmp = tmp_path_factory.mktemp("write")
-        folder = tmp / "in"
-        folder.mkdir()
-        path = folder / "asset.glb"
-        path.write_bytes(glb_bytes(mutated, blob))
+        tmp, folder, path = _input(tmp_path_factory, "write", "asset.glb", glb_bytes(mutated, blob))
         code = _check_run(tmp, folder, ["process", path, "-o", tmp / "o", "--size", "16", "--views", "front",
                                         "--mask-size", "32", "-q"], timeout=60)
         codes.append(code)
@@ -242,11 +244,8 @@ def test_fuzz_glb_chunks(tmp_path_factory):
     @given(mutant=mutated_glb(raw))
     def run(mutant):
         data, _ = mutant
-        tmp = tmp_path_factory.mktemp("glb")
-        folder = tmp / "in"
-        folder.mkdir()
-        (folder / "c.vrm").write_bytes(data)
-        codes.append(_check_run(tmp, folder, ["inspect", folder / "c.vrm", "--json"]))
+        tmp, folder, path = _input(tmp_path_factory, "glb", "c.vrm", data)
+        codes.append(_check_run(tmp, folder, ["inspect", path, "--json"]))
 
     run()
     _outcomes("glb chunks", codes)
@@ -312,11 +311,8 @@ def test_fuzz_usd_text(tmp_path_factory):
     @fuzz_settings(70)
     @given(mutant=mutated_usda(text))
     def run(mutant):
-        tmp = tmp_path_factory.mktemp("usd")
-        folder = tmp / "in"
-        folder.mkdir()
-        (folder / "c.usda").write_text(mutant)
-        codes.append(_check_run(tmp, folder, ["inspect", folder / "c.usda", "--json"]))
+        tmp, folder, path = _input(tmp_path_factory, "usd", "c.usda", mutant)
+        codes.append(_check_run(tmp, folder, ["inspect", path, "--json"]))
 
     run()
     _outcomes("usd text", codes)

@@ -527,14 +527,13 @@ def cmd_studio(args) -> int:
     import signal
     import threading
 
-    from .files import check_output_dir
     from .studio.server import StudioServer
     from .studio.session import StudioOptions, StudioSession
 
-    check_output_dir(args.output)  # before Path() turns -o '' into '.'; the session checks it against its inputs
     progress = _Progress(args.quiet)
     progress(f"loading {args.asset}, fitting the sphere, building masks", 0, 2)
-    options = StudioOptions(out_dir=Path(args.output), overrides=_overrides(args), fit=_fit_options(args),
+    # -o as given: the session refuses '' (which Path() would turn into '.') before it loads anything
+    options = StudioOptions(out_dir=args.output, overrides=_overrides(args), fit=_fit_options(args),
                             mask=_mask_options(args), extra_inputs=(args.params,))
     session = StudioSession(args.asset, options)
     try:

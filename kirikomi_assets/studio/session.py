@@ -49,7 +49,7 @@ class StudioOptions:
         extra_inputs: files read besides the asset (the ``--params`` file): like the asset, OUT must not hold one.
     """
 
-    out_dir: Path = Path("tuned")
+    out_dir: str | os.PathLike = Path("tuned")
     overrides: dict = field(default_factory=dict)
     fit: FitOptions = field(default_factory=FitOptions)
     mask: MaskOptions = field(default_factory=MaskOptions)

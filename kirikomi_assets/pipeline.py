@@ -126,37 +126,43 @@ def composed_by_layers(files: list[str]) -> dict[str, str]:
     from .io import identify
 
     composers: dict[str, list[str]] = {}  # real path -> the layers among files composing it
-    layers: set[str] = set()  # real paths of the kirikomi layers among files
+    # real path -> whether it is checked on its own: a kirikomi layer, or unreadable (checking it reports why)
+    on_its_own: dict[str, bool] = {}
+
+    def is_layer_or_unreadable(f: str):
+        """(whether ``f`` is checked on its own, its stage when it is a kirikomi layer)."""
+        try:
+            stage = kirikomi_layer_stage(f)
+        except KirikomiError:
+            return True, None
+        return stage is not None, stage
+
     for f in files:
         try:
             # identify first: it refuses a FIFO or a device before USD opens anything
             if identify(f) != "usd" or not _composes_anything(f):
                 continue
-            stage = kirikomi_layer_stage(f)
         except KirikomiError:
             continue
+        root = os.path.realpath(f)
+        on_its_own[root], stage = is_layer_or_unreadable(f)
         if stage is None:
             continue
-        root = os.path.realpath(f)
-        layers.add(root)
         for layer in stage.GetUsedLayers():
             if layer.anonymous or not layer.realPath:
                 continue
             real = os.path.realpath(layer.realPath.split("[", 1)[0])  # a .usdz's inner layer: the package
             if real != root and f not in composers.setdefault(real, []):
                 composers[real].append(f)
-    def checked_on_its_own(f: str) -> bool:
-        """A kirikomi layer of its own (also one naming no other file, as a flattened layer), or unreadable."""
-        try:
-            return kirikomi_layer_stage(f) is not None
-        except KirikomiError:
-            return True  # checking it on its own reports why it cannot be read
-
     out = {}
     for f in files:
         real = os.path.realpath(f)
         by = composers.get(real)
-        if by and real not in layers and not checked_on_its_own(f):
+        if not by:
+            continue
+        if real not in on_its_own:  # names no other file (geometry, a flattened layer): not opened above
+            on_its_own[real] = is_layer_or_unreadable(f)[0]
+        if not on_its_own[real]:
             out[f] = next((c for c in by if os.path.realpath(c) not in composers), by[0])
     return out
 

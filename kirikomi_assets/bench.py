@@ -150,30 +150,39 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
 # ---------------------------------------------------------------------------------------------------
 def bench_startup(repeat: int = 5, progress=lambda m, i, n: None) -> BenchReport:
     """Wall time of ``kirikomi process`` (the built-in demo) and ``kirikomi validate`` (its layer), each a fresh
-    process, against a process that only imports numpy, Pillow and pxr; interleaved, medians and ratios."""
+    process, against a process that only imports numpy, Pillow and pxr; interleaved, medians and ratios.
+
+    Every process, the baseline too, reads compiled bytecode from one private cache (``PYTHONPYCACHEPREFIX``)
+    that the warm-up runs fill, as an installed package has its ``.pyc`` files: a checkout run with
+    ``PYTHONDONTWRITEBYTECODE`` would otherwise compile kirikomi's modules on every start (~0.07 s) while
+    numpy's and pxr's come precompiled, which measures the checkout, not the tool.
+    """
+    import os
     import subprocess
     import sys
 
     exe = [sys.executable, "-c", "import sys; from kirikomi_assets.cli import main; sys.exit(main(sys.argv[1:]))"]
     with tempfile.TemporaryDirectory() as tmp:
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = f"{tmp}/pycache"
         commands = {
             "imports": [sys.executable, "-c", "import numpy, PIL.Image, pxr.Usd"],
             "process": [*exe, "process", "-q", "-o", f"{tmp}/out"],
             "validate": [*exe, "validate", "-q", f"{tmp}/out/kirikomi.usda"],
             "validate_glb": [*exe, "validate", "-q", f"{tmp}/demo.glb"],
         }
-        subprocess.run([*exe, "demo", "-o", f"{tmp}/demo.glb"], check=True, capture_output=True)
-        for cmd in commands.values():  # warm the disk caches and numba's
-            subprocess.run(cmd, check=True, capture_output=True)
+        subprocess.run([*exe, "demo", "-o", f"{tmp}/demo.glb"], check=True, capture_output=True, env=env)
+        for cmd in commands.values():  # warm the disk caches and the bytecode cache
+            subprocess.run(cmd, check=True, capture_output=True, env=env)
         samples: dict[str, list[float]] = {k: [] for k in commands}
         for k in range(repeat):
             progress(f"run {k + 1}/{repeat}", k, repeat)
             for name, cmd in commands.items():
                 t = time.perf_counter()
-                subprocess.run(cmd, check=True, capture_output=True)
+                subprocess.run(cmd, check=True, capture_output=True, env=env)
                 samples[name].append(time.perf_counter() - t)
     med = {k: statistics.median(v) for k, v in samples.items()}
-    lines = [f"kirikomi bench startup: fresh processes, median of {repeat}, interleaved",
+    lines = [f"kirikomi bench startup: fresh processes, median of {repeat}, interleaved, bytecode cached as installed",
              f"{'command':>34} {'s':>7} {'x imports':>10}"]
     labels = {"imports": "import numpy, PIL.Image, pxr.Usd", "process": "kirikomi process -o OUT (demo)",
               "validate": "kirikomi validate OUT/kirikomi.usda", "validate_glb": "kirikomi validate demo.glb"}

@@ -187,7 +187,7 @@ def load_artist_mask(path: str | os.PathLike, size: int | None = None) -> np.nda
     """A painted mask resized to (size, size) (None: its own height), float32; 0 where black (max channel < 1/255)."""
     from .render.images import read_image
 
-    img = read_image(path)
+    img = read_image(path, grey=True)
     size = img.shape[0] if size is None else size
     if img.shape[-1] == 4:
         rgb = img[..., :3] * img[..., 3:4]
@@ -195,9 +195,12 @@ def load_artist_mask(path: str | os.PathLike, size: int | None = None) -> np.nda
         rgb = img[..., :3]
     # the channels' maximum pairwise: numpy's reduction over a 3-long last axis is ~7x slower at 1024^2
     brightest = rgb[..., 0] if rgb.shape[-1] == 1 else np.maximum(np.maximum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
-    allowed = (brightest >= 0.5 / 255.0).astype(np.uint8) * 255
-    resized = Image.fromarray(allowed, mode="L").resize((size, size), Image.Resampling.NEAREST)
-    return (np.asarray(resized) > 127).astype(np.float32)
+    allowed = brightest >= 0.5 / 255.0
+    if allowed.shape != (size, size):
+        resized = Image.fromarray(allowed.astype(np.uint8) * 255, mode="L").resize((size, size),
+                                                                                   Image.Resampling.NEAREST)
+        allowed = np.asarray(resized) > 127
+    return allowed.astype(np.float32)
 
 
 def hair_mask(uvs: np.ndarray, faces: np.ndarray, options: MaskOptions) -> np.ndarray:

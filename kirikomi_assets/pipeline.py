@@ -331,7 +331,7 @@ def write_view_images(results: list[RenderResult], out_dir: Path, *, exr: bool =
 
     def write(job: tuple[RenderResult, str]) -> tuple[Path, Path | None]:
         r, stem = job
-        png = write_png(out_dir / "previews" / f"{stem}.png", r.color)
+        png = write_rgb8_png(out_dir / "previews" / f"{stem}.png", r.rgb8)
         return png, (write_exr(out_dir / "previews" / f"{stem}.exr", r.color, r.highlight) if exr else None)
 
     # zlib and numpy release the GIL: the encodes run side by side (5 previews: ~1.8x on 2 cores)
@@ -345,17 +345,17 @@ def write_view_images(results: list[RenderResult], out_dir: Path, *, exr: bool =
 
 
 def write_contact_sheet(views: list[tuple[str, np.ndarray]], out_dir: Path, title: str = "") -> str:
-    """Write ``out_dir/contact_sheet.png``: the labelled views, (name, (3, H, W) linear RGB) pairs, in order
+    """Write ``out_dir/contact_sheet.png``: the labelled views, (name, (H, W, 3) uint8 sRGB) pairs, in order
     (tiles of 256 px when the views are larger); returns its path relative to ``out_dir``."""
     sheet = contact_sheet(views, title=title, columns=min(5, len(views)),
-                          tile=256 if views[0][1].shape[2] > 256 else None)
+                          tile=256 if views[0][1].shape[1] > 256 else None)
     return str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
 
 
 def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:
     """Write one PNG (and EXR) per view and a labelled contact sheet; returns the files written."""
     files: dict[str, list[str] | str] = dict(write_view_images(results, out_dir, exr=exr))
-    files["contact_sheet"] = write_contact_sheet([(r.camera.name, r.color) for r in results], out_dir, title)
+    files["contact_sheet"] = write_contact_sheet([(r.camera.name, r.rgb8) for r in results], out_dir, title)
     return files
 
 

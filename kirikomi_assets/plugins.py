@@ -3,21 +3,43 @@
 Plugin metadata (the entry point's name) is readable without importing the plugin; a plugin is
 imported on first use. Studio packages add their own by declaring entry points in these groups;
 a script (or a test) can also :func:`register` an object in-process, which takes precedence.
+
+kirikomi's own plugins are also listed here (:data:`BUILTIN`, the same table as ``pyproject.toml``'s
+entry points, which a test keeps equal): loading one by name needs no scan of the installed packages'
+metadata, which costs a short command ~30 ms (``importlib.metadata`` and one pass per group). Their names
+are kirikomi's: an entry point of another package under a built-in name is ignored.
 """
 
 from __future__ import annotations
 
 from functools import cache
-from importlib.metadata import entry_points
 from typing import Any
 
-from .errors import DependencyError, ParameterError
+from .errors import ParameterError
 
 GROUPS = {
     "loaders": "kirikomi_assets.loaders",
     "detectors": "kirikomi_assets.detectors",
     "effects": "kirikomi_assets.effects",
     "rules": "kirikomi_assets.rules",
+}
+
+#: kirikomi's own plugins, kind -> name -> "module:attribute" (as in pyproject.toml's entry points)
+BUILTIN: dict[str, dict[str, str]] = {
+    "loaders": {"gltf": "kirikomi_assets.io.gltf:GltfLoader", "usd": "kirikomi_assets.io.usd:UsdLoader"},
+    "detectors": {"names": "kirikomi_assets.fit:NameDetector"},
+    "effects": {"base": "kirikomi_assets.render.effects:BaseShading",
+                "highlight": "kirikomi_assets.render.effects:KirikomiHighlight",
+                "mask": "kirikomi_assets.render.effects:HairMask",
+                "baked": "kirikomi_assets.render.effects:BakedBand"},
+    "rules": {"band-visible-front-back": "kirikomi_assets.rules:BandVisibleFrontBack",
+              "side-shorter-than-front": "kirikomi_assets.rules:SideShorterThanFront",
+              "arcs-flip-with-pitch": "kirikomi_assets.rules:ArcsFlipWithPitch",
+              "position-within-limits": "kirikomi_assets.rules:PositionWithinLimits",
+              "band-on-hair-and-mask": "kirikomi_assets.rules:BandOnHairAndMask",
+              "edges-smooth": "kirikomi_assets.rules:EdgesSmooth",
+              "smooth-across-views": "kirikomi_assets.rules:SmoothAcrossViews",
+              "setup-sane": "kirikomi_assets.rules:SetupSane"},
 }
 
 
@@ -37,18 +59,20 @@ def unregister(kind: str, name: str) -> None:
 
 @cache
 def _entry_points(kind: str) -> dict[str, Any]:
-    group = GROUPS[kind]
-    found = {ep.name: ep for ep in entry_points(group=group)}
-    if not found:
-        raise DependencyError(
-            f"no plugins registered in the entry-point group '{group}': is kirikomi-assets installed? "
-            "(pip install -e . from the repository)")
-    return found
+    """Other packages' entry points of one kind (the scan of installed metadata, once per process)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=GROUPS[kind]) if ep.name not in BUILTIN[kind]}
 
 
 def names(kind: str) -> list[str]:
-    """Names of the plugins of one kind, without importing them."""
-    return sorted(set(_entry_points(kind)) | set(_REGISTERED[kind]))
+    """Names of the plugins of one kind (built-in, installed and registered), without importing them."""
+    return sorted(set(BUILTIN[kind]) | set(_entry_points(kind)) | set(_REGISTERED[kind]))
+
+
+def builtin_names(kind: str) -> list[str]:
+    """kirikomi's own plugins of one kind, in :data:`BUILTIN` order (no metadata scan)."""
+    return list(BUILTIN[kind])
 
 
 @cache
@@ -56,6 +80,11 @@ def load(kind: str, name: str) -> Any:
     """The plugin object registered under ``name`` (imported on first use)."""
     if name in _REGISTERED[kind]:
         return _REGISTERED[kind][name]
+    if name in BUILTIN[kind]:
+        from importlib import import_module
+
+        module, attribute = BUILTIN[kind][name].split(":")
+        return getattr(import_module(module), attribute)
     eps = _entry_points(kind)
     if name not in eps:
         raise ParameterError(f"unknown {kind[:-1]} '{name}'; known: {', '.join(names(kind))}")

@@ -109,8 +109,9 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
         # which sphere points the band's pixels show (pixel centres, not supersamples)
         from .render.buffers import PASSES
 
-        tiny = type(fb)(fb.scene, setup, cam, w, h)
-        rays = PASSES["rays"](tiny).reshape(h, w, 3)[band]
+        # one ray per pixel: the render's own rays are the pixel centres' (no second pass)
+        tiny = fb if fb.width == w else type(fb)(fb.scene, setup, cam, w, h)
+        rays = (tiny.get("rays") if tiny is fb else PASSES["rays"](tiny)).reshape(h, w, 3)[band]
         hit, normal = intersect_sphere(cam.eye - setup.sphere.center, rays, setup.sphere.radius)
         if hit.any():
             position = float((setup.frame.up @ normal[:, hit]).mean())
@@ -243,11 +244,10 @@ def _sweep_views(setup, sweep: tuple[str, ...]) -> list[tuple[str, float, float]
     return sorted(((n, y, p) for (y, p), n in views.items()), key=lambda v: (v[2], v[1]))
 
 
-def _raw_attributes(path: str) -> dict:
-    from .io.usd import open_stage
+def _raw_attributes(stage) -> dict:
+    """The stored ``kirikomi:`` attributes of the highlight prim of ``stage`` as they are (no clamping)."""
     from .usd_schema import NS, find_highlight_prim
 
-    stage = open_stage(path)
     prim = find_highlight_prim(stage)
     out = {}
     for attr in prim.GetAttributes():
@@ -260,18 +260,19 @@ def _raw_attributes(path: str) -> dict:
 
 def prepare(path: str, options: ValidateOptions):
     """Load an asset or layer and its setup; for a layer, out-of-range stored values are clamped."""
-    from .pipeline import is_kirikomi_layer, load_setup
+    from .pipeline import kirikomi_layer_stage, load_setup
 
     raw: dict = {}
-    is_layer = is_kirikomi_layer(path)
+    stage = kirikomi_layer_stage(path)  # opened once: the character, the setup and the raw values read it
+    is_layer = stage is not None
     if is_layer:
-        raw = _raw_attributes(path)
-        from .io.usd import open_stage, read_usd
+        raw = _raw_attributes(stage)
+        from .io.usd import read_usd
         from .parameters import tolerant_values
         from .usd_schema import read_setup
 
-        character = read_usd(path)
-        setup = read_setup(open_stage(path), character, values=tolerant_values(raw))
+        character = read_usd(path, stage=stage)
+        setup = read_setup(stage, character, values=tolerant_values(raw))
         if options.overrides:
             from .band_color import auto_band_color
             from .highlight import HighlightParams

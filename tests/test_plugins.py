@@ -105,3 +105,23 @@ def test_effects_are_composed_by_what_they_provide_not_their_names(demo_setup):
         assert r.effects_run == ["flat-red"] and "hair_uvs" not in r.passes_run
     finally:
         plugins.unregister("effects", "flat-red")
+
+
+def test_builtin_table_is_the_entry_points_pyproject_declares():
+    """plugins.BUILTIN (what loads without a metadata scan) and pyproject.toml's entry points are one list."""
+    tomllib = pytest.importorskip("tomllib")
+    declared = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["entry-points"]
+    assert {kind: declared[group] for kind, group in plugins.GROUPS.items()} == plugins.BUILTIN
+
+
+def test_loading_builtins_by_name_scans_no_package_metadata():
+    """process on the demo and a glTF's identification load kirikomi's plugins without importlib.metadata."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from kirikomi_assets import plugins; from kirikomi_assets.io import identify; "
+            "plugins.load('effects', 'highlight'); plugins.load('detectors', 'names'); "
+            f"assert identify({str(Path(__file__).parents[1] / 'fixtures' / 'demo_small.glb')!r}) == 'gltf'; "
+            "print('importlib.metadata' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

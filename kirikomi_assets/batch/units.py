@@ -293,7 +293,7 @@ def _run_bake(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[d
 def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list[dict]) -> dict:
     from ..files import staged_directory
     from ..pipeline import write_contact_sheet
-    from ..render.images import read_image, srgb_to_linear
+    from ..render.images import read_image
 
     store = store_dir(unit["out"], inp.name)
     pairs = list(zip(unit["dep_kinds"], deps, strict=True))
@@ -319,8 +319,8 @@ def _run_finish(unit: dict, inp: BatchInput, settings: BatchSettings, deps: list
                         files.setdefault(kind, []).append(rel)
                         written.append(rel)
                 png = store / v["store"] / v["files"]["previews"][0]
-                # the PNG holds to_rgb8 of the render; its linear values give the same 8-bit tiles again
-                sheet_items.append((v["name"], np.moveaxis(srgb_to_linear(read_image(png)), -1, 0)))
+                # the PNG holds the render's 8-bit tile (RenderResult.rgb8) as it is
+                sheet_items.append((v["name"], np.round(read_image(png) * 255).astype(np.uint8)))
                 render_s += v["timings"]["render"]
                 write_s += v["timings"]["write"]
             t_sheet = time.perf_counter()

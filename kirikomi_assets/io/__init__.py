@@ -27,9 +27,14 @@ def identify(path: str | os.PathLike) -> str:
     head = read_head(path, 512)  # a regular file: a FIFO or a device is refused before it is opened
     if not head:
         raise InputError(f"{path}: the file is empty")
-    for name, loader in plugins.load_all("loaders").items():
-        # the content decides: a .glb renamed to .usda is still read as glTF
-        if loader.identify(head, path):
+    # the content decides: a .glb renamed to .usda is still read as glTF. kirikomi's own loaders are asked
+    # first, so the formats they read cost no scan of other packages' plugins
+    builtin = plugins.builtin_names("loaders")
+    for name in builtin:
+        if plugins.load("loaders", name).identify(head, path):
+            return name
+    for name in plugins.names("loaders"):
+        if name not in builtin and plugins.load("loaders", name).identify(head, path):
             return name
     raise InputError(f"{path}: content is not a format kirikomi reads ({', '.join(asset_suffixes())}); "
                      f"a file of another kind renamed?")

@@ -100,8 +100,10 @@ def write_exr(path: str | os.PathLike, color: np.ndarray, alpha: np.ndarray | No
     return Path(path)
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image as float32 (H, W, C) in [0, 1] (8/16-bit scaled; no transfer applied)."""
+def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
+    """Read an image as float32 (H, W, C) in [0, 1] (8/16-bit scaled; no transfer applied): C = 3 or 4 (RGBA
+    where the file has alpha), 1 for a 16-bit grey file, and with ``grey`` also for an 8-bit grey one (a
+    mask: a third of the memory and time of its RGB copy)."""
     import io
 
     from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, read_regular_file
@@ -119,6 +121,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
             if mode in ("I;16", "I;16B", "I"):
                 arr = np.asarray(img, dtype=np.float32) / 65535.0
                 return arr[..., None]
+            if grey and mode == "L":
+                return (np.asarray(img, dtype=np.float32) * np.float32(1 / 255.0))[..., None]
             arr = np.asarray(img.convert("RGBA" if "A" in mode else "RGB"), dtype=np.float32) / 255.0
             return arr
     except Image.UnidentifiedImageError as exc:  # its message names the in-memory buffer, not the file
@@ -158,17 +162,24 @@ def contact_sheet(images: list[tuple[str, np.ndarray]], columns: int | None = No
     """Labelled grid of views.
 
     Args:
-        images: (label, (3, H, W) linear RGB) pairs, all the same size.
+        images: (label, image) pairs, all the same size; each image (H, W, 3) uint8 sRGB (``RenderResult.rgb8``)
+            or (3, H, W) float linear RGB (converted with :func:`to_rgb8`).
         columns: tiles per row (default: all in one row up to 5).
         title: text at the top.
+        tile: tile width in pixels (None: the images' own size). A whole fraction of the size is a box filter
+            (``Image.reduce``), anything else Lanczos.
     Returns:
         (H_sheet, W_sheet, 3) uint8 sRGB.
     """
     if not images:
         raise ValueError("contact sheet needs at least one image")
-    tiles = [Image.fromarray(to_rgb8(c)) for _, c in images]
-    if tile:
-        tiles = [t.resize((tile, tile * t.height // t.width), Image.Resampling.LANCZOS) for t in tiles]
+    tiles = [Image.fromarray(c if c.dtype == np.uint8 else to_rgb8(c)) for _, c in images]
+    if tile and tile != tiles[0].width:
+        factor = tiles[0].width // tile
+        if tile * factor == tiles[0].width and tiles[0].height % factor == 0:
+            tiles = [t.reduce(factor) for t in tiles]
+        else:
+            tiles = [t.resize((tile, tile * t.height // t.width), Image.Resampling.LANCZOS) for t in tiles]
     tw, th = tiles[0].size
     cols = columns or min(len(tiles), 5)
     rows = (len(tiles) + cols - 1) // cols

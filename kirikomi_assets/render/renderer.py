@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -94,6 +95,14 @@ class RenderResult:
     timings: dict[str, float] = field(default_factory=dict)
     view_terms: object = None
     buffers: object = None
+
+    @cached_property
+    def rgb8(self) -> np.ndarray:
+        """``color`` as 8-bit sRGB, shape (H, W, 3), uint8 (:func:`.images.to_rgb8`), converted once: the
+        preview PNG and the contact sheet tile share it (the transfer function costs ~10 ms at 512^2)."""
+        from .images import to_rgb8
+
+        return to_rgb8(self.color)
 
 
 def enabled_effects(names) -> list:

@@ -386,11 +386,11 @@ def walk_paths(paths: list[str]) -> tuple[list[str], list[dict]]:
     """
     from .io import asset_suffixes
 
-    suffixes = asset_suffixes()
     found: list[tuple[str, bool]] = []  # (file, found in a folder)
     for p in paths:
         path = Path(p)
         if path.is_dir():
+            suffixes = asset_suffixes()  # every loader's, third-party ones too: only a folder needs them
             # everything named like an asset that is not a folder: a FIFO or a dangling link gets its own error
             found += sorted((str(f), True) for f in path.rglob("*") if f.suffix.lower() in suffixes and not f.is_dir())
         else:
@@ -456,7 +456,11 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
             if progress:
                 progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        import multiprocessing
+
+        # spawned, not forked: a fork copies this process's thread pools (embree's) without their threads, and
+        # a copied lock another thread held at the fork never opens
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(_worker, (f, options)): f for f in files}
             for k, fut in enumerate(as_completed(futures)):
                 f = futures[fut]

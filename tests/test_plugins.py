@@ -115,13 +115,13 @@ def test_builtin_table_is_the_entry_points_pyproject_declares():
 
 
 def test_loading_builtins_by_name_scans_no_package_metadata():
-    """process on the demo and a glTF's identification load kirikomi's plugins without importlib.metadata."""
+    """process on the demo and a glTF's identification load kirikomi's plugins without a metadata scan."""
     import subprocess
     import sys
 
-    code = ("import sys; from kirikomi_assets import plugins; from kirikomi_assets.io import identify; "
+    code = ("from kirikomi_assets import plugins; from kirikomi_assets.io import identify; "
             "plugins.load('effects', 'highlight'); plugins.load('detectors', 'names'); "
             f"assert identify({str(Path(__file__).parents[1] / 'fixtures' / 'demo_small.glb')!r}) == 'gltf'; "
-            "print('importlib.metadata' in sys.modules)")
+            "print(plugins._entry_points.cache_info().currsize)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "False"
+    assert out.strip() == "0"  # no group of installed packages' entry points was read

@@ -250,3 +250,33 @@ def test_bad_geometry_is_refused_or_skipped_with_a_warning():
     assert any("zero-area" in w and "Body" in w for w in c.warnings)
     assert any("Face" in w and "no triangles" in w for w in c.warnings)
     assert "Face" not in [p.name for p in c.parts]
+
+
+def test_a_forked_child_renders_after_its_parent_used_the_ray_threads():
+    """A fork copies the embree thread pool without its threads: the child makes its own instead of waiting on
+    work nobody takes (a process pool that forks after a render hung here)."""
+    import subprocess
+    import sys
+
+    script = ("import os, sys\n"
+              "from kirikomi_assets.demo import DemoOptions, generate_demo\n"
+              "from kirikomi_assets.pipeline import build_setup\n"
+              "from kirikomi_assets.highlight import HighlightParams\n"
+              "from kirikomi_assets.masks import MaskOptions\n"
+              "from kirikomi_assets.render.camera import named_camera\n"
+              "from kirikomi_assets.render.renderer import RenderOptions, render_view\n"
+              "from kirikomi_assets.render.scene import RenderScene\n"
+              "ch = generate_demo(DemoOptions(faces=3000))\n"
+              "_, setup = build_setup(ch, HighlightParams(), mask_options=MaskOptions(size=64))\n"
+              "scene = RenderScene(ch, setup)\n"
+              "cam = named_camera('front', setup.frame, setup.sphere)\n"
+              "big = RenderOptions(width=256, height=256, fused=False)  # 65k rays: split over the pool\n"
+              "render_view(scene, setup, cam, big)\n"
+              "pid = os.fork()\n"
+              "if pid == 0:\n"
+              "    render_view(scene, setup, cam, big)\n"
+              "    os._exit(0)\n"
+              "_, status = os.waitpid(pid, 0)\n"
+              "sys.exit(os.waitstatus_to_exitcode(status))\n")
+    ran = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert ran.returncode == 0, ran.stderr

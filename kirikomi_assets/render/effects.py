@@ -52,7 +52,12 @@ def sample_hair_textures(fb: FrameBuffers, textures: list, fill: float = 0.0) ->
         fill: the value where a slot has no texture.
     Returns:
         (hair pixel indices (n,), values (n,) float32); nearest texel, repeat wrap (glTF's default sampler).
+        The scene's masks are looked up once per view: the mask effect, the validator's measures and the
+        placement's cover all ask for them.
     """
+    key = ("hair_textures", fill) if textures is fb.scene.masks else None
+    if key in fb._cache:
+        return fb._cache[key]
     px = fb.get("pixels")
     uv = fb.get("hair_uvs")
     hair_pixels = px["index"][px["hair"]]
@@ -62,6 +67,9 @@ def sample_hair_textures(fb: FrameBuffers, textures: list, fill: float = 0.0) ->
         sel = np.flatnonzero(slots == k)
         if len(sel) and image is not None:
             values[sel] = sample_nearest(image, uv[:, sel])
+    if key is not None:  # shared by every caller of this view: read-only
+        hair_pixels.flags.writeable = values.flags.writeable = False
+        fb._cache[key] = (hair_pixels, values)
     return hair_pixels, values
 
 

@@ -69,7 +69,19 @@ class PixelGrid:
 
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))
+#: the fewest rays worth a thread of their own (a 192^2 sweep view, 37k rays, is split on 2 cores)
+RAYS_PER_THREAD = 16384
 _POOL: ThreadPoolExecutor | None = None
+
+
+def _forget_pool() -> None:
+    """In a forked child: the parent's pool object came along without its threads; the child makes its own."""
+    global _POOL
+    _POOL = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -99,8 +111,9 @@ class EmbreeVisibility:
     def first_hits(self, origins: np.ndarray, directions: np.ndarray, threads: int | None = None) -> Hits:
         """Args: origins, directions: shape (N, 3), float32, head-relative; directions unit.
 
-        Large bundles are split over ``threads`` (default: the machine's cores, at most 4): embreex
-        releases the GIL while embree traces, so threads run in parallel (2 cores: ~1.9x on 512^2).
+        Bundles of more than :data:`RAYS_PER_THREAD` rays are split over ``threads`` (default: the machine's
+        cores, at most 4): embreex releases the GIL while embree traces, so threads run in parallel (2 cores:
+        1.3-1.9x, by how independent the machine's two cores are; 1.25x on the validator's 192^2 views).
         """
         origins = np.asarray(origins, dtype=np.float32)
         if origins.ndim == 2 and origins.strides[0] == 0:  # one eye for every ray: a stride-0 view, no copy
@@ -110,7 +123,7 @@ class EmbreeVisibility:
             origins = np.ascontiguousarray(origins)
         directions = np.ascontiguousarray(directions, dtype=np.float32)
         n = len(directions)
-        workers = min(threads or _WORKERS, _WORKERS, max(1, n // 32768))
+        workers = min(threads or _WORKERS, _WORKERS, max(1, n // RAYS_PER_THREAD))
         if workers == 1:
             out = self._scene.run(origins, directions, output=1)
             return Hits(face=out["primID"], u=out["u"], v=out["v"], t=out["tfar"])

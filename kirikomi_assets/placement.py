@@ -63,23 +63,29 @@ def pixel_cover(fb, setup, part_names: list[str]) -> dict:
     sel = np.flatnonzero(rays @ to_centre.astype(np.float32) >= cone - 1e-4)
     hit = np.zeros(n, dtype=bool)
     normal = np.zeros((3, n), dtype=np.float32)
-    hit[sel], normal[:, sel] = intersect_sphere(fb.eye, rays[sel], setup.sphere.radius)
+    cone_rays = rays[sel]
+    hit[sel], cone_normal = intersect_sphere(fb.eye, cone_rays, setup.sphere.radius)
+    normal[:, sel] = cone_normal
     part = np.full(n, -1, dtype=np.int64)
     px = fb.get("pixels")
     part[px["index"]] = px["part"]
     hits = fb.get("hits")
     # the sphere's near surface along each ray, head-relative: p = R N, t = (p - eye) . d
     t_sphere = np.full(n, np.inf)
-    t_sphere[sel] = ((normal[:, sel].T * setup.sphere.radius - fb.eye[None, :]) * rays[sel]).sum(axis=1)
+    r, eye = setup.sphere.radius, fb.eye
+    t_sphere[sel] = sum((cone_normal[k] * r - eye[k]) * cone_rays[:, k] for k in range(3))  # per axis: no (n, 3) sum
     in_front = (hits.face >= 0) & (hits.t < t_sphere - 1e-3 * setup.sphere.radius)
     hair_visible = np.zeros(n, dtype=bool)
     hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
     hair_visible[hair_idx[mask_value > 0]] = True
     is_hair = np.zeros(n, dtype=bool)
     is_hair[px["index"]] = px["hair"]
+    # the band's terms of the render, when it rendered this very setup's band
+    terms = getattr(fb, "view_terms", None) if fb.setup is setup else None
+    terms = terms if terms is not None else view_terms_for(setup, fb.camera)
     return {"hit": hit, "normal": normal, "part": part, "hair": hair_visible, "in_front": in_front,
             "hair_part": is_hair, "names": list(part_names),
-            "terms": view_terms_for(setup, fb.camera), "params": setup.params}
+            "terms": terms, "params": setup.params}
 
 
 def cover_of(view: dict, place: np.ndarray, total: int | None = None) -> list[dict]:

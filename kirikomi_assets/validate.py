@@ -116,7 +116,9 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
         if hit.any():
             position = float((setup.frame.up @ normal[:, hit]).mean())
         if len(cols) >= 8:
-            centre_rows = np.array([np.flatnonzero(band[:, c]).mean() for c in cols])
+            # each column's mean band row, all columns at once (sums of whole rows: the same floats)
+            sub = band[:, cols]
+            centre_rows = (np.arange(h)[:, None] * sub).sum(axis=0) / sub.sum(axis=0)
             x = (cols - w / 2) / radius_px
             y = (centre_rows - h / 2) / radius_px
             curvature = float(np.polyfit(x, y, 2)[0])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -26,6 +27,11 @@ THESIS_VIEWS: dict[str, tuple[float, float]] = {
 }
 #: Views accepted by name besides the thesis's five.
 EXTRA_VIEWS: dict[str, tuple[float, float]] = {"back": (180.0, 0.0), "top": (0.0, 89.0)}
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 @dataclass(frozen=True)
@@ -65,21 +71,24 @@ class Camera:
         if np.linalg.norm(np.cross(f, u)) < 1e-9:
             raise CameraError(f"camera '{self.name}': up vector {self.up.tolist()} is parallel to the view direction")
 
-    @property
+    # The axes are computed once per camera (every view asks for them several times: rays, light, band terms,
+    # measures) and are read-only, since every caller shares them.
+    @cached_property
     def forward(self) -> np.ndarray:
-        """H, unit, world space."""
+        """H, unit, world space, shape (3,), float64 (read-only)."""
         v = self.target - self.eye
-        return v / np.linalg.norm(v)
+        return _frozen(v / np.linalg.norm(v))
 
-    @property
+    @cached_property
     def right(self) -> np.ndarray:
+        """The image's right, unit, world space, shape (3,), float64 (read-only)."""
         r = np.cross(self.forward, self.up)
-        return r / np.linalg.norm(r)
+        return _frozen(r / np.linalg.norm(r))
 
-    @property
+    @cached_property
     def true_up(self) -> np.ndarray:
-        """C: the camera's up, orthogonal to ``forward``, unit, world space."""
-        return np.cross(self.right, self.forward)
+        """C: the camera's up, orthogonal to ``forward``, unit, world space, shape (3,), float64 (read-only)."""
+        return _frozen(np.cross(self.right, self.forward))
 
     def check_outside(self, sphere: Sphere) -> None:
         """Refuse a camera at or inside the highlight sphere (the method needs to see it from outside)."""

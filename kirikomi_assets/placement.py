@@ -127,6 +127,21 @@ def _band(view, setup, offset_f: float | None = None) -> np.ndarray:
     return band_inside(view["normal"], setup.frame.up, terms, view["params"]) & view["hit"]
 
 
+def _band_amounts(view, setup, offsets: np.ndarray) -> np.ndarray:
+    """How many visible-hair pixels the band shows at each centre ``offsets`` (f, in A.N), all at once: the
+    band test is ``|A.N - f| < e*g/2`` and only ``f`` changes, so A.N and the half width are computed once
+    (the same float32 arithmetic as :func:`_band` for each offset in turn)."""
+    from .highlight import band_offsets
+
+    pick = np.flatnonzero(view["hit"] & view["hair"])
+    if len(pick) == 0:
+        return np.zeros(len(offsets), dtype=np.int64)
+    at_zero = dataclasses.replace(view["terms"], f=0.0)
+    dot, half_width = band_offsets(view["normal"][:, pick], setup.frame.up, at_zero, view["params"])
+    f = np.asarray([np.float32(float(o)) for o in offsets], dtype=dot.dtype)[:, None]
+    return (np.abs(dot[None, :] - f) < half_width[None, :]).sum(axis=1)
+
+
 def band_placement(character, setup, size: int = SIZE) -> dict:
     """Check where the band shows from the front and propose an offset and limits when it hides.
 
@@ -147,7 +162,7 @@ def band_placement(character, setup, size: int = SIZE) -> dict:
     total = int(band.sum())
     fraction = float(shown.sum() / total) if total else 0.0
     tries = np.arange(-0.95, 0.95 + 1e-9, STEP)
-    amount = np.array([int((_band(view, setup, f) & view["hair"]).sum()) for f in tries])
+    amount = _band_amounts(view, setup, tries)
     best_amount = int(amount.max())
     hidden = best_amount > 0 and shown.sum() < MIN_SHOWN * best_amount
     out: dict = {"view": "front", "offset": params.offset, "band_pixels": total, "shown_pixels": int(shown.sum()),

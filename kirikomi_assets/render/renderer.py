@@ -310,7 +310,9 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     if state.highlight is not None:
         alpha = state.highlight * np.float32(setup.params.opacity)
         band = np.asarray(setup.params.color, dtype=np.float32)[:, None]
-        state.color += (band - state.color) * alpha[None, :]
+        # only the band's pixels change (elsewhere the lerp adds exactly 0): a few per cent of the frame
+        on = np.flatnonzero(alpha)
+        state.color[:, on] += (band - state.color[:, on]) * alpha[on][None, :]
     hair = np.zeros(w * h, dtype=np.float32)
     hair[px["index"][px["hair"]]] = 1.0
     color = _downsample(state.color.reshape(3, h, w), s)

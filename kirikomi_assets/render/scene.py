@@ -69,8 +69,9 @@ class PixelGrid:
 
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))
-#: the fewest rays worth a thread of their own (a 192^2 sweep view, 37k rays, is split on 2 cores)
-RAYS_PER_THREAD = 16384
+#: the fewest rays worth a thread of their own: a validator's 192^2 view (37k rays) stays on one (splitting it
+#: measured no faster in the sweep on 2 cores), a 512^2 preview is split
+RAYS_PER_THREAD = 32768
 _POOL: ThreadPoolExecutor | None = None
 
 
@@ -113,7 +114,7 @@ class EmbreeVisibility:
 
         Bundles of more than :data:`RAYS_PER_THREAD` rays are split over ``threads`` (default: the machine's
         cores, at most 4): embreex releases the GIL while embree traces, so threads run in parallel (2 cores:
-        1.3-1.9x, by how independent the machine's two cores are; 1.25x on the validator's 192^2 views).
+        1.3-1.9x on 512^2, by how independent the machine's two cores are).
         """
         origins = np.asarray(origins, dtype=np.float32)
         if origins.ndim == 2 and origins.strides[0] == 0:  # one eye for every ray: a stride-0 view, no copy

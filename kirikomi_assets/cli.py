@@ -840,7 +840,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = add("startup", "time of short commands vs importing numpy, Pillow and pxr",
             "Wall time of kirikomi process on the built-in demo and kirikomi validate on its layer (and on the demo "
             "as a GLB), each a fresh process, next to a process that only imports numpy, Pillow and pxr; "
-            "interleaved, medians and ratios.", cmd_bench, "kirikomi bench startup --repeat 7", parent=benches)
+            "interleaved, medians and ratios. Every process reads its bytecode from one private cache the warm-up "
+            "runs fill (as an installed package has its .pyc files), whatever PYTHONDONTWRITEBYTECODE says.",
+            cmd_bench, "kirikomi bench startup --repeat 7", parent=benches)
     b.add_argument("--repeat", type=int, default=5, help="timed repetitions of each command (5)")
     b.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     b = add_bench("accuracy", "band-edge error of each anti-aliasing setting, and its time",

@@ -230,3 +230,14 @@ def test_an_unreadable_image_is_named_without_internals(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"{fake}: not an image kirikomi reads" in err and "BytesIO" not in err and "0x" not in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_bench_startup_times_each_command_against_the_imports():
+    """One round of ``bench startup``: every command ran as a fresh process (check=True) and has its ratio."""
+    from kirikomi_assets.bench import bench_startup
+
+    report = bench_startup(repeat=1)
+    assert set(report.data["ratio_to_imports"]) == {"imports", "process", "validate", "validate_glb"}
+    assert report.data["ratio_to_imports"]["imports"] == 1.0
+    assert all(v > 0 for v in report.data["median_s"].values())
+    assert "bytecode cached" in report.text

@@ -612,29 +612,56 @@ def _write_texture(image: np.ndarray, path: Path) -> Path:
     return path
 
 
-def _textured_surface(stage, material, shader, mat, texture_file: str) -> None:
-    """Connect ``shader.diffuseColor`` to a ``UsdUVTexture`` of ``texture_file`` read through a
+def _attribute(prim, name: str, type_name: str, value=None, uniform: bool = False, connect: str | None = None):
+    """An attribute spec on ``prim`` (an ``Sdf.PrimSpec``), with its default ``value`` and/or a connection to the
+    property path ``connect``."""
+    from pxr import Sdf
+
+    spec = Sdf.AttributeSpec(prim, name, getattr(Sdf.ValueTypeNames, type_name),
+                             Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
+    if value is not None:
+        spec.default = value
+    if connect is not None:
+        spec.connectionPathList.explicitItems.append(Sdf.Path(connect))
+    return spec
+
+
+def _prim(layer, path: str, type_name: str):
+    """A ``def`` prim spec of ``type_name`` at ``path`` (its parents made as ``over`` where missing)."""
+    from pxr import Sdf
+
+    spec = Sdf.CreatePrimInLayer(layer, path)
+    spec.specifier = Sdf.SpecifierDef
+    spec.typeName = type_name
+    return spec
+
+
+def _shader(layer, path: str, shader_id: str):
+    shader = _prim(layer, path, "Shader")
+    _attribute(shader, "info:id", "Token", shader_id, uniform=True)
+    return shader
+
+
+def _textured_surface(layer, material_path: str, surface, mat, texture_file: str) -> None:
+    """Connect ``surface``'s ``inputs:diffuseColor`` to a ``UsdUVTexture`` of ``texture_file`` read through a
     ``UsdPrimvarReader_float2`` of ``st`` (the UsdPreviewSurface network DCCs and usdview understand); the
     material's base colour factor becomes the texture's ``scale``, as glTF multiplies them."""
-    from pxr import Gf, Sdf, UsdShade
+    from pxr import Gf, Sdf
 
-    base = material.GetPath()
-    st_name = material.CreateInput("frame:stPrimvarName", Sdf.ValueTypeNames.String)  # Sdr: varname is a string
-    st_name.Set("st")
-    reader = UsdShade.Shader.Define(stage, base.AppendChild("PrimvarReader_st"))
-    reader.CreateIdAttr("UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.String).ConnectToSource(st_name)
-    reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
-    texture = UsdShade.Shader.Define(stage, base.AppendChild("BaseColorTexture"))
-    texture.CreateIdAttr("UsdUVTexture")
-    texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(texture_file))
-    texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-    texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    material = layer.GetPrimAtPath(material_path)
+    _attribute(material, "inputs:frame:stPrimvarName", "String", "st")  # Sdr: varname is a string
+    reader = _shader(layer, f"{material_path}/PrimvarReader_st", "UsdPrimvarReader_float2")
+    _attribute(reader, "inputs:varname", "String", connect=f"{material_path}.inputs:frame:stPrimvarName")
+    _attribute(reader, "outputs:result", "Float2")
+    texture = _shader(layer, f"{material_path}/BaseColorTexture", "UsdUVTexture")
+    _attribute(texture, "inputs:file", "Asset", Sdf.AssetPath(texture_file))
+    _attribute(texture, "inputs:st", "Float2", connect=f"{material_path}/PrimvarReader_st.outputs:result")
+    _attribute(texture, "inputs:sourceColorSpace", "Token", "sRGB")
     for wrap in ("wrapS", "wrapT"):  # glTF's default sampler repeats
-        texture.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("repeat")
-    texture.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*map(float, mat.base_color), 1.0))
-    texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(texture.ConnectableAPI(), "rgb")
+        _attribute(texture, f"inputs:{wrap}", "Token", "repeat")
+    _attribute(texture, "inputs:scale", "Float4", Gf.Vec4f(*map(float, mat.base_color), 1.0))
+    _attribute(texture, "outputs:rgb", "Float3")
+    _attribute(surface, "inputs:diffuseColor", "Color3f", connect=f"{material_path}/BaseColorTexture.outputs:rgb")
 
 
 def write_usd_geometry(character: Character, path: str | os.PathLike,
@@ -646,9 +673,11 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
     ``UsdUVTexture`` network reading ``st`` (:func:`_textured_surface`), its image written as an sRGB PNG to
     ``textures/<material>.png`` beside ``path`` (``written`` collects the texture files); others get a
     plain ``diffuseColor``.
+
+    The layer is authored with Sdf specs (what UsdGeom and UsdShade would author: the same file), so writing
+    it imports neither schema module nor builds a stage: ~45 ms of a short command.
     """
-    Sdf, Usd, UsdGeom, UsdShade = _pxr()
-    from pxr import Gf, Vt
+    from pxr import Gf, Sdf, Vt
 
     from ..naming import file_stem
 
@@ -656,24 +685,23 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
         assign_usd_paths(character)
     path = Path(path)
     with atomic_path(path) as tmp:
-        stage = Usd.Stage.CreateInMemory()
-        up = UsdGeom.Tokens.z if abs(character.world_up[2]) > 0.5 else UsdGeom.Tokens.y
-        UsdGeom.SetStageUpAxis(stage, up)
-        UsdGeom.SetStageMetersPerUnit(stage, character.meters_per_unit)
-        root = UsdGeom.Xform.Define(stage, character.usd_root)
-        stage.SetDefaultPrim(root.GetPrim())
-        Usd.ModelAPI(root.GetPrim()).SetKind("component")
+        layer = Sdf.Layer.CreateAnonymous(path.suffix or ".usdc")
+        pseudo_root = layer.pseudoRoot
+        pseudo_root.SetInfo("upAxis", "Z" if abs(character.world_up[2]) > 0.5 else "Y")
+        pseudo_root.SetInfo("metersPerUnit", float(character.meters_per_unit))
+        root = _prim(layer, character.usd_root, "Xform")
+        layer.defaultPrim = root.name
+        root.SetInfo("kind", "component")
         mat_scope = f"{character.usd_root}/Materials"
-        UsdGeom.Scope.Define(stage, mat_scope)
-        usd_mats = []
+        _prim(layer, mat_scope, "Scope")
+        material_paths: list[str] = []
         texture_names: set[str] = set()
         for k, mat in enumerate(character.materials):
             mpath = f"{mat_scope}/{prim_name(mat.name)}"
-            if any(str(m.GetPath()) == mpath for m in usd_mats):
+            if mpath in material_paths:
                 mpath = f"{mpath}_{k}"
-            material = UsdShade.Material.Define(stage, mpath)
-            shader = UsdShade.Shader.Define(stage, f"{mpath}/PreviewSurface")
-            shader.CreateIdAttr("UsdPreviewSurface")
+            material = _prim(layer, mpath, "Material")
+            surface = _shader(layer, f"{mpath}/PreviewSurface", "UsdPreviewSurface")
             if mat.texture is not None:
                 name = file_stem(mpath.rsplit("/", 1)[-1], f"material{k}")
                 while name in texture_names:
@@ -683,30 +711,34 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
                 texture_file = _write_texture(mat.texture, path.parent / rel)
                 if written is not None:
                     written.append(texture_file)
-                _textured_surface(stage, material, shader, mat, "./" + rel)
+                _textured_surface(layer, mpath, surface, mat, "./" + rel)
             else:
-                shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*mat.base_color))
-            shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.9)
-            material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
-            usd_mats.append(material)
+                _attribute(surface, "inputs:diffuseColor", "Color3f", Gf.Vec3f(*mat.base_color))
+            _attribute(surface, "inputs:roughness", "Float", 0.9)
+            _attribute(surface, "outputs:surface", "Token")
+            _attribute(material, "outputs:surface", "Token", connect=f"{mpath}/PreviewSurface.outputs:surface")
+            material_paths.append(mpath)
         for part in character.parts:
-            mesh = UsdGeom.Mesh.Define(stage, part.usd_path)
-            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(part.rest.astype(np.float32)))  # the rest pose
-            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, dtype=np.int32)))
-            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
-            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            mesh = _prim(layer, part.usd_path, "Mesh")
+            _attribute(mesh, "points", "Point3fArray", Vt.Vec3fArray.FromNumpy(part.rest.astype(np.float32)))
+            _attribute(mesh, "faceVertexCounts", "IntArray",
+                       Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, dtype=np.int32)))
+            _attribute(mesh, "faceVertexIndices", "IntArray",
+                       Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
+            _attribute(mesh, "subdivisionScheme", "Token", "none", uniform=True)
             lo, hi = part.rest.min(axis=0), part.rest.max(axis=0)
-            mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
-            normals = mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(part.vertex_normals().astype(np.float32)))
-            mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-            del normals
+            _attribute(mesh, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+            normals = _attribute(mesh, "normals", "Normal3fArray",
+                                 Vt.Vec3fArray.FromNumpy(part.vertex_normals().astype(np.float32)))
+            normals.SetInfo("interpolation", "vertex")
             if part.uvs is not None:
                 st = np.stack([part.uvs[:, 0], 1.0 - part.uvs[:, 1]], axis=1).astype(np.float32)
-                pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                              UsdGeom.Tokens.vertex)
-                pv.Set(Vt.Vec2fArray.FromNumpy(st))
-            if 0 <= part.material < len(usd_mats):
-                UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(usd_mats[part.material])
-        stage.GetRootLayer().documentation = GEOMETRY_DOCUMENTATION  # the mark that lets a re-run replace it
-        stage.GetRootLayer().Export(str(tmp))
+                primvar = _attribute(mesh, "primvars:st", "TexCoord2fArray", Vt.Vec2fArray.FromNumpy(st))
+                primvar.SetInfo("interpolation", "vertex")
+            if 0 <= part.material < len(material_paths):
+                mesh.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["MaterialBindingAPI"]))
+                binding = Sdf.RelationshipSpec(mesh, "material:binding", custom=False)
+                binding.targetPathList.explicitItems.append(Sdf.Path(material_paths[part.material]))
+        layer.documentation = GEOMETRY_DOCUMENTATION  # the mark that lets a re-run replace it
+        layer.Export(str(tmp))
     return path

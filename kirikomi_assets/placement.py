@@ -80,12 +80,9 @@ def pixel_cover(fb, setup, part_names: list[str]) -> dict:
     hair_visible[hair_idx[mask_value > 0]] = True
     is_hair = np.zeros(n, dtype=bool)
     is_hair[px["index"]] = px["hair"]
-    # the band's terms of the render, when it rendered this very setup's band
-    terms = getattr(fb, "view_terms", None) if fb.setup is setup else None
-    terms = terms if terms is not None else view_terms_for(setup, fb.camera)
     return {"hit": hit, "normal": normal, "part": part, "hair": hair_visible, "in_front": in_front,
             "hair_part": is_hair, "names": list(part_names),
-            "terms": terms, "params": setup.params}
+            "terms": view_terms_for(setup, fb.camera), "params": setup.params}
 
 
 def cover_of(view: dict, place: np.ndarray, total: int | None = None) -> list[dict]:

@@ -47,9 +47,23 @@ _REGISTERED: dict[str, dict[str, Any]] = {kind: {} for kind in GROUPS}
 
 
 def register(kind: str, name: str, obj: Any) -> None:
-    """Add (or replace) a plugin in this process, without an entry point."""
+    """Add a plugin in this process, without an entry point; under a name that is taken (a built-in's, an
+    entry point's) it replaces that plugin. A new name adds a plugin: a registered loader is asked after the
+    built-in ones, whatever its name."""
     _REGISTERED[kind][name] = obj
     load.cache_clear()
+
+
+def registered() -> dict[str, dict[str, Any]]:
+    """What :func:`register` added in this process, for worker processes to :func:`install` (a snapshot)."""
+    return {kind: dict(plugins) for kind, plugins in _REGISTERED.items()}
+
+
+def install(snapshot: dict[str, dict[str, Any]]) -> None:
+    """Register a :func:`registered` snapshot (a worker process's initializer)."""
+    for kind, plugins in snapshot.items():
+        for name, obj in plugins.items():
+            register(kind, name, obj)
 
 
 def unregister(kind: str, name: str) -> None:

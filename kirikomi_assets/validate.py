@@ -459,10 +459,22 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
                 progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
     else:
         import multiprocessing
+        import pickle
+
+        from . import plugins
 
         # spawned, not forked: a fork copies this process's thread pools (embree's) without their threads, and
-        # a copied lock another thread held at the fork never opens
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        # a copied lock another thread held at the fork never opens. The plugins registered in this process go
+        # with each worker (a script calling this with jobs > 1 needs the usual `if __name__ == "__main__":`)
+        extra = plugins.registered()
+        try:
+            pickle.dumps(extra)
+        except Exception as exc:  # noqa: BLE001 - any pickling failure means the same thing here
+            raise ParameterError(f"--jobs {jobs} checks assets in new processes, and a plugin registered in this "
+                                 f"one cannot be sent to them ({exc}); register it through an entry point, or "
+                                 f"use one job") from exc
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=plugins.install, initargs=(extra,)) as pool:
             futures = {pool.submit(_worker, (f, options)): f for f in files}
             for k, fut in enumerate(as_completed(futures)):
                 f = futures[fut]

@@ -18,6 +18,7 @@ from kirikomi_assets.render.effects import Effect
 from kirikomi_assets.render.renderer import RenderOptions, render_view
 from kirikomi_assets.render.scene import RenderScene
 from kirikomi_assets.validate import expand_paths
+from kirikomi_assets.validation_api import Rule
 
 
 class KcharLoader:
@@ -125,3 +126,44 @@ def test_loading_builtins_by_name_scans_no_package_metadata():
             "print(plugins._entry_points.cache_info().currsize)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "0"  # no group of installed packages' entry points was read
+
+
+class AlwaysNotes(Rule):
+    """A studio's rule registered in-process (no entry point): one info finding per asset."""
+
+    id = "always-notes"
+    description = "notes every asset"
+    severity = "info"
+
+    def check(self, ctx, t):
+        return [self.finding("checked by a registered rule")]
+
+
+def test_registered_plugins_reach_validate_worker_processes():
+    """validate --jobs runs assets in new (spawned) processes: what register() added here goes with them."""
+    from kirikomi_assets.validate import ValidateOptions, validate_paths
+
+    clean = Path(__file__).parents[1] / "fixtures" / "validation" / "clean"
+    files = sorted(str(p) for p in clean.glob("*.usda"))[:2]
+    plugins.register("rules", "always-notes", AlwaysNotes)
+    try:
+        results = validate_paths(files, ValidateOptions(rules=("always-notes",), size=32, keep_images=False), jobs=2)
+    finally:
+        plugins.unregister("rules", "always-notes")
+    assert [r["status"] for r in results] == ["passed", "passed"], results
+    assert all([f["rule"] for f in r["findings"]] == ["always-notes"] for r in results)
+
+
+def test_a_registered_plugin_that_cannot_go_to_workers_is_refused_before_any_runs():
+    from kirikomi_assets.errors import ParameterError
+    from kirikomi_assets.validate import ValidateOptions, validate_paths
+
+    local = type("LocalRule", (AlwaysNotes,), {"id": "local-rule"})  # a class pickle cannot find by name
+    clean = Path(__file__).parents[1] / "fixtures" / "validation" / "clean"
+    files = sorted(str(p) for p in clean.glob("*.usda"))[:2]
+    plugins.register("rules", "local-rule", local)
+    try:
+        with pytest.raises(ParameterError, match="cannot be sent"):
+            validate_paths(files, ValidateOptions(size=32, keep_images=False), jobs=2)
+    finally:
+        plugins.unregister("rules", "local-rule")

@@ -54,10 +54,11 @@ class Camera:
 
     def __post_init__(self) -> None:
         for attr in ("eye", "target", "up"):
-            v = np.asarray(getattr(self, attr), dtype=np.float64).reshape(-1)
+            # an own read-only copy: the axes below are computed from these once, so they must not change
+            v = np.array(getattr(self, attr), dtype=np.float64).reshape(-1)
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise CameraError(f"camera '{self.name}': {attr} must be three finite numbers, got {v.tolist()}")
-            object.__setattr__(self, attr, v)
+            object.__setattr__(self, attr, _frozen(v))
         if not 1.0 <= self.fov_y <= 170.0:
             raise CameraError(f"camera '{self.name}': fov_y must lie in [1, 170] degrees, got {self.fov_y}")
         view = self.target - self.eye

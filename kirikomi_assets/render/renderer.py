@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -96,13 +95,19 @@ class RenderResult:
     view_terms: object = None
     buffers: object = None
 
-    @cached_property
+    @property
     def rgb8(self) -> np.ndarray:
         """``color`` as 8-bit sRGB, shape (H, W, 3), uint8 (:func:`.images.to_rgb8`), converted once: the
-        preview PNG and the contact sheet tile share it (the transfer function costs ~10 ms at 512^2)."""
-        from .images import to_rgb8
+        preview PNG and the contact sheet tile share it (the transfer function costs ~10 ms at 512^2).
+        Kept in the instance without a lock (``functools.cached_property`` of Python 3.11 holds one lock for
+        every instance, which would make the preview writer's threads take turns)."""
+        cached = self.__dict__.get("_rgb8")
+        if cached is None or cached[0] is not self.color:
+            from .images import to_rgb8
 
-        return to_rgb8(self.color)
+            cached = (self.color, to_rgb8(self.color))
+            self.__dict__["_rgb8"] = cached
+        return cached[1]
 
 
 def enabled_effects(names) -> list:

@@ -2,8 +2,9 @@
 
 The library never prints and never exits; ``kirikomi_assets.cli`` is the thin command line on top.
 Importing the package registers the kirikomi USD schemas, so that every stage opened afterwards
-knows ``KirikomiHighlightAPI`` and ``KirikomiHairAPI``, and the kirikomi ``pxr.UsdValidation`` validators
-(registered once ``pxr.UsdValidation`` is imported: see ``usd_validators``).
+knows ``KirikomiHighlightAPI`` and ``KirikomiHairAPI`` (the plugin is registered just before ``pxr.Usd`` first
+runs, or at once when it ran already: importing the package imports no ``pxr`` module), and the kirikomi
+``pxr.UsdValidation`` validators (registered once ``pxr.UsdValidation`` is imported: see ``usd_validators``).
 """
 
 from .highlight import HighlightParams, band_signed_distance, view_terms

@@ -39,7 +39,16 @@ def schema_dir() -> Path:
 
 
 def register_schema() -> None:
-    """Register the schema plugin with USD (idempotent). Must run before any stage opens."""
+    """Register the schema plugin with USD before any stage opens (idempotent): now when ``pxr.Usd`` is
+    imported already, else just before it is (so a command that opens no stage never imports ``pxr``)."""
+    from .import_hooks import call_on_import
+    from .usd_validators import register_when_imported
+
+    call_on_import("pxr.Usd", _register_plugins, before=True)
+    register_when_imported()
+
+
+def _register_plugins() -> None:
     global _registered
     if _registered:
         return
@@ -47,9 +56,6 @@ def register_schema() -> None:
 
     Plug.Registry().RegisterPlugins(str(schema_dir()))
     _registered = True
-    from .usd_validators import register_when_imported
-
-    register_when_imported()
 
 
 #: the band parameters stored on KirikomiHighlightAPI, from the one parameter table

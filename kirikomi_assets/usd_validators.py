@@ -200,40 +200,12 @@ def register_validators() -> list[str]:
     return names
 
 
-class _RegisterAfterImport:
-    """A meta-path finder that lets ``pxr.UsdValidation`` load as usual and registers the validators right after."""
-
-    name = "pxr.UsdValidation"
-
-    def find_spec(self, fullname, path=None, target=None):
-        if fullname != self.name:
-            return None
-        import importlib.util
-        import sys
-
-        sys.meta_path.remove(self)  # find the real module; this hook has done its one job
-        spec = importlib.util.find_spec(fullname)
-        if spec is None or spec.loader is None:
-            return spec
-        loader = spec.loader
-
-        class _Loader:
-            def create_module(self, spec):
-                return loader.create_module(spec)
-
-            def exec_module(self, module):
-                loader.exec_module(module)
-                register_validators()
-
-        spec.loader = _Loader()
-        return spec
-
-
 def register_when_imported() -> None:
     """Register the validators now if ``pxr.UsdValidation`` is imported, else the moment it is (idempotent)."""
-    import sys
+    from .import_hooks import call_on_import
 
-    if "pxr.UsdValidation" in sys.modules:
-        register_validators()
-    elif not any(isinstance(f, _RegisterAfterImport) for f in sys.meta_path):
-        sys.meta_path.insert(0, _RegisterAfterImport())
+    call_on_import("pxr.UsdValidation", _register_validators_quietly)
+
+
+def _register_validators_quietly() -> None:
+    register_validators()

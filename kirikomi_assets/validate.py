@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -460,6 +459,7 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
     else:
         import multiprocessing
         import pickle
+        from concurrent.futures import ProcessPoolExecutor, as_completed  # 10 ms: only where a pool runs
 
         from . import plugins
 

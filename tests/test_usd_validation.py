@@ -110,3 +110,25 @@ def test_validators_are_registered_whichever_is_imported_first(first, then):
     # importing the package alone does not pay for pxr.UsdValidation (~0.12 s)
     assert out[0] == ("False" if first == "kirikomi_assets" else "True")
     assert out[1] == str(sorted(f"kirikomi:{name}" for name, *_ in VALIDATORS))
+
+
+@pytest.mark.parametrize("first", ["kirikomi_assets", "pxr.Usd"])
+def test_the_schema_is_known_to_stages_whichever_is_imported_first(first, tmp_path):
+    """Importing the package imports no pxr module (a glTF's validate never needs one); the schema plugin is
+    registered just before pxr.Usd first runs, or at once when it ran already: a stage knows the API either way."""
+    import subprocess
+    import sys
+
+    from kirikomi_assets.cli import main
+
+    assert main(["process", "-q", "-o", str(tmp_path / "out"), "--size", "16", "--views", "front",
+                 "--mask-size", "32"]) == 0
+    then = "pxr.Usd" if first == "kirikomi_assets" else "kirikomi_assets"
+    code = (f"import sys, importlib; importlib.import_module('{first}');"
+            "print(any(m.startswith('pxr') for m in sys.modules));"
+            f"importlib.import_module('{then}'); from pxr import Usd;"
+            f"stage = Usd.Stage.Open({str(tmp_path / 'out' / 'kirikomi.usda')!r});"
+            "print(any(p.HasAPI('KirikomiHighlightAPI') for p in stage.Traverse()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == ("False" if first == "kirikomi_assets" else "True")
+    assert out[1] == "True"

@@ -311,10 +311,28 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
                       "texture (the one texture it maps) and no baked view set (kirikomi:bake:textures, which "
                       "kirikomi bake authors in OUT/kirikomi_bake.usda): it shows no band there")
     scene = RenderScene(character, setup, backend=options.backend)
+
+    def one(cam: Camera) -> RenderResult:
+        result = render_view(scene, baked_for_camera(setup, cam), cam, options)
+        result.rgb8  # noqa: B018 - its 8-bit image, which every caller writes, converted on this thread too
+        return result
+
+    pool = None
+    if len(cameras) > 1 and (os.cpu_count() or 1) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        # two views at a time: numpy and embree release the GIL for much of a view (5 previews at 512^2 on 2
+        # cores: ~18 % less wall time); each view is independent, so the pictures are the same
+        pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="kirikomi-view")
+    views = pool.map(one, cameras) if pool else map(one, cameras)
     results = []
-    for k, cam in enumerate(cameras):
-        progress(f"rendering view '{cam.name}'", k, len(cameras))
-        results.append(render_view(scene, baked_for_camera(setup, cam), cam, options))
+    try:
+        for k, cam in enumerate(cameras):
+            progress(f"rendering view '{cam.name}'", k, len(cameras))
+            results.append(next(views))
+    finally:
+        if pool:
+            pool.shutdown(cancel_futures=True)
     progress("rendered", len(cameras), len(cameras))
     return results
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -73,12 +74,13 @@ _WORKERS = max(1, min(4, os.cpu_count() or 1))
 #: measured no faster in the sweep on 2 cores), a 512^2 preview is split
 RAYS_PER_THREAD = 32768
 _POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
 
 
 def _forget_pool() -> None:
     """In a forked child: the parent's pool object came along without its threads; the child makes its own."""
-    global _POOL
-    _POOL = None
+    global _POOL, _POOL_LOCK
+    _POOL, _POOL_LOCK = None, threading.Lock()  # a lock another thread held at the fork would never open
 
 
 if hasattr(os, "register_at_fork"):
@@ -86,10 +88,12 @@ if hasattr(os, "register_at_fork"):
 
 
 def _pool() -> ThreadPoolExecutor:
+    """The process's ray and row-band threads, made on first use (views rendered side by side share it)."""
     global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="kirikomi-embree")
-    return _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="kirikomi-embree")
+        return _POOL
 
 
 class EmbreeVisibility:
@@ -108,6 +112,12 @@ class EmbreeVisibility:
         self._vertices = np.ascontiguousarray(vertices, dtype=np.float32)
         self._faces = np.ascontiguousarray(faces, dtype=np.int32)
         self._mesh = mesh_construction.TriangleMesh(self._scene, self._vertices, self._faces)
+        # embreex commits the scene (builds the BVH) on its first query; embree forbids a commit from two user
+        # threads at once, or beside a query, which is what the first bundle split over the pool would do:
+        # one ray on this thread commits it before any thread can trace
+        one = np.zeros((1, 3), dtype=np.float32)
+        one[0, 2] = 1.0
+        self._scene.run(np.zeros((1, 3), dtype=np.float32), one, output=1)
 
     def first_hits(self, origins: np.ndarray, directions: np.ndarray, threads: int | None = None) -> Hits:
         """Args: origins, directions: shape (N, 3), float32, head-relative; directions unit.

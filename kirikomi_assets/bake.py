@@ -549,6 +549,7 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
     from pxr import Gf, Sdf, Vt
 
     from .files import atomic_path
+    from .io.usd import sdf_attribute
     from .usd_schema import NS, author_parameters, highlight_prim_path, register_schema
 
     register_schema()
@@ -573,9 +574,7 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
         spec.specifier = Sdf.SpecifierOver
 
         def attr(name, type_name, value, uniform=False, spec=spec):
-            a = Sdf.AttributeSpec(spec, NS + name, getattr(Sdf.ValueTypeNames, type_name),
-                                  Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
-            a.default = value
+            sdf_attribute(spec, NS + name, type_name, value, uniform=uniform)
 
         attr("bake:textures", "AssetArray", Sdf.AssetPathArray([Sdf.AssetPath("./" + f) for f in files]))
         attr("bake:views", "Float2Array", Vt.Vec2fArray([Gf.Vec2f(v["yaw"], v["pitch"]) for v in views]))

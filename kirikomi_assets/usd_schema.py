@@ -89,12 +89,11 @@ def author_parameters(prim_spec, params: HighlightParams) -> None:
     """Author every band parameter of :data:`~kirikomi_assets.parameters.PARAMETERS` on a prim spec (the
     highlight prim of a parameter layer, or an ``over`` of it in a layer above: a bake layer recording what it
     baked with), each explicitly, typed and with the variability the table gives."""
-    from pxr import Sdf
+    from .io.usd import sdf_attribute
 
     for spec in PARAMETERS:
-        a = Sdf.AttributeSpec(prim_spec, NS + spec.name, getattr(Sdf.ValueTypeNames, spec.usd_type),
-                              Sdf.VariabilityUniform if spec.uniform else Sdf.VariabilityVarying)
-        a.default = _usd_value(spec, getattr(params, spec.name))
+        sdf_attribute(prim_spec, NS + spec.name, spec.usd_type, _usd_value(spec, getattr(params, spec.name)),
+                      uniform=spec.uniform)
 
 
 def _relpath(target: Path, start_dir: Path) -> str:
@@ -145,11 +144,10 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     root.referenceList.Prepend(Sdf.Reference(_relpath(Path(geometry), base), geometry_root))
     root.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[HIGHLIGHT_API]))
 
+    from .io.usd import sdf_attribute
+
     def attr(spec, name: str, type_name: str, value, uniform: bool = False):
-        a = Sdf.AttributeSpec(spec, NS + name, getattr(Sdf.ValueTypeNames, type_name),
-                              Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
-        a.default = value
-        return a
+        return sdf_attribute(spec, NS + name, type_name, value, uniform=uniform)
 
     sphere, frame = setup.sphere, setup.frame
     attr(root, "sphere:center", "Point3d", Gf.Vec3d(*sphere.center.tolist()))
@@ -177,12 +175,9 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
             _mesh, polygons = new_subsets[hair.usd_path]
             spec.specifier = Sdf.SpecifierDef
             spec.typeName = "GeomSubset"
-            for name, type_name, value in (("elementType", "Token", "face"), ("familyName", "Token",
-                                                                              HAIR_SUBSET_FAMILY)):
-                a = Sdf.AttributeSpec(spec, name, getattr(Sdf.ValueTypeNames, type_name), Sdf.VariabilityUniform)
-                a.default = value
-            Sdf.AttributeSpec(spec, "indices", Sdf.ValueTypeNames.IntArray).default = Vt.IntArray(
-                [int(i) for i in polygons])
+            sdf_attribute(spec, "elementType", "Token", "face", uniform=True)
+            sdf_attribute(spec, "familyName", "Token", HAIR_SUBSET_FAMILY, uniform=True)
+            sdf_attribute(spec, "indices", "IntArray", Vt.IntArray([int(i) for i in polygons]))
         attr(spec, "mask", "Asset", Sdf.AssetPath(hair.mask_file))
         if getattr(hair, "baked_file", ""):
             attr(spec, "baked", "Asset", Sdf.AssetPath(hair.baked_file))
@@ -193,8 +188,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
             values, _count, mesh_path = generated_uvs[hair.usd_path]
             st = np.stack([values[:, 0], 1.0 - values[:, 1]], axis=1).astype(np.float32)
             mesh_spec = layer.GetPrimAtPath(rerooted(mesh_path)) or Sdf.CreatePrimInLayer(layer, rerooted(mesh_path))
-            pv = Sdf.AttributeSpec(mesh_spec, "primvars:" + GENERATED_UV_PRIMVAR, Sdf.ValueTypeNames.TexCoord2fArray)
-            pv.default = Vt.Vec2fArray.FromNumpy(st)
+            pv = sdf_attribute(mesh_spec, "primvars:" + GENERATED_UV_PRIMVAR, "TexCoord2fArray",
+                               Vt.Vec2fArray.FromNumpy(st))
             pv.SetInfo("interpolation", "faceVarying")
 
     with atomic_path(out) as tmp:

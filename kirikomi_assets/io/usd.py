@@ -612,9 +612,10 @@ def _write_texture(image: np.ndarray, path: Path) -> Path:
     return path
 
 
-def _attribute(prim, name: str, type_name: str, value=None, uniform: bool = False, connect: str | None = None):
-    """An attribute spec on ``prim`` (an ``Sdf.PrimSpec``), with its default ``value`` and/or a connection to the
-    property path ``connect``."""
+def sdf_attribute(prim, name: str, type_name: str, value=None, uniform: bool = False, connect: str | None = None):
+    """An attribute spec ``name`` on ``prim`` (an ``Sdf.PrimSpec``) of ``Sdf.ValueTypeNames.<type_name>``, with its
+    default ``value`` and/or a connection to the property path ``connect``: how every layer kirikomi writes
+    authors an attribute (the geometry, the setup layer, the bake layer)."""
     from pxr import Sdf
 
     spec = Sdf.AttributeSpec(prim, name, getattr(Sdf.ValueTypeNames, type_name),
@@ -638,7 +639,7 @@ def _prim(layer, path: str, type_name: str):
 
 def _shader(layer, path: str, shader_id: str):
     shader = _prim(layer, path, "Shader")
-    _attribute(shader, "info:id", "Token", shader_id, uniform=True)
+    sdf_attribute(shader, "info:id", "Token", shader_id, uniform=True)
     return shader
 
 
@@ -649,19 +650,19 @@ def _textured_surface(layer, material_path: str, surface, mat, texture_file: str
     from pxr import Gf, Sdf
 
     material = layer.GetPrimAtPath(material_path)
-    _attribute(material, "inputs:frame:stPrimvarName", "String", "st")  # Sdr: varname is a string
+    sdf_attribute(material, "inputs:frame:stPrimvarName", "String", "st")  # Sdr: varname is a string
     reader = _shader(layer, f"{material_path}/PrimvarReader_st", "UsdPrimvarReader_float2")
-    _attribute(reader, "inputs:varname", "String", connect=f"{material_path}.inputs:frame:stPrimvarName")
-    _attribute(reader, "outputs:result", "Float2")
+    sdf_attribute(reader, "inputs:varname", "String", connect=f"{material_path}.inputs:frame:stPrimvarName")
+    sdf_attribute(reader, "outputs:result", "Float2")
     texture = _shader(layer, f"{material_path}/BaseColorTexture", "UsdUVTexture")
-    _attribute(texture, "inputs:file", "Asset", Sdf.AssetPath(texture_file))
-    _attribute(texture, "inputs:st", "Float2", connect=f"{material_path}/PrimvarReader_st.outputs:result")
-    _attribute(texture, "inputs:sourceColorSpace", "Token", "sRGB")
+    sdf_attribute(texture, "inputs:file", "Asset", Sdf.AssetPath(texture_file))
+    sdf_attribute(texture, "inputs:st", "Float2", connect=f"{material_path}/PrimvarReader_st.outputs:result")
+    sdf_attribute(texture, "inputs:sourceColorSpace", "Token", "sRGB")
     for wrap in ("wrapS", "wrapT"):  # glTF's default sampler repeats
-        _attribute(texture, f"inputs:{wrap}", "Token", "repeat")
-    _attribute(texture, "inputs:scale", "Float4", Gf.Vec4f(*map(float, mat.base_color), 1.0))
-    _attribute(texture, "outputs:rgb", "Float3")
-    _attribute(surface, "inputs:diffuseColor", "Color3f", connect=f"{material_path}/BaseColorTexture.outputs:rgb")
+        sdf_attribute(texture, f"inputs:{wrap}", "Token", "repeat")
+    sdf_attribute(texture, "inputs:scale", "Float4", Gf.Vec4f(*map(float, mat.base_color), 1.0))
+    sdf_attribute(texture, "outputs:rgb", "Float3")
+    sdf_attribute(surface, "inputs:diffuseColor", "Color3f", connect=f"{material_path}/BaseColorTexture.outputs:rgb")
 
 
 def write_usd_geometry(character: Character, path: str | os.PathLike,
@@ -713,27 +714,28 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
                     written.append(texture_file)
                 _textured_surface(layer, mpath, surface, mat, "./" + rel)
             else:
-                _attribute(surface, "inputs:diffuseColor", "Color3f", Gf.Vec3f(*mat.base_color))
-            _attribute(surface, "inputs:roughness", "Float", 0.9)
-            _attribute(surface, "outputs:surface", "Token")
-            _attribute(material, "outputs:surface", "Token", connect=f"{mpath}/PreviewSurface.outputs:surface")
+                sdf_attribute(surface, "inputs:diffuseColor", "Color3f", Gf.Vec3f(*mat.base_color))
+            sdf_attribute(surface, "inputs:roughness", "Float", 0.9)
+            sdf_attribute(surface, "outputs:surface", "Token")
+            sdf_attribute(material, "outputs:surface", "Token", connect=f"{mpath}/PreviewSurface.outputs:surface")
             material_paths.append(mpath)
         for part in character.parts:
             mesh = _prim(layer, part.usd_path, "Mesh")
-            _attribute(mesh, "points", "Point3fArray", Vt.Vec3fArray.FromNumpy(part.rest.astype(np.float32)))
-            _attribute(mesh, "faceVertexCounts", "IntArray",
-                       Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, dtype=np.int32)))
-            _attribute(mesh, "faceVertexIndices", "IntArray",
-                       Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
-            _attribute(mesh, "subdivisionScheme", "Token", "none", uniform=True)
+            sdf_attribute(mesh, "points", "Point3fArray", Vt.Vec3fArray.FromNumpy(part.rest.astype(np.float32)))
+            sdf_attribute(mesh, "faceVertexCounts", "IntArray",
+                          Vt.IntArray.FromNumpy(np.full(len(part.faces), 3, dtype=np.int32)))
+            sdf_attribute(mesh, "faceVertexIndices", "IntArray",
+                          Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
+            sdf_attribute(mesh, "subdivisionScheme", "Token", "none", uniform=True)
             lo, hi = part.rest.min(axis=0), part.rest.max(axis=0)
-            _attribute(mesh, "extent", "Float3Array", Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
-            normals = _attribute(mesh, "normals", "Normal3fArray",
-                                 Vt.Vec3fArray.FromNumpy(part.vertex_normals().astype(np.float32)))
+            sdf_attribute(mesh, "extent", "Float3Array",
+                          Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+            normals = sdf_attribute(mesh, "normals", "Normal3fArray",
+                                    Vt.Vec3fArray.FromNumpy(part.vertex_normals().astype(np.float32)))
             normals.SetInfo("interpolation", "vertex")
             if part.uvs is not None:
                 st = np.stack([part.uvs[:, 0], 1.0 - part.uvs[:, 1]], axis=1).astype(np.float32)
-                primvar = _attribute(mesh, "primvars:st", "TexCoord2fArray", Vt.Vec2fArray.FromNumpy(st))
+                primvar = sdf_attribute(mesh, "primvars:st", "TexCoord2fArray", Vt.Vec2fArray.FromNumpy(st))
                 primvar.SetInfo("interpolation", "vertex")
             if 0 <= part.material < len(material_paths):
                 mesh.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["MaterialBindingAPI"]))

@@ -28,7 +28,7 @@ from .parameters import AUTO
 from .render.camera import THESIS_VIEWS, Camera, named_camera
 from .render.images import contact_sheet, write_exr, write_png, write_rgb8_png
 from .render.renderer import RenderOptions, RenderResult, render_view
-from .render.scene import RenderScene
+from .render.scene import RenderScene, side_by_side
 from .setup import HighlightSetup
 
 Progress = Callable[[str, int, int], None]
@@ -317,22 +317,11 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
         result.rgb8  # noqa: B018 - its 8-bit image, which every caller writes, converted on this thread too
         return result
 
-    pool = None
-    if len(cameras) > 1 and (os.cpu_count() or 1) > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        # two views at a time: numpy and embree release the GIL for much of a view (5 previews at 512^2 on 2
-        # cores: ~18 % less wall time); each view is independent, so the pictures are the same
-        pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="kirikomi-view")
-    views = pool.map(one, cameras) if pool else map(one, cameras)
+    views = side_by_side(one, cameras)  # two at a time where there is a second core
     results = []
-    try:
-        for k, cam in enumerate(cameras):
-            progress(f"rendering view '{cam.name}'", k, len(cameras))
-            results.append(next(views))
-    finally:
-        if pool:
-            pool.shutdown(cancel_futures=True)
+    for k, cam in enumerate(cameras):
+        progress(f"rendering view '{cam.name}'", k, len(cameras))
+        results.append(next(views))
     progress("rendered", len(cameras), len(cameras))
     return results
 

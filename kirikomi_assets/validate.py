@@ -308,7 +308,7 @@ def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | Non
     """Render and measure every view; ``not_hair`` per scene face (default: :func:`not_hair_faces`)."""
     from .render.camera import orbit_camera
     from .render.renderer import RenderOptions, render_view
-    from .render.scene import RenderScene
+    from .render.scene import RenderScene, side_by_side
 
     scene = RenderScene(character, setup, backend=backend)
     names = [p.name for p in character.parts if len(p.faces)]
@@ -322,15 +322,7 @@ def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | Non
         result = render_view(scene, setup, cam, options, keep_buffers=True)
         return measure_view(result, setup, not_hair, name, yaw, pitch, names), result.color
 
-    if len(views) > 1 and (os.cpu_count() or 1) > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        # two views at a time (numpy and embree release the GIL for much of each): the 24-view sweep ~20 % faster
-        # on 2 cores, the same measures, in the same order
-        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="kirikomi-sweep") as pool:
-            done = list(pool.map(one, views))
-    else:
-        done = [one(v) for v in views]
+    done = list(side_by_side(one, views))  # two at a time where there is a second core, in order
     measures = [m for m, _ in done]
     images = {v[0]: color for v, (_, color) in zip(views, done, strict=True)}
     return measures, images

@@ -68,6 +68,21 @@ def write_container(path: str | os.PathLike, doc: dict, blob: bytes) -> Path:
 # ---------------------------------------------------------------------------------------------------
 # compaction: nothing the edit leaves unreferenced stays in the file
 # ---------------------------------------------------------------------------------------------------
+def _slot_collector(doc: dict, source: str, array: str):
+    """(the document, the slots found so far, ``add(container, key, where)``): ``add`` checks that
+    ``container[key]``, when present, indexes ``array`` (naming ``where`` in ``source`` when it does not) and keeps
+    the slot."""
+    data = GltfDocument(Path(source), doc)
+    slots: list[tuple[dict, str]] = []
+
+    def add(container: dict, key: str, where: str) -> None:
+        if container.get(key) is not None:
+            data.ref(container, key, array, where)
+            slots.append((container, key))
+
+    return data, slots, add
+
+
 def _accessor_slots(doc: dict, source: str = "<memory>") -> list[tuple[dict, str]]:
     """Every (container, key) in the JSON that holds an accessor index, as far as core glTF and the
     extensions kirikomi knows define them.
@@ -76,14 +91,7 @@ def _accessor_slots(doc: dict, source: str = "<memory>") -> list[tuple[dict, str
     container on the way to be of its type): a malformed one, which the loader never read (a morph target, an
     instancing attribute), is refused naming its field (``source`` names the file) before anything is written.
     """
-    data = GltfDocument(Path(source), doc)
-    slots: list[tuple[dict, str]] = []
-
-    def add(container: dict, key: str, where: str) -> None:
-        if container.get(key) is not None:
-            data.ref(container, key, "accessors", where)
-            slots.append((container, key))
-
+    data, slots, add = _slot_collector(doc, source, "accessors")
     for m in range(len(data.array("meshes"))):
         for p, prim in enumerate(data.objects(data.item("meshes", m), "primitives", f"meshes[{m}]")):
             where = f"meshes[{m}].primitives[{p}]"
@@ -112,14 +120,7 @@ def _accessor_slots(doc: dict, source: str = "<memory>") -> list[tuple[dict, str
 
 def _view_slots(doc: dict, source: str = "<memory>") -> list[tuple[dict, str]]:
     """Every (container, key) that holds a buffer view index, each checked as :func:`_accessor_slots` checks."""
-    data = GltfDocument(Path(source), doc)
-    slots: list[tuple[dict, str]] = []
-
-    def add(container: dict, key: str, where: str) -> None:
-        if container.get(key) is not None:
-            data.ref(container, key, "bufferViews", where)
-            slots.append((container, key))
-
+    data, slots, add = _slot_collector(doc, source, "bufferViews")
     for a in range(len(data.array("accessors"))):
         acc = data.item("accessors", a)
         add(acc, "bufferView", f"accessors[{a}]")

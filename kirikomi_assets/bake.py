@@ -499,14 +499,18 @@ def read_bake_view_sets(stage, setup: HighlightSetup) -> None:
     source = stage.GetRootLayer().identifier
     for k, target in enumerate(setup.hair):
         prim = stage.GetPrimAtPath(target.usd_path) if target.usd_path else None
-        files = prim.GetAttribute(NS + "bake:textures").Get() if prim and prim.HasAttribute(NS + "bake:textures") \
-            else None
+        if not prim:
+            continue
+
+        def stored(name: str, prim=prim):
+            """``kirikomi:bake:<name>`` of the hair prim, or None where it is not authored."""
+            return prim.GetAttribute(NS + "bake:" + name).Get() if prim.HasAttribute(NS + "bake:" + name) else None
+
+        files = stored("textures")
         if not files:
             continue
         where = f"{source}: prim {target.usd_path}"
-        views = prim.GetAttribute(NS + "bake:views").Get() if prim.HasAttribute(NS + "bake:views") else None
-        distance = prim.GetAttribute(NS + "bake:distance").Get() if prim.HasAttribute(NS + "bake:distance") else None
-        fov = prim.GetAttribute(NS + "bake:fov").Get() if prim.HasAttribute(NS + "bake:fov") else None
+        views, distance, fov = stored("views"), stored("distance"), stored("fov")
         if views is None or len(views) != len(files) or distance is None or fov is None:
             raise InputError(f"{where}: {NS}bake:textures lists {len(files)} textures, but {NS}bake:views "
                              f"{'is missing' if views is None else f'lists {len(views)} views'} (or "

@@ -75,10 +75,12 @@ def contrast_problem(hair_linear, band_linear) -> str:
     difference = float(np.abs(band - hair).max())
     if difference >= MIN_AUTO_CONTRAST:
         return ""
-    as8 = ",".join(str(int(round(c * 255))) for c in band)
-    return (f"the automatic band colour (sRGB {as8}) differs from the hair's "
-            f"({','.join(str(int(round(c * 255))) for c in hair)}) by {difference * 255:.0f}/255 at most: on hair "
-            f"this light the band hardly shows; set a colour by hand (--set color=#RRGGBB)")
+    def as8(srgb) -> str:
+        return ",".join(str(int(round(c * 255))) for c in srgb)
+
+    return (f"the automatic band colour (sRGB {as8(band)}) differs from the hair's ({as8(hair)}) by "
+            f"{difference * 255:.0f}/255 at most: on hair this light the band hardly shows; set a colour by hand "
+            f"(--set color=#RRGGBB)")
 
 
 def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:

@@ -198,7 +198,7 @@ def written_by_kirikomi(path: str | os.PathLike) -> bool:
                 return is_kirikomi_usd(path)
             if head.lstrip().startswith(b"{"):
                 f.seek(0)
-                return _json_mark(f.read(_MARK_READ_LIMIT + 1)[:_MARK_READ_LIMIT])
+                return _json_mark(f.read(_MARK_READ_LIMIT))  # a longer file is cut short: no JSON, not ours
             lowered = head.lower()
             return any(f"<meta name={q}generator{q} content={q}{WRITTEN_BY}".encode() in lowered for q in "'\"")
         except OSError:

@@ -169,12 +169,16 @@ GLTF_CASES = [
 ]
 
 
+def _mutated_demo(tmp_path, mutate):
+    """The demo GLB changed by ``mutate(doc, blob)``, written as ``in/asset.glb``; (its path, a snapshot of ``in/``)."""
+    doc, blob = mutate(*read_glb(DEMO))
+    path = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
+    return path, snapshot(tmp_path / "in")
+
+
 @pytest.mark.parametrize("case_id, mutate, needle", GLTF_CASES, ids=[c[0] for c in GLTF_CASES])
 def test_malformed_gltf_is_refused_cleanly(tmp_path, case_id, mutate, needle):
-    doc, blob = read_glb(DEMO)
-    doc, blob = mutate(doc, blob)
-    path = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
-    before = snapshot(tmp_path / "in")
+    path, before = _mutated_demo(tmp_path, mutate)
     code, _, err = cli("inspect", path, "--json", timeout=30)
     if needle is None:
         assert code in (0, 2), err
@@ -241,10 +245,7 @@ WRITER_CASES = [
 
 @pytest.mark.parametrize("case_id, mutate, needle", WRITER_CASES, ids=[c[0] for c in WRITER_CASES])
 def test_malformed_gltf_is_refused_cleanly_by_the_extension_writer(tmp_path, case_id, mutate, needle):
-    doc, blob = read_glb(DEMO)
-    doc, blob = mutate(doc, blob)
-    path = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
-    before = snapshot(tmp_path / "in")
+    path, before = _mutated_demo(tmp_path, mutate)
     code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL)
     refused(code, err, "asset.glb", needle)
     assert not (tmp_path / "out").exists()

@@ -28,7 +28,7 @@ import numpy as np
 from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
-from .geometry import sample_nearest
+from .geometry import sample_nearest, used_vertex_indices
 from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
 from .setup import HeadFrame, Sphere
 
@@ -292,7 +292,7 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
     hair_joint[list(hair_joints(character))] = True
     out = []
     for part in hair_parts:
-        used = np.unique(part.faces)
+        used = used_vertex_indices(part.faces, len(part.rest))
         pts = part.rest[used]
         rel = pts - skull.center
         near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
@@ -392,7 +392,7 @@ def welded_components(part: MeshPart, faces: np.ndarray | None = None) -> np.nda
     faces = part.faces if faces is None else faces
     if len(faces) == 0:
         return np.zeros(0, dtype=np.int64)
-    used = np.unique(faces)
+    used = used_vertex_indices(faces, len(part.rest))
     pts = part.rest[used]
     scale = float(np.ptp(pts, axis=0).max()) or 1.0
     grid = np.round((pts - pts.min(axis=0)) / (scale * 1e-6)).astype(np.int64)  # each axis in 0..1e6
@@ -585,7 +585,7 @@ def scalp_strands(character: Character, hair: MeshPart, rest: MeshPart, sphere: 
         faces = rest.faces[sel]
         if _area(rest, faces) > STRAND_AREA * total:
             continue
-        rel = (rest.rest[np.unique(faces)] - sphere.center) / sphere.radius
+        rel = (rest.rest[used_vertex_indices(faces, len(rest.rest))] - sphere.center) / sphere.radius
         if float((rel @ frame.up).max()) < STRAND_TOP or float(np.linalg.norm(rel, axis=1).min()) > 2.0:
             continue
         points, weight = _samples(rest, faces)

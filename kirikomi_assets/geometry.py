@@ -8,6 +8,20 @@ from __future__ import annotations
 import numpy as np
 
 
+def used_vertex_indices(faces: np.ndarray, vertex_count: int | None = None) -> np.ndarray:
+    """The vertices ``faces`` (F, 3) reference, sorted, shape (U,), int64: ``np.unique(faces)`` for valid faces.
+
+    A scatter into a flag per vertex instead of a sort: ~10x faster at 100k triangles, and no first use of
+    ``np.unique`` (which imports ``numpy.ma``, ~10 ms of a short command's start-up).
+    """
+    flat = np.asarray(faces).reshape(-1)
+    if len(flat) == 0:
+        return np.zeros(0, dtype=np.int64)
+    used = np.zeros(int(flat.max()) + 1 if vertex_count is None else vertex_count, dtype=bool)
+    used[flat] = True
+    return np.flatnonzero(used)
+
+
 def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
     h, w = image.shape[:2]

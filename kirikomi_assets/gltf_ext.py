@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +31,9 @@ SCHEMA_NAME = f"{EXTENSION}.schema.json"
 
 
 def extension_schema() -> dict:
-    return json.loads(resources.files("kirikomi_assets.schemas").joinpath(SCHEMA_NAME).read_text())
+    from .schemas import read_text
+
+    return json.loads(read_text(SCHEMA_NAME))
 
 
 def validate_extension(data: dict, where: str) -> None:

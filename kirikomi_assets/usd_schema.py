@@ -15,7 +15,6 @@ or the glTF source converted to ``geometry.usdc``) rather than copying it.
 from __future__ import annotations
 
 import os
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,9 @@ _registered = False
 
 def schema_dir() -> Path:
     """The folder holding ``plugInfo.json`` and ``generatedSchema.usda``."""
-    return Path(str(resources.files("kirikomi_assets.schemas")))
+    from .schemas import FOLDER
+
+    return FOLDER
 
 
 def register_schema() -> None:

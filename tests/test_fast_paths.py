@@ -1,6 +1,7 @@
 """The fast paths draw the same pictures as the reference numpy passes: the compiled per-pixel kernel, the
-rasteriser backend, the 8-bit sRGB table, the mask build and the bake kernel. (Their speed is measured by
-``kirikomi bench render``, never asserted here.)"""
+rasteriser backend, the 8-bit sRGB table, the mask build and the bake kernel; the numpy passes' own shortcuts
+(corner gathers, shared BVHs, flag scatters for unique indices) give their reference results. (Their speed is
+measured by ``kirikomi bench render``, never asserted here.)"""
 
 from __future__ import annotations
 
@@ -9,11 +10,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image, ImageDraw, ImageFilter
 
 from kirikomi_assets.bake import bake_view, band_alpha_at_points, band_coverage_at_points, texel_surface
 from kirikomi_assets.errors import ParameterError
+from kirikomi_assets.geometry import used_vertex_indices
 from kirikomi_assets.masks import dilate, rasterize_uv_triangles
+from kirikomi_assets.render.buffers import FrameBuffers
 from kirikomi_assets.render.camera import named_camera, orbit_camera
 from kirikomi_assets.render.effects import Effect
 from kirikomi_assets.render.images import _to_rgb8_numpy, rgb8_tables, to_rgb8
@@ -260,3 +265,49 @@ def test_compiled_kernel_on_a_real_textured_character():
     slow = render_view(scene, setup, cam, RenderOptions(width=SIZE, height=SIZE, fused=False))
     assert rgb8_difference(fast, slow).max() <= 1
     assert np.abs(fast.highlight - slow.highlight).max() <= 1 / 255
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40), st.integers(0, 40)), max_size=30),
+       st.integers(41, 60))
+def test_used_vertex_indices_are_numpy_s_unique(faces, vertex_count):
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    expected = np.unique(faces)
+    assert np.array_equal(used_vertex_indices(faces, vertex_count), expected)
+    assert np.array_equal(used_vertex_indices(faces), expected)
+
+
+def test_interpolation_gathers_are_the_reference_barycentric_sum(demo_setup):
+    """The corner gathers give ``w a0 + u a1 + v a2`` bit for bit, per component, in that order."""
+    character, setup = demo_setup
+    scene = RenderScene(character, setup)
+    fb = FrameBuffers(scene, setup, named_camera("face_up", setup.frame, setup.sphere), SIZE, SIZE)
+    px, hits = fb.get("pixels"), fb.get("hits")
+    got = fb.get("normals"), fb.get("hair_uvs")
+    u, v = hits.u[px["index"]], hits.v[px["index"]]
+    tri = scene.faces[px["face"]]
+    raw = np.stack([row[tri[:, 0]] * (1 - u - v) + row[tri[:, 1]] * u + row[tri[:, 2]] * v for row in scene.normals_t])
+    d = fb.get("rays")[px["index"]].T
+    facing = raw[0] * d[0] + raw[1] * d[1] + raw[2] * d[2]  # the pass's own order
+    assert np.allclose(got[0], np.where(facing > 0, -1, 1) * raw / np.linalg.norm(raw, axis=0), atol=1e-6)
+    hair = px["hair"]
+    uv = np.stack([row[tri[hair, 0]] * (1 - u[hair] - v[hair]) + row[tri[hair, 1]] * u[hair]
+                   + row[tri[hair, 2]] * v[hair] for row in scene.mask_uvs_t])
+    assert np.array_equal(got[1], uv)
+
+
+def test_scenes_of_the_same_triangles_share_one_bvh(demo_setup):
+    character, setup = demo_setup
+    first = RenderScene(character, setup)
+    flat = dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=("highlight",)))
+    assert RenderScene(character, flat).visibility is first.visibility  # the placement check's, then the previews'
+    moved = dataclasses.replace(setup, sphere=dataclasses.replace(setup.sphere, center=setup.sphere.center + 0.01))
+    other = RenderScene(character, moved)  # head-relative vertices moved: another BVH
+    assert other.visibility is not first.visibility
+    cam = named_camera("front", setup.frame, setup.sphere)
+    assert np.array_equal(render_view(other, moved, cam, RenderOptions(width=SIZE, height=SIZE)).hair,
+                          render_view(first, setup, cam, RenderOptions(width=SIZE, height=SIZE)).hair)
+    for k in range(3):  # only the last few are kept
+        RenderScene(character, dataclasses.replace(setup, sphere=dataclasses.replace(
+            setup.sphere, center=setup.sphere.center + 0.02 * (k + 1))))
+    assert RenderScene(character, setup).visibility is not first.visibility

@@ -94,17 +94,25 @@ def _interpolate(fb: FrameBuffers, attribute_t: np.ndarray, faces: np.ndarray, p
             gathered one at a time: about 2x faster than gathering (n, 3, C) blocks).
         faces: shape (n,), the face hit at each pixel; pixel_index: shape (n,), the pixels.
     Returns:
-        shape (C, n), float32.
+        shape (C, n), float32: ``w a0 + u a1 + v a2`` in that order of float32 operations.
     """
     hits = fb.get("hits")
     u = hits.u[pixel_index]
     v = hits.v[pixel_index]
     w = 1 - u - v
-    tri = fb.scene.faces[faces]
-    i0, i1, i2 = tri[:, 0], tri[:, 1], tri[:, 2]
+    # the corners as three contiguous platform-int index arrays, made once for every component: gathers with
+    # int32 or strided (n, 3) columns as indices convert them on each use (this pass was ~40 % faster so)
+    at = faces.astype(np.intp, copy=False)
+    corners = [np.take(column, at) for column in fb.scene.corners]
     out = np.empty((attribute_t.shape[0], len(faces)), dtype=np.float32)
+    term = np.empty(len(faces), dtype=np.float32)
     for k, row in enumerate(attribute_t):
-        out[k] = row[i0] * w + row[i1] * u + row[i2] * v
+        o = out[k]
+        np.multiply(np.take(row, corners[0]), w, out=o)
+        np.multiply(np.take(row, corners[1]), u, out=term)
+        o += term
+        np.multiply(np.take(row, corners[2]), v, out=term)
+        o += term
     return out
 
 

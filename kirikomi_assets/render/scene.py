@@ -78,10 +78,19 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
+#: the visibility structures of the last scenes built, by backend and geometry (see :func:`visibility_for`)
+_VISIBILITY: dict[tuple, object] = {}
+_VISIBILITY_KEPT = 2
+_VISIBILITY_LOCK = threading.Lock()
+
+
 def _forget_pool() -> None:
-    """In a forked child: the parent's pool object came along without its threads; the child makes its own."""
-    global _POOL, _POOL_LOCK
+    """In a forked child: the parent's pool object came along without its threads; the child makes its own
+    (and its own BVHs: embree's are the parent's, built with threads the child does not have)."""
+    global _POOL, _POOL_LOCK, _VISIBILITY_LOCK
     _POOL, _POOL_LOCK = None, threading.Lock()  # a lock another thread held at the fork would never open
+    _VISIBILITY.clear()
+    _VISIBILITY_LOCK = threading.Lock()
 
 
 if hasattr(os, "register_at_fork"):
@@ -223,6 +232,32 @@ class RasterVisibility:
 BACKENDS = ("auto", "embree", "raster")
 
 
+def visibility_for(backend: str, vertices: np.ndarray, faces: np.ndarray):
+    """The visibility structure of ``backend`` ("embree" or "raster") for this geometry: built once, and shared
+    by the next scenes of the same triangles (``process`` renders the placement check and then the previews
+    of one character: the BVH was built twice, ~15 ms each at 20k triangles).
+
+    The key is a digest of the arrays' bytes, so any scene with equal geometry shares, and changed geometry
+    (another pose, another character) builds anew; the last :data:`_VISIBILITY_KEPT` are kept.
+
+    Args:
+        vertices: shape (V, 3), float32, head-relative; faces: shape (F, 3), int32 (both C-contiguous).
+    """
+    import hashlib
+
+    digest = hashlib.blake2b(vertices, digest_size=16)
+    digest.update(faces)
+    key = (backend, vertices.shape, faces.shape, digest.digest())
+    with _VISIBILITY_LOCK:
+        found = _VISIBILITY.pop(key, None)
+        if found is None:
+            found = (EmbreeVisibility if backend == "embree" else RasterVisibility)(vertices, faces)
+        _VISIBILITY[key] = found  # most recent last
+        while len(_VISIBILITY) > _VISIBILITY_KEPT:
+            del _VISIBILITY[next(iter(_VISIBILITY))]
+        return found
+
+
 def embree_available() -> bool:
     import importlib.util
 
@@ -235,7 +270,7 @@ class RenderScene:
     Attributes:
         offset: shape (3,), float64, world position of the head-relative origin (the sphere centre).
         vertices: shape (V, 3), float32, head-relative.
-        faces: shape (F, 3), int32, into ``vertices``.
+        faces: shape (F, 3), int32, into ``vertices``; corners: the same transposed, shape (3, F), intp.
         face_part: shape (F,), int16, part index of each face.
         normals_t: shape (3, V), float32, unit vertex normals (transposed for fast gathers).
         part_color: shape (P, 3), float32, linear base colour per part.
@@ -282,6 +317,8 @@ class RenderScene:
             raise InputError(f"{character.source}: nothing to render (no triangles)")
         self.vertices = np.concatenate(verts)
         self.faces = np.concatenate(faces)
+        # each face's three vertex indices as contiguous rows of platform ints, for the buffers' gathers
+        self.corners = np.ascontiguousarray(self.faces.T, dtype=np.intp)
         self.face_part = np.concatenate(face_part)
         self.normals_t = np.ascontiguousarray(np.concatenate(normals).T)
         self.mask_uvs_t = np.ascontiguousarray(np.concatenate(uvs).T)
@@ -297,7 +334,7 @@ class RenderScene:
             raise ParameterError(f"unknown visibility backend '{backend}'; choose one of {', '.join(BACKENDS)}")
         if backend == "auto":
             backend = "embree" if embree_available() else "raster"
-        self.visibility = (EmbreeVisibility if backend == "embree" else RasterVisibility)(self.vertices, self.faces)
+        self.visibility = visibility_for(backend, self.vertices, self.faces)
 
     def packed_textures(self):
         """The base colour textures packed for the compiled kernel (see ``kernels.pack_images``), once."""

@@ -64,10 +64,10 @@ class BandVisibleFrontBack(Rule):
         out = []
         for name in ("front", "back"):
             v = ctx.view(0.0 if name == "front" else 180.0, 0.0)
-            total = ctx.images[v.name].shape[1] * ctx.images[v.name].shape[2]
-            fraction = v.band_pixels / total
+            height, width = ctx.view_size
+            fraction = v.band_pixels / (height * width)
             if fraction < t["min_band_fraction"]:
-                why = _what_hides(v, ctx.setup.params, ctx.images[v.name].shape[1])
+                why = _what_hides(v, ctx.setup.params, height)
                 out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels): {why}",
                                         [v.name], _hair_prims(ctx), fraction, t["min_band_fraction"]))
         return out

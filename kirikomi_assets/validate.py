@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -79,6 +80,13 @@ def _edge_roughness(band: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(r**2)))
 
 
+def _distinct(indices: np.ndarray, size: int) -> int:
+    """How many different values ``indices`` (n,) in [0, size) holds: one flag each (not a sort)."""
+    seen = np.zeros(size, dtype=bool)
+    seen[indices] = True
+    return int(np.count_nonzero(seen))
+
+
 def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: float, pitch: float,
                  part_names: list[str] | None = None) -> ViewMeasure:
     """Measure the band in one rendered view (``result`` rendered with ``keep_buffers=True``).
@@ -109,9 +117,17 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
         from .render.buffers import PASSES
 
         # one ray per pixel: the render's own rays are the pixel centres' (no second pass)
-        tiny = fb if fb.width == w else type(fb)(fb.scene, setup, cam, w, h)
-        rays = (tiny.get("rays") if tiny is fb else PASSES["rays"](tiny)).reshape(h, w, 3)[band]
-        hit, normal = intersect_sphere(cam.eye - setup.sphere.center, rays, setup.sphere.radius)
+        sphere = fb._cache.get("sphere") if fb.width == w else None
+        by, bx = np.nonzero(band)
+        y0, y1, x0, x1 = sphere["rect"] if sphere is not None else (0, 0, 0, 0)
+        if sphere is not None and by.min() >= y0 and by.max() < y1 and bx.min() >= x0 and bx.max() < x1:
+            # the highlight pass met the sphere at these very pixels (the band lies on visible hair, inside that
+            # pass's rectangle), from the same eye along the same rays: its hits are the ones to measure
+            hit, normal = sphere["hit"][by - y0, bx - x0], sphere["normal"][:, by - y0, bx - x0]
+        else:
+            tiny = fb if fb.width == w else type(fb)(fb.scene, setup, cam, w, h)
+            rays = (tiny.get("rays") if tiny is fb else PASSES["rays"](tiny)).reshape(h, w, 3)[band]
+            hit, normal = intersect_sphere(cam.eye - setup.sphere.center, rays, setup.sphere.radius)
         if hit.any():
             position = float((setup.frame.up @ normal[:, hit]).mean())
         if len(cols) >= 8:
@@ -132,14 +148,14 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
         ys, xs = np.divmod(idx, fb.width)
         sample_band = band[ys // s, xs // s]
         off = sample_band & (not_hair_faces[px["face"]] | ~px["hair"])
-        off_hair = int(len(np.unique((ys // s * w + xs // s)[off])))
-        off_parts = sorted({names[k] for k in np.unique(px["part"][off])})
+        off_hair = _distinct((ys // s * w + xs // s)[off], h * w)
+        off_parts = sorted({names[k] for k in np.flatnonzero(np.bincount(px["part"][off], minlength=len(names)))})
         from .render.effects import sample_hair_textures
 
         hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
         hy, hx = np.divmod(hair_idx, fb.width)
         black = mask_value <= 0
-        on_black = int(len(np.unique((hy // s * w + hx // s)[black & band[hy // s, hx // s]])))
+        on_black = _distinct((hy // s * w + hx // s)[black & band[hy // s, hx // s]], h * w)
     # the band's place on the sphere, hair or not, and what covers it where it does not show
     cover = pixel_cover(fb, setup, names)
     place = band_inside(cover["normal"], setup.frame.up, cover["terms"], setup.params) & cover["hit"]
@@ -304,8 +320,52 @@ def not_hair_faces(character, setup) -> tuple[np.ndarray, dict[str, str]]:
     return (np.concatenate(out) if out else np.zeros(0, dtype=bool)), {k: v[1] for k, v in facial.items()}
 
 
-def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | None = None, backend: str = "auto"):
-    """Render and measure every view; ``not_hair`` per scene face (default: :func:`not_hair_faces`)."""
+class ShadedViews(Mapping):
+    """The sweep's shaded views by name, (3, H, W) float32 linear RGB, each rendered on first look.
+
+    The measures need the band and the visibility buffers, not the surface shading (a fifth of a sweep view's
+    time): the sweep renders without it, and a rule (or report) that looks at a picture gets that view rendered
+    whole then, with every effect of the setup, as the eager sweep would have drawn it.
+    """
+
+    def __init__(self, scene, setup, cameras: dict, options):
+        self._scene, self._setup, self._cameras, self._options = scene, setup, cameras, options
+        self._done: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._done:
+            from .render.renderer import render_view
+
+            self._done[name] = render_view(self._scene, self._setup, self._cameras[name], self._options).color
+        return self._done[name]
+
+    def __iter__(self):
+        return iter(self._cameras)
+
+    def __len__(self) -> int:
+        return len(self._cameras)
+
+
+def _without_surface(setup):
+    """``setup`` rendering only what the measures read: its effects minus those that shade the surface."""
+    import dataclasses
+
+    from .render.renderer import enabled_effects
+
+    names = tuple(e.name for e in enabled_effects(setup.params.effects) if e.provides != "surface")
+    if names == tuple(setup.params.effects):
+        return setup
+    return dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=names))
+
+
+def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | None = None, backend: str = "auto",
+                  shaded: bool = True):
+    """Render and measure every view; ``not_hair`` per scene face (default: :func:`not_hair_faces`).
+
+    Returns (measures, images by view name): with ``shaded`` the images are rendered with the measures, else
+    the sweep leaves the surface shading out and ``images`` renders a view when it is looked at
+    (:class:`ShadedViews`); the measures are the same either way.
+    """
     from .render.camera import orbit_camera
     from .render.renderer import RenderOptions, render_view
     from .render.scene import RenderScene, side_by_side
@@ -315,15 +375,18 @@ def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | Non
     if not_hair is None:
         not_hair = not_hair_faces(character, setup)[0]
     options = RenderOptions(width=size, height=size)
+    cameras = {name: orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name) for name, yaw, pitch in views}
+    measured = setup if shaded else _without_surface(setup)
 
     def one(view: tuple[str, float, float]):
         name, yaw, pitch = view
-        cam = orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name)
-        result = render_view(scene, setup, cam, options, keep_buffers=True)
-        return measure_view(result, setup, not_hair, name, yaw, pitch, names), result.color
+        result = render_view(scene, measured, cameras[name], options, keep_buffers=True)
+        return measure_view(result, measured, not_hair, name, yaw, pitch, names), result.color
 
     done = list(side_by_side(one, views))  # two at a time where there is a second core, in order
     measures = [m for m, _ in done]
+    if not shaded:
+        return measures, ShadedViews(scene, setup, cameras, options)
     images = {v[0]: color for v, (_, color) in zip(views, done, strict=True)}
     return measures, images
 
@@ -339,10 +402,11 @@ def validate_setup(character, setup, options: ValidateOptions | None = None, *, 
     raw = raw_attributes or {}
     views = _sweep_views(setup, options.sweep)
     not_hair, why = not_hair_faces(character, setup)
-    measures, images = measure_sweep(character, setup, views, options.size, not_hair, options.backend)
+    measures, images = measure_sweep(character, setup, views, options.size, not_hair, options.backend,
+                                     shaded=options.keep_images)
     context = SweepContext(path=path, character=character, setup=setup,
                            detected_hair=[h.part for h in setup.hair], views=measures, images=images,
-                           raw_attributes=raw, is_layer=is_layer, not_hair=why)
+                           raw_attributes=raw, is_layer=is_layer, not_hair=why, view_size=(options.size, options.size))
     rule_ids = list(options.rules) or plugins.names("rules")
     findings: list[Finding] = []
     for rule_id in rule_ids:

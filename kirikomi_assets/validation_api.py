@@ -8,6 +8,7 @@ This module is a leaf: both import it, neither imports the other.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,11 +62,15 @@ class SweepContext:
     setup: object
     detected_hair: list[str]
     views: list[ViewMeasure]
-    images: dict[str, np.ndarray]
+    #: each view's shaded picture by name, (3, H, W) float32 linear RGB; a view may be rendered only when a
+    #: rule first looks at it (``validate.ShadedViews``), so a rule that needs only sizes reads ``view_size``
+    images: Mapping[str, np.ndarray]
     raw_attributes: dict[str, object]
     is_layer: bool
     #: hair parts with pieces that are not hair by their geometry -> why (see ``validate.not_hair_faces``)
     not_hair: dict[str, str] = field(default_factory=dict)
+    #: (height, width) of every view of the sweep, pixels
+    view_size: tuple[int, int] = (0, 0)
 
     def view(self, yaw: float, pitch: float) -> ViewMeasure | None:
         for v in self.views:

@@ -257,3 +257,17 @@ def test_a_band_hidden_by_many_parts_is_said_to_be_hidden():
                     covered_share=0.88)
     why = _what_hides(v, HighlightParams(), 128)
     assert why.startswith("its place is covered by 'Hat_0'") and "thinner" not in why, why
+
+
+def test_sweep_without_surface_shading_measures_the_same_and_renders_a_picture_when_asked(demo_setup):
+    from kirikomi_assets.validate import ShadedViews, _sweep_views
+
+    character, setup = demo_setup
+    views = _sweep_views(setup, ("yaw=0:180:90", "pitch=0"))
+    eager_measures, eager_images = measure_sweep(character, setup, views, 48)
+    lazy_measures, lazy_images = measure_sweep(character, setup, views, 48, shaded=False)
+    assert lazy_measures == eager_measures
+    assert isinstance(lazy_images, ShadedViews) and not lazy_images._done  # nothing rendered yet
+    assert list(lazy_images) == list(eager_images) and len(lazy_images) == len(views)
+    assert np.array_equal(lazy_images["side"], eager_images["side"])  # the whole picture, every effect
+    assert list(lazy_images._done) == ["side"]  # only the view looked at

@@ -647,25 +647,15 @@ def _process(asset, out_dir, options: ProcessOptions, overrides, progress: Progr
     timings = dict(prepared.timings)
     out_dir = Path(out_dir)
     with staged_directory(out_dir, run_inputs(asset, options.mask, extra_inputs)) as stage_dir:
-        from concurrent.futures import ThreadPoolExecutor
-
-        def write_files() -> tuple[dict, float]:
-            t = time.perf_counter()
-            return write_setup_files(prepared, stage_dir, options.layer_name), time.perf_counter() - t
-
+        t = time.perf_counter()
         progress("writing the USD layer and masks", 2, 5)
-        # the layer, geometry and masks do not depend on the views: they are written while the views render
-        # (USD authoring and PNG encoding beside the numpy and embree passes: ~10 % less wall time on 2 cores)
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kirikomi-write") as writer:
-            written = writer.submit(write_files)
-            t = time.perf_counter()
-            try:
-                results = render_views(prepared.character, prepared.posed, prepared.cameras, options.render,
-                                       progress=lambda m, i, n: progress(m, 3, 5))
-            finally:
-                render_s = time.perf_counter() - t
-                files, timings["attach"] = written.result()  # its error before the render's: it is about the input
-                timings["render"] = render_s
+        files = write_setup_files(prepared, stage_dir, options.layer_name)
+        timings["attach"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        results = render_views(prepared.character, prepared.posed, prepared.cameras, options.render,
+                               progress=lambda m, i, n: progress(m, 3, 5))
+        timings["render"] = time.perf_counter() - t
         t = time.perf_counter()
         progress("writing previews", 4, 5)
         files.update(write_previews(results, stage_dir, exr=options.exr, title=prepared.title))

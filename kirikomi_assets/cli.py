@@ -609,7 +609,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _NoOptions:
+    """Stands for the parser of a sub-command this run does not take: it swallows the options added to it (a
+    short command builds only its own ~30 of the ~260 options: ~5 ms of start-up)."""
+
+    def __getattr__(self, name: str):
+        return lambda *args, **kwargs: self
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line. ``only``: the sub-command this run takes (the first word of its arguments); the others
+    are listed with their one-line help but get no options. ``None`` builds every one (``kirikomi --help``)."""
     from . import __version__
 
     parser = _Parser(
@@ -628,6 +638,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     def add(name, help_text, description, func, example, params=False, parent=sub):
+        if isinstance(parent, _NoOptions):
+            return parent
+        if only is not None and parent is sub and name != only:
+            parent.add_parser(name, help=help_text)
+            return _NoOptions()
         from .parameters import cli_help
 
         epilog = f"example:\n  {example}\n\n" + (cli_help() + "\n" if params else "") + EXIT_CODES
@@ -810,12 +825,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-browser", action="store_true", help="only print the address")
     _add_setup_options(p)
 
-    p = sub.add_parser("bench", help="measure speed and accuracy (bench render | startup | accuracy | bake | "
-                                     "batch | studio)",
-                       description="Benchmarks: medians and ratios measured side by side in one run. Each has "
-                                   "its own options: kirikomi bench render --help.",
-                       epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    bench_help = "measure speed and accuracy (bench render | startup | accuracy | bake | batch | studio)"
+    if only in (None, "bench"):
+        p = sub.add_parser("bench", help=bench_help,
+                           description="Benchmarks: medians and ratios measured side by side in one run. Each has "
+                                       "its own options: kirikomi bench render --help.",
+                           epilog="example:\n  kirikomi bench render --sizes 512 1024 --json render.json",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    else:
+        sub.add_parser("bench", help=bench_help)
+        p = _NoOptions()
     benches = p.add_subparsers(dest="bench", metavar="BENCHMARK", required=True)
 
     def add_bench(name, help_text, description, example, faces):
@@ -891,7 +910,7 @@ def _accepts(parser: argparse.ArgumentParser, option: str) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser()
+    parser = build_parser(only=argv[0] if argv and not argv[0].startswith("-") else None)
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # named by the (sub-)command that refused them, whose --help lists what it takes
         getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")

@@ -241,3 +241,17 @@ def test_bench_startup_times_each_command_against_the_imports():
     assert report.data["ratio_to_imports"]["imports"] == 1.0
     assert all(v > 0 for v in report.data["median_s"].values())
     assert "bytecode cached" in report.text
+
+
+def test_a_run_builds_only_its_own_command_and_each_parses_and_helps_as_in_the_full_parser():
+    from kirikomi_assets.cli import build_parser
+
+    full = build_parser()
+    commands = full._subparsers._group_actions[0].choices
+    for name, sub in commands.items():
+        alone = build_parser(only=name)
+        assert list(alone._subparsers._group_actions[0].choices) == list(commands)  # every command still listed
+        assert alone._subparsers._group_actions[0].choices[name].format_help() == sub.format_help()
+    assert build_parser(only="process").format_help() == full.format_help()  # kirikomi --help is the same
+    argv = ["process", "-o", "out", "--views", "front,side", "--set", "width=0.25"]
+    assert vars(build_parser(only="process").parse_args(argv)).keys() == vars(full.parse_args(argv)).keys()

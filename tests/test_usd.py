@@ -163,6 +163,24 @@ def test_a_layer_is_opened_once_to_load_its_setup(processed, monkeypatch):
     assert len(opened) == 1, opened
 
 
+def test_a_layer_packaged_as_usdz_reads_its_masks_from_the_package(processed, tmp_path):
+    """UsdUtils packages the layer, its geometry and masks into one .usdz (as a pipeline hands it on); the masks
+    are then package entries, which kirikomi reads through USD's resolver, not as files."""
+    from pxr import Sdf, UsdUtils
+
+    out, _, _ = processed
+    package = tmp_path / "kirikomi.usdz"
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(out / "kirikomi.usda")), str(package))
+    character, setup, _ = load_setup(package, None)
+    _, unpacked, _ = load_setup(out / "kirikomi.usda", None)
+    assert [h.part for h in setup.hair] == [h.part for h in unpacked.hair]
+    for packed, loose in zip(setup.hair, unpacked.hair, strict=True):
+        assert np.array_equal(packed.mask, loose.mask)
+    from kirikomi_assets.cli import main
+
+    assert main(["validate", "-q", str(package)]) == 0
+
+
 QUAD_USDA = """#usda 1.0
 (
     upAxis = "Y"

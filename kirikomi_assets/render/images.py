@@ -103,14 +103,25 @@ def write_exr(path: str | os.PathLike, color: np.ndarray, alpha: np.ndarray | No
 def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
     """Read an image as float32 (H, W, C) in [0, 1] (8/16-bit scaled; no transfer applied): C = 3 or 4 (RGBA
     where the file has alpha), 1 for a 16-bit grey file, and with ``grey`` also for an 8-bit grey one (a
-    mask: a third of the memory and time of its RGB copy)."""
+    mask: a third of the memory and time of its RGB copy).
+
+    ``path`` may name an entry of a .usdz package as USD resolves one (``/a/b.usdz[masks/m.png]``, what
+    :func:`~kirikomi_assets.io.usd.checked_asset_file` returns for a mask of a packaged layer): it is read from
+    the package through USD's resolver.
+    """
     import io
 
     from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, read_regular_file
 
-    path = Path(path)
-    # a regular file of a sane size whose header declares a sane picture (no FIFO, device or bomb)
-    data = read_regular_file(path, str(path), limit=MAX_IMAGE_FILE_BYTES)
+    text = os.fspath(path)
+    if text.endswith("]") and "[" in text and ".usdz[" in text.lower():  # Ar's package-relative form
+        from ..io.usd import read_asset_bytes
+
+        data = read_asset_bytes(text, text, MAX_IMAGE_FILE_BYTES)
+    else:
+        # a regular file of a sane size whose header declares a sane picture (no FIFO, device or bomb)
+        data = read_regular_file(Path(text), text, limit=MAX_IMAGE_FILE_BYTES)
+    path = text
     problem = image_problem(data)
     if problem:
         raise InputError(f"{path}: {problem}")

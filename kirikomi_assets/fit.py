@@ -28,7 +28,7 @@ import numpy as np
 from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
-from .geometry import sample_nearest, used_vertex_indices
+from .geometry import median, sample_nearest, used_vertex_indices
 from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
 from .setup import HeadFrame, Sphere
 
@@ -264,18 +264,18 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     points = points[np.all(np.isfinite(points), axis=1)]
     if len(points) < 4:
         raise DetectionError(f"the head has {len(points)} usable vertices; at least 4 are needed to fit a sphere")
-    median = np.median(points, axis=0)
-    dist = np.linalg.norm(points - median, axis=1)
-    keep = dist <= STRAY_FACTOR * max(float(np.median(dist)), 1e-300)
+    centre = median(points, axis=0)
+    dist = np.linalg.norm(points - centre, axis=1)
+    keep = dist <= STRAY_FACTOR * max(float(median(dist)), 1e-300)
     kept = points[keep]
     basis = np.stack([frame.side, frame.up, frame.forward])  # rows: G, A, B
-    q = (kept - median) @ basis.T
+    q = (kept - centre) @ basis.T
     lo, hi = q.min(axis=0), q.max(axis=0)
     radius = 0.5 * max(hi[0] - lo[0], hi[2] - lo[2])
     if not radius > 0:
         raise DetectionError("the head vertices have no horizontal extent; cannot fit a sphere")
     local = np.array([(lo[0] + hi[0]) / 2, hi[1] - radius, (lo[2] + hi[2]) / 2])
-    center = median + local @ basis
+    center = centre + local @ basis
     center[np.abs(center) < 1e-12 * radius] = 0.0  # symmetric heads: print 0, not -4e-34
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())
 
@@ -454,7 +454,8 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
     faces = part.faces if faces is None else faces
     tri = part.rest[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    pick = np.unique(np.linspace(0, len(faces) - 1, min(SAMPLES, len(faces))).astype(np.int64))
+    spread = np.linspace(0, len(faces) - 1, min(SAMPLES, len(faces))).astype(np.int64)  # ascending
+    pick = spread[np.concatenate(([True], spread[1:] != spread[:-1]))] if len(spread) else spread  # np.unique's
     # each sample stands for the triangles between it and the next
     bounds = np.append(pick, len(faces))
     weight = np.array([area[a:b].sum() for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
@@ -475,7 +476,7 @@ def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFr
     """The sphere of the hair above the head joint (or the upper half of the hair): the skull's place."""
     pts = _points(hair_parts)
     ref = character.head_hint.joint_position
-    height = (pts - (ref if ref is not None else np.median(pts, axis=0))) @ frame.up
+    height = (pts - (ref if ref is not None else median(pts, axis=0))) @ frame.up
     above = pts[height >= 0]
     sphere, dropped = fit_sphere_to_head(above if len(above) >= 4 else pts, frame)
     how = ("no head mesh; fitted to the hair above the head joint" if ref is not None

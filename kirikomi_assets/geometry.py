@@ -22,6 +22,21 @@ def used_vertex_indices(faces: np.ndarray, vertex_count: int | None = None) -> n
     return np.flatnonzero(used)
 
 
+def median(values: np.ndarray, axis: int | None = None) -> np.ndarray | float:
+    """``np.median(values, axis)``, the same numbers, without its NaN check's first use importing ``numpy.ma``
+    (~10 ms of a short command's start-up): the middle element(s) of a partition, averaged as np.median does.
+    Values with a NaN or an infinity, or none, go to np.median itself (its rules for them)."""
+    a = np.asarray(values, dtype=np.float64)
+    if axis is None:
+        a, axis = a.reshape(-1), 0
+    n = a.shape[axis]
+    if n == 0 or not np.all(np.isfinite(a)):
+        return np.median(values, axis=axis)
+    middle = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
+    out = np.take(np.partition(a, middle, axis=axis), middle, axis=axis).mean(axis=axis)
+    return out if out.ndim else float(out)
+
+
 def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
     h, w = image.shape[:2]

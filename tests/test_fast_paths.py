@@ -16,7 +16,7 @@ from PIL import Image, ImageDraw, ImageFilter
 
 from kirikomi_assets.bake import bake_view, band_alpha_at_points, band_coverage_at_points, texel_surface
 from kirikomi_assets.errors import ParameterError
-from kirikomi_assets.geometry import used_vertex_indices
+from kirikomi_assets.geometry import median, used_vertex_indices
 from kirikomi_assets.masks import dilate, rasterize_uv_triangles
 from kirikomi_assets.render.buffers import FrameBuffers
 from kirikomi_assets.render.camera import named_camera, orbit_camera
@@ -275,6 +275,17 @@ def test_used_vertex_indices_are_numpy_s_unique(faces, vertex_count):
     expected = np.unique(faces)
     assert np.array_equal(used_vertex_indices(faces, vertex_count), expected)
     assert np.array_equal(used_vertex_indices(faces), expected)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=40), st.sampled_from([None, 0, 1]),
+       st.sampled_from([None, float("nan"), float("inf")]))
+def test_median_is_numpy_s_median(values, axis, odd):
+    a = np.asarray(values + ([odd] if odd is not None else []))
+    if axis is not None:
+        a = np.resize(a, (len(a), 3)) * np.array([1.0, -2.0, 0.5]) if axis == 0 else np.resize(a, (3, len(a)))
+    got, expected = median(a, axis=axis), np.median(a, axis=axis)
+    assert np.array_equal(np.asarray(got), np.asarray(expected), equal_nan=True)
 
 
 def test_interpolation_gathers_are_the_reference_barycentric_sum(demo_setup):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .demo import DemoOptions, generate_demo
+from .errors import KirikomiError
 from .highlight import HighlightParams
 from .masks import MaskOptions
 from .pipeline import build_setup
@@ -63,8 +64,10 @@ def bench_render(faces: int | tuple[int, ...] = 80000, sizes: tuple[int, ...] = 
             progress(f"building a {count}-face demo character", 0, 1)
             character = generate_demo(DemoOptions(faces=count))
             _, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=1024))
+            scene = RenderScene(character, setup)  # shares the BVH the placement check built (visibility_for)
             t0 = time.perf_counter()
-            scene = RenderScene(character, setup)
+            if embree_available():
+                EmbreeVisibility(scene.vertices, scene.faces)  # what building one costs: a new one, timed alone
             bvh_time = time.perf_counter() - t0
             raster = RenderScene(character, setup, backend="raster")
             baseline = scene.visibility if embree_available() else None
@@ -161,33 +164,45 @@ def bench_startup(repeat: int = 5, progress=lambda m, i, n: None) -> BenchReport
     import subprocess
     import sys
 
-    exe = [sys.executable, "-c", "import sys; from kirikomi_assets.cli import main; sys.exit(main(sys.argv[1:]))"]
+    def run(cmd: list[str]) -> None:
+        done = subprocess.run(cmd, capture_output=True, env=env, text=True)
+        if done.returncode != 0:
+            lines = (done.stderr or done.stdout or "").strip().splitlines()
+            raise KirikomiError(f"bench startup: '{' '.join(cmd[2:]) or cmd[1]}' exited {done.returncode}: "
+                                f"{lines[-1] if lines else 'no output'}")
+
     with tempfile.TemporaryDirectory() as tmp:
         env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         env["PYTHONPYCACHEPREFIX"] = f"{tmp}/pycache"
+        # the processes run small scripts, as the kirikomi entry point runs: a script's folder leads the import path,
+        # not the current one ("python -c" at a checkout's root would import its source folder, not the install)
+        Path(tmp, "kirikomi_cli.py").write_text("import sys\nfrom kirikomi_assets.cli import main\n"
+                                                "sys.exit(main(sys.argv[1:]))\n")
+        Path(tmp, "imports.py").write_text("import numpy, PIL.Image, pxr.Usd\n")
+        exe = [sys.executable, f"{tmp}/kirikomi_cli.py"]
         commands = {
-            "imports": [sys.executable, "-c", "import numpy, PIL.Image, pxr.Usd"],
+            "imports": [sys.executable, f"{tmp}/imports.py"],
             "process": [*exe, "process", "-q", "-o", f"{tmp}/out"],
             "validate": [*exe, "validate", "-q", f"{tmp}/out/kirikomi.usda"],
             "validate_glb": [*exe, "validate", "-q", f"{tmp}/demo.glb"],
         }
-        subprocess.run([*exe, "demo", "-o", f"{tmp}/demo.glb"], check=True, capture_output=True, env=env)
+        run([*exe, "demo", "-o", f"{tmp}/demo.glb"])
         for cmd in commands.values():  # warm the disk caches and the bytecode cache
-            subprocess.run(cmd, check=True, capture_output=True, env=env)
+            run(cmd)
         samples: dict[str, list[float]] = {k: [] for k in commands}
         for k in range(repeat):
             progress(f"run {k + 1}/{repeat}", k, repeat)
             for name, cmd in commands.items():
                 t = time.perf_counter()
-                subprocess.run(cmd, check=True, capture_output=True, env=env)
+                run(cmd)
                 samples[name].append(time.perf_counter() - t)
     med = {k: statistics.median(v) for k, v in samples.items()}
     lines = [f"kirikomi bench startup: fresh processes, median of {repeat}, interleaved, bytecode cached as installed",
-             f"{'command':>34} {'s':>7} {'x imports':>10}"]
+             f"{'command':>35} {'s':>7} {'x imports':>10}"]
     labels = {"imports": "import numpy, PIL.Image, pxr.Usd", "process": "kirikomi process -o OUT (demo)",
               "validate": "kirikomi validate OUT/kirikomi.usda", "validate_glb": "kirikomi validate demo.glb"}
     for name, label in labels.items():
-        lines.append(f"{label:>34} {med[name]:>7.3f} {med[name] / med['imports']:>10.2f}")
+        lines.append(f"{label:>35} {med[name]:>7.3f} {med[name] / med['imports']:>10.2f}")
     return BenchReport(text="\n".join(lines), data={"repeat": repeat, "median_s": med,
                                                      "ratio_to_imports": {k: v / med["imports"]
                                                                           for k, v in med.items()}})

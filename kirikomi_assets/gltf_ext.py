@@ -31,9 +31,9 @@ SCHEMA_NAME = f"{EXTENSION}.schema.json"
 
 
 def extension_schema() -> dict:
-    from .schemas import read_text
+    from .package_files import read_schema_text
 
-    return json.loads(read_text(SCHEMA_NAME))
+    return json.loads(read_schema_text(SCHEMA_NAME))
 
 
 def validate_extension(data: dict, where: str) -> None:

@@ -408,9 +408,9 @@ def cli_help() -> str:
 # ---------------------------------------------------------------------------------------------------
 def params_schema() -> dict:
     """The committed JSON Schema of parameter files (equal to :func:`params_file_schema`; a test checks)."""
-    from .schemas import read_text
+    from .package_files import read_schema_text
 
-    return json.loads(read_text(SCHEMA_NAME))
+    return json.loads(read_schema_text(SCHEMA_NAME))
 
 
 #: parameter files are small; anything bigger (or deeper) is not one

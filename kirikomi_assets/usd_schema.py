@@ -34,9 +34,9 @@ _registered = False
 
 def schema_dir() -> Path:
     """The folder holding ``plugInfo.json`` and ``generatedSchema.usda``."""
-    from .schemas import FOLDER
+    from .package_files import schema_folder
 
-    return FOLDER
+    return schema_folder()
 
 
 def register_schema() -> None:

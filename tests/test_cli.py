@@ -12,7 +12,7 @@ from PIL import Image
 
 from kirikomi_assets.cli import main
 
-from .conftest import FIXTURES
+from .conftest import FIXTURES, ROOT
 
 
 def run(*args):
@@ -232,15 +232,50 @@ def test_an_unreadable_image_is_named_without_internals(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_bench_startup_times_each_command_against_the_imports():
-    """One round of ``bench startup``: every command ran as a fresh process (check=True) and has its ratio."""
+def test_bench_startup_times_each_command_against_the_imports(tmp_path, monkeypatch):
+    """One round of ``bench startup``: every command ran as a fresh process (a failing one is an error naming it)
+    and has its ratio; run from a folder holding a ``kirikomi_assets`` source folder of its own (a checkout's
+    root), the processes still import the package this one runs, as the entry point does."""
     from kirikomi_assets.bench import bench_startup
 
+    (tmp_path / "kirikomi_assets").mkdir()
+    (tmp_path / "kirikomi_assets" / "__init__.py").write_text("raise ImportError('the wrong kirikomi_assets')\n")
+    monkeypatch.chdir(tmp_path)
     report = bench_startup(repeat=1)
     assert set(report.data["ratio_to_imports"]) == {"imports", "process", "validate", "validate_glb"}
     assert report.data["ratio_to_imports"]["imports"] == 1.0
     assert all(v > 0 for v in report.data["median_s"].values())
     assert "bytecode cached" in report.text
+
+
+def test_bench_startup_names_a_command_that_fails(monkeypatch):
+    import subprocess
+
+    from kirikomi_assets.bench import bench_startup
+    from kirikomi_assets.errors import KirikomiError
+
+    real = subprocess.run
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: real(
+        [*cmd, "--no-such-option"] if "validate" in cmd else cmd, **kw))
+    with pytest.raises(KirikomiError, match=r"bench startup: 'validate -q .*' exited 2: .*--no-such-option"):
+        bench_startup(repeat=1)
+
+
+def test_schema_files_are_found_from_a_source_checkout_imported_directly(monkeypatch):
+    """A checkout's own kirikomi_assets/ has no schemas sub-package (an install maps the top-level schemas/ into
+    it): the top-level folder is the one then."""
+    import sys
+    from pathlib import Path
+
+    import kirikomi_assets
+    from kirikomi_assets.package_files import schema_folder
+
+    assert (schema_folder() / "plugInfo.json").is_file()
+    monkeypatch.setitem(sys.modules, "kirikomi_assets.schemas", None)  # importing it raises ImportError
+    beside = Path(kirikomi_assets.__file__).resolve().parent.parent / "schemas"
+    assert schema_folder() == beside
+    if beside.parent == ROOT.resolve():  # the tests import this checkout (an editable install): it is there
+        assert (beside / "plugInfo.json").is_file()
 
 
 def test_a_run_builds_only_its_own_command_and_each_parses_and_helps_as_in_the_full_parser():

@@ -611,10 +611,14 @@ class _Parser(argparse.ArgumentParser):
 
 class _NoOptions:
     """Stands for the parser of a sub-command this run does not take: it swallows the options added to it (a
-    short command builds only its own ~30 of the ~260 options: ~5 ms of start-up)."""
+    short command builds only its own ~30 of the ~260 options: ~5 ms of start-up). Only the building calls
+    ``build_parser`` makes exist; anything else is an AttributeError, as it should be."""
 
-    def __getattr__(self, name: str):
-        return lambda *args, **kwargs: self
+    def _swallow(self, *args, **kwargs) -> _NoOptions:
+        return self
+
+    add_argument = add_argument_group = add_mutually_exclusive_group = set_defaults = _swallow
+    add_subparsers = add_parser = _swallow
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -23,9 +23,10 @@ def used_vertex_indices(faces: np.ndarray, vertex_count: int | None = None) -> n
 
 
 def median(values: np.ndarray, axis: int | None = None) -> np.ndarray | float:
-    """``np.median(values, axis)``, the same numbers, without its NaN check's first use importing ``numpy.ma``
-    (~10 ms of a short command's start-up): the middle element(s) of a partition, averaged as np.median does.
-    Values with a NaN or an infinity, or none, go to np.median itself (its rules for them)."""
+    """``np.median(values, axis)`` in float64 (the values converted first: for float64 input the same numbers),
+    without its NaN check's first use importing ``numpy.ma`` (~10 ms of a short command's start-up): the middle
+    element(s) of a partition, averaged as np.median does. Values with a NaN or an infinity, or none, go to
+    np.median itself (its rules for them)."""
     a = np.asarray(values, dtype=np.float64)
     if axis is None:
         a, axis = a.reshape(-1), 0

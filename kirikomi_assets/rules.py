@@ -64,7 +64,7 @@ class BandVisibleFrontBack(Rule):
         out = []
         for name in ("front", "back"):
             v = ctx.view(0.0 if name == "front" else 180.0, 0.0)
-            height, width = ctx.view_size
+            height, width = ctx.size_of(v.name)
             fraction = v.band_pixels / (height * width)
             if fraction < t["min_band_fraction"]:
                 why = _what_hides(v, ctx.setup.params, height)

@@ -325,7 +325,8 @@ class ShadedViews(Mapping):
 
     The measures need the band and the visibility buffers, not the surface shading (a fifth of a sweep view's
     time): the sweep renders without it, and a rule (or report) that looks at a picture gets that view rendered
-    whole then, with every effect of the setup, as the eager sweep would have drawn it.
+    whole then, with every effect of the setup, as the eager sweep would have drawn it. A read-only Mapping, not
+    a dict (``dict(images)`` makes one, rendering every view); membership and ``len`` render nothing.
     """
 
     def __init__(self, scene, setup, cameras: dict, options):
@@ -339,6 +340,9 @@ class ShadedViews(Mapping):
             self._done[name] = render_view(self._scene, self._setup, self._cameras[name], self._options).color
         return self._done[name]
 
+    def __contains__(self, name: object) -> bool:  # without rendering (Mapping's would look the view up)
+        return name in self._cameras
+
     def __iter__(self):
         return iter(self._cameras)
 
@@ -347,14 +351,18 @@ class ShadedViews(Mapping):
 
 
 def _without_surface(setup):
-    """``setup`` rendering only what the measures read: its effects minus those that shade the surface."""
+    """``setup`` rendering only what the measures read: its effects without the built-in surface shading, when
+    every effect is a built-in one (none of which reads the shaded colours); else ``setup`` itself (a third-party
+    effect may read them: the band it draws then depends on the shading)."""
     import dataclasses
 
-    from .render.renderer import enabled_effects
+    from .render.effects import BaseShading
+    from .render.renderer import FUSED_EFFECTS, enabled_effects
 
-    names = tuple(e.name for e in enabled_effects(setup.params.effects) if e.provides != "surface")
-    if names == tuple(setup.params.effects):
+    effects = enabled_effects(setup.params.effects)
+    if not any(type(e) is BaseShading for e in effects) or not all(type(e) in FUSED_EFFECTS for e in effects):
         return setup
+    names = tuple(e.name for e in effects if type(e) is not BaseShading)
     return dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=names))
 
 
@@ -406,7 +414,8 @@ def validate_setup(character, setup, options: ValidateOptions | None = None, *, 
                                      shaded=options.keep_images)
     context = SweepContext(path=path, character=character, setup=setup,
                            detected_hair=[h.part for h in setup.hair], views=measures, images=images,
-                           raw_attributes=raw, is_layer=is_layer, not_hair=why, view_size=(options.size, options.size))
+                           raw_attributes=raw, is_layer=is_layer, not_hair=why,
+                           view_size=(options.size, options.size))
     rule_ids = list(options.rules) or plugins.names("rules")
     findings: list[Finding] = []
     for rule_id in rule_ids:

@@ -62,15 +62,20 @@ class SweepContext:
     setup: object
     detected_hair: list[str]
     views: list[ViewMeasure]
-    #: each view's shaded picture by name, (3, H, W) float32 linear RGB; a view may be rendered only when a
-    #: rule first looks at it (``validate.ShadedViews``), so a rule that needs only sizes reads ``view_size``
+    #: each view's shaded picture by name, (3, H, W) float32 linear RGB: a Mapping (a dict, or a
+    #: ``validate.ShadedViews`` that renders a view when it is first looked up), so a rule that needs only
+    #: sizes reads ``view_size``
     images: Mapping[str, np.ndarray]
     raw_attributes: dict[str, object]
     is_layer: bool
     #: hair parts with pieces that are not hair by their geometry -> why (see ``validate.not_hair_faces``)
     not_hair: dict[str, str] = field(default_factory=dict)
-    #: (height, width) of every view of the sweep, pixels
-    view_size: tuple[int, int] = (0, 0)
+    #: (height, width) of every view of the sweep, pixels (None: read them off ``images``)
+    view_size: tuple[int, int] | None = None
+
+    def size_of(self, name: str) -> tuple[int, int]:
+        """(height, width) of view ``name``, pixels, without rendering it where the sweep's size is known."""
+        return tuple(self.view_size) if self.view_size else tuple(self.images[name].shape[1:])
 
     def view(self, yaw: float, pitch: float) -> ViewMeasure | None:
         for v in self.views:

@@ -271,3 +271,39 @@ def test_sweep_without_surface_shading_measures_the_same_and_renders_a_picture_w
     assert list(lazy_images) == list(eager_images) and len(lazy_images) == len(views)
     assert np.array_equal(lazy_images["side"], eager_images["side"])  # the whole picture, every effect
     assert list(lazy_images._done) == ["side"]  # only the view looked at
+
+
+def test_a_third_party_effect_keeps_the_sweep_shaded_and_images_look_up_without_rendering(demo_setup):
+    """An effect kirikomi does not know may read the shaded colours (a band fading on dark surfaces): its setup
+    is measured as drawn, shading and all. Membership and the sweep size need no picture."""
+    import dataclasses
+
+    from kirikomi_assets import plugins
+    from kirikomi_assets.render.effects import Effect
+    from kirikomi_assets.validate import ShadedViews, _sweep_views, _without_surface
+    from kirikomi_assets.validation_api import SweepContext
+
+    class FadeOnDark(Effect):
+        name, requires, order, modifies = "fade-on-dark", ("pixels",), 25, "highlight"
+
+        def apply(self, fb, state):
+            state.highlight *= np.clip(state.color.sum(axis=0), 0, 1)
+
+    character, setup = demo_setup
+    plugins.register("effects", "fade-on-dark", FadeOnDark)
+    try:
+        faded = dataclasses.replace(setup, params=dataclasses.replace(
+            setup.params, effects=(*setup.params.effects, "fade-on-dark")))
+        assert _without_surface(faded) is faded
+        assert _without_surface(setup).params.effects == tuple(e for e in setup.params.effects if e != "base")
+        views = _sweep_views(setup, ("yaw=0", "pitch=0"))
+        assert measure_sweep(character, faded, views, 40, shaded=False)[0] == measure_sweep(character, faded,
+                                                                                             views, 40)[0]
+    finally:
+        plugins.unregister("effects", "fade-on-dark")
+    _, images = measure_sweep(character, setup, views, 40, shaded=False)
+    assert isinstance(images, ShadedViews) and "front" in images and "nowhere" not in images and not images._done
+    ctx = SweepContext(path="", character=character, setup=setup, detected_hair=[], views=[], images=images,
+                       raw_attributes={}, is_layer=False)
+    assert ctx.size_of("front") == (40, 40) and list(images._done) == ["front"]  # no size given: read off it
+    assert dataclasses.replace(ctx, view_size=(40, 40)).size_of("side") == (40, 40) and "side" not in images._done

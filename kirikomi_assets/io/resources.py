@@ -85,6 +85,12 @@ def relative_path(uri: str, where: str) -> str:
     return path
 
 
+def is_package_relative(path: str) -> bool:
+    """Whether ``path`` names an entry of a USD package as USD's resolver gives one (``/a/b.usdz[masks/m.png]``),
+    rather than a file (whose name may hold brackets: ``hair[1].png``)."""
+    return path.endswith("]") and "[" in path
+
+
 def inside(path: str | os.PathLike, roots: list[Path], where: str) -> Path:
     """``path`` with every symlink resolved, if it lies inside one of ``roots`` (resolved folders); else refuse."""
     real = Path(os.path.realpath(path))

@@ -92,7 +92,7 @@ def composed_layer_files(path: str | os.PathLike) -> list:
     from pxr import Ar, Sdf, Tf
 
     path = Path(path)
-    from .resources import read_head
+    from .resources import is_package_relative, read_head
 
     read_head(path, 1)  # the root itself: a regular file
     resolver = Ar.GetResolver()
@@ -113,7 +113,7 @@ def composed_layer_files(path: str | os.PathLike) -> list:
         layers.append(layer)
         for dep in layer.GetCompositionAssetDependencies():
             resolved = resolver.Resolve(layer.ComputeAbsolutePath(dep)).GetPathString()
-            if not resolved or "[" in resolved:  # missing, or inside a .usdz already checked
+            if not resolved or is_package_relative(resolved):  # missing, or inside a .usdz already checked
                 continue
             read_head(resolved, 1, f"{layer.identifier}: composed layer @{dep}@")
             stack.append(resolved)
@@ -134,12 +134,12 @@ def stage_roots(stage) -> list[Path]:
 def checked_asset_file(asset, roots: list[Path], where: str) -> str:
     """The resolved file of a USD asset path that kirikomi reads itself (a texture, a mask): inside one of
     ``roots`` (the folders of the stage's layers), or inside a .usdz package; else refused."""
-    from .resources import inside
+    from .resources import inside, is_package_relative
 
     resolved = asset.resolvedPath if asset is not None else ""
     if not resolved:
         raise InputError(f"{where} @{asset.path if asset is not None else ''}@ cannot be found")
-    if "[" in resolved:  # package-relative (inside a .usdz): read through Ar from the checked package
+    if is_package_relative(resolved):  # inside a .usdz: read through Ar from the checked package
         package = resolved.split("[", 1)[0]
         inside(package, roots, f"{where} @{asset.path}@")
         return resolved
@@ -148,9 +148,9 @@ def checked_asset_file(asset, roots: list[Path], where: str) -> str:
 
 def read_asset_bytes(resolved: str, where: str, limit: int) -> bytes:
     """Bytes of a file :func:`checked_asset_file` returned: a regular file, or an entry of a .usdz package."""
-    from .resources import read_regular_file
+    from .resources import is_package_relative, read_regular_file
 
-    if "[" not in resolved:
+    if not is_package_relative(resolved):
         return read_regular_file(resolved, where, limit=limit)
     from pxr import Ar
 

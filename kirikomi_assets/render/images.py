@@ -107,14 +107,14 @@ def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
 
     ``path`` may name an entry of a .usdz package as USD resolves one (``/a/b.usdz[masks/m.png]``, what
     :func:`~kirikomi_assets.io.usd.checked_asset_file` returns for a mask of a packaged layer): it is read from
-    the package through USD's resolver.
+    the package through USD's resolver (:func:`~kirikomi_assets.io.usd.read_asset_bytes`).
     """
     import io
 
-    from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, read_regular_file
+    from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, is_package_relative, read_regular_file
 
     text = os.fspath(path)
-    if text.endswith("]") and "[" in text and ".usdz[" in text.lower():  # Ar's package-relative form
+    if is_package_relative(text):
         from ..io.usd import read_asset_bytes
 
         data = read_asset_bytes(text, text, MAX_IMAGE_FILE_BYTES)

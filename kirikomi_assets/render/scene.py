@@ -78,15 +78,16 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-#: the visibility structures of the last scenes built, by backend and geometry (see :func:`visibility_for`)
+#: the visibility structure of the last scene built, by backend and geometry (see :func:`visibility_for`)
 _VISIBILITY: dict[tuple, object] = {}
-_VISIBILITY_KEPT = 2
+#: how many are kept: one, the character being worked on (a long-lived worker holds no more than its last BVH)
+_VISIBILITY_KEPT = 1
 _VISIBILITY_LOCK = threading.Lock()
 
 
 def _forget_pool() -> None:
-    """In a forked child: the parent's pool object came along without its threads; the child makes its own
-    (and its own BVHs: embree's are the parent's, built with threads the child does not have)."""
+    """In a forked child: the parent's pool object came along without its threads; the child makes its own.
+    The kept BVH is dropped too, so that a child's scenes are all its own (none shared with the parent's)."""
     global _POOL, _POOL_LOCK, _VISIBILITY_LOCK
     _POOL, _POOL_LOCK = None, threading.Lock()  # a lock another thread held at the fork would never open
     _VISIBILITY.clear()
@@ -136,9 +137,9 @@ class EmbreeVisibility:
             raise DependencyError("the reference renderer needs embreex for ray casting: pip install embreex "
                                   "(x86_64 wheels on PyPI)") from exc
         self._scene = rtcore_scene.EmbreeScene()
-        # keep references: embree reads the arrays in place
-        self._vertices = np.ascontiguousarray(vertices, dtype=np.float32)
-        self._faces = np.ascontiguousarray(faces, dtype=np.int32)
+        # copies of its own, kept: embree reads the arrays in place, and scenes of equal triangles share this
+        self._vertices = np.array(vertices, dtype=np.float32, order="C")
+        self._faces = np.array(faces, dtype=np.int32, order="C")
         self._mesh = mesh_construction.TriangleMesh(self._scene, self._vertices, self._faces)
         # embreex commits the scene (builds the BVH) on its first query; embree forbids a commit from two user
         # threads at once, or beside a query, which is what the first bundle split over the pool would do:
@@ -211,8 +212,8 @@ class RasterVisibility:
 
         if compiled_kernels() is None:
             raise DependencyError("the rasteriser visibility backend needs numba: pip install numba")
-        self._vertices = np.ascontiguousarray(vertices, dtype=np.float32)
-        self._faces = np.ascontiguousarray(faces, dtype=np.int32)
+        self._vertices = np.array(vertices, dtype=np.float32, order="C")  # its own: scenes may share it
+        self._faces = np.array(faces, dtype=np.int32, order="C")
 
     def view_hits(self, grid: PixelGrid, row0: int, row1: int, tiles: np.ndarray | None = None,
                   tile: int = 8) -> tuple[np.ndarray, Hits]:
@@ -233,15 +234,17 @@ BACKENDS = ("auto", "embree", "raster")
 
 
 def visibility_for(backend: str, vertices: np.ndarray, faces: np.ndarray):
-    """The visibility structure of ``backend`` ("embree" or "raster") for this geometry: built once, and shared
-    by the next scenes of the same triangles (``process`` renders the placement check and then the previews
-    of one character: the BVH was built twice, ~15 ms each at 20k triangles).
+    """The visibility structure of ``backend`` ("embree" or "raster") for this geometry, shared with the last
+    scene built when its triangles are the same: ``process`` renders the placement check and then the previews of
+    one character, whose BVH was built twice (~15 ms each at 20k triangles).
 
     The key is a digest of the arrays' bytes, so any scene with equal geometry shares, and changed geometry
-    (another pose, another character) builds anew; the last :data:`_VISIBILITY_KEPT` are kept.
+    (another pose, another character) builds anew; only the last one is kept (:data:`_VISIBILITY_KEPT`). A build
+    runs outside the lock (two threads' builds of different characters do not wait for each other).
 
     Args:
-        vertices: shape (V, 3), float32, head-relative; faces: shape (F, 3), int32 (both C-contiguous).
+        vertices: shape (V, 3), float32, head-relative; faces: shape (F, 3), int32, C-contiguous (the structure
+            keeps copies of its own: a scene that shares it cannot change its triangles under another).
     """
     import hashlib
 
@@ -249,13 +252,14 @@ def visibility_for(backend: str, vertices: np.ndarray, faces: np.ndarray):
     digest.update(faces)
     key = (backend, vertices.shape, faces.shape, digest.digest())
     with _VISIBILITY_LOCK:
-        found = _VISIBILITY.pop(key, None)
-        if found is None:
-            found = (EmbreeVisibility if backend == "embree" else RasterVisibility)(vertices, faces)
-        _VISIBILITY[key] = found  # most recent last
-        while len(_VISIBILITY) > _VISIBILITY_KEPT:
-            del _VISIBILITY[next(iter(_VISIBILITY))]
-        return found
+        found = _VISIBILITY.get(key)
+    if found is None:
+        built = (EmbreeVisibility if backend == "embree" else RasterVisibility)(vertices, faces)
+        with _VISIBILITY_LOCK:
+            found = _VISIBILITY.setdefault(key, built)  # another thread's build of the same triangles wins
+            while len(_VISIBILITY) > _VISIBILITY_KEPT:
+                del _VISIBILITY[next(iter(_VISIBILITY))]  # oldest first
+    return found
 
 
 def embree_available() -> bool:

@@ -142,6 +142,8 @@ def _overrides(args) -> dict:
 def _render_options(args):
     from .render.renderer import RenderOptions
 
+    if not 8 <= args.size <= 8192:  # RenderOptions would name its width, not the option given
+        raise KirikomiError(f"--size {args.size}: the image size must lie in 8..8192 pixels")
     return RenderOptions(width=args.size, height=args.size, samples=args.samples, band_edge=args.band_edge,
                          backend=args.backend)
 
@@ -163,8 +165,13 @@ def _view_spec(args):
     from .pipeline import ViewSpec
 
     names = tuple(v.strip() for v in args.views.split(",") if v.strip()) if args.views else ()
-    return ViewSpec(names=names, sweep=tuple(_split_items(args.sweep)),
-                    cameras=tuple(tuple(c.split()) for c in args.camera))
+    sweep = tuple(_split_items(args.sweep))
+    for option, spec in (("--views", {"names": names}), ("--sweep", {"sweep": sweep})):
+        try:  # checked now, before the asset is read, and named by the option that gave it
+            ViewSpec(**spec)
+        except KirikomiError as exc:
+            raise type(exc)(f"{option}: {exc}") from exc
+    return ViewSpec(names=names, sweep=sweep, cameras=tuple(tuple(c.split()) for c in args.camera))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -303,11 +310,11 @@ def _cmd_preview(args) -> int:
 
     check_output_dir(args.output, [args.asset, args.params])
     progress = _Progress(args.quiet)
+    views, options = _view_spec(args), _render_options(args)  # refused before the asset is read
     character, setup, _ = load_setup(args.asset, None, _overrides(args), _fit_options(args), _mask_options(args),
                                      time=_time(args))
     setup = render_setup(character, setup)
-    cams = _view_spec(args).resolve(setup)
-    options = _render_options(args)
+    cams = views.resolve(setup)
     results = render_views(character, setup, cams, options, progress=progress)
     with staged_directory(args.output, run_inputs(args.asset, _mask_options(args), (args.params,))) as stage:
         files = write_previews(results, stage, exr=args.exr, title=f"kirikomi - {Path(args.asset).name}")
@@ -366,6 +373,7 @@ def _validation_choices(config_file: str | None, rules_text: str | None, sweep: 
     config read and checked, the rules (each a known one) and the sweep (the option's, else the config's, else the
     default)."""
     from . import plugins
+    from .render.camera import parse_sweep
     from .validate import DEFAULT_SWEEP, load_config
 
     config = load_config(config_file) if config_file else None
@@ -374,7 +382,12 @@ def _validation_choices(config_file: str | None, rules_text: str | None, sweep: 
     for r in rules:
         if r not in known:
             raise KirikomiError(f"unknown rule '{r}'; see kirikomi validate --list-rules")
-    return config, rules, tuple(_split_items(sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
+    chosen = tuple(_split_items(sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
+    try:  # checked now, before any asset is read
+        parse_sweep(chosen)
+    except KirikomiError as exc:
+        raise type(exc)(f"{'--sweep' if sweep else f'{config_file}: sweep'}: {exc}") from exc
+    return config, rules, chosen
 
 
 def cmd_validate(args) -> int:
@@ -415,8 +428,10 @@ def cmd_validate(args) -> int:
     for r in results:
         errors = sum(f["severity"] == "error" for f in r["findings"])
         warnings = sum(f["severity"] == "warning" for f in r["findings"])
-        why = f"  {r['error']}" if r["error"] else ""
-        print(f"{r['status']:<9} {r['path']}  ({errors} errors, {warnings} warnings){why}")
+        if r["error"]:  # it could not be checked: no findings to count, only why
+            print(f"{r['status']:<9} {r['path']}  {r['error']}")
+        else:
+            print(f"{r['status']:<9} {r['path']}  ({errors} errors, {warnings} warnings)")
         for f in r["findings"]:
             if f["severity"] != "info" or args.verbose:
                 views = f" [{', '.join(f['views'])}]" if f["views"] else ""

@@ -290,3 +290,19 @@ def test_a_run_builds_only_its_own_command_and_each_parses_and_helps_as_in_the_f
     assert build_parser(only="process").format_help() == full.format_help()  # kirikomi --help is the same
     argv = ["process", "-o", "out", "--views", "front,side", "--set", "width=0.25"]
     assert vars(build_parser(only="process").parse_args(argv)).keys() == vars(full.parse_args(argv)).keys()
+
+
+@pytest.mark.parametrize("command, option, message", [
+    ("process", ["--views", "frnt"], "--views: unknown view 'frnt'"),
+    ("process", ["--sweep", "yaw=abc"], "--sweep: yaw range 'abc' is not A:B:S"),
+    ("process", ["--size", "0"], "--size 0: the image size must lie in 8..8192"),
+    ("preview", ["--views", "nope"], "--views: unknown view 'nope'"),
+    ("validate", ["--sweep", "roll=3"], "--sweep: a sweep takes yaw=A:B:S and pitch=A:B:S, got 'roll=3'"),
+])
+def test_bad_view_options_are_refused_by_name_before_the_asset_is_read(tmp_path, capsys, command, option, message):
+    missing = tmp_path / "not_there.glb"  # were it read first, the error would be about it
+    argv = [command, str(missing), *option] + (["-o", str(tmp_path / "out")] if command != "validate" else [])
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "not_there" not in err, err
+    assert not (tmp_path / "out").exists()

@@ -879,7 +879,7 @@ OPTION_CASES = [
     (["preview", DEMO, "--sweep", "yaw=0:1e300:1e-300"], "yaw"),
     (["validate", DEMO, "--sweep", "yaw=0:90:inf"], "yaw"),
     (["preview", DEMO, "--size", "8192", "--samples", "16"], "memory"),
-    (["preview", DEMO, "--size", "0"], "width"),
+    (["preview", DEMO, "--size", "0"], "--size"),
     (["preview", DEMO, "--samples", "-1"], "samples"),
     (["preview", DEMO, "--time", "nan"], "--time"),
     (["preview", DEMO, "--frame", "inf"], "--frame"),

@@ -169,7 +169,7 @@ def parse_sweep(spec) -> tuple[list[float], list[float]]:
         elif key == "pitch":
             pitches = parse_range(value, "pitch")
         else:
-            raise ParameterError(f"--sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
+            raise ParameterError(f"a sweep takes yaw=A:B:S and pitch=A:B:S, got '{item}'")
     return yaws, pitches
 
 

@@ -618,9 +618,47 @@ def cmd_bench(args) -> int:
 # ---------------------------------------------------------------------------------------------------
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: the bad option and where the options are listed, not the whole usage
-    block (every other bad value is reported in one line too). Sub-command parsers are of this class too."""
+    block (every other bad value is reported in one line too). Sub-command parsers are of this class too.
+
+    A misspelled option is named with the nearest one it takes ("--outptu: did you mean --output?"), also where
+    argparse would only say that the option it stands for is missing (``given``: the arguments main() passed).
+    """
+
+    given: tuple[str, ...] = ()
+
+    def unknown_options(self, args) -> list[str]:
+        """The option-like words of ``args`` this parser takes no option for (abbreviations of one count as it)."""
+        known = [s for action in self._actions for s in action.option_strings]
+        out = []
+        for word in args:
+            name = word.split("=", 1)[0]
+            if not word.startswith("-") or word == "-" or word == "--" or word[1:2].isdigit() or word[1:2] == ".":
+                continue  # a value, a negative number or the end of the options
+            if name.startswith("--"):
+                if not any(s.startswith(name) for s in known if s.startswith("--")):
+                    out.append(name)
+            elif name[:2] not in known:
+                out.append(name)
+        return out
 
     def error(self, message: str):
+        if message.startswith("the following arguments are required") and self.unknown_options(self.given):
+            message = f"unrecognized arguments: {' '.join(self.unknown_options(self.given))}"
+        if message.endswith(": expected one argument") and message.startswith("argument "):
+            options = message[len("argument "):-len(": expected one argument")].split("/")
+            given = list(self.given)
+            at = next((k for k, w in enumerate(given) if w in options), -1)
+            if 0 <= at < len(given) - 1 and given[at + 1].startswith("-"):  # a value starting with '-': -0.5,1,0,1
+                message += f" (a value starting with '-' is written {options[-1]}={given[at + 1]})"
+        if message.startswith("unrecognized arguments:"):
+            import difflib
+
+            known = [s for action in self._actions for s in action.option_strings if s.startswith("--")]
+            words = message.split(":", 1)[1].split()
+            hints = [f"{w}: did you mean {near[0]}?" for w in words if w.startswith("--")
+                     for near in [difflib.get_close_matches(w.split("=", 1)[0], known, n=1, cutoff=0.6)] if near]
+            if hints:
+                message += "; " + "; ".join(hints)
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
@@ -654,6 +692,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                "Each command has --help with an example. " + EXIT_CODES + ".",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"kirikomi_assets {__version__}")
+    parser.command_parsers = {}  # the sub-commands' parsers built, by name (main() tells one what it was given)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     def add(name, help_text, description, func, example, params=False, parent=sub):
@@ -669,6 +708,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
         p.set_defaults(func=func, parser=p)
         p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+        if parent is sub:
+            parser.command_parsers[name] = p
         return p
 
     p = add("process", "the whole pipeline: fit, masks, USD layer, previews, summary",
@@ -930,6 +971,8 @@ def _accepts(parser: argparse.ArgumentParser, option: str) -> bool:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(only=argv[0] if argv and not argv[0].startswith("-") else None)
+    if argv and argv[0] in parser.command_parsers:
+        parser.command_parsers[argv[0]].given = tuple(argv[1:])
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # named by the (sub-)command that refused them, whose --help lists what it takes
         getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")

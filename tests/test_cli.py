@@ -209,6 +209,13 @@ def test_fit_json_into_a_closed_pipe_ends_quietly():
     (["process"], "the following arguments are required: -o/--output"),
     (["bench", "render", "--bogus"], "kirikomi bench render: error: unrecognized arguments: --bogus"),
     (["fit", str(FIXTURES / "demo_small.glb"), "--set", "width=0.2"], "kirikomi fit: error: unrecognized"),
+    # a misspelled option is named with the nearest, also where it leaves a required one missing
+    (["process", "--outptu", "x"], "unrecognized arguments: --outptu; --outptu: did you mean --output?"),
+    (["validate", "a.glb", "--jbos", "2"], "unrecognized arguments: --jbos 2; --jbos: did you mean --jobs?"),
+    (["bench", "render", "--sizs", "5"], "--sizs: did you mean --sizes?"),
+    (["process", "-o", "x", "--views", "front", "--bogus"], "unrecognized arguments: --bogus (see"),
+    (["process", "-o", "x", "--sphere", "-0.5,1,0,1"], "expected one argument (a value starting with '-' is "
+                                                       "written --sphere=-0.5,1,0,1)"),
 ])
 def test_a_bad_option_is_one_line_naming_it_and_where_the_options_are_listed(argv, named, capsys):
     with pytest.raises(SystemExit) as exc:

@@ -267,11 +267,14 @@ def _build(options: DemoOptions, s: float) -> Character:
                      usd_root="/Character")
 
 
+#: the triangles of the character at tessellation scale 1, whatever the seed or hair length (the random draws
+#: move vertices, never the topology; only the poles' zero-area triangles are dropped): the scale for a triangle
+#: budget follows from it without building a probe first (a test keeps it equal to a build's count)
+FACES_AT_SCALE_1 = 30556
+
+
 def generate_demo(options: DemoOptions | None = None) -> Character:
     """Build the demo character in memory (deterministic for ``options.seed``)."""
     options = options or DemoOptions()
-    probe = _build(options, 1.0)
-    scale = math.sqrt(max(options.faces, 500) / probe.face_count)
-    if abs(scale - 1.0) < 0.02:
-        return probe
-    return _build(options, scale)
+    scale = math.sqrt(max(options.faces, 500) / FACES_AT_SCALE_1)
+    return _build(options, 1.0 if abs(scale - 1.0) < 0.02 else scale)

@@ -55,6 +55,15 @@ def test_identify_by_content():
         load(FIXTURES / "bad" / "truncated.glb")
 
 
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), long_hair=st.booleans())
+def test_the_demo_s_triangles_at_scale_1_are_the_constant_its_budget_is_scaled_by(seed, long_hair):
+    """generate_demo scales the tessellation by FACES_AT_SCALE_1 without building a probe: any seed, either hair."""
+    from kirikomi_assets.demo import FACES_AT_SCALE_1, _build
+
+    assert _build(DemoOptions(seed=seed, long_hair=long_hair), 1.0).face_count == FACES_AT_SCALE_1
+
+
 def test_demo_is_deterministic_and_bumpy():
     a, b = generate_demo(DemoOptions(seed=3, faces=3000)), generate_demo(DemoOptions(seed=3, faces=3000))
     assert all(np.array_equal(p.vertices, q.vertices) for p, q in zip(a.parts, b.parts, strict=True))

@@ -117,6 +117,21 @@ def test_outputs_as_process_writes_them_roll_up_and_one_broken_asset(client, tmp
     assert json.loads(embedded)["summary"] == report["summary"]
 
 
+def test_each_run_s_settings_travel_under_a_key_of_their_own(client, tmp_path, monkeypatch):
+    """The settings are scattered as one object under a fresh key per run. Scattered as a dict, each entry was
+    stored under its name ('steps', 'chunk', ...), the same keys every run: a released earlier run could delete
+    a later run's data, and its units were lost (a flaky failure of the re-run test below)."""
+    scattered = []
+    real = client.scatter
+    monkeypatch.setattr(client, "scatter", lambda *a, **k: scattered.append(real(*a, **k)) or scattered[-1])
+    for k in range(2):
+        settings = BatchSettings(steps=("process",), chunk=4, process=SMALL, overrides={"width": 0.2 + 0.01 * k})
+        assert run_batch([str(FIXTURES / "demo_small.glb")], tmp_path / "out", settings, client=client).exit_code == 0
+    futures = [s[0] for s in scattered]
+    assert len(futures) == 2 and all(isinstance(f, distributed.Future) for f in futures)
+    assert futures[0].key != futures[1].key and not {f.key for f in futures} & set(BatchSettings().to_json())
+
+
 def test_rerun_runs_nothing_and_an_option_redoes_only_what_depends_on_it(client, tmp_path):
     out = tmp_path / "out"
     assets = [str(FIXTURES / "demo_small.glb"), str(FIXTURES / "variants" / "vrm1.vrm")]

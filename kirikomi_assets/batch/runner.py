@@ -417,7 +417,10 @@ def _run_locked(inputs, out, settings, options, client, events, t0, started, ski
 def _run_on_dask(client, plan, pending, records, settings, options, assets_total, events, t0) -> None:
     _, distributed = _dask()
     run = uuid.uuid4().hex[:8]
-    shared = client.scatter(settings.to_json(), broadcast=True)
+    # one future for the settings, under a key of its own: scattering the dict itself would store each of its
+    # entries under its name ('steps', 'chunk', ...), the same keys every run, so that a previous run's futures,
+    # released, could delete a later run's data ("Could not find data: ['steps', ...]", its units lost)
+    shared = client.scatter([settings.to_json()], broadcast=True, hash=False)[0]
     # with at least as many assets as workers, an asset's units prefer one worker (assets dealt round them),
     # where its geometry stays loaded; the preference is loose, so an idle worker steals units from a busy one
     # and a dead one's go elsewhere. Fewer assets than workers: their views spread freely over the farm.

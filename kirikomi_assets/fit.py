@@ -129,7 +129,8 @@ def split_hair_by_skin_weights(character: Character, threshold: float = 0.5) -> 
         per_part = {k: (edge, np.zeros_like(edge)) for k, (_, edge) in per_part.items()}
     colours = {k: _triangle_colours(character, character.parts[k]) for k in per_part}
     seed_list = [colours[k][core] for k, (core, _) in per_part.items() if colours[k] is not None and core.any()]
-    seeds = np.unique(np.round(np.concatenate(seed_list), 3), axis=0) if seed_list else None
+    # the distinct rows; asked with their indices, np.unique skips the check whose first use imports numpy.ma
+    seeds = np.unique(np.round(np.concatenate(seed_list), 3), axis=0, return_index=True)[0] if seed_list else None
     under_head = _joints_following_head(character)
 
     out, new_parts = [], []

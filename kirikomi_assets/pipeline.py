@@ -447,7 +447,8 @@ def split_hair_subsets(character: Character, setup: HighlightSetup) -> dict[str,
             k += 1
             path = f"{base}_{k}"
         part.usd_path = hair.usd_path = path
-        out[path] = (part.usd_mesh_path, np.unique(part.polygons))
+        # the distinct polygons; asked with their indices, np.unique skips the check that imports numpy.ma
+        out[path] = (part.usd_mesh_path, np.unique(part.polygons, return_index=True)[0])
     return out
 
 

@@ -975,7 +975,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.command_parsers[argv[0]].given = tuple(argv[1:])
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # named by the (sub-)command that refused them, whose --help lists what it takes
-        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+        sub = getattr(args, "parser", parser)
+        command = getattr(args, "command", None)
+        before = argv[:argv.index(command)] if command in argv else []
+        early = [w for w in unknown if w in before]
+        if early and sub is not parser and not sub.unknown_options(early):  # 'kirikomi -q process': its own option
+            sub.error(f"{' '.join(early)} goes after the command: kirikomi {command} {' '.join(early)} ...")
+        sub.error(f"unrecognized arguments: {' '.join(unknown)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -214,6 +214,7 @@ def test_fit_json_into_a_closed_pipe_ends_quietly():
     (["validate", "a.glb", "--jbos", "2"], "unrecognized arguments: --jbos 2; --jbos: did you mean --jobs?"),
     (["bench", "render", "--sizs", "5"], "--sizs: did you mean --sizes?"),
     (["process", "-o", "x", "--views", "front", "--bogus"], "unrecognized arguments: --bogus (see"),
+    (["-q", "process", "-o", "x"], "kirikomi process: error: -q goes after the command: kirikomi process -q ..."),
     (["process", "-o", "x", "--sphere", "-0.5,1,0,1"], "expected one argument (a value starting with '-' is "
                                                        "written --sphere=-0.5,1,0,1)"),
 ])

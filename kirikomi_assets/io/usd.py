@@ -487,17 +487,19 @@ class _SkelInfo:
     """
 
     def __init__(self, stage, code):
-        from pxr import Usd, UsdGeom, UsdSkel
-
         from ..character import Joint
 
         self.code = code
         self.joints: list[Joint] = []
         self.targets: dict[str, tuple] = {}
+        # asked by schema name, so that a stage without a skeleton does not import pxr.UsdSkel (~4 ms)
+        roots = [prim for prim in stage.Traverse() if prim.IsA("SkelRoot")]
+        if not roots:
+            return
+        from pxr import Usd, UsdGeom, UsdSkel
+
         cache = UsdSkel.Cache()
-        for prim in stage.Traverse():
-            if not prim.IsA(UsdSkel.Root):
-                continue
+        for prim in roots:
             root = UsdSkel.Root(prim)
             cache.Populate(root, Usd.PrimDefaultPredicate)
             for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):

@@ -650,6 +650,15 @@ class _Parser(argparse.ArgumentParser):
             at = next((k for k, w in enumerate(given) if w in options), -1)
             if 0 <= at < len(given) - 1 and given[at + 1].startswith("-"):  # a value starting with '-': -0.5,1,0,1
                 message += f" (a value starting with '-' is written {options[-1]}={given[at + 1]})"
+        if ": invalid choice: '" in message and "(choose from " in message:  # a misspelled command or value
+            import difflib
+            import re
+
+            given = message.split(": invalid choice: '", 1)[1].split("'", 1)[0]
+            choices = re.findall(r"'([^']*)'", message.split("(choose from ", 1)[1])
+            near = difflib.get_close_matches(given, choices, n=1, cutoff=0.6)
+            if near:
+                message += f"; did you mean '{near[0]}'?"
         if message.startswith("unrecognized arguments:"):
             import difflib
 

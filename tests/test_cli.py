@@ -215,6 +215,9 @@ def test_fit_json_into_a_closed_pipe_ends_quietly():
     (["bench", "render", "--sizs", "5"], "--sizs: did you mean --sizes?"),
     (["process", "-o", "x", "--views", "front", "--bogus"], "unrecognized arguments: --bogus (see"),
     (["-q", "process", "-o", "x"], "kirikomi process: error: -q goes after the command: kirikomi process -q ..."),
+    (["procss", "-o", "x"], "invalid choice: 'procss' (choose from 'process', "),
+    (["procss", "-o", "x"], "; did you mean 'process'?"),
+    (["process", "-o", "x", "--band-edge", "hrad"], "; did you mean 'hard'?"),
     (["process", "-o", "x", "--sphere", "-0.5,1,0,1"], "expected one argument (a value starting with '-' is "
                                                        "written --sphere=-0.5,1,0,1)"),
 ])

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ParameterError
-from .geometry import used_vertex_indices
+from .geometry import distinct_indices
 
 
 @dataclass
@@ -133,7 +133,7 @@ class MeshPart:
         """Rest vertices referenced by faces, shape (U, 3): a shared vertex buffer must not inflate bounds."""
         if len(self.faces) == 0:
             return self.vertices[:0]
-        return self.rest[used_vertex_indices(self.faces, len(self.rest))]
+        return self.rest[distinct_indices(self.faces, len(self.rest))]
 
     def triangle_ids(self) -> np.ndarray:
         """``source_faces`` or 0..F-1, shape (F,), int64."""

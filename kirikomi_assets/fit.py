@@ -28,7 +28,7 @@ import numpy as np
 from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
-from .geometry import median, sample_nearest, used_vertex_indices
+from .geometry import distinct_indices, median, sample_nearest
 from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
 from .setup import HeadFrame, Sphere
 
@@ -293,7 +293,7 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
     hair_joint[list(hair_joints(character))] = True
     out = []
     for part in hair_parts:
-        used = used_vertex_indices(part.faces, len(part.rest))
+        used = distinct_indices(part.faces, len(part.rest))
         pts = part.rest[used]
         rel = pts - skull.center
         near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
@@ -393,7 +393,7 @@ def welded_components(part: MeshPart, faces: np.ndarray | None = None) -> np.nda
     faces = part.faces if faces is None else faces
     if len(faces) == 0:
         return np.zeros(0, dtype=np.int64)
-    used = used_vertex_indices(faces, len(part.rest))
+    used = distinct_indices(faces, len(part.rest))
     pts = part.rest[used]
     scale = float(np.ptp(pts, axis=0).max()) or 1.0
     grid = np.round((pts - pts.min(axis=0)) / (scale * 1e-6)).astype(np.int64)  # each axis in 0..1e6
@@ -455,8 +455,7 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
     faces = part.faces if faces is None else faces
     tri = part.rest[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    spread = np.linspace(0, len(faces) - 1, min(SAMPLES, len(faces))).astype(np.int64)  # ascending
-    pick = spread[np.concatenate(([True], spread[1:] != spread[:-1]))] if len(spread) else spread  # np.unique's
+    pick = distinct_indices(np.linspace(0, len(faces) - 1, min(SAMPLES, len(faces))).astype(np.int64))
     # each sample stands for the triangles between it and the next
     bounds = np.append(pick, len(faces))
     weight = np.array([area[a:b].sum() for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
@@ -587,7 +586,7 @@ def scalp_strands(character: Character, hair: MeshPart, rest: MeshPart, sphere: 
         faces = rest.faces[sel]
         if _area(rest, faces) > STRAND_AREA * total:
             continue
-        rel = (rest.rest[used_vertex_indices(faces, len(rest.rest))] - sphere.center) / sphere.radius
+        rel = (rest.rest[distinct_indices(faces, len(rest.rest))] - sphere.center) / sphere.radius
         if float((rel @ frame.up).max()) < STRAND_TOP or float(np.linalg.norm(rel, axis=1).min()) > 2.0:
             continue
         points, weight = _samples(rest, faces)

@@ -8,18 +8,19 @@ from __future__ import annotations
 import numpy as np
 
 
-def used_vertex_indices(faces: np.ndarray, vertex_count: int | None = None) -> np.ndarray:
-    """The vertices ``faces`` (F, 3) reference, sorted, shape (U,), int64: ``np.unique(faces)`` for valid faces.
+def distinct_indices(values: np.ndarray, size: int | None = None) -> np.ndarray:
+    """The distinct values of ``values`` (any shape, non-negative integers below ``size``; default: their
+    maximum + 1), sorted, shape (U,), int64: ``np.unique(values)`` for such, e.g. the vertices faces (F, 3) use.
 
-    A scatter into a flag per vertex instead of a sort: ~10x faster at 100k triangles, and no first use of
+    A scatter into a flag per value instead of a sort: ~10x faster at 100k triangles, and no first use of
     ``np.unique`` (which imports ``numpy.ma``, ~10 ms of a short command's start-up).
     """
-    flat = np.asarray(faces).reshape(-1)
+    flat = np.asarray(values).reshape(-1)
     if len(flat) == 0:
         return np.zeros(0, dtype=np.int64)
-    used = np.zeros(int(flat.max()) + 1 if vertex_count is None else vertex_count, dtype=bool)
-    used[flat] = True
-    return np.flatnonzero(used)
+    seen = np.zeros(int(flat.max()) + 1 if size is None else size, dtype=bool)
+    seen[flat] = True
+    return np.flatnonzero(seen)
 
 
 def median(values: np.ndarray, axis: int | None = None) -> np.ndarray | float:

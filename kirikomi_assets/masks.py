@@ -21,7 +21,7 @@ from PIL import Image, ImageDraw
 
 from .character import MeshPart
 from .errors import DependencyError, ParameterError
-from .geometry import used_vertex_indices
+from .geometry import distinct_indices
 from .naming import prim_name, unique_file_stems
 
 #: fraction of the hair's UV area that may be covered twice before we unwrap anew
@@ -91,7 +91,7 @@ def _uv_shape_problem(part: MeshPart, uvs: np.ndarray | None) -> str:
     """The checks of :func:`uv_problem` that need no rasterisation."""
     if uvs is None:
         return "the mesh has no UVs"
-    used = uvs[used_vertex_indices(part.faces, len(uvs))] if len(part.faces) else uvs
+    used = uvs[distinct_indices(part.faces, len(uvs))] if len(part.faces) else uvs
     if not np.all(np.isfinite(used)):
         return "the UVs contain NaN or infinite values"
     spread = used - used.mean(axis=0)

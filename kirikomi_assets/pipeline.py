@@ -22,6 +22,7 @@ from .character import Character
 from .demo import DemoOptions, generate_demo
 from .errors import InputError
 from .fit import FitResult, detect_and_fit
+from .geometry import distinct_indices
 from .highlight import HighlightParams
 from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
 from .parameters import AUTO
@@ -447,8 +448,7 @@ def split_hair_subsets(character: Character, setup: HighlightSetup) -> dict[str,
             k += 1
             path = f"{base}_{k}"
         part.usd_path = hair.usd_path = path
-        # the distinct polygons; asked with their indices, np.unique skips the check that imports numpy.ma
-        out[path] = (part.usd_mesh_path, np.unique(part.polygons, return_index=True)[0])
+        out[path] = (part.usd_mesh_path, distinct_indices(part.polygons))
     return out
 
 

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import KirikomiError
+from .geometry import distinct_indices
 from .highlight import band_inside
 from .validation_api import SEVERITIES, Finding, SweepContext, ViewMeasure
 
@@ -78,13 +79,6 @@ def _edge_roughness(band: np.ndarray) -> float | None:
         return None
     r = np.concatenate(residuals)
     return float(np.sqrt(np.mean(r**2)))
-
-
-def _distinct(indices: np.ndarray, size: int) -> int:
-    """How many different values ``indices`` (n,) in [0, size) holds: one flag each (not a sort)."""
-    seen = np.zeros(size, dtype=bool)
-    seen[indices] = True
-    return int(np.count_nonzero(seen))
 
 
 def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: float, pitch: float,
@@ -148,14 +142,14 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
         ys, xs = np.divmod(idx, fb.width)
         sample_band = band[ys // s, xs // s]
         off = sample_band & (not_hair_faces[px["face"]] | ~px["hair"])
-        off_hair = _distinct((ys // s * w + xs // s)[off], h * w)
+        off_hair = len(distinct_indices((ys // s * w + xs // s)[off], h * w))
         off_parts = sorted({names[k] for k in np.flatnonzero(np.bincount(px["part"][off], minlength=len(names)))})
         from .render.effects import sample_hair_textures
 
         hair_idx, mask_value = sample_hair_textures(fb, fb.scene.masks, fill=1.0)
         hy, hx = np.divmod(hair_idx, fb.width)
         black = mask_value <= 0
-        on_black = _distinct((hy // s * w + hx // s)[black & band[hy // s, hx // s]], h * w)
+        on_black = len(distinct_indices((hy // s * w + hx // s)[black & band[hy // s, hx // s]], h * w))
     # the band's place on the sphere, hair or not, and what covers it where it does not show
     cover = pixel_cover(fb, setup, names)
     place = band_inside(cover["normal"], setup.frame.up, cover["terms"], setup.params) & cover["hit"]

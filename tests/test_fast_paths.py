@@ -16,7 +16,7 @@ from PIL import Image, ImageDraw, ImageFilter
 
 from kirikomi_assets.bake import bake_view, band_alpha_at_points, band_coverage_at_points, texel_surface
 from kirikomi_assets.errors import ParameterError
-from kirikomi_assets.geometry import median, used_vertex_indices
+from kirikomi_assets.geometry import distinct_indices, median
 from kirikomi_assets.masks import dilate, rasterize_uv_triangles
 from kirikomi_assets.render.buffers import FrameBuffers
 from kirikomi_assets.render.camera import named_camera, orbit_camera
@@ -270,11 +270,11 @@ def test_compiled_kernel_on_a_real_textured_character():
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40), st.integers(0, 40)), max_size=30),
        st.integers(41, 60))
-def test_used_vertex_indices_are_numpy_s_unique(faces, vertex_count):
+def test_distinct_indices_are_numpy_s_unique(faces, vertex_count):
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     expected = np.unique(faces)
-    assert np.array_equal(used_vertex_indices(faces, vertex_count), expected)
-    assert np.array_equal(used_vertex_indices(faces), expected)
+    assert np.array_equal(distinct_indices(faces, vertex_count), expected)
+    assert np.array_equal(distinct_indices(faces), expected)
 
 
 @settings(max_examples=80, deadline=None)

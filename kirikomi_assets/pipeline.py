@@ -487,13 +487,10 @@ class ViewSpec:
 
     def __post_init__(self) -> None:
         """Unknown view names and malformed sweeps are refused here, before any asset is read."""
-        from .errors import ParameterError
-        from .render.camera import EXTRA_VIEWS, THESIS_VIEWS, parse_sweep
+        from .render.camera import parse_sweep, view_angles
 
-        known = {**THESIS_VIEWS, **EXTRA_VIEWS}
         for name in self.names:
-            if name not in known:
-                raise ParameterError(f"unknown view '{name}'; known: {', '.join(known)}")
+            view_angles(name)
         parse_sweep(self.sweep)
 
     def resolve(self, setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:

@@ -131,11 +131,17 @@ def orbit_camera(frame: HeadFrame, sphere: Sphere, yaw: float, pitch: float, *, 
                   name=name or f"yaw{yaw:+.0f}_pitch{pitch:+.0f}")
 
 
-def named_camera(view: str, frame: HeadFrame, sphere: Sphere, fov_y: float = 30.0) -> Camera:
+def view_angles(view: str) -> tuple[float, float]:
+    """(yaw, pitch) in degrees of a named view (:data:`THESIS_VIEWS`, :data:`EXTRA_VIEWS`); an unknown name is
+    refused, listing the known ones."""
     table = {**THESIS_VIEWS, **EXTRA_VIEWS}
     if view not in table:
         raise ParameterError(f"unknown view '{view}'; known: {', '.join(table)}")
-    yaw, pitch = table[view]
+    return table[view]
+
+
+def named_camera(view: str, frame: HeadFrame, sphere: Sphere, fov_y: float = 30.0) -> Camera:
+    yaw, pitch = view_angles(view)
     return orbit_camera(frame, sphere, yaw, pitch, fov_y=fov_y, name=view)
 
 

@@ -9,6 +9,7 @@ options into the typed options objects those take, and their results into lines.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -30,6 +31,15 @@ class _Progress:
     def __call__(self, message: str, step: int, total: int) -> None:
         if not self.quiet:
             print(f"[{time.perf_counter() - self.start:6.2f}s] {message}", file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def _named_by(option: str):
+    """Re-raise a refusal inside the block with ``option`` (what gave the value) in front of its message."""
+    try:
+        yield
+    except KirikomiError as exc:
+        raise type(exc)(f"{option}: {exc}") from exc
 
 
 def _split_items(values: list[str] | None) -> list[str]:
@@ -166,11 +176,11 @@ def _view_spec(args):
 
     names = tuple(v.strip() for v in args.views.split(",") if v.strip()) if args.views else ()
     sweep = tuple(_split_items(args.sweep))
-    for option, spec in (("--views", {"names": names}), ("--sweep", {"sweep": sweep})):
-        try:  # checked now, before the asset is read, and named by the option that gave it
-            ViewSpec(**spec)
-        except KirikomiError as exc:
-            raise type(exc)(f"{option}: {exc}") from exc
+    # ViewSpec refuses bad names and sweeps now, before the asset is read; each is named by its option
+    with _named_by("--views"):
+        ViewSpec(names=names)
+    with _named_by("--sweep"):
+        ViewSpec(sweep=sweep)
     return ViewSpec(names=names, sweep=sweep, cameras=tuple(tuple(c.split()) for c in args.camera))
 
 
@@ -383,10 +393,8 @@ def _validation_choices(config_file: str | None, rules_text: str | None, sweep: 
         if r not in known:
             raise KirikomiError(f"unknown rule '{r}'; see kirikomi validate --list-rules")
     chosen = tuple(_split_items(sweep)) or tuple((config or {}).get("sweep", DEFAULT_SWEEP))
-    try:  # checked now, before any asset is read
+    with _named_by("--sweep" if sweep else f"{config_file}: sweep"):  # checked now, before any asset is read
         parse_sweep(chosen)
-    except KirikomiError as exc:
-        raise type(exc)(f"{'--sweep' if sweep else f'{config_file}: sweep'}: {exc}") from exc
     return config, rules, chosen
 
 
@@ -626,24 +634,35 @@ class _Parser(argparse.ArgumentParser):
 
     given: tuple[str, ...] = ()
 
+    def _long_options(self) -> list[str]:
+        return [s for action in self._actions for s in action.option_strings if s.startswith("--")]
+
     def unknown_options(self, args) -> list[str]:
         """The option-like words of ``args`` this parser takes no option for (abbreviations of one count as it)."""
-        known = [s for action in self._actions for s in action.option_strings]
+        known, long_known = [s for action in self._actions for s in action.option_strings], self._long_options()
         out = []
         for word in args:
             name = word.split("=", 1)[0]
             if not word.startswith("-") or word == "-" or word == "--" or word[1:2].isdigit() or word[1:2] == ".":
                 continue  # a value, a negative number or the end of the options
             if name.startswith("--"):
-                if not any(s.startswith(name) for s in known if s.startswith("--")):
+                if not any(s.startswith(name) for s in long_known):
                     out.append(name)
             elif name[:2] not in known:
                 out.append(name)
         return out
 
     def error(self, message: str):
-        if message.startswith("the following arguments are required") and self.unknown_options(self.given):
-            message = f"unrecognized arguments: {' '.join(self.unknown_options(self.given))}"
+        import difflib
+
+        def nearest(word: str, choices: list[str]) -> str | None:
+            near = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
+            return near[0] if near else None
+
+        if message.startswith("the following arguments are required"):
+            wrong = self.unknown_options(self.given)
+            if wrong:  # what stands in for the missing option is a misspelling of it
+                message = f"unrecognized arguments: {' '.join(wrong)}"
         if message.endswith(": expected one argument") and message.startswith("argument "):
             options = message[len("argument "):-len(": expected one argument")].split("/")
             given = list(self.given)
@@ -651,21 +670,16 @@ class _Parser(argparse.ArgumentParser):
             if 0 <= at < len(given) - 1 and given[at + 1].startswith("-"):  # a value starting with '-': -0.5,1,0,1
                 message += f" (a value starting with '-' is written {options[-1]}={given[at + 1]})"
         if ": invalid choice: '" in message and "(choose from " in message:  # a misspelled command or value
-            import difflib
             import re
 
-            given = message.split(": invalid choice: '", 1)[1].split("'", 1)[0]
-            choices = re.findall(r"'([^']*)'", message.split("(choose from ", 1)[1])
-            near = difflib.get_close_matches(given, choices, n=1, cutoff=0.6)
+            word = message.split(": invalid choice: '", 1)[1].split("'", 1)[0]
+            near = nearest(word, re.findall(r"'([^']*)'", message.split("(choose from ", 1)[1]))
             if near:
-                message += f"; did you mean '{near[0]}'?"
+                message += f"; did you mean '{near}'?"
         if message.startswith("unrecognized arguments:"):
-            import difflib
-
-            known = [s for action in self._actions for s in action.option_strings if s.startswith("--")]
-            words = message.split(":", 1)[1].split()
-            hints = [f"{w}: did you mean {near[0]}?" for w in words if w.startswith("--")
-                     for near in [difflib.get_close_matches(w.split("=", 1)[0], known, n=1, cutoff=0.6)] if near]
+            words = [w for w in message.split(":", 1)[1].split() if w.startswith("--")]
+            hints = [f"{w}: did you mean {near}?" for w in words
+                     if (near := nearest(w.split("=", 1)[0], self._long_options()))]
             if hints:
                 message += "; " + "; ".join(hints)
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -204,8 +204,4 @@ def register_when_imported() -> None:
     """Register the validators now if ``pxr.UsdValidation`` is imported, else the moment it is (idempotent)."""
     from .import_hooks import call_on_import
 
-    call_on_import("pxr.UsdValidation", _register_validators_quietly)
-
-
-def _register_validators_quietly() -> None:
-    register_validators()
+    call_on_import("pxr.UsdValidation", register_validators)

@@ -118,10 +118,10 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
             # the highlight pass met the sphere at these very pixels (the band lies on visible hair, inside that
             # pass's rectangle), from the same eye along the same rays: its hits are the ones to measure
             hit, normal = sphere["hit"][by - y0, bx - x0], sphere["normal"][:, by - y0, bx - x0]
-        else:
-            tiny = fb if fb.width == w else type(fb)(fb.scene, setup, cam, w, h)
-            rays = (tiny.get("rays") if tiny is fb else PASSES["rays"](tiny)).reshape(h, w, 3)[band]
-            hit, normal = intersect_sphere(cam.eye - setup.sphere.center, rays, setup.sphere.radius)
+        else:  # the render's rays where it has one per pixel, else the pixel centres' of a grid of the image's size
+            rays = fb.get("rays") if fb.width == w else PASSES["rays"](type(fb)(fb.scene, setup, cam, w, h))
+            hit, normal = intersect_sphere(cam.eye - setup.sphere.center, rays.reshape(h, w, 3)[band],
+                                           setup.sphere.radius)
         if hit.any():
             position = float((setup.frame.up @ normal[:, hit]).mean())
         if len(cols) >= 8:

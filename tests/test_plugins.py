@@ -20,6 +20,8 @@ from kirikomi_assets.render.scene import RenderScene
 from kirikomi_assets.validate import expand_paths
 from kirikomi_assets.validation_api import Rule
 
+from .conftest import FIXTURES, ROOT
+
 
 class KcharLoader:
     """A studio's own format: a text file naming the demo seed."""
@@ -111,7 +113,7 @@ def test_effects_are_composed_by_what_they_provide_not_their_names(demo_setup):
 def test_builtin_table_is_the_entry_points_pyproject_declares():
     """plugins.BUILTIN (what loads without a metadata scan) and pyproject.toml's entry points are one list."""
     tomllib = pytest.importorskip("tomllib")
-    declared = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["entry-points"]
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["entry-points"]
     assert {kind: declared[group] for kind, group in plugins.GROUPS.items()} == plugins.BUILTIN
 
 
@@ -122,7 +124,7 @@ def test_loading_builtins_by_name_scans_no_package_metadata():
 
     code = ("from kirikomi_assets import plugins; from kirikomi_assets.io import identify; "
             "plugins.load('effects', 'highlight'); plugins.load('detectors', 'names'); "
-            f"assert identify({str(Path(__file__).parents[1] / 'fixtures' / 'demo_small.glb')!r}) == 'gltf'; "
+            f"assert identify({str(FIXTURES / 'demo_small.glb')!r}) == 'gltf'; "
             "print(plugins._entry_points.cache_info().currsize)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "0"  # no group of installed packages' entry points was read
@@ -139,12 +141,15 @@ class AlwaysNotes(Rule):
         return [self.finding("checked by a registered rule")]
 
 
+def _two_clean_layers() -> list[str]:
+    return sorted(str(p) for p in (FIXTURES / "validation" / "clean").glob("*.usda"))[:2]
+
+
 def test_registered_plugins_reach_validate_worker_processes():
     """validate --jobs runs assets in new (spawned) processes: what register() added here goes with them."""
     from kirikomi_assets.validate import ValidateOptions, validate_paths
 
-    clean = Path(__file__).parents[1] / "fixtures" / "validation" / "clean"
-    files = sorted(str(p) for p in clean.glob("*.usda"))[:2]
+    files = _two_clean_layers()
     plugins.register("rules", "always-notes", AlwaysNotes)
     try:
         results = validate_paths(files, ValidateOptions(rules=("always-notes",), size=32, keep_images=False), jobs=2)
@@ -159,8 +164,7 @@ def test_a_registered_plugin_that_cannot_go_to_workers_is_refused_before_any_run
     from kirikomi_assets.validate import ValidateOptions, validate_paths
 
     local = type("LocalRule", (AlwaysNotes,), {"id": "local-rule"})  # a class pickle cannot find by name
-    clean = Path(__file__).parents[1] / "fixtures" / "validation" / "clean"
-    files = sorted(str(p) for p in clean.glob("*.usda"))[:2]
+    files = _two_clean_layers()
     plugins.register("rules", "local-rule", local)
     try:
         with pytest.raises(ParameterError, match="cannot be sent"):

@@ -17,6 +17,9 @@ the head's vertices are taken in the head frame (G, A, B); strays farther than
 ``STRAY_FACTOR`` x the median distance from the median point are dropped; the radius is the larger
 horizontal half-extent (along B and G), which a neck or long hair below the head cannot change; the
 centre is horizontally mid-box and one radius below the top of the head along A.
+
+Frame: the format's convention (glTF +Z front, VRM 0.x -Z, USD's up axis) unless the geometry clearly says
+otherwise (:mod:`.orientation`: the body below the head, the face where no hair covers the head).
 """
 
 from __future__ import annotations
@@ -33,6 +36,10 @@ from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_wor
 from .setup import HeadFrame, Sphere
 
 STRAY_FACTOR = 3.0
+#: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
+#: centre is something else (a skirt's fringe, a spare wig on a stand)
+HAIR_REACH = 3.0
+
 
 @dataclass
 class Candidate:
@@ -63,13 +70,14 @@ class NameDetector:
             if hair and blocked:
                 out.append(Candidate(part.name, "other", False,
                                      f"{label}: has hair word '{sorted(hair)[0]}' but also '{sorted(blocked)[0]}' "
-                                     "(facial hair or a head covering), not hair"))
+                                     "(facial hair, a head covering, something worn in the hair or clothing), "
+                                     "not hair"))
             elif hair:
                 out.append(Candidate(part.name, "hair", True, f"{label}: whole word '{sorted(hair)[0]}'"))
             elif words & HEAD_WORDS:
-                out.append(Candidate(part.name, "head", True, f"{label}: whole word 'head'"))
+                out.append(Candidate(part.name, "head", True, f"{label}: whole word '{sorted(words & HEAD_WORDS)[0]}'"))
             elif words & FACE_WORDS:
-                out.append(Candidate(part.name, "face", True, f"{label}: whole word 'face'"))
+                out.append(Candidate(part.name, "face", True, f"{label}: whole word '{sorted(words & FACE_WORDS)[0]}'"))
             else:
                 out.append(Candidate(part.name, "other", False, f"{label}: no head or hair word"))
         return out
@@ -223,6 +231,8 @@ class FitResult:
         band_color: how the band colour was chosen (set by ``pipeline.build_setup``; see ``band_color``).
         placement: where the band shows in the front view and a proposed offset and limits when it hides
             (set by ``pipeline.build_setup``; see ``placement``).
+        frame_note: "" when the head frame is the file's convention; else what the geometry changed and why
+            (:mod:`~kirikomi_assets.orientation`: a body that is not below the head, a face on the other side).
     """
 
     head_parts: list[str]
@@ -235,6 +245,7 @@ class FitResult:
     occluders: list[dict] = field(default_factory=list)
     band_color: dict = field(default_factory=dict)
     placement: dict = field(default_factory=dict)
+    frame_note: str = ""
 
     def to_dict(self) -> dict:
         out = {
@@ -247,6 +258,8 @@ class FitResult:
             "occluders": self.occluders,
             "candidates": [c.__dict__ for c in self.candidates],
         }
+        if self.frame_note:
+            out["frame_from_geometry"] = self.frame_note
         if self.placement:
             out["placement"] = self.placement
         return out
@@ -723,6 +736,18 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     else:
         # no head mesh: the hair above the head joint (or above the hair's median) outlines the skull
         sphere, dropped, method = _fit_to_hair(character, hair_parts, frame)
+    # the convention's frame, unless the body below the head and the open face say otherwise
+    checked, frame_note = frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts})
+    if frame_note:
+        frame = checked
+        if head_parts:
+            sphere, dropped = fit_sphere_to_head(head_points, frame)
+        else:
+            sphere, dropped, _ = _fit_to_hair(character, hair_parts, frame)
+        if np.allclose(character.world_up, character.head_hint.up):
+            character.world_up = frame.up.copy()
+        character.head_hint.up, character.head_hint.forward = frame.up.copy(), frame.forward.copy()
+        method += f"; head frame from the geometry, not the file's convention ({frame_note})"
     if dropped:
         method += f"; ignored {dropped} stray vertices"
     skull = sphere
@@ -733,6 +758,16 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 
     if not hair:  # geometry checks what the names (and skin weights) proposed
         changed = False
+        if head_parts:  # hair grows on this head: a hair-named part far from it is a fringe on clothes, a wig
+            for part in list(hair_parts):
+                gap = float(np.min(np.linalg.norm(part.used_vertices - sphere.center, axis=1))) / sphere.radius
+                if gap > HAIR_REACH:
+                    c = next(c for c in candidates if c.part == part.name)
+                    c.role, c.taken = "other", False
+                    c.reason = (f"{c.reason}; but its geometry says it lies {gap:.1f} head radii from the head at "
+                                f"its nearest (hair reaches within {HAIR_REACH:g}): not hair on this head")
+                    hair_parts = [p for p in hair_parts if p is not part]
+                    changed = True
         for name, (drop, why) in facial_pieces(hair_parts, sphere, frame).items():
             part = by_name[name]
             c = next(c for c in candidates if c.part == name)
@@ -769,7 +804,33 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
             method = f"{fitted_to_head}; {how}"
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],
                      sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped,
-                     occluders=occluders)
+                     occluders=occluders, frame_note=frame_note)
+
+
+def surface_points(part: MeshPart) -> np.ndarray:
+    """A part's used vertices and triangle centroids, shape (N, 3), float64, world space, rest pose: its
+    surface sampled well enough for coarse direction tests even where the mesh is low-poly."""
+    if len(part.faces) == 0:
+        return np.zeros((0, 3))
+    return np.concatenate([part.used_vertices, part.rest[part.faces].mean(axis=1)])
+
+
+def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Sphere,
+                           hair_names: set[str]) -> tuple[HeadFrame, str]:
+    """:func:`~kirikomi_assets.orientation.checked_frame` for ``character`` with the parts ``hair_names`` as
+    its hair: the head frame the geometry supports, and why it differs from ``frame`` ("" when it does not)."""
+    from .orientation import BODY_DISTANCE, checked_frame
+
+    hair = [surface_points(p) for p in character.parts if p.name in hair_names]
+    rest = [surface_points(p) for p in character.parts if p.name not in hair_names]
+    hair_pts = np.concatenate(hair) if hair else np.zeros((0, 3))
+    skin = np.concatenate(rest) if rest else np.zeros((0, 3))
+    finite = np.all(np.isfinite(skin), axis=1)
+    skin = skin[finite]
+    hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]
+    far = np.linalg.norm(skin - sphere.center, axis=1) > BODY_DISTANCE * sphere.radius
+    return checked_frame(frame, sphere.center, sphere.radius, hair_pts, skin, skin[far])
+
 
 
 def _near_head(part: MeshPart, hair_bounds: tuple[np.ndarray, np.ndarray]) -> bool:

@@ -7,14 +7,24 @@ from __future__ import annotations
 
 import re
 
-HAIR_WORDS = {"hair", "hairs", "kami", "髪", "bangs", "fringe", "ponytail", "twintail", "twintails", "ahoge",
-              "maegami", "ushirogami", "yokogami", "sidehair", "backhair", "fronthair"}
-#: words that make a hair-looking name something else (facial hair, head coverings)
+HAIR_WORDS = {"hair", "hairs", "hairstyle", "hairstyles", "haircut", "kami", "髪", "髮", "发", "bangs", "fringe",
+              "ponytail", "twintail", "twintails", "ahoge", "maegami", "ushirogami", "yokogami", "sidehair",
+              "backhair", "fronthair",
+              # the word in the languages studios and marketplaces name meshes in (kana words are whole runs)
+              "ヘア", "ヘアー", "かみ", "カミ", "かみのけ", "カミノケ", "헤어", "머리카락", "haar", "haare", "cheveux",
+              "cabello", "pelo", "capelli", "cabelo", "volosy", "włosy", "wlosy", "saç"}
+#: words that make a hair-looking name something else: facial hair, head coverings, what is worn in the hair
+#: (a "HairBand", a "髪飾り" ornament, a "Hair_Flower") and clothes with fringes ("Skirt_Fringe")
 NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashes", "eyelash", "eyelashes",
                   "beard", "mustache", "moustache", "hat", "cap", "helmet", "hood", "hoodie", "crown", "tiara",
-                  "clip", "pin", "hairpin", "hairclip", "ribbon", "bow", "scarf", "veil"}
-HEAD_WORDS = {"head", "atama", "頭"}
-FACE_WORDS = {"face", "kao", "顔"}
+                  "clip", "pin", "hairpin", "hairclip", "ribbon", "bow", "scarf", "veil",
+                  "band", "hairband", "headband", "tie", "hairtie", "scrunchie", "comb", "kanzashi", "flower",
+                  "flowers", "ornament", "ornaments", "accessory", "accessories", "acc", "jewel", "bead", "beads",
+                  "飾", "花", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
+                  "skirt", "dress", "shirt", "coat", "jacket", "sleeve", "sleeves", "cape", "cloak", "collar",
+                  "shawl", "服", "スカート"}
+HEAD_WORDS = {"head", "atama", "頭", "头", "kopf", "tete", "tête", "cabeza", "testa", "cabeca", "cabeça"}
+FACE_WORDS = {"face", "kao", "顔", "脸", "臉", "gesicht", "visage", "rosto", "얼굴"}
 
 
 def name_words(name: str) -> list[str]:
@@ -26,8 +36,9 @@ def name_words(name: str) -> list[str]:
     for p in parts:
         if not p:
             continue
-        # CJK characters are words of their own
-        words.extend(re.findall(r"[\u3040-\u30ff\u4e00-\u9fff]|[^\u3040-\u30ff\u4e00-\u9fff]+", p.lower()))
+        # a CJK ideograph is a word of its own (前髪: 前, 髪); a kana run is one word (ヘア, リボン)
+        words.extend(re.findall(r"[\u4e00-\u9fff]|[\u3040-\u309f]+|[\u30a0-\u30ff]+|[^\u3040-\u30ff\u4e00-\u9fff]+",
+                                p.lower()))
     return words
 
 

@@ -198,6 +198,9 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
     fit = detect_and_fit(character, head=fit_options.head, hair=list(fit_options.hair) or None,
                          exclude=list(fit_options.exclude), detector=fit_options.detector)
     apply_sphere_override(fit, fit_options.sphere)
+    if fit.frame_note:
+        _warn(f"{character.source}: the head frame is taken from the geometry, not the file's convention: "
+              f"{fit.frame_note}")
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
     auto_color, note = auto_band_color(character, hair)
     fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
@@ -538,7 +541,8 @@ def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSe
                   "uv_reason": h.uv_reason, "mask": h.mask_file,
                   "mask_coverage": float(np.mean(h.mask > 0))} for h in setup.hair],
         "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
-        "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist()},
+        "head_frame": {"up": setup.frame.up.tolist(), "forward": setup.frame.forward.tolist(),
+                       **({"from_geometry": fit.frame_note} if fit and fit.frame_note else {})},
         "parameters": setup.params.to_dict(),
         "band_color": (fit.band_color if fit else None) or {"auto": False, "color": list(setup.params.color)},
         "placement": fit.placement if fit else {},

@@ -205,8 +205,9 @@ def _skeleton_head_joint(character):
 class SetupSane(Rule):
     id = "setup-sane"
     description = ("the setup itself is sane: sphere inside the head and hair, on the head joint (the skull base "
-                   "lies below its centre), not far wider than the hair at the head, masks present and not empty, "
-                   "schema attributes present and in range")
+                   "lies below its centre), not far wider than the hair at the head, a head frame the geometry agrees "
+                   "with (the body below the head, the face at the front), masks present and not empty, schema "
+                   "attributes present and in range")
     thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
                   "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
@@ -245,6 +246,14 @@ class SetupSane(Rule):
                                         f"radii from the sphere's centre ({above:+.2f} along A); it sits at the "
                                         "skull base, about one radius below a sphere on the head", prim=prim,
                                         value=distance, threshold=t["max_joint_distance"]))
+        from .fit import frame_against_geometry
+
+        _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair})
+        if why:
+            out.append(self.finding(f"the head frame (up {np.round(s.frame.up, 3).tolist()}, front "
+                                    f"{np.round(s.frame.forward, 3).tolist()}) contradicts the geometry: {why}; every "
+                                    "view is then seen from the wrong side and the band evaluated in the wrong frame "
+                                    "(kirikomi process takes the frame from the geometry in such a case)", prim=prim))
         for h in s.hair:
             fraction = float(np.mean(h.mask > 0))
             if fraction < t["min_mask_fraction"]:

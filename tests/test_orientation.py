@@ -1,0 +1,171 @@
+"""The head frame from the geometry where a file breaks its format's convention (kirikomi_assets.orientation),
+hair words in more languages, accessories named after the hair, and what validate says of a wrong frame."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kirikomi_assets.demo import DemoOptions, generate_demo
+from kirikomi_assets.errors import DetectionError
+from kirikomi_assets.fit import detect_and_fit
+from kirikomi_assets.naming import HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
+from kirikomi_assets.orientation import body_down, face_direction
+
+from .conftest import ROOT
+
+
+def _rotated(character, rotation: np.ndarray):
+    """The character with every vertex and normal turned by ``rotation`` (3x3) about the origin: what an
+    exporter that skips its axis conversion writes. The convention's frame (the loader's hint) stays."""
+    for part in character.parts:
+        part.vertices = part.vertices @ rotation.T
+        if part.rest_vertices is not None:
+            part.rest_vertices = part.rest_vertices @ rotation.T
+        if part.normals is not None:
+            part.normals = part.normals @ rotation.T
+    return character
+
+
+TURN_Y_180 = np.diag([-1.0, 1.0, -1.0])  # faces -Z
+Z_UP = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # +Y -> +Z, +Z -> -Y: a Z-up scene without its root turn
+FACES_PLUS_X = np.array([[0, 0, 1.0], [0, 1.0, 0], [-1.0, 0, 0]])  # +Z -> +X
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10_000), short=st.booleans())
+def test_a_character_that_keeps_its_convention_keeps_its_frame(seed, short):
+    fit = detect_and_fit(generate_demo(DemoOptions(seed=seed, long_hair=not short)))
+    assert fit.frame_note == ""
+    assert np.allclose(fit.frame.up, [0, 1, 0]) and np.allclose(fit.frame.forward, [0, 0, 1])
+
+
+@pytest.mark.parametrize("rotation, up, forward, words", [
+    (TURN_Y_180, [0, 1, 0], [0, 0, -1], ["front +Z -> -Z", "face"]),
+    (FACES_PLUS_X, [0, 1, 0], [1, 0, 0], ["front +Z -> +X", "face"]),
+    (Z_UP, [0, 0, 1], [0, -1, 0], ["up +Y -> +Z", "body", "front -> -Y"]),
+])
+def test_a_character_against_its_convention_gets_the_frame_of_its_geometry(rotation, up, forward, words):
+    plain = detect_and_fit(generate_demo())
+    character = _rotated(generate_demo(), rotation)
+    fit = detect_and_fit(character)
+    assert np.allclose(fit.frame.up, up) and np.allclose(fit.frame.forward, forward), fit.frame_note
+    assert all(w in fit.frame_note for w in words), fit.frame_note
+    assert "head frame from the geometry" in fit.method
+    # the same sphere as the unturned character's, turned
+    assert np.allclose(fit.sphere.center, rotation @ plain.sphere.center, atol=1e-3 * plain.sphere.radius)
+    assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=1e-3)
+    assert np.allclose(character.world_up, up) and np.allclose(character.head_hint.forward, forward)
+
+
+def test_a_head_without_a_body_keeps_its_up():
+    character = generate_demo()
+    character.parts = [p for p in character.parts if any(w in p.name.lower() for w in ("head", "hair", "eye"))]
+    lying = _rotated(character, Z_UP)
+    fit = detect_and_fit(lying)
+    assert np.allclose(fit.frame.up, [0, 1, 0])  # nothing below the head to tell: the convention stands
+
+
+def _shell(n: int, rng, radius: float = 1.0) -> np.ndarray:
+    v = rng.normal(size=(n, 3))
+    return radius * v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_face_direction_points_where_the_hair_leaves_the_head_open():
+    rng = np.random.default_rng(3)
+    up = np.array([0.0, 1.0, 0.0])
+    skin = _shell(4000, rng)
+    hair = _shell(4000, rng, 1.1)
+    hair = hair[hair[:, 2] < 0.3]  # hair all round but the front (+Z)
+    direction, count = face_direction(np.zeros(3), 1.0, hair, skin, up)
+    assert count > 6 and direction[2] > 0.5 and abs(direction[0]) < 0.2 and abs(direction[1]) < 1e-9
+    # a hood (skin-like, not hair) all round: no side stands out
+    around, _ = face_direction(np.zeros(3), 1.0, np.zeros((0, 3)), skin, up)
+    assert np.linalg.norm(around) < 0.1
+    # no body, or one at the head: no verdict
+    assert body_down(np.zeros(3), 1.0, skin) is None
+    assert np.allclose(body_down(np.zeros(3), 1.0, skin - [0, 5.0, 0]), [0, -1, 0], atol=0.05)
+
+
+def test_validate_flags_a_stored_frame_that_the_geometry_contradicts(tmp_path):
+    from pxr import Gf, Sdf
+
+    from kirikomi_assets.fixtures import write_glb_with_textures
+
+    source = write_glb_with_textures(_rotated(generate_demo(), TURN_Y_180), tmp_path / "faces_back.glb")
+    out = tmp_path / "out"
+    run = [sys.executable, "-m", "kirikomi_assets.cli"]
+    done = subprocess.run([*run, "process", str(source), "-o", str(out), "-q"], capture_output=True, text=True,
+                          cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert "head frame is taken from the geometry" in done.stderr and "-Z" in done.stderr
+    frame = json.loads((out / "summary.json").read_text())["head_frame"]
+    assert frame["forward"] == [0.0, 0.0, -1.0] and "front +Z -> -Z" in frame["from_geometry"]
+    assert subprocess.run([*run, "validate", str(out / "kirikomi.usda")], capture_output=True,
+                          cwd=ROOT).returncode == 0
+    # the frame the convention gave (what an older kirikomi or another tool wrote): the gate catches it
+    layer = Sdf.Layer.FindOrOpen(str(out / "kirikomi.usda"))
+    attrs = [s for s in _specs(layer) if s.name == "kirikomi:head:forward"]
+    assert attrs
+    for spec in attrs:
+        spec.default = Gf.Vec3d(0, 0, 1)
+    layer.Save()
+    done = subprocess.run([*run, "validate", str(out / "kirikomi.usda")], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 1
+    assert "contradicts the geometry" in done.stdout and "front +Z -> -Z" in done.stdout
+
+
+def _specs(layer):
+    found = []
+
+    def visit(path):
+        spec = layer.GetObjectAtPath(path)
+        if hasattr(spec, "attributes"):
+            found.extend(spec.attributes)
+
+    layer.Traverse(layer.pseudoRoot.path, visit)
+    return found
+
+
+@pytest.mark.parametrize("name", ["hairstyle", "Haare", "ヘア", "頭髮", "头发", "前髪", "かみのけ", "Cheveux_01"])
+def test_hair_words_in_other_languages_are_hair(name):
+    words = set(name_words(name))
+    assert words & HAIR_WORDS and not words & NOT_HAIR_WORDS
+
+
+@pytest.mark.parametrize("name", ["髪飾り", "HairBand", "Hair_Flower", "Skirt_Fringe", "HairTie_L", "ヘアピン",
+                                  "hair_accessory", "Hair_Ornament"])
+def test_what_is_worn_in_the_hair_or_a_fringe_on_clothes_is_not_hair(name):
+    words = set(name_words(name))
+    assert words & NOT_HAIR_WORDS, name
+
+
+def test_a_head_word_beside_a_hair_word_is_hair():
+    assert set(name_words("頭髮")) & HEAD_WORDS  # 頭 is 'head' ...
+    character = generate_demo()
+    character.part("Hair").name = "頭髮"
+    fit = detect_and_fit(character)
+    assert fit.hair_parts == ["頭髮"]  # ... but the hair word decides
+
+
+def test_a_hair_named_part_far_from_the_head_is_not_hair():
+    from kirikomi_assets.character import MeshPart
+
+    character = generate_demo()
+    hair = character.part("Hair")
+    low = MeshPart(name="Fringe", path="/Fringe", vertices=hair.vertices - [0, 1.2, 0], faces=hair.faces.copy(),
+                   uvs=None if hair.uvs is None else hair.uvs.copy(), material=hair.material)
+    character.parts.append(low)
+    fit = detect_and_fit(character)
+    assert fit.hair_parts == ["Hair"]
+    reason = next(c.reason for c in fit.candidates if c.part == "Fringe")
+    assert "head radii from the head" in reason
+    character.parts = [p for p in character.parts if p.name != "Hair"]
+    with pytest.raises(DetectionError, match="Fringe"):
+        detect_and_fit(character)

@@ -54,27 +54,43 @@ def _moving_average(a: np.ndarray, k: int = 7) -> np.ndarray:
     return np.convolve(padded, np.ones(k) / k, mode="valid")
 
 
-def _edge_roughness(band: np.ndarray) -> float | None:
+def _edge_roughness(band: np.ndarray, hair: np.ndarray | None = None) -> float | None:
     """RMS of top/bottom edge rows from their moving average over contiguous column runs, pixels.
 
+    Args:
+        band: shape (H, W), bool: the band's pixels.
+        hair: shape (H, W), float in [0, 1]: the hair's coverage (``RenderResult.hair``), or None.
     Runs are separated where the hair has gaps (the face showing between bangs): a gap is not roughness,
-    but each run's edge must be a smooth curve. Bands under 100 pixels are too thin to judge.
+    but each run's edge must be a smooth curve. With ``hair``, an edge is the band's own only where hair goes
+    on beyond it; where the band stops at the hair's silhouette (a low-poly hairline, the fringe's tips) the
+    edge is the hair's outline, which the band cannot smooth, and those columns of that edge are left out.
+    Bands under 100 pixels are too thin to judge.
     """
     cols = np.flatnonzero(band.any(axis=0))
     if len(cols) < 12 or band.sum() < 100:
         return None
     residuals = []
+    height = band.shape[0]
+    rows = np.arange(height)[:, None]
     runs = np.split(cols, np.flatnonzero(np.diff(cols) > 1) + 1)
     for run in runs:
         if len(run) < 9:
             continue
         run = run[2:-2]  # the tapered tips are where the band ends, not its edge
         sub = band[:, run]
-        rows = np.arange(band.shape[0])[:, None]
-        top = np.where(sub, rows, band.shape[0]).min(axis=0).astype(float)
-        bottom = np.where(sub, rows, -1).max(axis=0).astype(float)
-        for edge in (top, bottom):
-            residuals.append(edge - _moving_average(edge))
+        top = np.where(sub, rows, height).min(axis=0)
+        bottom = np.where(sub, rows, -1).max(axis=0)
+        for edge, beyond in ((top, top - 1), (bottom, bottom + 1)):
+            if hair is None:
+                pieces = [edge]
+            else:  # the columns where hair lies just beyond this edge, in runs of their own
+                inside = (beyond >= 0) & (beyond < height)
+                inside[inside] = hair[beyond[inside], run[inside]] > 0.5
+                keep = np.flatnonzero(inside)
+                pieces = [edge[k] for k in np.split(keep, np.flatnonzero(np.diff(keep) > 1) + 1) if len(k) >= 9]
+            for piece in pieces:
+                piece = piece.astype(float)
+                residuals.append(piece - _moving_average(piece))
     if not residuals:
         return None
     r = np.concatenate(residuals)
@@ -156,7 +172,8 @@ def measure_view(result, setup, not_hair_faces: np.ndarray, name: str, yaw: floa
     cover_all = cover_of(cover, place)
     covered_by, covered_share = cover_all[:4], min(1.0, round(sum(c["share"] for c in cover_all), 4))
     return ViewMeasure(name=name, yaw=yaw, pitch=pitch, band_pixels=count, length=length, position=position,
-                       curvature=curvature, roughness=_edge_roughness(band), off_hair=off_hair, on_black=on_black,
+                       curvature=curvature, roughness=_edge_roughness(band, result.hair), off_hair=off_hair,
+                       on_black=on_black,
                        columns=int(len(cols)), band_place_pixels=int(place.sum()) // max(s * s, 1),
                        covered_by=covered_by, covered_share=covered_share, off_hair_parts=off_parts)
 

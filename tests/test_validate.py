@@ -307,3 +307,23 @@ def test_a_third_party_effect_keeps_the_sweep_shaded_and_images_look_up_without_
                        raw_attributes={}, is_layer=False)
     assert ctx.size_of("front") == (40, 40) and list(images._done) == ["front"]  # no size given: read off it
     assert dataclasses.replace(ctx, view_size=(40, 40)).size_of("side") == (40, 40) and "side" not in images._done
+
+
+def test_edge_roughness_leaves_out_where_the_band_stops_at_the_hair_outline():
+    """A low-poly hairline cuts the band with its own saw-tooth: that edge is the hair's, not the band's."""
+    from kirikomi_assets.validate import _edge_roughness
+
+    h, w = 80, 120
+    rng = np.random.default_rng(5)
+    cols = np.arange(w)
+    hairline = 50 + np.where((cols // 6) % 2 == 0, 0, 7) + rng.integers(0, 2, w)  # a stepped, ragged outline
+    rows = np.arange(h)[:, None]
+    hair = (rows < hairline[None, :]).astype(np.float32)
+    smooth_top = np.round(30 + 0.002 * (cols - w / 2) ** 2).astype(int)
+    # the band runs from a smooth top edge down to the hairline, where the hair ends
+    band = (rows >= smooth_top[None, :]) & (hair > 0.5)
+    assert _edge_roughness(band) > 1.2  # measured without the hair, the outline reads as a saw-tooth
+    assert _edge_roughness(band, hair) < 0.5
+    # a band with saw-toothed edges inside the hair is still rough
+    jagged = (rows >= smooth_top[None, :] + 6 * ((cols // 5) % 2)[None, :]) & (rows < 45)
+    assert _edge_roughness(jagged, np.ones((h, w), np.float32)) > 1.2

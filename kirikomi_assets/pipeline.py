@@ -20,7 +20,7 @@ from . import __version__
 from .band_color import auto_band_color
 from .character import Character
 from .demo import DemoOptions, generate_demo
-from .errors import InputError
+from .errors import InputError, ParameterError
 from .fit import FitResult, detect_and_fit
 from .geometry import distinct_indices
 from .highlight import HighlightParams
@@ -527,6 +527,16 @@ class ProcessOptions:
     exr: bool = False
     time: float | None = None
     layer_name: str = "kirikomi.usda"
+
+    def __post_init__(self) -> None:
+        from .naming import file_stem
+
+        # one plain file name inside OUT: a batch plan carries these options and may have been edited
+        name = self.layer_name
+        if not (isinstance(name, str) and file_stem(name) == name
+                and name.lower().endswith((".usda", ".usdc", ".usd"))):
+            raise ParameterError(f"process option 'layer_name' must be a plain file name ending in .usda, .usdc or "
+                                 f".usd (the layer is written inside the output folder), got {name!r}")
 
 
 def summary_dict(character: Character, fit: FitResult | None, setup: HighlightSetup, files: dict,

@@ -484,6 +484,36 @@ def test_a_plan_whose_units_name_folders_outside_out_is_refused(tmp_path, name, 
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # elsewhere/ included
 
 
+@pytest.mark.parametrize("edit, says", [
+    (lambda p: p["settings"]["process"].update(layer_name="../../../../escaped.usda"), "layer_name"),
+    (lambda p: p["settings"]["process"].update(layer_name=str(Path("/tmp") / "escaped.usda")), "layer_name"),
+    (lambda p: p["settings"]["process"]["mask"].update(cache_dir="CACHE"), "cache_dir"),
+    (lambda p: p.update(settings="x"), "settings must be a JSON object"),
+    (lambda p: p["settings"].update(process=[1]), "settings.process must be a JSON object"),
+    (lambda p: p["settings"]["process"].update(render="big"), "settings.process.render must be a JSON object"),
+])
+def test_a_plan_whose_settings_were_edited_to_write_elsewhere_is_refused(tmp_path, edit, says, capsys):
+    """The settings travel in the plan too: a layer name or a cache folder is a path, so a plan edited to name
+    one outside OUT must not write there (nor crash with a traceback on a wrong shape)."""
+    out, plan_file = tmp_path / "farm" / "out", tmp_path / "plan.json"
+    assert main(["batch", str(FIXTURES / "demo_collapsed_uv.glb"), "-o", str(out), "--plan", str(plan_file),
+                 "--views", "front", *CLI_SMALL]) == 0
+    plan = json.loads(plan_file.read_text())
+    edit(plan)
+    if isinstance(plan["settings"], dict) and isinstance(plan["settings"].get("process"), dict) and \
+            isinstance(plan["settings"]["process"].get("mask"), dict) and \
+            plan["settings"]["process"]["mask"].get("cache_dir") == "CACHE":
+        plan["settings"]["process"]["mask"]["cache_dir"] = str(tmp_path / "cache_elsewhere")
+    plan_file.write_text(json.dumps(plan))
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    prepare = next(t["id"] for t in plan["tasks"] if t["id"].endswith("/prepare"))
+    assert main(["batch-unit", str(plan_file), prepare]) == 2
+    err = capsys.readouterr().err
+    assert says in err and str(plan_file) in err and "Traceback" not in err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    assert not (Path("/tmp") / "escaped.usda").exists()
+
+
 def test_a_plan_command_with_an_unbalanced_quote_is_a_usage_error(tmp_path, capsys):
     assert main(["batch", str(FIXTURES / "demo_small.glb"), "-o", str(tmp_path / "o"), "--plan",
                  str(tmp_path / "p.json"), "--plan-command", "'"]) == 2

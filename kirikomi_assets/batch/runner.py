@@ -500,8 +500,10 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         plan = json.loads(Path(plan_path).read_text())
         tasks = {t["id"]: t for t in plan["tasks"]}
         settings = BatchSettings.from_json(plan["settings"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"{plan_path}: not a readable kirikomi batch plan ({exc})") from exc
+    except KirikomiError as exc:  # a setting refused by name
+        raise InputError(f"{plan_path}: {exc}") from exc
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InputError(f"{plan_path}: not a readable kirikomi batch plan ({type(exc).__name__}: {exc})") from exc
     if unit_id not in tasks:
         raise InputError(f"{plan_path}: no unit '{unit_id}' (units are listed under 'tasks')")
     out = Path(plan["out"])

@@ -53,6 +53,12 @@ def _tuples(value):
     return value
 
 
+def _object(value, where: str) -> dict:
+    if not isinstance(value, dict):
+        raise ParameterError(f"{where} must be a JSON object, got {type(value).__name__}")
+    return value
+
+
 def _build(cls, data: dict | None):
     data = data or {}
     names = {f.name for f in dataclasses.fields(cls)}
@@ -116,20 +122,27 @@ class BatchSettings:
 
     @classmethod
     def from_json(cls, data: dict) -> BatchSettings:
+        """The settings a plan (or a batch record) holds; what is not of its shape is refused by name: a plan
+        is a file on a farm's disk that someone may have edited."""
+        _object(data, "settings")
         values = {k: (v if isinstance(v, dict) else _tuples(v)) for k, v in data.items()
                   if k in ("steps", "overrides", "chunk")}
         if "process" in data:
-            process = dict(data["process"])
+            process = dict(_object(data["process"], "settings.process"))
             kinds = {"fit": FitOptions, "mask": MaskOptions, "render": RenderOptions, "views": ViewSpec}
             for name, kind in kinds.items():
                 if name in process:
-                    process[name] = _build(kind, process[name])
+                    process[name] = _build(kind, _object(process[name], f"settings.process.{name}"))
+            if isinstance(process.get("mask"), MaskOptions) and process["mask"].cache_dir is not None:
+                raise ParameterError("settings.process.mask.cache_dir: a batch's settings do not choose the unwrap "
+                                     "cache folder (it would be written outside OUT); set KIRIKOMI_CACHE on the "
+                                     "workers instead")
             if "params" in process:
                 process["params"] = HighlightParams.from_dict(process["params"])
             values["process"] = _build(ProcessOptions, process)
         for name, kind in (("validation", ValidationSettings), ("bake", BakeOptions)):
             if name in data:
-                values[name] = _build(kind, data[name])
+                values[name] = _build(kind, _object(data[name], f"settings.{name}"))
         return cls(**values)
 
     # ------------------------------------------------------------------ per asset

@@ -815,6 +815,50 @@ def test_corrupt_usd_layer_exits_2_for_every_command(tmp_path, command):
         assert report["assets"][0]["status"] == "error" and "broken.usda" in report["assets"][0]["error"]
 
 
+def _deep_usda(path: Path, levels: int, sublayer: str = "") -> Path:
+    """A text layer of ``levels`` nested prims (with braces in a string and a comment, which do not nest)."""
+    head = f'#usda 1.0\n(\n    subLayers = [@{sublayer}@]\n)\n' if sublayer else "#usda 1.0\n"
+    body = "".join(f'def Xform "x{i}" {{\n' for i in range(levels))
+    path.write_text(head + 'def Xform "s" { string note = "}}}}" # }}}}\n}\n' + body + "}\n" * levels)
+    return path
+
+
+@pytest.mark.parametrize("where", ["root", "sublayer", "usdz"])
+def test_usd_nested_too_deep_to_open_is_refused_not_crashed(tmp_path, where):
+    """~20,000 nested prims (a few hundred KB) crash USD's recursive readers with a segfault: such a layer is
+    refused by name before USD parses it (here 2,500 levels: over the limit, under the crash)."""
+    from kirikomi_assets.io.usd import MAX_NESTING, usda_nesting
+
+    deep = _deep_usda(tmp_path / "deep.usda", MAX_NESTING + 500)
+    assert usda_nesting(deep.read_bytes()) == MAX_NESTING + 500
+    asset = deep
+    if where == "sublayer":
+        asset = _deep_usda(tmp_path / "asset.usda", 3, sublayer="./deep.usda")
+    elif where == "usdz":
+        from pxr import UsdUtils
+
+        asset = tmp_path / "deep.usdz"
+        assert UsdUtils.CreateNewUsdzPackage(str(deep), str(asset))
+    code, _, err = cli("inspect", asset)
+    refused(code, err, "deep.usda" if where != "usdz" else "deep.usdz", "levels deep" if where != "usdz" else "deep")
+    # a folder of assets reports it as one it could not check, and goes on with the others
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    shutil.copy(asset, folder / asset.name)
+    if where == "sublayer":
+        shutil.copy(deep, folder / "deep.usda")
+    shutil.copy(DEMO, folder / "demo.glb")
+    code, out, _ = cli("validate", folder, "--size", "32", "--sweep", "yaw=0", "-q")
+    assert code == 2 and "could not be checked" in out and "passed" in out
+
+
+def test_usd_nesting_outside_strings_and_comments_counts():
+    from kirikomi_assets.io.usd import usda_nesting
+
+    text = b'#usda 1.0 {{\ndef X "a{{" { string s = """}}\n}}""" \n asset a = @x{@ custom dictionary d = { } }'
+    assert usda_nesting(text) == 2
+
+
 def _textured_usda(folder: Path, texture: str) -> Path:
     """demo_small.usda whose hair material takes its diffuse colour from a UsdUVTexture reading ``texture``."""
     text = DEMO_USDA.read_text().replace(

@@ -85,6 +85,66 @@ def _tf_message(exc: Exception) -> str:
     return text[:400] or type(exc).__name__
 
 
+#: the deepest brace nesting kirikomi opens in a text layer, and the deepest prim nesting in any layer: USD's
+#: text parser and its spec traversals recurse once per level on the C++ stack, and a file nested ~20,000 deep
+#: (a few hundred KB) crashes the process (a segfault, no message); characters nest a few dozen deep
+MAX_NESTING = 2000
+_USDA_SKIP = re.compile(rb'"""(?:\\.|[^\\])*?"""|\'\'\'(?:\\.|[^\\])*?\'\'\'|"(?:\\.|[^"\\\n])*"|'
+                        rb"'(?:\\.|[^'\\\n])*'|@@@.*?@@@|@[^@\n]*@|#[^\n]*")
+
+
+def usda_nesting(data: bytes) -> int:
+    """The deepest ``{`` nesting of USD text ``data`` outside strings, asset paths and comments (prims,
+    variant sets and dictionaries all count: an upper bound on the prim nesting)."""
+    import numpy as np
+
+    code = np.frombuffer(_USDA_SKIP.sub(b" ", data), dtype=np.uint8)
+    steps = (code == ord("{")).astype(np.int32) - (code == ord("}"))
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def _nesting_problem(file: str, where: str) -> str:
+    """Why a layer file is too deeply nested for USD to open safely ("" when it is not): text layers are
+    scanned before USD parses them (the parser is what crashes)."""
+    from .resources import MAX_RESOURCE_BYTES, read_head, read_regular_file
+
+    head = read_head(file, 5, where)
+    if head.startswith(b"PK\x03\x04"):  # a .usdz: its stored text layers (compressed entries USD refuses)
+        import io
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(io.BytesIO(read_regular_file(file, where, limit=MAX_RESOURCE_BYTES))) as package:
+                texts = [package.read(i) for i in package.infolist()
+                         if i.compress_type == zipfile.ZIP_STORED and i.filename.lower().endswith((".usda", ".usd"))]
+        except (zipfile.BadZipFile, OSError, ValueError):
+            return ""  # not a package USD opens either: its own error names it
+        depth = max((usda_nesting(t) for t in texts if t.startswith(b"#usda")), default=0)
+    elif head == b"#usda":
+        depth = usda_nesting(read_regular_file(file, where, limit=MAX_RESOURCE_BYTES))
+    else:
+        return ""
+    if depth > MAX_NESTING:
+        return (f"{where}: its scene description nests {depth} levels deep (over {MAX_NESTING}); USD's readers "
+                "recurse once per level and would crash on it")
+    return ""
+
+
+def _prim_nesting(layer) -> int:
+    """The deepest prim nesting of an opened layer, walked without recursion (variants included)."""
+    deepest, stack = 0, [(layer.pseudoRoot, 0)]
+    while stack:
+        spec, depth = stack.pop()
+        if depth > deepest:
+            deepest = depth
+            if deepest > MAX_NESTING:
+                return deepest
+        stack.extend((child, depth + 1) for child in spec.nameChildren)
+        for variant_set in spec.variantSets.values():
+            stack.extend((v.primSpec, depth + 1) for v in variant_set.variants.values())
+    return deepest
+
+
 def composed_layer_files(path: str | os.PathLike) -> list:
     """Every layer reachable from ``path`` by sublayers, references and payloads, each checked to be a
     regular file before it is opened (package-internal layers of a .usdz are read from the zip). Call it
@@ -104,12 +164,18 @@ def composed_layer_files(path: str | os.PathLike) -> list:
         if name in seen:
             continue
         seen.add(name)
+        problem = "" if is_package_relative(name) else _nesting_problem(name, name)
+        if problem:
+            raise InputError(problem)
         try:
             layer = Sdf.Layer.FindOrOpen(name)
         except Tf.ErrorException as exc:
             raise InputError(f"{name}: not a readable USD layer ({_tf_message(exc)})") from exc
         if layer is None:
             continue  # unresolvable: the composition errors name it if the stage needs it
+        if _prim_nesting(layer) > MAX_NESTING:  # a binary layer, or text inside a .usdz
+            raise InputError(f"{name}: its prims nest over {MAX_NESTING} levels deep; USD's spec traversals "
+                             "recurse once per level and would crash on it")
         layers.append(layer)
         for dep in layer.GetCompositionAssetDependencies():
             resolved = resolver.Resolve(layer.ComputeAbsolutePath(dep)).GetPathString()

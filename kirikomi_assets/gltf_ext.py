@@ -16,6 +16,7 @@ object is validated against ``schemas/KIRIKOMI_hair_highlight.schema.json`` befo
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 
 from .errors import InputError
 from .files import atomic_path
-from .io.gltf import COMPONENT_DTYPES, GltfDocument, append_view, pack_glb
+from .io.gltf import COMPONENT_DTYPES, GltfDocument, append_view, pack_glb, triangle_list
 
 EXTENSION = "KIRIKOMI_hair_highlight"
 SCHEMA_NAME = f"{EXTENSION}.schema.json"
@@ -296,9 +297,10 @@ def _add_generated_uvs(doc: dict, blob: bytearray, part, target, mask: np.ndarra
         tris = read_accessor(doc, blob, prim["indices"]).reshape(-1).astype(np.int64)
     else:
         tris = np.arange(n_old, dtype=np.int64)
-    tris = tris[: len(tris) // 3 * 3].reshape(-1, 3)
+    tris = triangle_list(tris, prim.get("mode", 4))
     tris[part.triangle_ids()] = n_old + part.faces
     prim["indices"] = _add_accessor(doc, blob, tris.reshape(-1, 1).astype(np.uint32), None, 34963)
+    prim["mode"] = 4  # a strip or fan is rewritten as the triangle list it drew, with the hair re-indexed
     return k
 
 
@@ -346,10 +348,22 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
     textures: dict[str, int] = {}
     sampler = None
     refs = []
+
+    def triangles_of(p) -> tuple:  # which primitive and which of its triangles: equal for instances of a mesh
+        return p.gltf_primitive, hashlib.blake2b(np.asarray(p.triangle_ids(), np.int64).tobytes()).digest()
+
+    # a mesh that several nodes instance is one primitive: its UV set is added once, by its first instance, and
+    # the others refer to it (adding it per instance copied the grown accessors each time: 100 instances of
+    # a 15k-triangle hair made an 8 GB buffer)
+    first_ref: dict[tuple, dict] = {}
     for target in setup.hair:
         part = character.part(target.part)
         if part.gltf_primitive is None:
             raise InputError(f"{source}: hair mesh '{part.name}' has no glTF primitive to attach to")
+        instance = triangles_of(part)
+        if instance in first_ref:
+            refs.append({**first_ref[instance], "name": part.name})
+            continue
         if target.mask_file not in textures:
             if sampler is None:
                 doc.setdefault("samplers", []).append({"magFilter": 9729, "minFilter": 9729, "wrapS": 10497,
@@ -362,7 +376,8 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
             textures[target.mask_file] = len(doc["textures"]) - 1
         if target.uv_source == "xatlas":
             tex_coord = _add_generated_uvs(doc, blob, part, target, target.mask)
-        elif any(p is not part and p.gltf_primitive == part.gltf_primitive for p in character.parts):
+        elif any(p is not part and p.gltf_primitive == part.gltf_primitive and triangles_of(p) != instance
+                 for p in character.parts):
             # hair split out of a shared primitive (hair inside the face material): the primitive's own UVs
             # would let its other triangles sample white mask texels wherever their UVs meet the hair's (a
             # shared colour swatch, the mask's dilation), so the hair gets a TEXCOORD set of its own and the
@@ -386,6 +401,7 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
             n = len(bake["views"])
             ref["bake"] = [{"index": textures[key] + k, "texCoord": tex_coord} for k in range(n)]
         refs.append(ref)
+        first_ref[instance] = ref
     ext = extension_object(character, setup, refs)
     if bake:
         ext["bake"] = {"alpha": "straight", "views": [{"name": v["name"], "yaw": v["yaw"], "pitch": v["pitch"]}

@@ -229,3 +229,91 @@ def test_gltf_with_external_buffers_and_images_is_read_and_packed(tmp_path, gltf
     assert report["errors"] == 0, report["error_messages"]
     (before,) = gltf_validator(gltf)  # the helper leaves the views its images came from unused
     assert new_unused(before, report, out) == {}, report["unused"]
+
+
+def test_triangle_list_follows_the_gltf_strip_and_fan_winding():
+    from kirikomi_assets.io.gltf import triangle_list
+
+    idx = np.array([10, 11, 12, 13, 14])
+    assert triangle_list(idx[:3], 4).tolist() == [[10, 11, 12]]
+    # strip: p_i = {v_i, v_{i+(1+i%2)}, v_{i+(2-i%2)}}; fan: p_i = {v_{i+1}, v_{i+2}, v_0} (glTF 2.0, 3.7.2.1)
+    assert triangle_list(idx, 5).tolist() == [[10, 11, 12], [11, 13, 12], [12, 13, 14]]
+    assert triangle_list(idx, 6).tolist() == [[11, 12, 10], [12, 13, 10], [13, 14, 10]]
+    assert triangle_list(idx[:2], 5).shape == (0, 3) and triangle_list(idx[:0], 6).shape == (0, 3)
+
+
+def _as_strip(triangles: np.ndarray) -> np.ndarray:
+    """One triangle strip drawing ``triangles`` (F, 3) in their winding, joined by zero-area triangles."""
+    strip: list[int] = []
+    for a, b, c in triangles.tolist():
+        if strip:
+            strip += [strip[-1], a, a]  # the bridge: every triangle over it repeats a vertex, no area
+            if (len(strip) - 1) % 2:  # start each real triangle at an even index, where the winding is kept
+                strip.append(a)
+        else:
+            strip.append(a)
+        strip += [b, c]
+    return np.asarray(strip, dtype=np.uint32)
+
+
+def test_hair_drawn_as_a_triangle_strip_is_read_and_written_as_triangles(tmp_path, gltf_validator):
+    """A strip (mode 5) was skipped without a word, so its hair was 'not found'. Now it is read as the
+    triangles it draws, and the glTF copy rewrites the primitive as a list when it adds the hair's UV set."""
+    from kirikomi_assets.pipeline import load_character as load_gltf
+
+    from .hostile import read_glb, write_glb
+
+    source = FIXTURES / "demo_collapsed_uv.glb"  # the hair gets generated UVs: the copy edits its primitive
+    doc, blob = read_glb(source)
+    plain = load_gltf(source)
+    hair_mesh = next(m for m in doc["meshes"] if m.get("name") == "Hair" or
+                     any(n.get("name") == "Hair" and n.get("mesh") == doc["meshes"].index(m) for n in doc["nodes"]))
+    prim = hair_mesh["primitives"][0]
+    triangles = read_accessor(doc, blob, prim["indices"]).reshape(-1, 3).astype(np.int64)
+    strip = _as_strip(triangles)
+    blob = bytearray(blob)
+    while len(blob) % 4:
+        blob.append(0)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": strip.nbytes, "target": 34963})
+    blob.extend(strip.tobytes())
+    doc["buffers"][0]["byteLength"] = len(blob)
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5125,
+                             "count": len(strip), "type": "SCALAR"})
+    prim["indices"], prim["mode"] = len(doc["accessors"]) - 1, 5
+    asset = write_glb(tmp_path / "strip.glb", doc, bytes(blob))
+
+    def winding(faces):  # each triangle from its smallest index, its turn kept
+        faces = np.asarray(faces)
+        k = faces.argmin(axis=1)
+        return sorted(map(tuple, np.stack([faces[np.arange(len(faces)), (k + j) % 3] for j in range(3)], 1).tolist()))
+
+    read = load_gltf(asset)
+    assert winding(read.part("Hair").faces) == winding(plain.part("Hair").faces)
+    summary, out = run(asset, tmp_path / "out")
+    assert summary["hair"][0]["part"] == "Hair"
+    doc_out, _ = read_container(out)
+    ref = doc_out["extensions"][EXTENSION]["hair"][0]
+    assert doc_out["meshes"][ref["mesh"]]["primitives"][ref["primitive"]].get("mode", 4) == 4
+    (report,) = gltf_validator(out)
+    assert report["errors"] == 0, report["error_messages"]
+
+
+def test_a_hair_mesh_instanced_by_many_nodes_is_written_once(tmp_path, gltf_validator):
+    """Each instance of a shared hair mesh extended the one primitive again, copying the grown accessors: 100
+    instances of a 15k-triangle hair asked for an 8 GB buffer. The UV set is added once and shared."""
+    from .hostile import read_glb, write_glb
+
+    doc, blob = read_glb(FIXTURES / "demo_collapsed_uv.glb")
+    hair_node = next(k for k, n in enumerate(doc["nodes"]) if n.get("name") == "Hair")
+    for k in range(12):  # instances side by side on the same head (a layered-cards rig does this)
+        doc["nodes"].append({"name": f"HairCopy{k}", "mesh": doc["nodes"][hair_node]["mesh"],
+                             "translation": [0.0, 0.0005 * (k + 1), 0.0]})
+        doc["scenes"][doc.get("scene", 0)]["nodes"].append(len(doc["nodes"]) - 1)
+    asset = write_glb(tmp_path / "instanced.glb", doc, blob)
+    summary, out = run(asset, tmp_path / "out")
+    assert len(summary["hair"]) == 13
+    assert out.stat().st_size < 3 * asset.stat().st_size
+    ext = read_container(out)[0]["extensions"][EXTENSION]
+    assert len({(h["mesh"], h["primitive"], h["mask"]["texCoord"]) for h in ext["hair"]}) == 1
+    (report,) = gltf_validator(out)
+    assert report["errors"] == 0, report["error_messages"]

@@ -859,6 +859,23 @@ def test_usd_nesting_outside_strings_and_comments_counts():
     assert usda_nesting(text) == 2
 
 
+def test_a_node_tree_nested_too_deep_is_refused(tmp_path):
+    """100,000 nested nodes (3 MB) grew to 24 GB: every node keeps its path. Over 1,000 levels is refused."""
+    doc, blob = read_glb(DEMO)
+    first = len(doc["nodes"])
+    for k in range(1100):
+        doc["nodes"].append({"name": f"n{k}", "children": [first + k + 1]} if k < 1099 else {"name": "leaf"})
+    doc["scenes"][doc.get("scene", 0)]["nodes"].append(first)
+    code, _, err = cli("inspect", write_glb(tmp_path / "deep.glb", doc, blob))
+    refused(code, err, "deep.glb", "levels deep")
+
+
+def test_more_triangles_than_the_memory_budget_holds_are_refused_while_reading(tmp_path, monkeypatch):
+    monkeypatch.setenv("KIRIKOMI_MEMORY_GIB", "0.001")
+    code, _, err = cli("inspect", DEMO)
+    refused(code, err, "demo_small.glb", "triangles so far", "KIRIKOMI_MEMORY_GIB")
+
+
 def _textured_usda(folder: Path, texture: str) -> Path:
     """demo_small.usda whose hair material takes its diffuse colour from a UsdUVTexture reading ``texture``."""
     text = DEMO_USDA.read_text().replace(

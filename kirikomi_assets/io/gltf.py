@@ -30,6 +30,7 @@ import numpy as np
 from ..character import Character, HeadHint, Joint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
+from ..limits import check_memory
 from ..naming import is_head_joint_name
 from .resources import MAX_RESOURCE_BYTES, image_problem, read_regular_file, read_uri
 
@@ -41,6 +42,11 @@ _UNSIGNED_INDEX_TYPES = (5121, 5123, 5125)
 GLB_JSON, GLB_BIN = 0x4E4F534A, 0x004E4942
 #: the most values (count x components) one accessor may hold; its data must also fit its buffer
 MAX_ACCESSOR_VALUES = 2**27
+#: the deepest node nesting read (each node keeps its path: depth x nodes of text)
+MAX_NODE_DEPTH = 1000
+#: bytes a loaded triangle costs until the pipeline's end (parts, masks, scene, glTF copy), measured on a hair
+#: instanced 100 times (1.5M triangles: 0.8 GB peak), with a margin; instanced meshes count once per node
+BYTES_PER_TRIANGLE = 640
 #: the most values of an accessor without a bufferView (zeros, perhaps with a sparse block): nothing in
 #: the file bounds its size, so a lower cap keeps a lying count from allocating gigabytes
 MAX_ZERO_ACCESSOR_VALUES = 2**22
@@ -661,9 +667,12 @@ def _world_matrices(data: GltfDocument, roots, pose) -> tuple[dict[int, np.ndarr
     world: dict[int, np.ndarray] = {}
     names: dict[int, str] = {}
     parent_of: dict[int, int] = {}
-    stack = [(r, np.eye(4), "", -1) for r in roots]
+    stack = [(r, np.eye(4), "", -1, 1) for r in roots]
     while stack:
-        idx, parent, ppath, pidx = stack.pop()
+        idx, parent, ppath, pidx, depth = stack.pop()
+        if depth > MAX_NODE_DEPTH:
+            raise data.fail(f"nodes[{idx}]", f"lies over {MAX_NODE_DEPTH} levels deep in the node tree (a rig "
+                                             "nests a few dozen): refused, as each level costs its path")
         if idx in world:
             raise data.fail(f"nodes[{idx}]", f"is reached twice from the scene, again as a child of nodes[{pidx}] "
                                              "(the node graph is not a tree: a cycle or a node with two parents)")
@@ -673,7 +682,7 @@ def _world_matrices(data: GltfDocument, roots, pose) -> tuple[dict[int, np.ndarr
         names[idx] = f"{ppath}/{name if isinstance(name, str) and name else f'node{idx}'}"
         parent_of[idx] = pidx
         for child in _children(data, idx):
-            stack.append((child, world[idx], names[idx], idx))
+            stack.append((child, world[idx], names[idx], idx, depth + 1))
     return world, names, parent_of
 
 
@@ -766,7 +775,28 @@ def _head_joint(data: GltfDocument, world: dict[int, np.ndarray], head_node: int
 # ---------------------------------------------------------------------------------------------------
 # meshes
 # ---------------------------------------------------------------------------------------------------
-def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, prim: dict):
+#: glTF primitive modes with a surface: TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN
+TRIANGLE_MODES = (4, 5, 6)
+
+
+def triangle_list(indices: np.ndarray, mode: int) -> np.ndarray:
+    """The triangles of a primitive's index list (or 0..n-1 without indices), shape (F, 3), int64, in the
+    primitive's winding (glTF 2.0, 3.7.2.1): a strip's triangle i is (i, i+1, i+2) for even i and
+    (i, i+2, i+1) for odd i; a fan's is (i+1, i+2, 0)."""
+    indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+    if mode == 4:
+        return indices[: len(indices) // 3 * 3].reshape(-1, 3)
+    count = max(len(indices) - 2, 0)
+    i = np.arange(count)
+    if mode == 5:
+        odd = i % 2
+        return np.stack([indices[i], indices[i + 1 + odd], indices[i + 2 - odd]], axis=1)
+    if mode == 6:
+        return np.stack([indices[i + 1], indices[i + 2], np.full(count, indices[0] if count else 0)], axis=1)
+    raise ValueError(f"primitive mode {mode} has no triangles")
+
+
+def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, prim: dict, mode: int = 4):
     """(positions (V, 3), normals (V, 3) or None, uvs (V, 2) or None, faces (F, 3)) of a triangle primitive,
     all local to its node; None for a primitive without POSITION."""
     where = f"meshes[{mesh_index}].primitives[{prim_index}]"
@@ -801,7 +831,7 @@ def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, pr
         if faces.max(initial=0) >= n:
             raise data.fail(f"{where}.indices", f"names vertex {int(faces.max())}; the primitive has {n} "
                                                 f"(attributes.POSITION)")
-    return local, normals, uv, faces[: len(faces) // 3 * 3].reshape(-1, 3)
+    return local, normals, uv, triangle_list(faces, mode)
 
 
 def _skin_data(data: GltfDocument, skin_index: int, world: dict, posed: dict):
@@ -869,6 +899,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         j.parent = joint_index.get(p, -1)
 
     parts: list[MeshPart] = []
+    triangles = 0
     for idx in sorted(world):
         node = data.item("nodes", idx)
         mesh_index = data.ref(node, "mesh", "meshes", f"nodes[{idx}]")
@@ -882,12 +913,20 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         node_name = node.get("name") if isinstance(node.get("name"), str) else ""
         for pi, prim in enumerate(primitives):
             where = f"meshes[{mesh_index}].primitives[{pi}]"
-            if data.integer(prim, "mode", where, default=4, hi=6) != 4:
+            mode = data.integer(prim, "mode", where, default=4, hi=6)
+            if mode not in TRIANGLE_MODES:  # points and lines have no surface for a band
+                kind = ("points", "lines", "line loop", "line strip")[mode]
+                data.warnings.append(f"{where} ({mesh_name or node_name or 'unnamed'}) draws {kind} (mode {mode}): "
+                                     "no surface, skipped")
                 continue
-            geometry = _primitive_geometry(data, mesh_index, pi, prim)
+            geometry = _primitive_geometry(data, mesh_index, pi, prim, mode)
             if geometry is None:
                 continue
             local, local_n, uv, faces = geometry
+            triangles += len(faces)
+            check_memory(triangles * BYTES_PER_TRIANGLE, f"{data.path}: {triangles:,} triangles so far "
+                         f"(at nodes[{idx}], meshes[{mesh_index}]; a mesh instanced by several nodes counts for each)",
+                         "simplify the asset or load fewer instances")
             material = data.ref(prim, "material", "materials", where)
             attrs = prim["attributes"]
             skin_joints = skin_weights = None

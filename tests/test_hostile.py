@@ -859,6 +859,23 @@ def test_usd_nesting_outside_strings_and_comments_counts():
     assert usda_nesting(text) == 2
 
 
+@pytest.mark.parametrize("command", ["inspect", "process", "attach"])
+def test_a_json_number_beyond_a_float_is_refused_where_it_is_read(tmp_path, command):
+    """1e999 is valid JSON that Python reads as inf: the glTF copy's writer then died with a traceback."""
+    from .hostile import glb_bytes
+
+    doc, blob = read_glb(DEMO)
+    doc["materials"][0].setdefault("pbrMetallicRoughness", {})["roughnessFactor"] = 0.123456
+    text = json.dumps(doc, separators=(",", ":")).replace("0.123456", "1e999").encode()
+    asset = tmp_path / "huge.glb"
+    asset.write_bytes(glb_bytes(doc, blob, json_bytes=text))
+    args = {"inspect": ["inspect", asset], "process": ["process", asset, "-o", tmp_path / "o", *SMALL],
+            "attach": ["attach", asset, "-o", tmp_path / "o" / "k.usda"]}[command]
+    code, _, err = cli(*args)
+    refused(code, err, "huge.glb", "1e999", "too large")
+    assert not [p for p in (tmp_path / "o").rglob("*") if p.is_file()]  # -o's folder may exist: nothing in it
+
+
 def test_a_node_tree_nested_too_deep_is_refused(tmp_path):
     """100,000 nested nodes (3 MB) grew to 24 GB: every node keeps its path. Over 1,000 levels is refused."""
     doc, blob = read_glb(DEMO)

@@ -73,12 +73,18 @@ def _parse_json(data: bytes, where: str):
     def refuse_constant(name):
         raise ValueError(f"{name} is not JSON")
 
+    def finite_float(text):  # 1e999 is valid JSON that Python reads as inf, which no writer may copy out again
+        value = float(text)
+        if not math.isfinite(value):
+            raise ValueError(f"the number {text[:40]} is too large for a 64-bit float")
+        return value
+
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(f"{where}: the glTF JSON is not UTF-8 ({exc.reason} at byte {exc.start})") from exc
     try:
-        return json.loads(text, parse_constant=refuse_constant)
+        return json.loads(text, parse_constant=refuse_constant, parse_float=finite_float)
     except RecursionError as exc:
         raise InputError(f"{where}: the glTF JSON is nested too deeply to read") from exc
     except ValueError as exc:

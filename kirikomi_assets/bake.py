@@ -306,6 +306,10 @@ def head_direction(frame: HeadFrame, sphere: Sphere, eye: np.ndarray) -> np.ndar
 DEFAULT_DISTANCE = 1.75 / math.sin(math.radians(15.0))  # the previews' framing, in sphere radii
 
 
+#: the most views one bake takes: a texture (and a file) per view per hair mask
+MAX_BAKE_VIEWS = 1024
+
+
 def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float = 30.0,
                    sweep: tuple[str, ...] = ()) -> list[BakedView]:
     """``thesis`` | ``fibonacci:N`` | ``grid`` (with ``sweep`` yaw=/pitch= ranges) | comma list of view names."""
@@ -321,11 +325,15 @@ def parse_view_set(spec: str, distance: float = DEFAULT_DISTANCE, fov_y: float =
             n = int(spec.split(":", 1)[1])
         except ValueError as exc:
             raise ParameterError(f"--views {spec}: fibonacci:N needs a whole number") from exc
-        if not 1 <= n <= 1024:
-            raise ParameterError(f"--views {spec}: N must be in 1..1024")
+        if not 1 <= n <= MAX_BAKE_VIEWS:
+            raise ParameterError(f"--views {spec}: N must be in 1..{MAX_BAKE_VIEWS}")
         return fibonacci_views(n, distance, fov_y)
     if spec == "grid":  # each distinct view once, as the validator's sweep
-        return [BakedView(f"yaw{y:+.0f}_pitch{p:+.0f}", y, p, distance, fov_y) for y, p in sweep_angles(sweep)]
+        angles = sweep_angles(sweep)
+        if len(angles) > MAX_BAKE_VIEWS:
+            raise ParameterError(f"--views grid: the --sweep ranges make {len(angles):,} views, over the "
+                                 f"{MAX_BAKE_VIEWS} a bake takes (one texture each); use larger steps")
+        return [BakedView(f"yaw{y:+.0f}_pitch{p:+.0f}", y, p, distance, fov_y) for y, p in angles]
     table = {**THESIS_VIEWS, **EXTRA_VIEWS}
     out = []
     for name in (n.strip() for n in spec.split(",") if n.strip()):

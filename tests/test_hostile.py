@@ -973,6 +973,7 @@ OPTION_CASES = [
     (["preview", DEMO, "--dilate", "1000000000"], "dilate"),
     (["bake", DEMO, "--size", "8192", "--views", "fibonacci:1024"], "memory"),
     (["bake", DEMO, "--size", "8192", "--views", "front"], "memory"),
+    (["bake", DEMO, "--views", "grid", "--sweep", "yaw=-180:180:1", "--sweep", "pitch=-90:90:1"], "64,442 views"),
     (["bake", DEMO, "--distance", "nan"], "distance"),
     (["bake", DEMO, "--fov", "nan"], "fov"),
     (["bake", DEMO, "--fov", "0"], "fov"),

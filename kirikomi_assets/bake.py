@@ -528,7 +528,8 @@ def read_bake_view_sets(stage, setup: HighlightSetup) -> None:
         for asset in files:
             if not asset.resolvedPath:
                 raise InputError(f"{where}: baked texture '{asset.path}' cannot be found")
-            textures.append(read_rgba_png(checked_asset_file(asset, roots, f"{where}: baked texture")))
+            textures.append(read_rgba_png(checked_asset_file(asset, roots, f"{where}: baked texture",
+                                                             attribute=prim.GetAttribute(NS + "bake:textures"))))
         baked_views = tuple(BakedView(f"view{j}", float(v[0]), float(v[1]), float(distance), float(fov))
                             for j, v in enumerate(views))
         setup.hair[k] = dataclasses.replace(target, bake_views=baked_views, bake_textures=tuple(textures))

@@ -739,12 +739,16 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
     assign_usd_paths(hat, "/Character")
     written.append(write_usd_geometry(hat, shared / "geometry_hat.usdc"))
     hair = setup.hair[0]
-    written.append(write_png(shared / "masks" / "Hair_mask.png", hair.mask))
+    # the masks and painted textures lie beside the layers that name them (kirikomi reads a layer's images
+    # only from its own folder), the geometry they compose in shared/
+    folders = (out / "clean", out / "bad")
     brow_mask = with_brows.hair[1]
-    written.append(write_png(shared / "masks" / "Hair_02_mask.png", brow_mask.mask))
     cap_black = hair.mask.copy()
     cap_black[:, : cap_black.shape[1] // 2] = 0  # the cap's charts (u < 0.5) may never carry the band
-    written.append(write_png(shared / "masks" / "Hair_mask_cap_black.png", cap_black))
+    for folder in folders:
+        written.append(write_png(folder / "masks" / "Hair_mask.png", hair.mask))
+        written.append(write_png(folder / "masks" / "Hair_02_mask.png", brow_mask.mask))
+        written.append(write_png(folder / "masks" / "Hair_mask_cap_black.png", cap_black))
     painted = bake_view(character, setup, named_camera("front", setup.frame, setup.sphere), 512,
                         front_facing_only=True)[hair.mask_file]
     rgba8 = np.concatenate([linear_to_srgb(painted[..., :3]), painted[..., 3:]], axis=-1)
@@ -752,9 +756,9 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
 
     from .files import atomic_path
 
-    with atomic_path(shared / "painted_front.png") as tmp:
+    with atomic_path(out / "bad" / "painted_front.png") as tmp:
         Image.fromarray(np.round(rgba8 * 255).astype(np.uint8), mode="RGBA").save(tmp, format="PNG")
-    written.append(shared / "painted_front.png")
+    written.append(out / "bad" / "painted_front.png")
     # bands painted by hand that do not move with the camera, drawn as smooth curves (only the rule aimed at
     # fails): one high on the crown, outside the limits at every pitch; one whose front half is tilted up
     # towards the face (its plane rises forward more steeply than the 30-degree views look down), so its arc
@@ -770,13 +774,13 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
                                (A, 0.3, 0.07, lambda d: (d @ B < -0.35) & (np.abs(d @ G) < 0.45))],
     }
     for name, spec in rings.items():
-        written.append(write_rgba_png(shared / name, _painted_rings(character, setup, hair, 512, spec)))
+        written.append(write_rgba_png(out / "bad" / name, _painted_rings(character, setup, hair, 512, spec)))
 
     def layer(name: str, mask: str = "Hair_mask.png", baked: str = "", geometry: str = "geometry.usdc",
               targets=None, sphere=None, **params) -> Path:
-        hair_targets = [dataclasses.replace(h, mask_file=f"../shared/masks/{Path(h.mask_file).name}")
+        hair_targets = [dataclasses.replace(h, mask_file=f"masks/{Path(h.mask_file).name}")
                         for h in targets] if targets else [dataclasses.replace(
-                            hair, mask_file=f"../shared/masks/{mask}", baked_file=baked)]
+                            hair, mask_file=f"masks/{mask}", baked_file=baked)]
         s = dataclasses.replace(setup, params=dataclasses.replace(setup.params, **params), hair=hair_targets,
                                 sphere=sphere or setup.sphere)
         return write_parameter_layer(out / name, s, geometry=shared / geometry, geometry_root="/Character",
@@ -793,9 +797,9 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
         layer("bad/band_under_hat.usda", geometry="geometry_hat.usdc"),  # band-visible-front-back: an occluder
         layer("bad/side_as_long.usda", width_mode="mirrored", profile_length=1.0),  # side-shorter-than-front
         layer("bad/popping.usda", width_mode="mirrored", profile_length=0.0),  # smooth-across-views
-        layer("bad/painted_band.usda", baked="../shared/painted_front.png", effects=("base", "baked")),  # edges
-        layer("bad/painted_high.usda", baked="../shared/painted_high.png", effects=("base", "baked")),  # limits
-        layer("bad/painted_tilted.usda", baked="../shared/painted_tilted.png", effects=("base", "baked")),  # arcs
+        layer("bad/painted_band.usda", baked="painted_front.png", effects=("base", "baked")),  # edges
+        layer("bad/painted_high.usda", baked="painted_high.png", effects=("base", "baked")),  # limits
+        layer("bad/painted_tilted.usda", baked="painted_tilted.png", effects=("base", "baked")),  # arcs
         layer("bad/mask_effect_off.usda", mask="Hair_mask_cap_black.png", effects=("base", "highlight")),
         layer("bad/band_on_eyebrows.usda", targets=with_brows.hair),  # band-on-hair-and-mask, by geometry
         layer("bad/sphere_too_large.usda", sphere=big),  # setup-sane: far wider than the hair

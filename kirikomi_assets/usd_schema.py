@@ -398,7 +398,8 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
         mask_path = mask_attr.resolvedPath if mask_attr is not None else ""
         if not mask_path:
             raise InputError(f"{source}: mask of {target} ('{mask_attr.path if mask_attr else ''}') cannot be found")
-        mask_path = checked_asset_file(mask_attr, roots, f"{source}: mask of {target}")
+        mask_path = checked_asset_file(mask_attr, roots, f"{source}: mask of {target}",
+                                       attribute=hp.GetAttribute(NS + "mask"))
         mask = load_artist_mask(mask_path)
         baked = None
         baked_attr = hp.GetAttribute(NS + "baked")
@@ -406,7 +407,8 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
         if baked_path is not None and baked_path.path:
             if not baked_path.resolvedPath:
                 raise InputError(f"{source}: baked texture of {target} ('{baked_path.path}') cannot be found")
-            baked = read_image(checked_asset_file(baked_path, roots, f"{source}: baked texture of {target}"))
+            baked = read_image(checked_asset_file(baked_path, roots, f"{source}: baked texture of {target}",
+                                                  attribute=baked_attr))
             if baked.shape[-1] == 3:
                 baked = np.concatenate([baked, np.ones_like(baked[..., :1])], axis=-1)
             baked[..., :3] = srgb_to_linear(baked[..., :3])

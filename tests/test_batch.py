@@ -330,19 +330,19 @@ def test_cli_batch_exit_codes_and_findings_from_a_manifest(client, tmp_path):
 
 
 def test_a_content_key_covers_the_files_a_layer_references_beside_its_folder(tmp_path):
-    """clean/demo.usda references ../shared/geometry.usdc and ../shared/masks/Hair_mask.png: editing either must
+    """clean/demo.usda references ../shared/geometry.usdc and its masks/Hair_mask.png: editing either must
     change the layer's content key, or a re-run would keep findings and bakes of the old geometry or mask."""
     from kirikomi_assets.batch.settings import DigestCache, asset_digest, asset_files
 
     for folder in ("clean", "shared"):
         shutil.copytree(FIXTURES / "validation" / folder, tmp_path / folder)
     layer = tmp_path / "clean" / "demo.usda"
-    shared = (tmp_path / "shared").resolve()
-    assert {shared / "geometry.usdc", shared / "masks" / "Hair_mask.png"} <= set(asset_files(layer))
+    shared, clean = (tmp_path / "shared").resolve(), (tmp_path / "clean").resolve()
+    assert {shared / "geometry.usdc", clean / "masks" / "Hair_mask.png"} <= set(asset_files(layer))
     cache = DigestCache()
     before = asset_digest(layer, cache)
-    for name in ("geometry.usdc", "masks/Hair_mask.png"):
-        f = shared / name
+    for f in (shared / "geometry.usdc", clean / "masks" / "Hair_mask.png"):
+        name = f.name
         original = f.read_bytes()
         f.write_bytes(original + b"\0")
         assert asset_digest(layer, cache) != before, name

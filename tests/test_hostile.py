@@ -935,6 +935,28 @@ def test_usd_texture_paths_are_read_only_inside_the_asset(tmp_path, secret, kind
         refused(code, err, "textured.usda", texture.lstrip("./"))
 
 
+def test_a_sublayer_elsewhere_does_not_open_its_folder_to_the_layers_own_paths(tmp_path, secret):
+    """Every composed layer's folder used to be an allowed root: a one-line sublayer pointing at any .usda
+    beside a secret made '@/that/folder/secret.png@' readable (its colour showed up in the previews). A path
+    is read only inside the folder of the layer that names it."""
+    folder, _ = secret
+    (folder / "any.usda").write_text("#usda 1.0\n")
+    src = tmp_path / "asset"
+    src.mkdir()
+    path = _textured_usda(src, str(folder / "secret.png"))
+    path.write_text(path.read_text().replace("(\n", f"(\n    subLayers = [@{folder / 'any.usda'}@]\n", 1))
+    code, _, err = cli("inspect", path, "--json", timeout=20)
+    refused(code, err, "textured.usda", "secret.png", "outside")
+    # the same texture named by the layer that lies beside it is that layer's own
+    (folder / "tex.usda").write_text('#usda 1.0\nover "Character"\n{\nover "Materials"\n{\nover "Hair"\n{\n'
+                                     'over "Tex"\n{\n    asset inputs:file = @./secret.png@\n}\n}\n}\n}\n')
+    text = _textured_usda(src, "./missing.png").read_text()
+    text = text.replace("(\n", f"(\n    subLayers = [@{folder / 'tex.usda'}@]\n", 1)
+    path.write_text(text.replace("asset inputs:file = @./missing.png@\n", ""))
+    code, out, err = cli("inspect", path, "--json", timeout=20)
+    assert code == 0, err
+
+
 def test_layer_masks_outside_the_assets_folders_are_refused(tmp_path, secret):
     folder, _ = secret
     out = tmp_path / "o"
@@ -1064,6 +1086,7 @@ def test_validate_a_folder_with_broken_files_reports_each(tmp_path):
     folder = tmp_path / "characters"
     folder.mkdir()
     shutil.copy(FIXTURES / "validation" / "clean" / "demo.usda", folder / "good.usda")
+    shutil.copytree(FIXTURES / "validation" / "clean" / "masks", folder / "masks")
     (folder / "good.usda").write_text((folder / "good.usda").read_text().replace(
         "@../shared/", f"@{FIXTURES / 'validation' / 'shared'}/"))
     (folder / "corrupt.usda").write_text("#usda 1.0\ndef Xform \"A\" {\n  int x = [\n")
@@ -1146,15 +1169,17 @@ def test_an_empty_existing_folder_may_be_the_output(tmp_path):
 
 
 def test_a_layers_mask_path_never_becomes_an_output_path(tmp_path):
-    """A layer may name its mask as ``../geo/m.png`` (inside one of its folders, so it is read); re-attaching
-    the layer elsewhere writes the mask as ``masks/m.png`` under the new layer, not ``../geo/m.png`` beside it."""
+    """A layer may name its mask with ``..`` in the path (``art/../art/m.png``, inside its folder, so it is
+    read); re-attaching the layer elsewhere writes the mask as ``masks/m.png`` under the new layer, never at
+    the path as written (which could climb out of the new folder)."""
     geo = tmp_path / "geo"
     geo.mkdir()
     shutil.copy(DEMO_USDA, geo / "demo.usda")
     layer_dir = tmp_path / "setup"
     assert cli("attach", geo / "demo.usda", "-o", layer_dir / "k.usda", "--mask-size", "32")[0] == 0
-    shutil.copy(layer_dir / "masks" / "Hair_mask.png", geo / "m.png")
-    text = (layer_dir / "k.usda").read_text().replace("@masks/Hair_mask.png@", "@../geo/m.png@")
+    (layer_dir / "art").mkdir()
+    shutil.copy(layer_dir / "masks" / "Hair_mask.png", layer_dir / "art" / "m.png")
+    text = (layer_dir / "k.usda").read_text().replace("@masks/Hair_mask.png@", "@art/../art/m.png@")
     (layer_dir / "k.usda").write_text(text)
     out = tmp_path / "deep" / "again"
     before = snapshot(tmp_path)

@@ -197,10 +197,30 @@ def stage_roots(stage) -> list[Path]:
     return sorted(roots)
 
 
-def checked_asset_file(asset, roots: list[Path], where: str) -> str:
+def authoring_roots(attribute) -> list[Path]:
+    """The folder of the layer whose opinion gives ``attribute`` (a ``Usd.Attribute``) its default value, as
+    a one-item list (empty when no layer on disk holds it). A .usdz's layer gives the package's folder."""
+    from pxr import Usd
+
+    for spec in attribute.GetPropertyStack(Usd.TimeCode.Default()):
+        if spec.HasDefaultValue():
+            real = spec.layer.realPath
+            return [Path(os.path.realpath(real.split("[", 1)[0])).parent] if real else []
+    return []
+
+
+def checked_asset_file(asset, roots: list[Path], where: str, attribute=None) -> str:
     """The resolved file of a USD asset path that kirikomi reads itself (a texture, a mask): inside one of
-    ``roots`` (the folders of the stage's layers), or inside a .usdz package; else refused."""
+    ``roots`` (the folders of the stage's layers), or inside a .usdz package; else refused.
+
+    With ``attribute`` (the ``Usd.Attribute`` holding the path), only the folder of the layer that authored
+    the value counts: a layer that sublayers a file elsewhere must not make that folder's files readable
+    through a path it names itself (a texture outside the asset's folder is refused as before).
+    """
     from .resources import inside, is_package_relative
+
+    if attribute is not None:
+        roots = authoring_roots(attribute) or roots
 
     resolved = asset.resolvedPath if asset is not None else ""
     if not resolved:
@@ -289,7 +309,7 @@ def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray 
     if not asset.resolvedPath:
         warnings.append(f"{where} @{asset.path}@ cannot be found; the preview shows the material's colour")
         return None
-    resolved = checked_asset_file(asset, roots, where)
+    resolved = checked_asset_file(asset, roots, where, attribute=file_input.GetAttr())
     data = read_asset_bytes(resolved, f"{where} @{asset.path}@", MAX_RESOURCE_BYTES)
     problem = image_problem(data)
     if problem:

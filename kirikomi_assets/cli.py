@@ -191,10 +191,10 @@ def cmd_demo(args) -> int:
     from .io.gltf import write_glb
     from .io.usd import write_usd_geometry
 
-    out = check_output_file(args.output, what="-o")
-    ext = out.suffix.lower()
+    ext = Path(args.output).suffix.lower()
     if ext not in (".glb", ".usda", ".usdc", ".usd"):
-        raise KirikomiError(f"{out}: demo output must end in .glb, .usda, .usdc or .usd")
+        raise KirikomiError(f"{args.output}: demo output must end in .glb, .usda, .usdc or .usd")
+    out = check_output_file(args.output, what="-o", kind="glb" if ext == ".glb" else "usd")
     character = generate_demo(DemoOptions(seed=args.seed, faces=args.faces, long_hair=not args.short_hair))
     if ext == ".glb":
         write_glb(character, out)
@@ -291,7 +291,7 @@ def cmd_attach(args) -> int:
     from .pipeline import attach, load_setup, run_inputs
     from .usd_schema import check_replaceable_layer, refuse_files_of_other_layers
 
-    out = check_output_file(args.output, [args.asset], what="-o")
+    out = check_output_file(args.output, [args.asset], what="-o", kind="usd-layer")
     if out.suffix.lower() not in (".usda", ".usdc", ".usd"):
         raise KirikomiError(f"{out}: the layer must end in .usda, .usdc or .usd")
     check_replaceable_layer(out)
@@ -419,9 +419,9 @@ def cmd_validate(args) -> int:
 
     files, skipped = walk_paths(args.paths)
     inputs = [*files, *(s["path"] for s in skipped), args.params, args.config]
-    for report_file in (args.json, args.html):
+    for report_file, kind in ((args.json, "json"), (args.html, "html")):
         if report_file is not None:
-            check_output_file(report_file, inputs, what="report")
+            check_output_file(report_file, inputs, what="report", kind=kind)
     results = validate_paths(files, options, jobs=args.jobs, progress=_Progress(args.quiet))
     report = report_json(results, skipped)
     # the report is always written (CI reads it), also when nothing could be checked
@@ -590,9 +590,9 @@ def cmd_bench(args) -> int:
     from . import __version__, bench
     from .files import WRITTEN_BY, check_output_file
 
-    for option, path in (("--json", args.json), ("--plot", getattr(args, "plot", None))):
+    for option, path, kind in (("--json", args.json, "json"), ("--plot", getattr(args, "plot", None), "png")):
         if path is not None:  # refused now, not after minutes of measuring
-            check_output_file(path, what=option)
+            check_output_file(path, what=option, kind=kind)
     progress = _Progress(args.quiet)
     if args.bench == "batch":
         from .batch.bench import bench_batch

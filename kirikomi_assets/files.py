@@ -84,9 +84,38 @@ def _make_parent(path: Path, what: str) -> None:
         raise InputError(f"{what} '{path}': cannot create its folder ({exc.strerror})") from exc
 
 
-def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLike] = (), what: str = "output") -> Path:
+def file_kind(path: str | os.PathLike) -> str:
+    """What an existing file holds, by its bytes: ``png``, ``glb``, ``usd-layer`` (a kirikomi setup layer),
+    ``usd`` (any other USD: geometry, a model), ``json``, ``html``, or ``other``."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return "other"
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "png"
+    if head.startswith(b"glTF"):
+        return "glb"
+    if head.startswith((b"#usda", b"PXR-USDC", b"PK\x03\x04")):
+        from .usd_schema import _layer_is_ours
+
+        return "usd-layer" if _layer_is_ours(path, setup_only=True) else "usd"
+    text = head.lstrip().lower()
+    if text.startswith(b"{") or text.startswith(b"["):
+        return "json"
+    if text.startswith((b"<!doctype html", b"<html")):
+        return "html"
+    return "other"
+
+
+def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLike] = (), what: str = "output",
+                      kind: str | None = None) -> Path:
     """Refuse an output file that is ``""``, a folder, under a file, one of ``inputs``, or an existing file
-    kirikomi did not write (:func:`written_by_kirikomi`); returns it as a Path."""
+    kirikomi did not write (:func:`written_by_kirikomi`); returns it as a Path.
+
+    ``kind`` (see :func:`file_kind`) is what will be written: a file kirikomi wrote is replaced only by one of
+    its kind, so ``validate --json`` aimed at a setup's ``geometry.usdc`` or ``demo -o`` at a setup layer is
+    refused instead of destroying them."""
     if str(path) == "":
         raise InputError(f"{what} '' names no file")
     final = Path(path)
@@ -104,6 +133,14 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
     if final.exists() and not written_by_kirikomi(final):
         raise InputError(f"{what} '{final}' exists and was not written by kirikomi (it has no {WRITTEN_BY} "
                          f"mark); inputs and other files are never replaced: write elsewhere")
+    if kind is not None and final.exists():
+        existing = file_kind(final)
+        if existing != kind:
+            names = {"usd-layer": "kirikomi setup layer", "usd": "USD file", "glb": "glTF binary", "png": "PNG",
+                     "json": "JSON file", "html": "HTML page"}
+            raise InputError(f"{what} '{final}' is a {names.get(existing, existing)} kirikomi wrote, and this "
+                             f"writes a {names.get(kind, kind)}: a file is replaced only by one of its kind; "
+                             "write elsewhere")
     _make_parent(final, what)
     return final
 
@@ -522,7 +559,7 @@ def staged_files(folder: str | os.PathLike, final_name: str, inputs: Iterable[st
             files = sorted((p for p in stage.rglob("*") if p.is_file()),
                            key=lambda p: (p.relative_to(stage) == Path(final_name), str(p)))
             for src in files:
-                check_output_file(folder / src.relative_to(stage), inputs)
+                check_output_file(folder / src.relative_to(stage), inputs, kind=file_kind(src))
             if check_replaced is not None:
                 check_replaced([folder / src.relative_to(stage) for src in files
                                 if (folder / src.relative_to(stage)).exists()])

@@ -640,6 +640,26 @@ def test_single_output_files_kirikomi_did_not_write_are_refused_and_its_own_repl
             assert code in (0, 1), err  # validate: 1 is findings, the report written all the same
 
 
+def test_a_file_kirikomi_wrote_is_replaced_only_by_one_of_its_kind(tmp_path):
+    """The mark said 'kirikomi wrote this', so any single-file output replaced any marked file: a report over a
+    setup's geometry.usdc, a demo model over a setup layer, an HTML page over a model."""
+    setup = tmp_path / "setup"
+    assert cli("attach", DEMO, "-o", setup / "k.usda", "--mask-size", "32")[0] == 0
+    model = tmp_path / "demo.usda"
+    assert cli("demo", "-o", model, "--faces", "600")[0] == 0
+    before = snapshot(tmp_path)
+    for args, needle in ((["validate", DEMO, "--json", setup / "geometry.usdc"], "USD file"),
+                         (["validate", DEMO, "--html", model], "USD file"),
+                         (["demo", "-o", setup / "k.usda", "--faces", "600"], "kirikomi setup layer"),
+                         (["validate", DEMO, "--json", setup / "masks" / "Hair_mask.png"], "PNG")):
+        code, _, err = cli(*args, "--size", "16", "--sweep", "yaw=0") if args[0] == "validate" else cli(*args)
+        refused(code, err, needle, "replaced only by one of its kind")
+    assert snapshot(tmp_path) == before
+    # its own kind is replaced, as before
+    assert cli("demo", "-o", model, "--faces", "600", "--seed", "3")[0] == 0
+    assert cli("attach", DEMO, "-o", setup / "k.usda", "--mask-size", "32")[0] == 0
+
+
 def test_attach_leaves_a_users_file_where_its_mask_would_go(tmp_path):
     ours = tmp_path / "ours"
     assert cli("attach", DEMO, "-o", ours / "k.usda", "--mask-size", "32")[0] == 0

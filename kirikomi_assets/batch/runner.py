@@ -476,7 +476,8 @@ def write_plan(paths: list[str], out: str | os.PathLike, plan_path: str | os.Pat
     inputs, skipped = find_inputs(paths, exclude=out)
     if not inputs:
         raise InputError(f"no assets found in {', '.join(map(str, paths))}")
-    plan_file = Path(os.path.abspath(check_output_file(plan_path, [i.asset for i in inputs], what="--plan")))
+    plan_file = Path(os.path.abspath(check_output_file(plan_path, [i.asset for i in inputs], what="--plan",
+                                                       kind="json")))
     _make_store(out)
     cache = DigestCache(out / STORE / "digests.json")
     graph = plan_units(inputs, settings, out, cache)

@@ -678,11 +678,24 @@ class _Parser(argparse.ArgumentParser):
                 message += f"; did you mean '{near}'?"
         if message.startswith("unrecognized arguments:"):
             words = [w for w in message.split(":", 1)[1].split() if w.startswith("--")]
-            hints = [f"{w}: did you mean {near}?" for w in words
-                     if (near := nearest(w.split("=", 1)[0], self._long_options()))]
+            hints = []
+            for w in words:
+                name = w.split("=", 1)[0]
+                elsewhere = _commands_taking(name)
+                if elsewhere:  # a real option, of other commands: say which, not a look-alike of this one's
+                    hints.append(f"{name} is an option of {', '.join(elsewhere)}, not of this command")
+                elif near := nearest(name, self._long_options()):
+                    hints.append(f"{w}: did you mean {near}?")
             if hints:
                 message += "; " + "; ".join(hints)
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _commands_taking(option: str) -> list[str]:
+    """The sub-commands that take ``option`` (built in full: only an error message asks)."""
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    return sorted(name for name, sub in commands.items() if option in sub._option_string_actions)
 
 
 class _NoOptions:

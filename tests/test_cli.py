@@ -213,6 +213,9 @@ def test_fit_json_into_a_closed_pipe_ends_quietly():
     (["process", "--outptu", "x"], "unrecognized arguments: --outptu; --outptu: did you mean --output?"),
     (["validate", "a.glb", "--jbos", "2"], "unrecognized arguments: --jbos 2; --jbos: did you mean --jobs?"),
     (["bench", "render", "--sizs", "5"], "--sizs: did you mean --sizes?"),
+    # an option of other commands is named with them, not matched to a look-alike (--set was '--quiet?')
+    (["fit", "a.glb", "--set", "width=0.2"], "--set is an option of attach, bake, batch, preview, process, "
+                                             "studio, validate, not of this command"),
     (["process", "-o", "x", "--views", "front", "--bogus"], "unrecognized arguments: --bogus (see"),
     (["-q", "process", "-o", "x"], "kirikomi process: error: -q goes after the command: kirikomi process -q ..."),
     (["procss", "-o", "x"], "invalid choice: 'procss' (choose from 'process', "),

@@ -1004,6 +1004,27 @@ def _accepts(parser: argparse.ArgumentParser, option: str) -> bool:
     return any(option in action.option_strings for action in parser._actions)
 
 
+#: control characters (but newline and tab), DEL, C1 controls and bidirectional overrides, as ``\xNN`` /
+#: ``\uNNNN``: names come from assets, and a raw CR, NUL, escape sequence or right-to-left override in a mesh
+#: name would rewrite the terminal line or what a log shows
+_UNPRINTABLE = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x09), *range(0x0b, 0x20), 0x7f, *range(0x80, 0xa0)]}
+_UNPRINTABLE.update({c: f"\\u{c:04x}" for c in [*range(0x202a, 0x202f), *range(0x2066, 0x206a), 0x200e, 0x200f]})
+
+
+class _Escaping:
+    """A text stream that writes what it is given with :data:`_UNPRINTABLE` escaped."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        self._stream.write(text.translate(_UNPRINTABLE))
+        return len(text)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(only=argv[0] if argv and not argv[0].startswith("-") else None)
@@ -1027,6 +1048,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kirikomi {args.command}: warning: {message}", file=sys.stderr)
 
     warnings.showwarning = show
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Escaping(sys.stdout), _Escaping(sys.stderr)
+    try:
+        return _run(args)
+    finally:
+        sys.stdout, sys.stderr = streams
+
+
+def _run(args) -> int:
     try:
         return int(args.func(args) or 0)
     except KirikomiError as exc:

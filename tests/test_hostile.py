@@ -896,6 +896,20 @@ def test_a_json_number_beyond_a_float_is_refused_where_it_is_read(tmp_path, comm
     assert not [p for p in (tmp_path / "o").rglob("*") if p.is_file()]  # -o's folder may exist: nothing in it
 
 
+@pytest.mark.parametrize("command", ["inspect", "fit"])
+def test_control_characters_in_names_reach_the_terminal_escaped(tmp_path, command):
+    """A material named 'Hair\\r\\0' rewrote the terminal line; an escape sequence or a right-to-left override
+    could forge what a log shows. What kirikomi prints escapes them; JSON output escapes them as JSON does."""
+    doc, blob = read_glb(DEMO)
+    hair_material = next(k for k, m in enumerate(doc["materials"]) if m.get("name") == "Hair")
+    doc["materials"][hair_material]["name"] = "Hair\r\x00\x1b[2J\u202eriaH"
+    asset = write_glb(tmp_path / "names.glb", doc, blob)
+    code, out, err = cli(command, asset)
+    assert code == 0, err
+    assert not any(c in out + err for c in "\r\x00\x1b\u202e")
+    assert "Hair\\x0d\\x00\\x1b[2J\\u202eriaH" in out
+
+
 def test_a_node_tree_nested_too_deep_is_refused(tmp_path):
     """100,000 nested nodes (3 MB) grew to 24 GB: every node keeps its path. Over 1,000 levels is refused."""
     doc, blob = read_glb(DEMO)

@@ -485,6 +485,38 @@ def _area(part: MeshPart, faces: np.ndarray | None = None) -> float:
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
+def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
+                      exclude: set[str]) -> tuple[np.ndarray, list[str]]:
+    """Where no mesh is named head or face: the vertices of the other parts (not hair, not ``exclude``: headwear)
+    that lie above the head joint and inside the hair's horizontal bounds there (shape (N, 3), world space),
+    and the parts they come from. The skull sits on its joint, and twin tails or buns rising beside the head
+    are hair, so this outlines the head where the hair above the joint would not. Empty without a joint or
+    with fewer than 32 such vertices."""
+    ref = character.head_hint.joint_position
+    if ref is None:  # without a joint there is no height to start from (the hair's median cuts the skull high)
+        return np.zeros((0, 3)), []
+    axes = np.stack([frame.side, frame.up, frame.forward])
+    hair = (_points(hair_parts) - ref) @ axes.T
+    hair = hair[hair[:, 1] >= 0]
+    if len(hair) < 4:
+        return np.zeros((0, 3)), []
+    lo, hi = hair.min(axis=0), hair.max(axis=0)
+    hair_names = {p.name for p in hair_parts}
+    points, names = [], []
+    for part in character.parts:
+        if part.name in hair_names or part.name in exclude or len(part.faces) == 0:
+            continue
+        pts = part.used_vertices
+        q = (pts - ref) @ axes.T
+        keep = (q[:, 1] >= 0) & (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0]) & (q[:, 2] >= lo[2]) & (q[:, 2] <= hi[2])
+        if keep.sum() >= 4:
+            points.append(pts[keep])
+            names.append(part.name)
+    if sum(len(p) for p in points) < 32:
+        return np.zeros((0, 3)), []
+    return np.concatenate(points), names
+
+
 def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFrame) -> tuple[Sphere, int, str]:
     """The sphere of the hair above the head joint (or the upper half of the hair): the skull's place."""
     pts = _points(hair_parts)
@@ -730,17 +762,24 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         if c.role in ("head", "face") and c.part not in {p.name for p in head_parts}:
             c.taken = False
     head_points = _points(head_parts)
-    if head_parts:
+    skin_names: list[str] = []
+    if not head_parts:  # no mesh named head or face: the skin above the head joint is the head's
+        head_points, skin_names = _skin_above_joint(character, hair_parts, frame,
+                                                    {o["part"] for o in occluders})
+    if len(head_points):
         sphere, dropped = fit_sphere_to_head(head_points, frame)
+        if skin_names:
+            method = ("no mesh named head or face; fitted to the skin above the head joint (of " +
+                      ", ".join(f"'{n}'" for n in skin_names) + ")")
         method += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
     else:
-        # no head mesh: the hair above the head joint (or above the hair's median) outlines the skull
+        # no head mesh and no skin above a joint: the hair above the head joint (or its median) outlines the skull
         sphere, dropped, method = _fit_to_hair(character, hair_parts, frame)
     # the convention's frame, unless the body below the head and the open face say otherwise
     checked, frame_note = frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts})
     if frame_note:
         frame = checked
-        if head_parts:
+        if len(head_points):
             sphere, dropped = fit_sphere_to_head(head_points, frame)
         else:
             sphere, dropped, _ = _fit_to_hair(character, hair_parts, frame)
@@ -752,7 +791,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         method += f"; ignored {dropped} stray vertices"
     skull = sphere
     fitted_to_head = method  # the refinement's own text holds "; ", so it is replaced whole, not split off
-    if head_parts:
+    if len(head_points):
         sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
         method = f"{fitted_to_head}; {how}"
 
@@ -799,7 +838,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
             raise DetectionError(f"{character.source}: found no hair: the meshes named like hair are "
                                  + "; ".join(f"'{c.part}' ({c.reason})" for c in candidates if "geometry" in c.reason),
                                  cli_hint=("--hair", "name the hair meshes with --hair NAME"))
-        if changed and head_parts:
+        if changed and len(head_points):
             sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
             method = f"{fitted_to_head}; {how}"
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],

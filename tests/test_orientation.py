@@ -169,3 +169,38 @@ def test_a_hair_named_part_far_from_the_head_is_not_hair():
     character.parts = [p for p in character.parts if p.name != "Hair"]
     with pytest.raises(DetectionError, match="Fringe"):
         detect_and_fit(character)
+
+
+def _ellipsoid(center, radii, n: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """A closed UV ellipsoid: (vertices (V, 3), faces (F, 3)), outward winding."""
+    lat, lon = np.meshgrid(np.linspace(-np.pi / 2, np.pi / 2, n), np.linspace(0, 2 * np.pi, 2 * n, endpoint=False),
+                           indexing="ij")
+    unit = np.stack([np.cos(lat) * np.cos(lon), np.sin(lat), np.cos(lat) * np.sin(lon)], axis=-1).reshape(-1, 3)
+    vertices = np.asarray(center) + unit * np.asarray(radii)
+    faces = []
+    for i in range(n - 1):
+        for j in range(2 * n):
+            a, b = i * 2 * n + j, i * 2 * n + (j + 1) % (2 * n)
+            faces += [[a, b + 2 * n, b], [a, a + 2 * n, b + 2 * n]]
+    return vertices, np.asarray(faces)
+
+
+def test_without_a_head_mesh_twin_tails_beside_the_head_do_not_size_the_sphere():
+    """No mesh named head or face: the sphere was fitted to the hair above the head joint, whose twin tails
+    rising beside the head made it 1.87x the head's and the band fell on the tails. The skin above the joint
+    (whatever its mesh is called) outlines the head instead."""
+    from kirikomi_assets.character import MeshPart
+
+    plain = detect_and_fit(generate_demo())
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = generate_demo()
+    character.part("Head").name, character.part("Face").name = "Mesh_001", "Mesh_002"
+    hair = character.part("Hair")
+    for side in (-1, 1):
+        v, f = _ellipsoid(c + [side * 1.55 * r, -0.3 * r, -0.2 * r], [0.4 * r, 1.2 * r, 0.4 * r])
+        character.parts.append(MeshPart(name=f"Hair_Tail_{side}", path=f"/Tail{side}", vertices=v, faces=f,
+                                        material=hair.material))
+    fit = detect_and_fit(character)
+    assert "skin above the head joint" in fit.method and "Mesh_001" in fit.method
+    assert fit.sphere.radius / r < 1.25, fit.method
+    assert np.linalg.norm(fit.sphere.center - c) / r < 0.3

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, ParameterError
 from .files import atomic_path
 from .parameters import PARAMETERS, HighlightParams
 from .setup import HairTarget, HeadFrame, HighlightSetup, Sphere
@@ -374,10 +374,17 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     source = stage.GetRootLayer().identifier
     if prim is None:
         raise InputError(f"{source}: no prim has {HIGHLIGHT_API} applied; run 'kirikomi attach' first")
-    params = HighlightParams.from_dict(values if values is not None else stored_params(prim))
-    sphere = Sphere(center=_numbers(prim, "sphere:center", 3), radius=float(_numbers(prim, "sphere:radius", 1)[0]))
-    frame = HeadFrame(up=_numbers(prim, "head:up", 3), forward=_numbers(prim, "head:forward", 3))
-    world_up = _numbers(prim, "world_up", 3)
+    params = HighlightParams.from_dict(values) if values is not None else None  # the caller's: named by it
+    try:  # a stored value refused by name is named with the layer and prim it was read from
+        params = params or HighlightParams.from_dict(stored_params(prim))
+        sphere = Sphere(center=_numbers(prim, "sphere:center", 3),
+                        radius=float(_numbers(prim, "sphere:radius", 1)[0]))
+        frame = HeadFrame(up=_numbers(prim, "head:up", 3), forward=_numbers(prim, "head:forward", 3))
+        world_up = _numbers(prim, "world_up", 3)
+    except ParameterError as exc:
+        if source in str(exc):
+            raise
+        raise ParameterError(f"{source}: {prim.GetPath()}: {exc}") from exc
     rel = prim.GetRelationship(NS + "hair")
     targets = rel.GetTargets() if rel else []
     if not targets:

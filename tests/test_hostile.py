@@ -1327,3 +1327,13 @@ def test_a_second_layer_in_a_folder_never_replaces_what_the_first_uses(tmp_path)
     assert cli("attach", DEMO, "-o", folder / "a.usda", "--mask-size", "32", "-q")[0] == 0
     assert cli("attach", FIXTURES / "variants" / "vrm1.vrm", "-o", tmp_path / "e" / "b.usda", "--mask-size", "32",
                "-q")[0] == 0
+
+
+def test_a_stored_value_out_of_range_is_named_with_its_layer_and_prim(tmp_path):
+    assert cli("attach", DEMO, "-o", tmp_path / "s" / "k.usda", "--mask-size", "32")[0] == 0
+    layer = tmp_path / "s" / "k.usda"
+    text = layer.read_text()
+    assert "double kirikomi:opacity = 0.8" in text
+    layer.write_text(text.replace("double kirikomi:opacity = 0.8", "double kirikomi:opacity = 7"))
+    code, _, err = cli("preview", layer, "-o", tmp_path / "p", *SMALL)
+    refused(code, err, f"{layer}: /Character: parameter 'opacity' must lie in [0, 1], got 7")

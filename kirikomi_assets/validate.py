@@ -506,8 +506,16 @@ def expand_paths(paths: list[str]) -> list[str]:
 
 
 def _worker(args):
+    """One asset in a worker process: its result, and the warnings it raised for the parent to show as its own
+    (a spawned worker would print them in Python's format, with a source line)."""
+    import warnings
+
     path, options = args
-    return validate_asset(path, options)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = validate_asset(path, options)
+    return result, [(str(w.message), w.category if issubclass(w.category, Warning) else UserWarning)
+                    for w in caught]
 
 
 def check_options(options: ValidateOptions) -> None:
@@ -547,6 +555,7 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
     else:
         import multiprocessing
         import pickle
+        import warnings
         from concurrent.futures import ProcessPoolExecutor, as_completed  # 10 ms: only where a pool runs
 
         from . import plugins
@@ -567,7 +576,9 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
             for k, fut in enumerate(as_completed(futures)):
                 f = futures[fut]
                 try:
-                    results[f] = fut.result()
+                    results[f], raised = fut.result()
+                    for message, category in raised:
+                        warnings.warn(message, category, stacklevel=2)
                 except Exception as exc:  # noqa: BLE001 - the worker died (killed, out of memory, a crash)
                     results[f] = _error_result(f, f"could not be checked: its worker process failed ({exc!r})")
                 if progress:

@@ -7,7 +7,11 @@ import contextlib
 import io
 import json
 import re
+import shutil
+import subprocess
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import jsonschema
 import numpy as np
@@ -327,3 +331,14 @@ def test_edge_roughness_leaves_out_where_the_band_stops_at_the_hair_outline():
     # a band with saw-toothed edges inside the hair is still rough
     jagged = (rows >= smooth_top[None, :] + 6 * ((cols // 5) % 2)[None, :]) & (rows < 45)
     assert _edge_roughness(jagged, np.ones((h, w), np.float32)) > 1.2
+
+
+def test_warnings_from_worker_processes_are_shown_as_kirikomi_shows_its_own(tmp_path):
+    """With --jobs 2 a worker's warning was printed in Python's format, with a source line under it."""
+    for name in ("demo_small.glb", "variants/hair_in_face.glb"):
+        shutil.copy(FIXTURES / name, tmp_path / Path(name).name)
+    done = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "validate", str(tmp_path), "--jobs", "2",
+                           "--size", "32", "--sweep", "yaw=0", "-q"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode in (0, 1), done.stderr
+    assert "kirikomi validate: warning: " in done.stderr and "hair_in_face.glb" in done.stderr
+    assert "KirikomiWarning" not in done.stderr and ".py:" not in done.stderr

@@ -139,6 +139,10 @@ def _fit_options(args):
             raise ParameterError(f"--sphere '{args.sphere}' is not X,Y,Z,R") from exc
         if len(sphere) != 4 or not all(math.isfinite(v) for v in sphere):
             raise ParameterError(f"--sphere '{args.sphere}' needs four finite numbers X,Y,Z,R")
+        from .setup import Sphere
+
+        with _named_by("--sphere"):  # refused now, by the option's name, not when the first view is placed
+            Sphere(center=sphere[:3], radius=sphere[3])
     return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
                       detector=args.detector, auto_place=args.auto_place)
 

@@ -22,6 +22,10 @@ def _unit(v, name: str) -> np.ndarray:
     return a / n
 
 
+#: the sizes a sphere's radius and coordinates may take (world units of any asset: micrometres to light years)
+SPHERE_LIMITS = (1e-30, 1e30)
+
+
 @dataclass(frozen=True)
 class Sphere:
     """The highlight sphere: centre, shape (3,), world space; radius in world units (> 0)."""
@@ -35,6 +39,14 @@ class Sphere:
             raise ParameterError(f"sphere centre must be finite, got {c.tolist()}")
         if not (np.isfinite(self.radius) and self.radius > 0):
             raise ParameterError(f"sphere radius must be a finite number > 0, got {self.radius}")
+        # the views are placed a few radii from the centre and their math squares distances: a radius that
+        # vanishes beside the centre's coordinates, or sizes near float64's ends, leave no view to render
+        reach = float(np.abs(c).max())
+        if not (SPHERE_LIMITS[0] <= self.radius <= SPHERE_LIMITS[1] and reach <= SPHERE_LIMITS[1]
+                and self.radius >= 1e-9 * reach):
+            raise ParameterError(f"sphere (centre {c.tolist()}, radius {self.radius}) cannot be viewed: its radius "
+                                 f"and coordinates must lie within {SPHERE_LIMITS[0]:g}..{SPHERE_LIMITS[1]:g}, and "
+                                 "the radius be at least 1e-9 of the centre's largest coordinate")
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "radius", float(self.radius))
 

@@ -1023,6 +1023,8 @@ OPTION_CASES = [
     (["preview", DEMO, "--camera", "eye=0,1.5,2 target=0,1.5,0 fov=nan"], "fov"),
     (["preview", DEMO, "--sphere", "nan,1,0,1"], "--sphere"),
     (["preview", DEMO, "--sphere", "0,1.5,0,inf"], "--sphere"),
+    (["preview", DEMO, "--sphere", "0,1.5,0,1e-300"], "--sphere: sphere (centre [0.0, 1.5, 0.0], radius 1e-300)"),
+    (["mask", DEMO, "--sphere", "0,1.5,0,1e300"], "--sphere: sphere (centre [0.0, 1.5, 0.0], radius 1e+300) cannot"),
     (["preview", DEMO, "--set", "width=nan"], "width"),
     (["preview", DEMO, "--set", "color=nan,1,1"], "color"),
     (["preview", DEMO, "--mask-size", "99999999"], "size"),

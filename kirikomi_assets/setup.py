@@ -43,10 +43,10 @@ class Sphere:
         # vanishes beside the centre's coordinates, or sizes near float64's ends, leave no view to render
         reach = float(np.abs(c).max())
         if not (SPHERE_LIMITS[0] <= self.radius <= SPHERE_LIMITS[1] and reach <= SPHERE_LIMITS[1]
-                and self.radius >= 1e-9 * reach):
+                and self.radius >= 1e-12 * reach):
             raise ParameterError(f"sphere (centre {c.tolist()}, radius {self.radius}) cannot be viewed: its radius "
                                  f"and coordinates must lie within {SPHERE_LIMITS[0]:g}..{SPHERE_LIMITS[1]:g}, and "
-                                 "the radius be at least 1e-9 of the centre's largest coordinate")
+                                 "the radius be at least 1e-12 of the centre's largest coordinate")
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "radius", float(self.radius))
 

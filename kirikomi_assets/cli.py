@@ -179,6 +179,8 @@ def _view_spec(args):
     from .pipeline import ViewSpec
 
     names = tuple(v.strip() for v in args.views.split(",") if v.strip()) if args.views else ()
+    if args.views is not None and not names:  # '--views ,,' or '--views ""' would silently mean the defaults
+        raise ParameterError(f"--views '{args.views}' names no view (a comma list such as front,side)")
     sweep = tuple(_split_items(args.sweep))
     # ViewSpec refuses bad names and sweeps now, before the asset is read; each is named by its option
     with _named_by("--views"):

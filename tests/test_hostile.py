@@ -267,6 +267,20 @@ def test_malformed_vrm_extensions_are_ignored_or_refused_cleanly(tmp_path, vrm):
     assert code in (0, 2), err
 
 
+@pytest.mark.parametrize("vrm, says", [
+    ({"VRM": {"humanoid": {"humanBones": {"head": 3}}}}, "extensions.VRM.humanoid.humanBones is"),
+    ({"VRM": {"humanoid": {"humanBones": "head"}}}, "extensions.VRM.humanoid.humanBones is"),
+    ({"VRMC_vrm": {"humanoid": {"humanBones": [{"head": 3}]}}}, "extensions.VRMC_vrm.humanoid.humanBones is"),
+    ({"VRMC_vrm": {"humanoid": {"humanBones": {"head": 7}}}}, "extensions.VRMC_vrm.humanoid.humanBones.head is"),
+])
+def test_a_vrm_humanoid_of_the_wrong_shape_is_warned_about_not_silently_ignored(tmp_path, vrm, says):
+    doc, blob = read_glb(VRM0)
+    doc["extensions"] = vrm
+    code, _, err = cli("inspect", write_glb(tmp_path / "in" / "v.vrm", doc, blob))
+    assert code == 0, err
+    assert "warning" in err and says in err and "head bone is ignored" in err, err
+
+
 def test_garbage_json_and_containers(tmp_path):
     doc, blob = read_glb(DEMO)
     cases = {
@@ -1023,6 +1037,7 @@ OPTION_CASES = [
     (["preview", DEMO, "--camera", "eye=0,1.5,2 target=0,1.5,0 fov=nan"], "fov"),
     (["preview", DEMO, "--sphere", "nan,1,0,1"], "--sphere"),
     (["preview", DEMO, "--sphere", "0,1.5,0,inf"], "--sphere"),
+    (["preview", DEMO, "--views", ",,"], "--views ',,' names no view"),
     (["preview", DEMO, "--sphere", "0,1.5,0,1e-300"], "--sphere: sphere (centre [0.0, 1.5, 0.0], radius 1e-300)"),
     (["mask", DEMO, "--sphere", "0,1.5,0,1e300"], "--sphere: sphere (centre [0.0, 1.5, 0.0], radius 1e+300) cannot"),
     (["preview", DEMO, "--set", "width=nan"], "width"),
@@ -1329,6 +1344,13 @@ def test_a_second_layer_in_a_folder_never_replaces_what_the_first_uses(tmp_path)
     assert cli("attach", DEMO, "-o", folder / "a.usda", "--mask-size", "32", "-q")[0] == 0
     assert cli("attach", FIXTURES / "variants" / "vrm1.vrm", "-o", tmp_path / "e" / "b.usda", "--mask-size", "32",
                "-q")[0] == 0
+
+
+def test_an_up_axis_usd_does_not_define_is_warned_about(tmp_path):
+    asset = tmp_path / "w.usda"
+    asset.write_text(DEMO_USDA.read_text().replace('upAxis = "Y"', 'upAxis = "W"', 1))
+    code, _, err = cli("inspect", asset)
+    assert code == 0 and "upAxis is 'W', which USD does not define (Y or Z); read as Y" in err, err
 
 
 def test_a_stored_value_out_of_range_is_named_with_its_layer_and_prim(tmp_path):

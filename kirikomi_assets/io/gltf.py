@@ -465,8 +465,13 @@ def _vrm_info(data: GltfDocument) -> tuple[str, int | None]:
     nodes = len(data.array("nodes"))
     if "VRMC_vrm" in ext:
         head = ext["VRMC_vrm"]
+        path = "extensions.VRMC_vrm"
         for key in ("humanoid", "humanBones", "head"):
+            if isinstance(head, dict) and key in head and not isinstance(head[key], dict):
+                data.warnings.append(f"{path}.{key} is {_describe(head[key])}, not an object; the head bone is "
+                                     "ignored")
             head = head.get(key) if isinstance(head, dict) else None
+            path += f".{key}"
         node = _node_index(head.get("node") if isinstance(head, dict) else None, nodes)
         if head is not None and node is None:
             data.warnings.append("extensions.VRMC_vrm.humanoid.humanBones.head.node is not a node index; ignored")
@@ -475,6 +480,9 @@ def _vrm_info(data: GltfDocument) -> tuple[str, int | None]:
         vrm = ext["VRM"] if isinstance(ext["VRM"], dict) else {}
         humanoid = vrm.get("humanoid") if isinstance(vrm.get("humanoid"), dict) else {}
         bones = humanoid.get("humanBones") if isinstance(humanoid.get("humanBones"), list) else []
+        if "humanBones" in humanoid and not isinstance(humanoid["humanBones"], list):
+            data.warnings.append(f"extensions.VRM.humanoid.humanBones is {_describe(humanoid['humanBones'])}, not "
+                                 "the list VRM 0.x defines; its head bone is ignored")
         for bone in bones:
             if isinstance(bone, dict) and bone.get("bone") == "head":
                 node = _node_index(bone.get("node"), nodes)

@@ -385,6 +385,8 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     if time is not None and not (np.isfinite(tcps) and tcps > 0):
         raise InputError(f"{path}: timeCodesPerSecond is {tcps}; it must be a finite number > 0")
     warnings: list[str] = []
+    if up not in (UsdGeom.Tokens.y, UsdGeom.Tokens.z):
+        warnings.append(f"{path}: upAxis is '{up}', which USD does not define (Y or Z); read as Y")
     roots = stage_roots(stage)
     seconds = time
     if time is not None:

@@ -64,6 +64,10 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
                    help="a mesh never to treat as hair; repeat for several")
     g.add_argument("--sphere", metavar="X,Y,Z,R", help="set the highlight sphere by hand (world coordinates and "
                    "units of the asset) instead of the fitted one")
+    g.add_argument("--head-frame", choices=("auto", "convention"), default="auto",
+                   help="head up and front: the format's convention (glTF +Y up +Z front, VRM 0.x -Z, USD's "
+                        "upAxis) unless the geometry clearly says otherwise (auto, the default: the body below "
+                        "the head, the face where no hair covers it), or the convention always")
     g.add_argument("--detector", default="names", metavar="NAME",
                    help="head/hair detector plugin (entry-point group kirikomi_assets.detectors; built in: names)")
     g.add_argument("--auto-place", action="store_true",
@@ -144,6 +148,7 @@ def _fit_options(args):
         with _named_by("--sphere"):  # refused now, by the option's name, not when the first view is placed
             Sphere(center=sphere[:3], radius=sphere[3])
     return FitOptions(head=args.head, hair=tuple(args.hair), exclude=tuple(args.exclude), sphere=sphere,
+                      head_frame=getattr(args, "head_frame", "auto"),
                       detector=args.detector, auto_place=args.auto_place)
 
 
@@ -246,7 +251,7 @@ def cmd_fit(args) -> int:
     character = load_character(args.asset)
     options = _fit_options(args)
     fit = detect_and_fit(character, head=options.head, hair=list(options.hair) or None,
-                         exclude=list(options.exclude), detector=options.detector)
+                         exclude=list(options.exclude), detector=options.detector, head_frame=options.head_frame)
     apply_sphere_override(fit, options.sphere)
     fit_placement(character, fit, HighlightParams(), options.auto_place)
     if args.json:
@@ -469,7 +474,8 @@ class _BatchProgress:
 
     def __init__(self, quiet: bool, stream=None):
         self.quiet = quiet
-        self.stream = stream or sys.stderr
+        # the bar's own carriage returns go to the terminal as they are; what an asset named is escaped here
+        self.stream = getattr(stream or sys.stderr, "unescaped", stream or sys.stderr)
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
     def __call__(self, event: dict) -> None:
@@ -495,10 +501,12 @@ class _BatchProgress:
                     f"{int(left) // 60}:{int(left) % 60:02d} left ")
             print(line, end="\n" if done == total else "", file=self.stream, flush=True)
         elif kind == "skipped":
-            print(f"[batch] skipped {event['path']}: {event['reason']}", file=self.stream, flush=True)
+            print(f"[batch] skipped {event['path']}: {event['reason']}".translate(_UNPRINTABLE), file=self.stream,
+                  flush=True)
         elif kind == "asset" and not self.tty:
             why = f"  {event['message']}" if event["message"] else ""
-            print(f"[batch] {event['name']}: {event['status']}{why}", file=self.stream, flush=True)
+            print(f"[batch] {event['name']}: {event['status']}{why}".translate(_UNPRINTABLE), file=self.stream,
+                  flush=True)
 
 
 def _batch_settings(args):
@@ -1022,6 +1030,7 @@ class _Escaping:
 
     def __init__(self, stream):
         self._stream = stream
+        self.unescaped = stream  # for the writers of kirikomi's own control characters (a progress bar)
 
     def write(self, text: str) -> int:
         self._stream.write(text.translate(_UNPRINTABLE))

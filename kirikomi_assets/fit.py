@@ -32,7 +32,7 @@ from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
 from .geometry import distinct_indices, median, sample_nearest
-from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
+from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, ORNAMENT_WORDS, name_words
 from .setup import HeadFrame, Sphere
 
 STRAY_FACTOR = 3.0
@@ -74,6 +74,9 @@ class NameDetector:
                                      "not hair"))
             elif hair:
                 out.append(Candidate(part.name, "hair", True, f"{label}: whole word '{sorted(hair)[0]}'"))
+            elif words & HEAD_WORDS and words & ORNAMENT_WORDS:
+                out.append(Candidate(part.name, "other", False, f"{label}: an ornament on the head "
+                                     f"('{sorted(words & ORNAMENT_WORDS)[0]}'), not the head"))
             elif words & HEAD_WORDS:
                 out.append(Candidate(part.name, "head", True, f"{label}: whole word '{sorted(words & HEAD_WORDS)[0]}'"))
             elif words & FACE_WORDS:
@@ -675,7 +678,7 @@ def _replace_part(character: Character, old: MeshPart, new: list[MeshPart]) -> N
 
 
 def detect_and_fit(character: Character, *, head: str | None = None, hair: list[str] | None = None,
-                   exclude: list[str] | None = None, detector: str = "names") -> FitResult:
+                   exclude: list[str] | None = None, detector: str = "names", head_frame: str = "auto") -> FitResult:
     """Find head and hair on ``character`` and fit the sphere.
 
     Names propose, geometry checks (without overrides): head-named parts lying over the hair are headwear
@@ -688,6 +691,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         head: force the mesh to fit the sphere to (name or path).
         hair: force the hair meshes (names or paths).
         exclude: meshes never to treat as hair.
+        head_frame: ``auto`` (the convention unless the geometry clearly contradicts it) or ``convention``.
     Raises:
         DetectionError: no hair, or nothing to fit the sphere to.
     """
@@ -776,9 +780,13 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         # no head mesh and no skin above a joint: the hair above the head joint (or its median) outlines the skull
         sphere, dropped, method = _fit_to_hair(character, hair_parts, frame)
     # the convention's frame, unless the body below the head and the open face say otherwise
-    checked, frame_note = frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts})
+    checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts})
+                           if head_frame == "auto" else (frame, ""))
     if frame_note:
         frame = checked
+        if skin_names:  # the skin above the joint, picked along the new up
+            head_points, skin_names = _skin_above_joint(character, hair_parts, frame,
+                                                        {o["part"] for o in occluders})
         if len(head_points):
             sphere, dropped = fit_sphere_to_head(head_points, frame)
         else:
@@ -861,14 +869,26 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
     from .orientation import BODY_DISTANCE, checked_frame
 
     hair = [surface_points(p) for p in character.parts if p.name in hair_names]
-    rest = [surface_points(p) for p in character.parts if p.name not in hair_names]
+    others = [p for p in character.parts if p.name not in hair_names and len(p.faces)]
     hair_pts = np.concatenate(hair) if hair else np.zeros((0, 3))
-    skin = np.concatenate(rest) if rest else np.zeros((0, 3))
-    finite = np.all(np.isfinite(skin), axis=1)
-    skin = skin[finite]
+    skin = np.concatenate([surface_points(p) for p in others]) if others else np.zeros((0, 3))
+    skin = skin[np.all(np.isfinite(skin), axis=1)]
     hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]
-    far = np.linalg.norm(skin - sphere.center, axis=1) > BODY_DISTANCE * sphere.radius
-    return checked_frame(frame, sphere.center, sphere.radius, hair_pts, skin, skin[far])
+    # the body by its surface: triangle centroids weighted by area (a densely meshed accessory counts its size)
+    tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
+    centroids = tri.mean(axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        far = np.all(np.isfinite(centroids), axis=1) & np.isfinite(areas)
+        far &= np.linalg.norm(centroids - sphere.center, axis=1) > BODY_DISTANCE * sphere.radius
+    centroids, areas = centroids[far], areas[far]
+    if len(areas):
+        # a stray giant triangle (a vertex flung far off) would outweigh the body: strays as the fit drops them
+        # (beyond 3x the median distance) are left out, and a triangle counts at most 5 typical ones
+        distance = np.linalg.norm(centroids - sphere.center, axis=1)
+        kept = distance <= STRAY_FACTOR * median(distance)
+        centroids, areas = centroids[kept], np.minimum(areas[kept], 5.0 * median(areas[kept]))
+    return checked_frame(frame, sphere.center, sphere.radius, hair_pts, skin, centroids, areas)
 
 
 

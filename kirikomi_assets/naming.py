@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import re
 
-HAIR_WORDS = {"hair", "hairs", "hairstyle", "hairstyles", "haircut", "kami", "髪", "髮", "发", "bangs", "fringe",
-              "ponytail", "twintail", "twintails", "ahoge", "maegami", "ushirogami", "yokogami", "sidehair",
+HAIR_WORDS = {"hair", "hairs", "hairstyle", "hairstyles", "haircut", "kami", "髪", "髮", "头发", "头髮", "bangs",
+              "fringe", "ponytail", "twintail", "twintails", "ahoge", "maegami", "ushirogami", "yokogami", "sidehair",
               "backhair", "fronthair",
               # the word in the languages studios and marketplaces name meshes in (kana words are whole runs)
               "ヘア", "ヘアー", "かみ", "カミ", "かみのけ", "カミノケ", "헤어", "머리카락", "haar", "haare", "cheveux",
@@ -20,11 +20,19 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
                   "clip", "pin", "hairpin", "hairclip", "ribbon", "bow", "scarf", "veil",
                   "band", "hairband", "headband", "tie", "hairtie", "scrunchie", "comb", "kanzashi", "flower",
                   "flowers", "ornament", "ornaments", "accessory", "accessories", "acc", "jewel", "bead", "beads",
-                  "飾", "花", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
+                  "飾", "饰", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
                   "skirt", "dress", "shirt", "coat", "jacket", "sleeve", "sleeves", "cape", "cloak", "collar",
                   "shawl", "服", "スカート"}
+#: words that make a head-named part an ornament on it, not the head (头饰, Head_Ornament)
+ORNAMENT_WORDS = {"饰", "飾", "ornament", "ornaments", "accessory", "accessories", "acc"}
 HEAD_WORDS = {"head", "atama", "頭", "头", "kopf", "tete", "tête", "cabeza", "testa", "cabeca", "cabeça"}
 FACE_WORDS = {"face", "kao", "顔", "脸", "臉", "gesicht", "visage", "rosto", "얼굴"}
+
+
+#: CJK words matched whole before single ideographs
+_CJK_COMPOUNDS = ("头发", "头髮")
+_CJK_WORD = re.compile("|".join(_CJK_COMPOUNDS) + r"|[\u4e00-\u9fff]|[\u3040-\u309f]+|[\u30a0-\u30ff]+|"
+                       r"[^\u3040-\u30ff\u4e00-\u9fff]+")
 
 
 def name_words(name: str) -> list[str]:
@@ -36,9 +44,9 @@ def name_words(name: str) -> list[str]:
     for p in parts:
         if not p:
             continue
-        # a CJK ideograph is a word of its own (前髪: 前, 髪); a kana run is one word (ヘア, リボン)
-        words.extend(re.findall(r"[\u4e00-\u9fff]|[\u3040-\u309f]+|[\u30a0-\u30ff]+|[^\u3040-\u30ff\u4e00-\u9fff]+",
-                                p.lower()))
+        # a CJK ideograph is a word of its own (前髪: 前, 髪) but for the compounds whose characters mean other
+        # things alone (头发 'hair': 头 'head', 发 'send' / 发光 'glow'); a kana run is one word (ヘア, リボン)
+        words.extend(_CJK_WORD.findall(p.lower()))
     return words
 
 

@@ -37,12 +37,17 @@ _AZIMUTHS, _ELEVATIONS = 24, 6
 _ELEVATION_RANGE = (-50.0, 30.0)
 
 
-def body_down(center: np.ndarray, radius: float, others: np.ndarray) -> np.ndarray | None:
-    """Unit direction from the head's centre to the centroid of ``others`` (shape (N, 3), world space: every
-    vertex that is neither hair nor within two radii of the head), or None when there is no body to tell."""
+def body_down(center: np.ndarray, radius: float, others: np.ndarray,
+              weights: np.ndarray | None = None) -> np.ndarray | None:
+    """Unit direction from the head's centre to the centroid of ``others`` (shape (N, 3), world space: the
+    surface that is neither hair nor within two radii of the head, e.g. triangle centroids with their areas as
+    ``weights`` (N,), so a densely meshed accessory does not outweigh the body), or None without a body."""
     if len(others) < 8:
         return None
-    d = others.mean(axis=0) - center
+    w = np.ones(len(others)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if not w.sum() > 0:
+        return None
+    d = (others * w[:, None]).sum(axis=0) / w.sum() - center
     length = float(np.linalg.norm(d))
     if not length > BODY_DISTANCE * radius:
         return None
@@ -93,16 +98,20 @@ def face_direction(center: np.ndarray, radius: float, hair: np.ndarray, skin: np
 
 
 def checked_frame(frame: HeadFrame, center: np.ndarray, radius: float, hair: np.ndarray, skin: np.ndarray,
-                  others: np.ndarray) -> tuple[HeadFrame, str]:
+                  others: np.ndarray, weights: np.ndarray | None = None) -> tuple[HeadFrame, str]:
     """``frame`` (the convention's) with up and front replaced where the geometry clearly contradicts them.
 
     Args:
-        center, radius: the head; hair, skin: see :func:`face_direction`; others: see :func:`body_down`.
+        center, radius: the head; hair, skin: see :func:`face_direction`; others, weights: see :func:`body_down`.
     Returns:
         (frame, why): ``why`` is "" when the frame stands, else one sentence of what changed and why.
+
+    The body is weighed by surface area, so an accessory counts its size, not its vertex count; one as large
+    as the body beside it (wide wings at head height) can still turn up: ``--frame convention`` keeps the
+    file's frame. (The face cannot vouch for up: the open skin of the neck makes a wrong up look as clear.)
     """
     up, forward, notes = frame.up, frame.forward, []
-    down = body_down(center, radius, others)
+    down = body_down(center, radius, others, weights)
     if down is not None and float(-down @ up) < np.cos(np.radians(MAX_BODY_ANGLE)):
         new_up = AXES[np.argmax(AXES @ -down)]
         notes.append(f"up {_axis_name(up)} -> {_axis_name(new_up)}: the body lies along "

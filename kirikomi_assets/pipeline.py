@@ -53,6 +53,13 @@ class FitOptions:
     #: when the band at the given offset hides from the front (under headwear, off the hair), apply the
     #: offset and limits :func:`~kirikomi_assets.placement.band_placement` proposes
     auto_place: bool = False
+    #: ``auto``: the format's convention unless the geometry clearly contradicts it (:mod:`.orientation`);
+    #: ``convention``: the file's frame, always
+    head_frame: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.head_frame not in ("auto", "convention"):
+            raise ParameterError(f"head frame must be auto or convention, got {self.head_frame!r}")
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,
@@ -196,7 +203,8 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
     """Fit the sphere, prepare hair UVs and masks: everything a render needs."""
     fit_options = fit_options or FitOptions()
     fit = detect_and_fit(character, head=fit_options.head, hair=list(fit_options.hair) or None,
-                         exclude=list(fit_options.exclude), detector=fit_options.detector)
+                         exclude=list(fit_options.exclude), detector=fit_options.detector,
+                         head_frame=fit_options.head_frame)
     apply_sphere_override(fit, fit_options.sphere)
     if fit.frame_note:
         _warn(f"{character.source}: the head frame is taken from the geometry, not the file's convention: "
@@ -529,13 +537,13 @@ class ProcessOptions:
     layer_name: str = "kirikomi.usda"
 
     def __post_init__(self) -> None:
-        from .naming import file_stem
-
-        # one plain file name inside OUT: a batch plan carries these options and may have been edited
+        # one file name inside OUT (any characters but separators, a leading dot and control characters): a
+        # batch plan carries these options and may have been edited
         name = self.layer_name
-        if not (isinstance(name, str) and file_stem(name) == name
+        if not (isinstance(name, str) and name.strip() == name and not name.startswith(".")
+                and not any(c in name for c in "/\\") and not any(ord(c) < 32 for c in name)
                 and name.lower().endswith((".usda", ".usdc", ".usd"))):
-            raise ParameterError(f"process option 'layer_name' must be a plain file name ending in .usda, .usdc or "
+            raise ParameterError(f"process option 'layer_name' must be one file name ending in .usda, .usdc or "
                                  f".usd (the layer is written inside the output folder), got {name!r}")
 
 

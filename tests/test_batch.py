@@ -23,7 +23,7 @@ from kirikomi_assets.bake import BakeOptions, bake_asset
 from kirikomi_assets.batch import BatchSettings, ValidationSettings, collect_inputs, run_batch
 from kirikomi_assets.batch.inputs import BatchInput, unique_names
 from kirikomi_assets.cli import _BatchProgress, main
-from kirikomi_assets.errors import KirikomiError
+from kirikomi_assets.errors import KirikomiError, ParameterError
 from kirikomi_assets.files import MANIFEST
 from kirikomi_assets.masks import MaskOptions
 from kirikomi_assets.pipeline import ProcessOptions, ViewSpec, process
@@ -518,3 +518,15 @@ def test_a_plan_command_with_an_unbalanced_quote_is_a_usage_error(tmp_path, caps
     assert main(["batch", str(FIXTURES / "demo_small.glb"), "-o", str(tmp_path / "o"), "--plan",
                  str(tmp_path / "p.json"), "--plan-command", "'"]) == 2
     assert "--plan-command" in capsys.readouterr().err and not (tmp_path / "p.json").exists()
+
+
+def test_a_cache_folder_chosen_through_the_api_reaches_the_workers_but_a_plan_may_not_name_one(tmp_path):
+    from kirikomi_assets.masks import MaskOptions
+    from kirikomi_assets.pipeline import ProcessOptions
+
+    settings = BatchSettings(process=ProcessOptions(mask=MaskOptions(cache_dir=str(tmp_path / "cache")),
+                                                    layer_name="キャラ setup.usda"))
+    again = BatchSettings.from_json(settings.to_json())
+    assert again.process.mask.cache_dir == str(tmp_path / "cache") and again.process.layer_name == "キャラ setup.usda"
+    with pytest.raises(ParameterError, match="cache_dir"):
+        BatchSettings.from_json(settings.to_json(), from_plan=True)

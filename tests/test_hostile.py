@@ -891,6 +891,28 @@ def test_usd_nesting_outside_strings_and_comments_counts():
 
     text = b'#usda 1.0 {{\ndef X "a{{" { string s = """}}\n}}""" \n asset a = @x{@ custom dictionary d = { } }'
     assert usda_nesting(text) == 2
+    # USD's C-style comments too: a quote inside one must not hide the nesting after it
+    deep = b"{" * 3000 + b"}" * 3000
+    assert usda_nesting(b'#usda 1.0\n// """\n' + deep + b'\n// """\n') == 3000
+    assert usda_nesting(b'#usda 1.0\n/* """ { */\n' + deep + b'\n/* """ */\n') == 3000
+    assert usda_nesting(b'#usda 1.0\n/* {{{{\n{{{{ */ def X "a" { }\n') == 1
+
+
+def test_a_layer_in_a_subfolder_may_name_textures_beside_the_root_asset(tmp_path):
+    """char.usda with looks/mat.usda naming @../textures/skin.png@ (a common layout): the texture lies in the root
+    asset's folder, so it is read, though not in the folder of the layer that names it."""
+    (tmp_path / "textures").mkdir()
+    (tmp_path / "textures" / "tex.png").write_bytes(png_bytes(color=(250, 250, 0)))
+    (tmp_path / "looks").mkdir()
+    (tmp_path / "looks" / "mat.usda").write_text(
+        '#usda 1.0\nover "Character"\n{\nover "Materials"\n{\nover "Hair"\n{\nover "Tex"\n{\n'
+        '    asset inputs:file = @../textures/tex.png@\n}\n}\n}\n}\n')
+    text = _textured_usda(tmp_path, "./missing.png").read_text()
+    text = text.replace("(\n", "(\n    subLayers = [@./looks/mat.usda@]\n", 1)
+    path = tmp_path / "textured.usda"
+    path.write_text(text.replace("asset inputs:file = @./missing.png@\n", ""))
+    code, out, err = cli("inspect", path, "--json", timeout=20)
+    assert code == 0 and "warning" not in err, err
 
 
 @pytest.mark.parametrize("command", ["inspect", "process", "attach"])
@@ -979,8 +1001,11 @@ def test_usd_texture_paths_are_read_only_inside_the_asset(tmp_path, secret, kind
     code, out, err = cli("inspect", path, "--json", timeout=20)
     if kind == "inside":
         assert code == 0, err
-    else:
+    elif kind == "fifo":
         refused(code, err, "textured.usda", texture.lstrip("./"))
+    else:  # never read: the preview shows the material's colour, and says why
+        assert code == 0, err
+        assert "warning" in err and "textured.usda" in err and "outside" in err and "material's colour" in err
 
 
 def test_a_sublayer_elsewhere_does_not_open_its_folder_to_the_layers_own_paths(tmp_path, secret):
@@ -994,7 +1019,7 @@ def test_a_sublayer_elsewhere_does_not_open_its_folder_to_the_layers_own_paths(t
     path = _textured_usda(src, str(folder / "secret.png"))
     path.write_text(path.read_text().replace("(\n", f"(\n    subLayers = [@{folder / 'any.usda'}@]\n", 1))
     code, _, err = cli("inspect", path, "--json", timeout=20)
-    refused(code, err, "textured.usda", "secret.png", "outside")
+    assert code == 0 and "secret.png" in err and "outside" in err and "material's colour" in err, err
     # the same texture named by the layer that lies beside it is that layer's own
     (folder / "tex.usda").write_text('#usda 1.0\nover "Character"\n{\nover "Materials"\n{\nover "Hair"\n{\n'
                                      'over "Tex"\n{\n    asset inputs:file = @./secret.png@\n}\n}\n}\n}\n')

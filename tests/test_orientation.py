@@ -133,17 +133,30 @@ def _specs(layer):
     return found
 
 
-@pytest.mark.parametrize("name", ["hairstyle", "Haare", "ヘア", "頭髮", "头发", "前髪", "かみのけ", "Cheveux_01"])
+@pytest.mark.parametrize("name", ["hairstyle", "Haare", "ヘア", "頭髮", "头发", "前髪", "かみのけ", "Cheveux_01",
+                                  "花子の髪"])
 def test_hair_words_in_other_languages_are_hair(name):
     words = set(name_words(name))
     assert words & HAIR_WORDS and not words & NOT_HAIR_WORDS
 
 
 @pytest.mark.parametrize("name", ["髪飾り", "HairBand", "Hair_Flower", "Skirt_Fringe", "HairTie_L", "ヘアピン",
-                                  "hair_accessory", "Hair_Ornament"])
+                                  "hair_accessory", "Hair_Ornament", "发饰", "发带", "发光"])
 def test_what_is_worn_in_the_hair_or_a_fringe_on_clothes_is_not_hair(name):
     words = set(name_words(name))
-    assert words & NOT_HAIR_WORDS, name
+    assert not words & HAIR_WORDS or words & NOT_HAIR_WORDS, name
+
+
+def test_an_ornament_named_after_the_head_is_not_the_head():
+    character = generate_demo()
+    from kirikomi_assets.character import MeshPart
+
+    head = character.part("Head")
+    character.parts.append(MeshPart(name="头饰", path="/ornament", vertices=head.vertices + [0, 0.2, 0],
+                                    faces=head.faces.copy(), material=head.material))
+    fit = detect_and_fit(character)
+    assert fit.head_parts == ["Head"]
+    assert "ornament on the head" in next(c.reason for c in fit.candidates if c.part == "头饰")
 
 
 def test_a_head_word_beside_a_hair_word_is_hair():
@@ -204,3 +217,30 @@ def test_without_a_head_mesh_twin_tails_beside_the_head_do_not_size_the_sphere()
     assert "skin above the head joint" in fit.method and "Mesh_001" in fit.method
     assert fit.sphere.radius / r < 1.25, fit.method
     assert np.linalg.norm(fit.sphere.center - c) / r < 0.3
+
+
+def _plane(center, width, height, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A finely meshed vertical plane (n x n quads) facing +Z: (vertices, faces)."""
+    xs, ys = np.meshgrid(np.linspace(-width / 2, width / 2, n + 1), np.linspace(-height / 2, height / 2, n + 1))
+    vertices = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1) + np.asarray(center)
+    k = np.arange(n * (n + 1)).reshape(n, n + 1)[:, :n].ravel()
+    faces = np.concatenate([np.stack([k, k + 1, k + n + 2], 1), np.stack([k, k + n + 2, k + n + 1], 1)])
+    return vertices, faces
+
+
+def test_a_densely_meshed_accessory_beside_a_correct_character_does_not_turn_its_frame():
+    """The body was a vertex-count centroid: 15k vertices of wings behind the shoulders turned up to +Z. It is
+    weighed by surface area now (and a stray giant triangle by at most five typical ones)."""
+    from kirikomi_assets.character import MeshPart
+
+    character = generate_demo()
+    v, f = _plane([0.0, 1.4, -0.3], 1.4, 0.7, 120)  # 29k triangles of wings behind the shoulders
+    character.parts.append(MeshPart(name="Wings", path="/Wings", vertices=v, faces=f))
+    fit = detect_and_fit(character)
+    assert fit.frame_note == "" and np.allclose(fit.frame.up, [0, 1, 0]), fit.frame_note
+
+
+def test_head_frame_convention_keeps_the_files_frame():
+    character = _rotated(generate_demo(), TURN_Y_180)
+    fit = detect_and_fit(character, head_frame="convention")
+    assert fit.frame_note == "" and np.allclose(fit.frame.forward, [0, 0, 1])

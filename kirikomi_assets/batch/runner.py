@@ -500,7 +500,7 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
     try:
         plan = json.loads(Path(plan_path).read_text())
         tasks = {t["id"]: t for t in plan["tasks"]}
-        settings = BatchSettings.from_json(plan["settings"])
+        settings = BatchSettings.from_json(plan["settings"], from_plan=True)
     except KirikomiError as exc:  # a setting refused by name
         raise InputError(f"{plan_path}: {exc}") from exc
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:

@@ -121,9 +121,10 @@ class BatchSettings:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @classmethod
-    def from_json(cls, data: dict) -> BatchSettings:
-        """The settings a plan (or a batch record) holds; what is not of its shape is refused by name: a plan
-        is a file on a farm's disk that someone may have edited."""
+    def from_json(cls, data: dict, from_plan: bool = False) -> BatchSettings:
+        """The settings a plan (or a batch's workers) hold; what is not of its shape is refused by name. With
+        ``from_plan`` (a file on a farm's disk that someone may have edited), a cache folder is refused too:
+        only the API that started the batch may choose one."""
         _object(data, "settings")
         values = {k: (v if isinstance(v, dict) else _tuples(v)) for k, v in data.items()
                   if k in ("steps", "overrides", "chunk")}
@@ -133,10 +134,9 @@ class BatchSettings:
             for name, kind in kinds.items():
                 if name in process:
                     process[name] = _build(kind, _object(process[name], f"settings.process.{name}"))
-            if isinstance(process.get("mask"), MaskOptions) and process["mask"].cache_dir is not None:
-                raise ParameterError("settings.process.mask.cache_dir: a batch's settings do not choose the unwrap "
-                                     "cache folder (it would be written outside OUT); set KIRIKOMI_CACHE on the "
-                                     "workers instead")
+            if from_plan and isinstance(process.get("mask"), MaskOptions) and process["mask"].cache_dir is not None:
+                raise ParameterError("settings.process.mask.cache_dir: a plan does not choose the unwrap cache "
+                                     "folder (it would be written outside OUT); set KIRIKOMI_CACHE on the workers")
             if "params" in process:
                 process["params"] = HighlightParams.from_dict(process["params"])
             values["process"] = _build(ProcessOptions, process)

@@ -90,7 +90,7 @@ def _tf_message(exc: Exception) -> str:
 #: (a few hundred KB) crashes the process (a segfault, no message); characters nest a few dozen deep
 MAX_NESTING = 2000
 _USDA_SKIP = re.compile(rb'"""(?:\\.|[^\\])*?"""|\'\'\'(?:\\.|[^\\])*?\'\'\'|"(?:\\.|[^"\\\n])*"|'
-                        rb"'(?:\\.|[^'\\\n])*'|@@@.*?@@@|@[^@\n]*@|#[^\n]*")
+                        rb"'(?:\\.|[^'\\\n])*'|@@@.*?@@@|@[^@\n]*@|#[^\n]*|//[^\n]*|/\*.*?\*/", re.S)
 
 
 def usda_nesting(data: bytes) -> int:
@@ -198,24 +198,29 @@ def stage_roots(stage) -> list[Path]:
 
 
 def authoring_roots(attribute) -> list[Path]:
-    """The folder of the layer whose opinion gives ``attribute`` (a ``Usd.Attribute``) its default value, as
-    a one-item list (empty when no layer on disk holds it). A .usdz's layer gives the package's folder."""
+    """The folders a path held by ``attribute`` (a ``Usd.Attribute``) may be read from: that of the layer whose
+    opinion gives it its default value, and the stage's root layer's (a ``looks/mat.usda`` naming
+    ``../textures/skin.png`` beside the root asset). A .usdz's layer gives the package's folder."""
     from pxr import Usd
 
+    def folder(layer) -> list[Path]:
+        real = layer.realPath
+        return [Path(os.path.realpath(real.split("[", 1)[0])).parent] if real and not layer.anonymous else []
+
+    root = folder(attribute.GetStage().GetRootLayer())
     for spec in attribute.GetPropertyStack(Usd.TimeCode.Default()):
         if spec.HasDefaultValue():
-            real = spec.layer.realPath
-            return [Path(os.path.realpath(real.split("[", 1)[0])).parent] if real else []
-    return []
+            return sorted(set(folder(spec.layer) + root))
+    return root
 
 
 def checked_asset_file(asset, roots: list[Path], where: str, attribute=None) -> str:
     """The resolved file of a USD asset path that kirikomi reads itself (a texture, a mask): inside one of
     ``roots`` (the folders of the stage's layers), or inside a .usdz package; else refused.
 
-    With ``attribute`` (the ``Usd.Attribute`` holding the path), only the folder of the layer that authored
-    the value counts: a layer that sublayers a file elsewhere must not make that folder's files readable
-    through a path it names itself (a texture outside the asset's folder is refused as before).
+    With ``attribute`` (the ``Usd.Attribute`` holding the path), only the folders of the layer that authored
+    the value and of the root layer count: a layer that sublayers a file elsewhere must not make that folder's
+    files readable through a path it names itself.
     """
     from .resources import inside, is_package_relative
 
@@ -309,7 +314,11 @@ def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray 
     if not asset.resolvedPath:
         warnings.append(f"{where} @{asset.path}@ cannot be found; the preview shows the material's colour")
         return None
-    resolved = checked_asset_file(asset, roots, where, attribute=file_input.GetAttr())
+    try:
+        resolved = checked_asset_file(asset, roots, where, attribute=file_input.GetAttr())
+    except InputError as exc:  # outside the folders it may be read from: never read, the colour stands in
+        warnings.append(f"{exc}; the preview shows the material's colour")
+        return None
     data = read_asset_bytes(resolved, f"{where} @{asset.path}@", MAX_RESOURCE_BYTES)
     problem = image_problem(data)
     if problem:

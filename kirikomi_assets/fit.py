@@ -36,6 +36,10 @@ from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, ORNAMENT
 from .setup import HeadFrame, Sphere
 
 STRAY_FACTOR = 3.0
+#: the crown lies within this many radii of the head's vertical axis; a top higher than the crown by more than
+#: PROTRUSION radii off the axis is a horn or an ear, not the head's top
+AXIS_REACH = 0.4
+PROTRUSION = 0.1
 #: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
 #: centre is something else (a skirt's fringe, a spare wig on a stand)
 HAIR_REACH = 3.0
@@ -291,7 +295,14 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     radius = 0.5 * max(hi[0] - lo[0], hi[2] - lo[2])
     if not radius > 0:
         raise DetectionError("the head vertices have no horizontal extent; cannot fit a sphere")
-    local = np.array([(lo[0] + hi[0]) / 2, hi[1] - radius, (lo[2] + hi[2]) / 2])
+    mid = (lo + hi) / 2
+    top = hi[1]
+    # the crown is on the head's axis: horns or ears modelled into the head mesh rise off it, and would lift the
+    # sphere (by 0.35 radii before this): the top near the axis is taken when it is clearly lower
+    axial = (q[:, 0] - mid[0]) ** 2 + (q[:, 2] - mid[2]) ** 2 <= (AXIS_REACH * radius) ** 2
+    if axial.sum() >= 3 and hi[1] - q[axial, 1].max() > PROTRUSION * radius:
+        top = float(q[axial, 1].max())
+    local = np.array([mid[0], top - radius, mid[2]])
     center = centre + local @ basis
     center[np.abs(center) < 1e-12 * radius] = 0.0  # symmetric heads: print 0, not -4e-34
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())

@@ -244,3 +244,25 @@ def test_head_frame_convention_keeps_the_files_frame():
     character = _rotated(generate_demo(), TURN_Y_180)
     fit = detect_and_fit(character, head_frame="convention")
     assert fit.frame_note == "" and np.allclose(fit.frame.forward, [0, 0, 1])
+
+
+@pytest.mark.parametrize("rise", [0.2, 0.45, 0.8])
+def test_horns_or_ears_modelled_into_the_head_mesh_do_not_lift_the_sphere(rise):
+    """The fit took the head mesh's highest point as its top: horns rising 0.35 radii above the crown lifted the
+    sphere by as much, and validate passed it. The top near the head's axis is the crown."""
+    plain = detect_and_fit(generate_demo())
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = generate_demo()
+    head = character.part("Head")
+    top = head.vertices[:, 1].max()
+    vertices, faces = [head.vertices], [head.faces]
+    count = len(head.vertices)
+    for side in (-1, 1):  # a horn on each side of the crown, off the axis, rising `rise` radii above it
+        half = 0.5 * rise * r + 0.1 * r
+        v, f = _ellipsoid([c[0] + side * 0.6 * r, top + half - 0.2 * r, c[2]], [0.12 * r, half, 0.12 * r])
+        vertices.append(v)
+        faces.append(f + count)
+        count += len(v)
+    head.vertices, head.faces = np.concatenate(vertices), np.concatenate(faces)
+    fit = detect_and_fit(character)
+    assert np.linalg.norm(fit.sphere.center - c) / r < 0.05 and fit.sphere.radius == pytest.approx(r, rel=0.05)

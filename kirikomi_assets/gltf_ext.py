@@ -356,13 +356,26 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
     # the others refer to it (adding it per instance copied the grown accessors each time: 100 instances of
     # a 15k-triangle hair made an 8 GB buffer)
     first_ref: dict[tuple, dict] = {}
+    first_mask: dict[tuple, str] = {}
+    warned: set[tuple] = set()
     for target in setup.hair:
         part = character.part(target.part)
         if part.gltf_primitive is None:
             raise InputError(f"{source}: hair mesh '{part.name}' has no glTF primitive to attach to")
         instance = triangles_of(part)
         if instance in first_ref:
-            refs.append({**first_ref[instance], "name": part.name})
+            first = first_ref[instance]
+            if first_mask[instance] != target.mask_file and instance not in warned:  # one primitive, one mask
+                import warnings
+
+                from .pipeline import KirikomiWarning
+
+                warned.add(instance)
+                warnings.warn(f"{source}: hair '{part.name}' (and any other instance) instances the mesh of "
+                              f"'{first['name']}', so the glTF copy gives it that one's mask "
+                              f"({first_mask[instance]}), not its own ({target.mask_file}); the USD layer keeps "
+                              "each", KirikomiWarning, stacklevel=2)
+            refs.append({**first, "name": part.name})
             continue
         if target.mask_file not in textures:
             if sampler is None:
@@ -401,7 +414,7 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
             n = len(bake["views"])
             ref["bake"] = [{"index": textures[key] + k, "texCoord": tex_coord} for k in range(n)]
         refs.append(ref)
-        first_ref[instance] = ref
+        first_ref[instance], first_mask[instance] = ref, target.mask_file
     ext = extension_object(character, setup, refs)
     if bake:
         ext["bake"] = {"alpha": "straight", "views": [{"name": v["name"], "yaw": v["yaw"], "pitch": v["pitch"]}

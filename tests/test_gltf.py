@@ -310,7 +310,10 @@ def test_a_hair_mesh_instanced_by_many_nodes_is_written_once(tmp_path, gltf_vali
                              "translation": [0.0, 0.0005 * (k + 1), 0.0]})
         doc["scenes"][doc.get("scene", 0)]["nodes"].append(len(doc["nodes"]) - 1)
     asset = write_glb(tmp_path / "instanced.glb", doc, blob)
-    summary, out = run(asset, tmp_path / "out")
+    from kirikomi_assets.pipeline import KirikomiWarning
+
+    with pytest.warns(KirikomiWarning, match="instances the mesh of 'Hair'"):  # each unwrap made its own mask
+        summary, out = run(asset, tmp_path / "out")
     assert len(summary["hair"]) == 13
     assert out.stat().st_size < 3 * asset.stat().st_size
     ext = read_container(out)[0]["extensions"][EXTENSION]

@@ -575,12 +575,13 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
             futures = {pool.submit(_worker, (f, options)): f for f in files}
             for k, fut in enumerate(as_completed(futures)):
                 f = futures[fut]
+                raised = []
                 try:
                     results[f], raised = fut.result()
-                    for message, category in raised:
-                        warnings.warn(message, category, stacklevel=2)
                 except Exception as exc:  # noqa: BLE001 - the worker died (killed, out of memory, a crash)
                     results[f] = _error_result(f, f"could not be checked: its worker process failed ({exc!r})")
+                for message, category in raised:  # outside the try: '-W error' must not look like a dead worker
+                    warnings.warn(message, category, stacklevel=2)
                 if progress:
                     progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
     return [results[f] for f in files]

@@ -706,10 +706,17 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _commands_taking(option: str) -> list[str]:
-    """The sub-commands that take ``option`` (built in full: only an error message asks)."""
-    parser = build_parser()
-    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
-    return sorted(name for name, sub in commands.items() if option in sub._option_string_actions)
+    """The sub-commands that take ``option``, nested ones as ``bench render`` (built in full: only an error
+    message asks)."""
+    def walk(parser, prefix: str):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    if option in sub._option_string_actions:
+                        yield f"{prefix}{name}"
+                    yield from walk(sub, f"{prefix}{name} ")
+
+    return sorted(set(walk(build_parser(), "")))
 
 
 class _NoOptions:

@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -430,6 +431,8 @@ def cmd_validate(args) -> int:
 
     files, skipped = walk_paths(args.paths)
     inputs = [*files, *(s["path"] for s in skipped), args.params, args.config]
+    if args.json and args.html and os.path.realpath(args.json) == os.path.realpath(args.html):
+        raise ParameterError(f"--json and --html name one file '{args.json}': give each report its own")
     for report_file, kind in ((args.json, "json"), (args.html, "html")):
         if report_file is not None:
             check_output_file(report_file, inputs, what="report", kind=kind)
@@ -604,7 +607,10 @@ def cmd_bench(args) -> int:
     from . import __version__, bench
     from .files import WRITTEN_BY, check_output_file
 
-    for option, path, kind in (("--json", args.json, "json"), ("--plot", getattr(args, "plot", None), "png")):
+    plot = getattr(args, "plot", None)
+    if args.json and plot and os.path.realpath(args.json) == os.path.realpath(plot):
+        raise ParameterError(f"--json and --plot name one file '{args.json}': give each its own")
+    for option, path, kind in (("--json", args.json, "json"), ("--plot", plot, "png")):
         if path is not None:  # refused now, not after minutes of measuring
             check_output_file(path, what=option, kind=kind)
     progress = _Progress(args.quiet)
@@ -1067,7 +1073,7 @@ def main(argv: list[str] | None = None) -> int:
     import warnings
 
     def show(message, category, filename, lineno, file=None, line=None):
-        print(f"kirikomi {args.command}: warning: {message}", file=sys.stderr)
+        print(f"kirikomi {args.command}: warning: {' '.join(str(message).splitlines())}", file=sys.stderr)
 
     warnings.showwarning = show
     streams = sys.stdout, sys.stderr
@@ -1082,7 +1088,7 @@ def _run(args) -> int:
     try:
         return int(args.func(args) or 0)
     except KirikomiError as exc:
-        message = str(exc)
+        message = " ".join(str(exc).replace("\u2028", "\n").replace("\u2029", "\n").split("\n"))  # one line
         hint = getattr(exc, "cli_hint", None)
         if hint and _accepts(args.parser, hint[0]):
             message += f"; {hint[1]}"

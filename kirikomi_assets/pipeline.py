@@ -156,10 +156,12 @@ def composed_by_layers(files: list[str]) -> dict[str, str]:
         on_its_own[root], stage = is_layer_or_unreadable(f)
         if stage is None:
             continue
+        from .io.resources import package_file
+
         for layer in stage.GetUsedLayers():
             if layer.anonymous or not layer.realPath:
                 continue
-            real = os.path.realpath(layer.realPath.split("[", 1)[0])  # a .usdz's inner layer: the package
+            real = os.path.realpath(package_file(layer.realPath))  # a .usdz's inner layer: the package
             if real != root and f not in composers.setdefault(real, []):
                 composers[real].append(f)
     out = {}

@@ -1386,3 +1386,61 @@ def test_a_stored_value_out_of_range_is_named_with_its_layer_and_prim(tmp_path):
     layer.write_text(text.replace("double kirikomi:opacity = 0.8", "double kirikomi:opacity = 7"))
     code, _, err = cli("preview", layer, "-o", tmp_path / "p", *SMALL)
     refused(code, err, f"{layer}: /Character: parameter 'opacity' must lie in [0, 1], got 7")
+
+
+def test_brackets_in_a_folder_name_do_not_widen_where_masks_are_read(tmp_path, secret):
+    """Every real path was cut at its first '[' (package syntax), so a layer in 'pack[1]/' could read from the
+    folder above. Only a '.usdz[' entry is package syntax."""
+    folder, _ = secret
+    setup = tmp_path / "pack[1]"
+    assert cli("attach", DEMO, "-o", setup / "k.usda", "--mask-size", "32")[0] == 0
+    shutil.copy(folder / "secret.png", tmp_path / "outside.png")
+    text = (setup / "k.usda").read_text()
+    mask = next(line.split("@")[1] for line in text.splitlines() if "kirikomi:mask" in line)
+    (setup / "k.usda").write_text(text.replace(f"@{mask}@", "@../outside.png@"))
+    code, _, err = cli("preview", setup / "k.usda", "-o", tmp_path / "p", *SMALL)
+    refused(code, err, "outside.png", "outside the asset's folder")
+
+
+def test_depth_composed_by_references_is_refused_not_crashed(tmp_path):
+    """Chains each under the per-layer limit, each ending in a reference to the next: the composed stage
+    nested 38,000 deep and USD's transform query crashed. The composed depth is checked too."""
+    from kirikomi_assets.io.usd import MAX_NESTING
+
+    chain, chains = MAX_NESTING - 100, 2
+    lines = ["#usda 1.0\n"]
+    for k in range(chains):
+        for i in range(chain):
+            ref = f' (\n    references = </C{k + 1}>\n)' if i == chain - 1 and k + 1 < chains else ""
+            lines.append(f'def Xform "{"C" + str(k) if i == 0 else "x" + str(i)}"{ref}\n{{\n')
+        lines.append("}\n" * chain)
+    asset = tmp_path / "refs.usda"
+    asset.write_text("".join(lines))
+    code, _, err = cli("inspect", asset)
+    refused(code, err, "refs.usda", "composed prims nest")
+
+
+def test_one_file_named_for_two_reports_is_refused(tmp_path):
+    code, _, err = cli("validate", DEMO, "--json", tmp_path / "r", "--html", tmp_path / "r")
+    refused(code, err, "--json and --html name one file")
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_name_with_a_newline_cannot_add_a_line_to_an_error(tmp_path):
+    doc, blob = read_glb(DEMO)
+    doc["nodes"][0]["name"] = "Head\npassed    all.usda  (0 errors, 0 warnings)"
+    code, _, err = cli("fit", write_glb(tmp_path / "nl.glb", doc, blob), "--hair", "nosuch")
+    assert code == 2 and err.count("\n") == 1, err
+
+
+@pytest.mark.parametrize("edit", [lambda u: u.update(deps="x"), lambda u: u.update(kind="report"),
+                                  lambda u: u.update(deps=["nope/prepare"])])
+def test_a_plan_unit_of_an_unknown_kind_or_dependency_is_refused(tmp_path, edit):
+    out, plan_file = tmp_path / "farm" / "out", tmp_path / "plan.json"
+    assert cli("batch", DEMO, "-o", out, "--plan", plan_file, "--views", "front", "--size", "16")[0] == 0
+    plan = json.loads(plan_file.read_text())
+    task = next(t for t in plan["tasks"] if t["id"].endswith("/views0") or t["id"].endswith("/prepare"))
+    edit(task["unit"])
+    plan_file.write_text(json.dumps(plan))
+    code, _, err = cli("batch-unit", plan_file, task["id"])
+    refused(code, err, "plan.json", "a plan's units are of the kinds")

@@ -547,7 +547,15 @@ def _check_plan_out(plan_path, out: Path, units: list[dict], plan_assets: list[d
     def plain(name) -> bool:  # one safe file-name component, as unique_names makes them: never out of OUT
         return isinstance(name, str) and name != "" and file_stem(name) == name
 
+    from .units import RUNNERS
+
+    ids = {u.get("id") for u in units if isinstance(u, dict)}
     for u in units:
+        if isinstance(u, dict) and (u.get("kind") not in RUNNERS or not isinstance(u.get("deps"), list)
+                                    or any(d not in ids for d in u["deps"])):
+            raise InputError(f"{plan_path}: unit {u.get('id')!r} has kind {u.get('kind')!r} and depends on "
+                             f"{u.get('deps')!r}: a plan's units are of the kinds {', '.join(sorted(RUNNERS))} and "
+                             "depend on units of the plan (as kirikomi batch --plan writes them)")
         if not isinstance(u, dict) or u.get("out") != str(out):
             raise InputError(f"{plan_path}: unit {u.get('id') if isinstance(u, dict) else u!r} writes to "
                              f"{u.get('out') if isinstance(u, dict) else '?'!r}, not the plan's out '{out}'")

@@ -63,12 +63,13 @@ def input_files(path: str | os.PathLike) -> list[str]:
     if name == "usd":
         from pxr import UsdUtils
 
+        from .resources import package_file
         from .usd import composed_layer_files
 
         composed_layer_files(path)  # a FIFO or device named as a layer would hang USD: refused first
         layers, assets, _ = UsdUtils.ComputeAllDependencies(str(path))
-        files += [layer.realPath.split("[", 1)[0] for layer in layers if layer.realPath]
-        files += [asset.split("[", 1)[0] for asset in assets]
+        files += [package_file(layer.realPath) for layer in layers if layer.realPath]
+        files += [package_file(asset) for asset in assets]
     elif name == "gltf":
         from .gltf import GltfDocument
         from .resources import relative_path

@@ -88,7 +88,15 @@ def relative_path(uri: str, where: str) -> str:
 def is_package_relative(path: str) -> bool:
     """Whether ``path`` names an entry of a USD package as USD's resolver gives one (``/a/b.usdz[masks/m.png]``),
     rather than a file (whose name may hold brackets: ``hair[1].png``)."""
-    return path.endswith("]") and "[" in path
+    return path.endswith("]") and ".usdz[" in path.lower()
+
+
+def package_file(path: str) -> str:
+    """The file on disk that ``path`` lies in: the outer ``.usdz`` of a package entry (``/x/a[1]/b.usdz[m.png]``
+    -> ``/x/a[1]/b.usdz``), else ``path`` itself. Brackets in folder or file names are not package syntax."""
+    if not is_package_relative(path):
+        return path
+    return path[: path.lower().index(".usdz[") + len(".usdz")]
 
 
 def inside(path: str | os.PathLike, roots: list[Path], where: str) -> Path:

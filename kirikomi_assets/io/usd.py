@@ -18,6 +18,7 @@ from ..character import Character, HeadHint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
 from ..naming import is_head_joint_name, prim_name
+from .resources import package_file
 
 #: familyName of the GeomSubsets a kirikomi layer authors for hair split out of a shared mesh
 HAIR_SUBSET_FAMILY = "kirikomi:hair"
@@ -193,7 +194,7 @@ def stage_roots(stage) -> list[Path]:
     for layer in stage.GetUsedLayers():
         real = layer.realPath
         if not layer.anonymous and real:
-            roots.add(Path(os.path.realpath(real.split("[", 1)[0])).parent)
+            roots.add(Path(os.path.realpath(package_file(real))).parent)
     return sorted(roots)
 
 
@@ -205,7 +206,7 @@ def authoring_roots(attribute) -> list[Path]:
 
     def folder(layer) -> list[Path]:
         real = layer.realPath
-        return [Path(os.path.realpath(real.split("[", 1)[0])).parent] if real and not layer.anonymous else []
+        return [Path(os.path.realpath(package_file(real))).parent] if real and not layer.anonymous else []
 
     root = folder(attribute.GetStage().GetRootLayer())
     for spec in attribute.GetPropertyStack(Usd.TimeCode.Default()):
@@ -231,8 +232,7 @@ def checked_asset_file(asset, roots: list[Path], where: str, attribute=None) -> 
     if not resolved:
         raise InputError(f"{where} @{asset.path if asset is not None else ''}@ cannot be found")
     if is_package_relative(resolved):  # inside a .usdz: read through Ar from the checked package
-        package = resolved.split("[", 1)[0]
-        inside(package, roots, f"{where} @{asset.path}@")
+        inside(package_file(resolved), roots, f"{where} @{asset.path}@")
         return resolved
     return str(inside(resolved, roots, f"{where} @{asset.path}@"))
 
@@ -408,6 +408,12 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     parts: list[MeshPart] = []
     head_hint = HeadHint(up=world_up.copy(), forward=forward)
 
+    # references compose depth across prims of layers that are each shallow: USD's own transform and visibility
+    # queries recurse up the composed path, so the composed stage's depth is checked before any is asked
+    deepest = max((p.GetPath().pathElementCount for p in stage.Traverse()), default=0)
+    if deepest > MAX_NESTING:
+        raise InputError(f"{path}: its composed prims nest {deepest} levels deep (over {MAX_NESTING}); USD's "
+                         "transform queries recurse once per level and would crash on it")
     skel = _SkelInfo(stage, code)
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:

@@ -133,6 +133,8 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
     if final.exists() and not written_by_kirikomi(final):
         raise InputError(f"{what} '{final}' exists and was not written by kirikomi (it has no {WRITTEN_BY} "
                          f"mark); inputs and other files are never replaced: write elsewhere")
+    if final.name in (MANIFEST, BATCH_MARKER):  # what marks a folder as kirikomi's is never a command's output
+        raise InputError(f"{what} '{final}' is the marker of a folder kirikomi writes; write elsewhere")
     if kind is not None and final.exists():
         existing = file_kind(final)
         if existing != kind:

@@ -1444,3 +1444,12 @@ def test_a_plan_unit_of_an_unknown_kind_or_dependency_is_refused(tmp_path, edit)
     plan_file.write_text(json.dumps(plan))
     code, _, err = cli("batch-unit", plan_file, task["id"])
     refused(code, err, "plan.json", "a plan's units are of the kinds")
+
+
+def test_a_folders_kirikomi_marker_is_never_a_commands_output(tmp_path):
+    out = tmp_path / "o"
+    assert cli("process", DEMO, "-o", out, *SMALL)[0] == 0
+    before = (out / ".kirikomi-output.json").read_bytes()
+    code, _, err = cli("validate", DEMO, "--json", out / ".kirikomi-output.json", "--size", "16", "--sweep", "yaw=0")
+    refused(code, err, "marker of a folder kirikomi writes")
+    assert (out / ".kirikomi-output.json").read_bytes() == before

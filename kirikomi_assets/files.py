@@ -84,28 +84,37 @@ def _make_parent(path: Path, what: str) -> None:
         raise InputError(f"{what} '{path}': cannot create its folder ({exc.strerror})") from exc
 
 
-def file_kind(path: str | os.PathLike) -> str:
-    """What an existing file holds, by its bytes: ``png``, ``glb``, ``usd-layer`` (a kirikomi setup layer),
-    ``usd`` (any other USD: geometry, a model), ``json``, ``html``, or ``other``."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(4096)
-    except OSError:
-        return "other"
+def _format_of(head: bytes) -> str:
+    """The format the first bytes of a file announce: ``png``, ``glb``, ``usd`` (text, crate or package),
+    ``json``, ``html`` or ``other``: the one sniffing that :func:`file_kind` and :func:`written_by_kirikomi`
+    share."""
     if head.startswith(b"\x89PNG\r\n\x1a\n"):
         return "png"
     if head.startswith(b"glTF"):
         return "glb"
     if head.startswith((b"#usda", b"PXR-USDC", b"PK\x03\x04")):
-        from .usd_schema import _layer_is_ours
-
-        return "usd-layer" if _layer_is_ours(path, setup_only=True) else "usd"
+        return "usd"
     text = head.lstrip().lower()
-    if text.startswith(b"{") or text.startswith(b"["):
+    if text.startswith((b"{", b"[")):
         return "json"
     if text.startswith((b"<!doctype html", b"<html")):
         return "html"
     return "other"
+
+
+def file_kind(path: str | os.PathLike) -> str:
+    """What an existing file holds, by its bytes: ``png``, ``glb``, ``usd-layer`` (a kirikomi setup layer),
+    ``usd`` (any other USD: geometry, a model), ``json``, ``html``, or ``other``."""
+    try:
+        with open(path, "rb") as f:
+            kind = _format_of(f.read(4096))
+    except OSError:
+        return "other"
+    if kind == "usd":
+        from .usd_schema import _layer_is_ours
+
+        return "usd-layer" if _layer_is_ours(path, setup_only=True) else "usd"
+    return kind
 
 
 def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLike] = (), what: str = "output",
@@ -227,15 +236,16 @@ def written_by_kirikomi(path: str | os.PathLike) -> bool:
             if not stat.S_ISREG(os.fstat(fd).st_mode):
                 return False
             head = f.read(4096)
-            if head.startswith(b"\x89PNG\r\n\x1a\n"):
+            kind = _format_of(head)
+            if kind == "png":
                 return _png_mark(f)
-            if head.startswith(b"glTF"):
+            if kind == "glb":
                 return _glb_mark(f)
-            if head.startswith((b"#usda", b"PXR-USDC", b"PK\x03\x04")):
+            if kind == "usd":
                 from .usd_schema import is_kirikomi_usd
 
                 return is_kirikomi_usd(path)
-            if head.lstrip().startswith(b"{"):
+            if head.lstrip().startswith(b"{"):  # a JSON object (kirikomi writes no top-level arrays)
                 f.seek(0)
                 return _json_mark(f.read(_MARK_READ_LIMIT))  # a longer file is cut short: no JSON, not ours
             lowered = head.lower()

@@ -882,12 +882,13 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
     hair = [surface_points(p) for p in character.parts if p.name in hair_names]
     others = [p for p in character.parts if p.name not in hair_names and len(p.faces)]
     hair_pts = np.concatenate(hair) if hair else np.zeros((0, 3))
-    skin = np.concatenate([surface_points(p) for p in others]) if others else np.zeros((0, 3))
+    # every other part's triangles, gathered once: their centroids sample the skin and weigh the body
+    tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
+    centroids = tri.mean(axis=1)
+    skin = np.concatenate([*(p.used_vertices for p in others), centroids])
     skin = skin[np.all(np.isfinite(skin), axis=1)]
     hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]
     # the body by its surface: triangle centroids weighted by area (a densely meshed accessory counts its size)
-    tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
-    centroids = tri.mean(axis=1)
     with np.errstate(invalid="ignore", over="ignore"):
         areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
         far = np.all(np.isfinite(centroids), axis=1) & np.isfinite(areas)

@@ -776,32 +776,27 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     for c in candidates:
         if c.role in ("head", "face") and c.part not in {p.name for p in head_parts}:
             c.taken = False
-    head_points = _points(head_parts)
-    skin_names: list[str] = []
-    if not head_parts:  # no mesh named head or face: the skin above the head joint is the head's
-        head_points, skin_names = _skin_above_joint(character, hair_parts, frame,
-                                                    {o["part"] for o in occluders})
-    if len(head_points):
-        sphere, dropped = fit_sphere_to_head(head_points, frame)
-        if skin_names:
-            method = ("no mesh named head or face; fitted to the skin above the head joint (of " +
-                      ", ".join(f"'{n}'" for n in skin_names) + ")")
-        method += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
-    else:
-        # no head mesh and no skin above a joint: the hair above the head joint (or its median) outlines the skull
-        sphere, dropped, method = _fit_to_hair(character, hair_parts, frame)
+    named_head = method
+
+    def skull_in(frame: HeadFrame) -> tuple[Sphere, int, str, np.ndarray]:
+        """The skull's sphere in ``frame``: (sphere, strays dropped, how, the head points it was fitted to)."""
+        points, skin_names = _points(head_parts), []
+        if not head_parts:  # no mesh named head or face: the skin above the head joint is the head's
+            points, skin_names = _skin_above_joint(character, hair_parts, frame, {o["part"] for o in occluders})
+        if not len(points):  # nor skin above a joint: the hair above the head joint (or its median) outlines it
+            return (*_fit_to_hair(character, hair_parts, frame), points)
+        how = named_head if not skin_names else ("no mesh named head or face; fitted to the skin above the head "
+                                                 "joint (of " + ", ".join(f"'{n}'" for n in skin_names) + ")")
+        how += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
+        return (*fit_sphere_to_head(points, frame), how, points)
+
+    sphere, dropped, method, head_points = skull_in(frame)
     # the convention's frame, unless the body below the head and the open face say otherwise
     checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts})
                            if head_frame == "auto" else (frame, ""))
     if frame_note:
         frame = checked
-        if skin_names:  # the skin above the joint, picked along the new up
-            head_points, skin_names = _skin_above_joint(character, hair_parts, frame,
-                                                        {o["part"] for o in occluders})
-        if len(head_points):
-            sphere, dropped = fit_sphere_to_head(head_points, frame)
-        else:
-            sphere, dropped, _ = _fit_to_hair(character, hair_parts, frame)
+        sphere, dropped, method, head_points = skull_in(frame)  # the skin above the joint picked along the new up
         if np.allclose(character.world_up, character.head_hint.up):
             character.world_up = frame.up.copy()
         character.head_hint.up, character.head_hint.forward = frame.up.copy(), frame.forward.copy()

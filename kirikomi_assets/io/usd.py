@@ -408,14 +408,13 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     parts: list[MeshPart] = []
     head_hint = HeadHint(up=world_up.copy(), forward=forward)
 
-    # references compose depth across prims of layers that are each shallow: USD's own transform and visibility
-    # queries recurse up the composed path, so the composed stage's depth is checked before any is asked
-    deepest = max((p.GetPath().pathElementCount for p in stage.Traverse()), default=0)
-    if deepest > MAX_NESTING:
-        raise InputError(f"{path}: its composed prims nest {deepest} levels deep (over {MAX_NESTING}); USD's "
-                         "transform queries recurse once per level and would crash on it")
     skel = _SkelInfo(stage, code)
-    for prim in stage.Traverse():
+    for prim in stage.Traverse():  # parents first: a prim's depth is checked before any query of its ancestors
+        # references compose depth across prims of layers that are each shallow: USD's own transform and
+        # visibility queries recurse up the composed path
+        if prim.GetPath().pathElementCount > MAX_NESTING:
+            raise InputError(f"{path}: its composed prims nest over {MAX_NESTING} levels deep; USD's transform "
+                             "queries recurse once per level and would crash on it")
         if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
             continue
         if not prim.IsA(UsdGeom.Mesh):

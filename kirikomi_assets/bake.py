@@ -500,10 +500,9 @@ def read_bake_view_sets(stage, setup: HighlightSetup) -> None:
     import dataclasses
 
     from .errors import InputError
-    from .io.usd import checked_asset_file, stage_roots
+    from .io.usd import checked_asset_file
     from .usd_schema import NS
 
-    roots = None
     source = stage.GetRootLayer().identifier
     for k, target in enumerate(setup.hair):
         prim = stage.GetPrimAtPath(target.usd_path) if target.usd_path else None
@@ -523,13 +522,12 @@ def read_bake_view_sets(stage, setup: HighlightSetup) -> None:
             raise InputError(f"{where}: {NS}bake:textures lists {len(files)} textures, but {NS}bake:views "
                              f"{'is missing' if views is None else f'lists {len(views)} views'} (or "
                              f"{NS}bake:distance/fov are missing); bake it again")
-        roots = roots if roots is not None else stage_roots(stage)  # read only inside the stage's folders
         textures = []
         for asset in files:
             if not asset.resolvedPath:
                 raise InputError(f"{where}: baked texture '{asset.path}' cannot be found")
-            textures.append(read_rgba_png(checked_asset_file(asset, roots, f"{where}: baked texture",
-                                                             attribute=prim.GetAttribute(NS + "bake:textures"))))
+            textures.append(read_rgba_png(checked_asset_file(asset, prim.GetAttribute(NS + "bake:textures"),
+                                                             f"{where}: baked texture")))
         baked_views = tuple(BakedView(f"view{j}", float(v[0]), float(v[1]), float(distance), float(fov))
                             for j, v in enumerate(views))
         setup.hair[k] = dataclasses.replace(target, bake_views=baked_views, bake_textures=tuple(textures))

@@ -364,7 +364,7 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     ``character`` is the same stage loaded with :func:`kirikomi_assets.io.usd.read_usd`, whose parts
     provide the UVs named by ``kirikomi:uv_primvar``. ``values`` replaces the stored band parameters.
     """
-    from .io.usd import checked_asset_file, stage_roots
+    from .io.usd import checked_asset_file
     from .masks import load_artist_mask
     from .render.images import read_image
     from .srgb import srgb_to_linear
@@ -390,7 +390,6 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
     if not targets:
         raise InputError(f"{source}: {prim.GetPath()}.{NS}hair lists no hair prims")
     hair = []
-    roots = stage_roots(stage)  # masks are read only inside the folders of the stage's own layers
     mask_names: dict[str, str] = {}  # mask file read -> the name a re-written layer gives it (masks/<stem>.png)
     for target in targets:
         hp = stage.GetPrimAtPath(target)
@@ -405,8 +404,7 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
         mask_path = mask_attr.resolvedPath if mask_attr is not None else ""
         if not mask_path:
             raise InputError(f"{source}: mask of {target} ('{mask_attr.path if mask_attr else ''}') cannot be found")
-        mask_path = checked_asset_file(mask_attr, roots, f"{source}: mask of {target}",
-                                       attribute=hp.GetAttribute(NS + "mask"))
+        mask_path = checked_asset_file(mask_attr, hp.GetAttribute(NS + "mask"), f"{source}: mask of {target}")
         mask = load_artist_mask(mask_path)
         baked = None
         baked_attr = hp.GetAttribute(NS + "baked")
@@ -414,8 +412,7 @@ def read_setup(stage, character, values: dict | None = None) -> HighlightSetup:
         if baked_path is not None and baked_path.path:
             if not baked_path.resolvedPath:
                 raise InputError(f"{source}: baked texture of {target} ('{baked_path.path}') cannot be found")
-            baked = read_image(checked_asset_file(baked_path, roots, f"{source}: baked texture of {target}",
-                                                  attribute=baked_attr))
+            baked = read_image(checked_asset_file(baked_path, baked_attr, f"{source}: baked texture of {target}"))
             if baked.shape[-1] == 3:
                 baked = np.concatenate([baked, np.ones_like(baked[..., :1])], axis=-1)
             baked[..., :3] = srgb_to_linear(baked[..., :3])

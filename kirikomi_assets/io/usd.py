@@ -215,19 +215,16 @@ def authoring_roots(attribute) -> list[Path]:
     return root
 
 
-def checked_asset_file(asset, roots: list[Path], where: str, attribute=None) -> str:
-    """The resolved file of a USD asset path that kirikomi reads itself (a texture, a mask): inside one of
-    ``roots`` (the folders of the stage's layers), or inside a .usdz package; else refused.
-
-    With ``attribute`` (the ``Usd.Attribute`` holding the path), only the folders of the layer that authored
-    the value and of the root layer count: a layer that sublayers a file elsewhere must not make that folder's
-    files readable through a path it names itself.
+def checked_asset_file(asset, attribute, where: str) -> str:
+    """The resolved file of a USD asset path that kirikomi reads itself (a texture, a mask), held by
+    ``attribute`` (a ``Usd.Attribute``): inside the folder of the layer that authored the value or of the root
+    layer (:func:`authoring_roots`; a stage without files on disk: its layers' folders), or inside a .usdz
+    package there; else refused. A layer that sublayers a file elsewhere must not make that folder's files
+    readable through a path it names itself.
     """
     from .resources import inside, is_package_relative
 
-    if attribute is not None:
-        roots = authoring_roots(attribute) or roots
-
+    roots = authoring_roots(attribute) or stage_roots(attribute.GetStage())
     resolved = asset.resolvedPath if asset is not None else ""
     if not resolved:
         raise InputError(f"{where} @{asset.path if asset is not None else ''}@ cannot be found")
@@ -265,7 +262,7 @@ def _values(value, dtype, columns: int | None, where: str) -> np.ndarray:
     return out
 
 
-def _material_color(material, roots: list[Path], warnings: list[str]) -> tuple[tuple[float, float, float],
+def _material_color(material, warnings: list[str]) -> tuple[tuple[float, float, float],
                                                                                np.ndarray | None]:
     """(diffuse colour, diffuse texture (H, W, 3) float32 linear or None) of a UsdPreviewSurface material."""
     _, _, _, UsdShade = _pxr()
@@ -295,14 +292,14 @@ def _material_color(material, roots: list[Path], warnings: list[str]) -> tuple[t
             for src in sources:
                 tex = UsdShade.Shader(src.source.GetPrim())
                 if tex and tex.GetIdAttr().Get() == "UsdUVTexture":
-                    texture = _read_texture(tex, roots, warnings)
+                    texture = _read_texture(tex, warnings)
                     color = rgb(tex.GetInput("scale"), (1.0, 1.0, 1.0))
     return color, texture
 
 
-def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray | None:
+def _read_texture(shader, warnings: list[str]) -> np.ndarray | None:
     """The image of a UsdUVTexture, linear float32, at most 1024 px; None (with a warning) when it cannot be
-    found or decoded. Only files inside the stage's layer folders, or inside its .usdz, are read."""
+    found, decoded or read where it lies (:func:`checked_asset_file`)."""
     from ..render.images import decode_texture
     from .resources import MAX_RESOURCE_BYTES, image_problem
 
@@ -315,7 +312,7 @@ def _read_texture(shader, roots: list[Path], warnings: list[str]) -> np.ndarray 
         warnings.append(f"{where} @{asset.path}@ cannot be found; the preview shows the material's colour")
         return None
     try:
-        resolved = checked_asset_file(asset, roots, where, attribute=file_input.GetAttr())
+        resolved = checked_asset_file(asset, file_input.GetAttr(), where)
     except InputError as exc:  # outside the folders it may be read from: never read, the colour stands in
         warnings.append(f"{exc}; the preview shows the material's colour")
         return None
@@ -396,7 +393,6 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     warnings: list[str] = []
     if up not in (UsdGeom.Tokens.y, UsdGeom.Tokens.z):
         warnings.append(f"{path}: upAxis is '{up}', which USD does not define (Y or Z); read as Y")
-    roots = stage_roots(stage)
     seconds = time
     if time is not None:
         time = float(time) * stage.GetTimeCodesPerSecond()
@@ -515,7 +511,7 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             key = str(mat_prim.GetPath())
             if key not in material_index:
                 material_index[key] = len(materials)
-                color, texture = _material_color(mat_prim, roots, warnings)
+                color, texture = _material_color(mat_prim, warnings)
                 materials.append(Material(mat_prim.GetPath().name, color, texture))
             return material_index[key]
 

@@ -43,6 +43,16 @@ def _named_by(option: str):
         raise type(exc)(f"{option}: {exc}") from exc
 
 
+def _one_file_each(*outputs: tuple[str, str | None]) -> None:
+    """Refuse two output options naming one file: each is checked before either exists, so the second written
+    would replace the first whatever its kind."""
+    given = [(option, path) for option, path in outputs if path]
+    for k, (option, path) in enumerate(given):
+        for other, other_path in given[k + 1:]:
+            if os.path.realpath(path) == os.path.realpath(other_path):
+                raise ParameterError(f"{option} and {other} name one file '{path}': give each its own")
+
+
 def _split_items(values: list[str] | None) -> list[str]:
     """Repeatable options whose value may hold several space-separated items (``--sweep "yaw=.. pitch=.."``)."""
     return [item for v in values or [] for item in v.split()]
@@ -431,8 +441,7 @@ def cmd_validate(args) -> int:
 
     files, skipped = walk_paths(args.paths)
     inputs = [*files, *(s["path"] for s in skipped), args.params, args.config]
-    if args.json and args.html and os.path.realpath(args.json) == os.path.realpath(args.html):
-        raise ParameterError(f"--json and --html name one file '{args.json}': give each report its own")
+    _one_file_each(("--json", args.json), ("--html", args.html))
     for report_file, kind in ((args.json, "json"), (args.html, "html")):
         if report_file is not None:
             check_output_file(report_file, inputs, what="report", kind=kind)
@@ -608,8 +617,7 @@ def cmd_bench(args) -> int:
     from .files import WRITTEN_BY, check_output_file
 
     plot = getattr(args, "plot", None)
-    if args.json and plot and os.path.realpath(args.json) == os.path.realpath(plot):
-        raise ParameterError(f"--json and --plot name one file '{args.json}': give each its own")
+    _one_file_each(("--json", args.json), ("--plot", plot))
     for option, path, kind in (("--json", args.json, "json"), ("--plot", plot, "png")):
         if path is not None:  # refused now, not after minutes of measuring
             check_output_file(path, what=option, kind=kind)

@@ -43,6 +43,14 @@ PROTRUSION = 0.1
 #: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
 #: centre is something else (a skirt's fringe, a spare wig on a stand)
 HAIR_REACH = 3.0
+#: the neck, where no joint marks the head's base: the narrowest horizontal slice of the body (one of
+#: NECK_SLICES over its height, with at least NECK_MIN_POINTS vertices) that has a slice at least NECK_RATIO
+#: times as wide above it (the head) and below it (the shoulders)
+NECK_SLICES = 150
+NECK_MIN_POINTS = 6
+NECK_RATIO = 1.5
+NECK_TRIANGLES = 200_000
+NECK_REACH = 3.0
 
 
 @dataclass
@@ -499,21 +507,97 @@ def _area(part: MeshPart, faces: np.ndarray | None = None) -> float:
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
+def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf) -> np.ndarray | None:
+    """Where the head meets the body, found from the body's shape alone (for a file without a head joint).
+
+    The body's surface is cut by :data:`NECK_SLICES` horizontal planes; each cut's width along the side axis
+    comes from where the triangles' edges cross the plane (exact whatever the tessellation: sparse rings of
+    vertices do not leave a slice looking narrow). The neck is the narrowest cut with a cut
+    :data:`NECK_RATIO` times wider above it (the head) and one below it (the shoulders).
+
+    Args:
+        triangles: shape (T, 3, 3), float64, world space: what is not hair (the body with its head).
+        frame: the head frame; cuts are horizontal in it, widths measured along its side axis.
+        lowest: the lowest height (along ``frame.up``) the neck may lie at: a narrow waist or a crotch cut
+            between legs seen end-on lie farther below the head than any neck.
+    Returns:
+        shape (3,), world space: the middle of the neck's cut, or None where the body shows no such narrowing
+        (no body below the head, a collar as wide as the head, nothing to cut).
+    """
+    triangles = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+    if len(triangles) < 8:
+        return None
+    # a dense body is cut as well through an even share of its triangles, at a bounded cost (six arrays of
+    # its edges): every cut still crosses hundreds of them
+    triangles = triangles[::max(1, -(-len(triangles) // NECK_TRIANGLES))]
+    ends = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])  # (E, 2, 3) edges
+    height = ends @ frame.up
+    order = np.argsort(height, axis=1)  # each edge from its lower end to its upper end
+    ends = np.take_along_axis(ends, order[:, :, None], axis=1)
+    height = np.take_along_axis(height, order, axis=1)
+    lo, hi = float(height.min()), float(height.max())
+    if not hi > lo:
+        return None
+    step = (hi - lo) / NECK_SLICES
+    # the cuts at the slices' middles that each edge crosses: first..last, none where it lies between two
+    first = np.ceil((height[:, 0] - lo) / step - 0.5).astype(np.intp)
+    last = np.minimum(np.floor((height[:, 1] - lo) / step - 0.5).astype(np.intp), NECK_SLICES - 1)
+    crossings = np.maximum(last - first + 1, 0) * (height[:, 1] > height[:, 0])
+    edge = np.repeat(np.arange(len(ends)), crossings)
+    cut = first[edge] + np.arange(len(edge)) - np.repeat(np.cumsum(crossings) - crossings, crossings)
+    t = (lo + (cut + 0.5) * step - height[edge, 0]) / (height[edge, 1] - height[edge, 0])
+    at = ends[edge, 0] + t[:, None] * (ends[edge, 1] - ends[edge, 0])  # (C, 3) where edges meet the cuts
+    side = at @ frame.side
+    count = np.bincount(cut, minlength=NECK_SLICES)
+    left, right = np.full(NECK_SLICES, np.inf), np.full(NECK_SLICES, -np.inf)
+    np.minimum.at(left, cut, side)
+    np.maximum.at(right, cut, side)
+    width = np.where(count >= 3, right - left, 0.0)  # a closed cut meets three edges at least
+    wider_above = np.append(np.maximum.accumulate(width[::-1])[::-1][1:], 0.0)  # cuts are numbered upwards
+    wider_below = np.insert(np.maximum.accumulate(width)[:-1], 0, 0.0)
+    neck = (width > 0) & (wider_above >= NECK_RATIO * width) & (wider_below >= NECK_RATIO * width)
+    neck &= lo + (np.arange(NECK_SLICES) + 0.5) * step >= lowest
+    if not neck.any():
+        return None
+    k = np.flatnonzero(neck)[np.argmin(width[neck])]
+    return at[cut == k].mean(axis=0)
+
+
+def head_base(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
+              exclude: set[str] = frozenset()) -> tuple[np.ndarray | None, str]:
+    """Where the head sits on the body: (point (3,) world space or None, what it is). The head joint where the
+    file has one, else the neck of the body (:func:`neck_point` of every part that is not hair or ``exclude``)."""
+    if character.head_hint.joint_position is not None:
+        return np.asarray(character.head_hint.joint_position, dtype=np.float64), "the head joint"
+    hair_names = {p.name for p in hair_parts}
+    body = [p for p in character.parts if p.name not in hair_names and p.name not in exclude and len(p.faces)]
+    hair = _points(hair_parts)
+    if not len(hair):
+        return None, ""
+    # the head is about as tall as it is wide, and no wider than the hair on it: the neck lies within
+    # NECK_REACH hair widths below the hair's top
+    top, width = float((hair @ frame.up).max()), float(np.ptp(hair @ frame.side))
+    point = neck_point(_triangles(body), frame, lowest=top - NECK_REACH * width)
+    if point is None or top <= point @ frame.up:
+        return None, ""  # no neck, or no hair above it: nothing tells where the head starts
+    return point, "the neck"
+
+
 def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
-                      exclude: set[str]) -> tuple[np.ndarray, list[str]]:
+                      exclude: set[str]) -> tuple[np.ndarray, list[str], str]:
     """Where no mesh is named head or face: the vertices of the other parts (not hair, not ``exclude``: headwear)
-    that lie above the head joint and inside the hair's horizontal bounds there (shape (N, 3), world space),
-    and the parts they come from. The skull sits on its joint, and twin tails or buns rising beside the head
-    are hair, so this outlines the head where the hair above the joint would not. Empty without a joint or
-    with fewer than 32 such vertices."""
-    ref = character.head_hint.joint_position
-    if ref is None:  # without a joint there is no height to start from (the hair's median cuts the skull high)
-        return np.zeros((0, 3)), []
+    that lie above the head's base (:func:`head_base`: its joint or the neck) and inside the hair's horizontal
+    bounds there (shape (N, 3), world space), the parts they come from and what the base is. The skull sits on
+    its base, and twin tails or buns rising beside the head are hair, so this outlines the head where the hair
+    above the base would not. Empty without a base or with fewer than 32 such vertices."""
+    ref, base = head_base(character, hair_parts, frame, exclude)
+    if ref is None:  # no height to start from (the hair's median cuts the skull high)
+        return np.zeros((0, 3)), [], ""
     axes = np.stack([frame.side, frame.up, frame.forward])
     hair = (_points(hair_parts) - ref) @ axes.T
     hair = hair[hair[:, 1] >= 0]
     if len(hair) < 4:
-        return np.zeros((0, 3)), []
+        return np.zeros((0, 3)), [], ""
     lo, hi = hair.min(axis=0), hair.max(axis=0)
     hair_names = {p.name for p in hair_parts}
     points, names = [], []
@@ -527,19 +611,20 @@ def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: H
             points.append(pts[keep])
             names.append(part.name)
     if sum(len(p) for p in points) < 32:
-        return np.zeros((0, 3)), []
-    return np.concatenate(points), names
+        return np.zeros((0, 3)), [], ""
+    return np.concatenate(points), names, base
 
 
 def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFrame) -> tuple[Sphere, int, str]:
-    """The sphere of the hair above the head joint (or the upper half of the hair): the skull's place."""
+    """The sphere of the hair above the head's base (:func:`head_base`; else the upper half of the hair): the
+    skull's place."""
     pts = _points(hair_parts)
-    ref = character.head_hint.joint_position
+    ref, base = head_base(character, hair_parts, frame)
     height = (pts - (ref if ref is not None else median(pts, axis=0))) @ frame.up
     above = pts[height >= 0]
     sphere, dropped = fit_sphere_to_head(above if len(above) >= 4 else pts, frame)
-    how = ("no head mesh; fitted to the hair above the head joint" if ref is not None
-           else "no head mesh or joint; fitted to the upper half of the hair")
+    how = (f"no head mesh; fitted to the hair above {base}" if ref is not None
+           else "no head mesh, joint or neck; fitted to the upper half of the hair")
     return sphere, dropped, how
 
 
@@ -780,13 +865,15 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 
     def skull_in(frame: HeadFrame) -> tuple[Sphere, int, str, np.ndarray]:
         """The skull's sphere in ``frame``: (sphere, strays dropped, how, the head points it was fitted to)."""
-        points, skin_names = _points(head_parts), []
-        if not head_parts:  # no mesh named head or face: the skin above the head joint is the head's
-            points, skin_names = _skin_above_joint(character, hair_parts, frame, {o["part"] for o in occluders})
-        if not len(points):  # nor skin above a joint: the hair above the head joint (or its median) outlines it
+        points, skin_names, base = _points(head_parts), [], ""
+        if not head_parts:  # no mesh named head or face: the skin above the head's base (joint or neck) is the head's
+            points, skin_names, base = _skin_above_joint(character, hair_parts, frame,
+                                                         {o["part"] for o in occluders})
+        if not len(points):  # nor skin above a base: the hair above it (or the hair's median) outlines it
             return (*_fit_to_hair(character, hair_parts, frame), points)
-        how = named_head if not skin_names else ("no mesh named head or face; fitted to the skin above the head "
-                                                 "joint (of " + ", ".join(f"'{n}'" for n in skin_names) + ")")
+        how = named_head if not skin_names else (
+            "no mesh named head or face" + ("" if base == "the head joint" else " and no head joint")
+            + f"; fitted to the skin above {base} (of " + ", ".join(f"'{n}'" for n in skin_names) + ")")
         how += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
         return (*fit_sphere_to_head(points, frame), how, points)
 

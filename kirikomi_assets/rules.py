@@ -204,10 +204,10 @@ def _skeleton_head_joint(character):
 
 class SetupSane(Rule):
     id = "setup-sane"
-    description = ("the setup itself is sane: sphere inside the head and hair, on the head joint (the skull base "
-                   "lies below its centre), not far wider than the hair at the head, a head frame the geometry agrees "
-                   "with (the body below the head, the face at the front), masks present and not empty, schema "
-                   "attributes present and in range")
+    description = ("the setup itself is sane: sphere inside the head and hair, on the head joint or the neck (the "
+                   "skull base lies below its centre), not far wider than the hair at the head, a head frame the "
+                   "geometry agrees with (the body below the head, the face at the front), masks present and not "
+                   "empty, schema attributes present and in range")
     thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
                   "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
@@ -238,14 +238,19 @@ class SetupSane(Rule):
                                         "headwear?) puts the band above or around it", prim=prim,
                                         value=lateral_ratio, threshold=t["max_lateral_ratio"]))
         joint = _skeleton_head_joint(ctx.character)
+        what = f"the head joint '{ctx.character.head_hint.joint_name}'"
+        if joint is None and ctx.character.head_hint.joint_position is None:  # no joint: the body's neck, if any
+            from .fit import head_base
+
+            joint, what = head_base(ctx.character, [ctx.character.part(h.part) for h in s.hair], s.frame)
+            what = "the neck (where the body narrows below the head)"
         if joint is not None:
             rel = (joint - s.sphere.center) / s.sphere.radius
             distance, above = float(np.linalg.norm(rel)), float(rel @ s.frame.up)
             if distance > t["max_joint_distance"] or above > t["max_joint_above"]:
-                out.append(self.finding(f"the head joint '{ctx.character.head_hint.joint_name}' lies {distance:.2f} "
-                                        f"radii from the sphere's centre ({above:+.2f} along A); it sits at the "
-                                        "skull base, about one radius below a sphere on the head", prim=prim,
-                                        value=distance, threshold=t["max_joint_distance"]))
+                out.append(self.finding(f"{what} lies {distance:.2f} radii from the sphere's centre ({above:+.2f} "
+                                        "along A); the head sits on it, about one radius below a sphere on the head",
+                                        prim=prim, value=distance, threshold=t["max_joint_distance"]))
         from .fit import frame_against_geometry
 
         _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair})

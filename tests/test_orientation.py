@@ -219,6 +219,98 @@ def test_without_a_head_mesh_twin_tails_beside_the_head_do_not_size_the_sphere()
     assert np.linalg.norm(fit.sphere.center - c) / r < 0.3
 
 
+def _merged_body(character):
+    """The character with its head, face and body in one mesh called 'Body' and no head joint: what a static
+    export (a scan, a store model) often is."""
+    from kirikomi_assets.character import MeshPart
+
+    pieces = [character.part(n) for n in ("Head", "Face", "Body")]
+    start = np.cumsum([0] + [len(p.vertices) for p in pieces])[:-1]
+    body = MeshPart("Body", "/Character/Body", np.concatenate([p.vertices for p in pieces]),
+                    np.concatenate([p.faces + s for p, s in zip(pieces, start, strict=True)]), material=3,
+                    usd_path="/Character/Body")
+    character.parts = [p for p in character.parts if p.name not in ("Head", "Face", "Body")] + [body]
+    character.head_hint.joint_position = None
+    return character
+
+
+@pytest.mark.parametrize("extra", ["none", "twin tails", "long twin tails", "ponytail"])
+def test_without_a_head_mesh_or_joint_the_neck_tells_where_the_head_starts(extra):
+    """No mesh named head or face and no joint (the head modelled into the body): the sphere was fitted to the
+    upper half of the hair, 1.9x the head with twin tails beside it, 1.46x with long ones. The body's narrowest
+    cut between the head and the shoulders is the neck; the skin above it is the head's."""
+    from kirikomi_assets.character import MeshPart
+
+    plain = detect_and_fit(generate_demo())
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = _merged_body(generate_demo())
+    pieces = {"none": [],
+              "twin tails": [(c + [s * 1.55 * r, -0.3 * r, -0.2 * r], [0.4 * r, 1.2 * r, 0.4 * r]) for s in (-1, 1)],
+              "long twin tails": [(c + [s * 1.3 * r, -2.5 * r, -0.2 * r], [0.3 * r, 2.5 * r, 0.3 * r])
+                                  for s in (-1, 1)],
+              "ponytail": [(c + [0, -1.5 * r, -1.1 * r], [0.3 * r, 1.6 * r, 0.3 * r])]}[extra]
+    for k, (centre, radii) in enumerate(pieces):
+        v, f = _ellipsoid(centre, radii, 30)
+        character.parts.append(MeshPart(name=f"Hair_{k}", path=f"/Hair_{k}", vertices=v, faces=f,
+                                        material=character.part("Hair").material))
+    fit = detect_and_fit(character)
+    assert "skin above the neck (of 'Body')" in fit.method and "no head joint" in fit.method, fit.method
+    assert abs(fit.sphere.radius / r - 1) < 0.06, fit.method
+    assert np.linalg.norm(fit.sphere.center - c) / r < 0.1, fit.method
+
+
+def _stacked_body(head_height: float, neck: float, rings: int, seed: int):
+    """A figure of ellipsoids (head, neck, torso, two legs) whose head is ``head_height`` tall (the body below
+    scales with it: chibi to adult), tessellated with ``rings`` latitude rings each, turned about the vertical by
+    up to 30 degrees: (triangles (T, 3, 3), the height of the neck's middle)."""
+    rng = np.random.default_rng(seed)
+    head_r = head_height / 2
+    torso_h = 3.0 * head_height
+    neck_top = 1.0
+    pieces = [((0, neck_top + head_r * 0.9, 0), (head_r * 0.85, head_r, head_r * 0.9)),
+              ((0, neck_top - neck / 2, 0), (head_r * 0.35, neck / 2 + 0.2 * head_r, head_r * 0.35)),
+              ((0, neck_top - neck - torso_h / 2, 0), (head_r * 2.0, torso_h / 2, head_r * 1.1))]
+    for s in (-1, 1):
+        pieces.append(((s * head_r * 0.9, neck_top - neck - torso_h - torso_h / 2, 0),
+                       (head_r * 0.5, torso_h / 1.8, head_r * 0.5)))
+    turn = rng.uniform(-np.pi / 6, np.pi / 6)
+    rotation = np.array([[np.cos(turn), 0, np.sin(turn)], [0, 1, 0], [-np.sin(turn), 0, np.cos(turn)]])
+    triangles = []
+    for centre, radii in pieces:
+        v, f = _ellipsoid(centre, radii, rings)
+        triangles.append((v @ rotation.T)[f])
+    return np.concatenate(triangles), neck_top - neck / 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(head_height=st.floats(0.1, 0.4), neck=st.floats(0.02, 0.12), rings=st.integers(6, 40),
+       seed=st.integers(0, 10_000))
+def test_the_neck_is_found_whatever_the_proportions_and_tessellation(head_height, neck, rings, seed):
+    """Chibi to adult proportions, a short or long neck, 6 to 40 rings of vertices per piece (a slice between
+    two sparse rings must not look narrow: the cuts come from the edges), a turn about the vertical."""
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    triangles, middle = _stacked_body(head_height, neck, rings, seed)
+    point = neck_point(triangles, HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0])))
+    assert point is not None
+    assert abs(point[1] - middle) < neck / 2 + 0.25 * head_height, (point, middle)
+    assert np.hypot(point[0], point[2]) < 0.05 * head_height
+
+
+def test_a_head_without_shoulders_has_no_neck():
+    """A bust cut at the neck, or a head alone: nothing below is wider, so no neck is claimed (the hair fit
+    stands)."""
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    frame = HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    head, head_f = _ellipsoid((0, 1.5, 0), (0.09, 0.11, 0.1), 24)
+    neck, neck_f = _ellipsoid((0, 1.36, 0), (0.04, 0.08, 0.04), 12)
+    assert neck_point(head[head_f], frame) is None
+    assert neck_point(np.concatenate([head[head_f], neck[neck_f]]), frame) is None
+
+
 def _plane(center, width, height, n: int) -> tuple[np.ndarray, np.ndarray]:
     """A finely meshed vertical plane (n x n quads) facing +Z: (vertices, faces)."""
     xs, ys = np.meshgrid(np.linspace(-width / 2, width / 2, n + 1), np.linspace(-height / 2, height / 2, n + 1))
@@ -266,3 +358,23 @@ def test_horns_or_ears_modelled_into_the_head_mesh_do_not_lift_the_sphere(rise):
     head.vertices, head.faces = np.concatenate(vertices), np.concatenate(faces)
     fit = detect_and_fit(character)
     assert np.linalg.norm(fit.sphere.center - c) / r < 0.05 and fit.sphere.radius == pytest.approx(r, rel=0.05)
+
+
+def test_validate_checks_a_jointless_setup_against_the_neck():
+    """Without a head joint the gate had nothing to say of a sphere fitted over the head (to a hat): the neck
+    stands in for the joint. The fitted setup passes; the same sphere moved up by 1.2 radii does not."""
+    import dataclasses
+
+    from kirikomi_assets.parameters import HighlightParams
+    from kirikomi_assets.pipeline import build_setup
+    from kirikomi_assets.setup import Sphere
+    from kirikomi_assets.validate import ValidateOptions, validate_setup
+
+    character = _merged_body(generate_demo(DemoOptions(faces=6000)))
+    _, setup = build_setup(character, HighlightParams())
+    options = ValidateOptions(rules=("setup-sane",), sweep=("yaw=0", "pitch=0"), size=48, keep_images=False)
+    assert validate_setup(character, setup, options)["findings"] == []
+    lifted = dataclasses.replace(setup, sphere=Sphere(center=setup.sphere.center + 1.2 * setup.sphere.radius
+                                                      * setup.frame.up, radius=setup.sphere.radius))
+    messages = [f["message"] for f in validate_setup(character, lifted, options)["findings"]]
+    assert any(m.startswith("the neck (where the body narrows below the head) lies") for m in messages), messages

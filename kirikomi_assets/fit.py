@@ -40,6 +40,15 @@ STRAY_FACTOR = 3.0
 #: PROTRUSION radii off the axis is a horn or an ear, not the head's top
 AXIS_REACH = 0.4
 PROTRUSION = 0.1
+#: sideways protrusions (see :func:`lateral_protrusions`): directions round the head's axis, how far from the
+#: side axis (degrees) a direction counts as sideways, how much farther than the usual reach such a direction
+#: must reach to hold an ear or horn, and how far out the skull ends there (both in units of the usual reach)
+SECTORS = 24
+SIDEWAYS = 50.0
+LATERAL = 1.3
+SKULL_REACH = 1.08
+#: an ear or side horn spans at most this fraction of the head's height
+EAR_SPAN = 0.5
 #: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
 #: centre is something else (a skirt's fringe, a spare wig on a stand)
 HAIR_REACH = 3.0
@@ -300,6 +309,11 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     basis = np.stack([frame.side, frame.up, frame.forward])  # rows: G, A, B
     q = (kept - centre) @ basis.T
     lo, hi = q.min(axis=0), q.max(axis=0)
+    # ears (elf ears above all) modelled into the head mesh stick out sideways and would widen the sphere: they
+    # are left out of the horizontal extents
+    skull = ~lateral_protrusions(q)
+    if skull.sum() >= 4 and not skull.all():
+        lo[[0, 2]], hi[[0, 2]] = q[skull][:, [0, 2]].min(axis=0), q[skull][:, [0, 2]].max(axis=0)
     radius = 0.5 * max(hi[0] - lo[0], hi[2] - lo[2])
     if not radius > 0:
         raise DetectionError("the head vertices have no horizontal extent; cannot fit a sphere")
@@ -314,6 +328,44 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     center = centre + local @ basis
     center[np.abs(center) < 1e-12 * radius] = 0.0  # symmetric heads: print 0, not -4e-34
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())
+
+
+def lateral_protrusions(q: np.ndarray) -> np.ndarray:
+    """Which head vertices belong to something sticking out sideways (an elf ear, a side horn): shape (N,), bool.
+
+    Round the head's vertical axis the head reaches about as far in every direction; its
+    greatest reach in each of :data:`SECTORS` directions is compared with the median of those reaches. In a
+    sideways direction (within :data:`SIDEWAYS` degrees of the side axis) that reaches :data:`LATERAL` times
+    farther, the vertices beyond :data:`SKULL_REACH` times the median reach are the protrusion, unless on that
+    side they span more than :data:`EAR_SPAN` of the head's height (a face wider than deep). Human ears, noses
+    and the usual head shapes stay well within it.
+
+    Args:
+        q: shape (N, 3), float64: head vertices in the head frame (side, up, forward).
+    """
+    # the axis: side to side, the vertices' median (heads are symmetric, so are their vertices; an ear on one
+    # side would shift the bounds' middle towards it); front to back, the bounds' middle (a face shell's vertices
+    # crowd its front)
+    axis = np.array([median(q[:, 0]), 0.5 * (q[:, 2].min() + q[:, 2].max())])
+    horizontal = q[:, [0, 2]] - axis
+    reach = np.hypot(horizontal[:, 0], horizontal[:, 1])
+    angle = np.arctan2(horizontal[:, 1], horizontal[:, 0])  # 0 along +side
+    sector = np.minimum(((angle + np.pi) / (2 * np.pi) * SECTORS).astype(np.intp), SECTORS - 1)
+    farthest = np.zeros(SECTORS)
+    np.maximum.at(farthest, sector, reach)
+    if (farthest > 0).sum() < SECTORS // 2:  # too few directions to tell a usual reach (a flat face shell)
+        return np.zeros(len(q), dtype=bool)
+    usual = float(median(farthest[farthest > 0]))
+    middle = -np.pi + (np.arange(SECTORS) + 0.5) * (2 * np.pi / SECTORS)
+    sideways = np.abs(np.cos(middle)) >= np.cos(np.radians(SIDEWAYS))
+    sticking_out = sideways & (farthest > LATERAL * usual)
+    out = sticking_out[sector] & (reach > SKULL_REACH * usual)
+    height = float(np.ptp(q[:, 1]))
+    for side in (horizontal[:, 0] < 0, horizontal[:, 0] >= 0):
+        # an ear is short: what reaches out over most of the head's height is the head's own width (a wide face)
+        if out[side].any() and np.ptp(q[out & side, 1]) > EAR_SPAN * height:
+            out[side] = False
+    return out
 
 
 def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:

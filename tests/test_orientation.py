@@ -360,6 +360,49 @@ def test_horns_or_ears_modelled_into_the_head_mesh_do_not_lift_the_sphere(rise):
     assert np.linalg.norm(fit.sphere.center - c) / r < 0.05 and fit.sphere.radius == pytest.approx(r, rel=0.05)
 
 
+def _pointed_ear(base, tip, width: float, n: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """A flattened cone from an elliptic base around ``base`` (``width`` tall, a third as thick) to ``tip``."""
+    base, tip = np.asarray(base, float), np.asarray(tip, float)
+    angle = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = base + np.stack([np.zeros(n), 0.5 * width * np.sin(angle), width / 6 * np.cos(angle)], axis=1)
+    vertices = np.concatenate([ring, [tip, base]])
+    faces = [[k, (k + 1) % n, n] for k in range(n)] + [[(k + 1) % n, k, n + 1] for k in range(n)]
+    return vertices, np.asarray(faces)
+
+
+@settings(max_examples=12, deadline=None)
+@given(length=st.floats(0.5, 1.1), back=st.floats(-0.3, 0.6), lift=st.floats(-0.1, 0.5), n=st.integers(4, 16),
+       one_side=st.booleans())
+def test_elf_ears_modelled_into_the_head_mesh_do_not_widen_the_sphere(length, back, lift, n, one_side):
+    """Long pointed ears in the head mesh reached up to 2x the head's half-width sideways, and the sphere (the
+    larger horizontal half-extent) grew with them: the band slid off the hair's sides. Directions round the
+    head's axis that reach far farther than the head does in most hold the ear, which the extents leave out."""
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000)))
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = generate_demo(DemoOptions(faces=6000))
+    head = character.part("Head")
+    vertices, faces, count = [head.vertices], [head.faces], len(head.vertices)
+    for side in (1,) if one_side else (-1, 1):
+        base = c + [side * 0.85 * r, -0.25 * r, 0.0]
+        v, f = _pointed_ear(base, base + [side * length * r, lift * r, -back * r], 0.35 * r, n)
+        vertices.append(v)
+        faces.append(f + count)
+        count += len(v)
+    head.vertices, head.faces = np.concatenate(vertices), np.concatenate(faces)
+    fit = detect_and_fit(character)
+    assert fit.sphere.radius == pytest.approx(r, rel=0.03), fit.method
+    assert np.linalg.norm(fit.sphere.center - c) / r < 0.05
+
+
+def test_a_head_wider_than_deep_keeps_its_width():
+    """A face shell wider than it is deep reaches farther sideways over its whole height: that is the head's
+    width, not an ear, and it still sizes the sphere."""
+    from kirikomi_assets.fit import lateral_protrusions
+
+    v, _ = _ellipsoid((0, 0, 0), (1.5, 1.2, 1.0), 24)
+    assert not lateral_protrusions(v).any()
+
+
 def test_validate_checks_a_jointless_setup_against_the_neck():
     """Without a head joint the gate had nothing to say of a sphere fitted over the head (to a hat): the neck
     stands in for the joint. The fitted setup passes; the same sphere moved up by 1.2 radii does not."""

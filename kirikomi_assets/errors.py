@@ -1,7 +1,8 @@
 """Exceptions raised by the library.
 
 The library never prints and never exits; the CLI maps these to messages and exit codes:
-``KirikomiError`` subclasses that describe bad input exit with 2.
+``KirikomiError`` subclasses that describe bad input exit with 2. What does not stop the work is a
+:class:`KirikomiWarning` (the CLI prints it on one line, a library caller filters it like any warning).
 """
 
 from __future__ import annotations
@@ -36,3 +37,7 @@ class DetectionError(KirikomiError):
 
 class DependencyError(KirikomiError):
     """An optional dependency needed for the requested work is not installed."""
+
+
+class KirikomiWarning(UserWarning):
+    """Something in an input a user should know about that did not stop the work."""

@@ -368,7 +368,7 @@ def write_gltf_with_highlight(character, setup, out_path: str | os.PathLike, mas
             if first_mask[instance] != target.mask_file and instance not in warned:  # one primitive, one mask
                 import warnings
 
-                from .pipeline import KirikomiWarning
+                from .errors import KirikomiWarning
 
                 warned.add(instance)
                 warnings.warn(f"{source}: hair '{part.name}' (and any other instance) instances the mesh of "

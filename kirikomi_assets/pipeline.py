@@ -20,7 +20,7 @@ from . import __version__
 from .band_color import auto_band_color
 from .character import Character
 from .demo import DemoOptions, generate_demo
-from .errors import InputError, ParameterError
+from .errors import InputError, KirikomiWarning, ParameterError  # noqa: F401 - KirikomiWarning: its old home, kept importable
 from .fit import FitResult, detect_and_fit
 from .geometry import distinct_indices
 from .highlight import HighlightParams
@@ -81,10 +81,6 @@ def _warn(message: str) -> None:
     import warnings
 
     warnings.warn(message, KirikomiWarning, stacklevel=3)
-
-
-class KirikomiWarning(UserWarning):
-    """Something in an input a user should know about that did not stop the work."""
 
 
 def kirikomi_layer_stage(path: str | os.PathLike):

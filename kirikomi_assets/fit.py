@@ -40,7 +40,7 @@ STRAY_FACTOR = 3.0
 #: PROTRUSION radii off the axis is a horn or an ear, not the head's top
 AXIS_REACH = 0.4
 PROTRUSION = 0.1
-#: sideways protrusions (see :func:`lateral_protrusions`): directions round the head's axis, how far from the
+#: protrusions (see :func:`protrusions`): directions round the head's axis, how far from the
 #: side axis (degrees) a direction counts as sideways, how much farther than the usual reach such a direction
 #: must reach to hold an ear or horn, and how far out the skull ends there (both in units of the usual reach)
 SECTORS = 24
@@ -49,6 +49,9 @@ LATERAL = 1.3
 SKULL_REACH = 1.08
 #: an ear or side horn spans at most this fraction of the head's height
 EAR_SPAN = 0.5
+#: scalp hair (rigged to the head) reaching this many times farther than most of it round the skull's axis sticks
+#: out (tails, a ponytail); a thick head of hair over a face-shell's skull reaches up to 1.4x at the back
+HAIR_LATERAL = 1.5
 #: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
 #: centre is something else (a skirt's fringe, a spare wig on a stand)
 HAIR_REACH = 3.0
@@ -311,7 +314,7 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     lo, hi = q.min(axis=0), q.max(axis=0)
     # ears (elf ears above all) modelled into the head mesh stick out sideways and would widen the sphere: they
     # are left out of the horizontal extents
-    skull = ~lateral_protrusions(q)
+    skull = ~protrusions(q)
     if skull.sum() >= 4 and not skull.all():
         lo[[0, 2]], hi[[0, 2]] = q[skull][:, [0, 2]].min(axis=0), q[skull][:, [0, 2]].max(axis=0)
     radius = 0.5 * max(hi[0] - lo[0], hi[2] - lo[2])
@@ -330,42 +333,71 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())
 
 
-def lateral_protrusions(q: np.ndarray) -> np.ndarray:
-    """Which head vertices belong to something sticking out sideways (an elf ear, a side horn): shape (N,), bool.
+def without_protrusions(points: np.ndarray, frame: HeadFrame) -> np.ndarray:
+    """``points`` (N, 3) world space, less what sticks out sideways (:func:`protrusions`): the skull of a head
+    mesh, which is what the refit with the scalp hair starts from."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) < 4:
+        return points
+    q = (points - median(points, axis=0)) @ np.stack([frame.side, frame.up, frame.forward]).T
+    return points[~protrusions(q)]
 
-    Round the head's vertical axis the head reaches about as far in every direction; its
-    greatest reach in each of :data:`SECTORS` directions is compared with the median of those reaches. In a
-    sideways direction (within :data:`SIDEWAYS` degrees of the side axis) that reaches :data:`LATERAL` times
-    farther, the vertices beyond :data:`SKULL_REACH` times the median reach are the protrusion, unless on that
-    side they span more than :data:`EAR_SPAN` of the head's height (a face wider than deep). Human ears, noses
-    and the usual head shapes stay well within it.
 
-    Args:
-        q: shape (N, 3), float64: head vertices in the head frame (side, up, forward).
+def _sticking_out(horizontal: np.ndarray, ratio: float, sideways_only: bool) -> np.ndarray:
+    """(N,) bool: the points in directions round an axis that reach ``ratio`` times farther than most.
+
+    ``horizontal``: shape (N, 2), (side, forward) offsets from the axis. The greatest reach in each of
+    :data:`SECTORS` directions is compared with the median of those reaches; a direction (only within
+    :data:`SIDEWAYS` degrees of the side axis with ``sideways_only``) reaching ``ratio`` times that, and the
+    directions beside it (a protrusion seldom keeps to one), hold a protrusion: its points beyond
+    :data:`SKULL_REACH` times the median reach.
     """
-    # the axis: side to side, the vertices' median (heads are symmetric, so are their vertices; an ear on one
-    # side would shift the bounds' middle towards it); front to back, the bounds' middle (a face shell's vertices
-    # crowd its front)
-    axis = np.array([median(q[:, 0]), 0.5 * (q[:, 2].min() + q[:, 2].max())])
-    horizontal = q[:, [0, 2]] - axis
     reach = np.hypot(horizontal[:, 0], horizontal[:, 1])
     angle = np.arctan2(horizontal[:, 1], horizontal[:, 0])  # 0 along +side
     sector = np.minimum(((angle + np.pi) / (2 * np.pi) * SECTORS).astype(np.intp), SECTORS - 1)
     farthest = np.zeros(SECTORS)
     np.maximum.at(farthest, sector, reach)
     if (farthest > 0).sum() < SECTORS // 2:  # too few directions to tell a usual reach (a flat face shell)
-        return np.zeros(len(q), dtype=bool)
+        return np.zeros(len(horizontal), dtype=bool)
     usual = float(median(farthest[farthest > 0]))
     middle = -np.pi + (np.arange(SECTORS) + 0.5) * (2 * np.pi / SECTORS)
-    sideways = np.abs(np.cos(middle)) >= np.cos(np.radians(SIDEWAYS))
-    sticking_out = sideways & (farthest > LATERAL * usual)
-    out = sticking_out[sector] & (reach > SKULL_REACH * usual)
+    allowed = np.abs(np.cos(middle)) >= np.cos(np.radians(SIDEWAYS)) if sideways_only else np.ones(SECTORS, bool)
+    sticking_out = allowed & (farthest > ratio * usual)
+    sticking_out = sticking_out | np.roll(sticking_out, 1) | np.roll(sticking_out, -1)
+    return sticking_out[sector] & (reach > SKULL_REACH * usual)
+
+
+def protrusions(q: np.ndarray) -> np.ndarray:
+    """Which head vertices belong to something sticking out sideways (an elf ear, a side horn): shape (N,), bool.
+
+    Round the head's vertical axis the head reaches about as far in every direction (:func:`_sticking_out`
+    with :data:`LATERAL`, sideways directions only), except what on one side spans more than :data:`EAR_SPAN`
+    of the head's height (a face wider than deep). Human ears, noses and the usual head shapes stay well
+    within it.
+
+    Args:
+        q: shape (N, 3), float64: head vertices in the head frame (side, up, forward).
+    """
+    # the axis: side to side, the vertices' median (heads are symmetric, so are their vertices; an ear on one
+    # side would shift the bounds' middle towards it); front to back, the bounds' middle (a face shell's
+    # vertices crowd its front)
+    horizontal = q[:, [0, 2]] - np.array([median(q[:, 0]), 0.5 * (q[:, 2].min() + q[:, 2].max())])
+    out = _sticking_out(horizontal, LATERAL, sideways_only=True)
     height = float(np.ptp(q[:, 1]))
     for side in (horizontal[:, 0] < 0, horizontal[:, 0] >= 0):
         # an ear is short: what reaches out over most of the head's height is the head's own width (a wide face)
         if out[side].any() and np.ptp(q[out & side, 1]) > EAR_SPAN * height:
             out[side] = False
     return out
+
+
+def hair_protrusions(points: np.ndarray, skull: Sphere, frame: HeadFrame) -> np.ndarray:
+    """Which scalp-hair vertices (N, 3) world space stick out from the head: shape (N,), bool. Hair rigged to
+    the head joint follows it wherever it hangs: twin tails or a ponytail on that joint reach
+    :data:`HAIR_LATERAL` times farther round the skull's axis than the hair does in most directions
+    (:func:`_sticking_out`); a thick head of hair reaches about as far all round."""
+    rel = points - skull.center
+    return _sticking_out(np.stack([rel @ frame.side, rel @ frame.forward], axis=1), HAIR_LATERAL, sideways_only=False)
 
 
 def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:
@@ -386,7 +418,7 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
         near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
         if part.skin_joints is not None and under_head is not None:
             dom = part.skin_joints[used, part.skin_weights[used].argmax(axis=1)]
-            near |= under_head[dom] & ~hair_joint[dom]
+            near |= under_head[dom] & ~hair_joint[dom] & (rel @ frame.up >= -0.5 * skull.radius)
         out.append(pts[near])
     return np.concatenate(out) if out else np.zeros((0, 3))
 
@@ -402,6 +434,7 @@ def refine_with_hair(character: Character, skull: Sphere, head_points: np.ndarra
     scalp = scalp_points(character, hair_parts, skull, frame)
     if len(scalp) < 4:
         return skull, "no scalp hair to refine with"
+    scalp = scalp[~hair_protrusions(scalp, skull, frame)]
     sphere, _ = fit_sphere_to_head(np.concatenate([head_points, scalp]), frame)
     ratio = sphere.radius / skull.radius
     if not 1.0 <= ratio <= 2.5:
@@ -927,7 +960,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
             "no mesh named head or face" + ("" if base == "the head joint" else " and no head joint")
             + f"; fitted to the skin above {base} (of " + ", ".join(f"'{n}'" for n in skin_names) + ")")
         how += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
-        return (*fit_sphere_to_head(points, frame), how, points)
+        return (*fit_sphere_to_head(points, frame), how, without_protrusions(points, frame))
 
     sphere, dropped, method, head_points = skull_in(frame)
     # the convention's frame, unless the body below the head and the open face say otherwise

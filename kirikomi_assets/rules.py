@@ -208,7 +208,7 @@ class SetupSane(Rule):
                    "skull base lies below its centre), not far wider than the hair at the head, a head frame the "
                    "geometry agrees with (the body below the head, the face at the front), masks present and not "
                    "empty, schema attributes present and in range")
-    thresholds = {"min_radius_ratio": 0.6, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
+    thresholds = {"max_hair_gap": 1.5, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
                   "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
     def check(self, ctx, t):
@@ -222,10 +222,18 @@ class SetupSane(Rule):
                                     f"bounds {np.round(lo, 4).tolist()}..{np.round(hi, 4).tolist()}", prim=prim))
         half = 0.5 * float(max(hi[i] - lo[i] for i in range(3) if abs(s.frame.up[i]) < 0.9))
         ratio = s.sphere.radius / half if half > 0 else float("inf")
-        if not t["min_radius_ratio"] <= ratio <= t["max_radius_ratio"]:
+        if ratio > t["max_radius_ratio"]:
             out.append(self.finding(f"sphere radius is {ratio:.2f} x the hair's horizontal half-size", prim=prim,
-                                    value=ratio, threshold=t["max_radius_ratio"] if ratio > 1 else t[
-                                        "min_radius_ratio"]))
+                                    value=ratio, threshold=t["max_radius_ratio"]))
+        # too small or off the head: the scalp hair lies on a sphere fitted to head and hair (its nearest 5 % at
+        # 0.87-0.92 radii on every fixture and the shared characters); twin tails or a ponytail beside the head,
+        # which the hair's bounds include, cannot make a correct sphere look small
+        gap = float(np.percentile(np.linalg.norm(pts - s.sphere.center, axis=1), 5)) / s.sphere.radius
+        if gap > t["max_hair_gap"]:
+            out.append(self.finding(f"the hair's nearest 5 % lie {gap:.2f} radii from the sphere's centre: a sphere "
+                                    "far smaller than the head, or off it (fitted to the eyes?), shows the band "
+                                    "nowhere near the hair's surface", prim=prim, value=gap,
+                                    threshold=t["max_hair_gap"]))
         # the hair's side-to-side half-width where the head is (within one radius of the centre's height):
         # hanging hair and buns cannot hide a sphere fitted to a hat
         near = pts[np.abs((pts - s.sphere.center) @ s.frame.up) <= s.sphere.radius]

@@ -1,0 +1,237 @@
+"""What the head's shape tells the fit where names and rigs do not: the neck of a body with its head modelled in
+(no head joint), ears and horns sticking out of the head mesh, and hair rigged to the head joint that hangs
+off the head as tails or a ponytail; and what validate says of such setups."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kirikomi_assets.demo import DemoOptions, generate_demo
+from kirikomi_assets.fit import detect_and_fit
+
+from .test_orientation import _ellipsoid
+
+
+def _merged_body(character):
+    """The character with its head, face and body in one mesh called 'Body' and no head joint: what a static
+    export (a scan, a store model) often is."""
+    from kirikomi_assets.character import MeshPart
+
+    pieces = [character.part(n) for n in ("Head", "Face", "Body")]
+    start = np.cumsum([0] + [len(p.vertices) for p in pieces])[:-1]
+    body = MeshPart("Body", "/Character/Body", np.concatenate([p.vertices for p in pieces]),
+                    np.concatenate([p.faces + s for p, s in zip(pieces, start, strict=True)]), material=3,
+                    usd_path="/Character/Body")
+    character.parts = [p for p in character.parts if p.name not in ("Head", "Face", "Body")] + [body]
+    character.head_hint.joint_position = None
+    return character
+
+
+@pytest.mark.parametrize("extra", ["none", "twin tails", "long twin tails", "ponytail"])
+def test_without_a_head_mesh_or_joint_the_neck_tells_where_the_head_starts(extra):
+    """No mesh named head or face and no joint (the head modelled into the body): the sphere was fitted to the
+    upper half of the hair, 1.9x the head with twin tails beside it, 1.46x with long ones. The body's narrowest
+    cut between the head and the shoulders is the neck; the skin above it is the head's."""
+    from kirikomi_assets.character import MeshPart
+
+    plain = detect_and_fit(generate_demo())
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = _merged_body(generate_demo())
+    pieces = {"none": [],
+              "twin tails": [(c + [s * 1.55 * r, -0.3 * r, -0.2 * r], [0.4 * r, 1.2 * r, 0.4 * r]) for s in (-1, 1)],
+              "long twin tails": [(c + [s * 1.3 * r, -2.5 * r, -0.2 * r], [0.3 * r, 2.5 * r, 0.3 * r])
+                                  for s in (-1, 1)],
+              "ponytail": [(c + [0, -1.5 * r, -1.1 * r], [0.3 * r, 1.6 * r, 0.3 * r])]}[extra]
+    for k, (centre, radii) in enumerate(pieces):
+        v, f = _ellipsoid(centre, radii, 30)
+        character.parts.append(MeshPart(name=f"Hair_{k}", path=f"/Hair_{k}", vertices=v, faces=f,
+                                        material=character.part("Hair").material))
+    fit = detect_and_fit(character)
+    assert "skin above the neck (of 'Body')" in fit.method and "no head joint" in fit.method, fit.method
+    assert abs(fit.sphere.radius / r - 1) < 0.06, fit.method
+    assert np.linalg.norm(fit.sphere.center - c) / r < 0.1, fit.method
+
+
+def _stacked_body(head_height: float, neck: float, rings: int, seed: int):
+    """A figure of ellipsoids (head, neck, torso, two legs) whose head is ``head_height`` tall (the body below
+    scales with it: chibi to adult), tessellated with ``rings`` latitude rings each, turned about the vertical by
+    up to 30 degrees: (triangles (T, 3, 3), the height of the neck's middle)."""
+    rng = np.random.default_rng(seed)
+    head_r = head_height / 2
+    torso_h = 3.0 * head_height
+    neck_top = 1.0
+    pieces = [((0, neck_top + head_r * 0.9, 0), (head_r * 0.85, head_r, head_r * 0.9)),
+              ((0, neck_top - neck / 2, 0), (head_r * 0.35, neck / 2 + 0.2 * head_r, head_r * 0.35)),
+              ((0, neck_top - neck - torso_h / 2, 0), (head_r * 2.0, torso_h / 2, head_r * 1.1))]
+    for s in (-1, 1):
+        pieces.append(((s * head_r * 0.9, neck_top - neck - torso_h - torso_h / 2, 0),
+                       (head_r * 0.5, torso_h / 1.8, head_r * 0.5)))
+    turn = rng.uniform(-np.pi / 6, np.pi / 6)
+    rotation = np.array([[np.cos(turn), 0, np.sin(turn)], [0, 1, 0], [-np.sin(turn), 0, np.cos(turn)]])
+    triangles = []
+    for centre, radii in pieces:
+        v, f = _ellipsoid(centre, radii, rings)
+        triangles.append((v @ rotation.T)[f])
+    return np.concatenate(triangles), neck_top - neck / 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(head_height=st.floats(0.1, 0.4), neck=st.floats(0.02, 0.12), rings=st.integers(6, 40),
+       seed=st.integers(0, 10_000))
+def test_the_neck_is_found_whatever_the_proportions_and_tessellation(head_height, neck, rings, seed):
+    """Chibi to adult proportions, a short or long neck, 6 to 40 rings of vertices per piece (a slice between
+    two sparse rings must not look narrow: the cuts come from the edges), a turn about the vertical."""
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    triangles, middle = _stacked_body(head_height, neck, rings, seed)
+    point = neck_point(triangles, HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0])))
+    assert point is not None
+    assert abs(point[1] - middle) < neck / 2 + 0.25 * head_height, (point, middle)
+    assert np.hypot(point[0], point[2]) < 0.05 * head_height
+
+
+def test_a_head_without_shoulders_has_no_neck():
+    """A bust cut at the neck, or a head alone: nothing below is wider, so no neck is claimed (the hair fit
+    stands)."""
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    frame = HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    head, head_f = _ellipsoid((0, 1.5, 0), (0.09, 0.11, 0.1), 24)
+    neck, neck_f = _ellipsoid((0, 1.36, 0), (0.04, 0.08, 0.04), 12)
+    assert neck_point(head[head_f], frame) is None
+    assert neck_point(np.concatenate([head[head_f], neck[neck_f]]), frame) is None
+
+
+def _pointed_ear(base, tip, width: float, n: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """A flattened cone from an elliptic base around ``base`` (``width`` tall, a third as thick) to ``tip``."""
+    base, tip = np.asarray(base, float), np.asarray(tip, float)
+    angle = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = base + np.stack([np.zeros(n), 0.5 * width * np.sin(angle), width / 6 * np.cos(angle)], axis=1)
+    vertices = np.concatenate([ring, [tip, base]])
+    faces = [[k, (k + 1) % n, n] for k in range(n)] + [[(k + 1) % n, k, n + 1] for k in range(n)]
+    return vertices, np.asarray(faces)
+
+
+@settings(max_examples=12, deadline=None)
+@given(length=st.floats(0.5, 1.1), back=st.floats(-0.3, 0.6), lift=st.floats(-0.1, 0.5), n=st.integers(4, 16),
+       one_side=st.booleans())
+def test_elf_ears_modelled_into_the_head_mesh_do_not_widen_the_sphere(length, back, lift, n, one_side):
+    """Long pointed ears in the head mesh reached up to 2x the head's half-width sideways, and the sphere (the
+    larger horizontal half-extent) grew with them: the band slid off the hair's sides. Directions round the
+    head's axis that reach far farther than the head does in most hold the ear, which the extents leave out."""
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000)))
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = generate_demo(DemoOptions(faces=6000))
+    head = character.part("Head")
+    vertices, faces, count = [head.vertices], [head.faces], len(head.vertices)
+    for side in (1,) if one_side else (-1, 1):
+        base = c + [side * 0.85 * r, -0.25 * r, 0.0]
+        v, f = _pointed_ear(base, base + [side * length * r, lift * r, -back * r], 0.35 * r, n)
+        vertices.append(v)
+        faces.append(f + count)
+        count += len(v)
+    head.vertices, head.faces = np.concatenate(vertices), np.concatenate(faces)
+    fit = detect_and_fit(character)
+    assert fit.sphere.radius == pytest.approx(r, rel=0.03), fit.method
+    assert np.linalg.norm(fit.sphere.center - c) / r < 0.05
+
+
+def test_a_head_wider_than_deep_keeps_its_width():
+    """A face shell wider than it is deep reaches farther sideways over its whole height: that is the head's
+    width, not an ear, and it still sizes the sphere."""
+    from kirikomi_assets.fit import protrusions
+
+    v, _ = _ellipsoid((0, 0, 0), (1.5, 1.2, 1.0), 24)
+    assert not protrusions(v).any()
+
+
+def test_validate_checks_a_jointless_setup_against_the_neck():
+    """Without a head joint the gate had nothing to say of a sphere fitted over the head (to a hat): the neck
+    stands in for the joint. The fitted setup passes; the same sphere moved up by 1.2 radii does not."""
+    import dataclasses
+
+    from kirikomi_assets.parameters import HighlightParams
+    from kirikomi_assets.pipeline import build_setup
+    from kirikomi_assets.setup import Sphere
+    from kirikomi_assets.validate import ValidateOptions, validate_setup
+
+    character = _merged_body(generate_demo(DemoOptions(faces=6000)))
+    _, setup = build_setup(character, HighlightParams())
+    options = ValidateOptions(rules=("setup-sane",), sweep=("yaw=0", "pitch=0"), size=48, keep_images=False)
+    assert validate_setup(character, setup, options)["findings"] == []
+    lifted = dataclasses.replace(setup, sphere=Sphere(center=setup.sphere.center + 1.2 * setup.sphere.radius
+                                                      * setup.frame.up, radius=setup.sphere.radius))
+    messages = [f["message"] for f in validate_setup(character, lifted, options)["findings"]]
+    assert any(m.startswith("the neck (where the body narrows below the head) lies") for m in messages), messages
+
+
+def _rigged_on_head(extra: str):
+    """The rigged fixture with all its hair skinned to the head joint (a simple rig: hair without bones of its
+    own), plus ``extra`` hair on that joint: twin tails beside the head or a high ponytail out at the back."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.io import load
+
+    from .conftest import FIXTURES
+
+    character = load(FIXTURES / "variants" / "animated.glb")
+    head_joint = next(k for k, j in enumerate(character.joints) if j.name == "Head")
+    hair = character.part("Hair")
+    hair.skin_joints = np.full_like(hair.skin_joints, head_joint)
+    fit = detect_and_fit(load(FIXTURES / "variants" / "animated.glb"))
+    c, r = fit.sphere.center, fit.sphere.radius
+    pieces = {"none": [],
+              "twin tails": [(c + [s * 1.55 * r, -0.3 * r, -0.2 * r], [0.4 * r, 1.2 * r, 0.4 * r]) for s in (-1, 1)],
+              "ponytail": [(c + [0, 0.3 * r, -1.9 * r], [0.3 * r, 0.35 * r, 1.1 * r])],
+              "long hair behind": [(c + [0, -2.4 * r, -0.9 * r], [0.9 * r, 1.8 * r, 0.3 * r])]}[extra]
+    for k, (centre, radii) in enumerate(pieces):
+        v, f = _ellipsoid(centre, radii, 24)
+        joints, weights = np.zeros((len(v), 4), np.int64), np.zeros((len(v), 4))
+        joints[:, 0], weights[:, 0] = head_joint, 1.0
+        character.parts.append(MeshPart(name=f"Hair_{k}", path=f"/Hair_{k}", vertices=v, faces=f,
+                                        material=hair.material, skin_joints=joints, skin_weights=weights))
+    return character, fit
+
+
+@pytest.mark.parametrize("extra", ["none", "twin tails", "ponytail", "long hair behind"])
+def test_hair_rigged_to_the_head_joint_does_not_size_the_sphere_where_it_hangs_off_the_head(extra):
+    """Every hair vertex skinned to the head joint counted as scalp however far it reached: twin tails on that
+    joint made the sphere 2.1x the head and 1.1 radii off, a ponytail 1.7x, and validate passed them. Scalp hair
+    below the head (half a radius under the centre) and hair sticking out round the skull's axis (1.5x farther
+    than most of it) no longer count."""
+    character, plain = _rigged_on_head(extra)
+    fit = detect_and_fit(character)
+    assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=0.05), fit.method
+    assert np.linalg.norm(fit.sphere.center - plain.sphere.center) / plain.sphere.radius < 0.08, fit.method
+
+
+def test_validate_passes_a_correct_sphere_beside_twin_tails_and_flags_one_fitted_to_the_eyes():
+    """setup-sane measured the radius against the whole hair's bounds: twin tails or a ponytail made a correct
+    sphere 0.4-0.5x of it and the gate failed the good setup. The nearest hair is what a correct sphere has on
+    its surface; a sphere fitted to the eyes has it two radii away."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.parameters import HighlightParams
+    from kirikomi_assets.pipeline import build_setup
+    from kirikomi_assets.validate import ValidateOptions, validate_setup
+
+    character = generate_demo(DemoOptions(faces=6000))
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000)))
+    c, r = plain.sphere.center, plain.sphere.radius
+    for s in (-1, 1):
+        v, f = _ellipsoid(c + [s * 2.0 * r, -0.8 * r, -0.2 * r], [0.45 * r, 1.8 * r, 0.45 * r], 20)
+        character.parts.append(MeshPart(name=f"Hair_Tail_{s}", path=f"/Tail{s}", vertices=v, faces=f,
+                                        material=character.part("Hair").material))
+    _, setup = build_setup(character, HighlightParams())
+    options = ValidateOptions(rules=("setup-sane",), sweep=("yaw=0", "pitch=0"), size=48, keep_images=False)
+    assert validate_setup(character, setup, options)["findings"] == []
+    # the head under a name no word list knows (Korean 머리 is head and hair at once), the eyes and mouth
+    # named Face: the face mesh is what the fit has
+    character.part("Head").name = "머리"
+    _, eyes = build_setup(character, HighlightParams())
+    assert eyes.sphere.radius < 0.6 * r
+    messages = [f["message"] for f in validate_setup(character, eyes, options)["findings"]]
+    assert any("the hair's nearest 5 % lie" in m for m in messages), messages

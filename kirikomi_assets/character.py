@@ -61,6 +61,8 @@ class MeshPart:
 
     Attributes:
         name: readable name (glTF node/mesh name or USD prim name), used for detection.
+        mesh_name: the glTF mesh's own name where it differs from ``name`` (a node called ``Object_3`` drawing
+            a mesh called ``Hair``), else "": detection reads its words too, and ``--hair``/``--head`` take it.
         path: where it lives in the source: a USD prim path, or ``/node/.../mesh[prim]`` for glTF.
         vertices: shape (V, 3), float64, world space of the source asset.
         faces: shape (F, 3), int32 or int64, indices into ``vertices``, counter-clockwise.
@@ -97,6 +99,7 @@ class MeshPart:
     uvs: np.ndarray | None = None
     normals: np.ndarray | None = None
     material: int = -1
+    mesh_name: str = ""
     usd_path: str = ""
     corner_index: np.ndarray | None = None
     corner_count: int = 0
@@ -143,7 +146,7 @@ class MeshPart:
         """A new part with the faces where ``face_mask`` (F,) is true, sharing this part's vertex data."""
         return MeshPart(source_faces=self.triangle_ids()[face_mask], name=name, path=path, vertices=self.vertices,
                         faces=self.faces[face_mask], uvs=self.uvs,
-                        normals=self.normals, material=self.material, usd_path="",
+                        normals=self.normals, material=self.material, mesh_name=self.mesh_name, usd_path="",
                         corner_index=None if self.corner_index is None else self.corner_index[face_mask],
                         corner_count=self.corner_count, extra_uvs=dict(self.extra_uvs),
                         rest_vertices=self.rest_vertices, skin_joints=self.skin_joints,
@@ -225,6 +228,9 @@ class Character:
     def part(self, name_or_path: str) -> MeshPart:
         for p in self.parts:
             if name_or_path in (p.name, p.path, p.usd_path):
+                return p
+        for p in self.parts:  # a glTF mesh's own name, when its node is called something else
+            if p.mesh_name and name_or_path == p.mesh_name:
                 return p
         raise ParameterError(f"{self.source}: no mesh named '{name_or_path}'; meshes: "
                              + ", ".join(p.name for p in self.parts))

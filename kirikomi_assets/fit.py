@@ -32,7 +32,7 @@ from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
 from .geometry import distinct_indices, median, sample_nearest
-from .naming import FACE_WORDS, HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, ORNAMENT_WORDS, name_words
+from .naming import FACE_WORDS, HAIR_WORDS, HEAD_OR_HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, ORNAMENT_WORDS, name_words
 from .setup import HeadFrame, Sphere
 
 STRAY_FACTOR = 3.0
@@ -76,7 +76,7 @@ class Candidate:
 
 
 class NameDetector:
-    """Roles from whole words in the mesh name and its material's name."""
+    """Roles from whole words in the mesh name (a glTF node's and its mesh's) and its material's name."""
 
     name = "names"
 
@@ -87,8 +87,9 @@ class NameDetector:
                 out.append(Candidate(part.name, "hair", True, part.split_reason))
                 continue
             material = character.material_name(part)
-            words = set(name_words(part.name)) | set(name_words(material))
-            label = f"mesh '{part.name}'" + (f" / material '{material}'" if material else "")
+            words = set(name_words(part.name)) | set(name_words(part.mesh_name)) | set(name_words(material))
+            label = (f"mesh '{part.name}'" + (f" (glTF mesh '{part.mesh_name}')" if part.mesh_name else "")
+                     + (f" / material '{material}'" if material else ""))
             hair = words & HAIR_WORDS
             blocked = words & NOT_HAIR_WORDS
             if hair and blocked:
@@ -101,12 +102,19 @@ class NameDetector:
             elif words & HEAD_WORDS and words & ORNAMENT_WORDS:
                 out.append(Candidate(part.name, "other", False, f"{label}: an ornament on the head "
                                      f"('{sorted(words & ORNAMENT_WORDS)[0]}'), not the head"))
-            elif words & HEAD_WORDS:
-                out.append(Candidate(part.name, "head", True, f"{label}: whole word '{sorted(words & HEAD_WORDS)[0]}'"))
+            elif words & (HEAD_WORDS | HEAD_OR_HAIR_WORDS):
+                out.append(Candidate(part.name, "head", True,
+                                     f"{label}: whole word '{sorted(words & (HEAD_WORDS | HEAD_OR_HAIR_WORDS))[0]}'"))
             elif words & FACE_WORDS:
                 out.append(Candidate(part.name, "face", True, f"{label}: whole word '{sorted(words & FACE_WORDS)[0]}'"))
             else:
                 out.append(Candidate(part.name, "other", False, f"{label}: no head or hair word"))
+        if not any(c.role == "hair" and c.taken for c in out):  # 머리 is the hair where nothing else is
+            for c, part in zip(out, character.parts, strict=True):
+                words = {w for n in (part.name, part.mesh_name, character.material_name(part)) for w in name_words(n)}
+                if c.role == "head" and words & HEAD_OR_HAIR_WORDS and not words & HEAD_WORDS:
+                    c.role = "hair"
+                    c.reason += " (head or hair: hair, since no other mesh is named hair)"
         return out
 
 

@@ -27,6 +27,8 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
 ORNAMENT_WORDS = {"饰", "飾", "ornament", "ornaments", "accessory", "accessories", "acc"}
 HEAD_WORDS = {"head", "atama", "頭", "头", "kopf", "tete", "tête", "cabeza", "testa", "cabeca", "cabeça"}
 FACE_WORDS = {"face", "kao", "顔", "脸", "臉", "gesicht", "visage", "rosto", "얼굴"}
+#: words meaning head and hair at once (Korean 머리): the hair where no other part is named hair, else the head
+HEAD_OR_HAIR_WORDS = {"머리"}
 
 
 #: CJK words matched whole before single ideographs

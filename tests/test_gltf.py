@@ -7,6 +7,7 @@ import io
 import json
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -320,3 +321,34 @@ def test_a_hair_mesh_instanced_by_many_nodes_is_written_once(tmp_path, gltf_vali
     assert len({(h["mesh"], h["primitive"], h["mask"]["texCoord"]) for h in ext["hair"]}) == 1
     (report,) = gltf_validator(out)
     assert report["errors"] == 0, report["error_messages"]
+
+
+def test_names_on_the_gltf_mesh_and_not_its_node_are_read(tmp_path):
+    """Exporters that name nodes Object_N keep the artist's names on the meshes: 'found no hair' came out, and
+    --hair Hair was refused. The mesh's own name is read with the node's (and shown in inspect)."""
+    import pygltflib
+
+    from kirikomi_assets.fit import detect_and_fit
+    from kirikomi_assets.io import load
+
+    doc = pygltflib.GLTF2().load(str(FIXTURES / "demo_small.glb"))
+    for k, node in enumerate(doc.nodes):
+        if node.mesh is not None:
+            node.name = f"Object_{k}"
+    for material in doc.materials:
+        material.name = f"Material.{doc.materials.index(material):03d}"
+    doc.save(str(tmp_path / "names_on_meshes.glb"))
+    character = load(tmp_path / "names_on_meshes.glb")
+    assert {p.mesh_name for p in character.parts} >= {"Hair", "Head"}
+    fit = detect_and_fit(character)
+    assert [character.part(h).mesh_name for h in fit.hair_parts] == ["Hair"]
+    assert "glTF mesh 'Hair'" in next(c.reason for c in fit.candidates if c.part == fit.hair_parts[0])
+    plain = detect_and_fit(load(FIXTURES / "demo_small.glb"))
+    assert np.allclose(fit.sphere.center, plain.sphere.center) and fit.sphere.radius == plain.sphere.radius
+    forced = detect_and_fit(load(tmp_path / "names_on_meshes.glb"), hair=["Hair"], head="Head")
+    assert forced.sphere.radius == plain.sphere.radius
+    done = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "inspect", "--json",
+                           str(tmp_path / "names_on_meshes.glb")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    meshes = json.loads(done.stdout)["meshes"]
+    assert {m.get("gltf_mesh") for m in meshes} >= {"Hair", "Head"}

@@ -228,9 +228,8 @@ def test_validate_passes_a_correct_sphere_beside_twin_tails_and_flags_one_fitted
     _, setup = build_setup(character, HighlightParams())
     options = ValidateOptions(rules=("setup-sane",), sweep=("yaw=0", "pitch=0"), size=48, keep_images=False)
     assert validate_setup(character, setup, options)["findings"] == []
-    # the head under a name no word list knows (Korean 머리 is head and hair at once), the eyes and mouth
-    # named Face: the face mesh is what the fit has
-    character.part("Head").name = "머리"
+    # the head under a name no word list knows, the eyes and mouth named Face: the face mesh is what the fit has
+    character.part("Head").name = "Mesh_7"
     _, eyes = build_setup(character, HighlightParams())
     assert eyes.sphere.radius < 0.6 * r
     messages = [f["message"] for f in validate_setup(character, eyes, options)["findings"]]

@@ -266,3 +266,22 @@ def test_horns_or_ears_modelled_into_the_head_mesh_do_not_lift_the_sphere(rise):
     head.vertices, head.faces = np.concatenate(vertices), np.concatenate(faces)
     fit = detect_and_fit(character)
     assert np.linalg.norm(fit.sphere.center - c) / r < 0.05 and fit.sphere.radius == pytest.approx(r, rel=0.05)
+
+
+def test_korean_head_or_hair_is_the_hair_where_nothing_else_is():
+    """머리 means head and hair: with 머리카락 beside it, it is the head; alone, the hair (it was neither, and the
+    sphere went to the eyes or detection found no hair)."""
+    with_hair = generate_demo()
+    for k, material in enumerate(with_hair.materials):
+        material.name = f"M{k}"
+    with_hair.part("Head").name, with_hair.part("Hair").name = "머리", "머리카락"
+    fit = detect_and_fit(with_hair)
+    assert fit.head_parts == ["머리"] and fit.hair_parts == ["머리카락"]
+    alone = generate_demo()
+    for k, material in enumerate(alone.materials):
+        material.name = f"M{k}"
+    alone.part("Head").name, alone.part("Face").name, alone.part("Hair").name = "얼굴", "눈", "머리"
+    fit = detect_and_fit(alone)
+    assert fit.hair_parts == ["머리"] and fit.head_parts == ["얼굴"]
+    assert "no other mesh is named hair" in next(c.reason for c in fit.candidates if c.part == "머리")
+

@@ -972,7 +972,8 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 
     sphere, dropped, method, head_points = skull_in(frame)
     # the convention's frame, unless the body below the head and the open face say otherwise
-    checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts})
+    own_skin = {p.name for p in head_parts} | {c.part for c in candidates if c.role == "face"}
+    checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts}, own_skin)
                            if head_frame == "auto" else (frame, ""))
     if frame_note:
         frame = checked
@@ -1048,10 +1049,14 @@ def surface_points(part: MeshPart) -> np.ndarray:
     return np.concatenate([part.used_vertices, part.rest[part.faces].mean(axis=1)])
 
 
-def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Sphere,
-                           hair_names: set[str]) -> tuple[HeadFrame, str]:
+def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Sphere, hair_names: set[str],
+                           skin_names: set[str] | None = None) -> tuple[HeadFrame, str]:
     """:func:`~kirikomi_assets.orientation.checked_frame` for ``character`` with the parts ``hair_names`` as
-    its hair: the head frame the geometry supports, and why it differs from ``frame`` ("" when it does not)."""
+    its hair: the head frame the geometry supports, and why it differs from ``frame`` ("" when it does not).
+
+    ``skin_names``: the head's own parts (head and face meshes), whose skin shows where the face is; None or
+    none of them present: every part that is not hair (a bowing body's nape and neck then show skin at the
+    back of the head as well)."""
     from .orientation import BODY_DISTANCE, checked_frame
 
     hair = [surface_points(p) for p in character.parts if p.name in hair_names]
@@ -1060,7 +1065,9 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
     # every other part's triangles, gathered once: their centroids sample the skin and weigh the body
     tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
     centroids = tri.mean(axis=1)
-    skin = np.concatenate([*(p.used_vertices for p in others), centroids])
+    head = [p for p in others if p.name in (skin_names or ())]
+    skin = (np.concatenate([*(p.used_vertices for p in head), *(p.rest[p.faces].mean(axis=1) for p in head)]) if head
+            else np.concatenate([*(p.used_vertices for p in others), centroids]))
     skin = skin[np.all(np.isfinite(skin), axis=1)]
     hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]
     # the body by its surface: triangle centroids weighted by area (a densely meshed accessory counts its size)

@@ -32,6 +32,9 @@ MAX_BODY_ANGLE = 60.0
 #: horizontal axis, and this much more than on the convention's front, seen in at least MIN_FACE_BINS bins
 MIN_FACE_SIGNAL = 0.15
 MIN_FACE_BINS = 6
+#: a body lying this far (degrees) from straight below the head, towards the side the face test picks, is
+#: bowing that way: the front is not turned towards it
+MIN_LEAN = 12.0
 #: direction bins of the face test: azimuth x elevation; elevations between these (degrees from the centre)
 _AZIMUTHS, _ELEVATIONS = 24, 6
 _ELEVATION_RANGE = (-50.0, 30.0)
@@ -129,8 +132,14 @@ def checked_frame(frame: HeadFrame, center: np.ndarray, radius: float, hair: np.
     else:
         front_weight = float(face @ front / np.linalg.norm(front))
         best_weight = float(weights.max())
+        # a body bowing forward lies behind the head: its nape and the back of its skull then tip up into the
+        # band of elevations the face test looks at, and read as open skin at the back; the face is never
+        # taken to look the way the body lies
+        lean = np.zeros(3) if down is None else down - (down @ up) * up
+        towards_body = float(np.linalg.norm(lean)) > np.sin(np.radians(MIN_LEAN)) and float(
+            best @ lean / np.linalg.norm(lean)) > 0.5
         if (count >= MIN_FACE_BINS and best_weight >= MIN_FACE_SIGNAL and best_weight - front_weight >= MIN_FACE_SIGNAL
-                and float(best @ front) < 0.9):
+                and float(best @ front) < 0.9 and not towards_body):
             notes.append(f"front {_axis_name(forward)} -> {_axis_name(best)}: the face (the head's skin not covered "
                          f"by hair) looks along {_axis_name(best)}")
             forward = best

@@ -259,9 +259,11 @@ class SetupSane(Rule):
                 out.append(self.finding(f"{what} lies {distance:.2f} radii from the sphere's centre ({above:+.2f} "
                                         "along A); the head sits on it, about one radius below a sphere on the head",
                                         prim=prim, value=distance, threshold=t["max_joint_distance"]))
-        from .fit import frame_against_geometry
+        from .fit import NameDetector, frame_against_geometry
 
-        _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair})
+        own_skin = set(s.head_parts) or {c.part for c in NameDetector().classify(ctx.character)
+                                         if c.role in ("head", "face")}
+        _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair}, own_skin)
         if why:
             out.append(self.finding(f"the head frame (up {np.round(s.frame.up, 3).tolist()}, front "
                                     f"{np.round(s.frame.forward, 3).tolist()}) contradicts the geometry: {why}; every "

@@ -285,3 +285,14 @@ def test_korean_head_or_hair_is_the_hair_where_nothing_else_is():
     assert fit.hair_parts == ["머리"] and fit.head_parts == ["얼굴"]
     assert "no other mesh is named hair" in next(c.reason for c in fit.candidates if c.part == "머리")
 
+
+@pytest.mark.parametrize("degrees", [30, 40, 45])
+@pytest.mark.parametrize("long_hair", [True, False])
+def test_a_bowing_character_keeps_its_front(degrees, long_hair):
+    """Bowed 40-45 degrees, the nape and the back of the skull tip up into the band of elevations the face
+    test reads, and the front flipped to the back of the head (every view from behind). The face is never
+    taken to look the way the body lies."""
+    a = np.radians(degrees)
+    bow = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # +Y tips towards +Z
+    fit = detect_and_fit(_rotated(generate_demo(DemoOptions(long_hair=long_hair)), bow))
+    assert np.allclose(fit.frame.forward, [0, 0, 1]) and "front" not in fit.frame_note, fit.frame_note

@@ -55,6 +55,9 @@ HAIR_LATERAL = 1.5
 #: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
 #: centre is something else (a skirt's fringe, a spare wig on a stand)
 HAIR_REACH = 3.0
+#: ... and a hair-named part spanning more head radii than this from side to side is a whole character or its
+#: body (arms out: 10-14; the widest twin tails: 4-5)
+HAIR_SPAN = 8.0
 #: the neck, where no joint marks the head's base: the narrowest horizontal slice of the body (one of
 #: NECK_SLICES over its height, with at least NECK_MIN_POINTS vertices) that has a slice at least NECK_RATIO
 #: times as wide above it (the head) and below it (the shoulders)
@@ -1002,6 +1005,16 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                                 f"its nearest (hair reaches within {HAIR_REACH:g}): not hair on this head")
                     hair_parts = [p for p in hair_parts if p is not part]
                     changed = True
+        for part in list(hair_parts):  # a texture atlas named for the hair can hold the whole character
+            span = float(np.ptp(part.used_vertices @ frame.side)) / sphere.radius
+            if span > HAIR_SPAN:
+                c = next(c for c in candidates if c.part == part.name)
+                c.role, c.taken = "other", False
+                c.reason = (f"{c.reason}; but its geometry spans {span:.1f} head radii from side to side (hair spans "
+                            f"at most {HAIR_SPAN:g}): the whole character or its body, not its hair; split the hair "
+                            "into a mesh or material of its own")
+                hair_parts = [p for p in hair_parts if p is not part]
+                changed = True
         for name, (drop, why) in facial_pieces(hair_parts, sphere, frame).items():
             part = by_name[name]
             c = next(c for c in candidates if c.part == name)

@@ -234,3 +234,24 @@ def test_validate_passes_a_correct_sphere_beside_twin_tails_and_flags_one_fitted
     assert eyes.sphere.radius < 0.6 * r
     messages = [f["message"] for f in validate_setup(character, eyes, options)["findings"]]
     assert any("the hair's nearest 5 % lie" in m for m in messages), messages
+
+
+def test_a_whole_character_in_one_mesh_named_for_its_hair_is_refused_not_used_as_hair():
+    """One mesh for everything with an atlas material called Body_Hair_Atlas: the whole character was hair and
+    the band lay on the face and arms. Spanning 12 head radii across (arms out), it is not hair; with nothing
+    else named hair, detection says so by name."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.errors import DetectionError
+
+    character = generate_demo(DemoOptions(faces=6000))
+    r = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere.radius
+    arms = [_ellipsoid([s * 0.45, 1.30, 0.0], [0.33, 0.04, 0.04], 12) for s in (-1, 1)]
+    pieces = [(p.vertices, p.faces) for p in character.parts] + arms
+    start = np.cumsum([0] + [len(v) for v, _ in pieces])[:-1]
+    everything = MeshPart("Character_mesh", "/Character_mesh", np.concatenate([v for v, _ in pieces]),
+                          np.concatenate([f + s for (_, f), s in zip(pieces, start, strict=True)]), material=0)
+    character.parts = [everything]
+    character.materials[0].name = "Body_Hair_Atlas"
+    assert np.ptp(everything.vertices[:, 0]) / r > 10
+    with pytest.raises(DetectionError, match=r"spans .* head radii from side to side .* the whole character"):
+        detect_and_fit(character)

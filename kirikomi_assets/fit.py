@@ -392,6 +392,8 @@ def protrusions(q: np.ndarray) -> np.ndarray:
     # the axis: side to side, the vertices' median (heads are symmetric, so are their vertices; an ear on one
     # side would shift the bounds' middle towards it); front to back, the bounds' middle (a face shell's
     # vertices crowd its front)
+    if len(q) < 4:
+        return np.zeros(len(q), dtype=bool)
     horizontal = q[:, [0, 2]] - np.array([median(q[:, 0]), 0.5 * (q[:, 2].min() + q[:, 2].max())])
     out = _sticking_out(horizontal, LATERAL, sideways_only=True)
     height = float(np.ptp(q[:, 1]))
@@ -621,6 +623,7 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf)
         (no body below the head, a collar as wide as the head, nothing to cut).
     """
     triangles = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+    triangles = triangles[np.all(np.isfinite(triangles), axis=(1, 2))]  # a vertex flung to inf cuts nothing
     if len(triangles) < 8:
         return None
     # a dense body is cut as well through an even share of its triangles, at a bounded cost (six arrays of

@@ -94,6 +94,18 @@ def test_the_neck_is_found_whatever_the_proportions_and_tessellation(head_height
     assert np.hypot(point[0], point[2]) < 0.05 * head_height
 
 
+def test_a_vertex_flung_to_infinity_does_not_hide_the_neck():
+    """One NaN or infinite vertex made the body's height range non-finite and the neck was given up."""
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    frame = HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    triangles, _ = _stacked_body(0.25, 0.06, 20, 1)
+    clean = neck_point(triangles, frame)
+    triangles[5, 1, 1], triangles[9, 0, 0] = np.inf, np.nan
+    assert clean is not None and np.allclose(neck_point(triangles, frame), clean, atol=0.01)
+
+
 def test_a_head_without_shoulders_has_no_neck():
     """A bust cut at the neck, or a head alone: nothing below is wider, so no neck is claimed (the hair fit
     stands)."""

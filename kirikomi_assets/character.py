@@ -226,12 +226,17 @@ class Character:
         return self.materials[part.material].name if 0 <= part.material < len(self.materials) else ""
 
     def part(self, name_or_path: str) -> MeshPart:
+        return self.parts_named(name_or_path)[0]
+
+    def parts_named(self, name_or_path: str) -> list[MeshPart]:
+        """The part of that name, path or USD path; else every part drawing a glTF mesh of that name (a mesh
+        of several primitives, or one several nodes draw). Raises ParameterError naming the meshes when none."""
         for p in self.parts:
             if name_or_path in (p.name, p.path, p.usd_path):
-                return p
-        for p in self.parts:  # a glTF mesh's own name, when its node is called something else
-            if p.mesh_name and name_or_path == p.mesh_name:
-                return p
+                return [p]
+        drawn = [p for p in self.parts if p.mesh_name and name_or_path == p.mesh_name]
+        if drawn:
+            return drawn
         raise ParameterError(f"{self.source}: no mesh named '{name_or_path}'; meshes: "
                              + ", ".join(p.name for p in self.parts))
 

@@ -32,7 +32,16 @@ from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
 from .geometry import distinct_indices, median, sample_nearest
-from .naming import FACE_WORDS, HAIR_WORDS, HEAD_OR_HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, ORNAMENT_WORDS, name_words
+from .naming import (
+    FACE_WORDS,
+    HAIR_WORDS,
+    HEAD_OR_HAIR_WORDS,
+    HEAD_WORDS,
+    NOT_HAIR_WORDS,
+    ORNAMENT_WORDS,
+    SKIN_WORDS,
+    name_words,
+)
 from .setup import HeadFrame, Sphere
 
 STRAY_FACTOR = 3.0
@@ -55,14 +64,13 @@ HAIR_LATERAL = 1.5
 #: hair grows from the scalp: a hair-named part with no vertex within this many head radii of the sphere's
 #: centre is something else (a skirt's fringe, a spare wig on a stand)
 HAIR_REACH = 3.0
-#: ... and a hair-named part spanning more head radii than this from side to side is a whole character or its
-#: body (arms out: 10-14; the widest twin tails: 4-5)
+#: ... and a hair-named part spanning more head radii than this from side to side (arms out: 10-14; the widest
+#: twin tails: 4-5) and holding this share of the character's surface is the whole character
 HAIR_SPAN = 8.0
-#: the neck, where no joint marks the head's base: the narrowest horizontal slice of the body (one of
-#: NECK_SLICES over its height, with at least NECK_MIN_POINTS vertices) that has a slice at least NECK_RATIO
-#: times as wide above it (the head) and below it (the shoulders)
+HAIR_SHARE = 0.8
+#: the neck, where no joint marks the head's base: the narrowest of NECK_SLICES horizontal cuts of the body
+#: that has a cut at least NECK_RATIO times as wide above it (the head) and below it (the shoulders)
 NECK_SLICES = 150
-NECK_MIN_POINTS = 6
 NECK_RATIO = 1.5
 NECK_TRIANGLES = 200_000
 NECK_REACH = 3.0
@@ -115,7 +123,7 @@ class NameDetector:
         if not any(c.role == "hair" and c.taken for c in out):  # 머리 is the hair where nothing else is
             for c, part in zip(out, character.parts, strict=True):
                 words = {w for n in (part.name, part.mesh_name, character.material_name(part)) for w in name_words(n)}
-                if c.role == "head" and words & HEAD_OR_HAIR_WORDS and not words & HEAD_WORDS:
+                if c.role == "head" and words & HEAD_OR_HAIR_WORDS and not words & (HEAD_WORDS | SKIN_WORDS):
                     c.role = "hair"
                     c.reason += " (head or hair: hair, since no other mesh is named hair)"
         return out
@@ -363,6 +371,8 @@ def _sticking_out(horizontal: np.ndarray, ratio: float, sideways_only: bool) -> 
     directions beside it (a protrusion seldom keeps to one), hold a protrusion: its points beyond
     :data:`SKULL_REACH` times the median reach.
     """
+    finite = np.all(np.isfinite(horizontal), axis=1)  # a NaN point has no direction: it sticks out nowhere
+    horizontal = np.where(finite[:, None], horizontal, 0.0)
     reach = np.hypot(horizontal[:, 0], horizontal[:, 1])
     angle = np.arctan2(horizontal[:, 1], horizontal[:, 0])  # 0 along +side
     sector = np.minimum(((angle + np.pi) / (2 * np.pi) * SECTORS).astype(np.intp), SECTORS - 1)
@@ -409,16 +419,19 @@ def hair_protrusions(points: np.ndarray, skull: Sphere, frame: HeadFrame) -> np.
     the head joint follows it wherever it hangs: twin tails or a ponytail on that joint reach
     :data:`HAIR_LATERAL` times farther round the skull's axis than the hair does in most directions
     (:func:`_sticking_out`); a thick head of hair reaches about as far all round."""
-    rel = points - skull.center
-    return _sticking_out(np.stack([rel @ frame.side, rel @ frame.forward], axis=1), HAIR_LATERAL, sideways_only=False)
+    with np.errstate(invalid="ignore"):  # a non-finite point has no direction (_sticking_out leaves it out)
+        rel = points - skull.center
+        horizontal = np.stack([rel @ frame.side, rel @ frame.forward], axis=1)
+    return _sticking_out(horizontal, HAIR_LATERAL, sideways_only=False)
 
 
 def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:
     """Hair vertices that lie on the skull (the scalp), shape (N, 3), world space, rest pose.
 
-    The vertices within 1.3 skull radii of the skull's centre and not more than half a radius below it,
-    and, for skinned hair, those whose dominant joint is the head joint or one below it that is not a hair
-    joint (buns, tails and bangs on their own joints hang off the head).
+    The vertices not more than half a radius below the skull's centre that lie within 1.3 skull radii of it
+    or, for skinned hair, whose dominant joint is the head joint or one below it that is not a hair joint
+    (buns, tails and bangs on their own joints hang off the head; what hangs below the head, on whatever
+    joint, is not scalp).
     """
     under_head = _joints_following_head(character)
     hair_joint = np.zeros(len(character.joints) + 1, dtype=bool)
@@ -428,11 +441,11 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
         used = distinct_indices(part.faces, len(part.rest))
         pts = part.rest[used]
         rel = pts - skull.center
-        near = (np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius) & (rel @ frame.up >= -0.5 * skull.radius)
+        near = np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius
         if part.skin_joints is not None and under_head is not None:
             dom = part.skin_joints[used, part.skin_weights[used].argmax(axis=1)]
-            near |= under_head[dom] & ~hair_joint[dom] & (rel @ frame.up >= -0.5 * skull.radius)
-        out.append(pts[near])
+            near |= under_head[dom] & ~hair_joint[dom]
+        out.append(pts[near & (rel @ frame.up >= -0.5 * skull.radius)])
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
@@ -605,7 +618,8 @@ def _area(part: MeshPart, faces: np.ndarray | None = None) -> float:
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
-def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf) -> np.ndarray | None:
+def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf,
+               highest: float = np.inf) -> np.ndarray | None:
     """Where the head meets the body, found from the body's shape alone (for a file without a head joint).
 
     The body's surface is cut by :data:`NECK_SLICES` horizontal planes; each cut's width along the side axis
@@ -618,17 +632,19 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf)
         frame: the head frame; cuts are horizontal in it, widths measured along its side axis.
         lowest: the lowest height (along ``frame.up``) the neck may lie at: a narrow waist or a crotch cut
             between legs seen end-on lie farther below the head than any neck.
+        highest: cuts above this height (the hair's top) are not the body's: a halo, hands on the head or a sword
+            held overhead would make the crown look like a neck between them and the head.
     Returns:
         shape (3,), world space: the middle of the neck's cut, or None where the body shows no such narrowing
         (no body below the head, a collar as wide as the head, nothing to cut).
     """
     triangles = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
-    triangles = triangles[np.all(np.isfinite(triangles), axis=(1, 2))]  # a vertex flung to inf cuts nothing
-    if len(triangles) < 8:
-        return None
     # a dense body is cut as well through an even share of its triangles, at a bounded cost (six arrays of
     # its edges): every cut still crosses hundreds of them
     triangles = triangles[::max(1, -(-len(triangles) // NECK_TRIANGLES))]
+    triangles = triangles[np.all(np.isfinite(triangles), axis=(1, 2))]  # a vertex flung to inf cuts nothing
+    if len(triangles) < 8:
+        return None
     ends = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])  # (E, 2, 3) edges
     height = ends @ frame.up
     order = np.argsort(height, axis=1)  # each edge from its lower end to its upper end
@@ -651,7 +667,9 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf)
     left, right = np.full(NECK_SLICES, np.inf), np.full(NECK_SLICES, -np.inf)
     np.minimum.at(left, cut, side)
     np.maximum.at(right, cut, side)
-    width = np.where(count >= 3, right - left, 0.0)  # a closed cut meets three edges at least
+    # each triangle a plane cuts gives two crossings (its edges are its own): two triangles at least
+    width = np.where(count >= 4, right - left, 0.0)
+    width[lo + (np.arange(NECK_SLICES) + 0.5) * step > highest] = 0.0  # what is held above the head is no head
     wider_above = np.append(np.maximum.accumulate(width[::-1])[::-1][1:], 0.0)  # cuts are numbered upwards
     wider_below = np.insert(np.maximum.accumulate(width)[:-1], 0, 0.0)
     neck = (width > 0) & (wider_above >= NECK_RATIO * width) & (wider_below >= NECK_RATIO * width)
@@ -676,7 +694,7 @@ def head_base(character: Character, hair_parts: list[MeshPart], frame: HeadFrame
     # the head is about as tall as it is wide, and no wider than the hair on it: the neck lies within
     # NECK_REACH hair widths below the hair's top
     top, width = float((hair @ frame.up).max()), float(np.ptp(hair @ frame.side))
-    point = neck_point(_triangles(body), frame, lowest=top - NECK_REACH * width)
+    point = neck_point(_triangles(body), frame, lowest=top - NECK_REACH * width, highest=top)
     if point is None or top <= point @ frame.up:
         return None, ""  # no neck, or no hair above it: nothing tells where the head starts
     return point, "the neck"
@@ -705,7 +723,9 @@ def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: H
             continue
         pts = part.used_vertices
         q = (pts - ref) @ axes.T
-        keep = (q[:, 1] >= 0) & (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0]) & (q[:, 2] >= lo[2]) & (q[:, 2] <= hi[2])
+        # the skull lies under the hair: between its base and the hair's top, inside the hair's horizontal bounds
+        keep = ((q[:, 1] >= 0) & (q[:, 1] <= hi[1]) & (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0]) & (q[:, 2] >= lo[2])
+                & (q[:, 2] <= hi[2]))
         if keep.sum() >= 4:
             points.append(pts[keep])
             names.append(part.name)
@@ -891,7 +911,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         DetectionError: no hair, or nothing to fit the sphere to.
     """
     candidates = plugins.load("detectors", detector)().classify(character)
-    known = {n for p in character.parts for n in (p.name, p.path, p.usd_path)}
+    known = {n for p in character.parts for n in (p.name, p.path, p.usd_path, p.mesh_name) if n}
     asks_for_split = bool(hair) and any(h not in known for h in hair)  # e.g. --hair Face_hair from inspect
     split_from: dict[str, str] = {}  # hair part -> the mesh it was split out of
     if asks_for_split or (not hair and not any(c.role == "hair" and c.taken for c in candidates)):
@@ -909,7 +929,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
             c.taken, c.reason = False, f"{c.reason}; but it has no triangles"
 
     if hair:
-        hair_parts = [character.part(h) for h in hair]
+        hair_parts = list({id(p): p for h in hair for p in character.parts_named(h)}.values())
         for c in candidates:
             if c.part in {p.name for p in hair_parts}:
                 c.role, c.taken, c.reason = "hair", True, "chosen with --hair"
@@ -1008,9 +1028,12 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                                 f"its nearest (hair reaches within {HAIR_REACH:g}): not hair on this head")
                     hair_parts = [p for p in hair_parts if p is not part]
                     changed = True
+        total_area = sum(_area(p) for p in character.parts if len(p.faces))
         for part in list(hair_parts):  # a texture atlas named for the hair can hold the whole character
             span = float(np.ptp(part.used_vertices @ frame.side)) / sphere.radius
-            if span > HAIR_SPAN:
+            # the span alone would also refuse wide twin tails measured by a sphere fitted too small (to the
+            # eyes): the whole character is also nearly all of the surface
+            if span > HAIR_SPAN and _area(part) >= HAIR_SHARE * total_area:
                 c = next(c for c in candidates if c.part == part.name)
                 c.role, c.taken = "other", False
                 c.reason = (f"{c.reason}; but its geometry spans {span:.1f} head radii from side to side (hair spans "

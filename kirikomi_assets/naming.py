@@ -11,8 +11,9 @@ HAIR_WORDS = {"hair", "hairs", "hairstyle", "hairstyles", "haircut", "kami", "�
               "fringe", "ponytail", "twintail", "twintails", "ahoge", "maegami", "ushirogami", "yokogami", "sidehair",
               "backhair", "fronthair",
               # the word in the languages studios and marketplaces name meshes in (kana words are whole runs)
-              "ヘア", "ヘアー", "かみ", "カミ", "かみのけ", "カミノケ", "헤어", "머리카락", "haar", "haare", "cheveux",
-              "cabello", "pelo", "capelli", "cabelo", "volosy", "włosy", "wlosy", "saç"}
+              "ヘア", "ヘアー", "かみ", "カミ", "かみのけ", "カミノケ",
+              "헤어", "머리카락", "앞머리", "뒷머리", "옆머리", "머리털",  # Korean: hair; front, back, side hair
+              "haar", "haare", "cheveux", "cabello", "pelo", "capelli", "cabelo", "volosy", "włosy", "wlosy", "saç"}
 #: words that make a hair-looking name something else: facial hair, head coverings, what is worn in the hair
 #: (a "HairBand", a "髪飾り" ornament, a "Hair_Flower") and clothes with fringes ("Skirt_Fringe")
 NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashes", "eyelash", "eyelashes",
@@ -27,8 +28,10 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
 ORNAMENT_WORDS = {"饰", "飾", "ornament", "ornaments", "accessory", "accessories", "acc"}
 HEAD_WORDS = {"head", "atama", "頭", "头", "kopf", "tete", "tête", "cabeza", "testa", "cabeca", "cabeça"}
 FACE_WORDS = {"face", "kao", "顔", "脸", "臉", "gesicht", "visage", "rosto", "얼굴"}
-#: words meaning head and hair at once (Korean 머리): the hair where no other part is named hair, else the head
+#: words meaning head and hair at once (Korean 머리): the hair where no other part is named hair and nothing
+#: in its names says skin, else the head
 HEAD_OR_HAIR_WORDS = {"머리"}
+SKIN_WORDS = {"skin", "hada", "肌", "皮肤", "피부", "body", "身体", "体", "몸"}
 
 
 #: CJK words matched whole before single ideographs

@@ -35,6 +35,8 @@ MIN_FACE_BINS = 6
 #: a body lying this far (degrees) from straight below the head, towards the side the face test picks, is
 #: bowing that way: the front is not turned towards it
 MIN_LEAN = 12.0
+#: ... unless the face shows that clearly (a face on one side: ~0.7; a bowing head's nape: 0.43-0.45)
+CLEAR_FACE = 0.55
 #: direction bins of the face test: azimuth x elevation; elevations between these (degrees from the centre)
 _AZIMUTHS, _ELEVATIONS = 24, 6
 _ELEVATION_RANGE = (-50.0, 30.0)
@@ -133,11 +135,11 @@ def checked_frame(frame: HeadFrame, center: np.ndarray, radius: float, hair: np.
         front_weight = float(face @ front / np.linalg.norm(front))
         best_weight = float(weights.max())
         # a body bowing forward lies behind the head: its nape and the back of its skull then tip up into the
-        # band of elevations the face test looks at, and read as open skin at the back; the face is never
-        # taken to look the way the body lies
+        # band of elevations the face test looks at, and read as open skin at the back; the face is not taken
+        # to look the way the body lies unless it shows clearly (a head turned round and leaning back)
         lean = np.zeros(3) if down is None else down - (down @ up) * up
         towards_body = float(np.linalg.norm(lean)) > np.sin(np.radians(MIN_LEAN)) and float(
-            best @ lean / np.linalg.norm(lean)) > 0.5
+            best @ lean / np.linalg.norm(lean)) > 0.5 and best_weight < CLEAR_FACE
         if (count >= MIN_FACE_BINS and best_weight >= MIN_FACE_SIGNAL and best_weight - front_weight >= MIN_FACE_SIGNAL
                 and float(best @ front) < 0.9 and not towards_body):
             notes.append(f"front {_axis_name(forward)} -> {_axis_name(best)}: the face (the head's skin not covered "

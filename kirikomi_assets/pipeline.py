@@ -20,7 +20,7 @@ from . import __version__
 from .band_color import auto_band_color
 from .character import Character
 from .demo import DemoOptions, generate_demo
-from .errors import InputError, KirikomiWarning, ParameterError  # noqa: F401 - KirikomiWarning: its old home, kept importable
+from .errors import InputError, KirikomiWarning, ParameterError
 from .fit import FitResult, detect_and_fit
 from .geometry import distinct_indices
 from .highlight import HighlightParams

@@ -191,6 +191,21 @@ class SmoothAcrossViews(Rule):
                         "in A.N)", t["max_position_jump"], prim))
 
 
+def _nearest_hair(character, parts: list[str], center: np.ndarray, share: float = 0.05) -> float:
+    """The distance from ``center`` within which ``share`` of the hair's surface lies (triangle centroids
+    weighed by area: densely meshed tails cannot hide a sparsely meshed cap on the head)."""
+    tri = np.concatenate([character.part(p).rest[character.part(p).faces] for p in parts])
+    with np.errstate(invalid="ignore", over="ignore"):
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        distance = np.linalg.norm(tri.mean(axis=1) - center, axis=1)
+    ok = np.isfinite(area) & np.isfinite(distance)
+    if not ok.any() or not area[ok].sum() > 0:
+        return 0.0
+    order = np.argsort(distance[ok])
+    cumulative = np.cumsum(area[ok][order])
+    return float(distance[ok][order][np.searchsorted(cumulative, share * cumulative[-1])])
+
+
 def _skeleton_head_joint(character):
     """The head joint's rest position when it is a joint of the skeleton (not a mesh node named Head), or None."""
     hint = character.head_hint
@@ -208,6 +223,8 @@ class SetupSane(Rule):
                    "skull base lies below its centre), not far wider than the hair at the head, a head frame the "
                    "geometry agrees with (the body below the head, the face at the front), masks present and not "
                    "empty, schema attributes present and in range")
+    retired_thresholds = {"min_radius_ratio": "the radius against the whole hair's bounds, which twin tails "
+                                              "widen; replaced by max_hair_gap"}
     thresholds = {"max_hair_gap": 1.5, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
                   "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
@@ -225,12 +242,13 @@ class SetupSane(Rule):
         if ratio > t["max_radius_ratio"]:
             out.append(self.finding(f"sphere radius is {ratio:.2f} x the hair's horizontal half-size", prim=prim,
                                     value=ratio, threshold=t["max_radius_ratio"]))
-        # too small or off the head: the scalp hair lies on a sphere fitted to head and hair (its nearest 5 % at
-        # 0.87-0.92 radii on every fixture and the shared characters); twin tails or a ponytail beside the head,
-        # which the hair's bounds include, cannot make a correct sphere look small
-        gap = float(np.percentile(np.linalg.norm(pts - s.sphere.center, axis=1), 5)) / s.sphere.radius
+        # too small or off the head: the scalp hair lies on a sphere fitted to head and hair (the nearest 5 % of
+        # its surface at 0.9-1.0 radii on every fixture and the shared characters); twin tails or a ponytail beside
+        # the head, which the hair's bounds include, cannot make a correct sphere look small
+        gap = _nearest_hair(ctx.character, [h.part for h in s.hair], s.sphere.center) / s.sphere.radius
         if gap > t["max_hair_gap"]:
-            out.append(self.finding(f"the hair's nearest 5 % lie {gap:.2f} radii from the sphere's centre: a sphere "
+            out.append(self.finding(f"the nearest 5 % of the hair's surface lie {gap:.2f} radii from the sphere's "
+                                    "centre: a sphere "
                                     "far smaller than the head, or off it (fitted to the eyes?), shows the band "
                                     "nowhere near the hair's surface", prim=prim, value=gap,
                                     threshold=t["max_hair_gap"]))
@@ -251,7 +269,7 @@ class SetupSane(Rule):
             from .fit import head_base
 
             joint, what = head_base(ctx.character, [ctx.character.part(h.part) for h in s.hair], s.frame)
-            what = "the neck (where the body narrows below the head)"
+            what = f"{what} (where the body narrows below the head)"
         if joint is not None:
             rel = (joint - s.sphere.center) / s.sphere.radius
             distance, above = float(np.linalg.norm(rel)), float(rel @ s.frame.up)
@@ -261,8 +279,11 @@ class SetupSane(Rule):
                                         prim=prim, value=distance, threshold=t["max_joint_distance"]))
         from .fit import NameDetector, frame_against_geometry
 
-        own_skin = set(s.head_parts) or {c.part for c in NameDetector().classify(ctx.character)
-                                         if c.role in ("head", "face")}
+        # the head's own skin as the fit read it: its head parts (the name detector's where a layer stores none)
+        # and the face meshes
+        named = NameDetector().classify(ctx.character)
+        own_skin = (set(s.head_parts) or {c.part for c in named if c.role == "head"}) | {
+            c.part for c in named if c.role == "face"}
         _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair}, own_skin)
         if why:
             out.append(self.finding(f"the head frame (up {np.round(s.frame.up, 3).tolist()}, front "

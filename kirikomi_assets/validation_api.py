@@ -89,6 +89,8 @@ class Rule:
     description = ""
     severity = "error"
     thresholds: dict = {}
+    #: thresholds a config may still name from an earlier version: name -> what replaced it (ignored, warned)
+    retired_thresholds: dict = {}
 
     def check(self, ctx: SweepContext, t: dict) -> list[Finding]:  # pragma: no cover - interface
         raise NotImplementedError
@@ -118,6 +120,14 @@ def rule_settings(rule: Rule, config: dict | None) -> tuple[str, dict]:
                              f"got {severity!r}")
     thresholds = dict(rule.thresholds)
     for key, value in (entry.get("thresholds") or {}).items():
+        if key in rule.retired_thresholds:
+            import warnings
+
+            from .errors import KirikomiWarning
+
+            warnings.warn(f"config: rule '{rule.id}' threshold '{key}' is retired ({rule.retired_thresholds[key]}); "
+                          "it is ignored", KirikomiWarning, stacklevel=2)
+            continue
         if key not in thresholds:
             raise ParameterError(f"config: rule '{rule.id}' has no threshold '{key}' "
                                  f"(it has {', '.join(thresholds) or 'none'})")

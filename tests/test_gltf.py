@@ -352,3 +352,20 @@ def test_names_on_the_gltf_mesh_and_not_its_node_are_read(tmp_path):
     assert done.returncode == 0, done.stderr
     meshes = json.loads(done.stdout)["meshes"]
     assert {m.get("gltf_mesh") for m in meshes} >= {"Hair", "Head"}
+
+
+def test_hair_asked_for_by_its_gltf_mesh_name_takes_every_primitive_of_it():
+    """A glTF mesh of two primitives is two parts (Object_3_0, Object_3_1): --hair with the mesh's name took
+    the first only."""
+    from kirikomi_assets.demo import generate_demo
+    from kirikomi_assets.fit import detect_and_fit
+
+    character = generate_demo()
+    hair = character.part("Hair")
+    front = hair.subset(np.arange(len(hair.faces)) % 2 == 0, "Object_3_0", "/Object_3/primitive0")
+    back = hair.subset(np.arange(len(hair.faces)) % 2 == 1, "Object_3_1", "/Object_3/primitive1")
+    front.mesh_name = back.mesh_name = "Hair"
+    character.parts = [p for p in character.parts if p is not hair] + [front, back]
+    assert [p.name for p in character.parts_named("Hair")] == ["Object_3_0", "Object_3_1"]
+    fit = detect_and_fit(character, hair=["Hair"])
+    assert fit.hair_parts == ["Object_3_0", "Object_3_1"]

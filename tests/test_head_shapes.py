@@ -245,7 +245,7 @@ def test_validate_passes_a_correct_sphere_beside_twin_tails_and_flags_one_fitted
     _, eyes = build_setup(character, HighlightParams())
     assert eyes.sphere.radius < 0.6 * r
     messages = [f["message"] for f in validate_setup(character, eyes, options)["findings"]]
-    assert any("the hair's nearest 5 % lie" in m for m in messages), messages
+    assert any("the nearest 5 % of the hair's surface lie" in m for m in messages), messages
 
 
 def test_a_whole_character_in_one_mesh_named_for_its_hair_is_refused_not_used_as_hair():
@@ -267,3 +267,54 @@ def test_a_whole_character_in_one_mesh_named_for_its_hair_is_refused_not_used_as
     assert np.ptp(everything.vertices[:, 0]) / r > 10
     with pytest.raises(DetectionError, match=r"spans .* head radii from side to side .* the whole character"):
         detect_and_fit(character)
+
+
+def test_densely_meshed_tails_do_not_hide_a_sparsely_meshed_cap_from_the_gate():
+    """The nearest hair was the nearest 5 % of its vertices: 6,400 vertices of twin tails beside a 72-vertex
+    cap made a correct sphere look 1.7 radii from its hair. The surface is what counts, by area."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.rules import _nearest_hair
+
+    character = generate_demo(DemoOptions(faces=6000))
+    fit = detect_and_fit(generate_demo(DemoOptions(faces=6000)))
+    c, r = fit.sphere.center, fit.sphere.radius
+    cap = character.part("Hair")
+    cap.vertices, cap.faces = _ellipsoid(c, [0.98 * r, 0.98 * r, 0.98 * r], 6)
+    cap.uvs = cap.normals = cap.rest_vertices = None
+    for k, side in enumerate((-1, 1)):
+        v, f = _ellipsoid(c + [side * 1.8 * r, -0.3 * r, 0.0], [0.3 * r, 1.2 * r, 0.3 * r], 57)
+        character.parts.append(MeshPart(name=f"Tail_{k}", path=f"/Tail_{k}", vertices=v, faces=f))
+    assert sum(len(p.used_vertices) for p in character.parts if p.name.startswith("Tail")) > 80 * len(cap.used_vertices)
+    gap = _nearest_hair(character, ["Hair", "Tail_0", "Tail_1"], c) / r
+    assert gap < 1.2, gap
+
+
+def test_a_config_naming_the_retired_min_radius_ratio_is_warned_about_not_refused():
+    """Studio configs written for the earlier setup-sane set min_radius_ratio; it was replaced by max_hair_gap."""
+    from kirikomi_assets.errors import KirikomiWarning
+    from kirikomi_assets.rules import SetupSane
+    from kirikomi_assets.validation_api import rule_settings
+
+    config = {"rules": {"setup-sane": {"thresholds": {"min_radius_ratio": 0.5, "max_hair_gap": 1.7}}}}
+    with pytest.warns(KirikomiWarning, match="min_radius_ratio' is retired .* max_hair_gap"):
+        _, thresholds = rule_settings(SetupSane(), config)
+    assert thresholds["max_hair_gap"] == 1.7 and "min_radius_ratio" not in thresholds
+
+
+@pytest.mark.parametrize("lift", [0.06, 0.12, 0.2])
+def test_a_halo_over_a_jointless_head_is_neither_neck_nor_skull(lift):
+    """Something wider than the crown held above the head (a halo, hands on it, a sword overhead) made the
+    crown the narrowest cut with a wider one above it: the 'neck' sat at the top of the head and the sphere
+    came out a third of the head. Cuts above the hair's top are not the body's, and the skin above the neck
+    stops at the hair's top."""
+    from kirikomi_assets.character import MeshPart
+
+    plain = detect_and_fit(generate_demo())
+    c, r = plain.sphere.center, plain.sphere.radius
+    character = _merged_body(generate_demo())
+    top = max(float(p.used_vertices[:, 1].max()) for p in character.parts)
+    v, f = _ellipsoid([c[0], top + lift, c[2]], [0.9 * r, 0.05 * r, 0.9 * r], 24)
+    character.parts.append(MeshPart(name="Halo", path="/Halo", vertices=v, faces=f, material=3))
+    fit = detect_and_fit(character)
+    assert "skin above the neck" in fit.method, fit.method
+    assert abs(fit.sphere.radius / r - 1) < 0.06 and np.linalg.norm(fit.sphere.center - c) / r < 0.1, fit.method

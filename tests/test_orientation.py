@@ -296,3 +296,21 @@ def test_a_bowing_character_keeps_its_front(degrees, long_hair):
     bow = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # +Y tips towards +Z
     fit = detect_and_fit(_rotated(generate_demo(DemoOptions(long_hair=long_hair)), bow))
     assert np.allclose(fit.frame.forward, [0, 0, 1]) and "front" not in fit.frame_note, fit.frame_note
+
+
+def test_korean_front_back_and_side_hair_are_hair_beside_a_head_named_meori():
+    character = generate_demo()
+    for k, material in enumerate(character.materials):
+        material.name = f"M{k}"
+    character.part("Head").name, character.part("Hair").name = "머리", "앞머리"
+    fit = detect_and_fit(character)
+    assert fit.head_parts == ["머리"] and fit.hair_parts == ["앞머리"]
+
+
+def test_a_head_turned_round_and_leaning_back_still_gets_its_front_from_the_face():
+    """The bowing guard (the front never towards the body) must not keep a wrong front where the face shows
+    clearly: VRM 0.x content re-saved as glTF (facing -Z), posed leaning back 20 degrees."""
+    a = np.radians(20)
+    lean_back = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # +Y tips to +Z
+    fit = detect_and_fit(_rotated(generate_demo(), lean_back @ TURN_Y_180))
+    assert np.allclose(fit.frame.forward, [0, 0, -1]), fit.frame_note

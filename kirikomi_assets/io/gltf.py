@@ -985,7 +985,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
             part_path = node_paths[idx] + (f"/primitive{pi}" if len(primitives) > 1 else "")
             parts.append(MeshPart(name=name, path=part_path, vertices=pos, faces=faces, uvs=uv, normals=nrm,
                                   material=material if material is not None else -1,
-                                  mesh_name=mesh_name if mesh_name and mesh_name != node_name else "",
+                                  mesh_name=mesh_name if node_name and mesh_name and mesh_name != node_name else "",
                                   rest_vertices=rest, skin_joints=skin_joints, skin_weights=skin_weights,
                                   gltf_primitive=(mesh_index, pi)))
 

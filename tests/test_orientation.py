@@ -268,20 +268,26 @@ def test_horns_or_ears_modelled_into_the_head_mesh_do_not_lift_the_sphere(rise):
     assert np.linalg.norm(fit.sphere.center - c) / r < 0.05 and fit.sphere.radius == pytest.approx(r, rel=0.05)
 
 
+def _renamed(names: dict[str, str]):
+    """The demo with its meshes renamed (old -> new) and its materials' names neutral (M0, M1 ...)."""
+    character = generate_demo()
+    for k, material in enumerate(character.materials):
+        material.name = f"M{k}"
+    for old, new in names.items():
+        character.part(old).name = new
+    return character
+
+
+@pytest.mark.parametrize("hair_name", ["머리카락", "앞머리", "뒷머리"])
+def test_korean_head_or_hair_is_the_head_beside_a_mesh_named_hair(hair_name):
+    """머리 means head and hair: beside 머리카락 (or front, back hair) it is the head."""
+    fit = detect_and_fit(_renamed({"Head": "머리", "Hair": hair_name}))
+    assert fit.head_parts == ["머리"] and fit.hair_parts == [hair_name]
+
+
 def test_korean_head_or_hair_is_the_hair_where_nothing_else_is():
-    """머리 means head and hair: with 머리카락 beside it, it is the head; alone, the hair (it was neither, and the
-    sphere went to the eyes or detection found no hair)."""
-    with_hair = generate_demo()
-    for k, material in enumerate(with_hair.materials):
-        material.name = f"M{k}"
-    with_hair.part("Head").name, with_hair.part("Hair").name = "머리", "머리카락"
-    fit = detect_and_fit(with_hair)
-    assert fit.head_parts == ["머리"] and fit.hair_parts == ["머리카락"]
-    alone = generate_demo()
-    for k, material in enumerate(alone.materials):
-        material.name = f"M{k}"
-    alone.part("Head").name, alone.part("Face").name, alone.part("Hair").name = "얼굴", "눈", "머리"
-    fit = detect_and_fit(alone)
+    """Alone, 머리 is the hair (it was neither: detection found no hair, or the sphere went to the eyes)."""
+    fit = detect_and_fit(_renamed({"Head": "얼굴", "Face": "눈", "Hair": "머리"}))
     assert fit.hair_parts == ["머리"] and fit.head_parts == ["얼굴"]
     assert "no other mesh is named hair" in next(c.reason for c in fit.candidates if c.part == "머리")
 
@@ -296,15 +302,6 @@ def test_a_bowing_character_keeps_its_front(degrees, long_hair):
     bow = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # +Y tips towards +Z
     fit = detect_and_fit(_rotated(generate_demo(DemoOptions(long_hair=long_hair)), bow))
     assert np.allclose(fit.frame.forward, [0, 0, 1]) and "front" not in fit.frame_note, fit.frame_note
-
-
-def test_korean_front_back_and_side_hair_are_hair_beside_a_head_named_meori():
-    character = generate_demo()
-    for k, material in enumerate(character.materials):
-        material.name = f"M{k}"
-    character.part("Head").name, character.part("Hair").name = "머리", "앞머리"
-    fit = detect_and_fit(character)
-    assert fit.head_parts == ["머리"] and fit.hair_parts == ["앞머리"]
 
 
 def test_a_head_turned_round_and_leaning_back_still_gets_its_front_from_the_face():

@@ -277,6 +277,7 @@ class FitResult:
         band_color: how the band colour was chosen (set by ``pipeline.build_setup``; see ``band_color``).
         placement: where the band shows in the front view and a proposed offset and limits when it hides
             (set by ``pipeline.build_setup``; see ``placement``).
+        warnings: what the user should know of the fit that did not stop it (two characters in one file).
         frame_note: "" when the head frame is the file's convention; else what the geometry changed and why
             (:mod:`~kirikomi_assets.orientation`: a body that is not below the head, a face on the other side).
     """
@@ -292,6 +293,7 @@ class FitResult:
     band_color: dict = field(default_factory=dict)
     placement: dict = field(default_factory=dict)
     frame_note: str = ""
+    warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         out = {
@@ -1075,9 +1077,41 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         if changed and len(head_points):
             sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
             method = f"{fitted_to_head}; {how}"
+    warnings = []
+    groups = apart(head_parts if len(head_parts) > 1 else hair_parts)
+    if len(groups) > 1:
+        warnings.append("the " + ("head" if len(head_parts) > 1 else "hair") + " meshes lie in " + str(len(groups))
+                        + " places apart (" + "; ".join(", ".join(f"'{n}'" for n in g) for g in groups)
+                        + "): two characters in one file? kirikomi fits one head per file, here over all of them; "
+                        "process each character on its own, or pick one with --head and --hair")
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],
                      sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped,
-                     occluders=occluders, frame_note=frame_note)
+                     occluders=occluders, frame_note=frame_note, warnings=warnings)
+
+
+def apart(parts: list[MeshPart]) -> list[list[str]]:
+    """The names of ``parts`` in groups that lie apart: parts whose bounds, each grown by a quarter of the
+    larger one's diagonal, do not touch are in different groups (one group for the pieces of one head or one
+    head of hair; two for two characters side by side)."""
+    boxes = [(p.used_vertices.min(axis=0), p.used_vertices.max(axis=0)) for p in parts if len(p.faces)]
+    names = [p.name for p in parts if len(p.faces)]
+    group = list(range(len(boxes)))
+
+    def root(k: int) -> int:
+        while group[k] != k:
+            k = group[k]
+        return k
+
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            (lo_i, hi_i), (lo_j, hi_j) = boxes[i], boxes[j]
+            grow = 0.25 * max(float(np.linalg.norm(hi_i - lo_i)), float(np.linalg.norm(hi_j - lo_j)))
+            if np.all(lo_i - grow <= hi_j) and np.all(lo_j - grow <= hi_i):
+                group[root(i)] = root(j)
+    out: dict[int, list[str]] = {}
+    for k, name in enumerate(names):
+        out.setdefault(root(k), []).append(name)
+    return list(out.values())
 
 
 def surface_points(part: MeshPart) -> np.ndarray:

@@ -204,6 +204,8 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
                          exclude=list(fit_options.exclude), detector=fit_options.detector,
                          head_frame=fit_options.head_frame)
     apply_sphere_override(fit, fit_options.sphere)
+    for warning in fit.warnings:
+        _warn(f"{character.source}: {warning}")
     if fit.frame_note:
         _warn(f"{character.source}: the head frame is taken from the geometry, not the file's convention: "
               f"{fit.frame_note}")

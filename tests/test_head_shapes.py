@@ -318,3 +318,27 @@ def test_a_halo_over_a_jointless_head_is_neither_neck_nor_skull(lift):
     fit = detect_and_fit(character)
     assert "skin above the neck" in fit.method, fit.method
     assert abs(fit.sphere.radius / r - 1) < 0.06 and np.linalg.norm(fit.sphere.center - c) / r < 0.1, fit.method
+
+
+def test_two_characters_in_one_file_are_warned_about():
+    """Two characters side by side got one sphere over both heads and process said nothing (validate failed
+    it). Head meshes that lie apart are reported, and process warns."""
+    import warnings
+
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.errors import KirikomiWarning
+    from kirikomi_assets.parameters import HighlightParams
+    from kirikomi_assets.pipeline import build_setup
+
+    character = generate_demo(DemoOptions(faces=6000))
+    assert detect_and_fit(character).warnings == []
+    twin = generate_demo(DemoOptions(faces=6000, seed=1))
+    for part in twin.parts:
+        character.parts.append(MeshPart(name=f"{part.name}_2", path=f"{part.path}_2", faces=part.faces, uvs=part.uvs,
+                                        vertices=part.vertices + [1.2, 0, 0], material=part.material))
+    fit = detect_and_fit(character)
+    assert len(fit.warnings) == 1 and "'Head'; 'Head_2'" in fit.warnings[0] and "two characters" in fit.warnings[0]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", KirikomiWarning)
+        build_setup(character, HighlightParams())
+    assert any("two characters in one file" in str(w.message) for w in caught)

@@ -67,6 +67,12 @@ HAIR_REACH = 3.0
 #: ... and a hair-named part spanning more head radii than this from side to side (arms out: 10-14; the widest
 #: twin tails: 4-5) and holding this share of the character's surface is the whole character
 HAIR_SPAN = 8.0
+#: meshes named face stand for the skull when at least this wide against the hair's own sphere (a face shell:
+#: 0.85 on the shared VRM; eyes and mouth alone: ~0.45)
+FACE_AS_SKULL = 0.6
+#: a part lying over the hair (headwear by find_headwear) that stands taller than this many hair widths is the
+#: body with raised arms or a weapon held overhead, whose skin still outlines the head (hats: 1 at most)
+BODY_HEIGHT = 2.0
 HAIR_SHARE = 0.8
 #: the neck, where no joint marks the head's base: the narrowest of NECK_SLICES horizontal cuts of the body
 #: that has a cut at least NECK_RATIO times as wide above it (the head) and below it (the shoulders)
@@ -110,8 +116,8 @@ class NameDetector:
                                      "not hair"))
             elif hair:
                 out.append(Candidate(part.name, "hair", True, f"{label}: whole word '{sorted(hair)[0]}'"))
-            elif words & HEAD_WORDS and words & ORNAMENT_WORDS:
-                out.append(Candidate(part.name, "other", False, f"{label}: an ornament on the head "
+            elif words & (HEAD_WORDS | FACE_WORDS) and words & ORNAMENT_WORDS:
+                out.append(Candidate(part.name, "other", False, f"{label}: worn on the head or face "
                                      f"('{sorted(words & ORNAMENT_WORDS)[0]}'), not the head"))
             elif words & (HEAD_WORDS | HEAD_OR_HAIR_WORDS):
                 out.append(Candidate(part.name, "head", True,
@@ -688,18 +694,43 @@ def head_base(character: Character, hair_parts: list[MeshPart], frame: HeadFrame
     file has one, else the neck of the body (:func:`neck_point` of every part that is not hair or ``exclude``)."""
     if character.head_hint.joint_position is not None:
         return np.asarray(character.head_hint.joint_position, dtype=np.float64), "the head joint"
-    hair_names = {p.name for p in hair_parts}
-    body = [p for p in character.parts if p.name not in hair_names and p.name not in exclude and len(p.faces)]
     hair = _points(hair_parts)
     if not len(hair):
         return None, ""
     # the head is about as tall as it is wide, and no wider than the hair on it: the neck lies within
     # NECK_REACH hair widths below the hair's top
     top, width = float((hair @ frame.up).max()), float(np.ptp(hair @ frame.side))
-    point = neck_point(_triangles(body), frame, lowest=top - NECK_REACH * width, highest=top)
-    if point is None or top <= point @ frame.up:
-        return None, ""  # no neck, or no hair above it: nothing tells where the head starts
+    body = _body_parts(character, hair_parts, frame, exclude, width)
+    triangles = _triangles(body)
+    point = neck_point(triangles, frame, lowest=top - NECK_REACH * width, highest=top)
+    if point is None or top <= point @ frame.up or float((triangles.reshape(-1, 3) @ frame.up).min()) > (
+            point @ frame.up - 0.5 * width):
+        return None, ""  # no neck, no hair above it, or no body below it: nothing tells where the head starts
     return point, "the neck"
+
+
+def _body_parts(character: Character, hair_parts: list[MeshPart], frame: HeadFrame, exclude: set[str],
+                hair_width: float) -> list[MeshPart]:
+    """The parts that are not hair and not ``exclude`` (headwear), but for an excluded part that stands taller
+    than BODY_HEIGHT hair widths: that is the body (raised arms lie over the hair like a hat), not a hat."""
+    hair_names = {p.name for p in hair_parts}
+    return [p for p in character.parts if p.name not in hair_names and len(p.faces) and (
+        p.name not in exclude or float(np.ptp(p.used_vertices @ frame.up)) > BODY_HEIGHT * hair_width)]
+
+
+def _too_small_for_a_skull(character: Character, face_parts: list[MeshPart], hair_parts: list[MeshPart],
+                           frame: HeadFrame) -> str:
+    """Why meshes named face cannot stand for the skull ("" when they can): the eyes and mouth alone (the skin
+    modelled into the body) are far narrower than the hair on the head (:data:`FACE_AS_SKULL`)."""
+    pts = _points(face_parts)
+    if len(pts) < 4 or not hair_parts:
+        return ""
+    half = 0.5 * max(float(np.ptp(pts @ frame.side)), float(np.ptp(pts @ frame.forward)))
+    hair = _fit_to_hair(character, hair_parts, frame)[0].radius
+    if half >= FACE_AS_SKULL * hair:
+        return ""
+    return (f"its geometry is {half / hair:.2f}x as wide as the hair on the head (a skull is at least "
+            f"{FACE_AS_SKULL:g}x): the eyes and mouth, not the head")
 
 
 def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
@@ -718,11 +749,8 @@ def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: H
     if len(hair) < 4:
         return np.zeros((0, 3)), [], ""
     lo, hi = hair.min(axis=0), hair.max(axis=0)
-    hair_names = {p.name for p in hair_parts}
     points, names = [], []
-    for part in character.parts:
-        if part.name in hair_names or part.name in exclude or len(part.faces) == 0:
-            continue
+    for part in _body_parts(character, hair_parts, frame, exclude, float(np.ptp(_points(hair_parts) @ frame.side))):
         pts = part.used_vertices
         q = (pts - ref) @ axes.T
         # the skull lies under the hair: between its base and the hair's top, inside the hair's horizontal bounds
@@ -945,6 +973,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 
     frame = HeadFrame(up=character.head_hint.up, forward=character.head_hint.forward)
     occluders: list[dict] = []
+    named_face = ""  # why a mesh named face was not taken for the skull
     if head:
         head_parts = [character.part(head)]
         method = f"fitted to mesh '{head_parts[0].name}' chosen with --head"
@@ -955,6 +984,12 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         if not head_parts:
             head_parts = [by_name[c.part] for c in candidates if c.role == "face" and c.taken]
             method = "no mesh named head; fitted to the face mesh " + ", ".join(f"'{p.name}'" for p in head_parts)
+            small = _too_small_for_a_skull(character, head_parts, hair_parts, frame)
+            if small:  # eyes and mouth called Face, the skin in the body: the skin above the base is the head
+                for c in candidates:
+                    if c.role == "face":
+                        c.taken, c.reason = False, f"{c.reason}; but {small}"
+                head_parts, named_face = [], small
         # the skull, not what it wears: head-named parts lying over the hair are headwear (one ray test for
         # them and for the other parts near the hair, which are reported when they cover it)
         hair_names = {p.name for p in hair_parts}
@@ -993,8 +1028,15 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         if not len(points):  # nor skin above a base: the hair above it (or the hair's median) outlines it
             return (*_fit_to_hair(character, hair_parts, frame), points)
         how = named_head if not skin_names else (
-            "no mesh named head or face" + ("" if base == "the head joint" else " and no head joint")
+            ("no mesh named head, and " + named_face if named_face else "no mesh named head or face")
+            + ("" if base == "the head joint" else " and no head joint")
             + f"; fitted to the skin above {base} (of " + ", ".join(f"'{n}'" for n in skin_names) + ")")
+        if head_parts:  # a head mesh exported with its neck and shoulders (a bust) is cut at its neck
+            tops = _points(hair_parts) @ frame.up
+            neck = neck_point(_triangles(head_parts), frame, highest=float(tops.max()) if len(tops) else np.inf)
+            if neck is not None and ((points - neck) @ frame.up >= 0).sum() >= 4:
+                points = points[(points - neck) @ frame.up >= 0]
+                how += " above its neck (it holds shoulders too)"
         how += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
         return (*fit_sphere_to_head(points, frame), how, without_protrusions(points, frame))
 

@@ -24,8 +24,9 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
                   "飾", "饰", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
                   "skirt", "dress", "shirt", "coat", "jacket", "sleeve", "sleeves", "cape", "cloak", "collar",
                   "shawl", "服", "スカート"}
-#: words that make a head-named part an ornament on it, not the head (头饰, Head_Ornament)
-ORNAMENT_WORDS = {"饰", "飾", "ornament", "ornaments", "accessory", "accessories", "acc"}
+#: words that make a head- or face-named part something worn on it, not the head (头饰, Head_Ornament, Face_Mask)
+ORNAMENT_WORDS = {"饰", "飾", "ornament", "ornaments", "accessory", "accessories", "acc", "mask", "masks", "glasses",
+                  "goggles", "megane", "visor", "マスク", "メガネ", "眼鏡", "面具", "口罩", "마스크", "안경"}
 HEAD_WORDS = {"head", "atama", "頭", "头", "kopf", "tete", "tête", "cabeza", "testa", "cabeca", "cabeça"}
 FACE_WORDS = {"face", "kao", "顔", "脸", "臉", "gesicht", "visage", "rosto", "얼굴"}
 #: words meaning head and hair at once (Korean 머리): the hair where no other part is named hair and nothing

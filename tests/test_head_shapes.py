@@ -227,7 +227,7 @@ def test_validate_passes_a_correct_sphere_beside_twin_tails_and_flags_one_fitted
     its surface; a sphere fitted to the eyes has it two radii away."""
     from kirikomi_assets.character import MeshPart
     from kirikomi_assets.parameters import HighlightParams
-    from kirikomi_assets.pipeline import build_setup
+    from kirikomi_assets.pipeline import FitOptions, build_setup
     from kirikomi_assets.validate import ValidateOptions, validate_setup
 
     character = generate_demo(DemoOptions(faces=6000))
@@ -240,9 +240,8 @@ def test_validate_passes_a_correct_sphere_beside_twin_tails_and_flags_one_fitted
     _, setup = build_setup(character, HighlightParams())
     options = ValidateOptions(rules=("setup-sane",), sweep=("yaw=0", "pitch=0"), size=48, keep_images=False)
     assert validate_setup(character, setup, options)["findings"] == []
-    # the head under a name no word list knows, the eyes and mouth named Face: the face mesh is what the fit has
-    character.part("Head").name = "Mesh_7"
-    _, eyes = build_setup(character, HighlightParams())
+    # the sphere fitted to the eyes and mouth (asked for by hand: detection no longer takes them for a skull)
+    _, eyes = build_setup(character, HighlightParams(), FitOptions(head="Face"))
     assert eyes.sphere.radius < 0.6 * r
     messages = [f["message"] for f in validate_setup(character, eyes, options)["findings"]]
     assert any("the nearest 5 % of the hair's surface lie" in m for m in messages), messages
@@ -342,3 +341,49 @@ def test_two_characters_in_one_file_are_warned_about():
         warnings.simplefilter("always", KirikomiWarning)
         build_setup(character, HighlightParams())
     assert any("two characters in one file" in str(w.message) for w in caught)
+
+
+def test_a_head_mesh_exported_with_its_neck_and_shoulders_is_cut_at_its_neck():
+    """A bust: the head mesh held the neck and the top of the torso, whose width sized the sphere (1.23x, 0.31
+    radii off, validate passed). The head mesh's own narrowest cut between head and shoulders is its neck."""
+    from kirikomi_assets.character import MeshPart
+
+    plain = detect_and_fit(generate_demo())
+    character = generate_demo()
+    head, body = character.part("Head"), character.part("Body")
+    keep = body.vertices[body.faces].min(axis=1)[:, 1] > 1.18  # the torso's top, with the neck
+    bust = np.concatenate([head.vertices, body.vertices])
+    faces = np.concatenate([head.faces, body.faces[keep] + len(head.vertices)])
+    character.parts = [MeshPart("Head", "/Head", bust, faces, material=head.material) if p is head else
+                       (p.subset(~keep, "Body", "/Body") if p is body else p) for p in character.parts]
+    fit = detect_and_fit(character)
+    assert "above its neck" in fit.method, fit.method
+    assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=0.03)
+    assert np.linalg.norm(fit.sphere.center - plain.sphere.center) / plain.sphere.radius < 0.05
+
+
+def test_eyes_and_mouth_named_face_do_not_stand_for_a_skull_modelled_into_the_body():
+    """The head in the body mesh and only the eyes and mouth called Face: the sphere was fitted to the eyes
+    (0.46x, validate caught it, process was silent). Far narrower than the hair, they are not the skull; the
+    skin above the neck is."""
+    plain = detect_and_fit(generate_demo())
+    character = _merged_body(generate_demo())
+    face = generate_demo().part("Face")
+    character.parts.append(face)
+    fit = detect_and_fit(character)
+    assert "not the head" in next(c.reason for c in fit.candidates if c.part == "Face")
+    assert "skin above the neck" in fit.method, fit.method
+    assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=0.06), fit.method
+    assert np.linalg.norm(fit.sphere.center - plain.sphere.center) / plain.sphere.radius < 0.1
+
+
+def test_a_mask_or_glasses_named_after_the_face_is_not_the_face():
+    from kirikomi_assets.character import MeshPart
+
+    character = generate_demo()
+    face = character.part("Face")
+    character.parts.append(MeshPart(name="Face_Mask", path="/Face_Mask", vertices=face.vertices + [0, -0.05, 0.02],
+                                    faces=face.faces, material=face.material))
+    fit = detect_and_fit(character)
+    assert "Face_Mask" not in fit.head_parts
+    assert "worn on the head or face ('mask')" in next(c.reason for c in fit.candidates if c.part == "Face_Mask")

@@ -156,7 +156,7 @@ def test_an_ornament_named_after_the_head_is_not_the_head():
                                     faces=head.faces.copy(), material=head.material))
     fit = detect_and_fit(character)
     assert fit.head_parts == ["Head"]
-    assert "ornament on the head" in next(c.reason for c in fit.candidates if c.part == "头饰")
+    assert "worn on the head or face" in next(c.reason for c in fit.candidates if c.part == "头饰")
 
 
 def test_a_head_word_beside_a_hair_word_is_hair():

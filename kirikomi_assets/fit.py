@@ -691,7 +691,9 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf,
 def head_base(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
               exclude: set[str] = frozenset()) -> tuple[np.ndarray | None, str]:
     """Where the head sits on the body: (point (3,) world space or None, what it is). The head joint where the
-    file has one, else the neck of the body (:func:`neck_point` of every part that is not hair or ``exclude``)."""
+    file has one, else the neck of the body (:func:`neck_point` of the parts that are not hair, nor ``exclude``
+    unless they stand as tall as a body, see :func:`_body_parts`), under the hair's top, within
+    :data:`NECK_REACH` hair widths of it and with body below it."""
     if character.head_hint.joint_position is not None:
         return np.asarray(character.head_hint.joint_position, dtype=np.float64), "the head joint"
     hair = _points(hair_parts)
@@ -703,7 +705,7 @@ def head_base(character: Character, hair_parts: list[MeshPart], frame: HeadFrame
     body = _body_parts(character, hair_parts, frame, exclude, width)
     triangles = _triangles(body)
     point = neck_point(triangles, frame, lowest=top - NECK_REACH * width, highest=top)
-    if point is None or top <= point @ frame.up or float((triangles.reshape(-1, 3) @ frame.up).min()) > (
+    if point is None or top <= point @ frame.up or float(np.nanmin(triangles.reshape(-1, 3) @ frame.up)) > (
             point @ frame.up - 0.5 * width):
         return None, ""  # no neck, no hair above it, or no body below it: nothing tells where the head starts
     return point, "the neck"

@@ -30,7 +30,7 @@ import dataclasses
 
 import numpy as np
 
-from .geometry import sample_nearest
+from .geometry import sample_nearest, triangle_areas
 from .parameters import AUTO, AUTO_DESATURATE, AUTO_LIGHTEN, HighlightParams
 from .srgb import linear_to_srgb, srgb_to_linear
 
@@ -104,7 +104,7 @@ def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:
         material = character.materials[part.material] if 0 <= part.material < len(character.materials) else None
         base = np.asarray(material.base_color if material else (0.8, 0.8, 0.8), dtype=np.float64)
         tri = part.rest[part.faces]
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        area = triangle_areas(tri)
         textured = material is not None and material.texture is not None and part.uvs is not None
         if textured:
             uv = np.einsum("sk,fkc->fsc", _SAMPLES, part.uvs[part.faces]).reshape(-1, 2)  # (F*7, 2) image UV

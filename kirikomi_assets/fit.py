@@ -31,7 +31,7 @@ import numpy as np
 from . import plugins
 from .character import Character, MeshPart
 from .errors import DetectionError
-from .geometry import distinct_indices, median, sample_nearest
+from .geometry import distinct_indices, median, sample_nearest, triangle_areas
 from .naming import (
     FACE_WORDS,
     HAIR_WORDS,
@@ -608,7 +608,7 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
     each stands for (K,), spread evenly over the triangle list (deterministic)."""
     faces = part.faces if faces is None else faces
     tri = part.rest[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = triangle_areas(tri)
     pick = distinct_indices(np.linspace(0, len(faces) - 1, min(SAMPLES, len(faces))).astype(np.int64))
     # each sample stands for the triangles between it and the next
     bounds = np.append(pick, len(faces))
@@ -623,7 +623,7 @@ def _triangles(parts: list[MeshPart]) -> np.ndarray:
 
 def _area(part: MeshPart, faces: np.ndarray | None = None) -> float:
     tri = part.rest[part.faces if faces is None else faces]
-    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    return float(triangle_areas(tri).sum())
 
 
 def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf,
@@ -838,7 +838,7 @@ def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame) 
         labels = welded_components(part)
         k = int(labels.max()) + 1
         tri = (part.rest[part.faces] - sphere.center) / sphere.radius  # (F, 3, 3), sphere-relative, radii
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        area = triangle_areas(tri)
         piece_area = np.bincount(labels, weights=area, minlength=k)
         order = np.argsort(labels, kind="stable")
         starts = np.searchsorted(labels[order], np.arange(k))  # every label 0..k-1 has a triangle
@@ -1189,7 +1189,7 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
     hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]
     # the body by its surface: triangle centroids weighted by area (a densely meshed accessory counts its size)
     with np.errstate(invalid="ignore", over="ignore"):
-        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        areas = triangle_areas(tri)
         far = np.all(np.isfinite(centroids), axis=1) & np.isfinite(areas)
         far &= np.linalg.norm(centroids - sphere.center, axis=1) > BODY_DISTANCE * sphere.radius
     centroids, areas = centroids[far], areas[far]

@@ -39,6 +39,11 @@ def median(values: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     return out if out.ndim else float(out)
 
 
+def triangle_areas(triangles: np.ndarray) -> np.ndarray:
+    """Areas of triangles, shape (T,), float64, from their corners ``triangles`` (T, 3, 3) in any one space."""
+    return 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
+
+
 def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
     h, w = image.shape[:2]

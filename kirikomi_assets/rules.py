@@ -194,9 +194,11 @@ class SmoothAcrossViews(Rule):
 def _nearest_hair(character, parts: list[str], center: np.ndarray, share: float = 0.05) -> float:
     """The distance from ``center`` within which ``share`` of the hair's surface lies (triangle centroids
     weighed by area: densely meshed tails cannot hide a sparsely meshed cap on the head)."""
-    tri = np.concatenate([character.part(p).rest[character.part(p).faces] for p in parts])
+    from .geometry import triangle_areas
+
+    tri = np.concatenate([part.rest[part.faces] for part in map(character.part, parts)])
     with np.errstate(invalid="ignore", over="ignore"):
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        area = triangle_areas(tri)
         distance = np.linalg.norm(tri.mean(axis=1) - center, axis=1)
     ok = np.isfinite(area) & np.isfinite(distance)
     if not ok.any() or not area[ok].sum() > 0:

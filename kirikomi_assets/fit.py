@@ -98,13 +98,14 @@ class NameDetector:
     name = "names"
 
     def classify(self, character: Character) -> list[Candidate]:
-        out = []
+        out, words_of = [], []
         for part in character.parts:
+            material = character.material_name(part)
+            words = set(name_words(part.name)) | set(name_words(part.mesh_name)) | set(name_words(material))
+            words_of.append(words)
             if part.split_reason:
                 out.append(Candidate(part.name, "hair", True, part.split_reason))
                 continue
-            material = character.material_name(part)
-            words = set(name_words(part.name)) | set(name_words(part.mesh_name)) | set(name_words(material))
             label = (f"mesh '{part.name}'" + (f" (glTF mesh '{part.mesh_name}')" if part.mesh_name else "")
                      + (f" / material '{material}'" if material else ""))
             hair = words & HAIR_WORDS
@@ -127,8 +128,7 @@ class NameDetector:
             else:
                 out.append(Candidate(part.name, "other", False, f"{label}: no head or hair word"))
         if not any(c.role == "hair" and c.taken for c in out):  # 머리 is the hair where nothing else is
-            for c, part in zip(out, character.parts, strict=True):
-                words = {w for n in (part.name, part.mesh_name, character.material_name(part)) for w in name_words(n)}
+            for c, words in zip(out, words_of, strict=True):
                 if c.role == "head" and words & HEAD_OR_HAIR_WORDS and not words & (HEAD_WORDS | SKIN_WORDS):
                     c.role = "hair"
                     c.reason += " (head or hair: hair, since no other mesh is named hair)"
@@ -407,11 +407,11 @@ def protrusions(q: np.ndarray) -> np.ndarray:
     Args:
         q: shape (N, 3), float64: head vertices in the head frame (side, up, forward).
     """
+    if len(q) < 4:
+        return np.zeros(len(q), dtype=bool)
     # the axis: side to side, the vertices' median (heads are symmetric, so are their vertices; an ear on one
     # side would shift the bounds' middle towards it); front to back, the bounds' middle (a face shell's
     # vertices crowd its front)
-    if len(q) < 4:
-        return np.zeros(len(q), dtype=bool)
     horizontal = q[:, [0, 2]] - np.array([median(q[:, 0]), 0.5 * (q[:, 2].min() + q[:, 2].max())])
     out = _sticking_out(horizontal, LATERAL, sideways_only=True)
     height = float(np.ptp(q[:, 1]))
@@ -747,12 +747,13 @@ def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: H
         return np.zeros((0, 3)), [], ""
     axes = np.stack([frame.side, frame.up, frame.forward])
     hair = (_points(hair_parts) - ref) @ axes.T
+    width = float(np.ptp(hair[:, 0]))
     hair = hair[hair[:, 1] >= 0]
     if len(hair) < 4:
         return np.zeros((0, 3)), [], ""
     lo, hi = hair.min(axis=0), hair.max(axis=0)
     points, names = [], []
-    for part in _body_parts(character, hair_parts, frame, exclude, float(np.ptp(_points(hair_parts) @ frame.side))):
+    for part in _body_parts(character, hair_parts, frame, exclude, width):
         pts = part.used_vertices
         q = (pts - ref) @ axes.T
         # the skull lies under the hair: between its base and the hair's top, inside the hair's horizontal bounds
@@ -1074,12 +1075,11 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                                 f"its nearest (hair reaches within {HAIR_REACH:g}): not hair on this head")
                     hair_parts = [p for p in hair_parts if p is not part]
                     changed = True
-        total_area = sum(_area(p) for p in character.parts if len(p.faces))
         for part in list(hair_parts):  # a texture atlas named for the hair can hold the whole character
             span = float(np.ptp(part.used_vertices @ frame.side)) / sphere.radius
             # the span alone would also refuse wide twin tails measured by a sphere fitted too small (to the
-            # eyes): the whole character is also nearly all of the surface
-            if span > HAIR_SPAN and _area(part) >= HAIR_SHARE * total_area:
+            # eyes): the whole character is also nearly all of the surface (summed only for a part that wide)
+            if span > HAIR_SPAN and _area(part) >= HAIR_SHARE * sum(_area(p) for p in character.parts):
                 c = next(c for c in candidates if c.part == part.name)
                 c.role, c.taken = "other", False
                 c.reason = (f"{c.reason}; but its geometry spans {span:.1f} head radii from side to side (hair spans "

@@ -270,8 +270,8 @@ class SetupSane(Rule):
         if joint is None and ctx.character.head_hint.joint_position is None:  # no joint: the body's neck, if any
             from .fit import head_base
 
-            joint, what = head_base(ctx.character, [ctx.character.part(h.part) for h in s.hair], s.frame)
-            what = f"{what} (where the body narrows below the head)"
+            joint, base = head_base(ctx.character, [ctx.character.part(h.part) for h in s.hair], s.frame)
+            what = f"{base} (where the body narrows below the head)"
         if joint is not None:
             rel = (joint - s.sphere.center) / s.sphere.radius
             distance, above = float(np.linalg.norm(rel)), float(rel @ s.frame.up)

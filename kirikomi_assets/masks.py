@@ -11,7 +11,6 @@ replaced by an xatlas unwrap, cached on disk by mesh content.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,6 +136,8 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
         faces: shape (F, 3), int64, new triangle indices (same order as ``part.faces``);
         uvs: shape (V', 2), float64, in [0, 1], image convention.
     """
+    import hashlib
+
     key = hashlib.sha256(part.rest.astype(np.float64).tobytes() + part.faces.astype(np.int64).tobytes()
                          ).hexdigest()[:32]
     cache = Path(cache_dir) / f"xatlas-{key}.npz" if cache_dir else None

@@ -312,11 +312,11 @@ def thesis_cameras(setup: HighlightSetup, fov_y: float = 30.0) -> list[Camera]:
 
 def render_views(character: Character, setup: HighlightSetup, cameras: list[Camera], options: RenderOptions,
                  progress: Progress = _no_progress) -> list[RenderResult]:
-    from .bake import baked_for_camera
-
     for cam in cameras:
         cam.check_outside(setup.sphere)
-    if "baked" in setup.params.effects:
+    baked_for_camera = None
+    if "baked" in setup.params.effects:  # the bake module only where the scene calls for it (~8 ms to import)
+        from .bake import baked_for_camera
         for t in setup.hair:
             if t.baked is None and not t.bake_views:
                 _warn(f"the 'baked' effect is asked for, but hair prim {t.usd_path or t.part} has no kirikomi:baked "
@@ -325,7 +325,7 @@ def render_views(character: Character, setup: HighlightSetup, cameras: list[Came
     scene = RenderScene(character, setup, backend=options.backend)
 
     def one(cam: Camera) -> RenderResult:
-        result = render_view(scene, baked_for_camera(setup, cam), cam, options)
+        result = render_view(scene, baked_for_camera(setup, cam) if baked_for_camera else setup, cam, options)
         result.rgb8  # noqa: B018 - its 8-bit image, which every caller writes, converted on this thread too
         return result
 

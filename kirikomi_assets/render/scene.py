@@ -78,8 +78,8 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-#: the visibility structure of the last scene built, by backend and geometry (see :func:`visibility_for`)
-_VISIBILITY: dict[tuple, object] = {}
+#: the visibility structures of the last scenes built, oldest first (see :func:`visibility_for`)
+_VISIBILITY: list = []
 #: how many are kept: one, the character being worked on (a long-lived worker holds no more than its last BVH)
 _VISIBILITY_KEPT = 1
 _VISIBILITY_LOCK = threading.Lock()
@@ -238,27 +238,29 @@ def visibility_for(backend: str, vertices: np.ndarray, faces: np.ndarray):
     scene built when its triangles are the same: ``process`` renders the placement check and then the previews of
     one character, whose BVH was built twice (~15 ms each at 20k triangles).
 
-    The key is a digest of the arrays' bytes, so any scene with equal geometry shares, and changed geometry
-    (another pose, another character) builds anew; only the last one is kept (:data:`_VISIBILITY_KEPT`). A build
-    runs outside the lock (two threads' builds of different characters do not wait for each other).
+    The kept structure holds copies of its arrays, so equal geometry is found by comparing with them (a memory
+    compare, faster than hashing the bytes, and exact); changed geometry (another pose, another character)
+    builds anew and replaces it (:data:`_VISIBILITY_KEPT`). A build runs outside the lock (two threads' builds
+    of different characters do not wait for each other).
 
     Args:
         vertices: shape (V, 3), float32, head-relative; faces: shape (F, 3), int32, C-contiguous (the structure
             keeps copies of its own: a scene that shares it cannot change its triangles under another).
     """
-    import hashlib
+    def same(kept) -> bool:
+        return (kept.name == backend and np.array_equal(kept._vertices, vertices)
+                and np.array_equal(kept._faces, faces))
 
-    digest = hashlib.blake2b(vertices, digest_size=16)
-    digest.update(faces)
-    key = (backend, vertices.shape, faces.shape, digest.digest())
     with _VISIBILITY_LOCK:
-        found = _VISIBILITY.get(key)
+        found = next((kept for kept in _VISIBILITY if same(kept)), None)
     if found is None:
         built = (EmbreeVisibility if backend == "embree" else RasterVisibility)(vertices, faces)
         with _VISIBILITY_LOCK:
-            found = _VISIBILITY.setdefault(key, built)  # another thread's build of the same triangles wins
-            while len(_VISIBILITY) > _VISIBILITY_KEPT:
-                del _VISIBILITY[next(iter(_VISIBILITY))]  # oldest first
+            found = next((kept for kept in _VISIBILITY if same(kept)), None)  # another thread's build wins
+            if found is None:
+                found = built
+                _VISIBILITY.append(built)
+                del _VISIBILITY[:-_VISIBILITY_KEPT]  # oldest first
     return found
 
 

@@ -1062,6 +1062,9 @@ class _Escaping:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .limits import keep_freed_memory
+
+    keep_freed_memory()
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(only=argv[0] if argv and not argv[0].startswith("-") else None)
     if argv and argv[0] in parser.command_parsers:

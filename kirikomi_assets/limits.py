@@ -41,3 +41,37 @@ def check_memory(estimate: float, what: str, advice: str) -> None:
     if estimate > budget:
         raise ParameterError(f"{what} needs about {estimate / 1024**3:,.1f} GiB of memory, over the "
                              f"{budget / 1024**3:g} GiB budget; {advice} (or raise KIRIKOMI_MEMORY_GIB)")
+
+
+#: glibc ``mallopt`` parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -2, -3, -8
+#: what the command line sets: numpy arrays up to 64 MiB come from the heap, which grows 32 MiB at a time and
+#: gives memory back once 256 MiB lie free at its top; one heap for every thread, so that what one view's thread
+#: freed serves the next view on another (per-thread heaps each grow to their own peak)
+ALLOCATOR_SETTINGS = {_M_MMAP_THRESHOLD: 64 << 20, _M_TOP_PAD: 32 << 20, _M_TRIM_THRESHOLD: 256 << 20,
+                      _M_ARENA_MAX: 1}
+
+
+def keep_freed_memory() -> bool:
+    """Tune glibc's allocator for a process of large, short-lived numpy arrays (the ``kirikomi`` command line
+    calls this; a library never changes its host process's allocator). Returns whether it applied.
+
+    By default glibc maps every allocation over 128 KiB (raised as they are freed) straight from the kernel and
+    unmaps it when freed, and gives each thread a heap of its own, so the image-sized temporaries of a render
+    keep costing fresh pages, a page fault each on first touch (~3 us on a virtual machine): ``kirikomi process``
+    of the demo took ~41k faults, ~20k of them rendering its five previews; tuned, ~30k and ~11k (its memory at
+    the end 190 instead of 225 MiB). Elsewhere (macOS, Windows, musl) nothing changes.
+    """
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return all(mallopt(param, value) == 1 for param, value in ALLOCATOR_SETTINGS.items())

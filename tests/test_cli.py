@@ -320,3 +320,41 @@ def test_bad_view_options_are_refused_by_name_before_the_asset_is_read(tmp_path,
     err = capsys.readouterr().err
     assert message in err and "not_there" not in err, err
     assert not (tmp_path / "out").exists()
+
+
+_WHERE_A_LARGE_ARRAY_LIVES = """
+import ctypes, sys
+import numpy as np
+from kirikomi_assets.limits import keep_freed_memory
+tuned = sys.argv[1] == "tuned" and keep_freed_memory()
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                     "fsmblks", "uordblks", "fordblks", "keepcost")]
+info = ctypes.CDLL(None).mallinfo2
+info.restype = MallInfo2
+before = info().hblkhd
+image = np.ones(4 << 20)  # 32 MiB: a 1024^2 float32 RGBA image and some
+print(int(tuned), info().hblkhd - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator is tuned on Linux only")
+def test_the_command_line_keeps_image_sized_arrays_on_the_reused_heap(monkeypatch):
+    """Tuned, an image-sized array comes from the heap, whose freed memory serves the next one (glibc's default
+    maps it from the kernel afresh and unmaps it when freed); the command line tunes its own process."""
+    def run_probe(mode):
+        result = subprocess.run([sys.executable, "-c", _WHERE_A_LARGE_ARRAY_LIVES, mode], capture_output=True,
+                                text=True)
+        if result.returncode:
+            pytest.skip(f"no glibc mallinfo2 here: {result.stderr.strip().splitlines()[-1]}")
+        return [int(v) for v in result.stdout.split()]
+
+    tuned, mapped = run_probe("tuned")
+    assert tuned == 1 and mapped < 1 << 20
+    _, mapped = run_probe("plain")
+    assert mapped >= 32 << 20, "glibc's default maps it apart"
+    calls = []
+    monkeypatch.setattr("kirikomi_assets.limits.keep_freed_memory", lambda: calls.append(1) or True)
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert calls == [1]

@@ -71,12 +71,88 @@ def unregister(kind: str, name: str) -> None:
     load.cache_clear()
 
 
+class InstalledEntryPoint:
+    """One ``name = module:attribute`` line of an installed package's ``entry_points.txt``."""
+
+    def __init__(self, name: str, value: str):
+        self.name, self.value = name, value
+
+    def load(self) -> Any:
+        from importlib import import_module
+
+        module, _, attributes = self.value.partition("[")[0].strip().partition(":")
+        obj = import_module(module.strip())
+        for attribute in filter(None, attributes.strip().split(".")):
+            obj = getattr(obj, attribute)
+        return obj
+
+
+def _normalized(distribution: str) -> str:
+    import re
+
+    return re.sub(r"[-_.]+", "_", distribution).lower()
+
+
+def installed_entry_points(group: str) -> list[InstalledEntryPoint] | None:
+    """The entry points of ``group`` that the packages installed on ``sys.path`` declare, read from their
+    ``*.dist-info`` and ``*.egg-info`` folders as ``importlib.metadata`` finds them (the first folder of a
+    distribution on ``sys.path`` wins), or None where a ``sys.path`` entry is not a folder (a zip: then only
+    ``importlib.metadata`` reads them). ``importlib.metadata`` itself costs ~25 ms to import (its email and
+    zip support) on every command that lists plugins; this reads a few small files, once per process."""
+    groups = _installed_groups()
+    return None if groups is None else groups.get(group, [])
+
+
+@cache
+def _installed_groups() -> dict[str, list[InstalledEntryPoint]] | None:
+    import os
+    import sys
+
+    groups: dict[str, list[InstalledEntryPoint]] = {}
+    seen: set[str] = set()
+    for entry in sys.path:
+        folder = entry or "."
+        if os.path.isfile(folder):
+            return None
+        try:
+            names = sorted(os.listdir(folder))
+        except OSError:  # a missing or unreadable folder holds no distribution
+            continue
+        for name in names:
+            stem, dot, suffix = name.rpartition(".")
+            if suffix not in ("dist-info", "egg-info") or not dot:
+                continue
+            distribution = _normalized(stem.split("-")[0])
+            if distribution in seen:
+                continue
+            seen.add(distribution)
+            try:
+                with open(os.path.join(folder, name, "entry_points.txt"), encoding="utf-8") as file:
+                    text = file.read()
+            except (OSError, UnicodeDecodeError):  # no entry points (or an egg-info file): nothing declared
+                continue
+            section = None
+            for line in text.splitlines():
+                line = line.strip()
+                if not line or line[0] in "#;":
+                    continue
+                if line.startswith("[") and line.endswith("]"):
+                    section = groups.setdefault(line[1:-1].strip(), [])
+                elif section is not None and "=" in line:
+                    key, value = line.split("=", 1)
+                    section.append(InstalledEntryPoint(key.strip(), value.strip()))
+    return groups
+
+
 @cache
 def _entry_points(kind: str) -> dict[str, Any]:
     """Other packages' entry points of one kind (the scan of installed metadata, once per process)."""
-    from importlib.metadata import entry_points
+    points = installed_entry_points(GROUPS[kind])
+    if points is None:
+        from importlib.metadata import entry_points
 
-    return {ep.name: ep for ep in entry_points(group=GROUPS[kind]) if ep.name not in BUILTIN[kind]}
+        points = list(entry_points(group=GROUPS[kind]))
+    return {ep.name: ep for ep in points if ep.name not in BUILTIN[kind]}
 
 
 def names(kind: str) -> list[str]:

@@ -130,6 +130,49 @@ def test_loading_builtins_by_name_scans_no_package_metadata():
     assert out.strip() == "0"  # no group of installed packages' entry points was read
 
 
+def test_installed_entry_points_are_the_ones_importlib_metadata_finds():
+    """The scan of dist-info folders (no importlib.metadata import on a short command) finds what it finds."""
+    from importlib.metadata import entry_points
+
+    everything = entry_points()
+    assert everything.groups, "the test environment has installed entry points"
+    for group in everything.groups:
+        mine = sorted((e.name, e.value) for e in plugins.installed_entry_points(group))
+        assert mine == sorted((e.name, e.value) for e in everything.select(group=group)), group
+
+
+def test_a_package_s_entry_point_rule_is_found_and_loaded(tmp_path, monkeypatch):
+    """A studio package on sys.path declaring a rule: listed, loaded, and its first copy on sys.path wins;
+    a zip on sys.path hands the scan to importlib.metadata."""
+    for folder, description in (("first", "the first copy"), ("second", "a later copy")):
+        site = tmp_path / folder
+        (site / "Studio_Rules-1.2.dist-info").mkdir(parents=True)
+        (site / "Studio_Rules-1.2.dist-info" / "entry_points.txt").write_text(
+            "# a comment\n[console_scripts]\nstudio = studio_rules:main\n\n"
+            f"[kirikomi_assets.rules]\nstudio-{folder} = studio_rules_{folder}:Checks.Named\n")
+        (site / f"studio_rules_{folder}.py").write_text(
+            "from kirikomi_assets.validation_api import Rule\n"
+            f"class Checks:\n    class Named(Rule):\n        description = {description!r}\n")
+        monkeypatch.syspath_prepend(str(site))
+    monkeypatch.syspath_prepend(str(tmp_path / "missing"))  # a sys.path folder that does not exist is skipped
+    for cached in (plugins._installed_groups, plugins._entry_points, plugins.load):
+        cached.cache_clear()
+    try:
+        # syspath_prepend put "second" before "first": its copy wins, the other is the same distribution
+        assert "studio-second" in plugins.names("rules") and "studio-first" not in plugins.names("rules")
+        assert plugins.load("rules", "studio-second").description == "a later copy"
+        assert [e.value for e in plugins.installed_entry_points("console_scripts") if e.name == "studio"] == [
+            "studio_rules:main"]
+        zipped = tmp_path / "plugins.zip"
+        zipped.write_bytes(b"PK\x05\x06" + bytes(18))  # an empty zip archive
+        monkeypatch.syspath_prepend(str(zipped))
+        plugins._installed_groups.cache_clear()
+        assert plugins.installed_entry_points("kirikomi_assets.rules") is None
+    finally:
+        for cached in (plugins._installed_groups, plugins._entry_points, plugins.load):
+            cached.cache_clear()
+
+
 class AlwaysNotes(Rule):
     """A studio's rule registered in-process (no entry point): one info finding per asset."""
 

@@ -455,17 +455,13 @@ def _write_baked_files(out_dir, rel: str, exr_rel: str | None, rgba: np.ndarray)
 
 def write_rgba_png(path, rgba: np.ndarray):
     """(H, W, 4) linear RGB + straight alpha -> 8-bit PNG with sRGB RGB and linear alpha."""
-    from PIL import Image
-
-    from .files import atomic_path
-    from .render.images import to_rgb8
+    from .render.images import to_rgb8, write_pixels_png
 
     data = np.empty(rgba.shape[:2] + (4,), dtype=np.uint8)
     data[..., :3] = to_rgb8(np.moveaxis(rgba[..., :3], -1, 0).astype(np.float32))
     data[..., 3] = np.round(np.clip(rgba[..., 3], 0, 1) * 255)
-    with atomic_path(path) as tmp:
-        # zlib level 1: a bake is mostly flat colour and empty texels, within a few % of level 6's size
-        Image.fromarray(data, mode="RGBA").save(tmp, format="PNG", compress_level=1)
+    # zlib level 1: a bake is mostly flat colour and empty texels, within a few % of level 6's size
+    write_pixels_png(path, data, marked=False)
     return path
 
 

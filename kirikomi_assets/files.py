@@ -204,14 +204,20 @@ def _glb_mark(f) -> bool:
     return length <= _MARK_READ_LIMIT and _json_mark(f.read(length))
 
 
-def png_mark():
-    """The ``Software`` text for every PNG kirikomi writes (Pillow's ``pnginfo=``): kirikomi's mark."""
-    from PIL.PngImagePlugin import PngInfo
-
+def png_text() -> dict[str, str]:
+    """The ``Software`` text of every PNG kirikomi writes (a ``tEXt`` chunk): kirikomi's mark."""
     from . import __version__
 
+    return {"Software": f"{WRITTEN_BY} {__version__}"}
+
+
+def png_mark():
+    """:func:`png_text` as Pillow's ``pnginfo=``, for a PNG Pillow writes (an optimised texture)."""
+    from PIL.PngImagePlugin import PngInfo
+
     info = PngInfo()
-    info.add_text("Software", f"{WRITTEN_BY} {__version__}")
+    for key, value in png_text().items():
+        info.add_text(key, value)
     return info
 
 

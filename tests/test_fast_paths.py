@@ -322,3 +322,33 @@ def test_scenes_of_the_same_triangles_share_one_bvh(demo_setup):
         RenderScene(character, dataclasses.replace(setup, sphere=dataclasses.replace(
             setup.sphere, center=setup.sphere.center + 0.02 * (k + 1))))
     assert RenderScene(character, setup).visibility is not first.visibility
+
+
+@settings(max_examples=40, deadline=None)
+@given(height=st.integers(1, 40), width=st.integers(1, 40), channels=st.sampled_from([0, 3, 4]),
+       seed=st.integers(0, 2**32 - 1), flat=st.booleans())
+def test_png_encoder_s_pixels_are_what_pillow_reads(height, width, channels, seed, flat):
+    """encode_png (the Up filter over zlib) round-trips every 8-bit grey, RGB and RGBA image through Pillow."""
+    import io
+
+    from kirikomi_assets.render.images import encode_png
+
+    rng = np.random.default_rng(seed)
+    shape = (height, width) + ((channels,) if channels else ())
+    pixels = np.full(shape, 200, np.uint8) if flat else rng.integers(0, 256, shape, dtype=np.uint8)
+    with Image.open(io.BytesIO(encode_png(pixels, {"Software": "kirikomi_assets test"}))) as img:
+        assert img.mode == {0: "L", 3: "RGB", 4: "RGBA"}[channels]
+        assert np.array_equal(np.asarray(img), pixels)
+        assert img.text == {"Software": "kirikomi_assets test"}
+
+
+def test_written_previews_carry_kirikomi_s_mark_and_refuse_other_shapes(tmp_path):
+    from kirikomi_assets.files import written_by_kirikomi
+    from kirikomi_assets.render.images import encode_png, write_png
+
+    path = write_png(tmp_path / "grey.png", np.linspace(0, 1, 64, dtype=np.float32).reshape(8, 8))
+    assert written_by_kirikomi(path)
+    with Image.open(path) as img:
+        assert img.mode == "L" and np.asarray(img)[7, 7] == 255
+    with pytest.raises(ValueError, match="shape"):
+        encode_png(np.zeros((4, 4, 2), np.uint8))

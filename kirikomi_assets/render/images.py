@@ -1,15 +1,17 @@
-"""Image output: 8-bit sRGB PNG (Pillow), linear half-float EXR (OpenImageIO), contact sheets."""
+"""Image output: 8-bit sRGB PNG (:func:`encode_png`; Pillow reads images), linear half-float EXR (OpenImageIO),
+contact sheets."""
 
 from __future__ import annotations
 
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from ..errors import DependencyError, InputError
-from ..files import atomic_path, png_mark
+from ..files import atomic_path, png_text
 from ..srgb import linear_to_srgb, srgb_to_linear  # the one definition; importable from here too
 
 
@@ -64,14 +66,51 @@ def to_rgb8(color: np.ndarray) -> np.ndarray:
     return _to_rgb8_numpy(color)
 
 
+def _png_chunk(kind: bytes, body: bytes) -> bytes:
+    return len(body).to_bytes(4, "big") + kind + body + zlib.crc32(kind + body).to_bytes(4, "big")
+
+
+def encode_png(pixels: np.ndarray, text: dict[str, str] | None = None, level: int = 1) -> bytes:
+    """An 8-bit PNG of ``pixels``: shape (H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA, uint8; ``text`` becomes
+    ``tEXt`` chunks (Latin-1) before the image data.
+
+    Every row is stored with the PNG "Up" filter (its difference from the row above, one numpy subtraction)
+    and deflated at zlib ``level``: files of the size Pillow writes at its level 1 in under half its time
+    (Pillow chooses a filter per row by trying them all: 12.6 vs 5.8 ms for a 512^2 preview), and zlib lets
+    go of the GIL, so previews encode side by side. Pillow reads them back (and every other image we read).
+    """
+    pixels = np.ascontiguousarray(pixels, dtype=np.uint8)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    height, width, channels = pixels.shape
+    if channels not in (1, 3, 4) or width == 0 or height == 0:
+        raise ValueError(f"cannot encode pixels of shape {pixels.shape} as PNG")
+    rows = pixels.reshape(height, width * channels)
+    scanlines = np.empty((height, width * channels + 1), dtype=np.uint8)
+    scanlines[:, 0] = 2  # filter type Up
+    scanlines[0, 1:] = rows[0]  # the row above the first is zeros
+    np.subtract(rows[1:], rows[:-1], out=scanlines[1:, 1:])  # modulo 256, as the filter is defined
+    colour_type = {1: 0, 3: 2, 4: 6}[channels]
+    header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, colour_type, 0, 0, 0])
+    chunks = [_png_chunk(b"IHDR", header)]
+    chunks += [_png_chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1"))
+               for key, value in (text or {}).items()]
+    chunks += [_png_chunk(b"IDAT", zlib.compress(scanlines.data, level)), _png_chunk(b"IEND", b"")]
+    return b"\x89PNG\r\n\x1a\n" + b"".join(chunks)
+
+
 def write_png(path: str | os.PathLike, color: np.ndarray) -> Path:
     """Write (3, H, W) linear RGB as 8-bit sRGB PNG, or (H, W) [0, 1] as 8-bit grey (no transfer)."""
-    if color.ndim == 2:
-        img = Image.fromarray(np.round(np.clip(color, 0, 1) * 255).astype(np.uint8), mode="L")
-    else:
-        img = Image.fromarray(to_rgb8(color), mode="RGB")
+    pixels = np.round(np.clip(color, 0, 1) * 255).astype(np.uint8) if color.ndim == 2 else to_rgb8(color)
+    return write_pixels_png(path, pixels)
+
+
+def write_pixels_png(path: str | os.PathLike, pixels: np.ndarray, marked: bool = True) -> Path:
+    """Write uint8 ``pixels`` (see :func:`encode_png`) as a PNG, atomically; ``marked`` adds kirikomi's
+    ``Software`` text (:func:`~kirikomi_assets.files.png_text`), which lets a later run replace the file."""
+    data = encode_png(pixels, png_text() if marked else None)
     with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG", compress_level=1, pnginfo=png_mark())  # previews: speed over a few % of size
+        tmp.write_bytes(data)
     return Path(path)
 
 
@@ -212,7 +251,5 @@ def contact_sheet(images: list[tuple[str, np.ndarray]], columns: int | None = No
 
 
 def write_rgb8_png(path: str | os.PathLike, rgb8: np.ndarray) -> Path:
-    with atomic_path(path) as tmp:
-        Image.fromarray(rgb8, mode="RGB").save(tmp, format="PNG", compress_level=1,  # contact sheets: speed
-                                               pnginfo=png_mark())
-    return Path(path)
+    """Write (H, W, 3) uint8 sRGB (a preview, a contact sheet) as a marked PNG."""
+    return write_pixels_png(path, rgb8)

@@ -806,9 +806,11 @@ def find_headwear(character: Character, parts: list[MeshPart], hair_parts: list[
             continue
         points, weight = _samples(part)
         # headwear sits on the head: what lies below the hair's centre (a backpack, raised arms behind long
-        # hair) does not count as lying over the hair even where the segment crosses hanging strands
-        crosses = segments_cross(points, np.broadcast_to(centre, points.shape), hair_tri) & (
-            (points - centre) @ frame.up > 0)
+        # hair) does not count as lying over the hair even where the segment crosses hanging strands (and
+        # its segments are not traced: a body's samples mostly lie there)
+        crosses = (points - centre) @ frame.up > 0
+        crosses[crosses] = segments_cross(points[crosses], np.broadcast_to(centre, (int(crosses.sum()), 3)),
+                                          hair_tri)
         covers = float(weight[crosses].sum() / max(weight.sum(), 1e-300))
         rel = part.used_vertices - centre
         rise = (float((rel @ frame.up).max()) - hair_top) / half

@@ -466,6 +466,26 @@ def test_decompression_bomb_texture_is_not_decoded(tmp_path, size):
     refused(code, err, "bomb.png", "pixels")
 
 
+@pytest.mark.parametrize("junk", [b"", b"\x00\x00\x00\x0dIHDR", b"\xff" * 40], ids=["signature-only", "cut-header",
+                                                                                       "junk"])
+def test_a_broken_png_is_refused_by_name_and_a_png_reads_without_other_format_plugins(tmp_path, junk):
+    """PNGs open through Pillow's PNG plugin alone (no BMP/GIF/JPEG/PPM import on a short command); a file
+    with PNG's signature and broken bytes after it is still a clear refusal, or a skipped texture."""
+    broken = tmp_path / "asset" / "broken.png"
+    path = _textured_gltf(broken.parent, "broken.png")
+    broken.write_bytes(b"\x89PNG\r\n\x1a\n" + junk)
+    code, _, err = cli("inspect", path, "--json", timeout=30)
+    assert code == 0, err
+    code, _, err = cli("process", DEMO, "-o", tmp_path / "o", "--mask", broken, *SMALL)
+    refused(code, err, "broken.png", "image")
+    good = tmp_path / "good.png"
+    good.write_bytes(png_bytes(3, 2))
+    probe = ("import sys; from kirikomi_assets.render.images import read_image; "
+             f"print(read_image({str(good)!r}).shape, 'PIL.JpegImagePlugin' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["(2,", "3,", "3)", "False"]
+
+
 # ---------------------------------------------------------------------------------------------------
 # Security: what a name may make kirikomi write
 # ---------------------------------------------------------------------------------------------------

@@ -204,15 +204,35 @@ def read_head(path: str | os.PathLike, count: int, where: str | None = None) -> 
 MAX_IMAGE_PIXELS = 8192 * 8192
 
 
-def image_problem(raw: bytes) -> str:
-    """Why the encoded image ``raw`` must not be decoded (its header declares too many pixels: a
-    decompression bomb), or "" when it may be (undecodable bytes are the decoder's to report)."""
+def open_image(raw: bytes):
+    """Pillow's lazily decoded image of the encoded bytes ``raw`` (a context manager), as ``Image.open`` gives it.
+
+    A PNG (most masks and textures, and everything kirikomi writes) is opened by Pillow's PNG plugin itself:
+    ``Image.open`` first imports five format plugins (~13 ms of a short command). Its refusals are the same
+    ``UnidentifiedImageError`` (an ``OSError``); the pixel limit is :func:`image_problem`'s.
+    """
     import io
+    import struct
 
     from PIL import Image
 
+    if raw[:8] != b"\x89PNG\r\n\x1a\n":
+        return Image.open(io.BytesIO(raw))
+    from PIL import PngImagePlugin
+
     try:
-        with Image.open(io.BytesIO(raw)) as img:
+        return PngImagePlugin.PngImageFile(io.BytesIO(raw))
+    except (SyntaxError, IndexError, TypeError, struct.error) as exc:  # what Image.open takes for "not this format"
+        raise Image.UnidentifiedImageError(f"cannot identify image file: {exc}") from exc
+
+
+def image_problem(raw: bytes) -> str:
+    """Why the encoded image ``raw`` must not be decoded (its header declares too many pixels: a
+    decompression bomb), or "" when it may be (undecodable bytes are the decoder's to report)."""
+    from PIL import Image
+
+    try:
+        with open_image(raw) as img:
             w, h = img.size
     except Image.DecompressionBombError as exc:
         return f"declares more pixels than kirikomi decodes ({exc})"

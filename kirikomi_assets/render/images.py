@@ -148,9 +148,7 @@ def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
     :func:`~kirikomi_assets.io.usd.checked_asset_file` returns for a mask of a packaged layer): it is read from
     the package through USD's resolver (:func:`~kirikomi_assets.io.usd.read_asset_bytes`).
     """
-    import io
-
-    from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, is_package_relative, read_regular_file
+    from ..io.resources import MAX_IMAGE_FILE_BYTES, image_problem, is_package_relative, open_image, read_regular_file
 
     text = os.fspath(path)
     if is_package_relative(text):
@@ -165,7 +163,7 @@ def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
     if problem:
         raise InputError(f"{path}: {problem}")
     try:
-        with Image.open(io.BytesIO(data)) as img:
+        with open_image(data) as img:
             img.load()
             mode = img.mode
             if mode in ("I;16", "I;16B", "I"):
@@ -187,10 +185,10 @@ def decode_texture(data: bytes, max_size: int = 1024, srgb: bool = True) -> np.n
 
     ``srgb`` says the file holds sRGB colours (base colour textures do); otherwise values are taken as they are.
     """
-    import io
+    from ..io.resources import open_image
 
     try:
-        with Image.open(io.BytesIO(data)) as img:
+        with open_image(data) as img:
             img = img.convert("RGBA").convert("RGB") if img.mode == "P" else img.convert("RGB")
             if max(img.size) > max_size:
                 img.thumbnail((max_size, max_size))

@@ -352,3 +352,21 @@ def test_written_previews_carry_kirikomi_s_mark_and_refuse_other_shapes(tmp_path
         assert img.mode == "L" and np.asarray(img)[7, 7] == 255
     with pytest.raises(ValueError, match="shape"):
         encode_png(np.zeros((4, 4, 2), np.uint8))
+
+
+@settings(max_examples=30, deadline=None)
+@given(rows=st.integers(1, 4), count=st.integers(0, 60), picks=st.integers(0, 80), seed=st.integers(0, 2**32 - 1))
+def test_row_by_row_gathers_and_scatters_are_numpy_s_2d_fancy_index(rows, count, picks, seed):
+    from kirikomi_assets.render.buffers import columns_at, set_columns_at
+
+    rng = np.random.default_rng(seed)
+    a = rng.random((rows, count), dtype=np.float32)
+    index = rng.integers(0, count, picks if count else 0).astype(np.int16)
+    assert np.array_equal(columns_at(a, index), a[:, index])
+    assert np.array_equal(columns_at(a.T.copy().T, index), a[:, index])  # strided rows
+    unique = np.unique(index)
+    values = rng.random((rows, len(unique)), dtype=np.float32)
+    mine, theirs = a.copy(), a.copy()
+    set_columns_at(mine, unique, values)
+    theirs[:, unique] = values
+    assert np.array_equal(mine, theirs)

@@ -54,6 +54,28 @@ class FrameBuffers:
         return value
 
 
+def columns_at(a: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``a[:, index]`` of a (C, N) array, gathered row by row (numpy's 2-D fancy index is ~4x slower).
+
+    Args:
+        a: shape (C, N), any dtype (rows may be strided views: ``part_color.T``); index: shape (n,), int.
+    Returns:
+        shape (C, n), ``a``'s dtype, a new array.
+    """
+    index = index.astype(np.intp, copy=False)
+    out = np.empty((a.shape[0], len(index)), dtype=a.dtype)
+    for row, o in zip(a, out, strict=True):
+        np.take(row, index, out=o)
+    return out
+
+
+def set_columns_at(a: np.ndarray, index: np.ndarray, values: np.ndarray) -> None:
+    """``a[:, index] = values`` for a (C, N) array, row by row (~4x faster than numpy's 2-D fancy index);
+    ``values`` shape (C, n) or (C, 1)."""
+    for row, value in zip(a, np.broadcast_to(values, (a.shape[0], len(index))), strict=True):
+        row[index] = value
+
+
 def _rays(fb: FrameBuffers) -> np.ndarray:
     """Unit ray directions, shape (N, 3), float32, world orientation (pixel centres, row 0 at the top);
     the same float32 arithmetic as the kernels' rays (see :class:`.scene.PixelGrid`)."""

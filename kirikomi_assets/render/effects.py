@@ -16,7 +16,7 @@ import numpy as np
 
 from ..geometry import sample_nearest
 from ..highlight import band_inside, band_offsets, view_terms_for
-from .buffers import FrameBuffers
+from .buffers import FrameBuffers, columns_at, set_columns_at
 
 
 @dataclass
@@ -98,14 +98,14 @@ class BaseShading(Effect):
         tone = np.where(ndl > 0.1, np.float32(1.0), np.float32(0.62))
         # a thin soft rim keeps silhouettes readable against the background
         rim = np.clip(1.0 + (forward[0] * n[0] + forward[1] * n[1] + forward[2] * n[2]), 0, 1) ** 4 * np.float32(0.12)
-        base = fb.scene.part_color[px["part"]].T.copy()
+        base = columns_at(fb.scene.part_color.T, px["part"])
         if fb.scene.textures:
             tex = fb.get("texture_uvs")
             which = fb.scene.part_texture[px["part"][tex["sel"]]]
             for k, image in enumerate(fb.scene.textures):
                 sub = np.flatnonzero(which == k)
                 base[:, tex["sel"][sub]] *= sample_nearest(image, tex["uv"][:, sub]).T
-        state.color[:, px["index"]] = base * tone + rim
+        set_columns_at(state.color, px["index"], base * tone + rim)
 
 
 class KirikomiHighlight(Effect):

@@ -16,7 +16,7 @@ from .. import plugins
 from ..errors import ParameterError
 from ..highlight import view_terms_for
 from ..setup import HighlightSetup
-from .buffers import FrameBuffers, closure
+from .buffers import FrameBuffers, closure, columns_at, set_columns_at
 from .camera import Camera
 from .effects import BakedBand, BaseShading, FrameState, HairMask, KirikomiHighlight
 from .scene import RenderScene
@@ -305,7 +305,7 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     state = FrameState(color=np.empty((3, w * h), dtype=np.float32))
     state.color[:] = np.asarray(options.background, dtype=np.float32)[:, None]
     if "surface" not in provided:
-        state.color[:, px["index"]] = scene.part_color[px["part"]].T  # flat material colours
+        set_columns_at(state.color, px["index"], columns_at(scene.part_color.T, px["part"]))  # flat material colours
     for effect in effects:
         effect.apply(fb, state)
     timings["effects"] = time.perf_counter() - t0
@@ -317,7 +317,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
         band = np.asarray(setup.params.color, dtype=np.float32)[:, None]
         # only the band's pixels change (elsewhere the lerp adds exactly 0): a few per cent of the frame
         on = np.flatnonzero(alpha)
-        state.color[:, on] += (band - state.color[:, on]) * alpha[on][None, :]
+        under = columns_at(state.color, on)
+        set_columns_at(state.color, on, under + (band - under) * alpha[on][None, :])
     hair = np.zeros(w * h, dtype=np.float32)
     hair[px["index"][px["hair"]]] = 1.0
     color = _downsample(state.color.reshape(3, h, w), s)

@@ -62,6 +62,8 @@ def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
 #: the band hardly shows and the pipeline says so: near-white and very light hair, where v' = v + LIGHTEN (1 - v)
 #: has nowhere to go
 MIN_AUTO_CONTRAST = 24 / 255
+#: the most triangles of one hair part the colour is sampled on (evenly spread over the rest beyond this)
+COLOR_FACES = 1 << 16
 
 
 def contrast_problem(hair_linear, band_linear) -> str:
@@ -103,15 +105,21 @@ def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:
             continue
         material = character.materials[part.material] if 0 <= part.material < len(character.materials) else None
         base = np.asarray(material.base_color if material else (0.8, 0.8, 0.8), dtype=np.float64)
-        tri = part.rest[part.faces]
-        area = triangle_areas(tri)
+        faces = part.faces
+        area = triangle_areas(part.rest[faces])
+        if len(faces) > COLOR_FACES:
+            # a dense hair (600k triangles: ~0.9 s) is sampled on evenly spread triangles, which keep its area
+            pick = np.linspace(0, len(faces) - 1, COLOR_FACES).astype(np.int64)
+            whole_area = area.sum()
+            faces, area = faces[pick], area[pick]
+            area = area * (whole_area / max(area.sum(), 1e-300))
         textured = material is not None and material.texture is not None and part.uvs is not None
         if textured:
-            uv = np.einsum("sk,fkc->fsc", _SAMPLES, part.uvs[part.faces]).reshape(-1, 2)  # (F*7, 2) image UV
+            uv = np.einsum("sk,fkc->fsc", _SAMPLES, part.uvs[faces]).reshape(-1, 2)  # (F*7, 2) image UV
             colour = sample_nearest(material.texture, uv.T).astype(np.float64) * base
         else:
-            colour = np.broadcast_to(base, (len(part.faces) * len(_SAMPLES), 3))
-        mask_uv = np.einsum("sk,fkc->fsc", _SAMPLES, target.uvs[part.faces]).reshape(-1, 2)
+            colour = np.broadcast_to(base, (len(faces) * len(_SAMPLES), 3))
+        mask_uv = np.einsum("sk,fkc->fsc", _SAMPLES, target.uvs[faces]).reshape(-1, 2)
         allowed = np.clip(sample_nearest(target.mask, mask_uv.T).astype(np.float64), 0.0, 1.0)
         w = np.repeat(area / len(_SAMPLES), len(_SAMPLES))
         total += (colour * (w * allowed)[:, None]).sum(axis=0)

@@ -132,3 +132,33 @@ def test_hair_too_light_for_its_automatic_band_is_warned_about(demo_character):
     with warnings.catch_warnings():  # an explicit colour on the same hair: nothing to say
         warnings.simplefilter("error", KirikomiWarning)
         build_setup(character, HighlightParams(color=(1.0, 0.9, 0.5)), mask_options=MaskOptions(size=128))
+
+
+def test_a_dense_hair_s_colour_from_spread_triangles_is_its_whole_colour(monkeypatch):
+    """Beyond COLOR_FACES triangles a hair part's colour is sampled on evenly spread ones that keep its area: the
+    textured fixture's colour within 1/255, and two parts of one hair keep their weights by area."""
+    from kirikomi_assets import band_color
+    from kirikomi_assets.io import load
+
+    from .conftest import FIXTURES
+
+    character = load(FIXTURES / "variants" / "textured_hair.glb")
+    fit, setup = build_setup(character, HighlightParams(), mask_options=MaskOptions(size=128))
+    whole = band_color.hair_color(character, setup.hair)[0]
+    faces = len(character.part(setup.hair[0].part).faces)
+    monkeypatch.setattr(band_color, "COLOR_FACES", faces // 9)
+    spread = band_color.hair_color(character, setup.hair)[0]
+    assert np.abs(linear_to_srgb(spread) - linear_to_srgb(whole)).max() < 1 / 255
+    # the same hair as two targets, one of them sampled sparsely: the mix stays the whole hair's
+    target = setup.hair[0]
+    part = character.part(target.part)
+    half = len(part.faces) // 3
+    index = np.arange(len(part.faces))
+    first, second = part.subset(index < half, "HairA", "/HairA"), part.subset(index >= half, "HairB", "/HairB")
+    character.parts += [first, second]
+    targets = [copy.copy(target) for _ in range(2)]
+    for t, p in zip(targets, (first, second), strict=True):
+        t.part, t.uvs = p.name, p.uvs
+    monkeypatch.setattr(band_color, "COLOR_FACES", half // 5)
+    mixed = band_color.hair_color(character, targets)[0]
+    assert np.abs(linear_to_srgb(mixed) - linear_to_srgb(whole)).max() < 1 / 255

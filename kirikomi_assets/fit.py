@@ -30,7 +30,7 @@ import numpy as np
 
 from . import plugins
 from .character import Character, MeshPart
-from .errors import DetectionError
+from .errors import DetectionError, ParameterError
 from .geometry import distinct_indices, median, sample_nearest, triangle_areas
 from .naming import (
     FACE_WORDS,
@@ -358,6 +358,25 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     center = centre + local @ basis
     center[np.abs(center) < 1e-12 * radius] = 0.0  # symmetric heads: print 0, not -4e-34
     return Sphere(center=center, radius=float(radius)), int((~keep).sum())
+
+
+#: head geometry at most this deep (front to back, along B) for its width is a shell open at the back: a face
+#: modelled without the back of the skull, which the hair covers (whole heads measured 0.84-1.1 deep for their
+#: width, ears left out; face shells 0.45-0.6)
+SHELL_DEPTH = 0.7
+#: ... whose skull the hair's sphere stands for when its radius is within these multiples of the shell's half-width
+#: (the trial's face shells: 1.15-1.3; twin tails beside the hair make it 2-3)
+SHELL_WIDTH = (0.8, 1.6)
+
+
+def shell_depth(points: np.ndarray, frame: HeadFrame) -> float | None:
+    """How deep head ``points`` (N, 3) world space are for their width (along B over along G), when that makes
+    them a shell open at the back (:data:`SHELL_DEPTH`); None for a whole head (or too few points to say)."""
+    if len(points) < 4:
+        return None
+    q = np.asarray(points, dtype=np.float64) @ np.stack([frame.side, frame.forward]).T
+    width, depth = float(np.ptp(q[:, 0])), float(np.ptp(q[:, 1]))
+    return depth / width if width > 0 and depth < SHELL_DEPTH * width else None
 
 
 def without_protrusions(points: np.ndarray, frame: HeadFrame) -> np.ndarray:
@@ -1042,8 +1061,23 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
             if neck is not None and ((points - neck) @ frame.up >= 0).sum() >= 4:
                 points = points[(points - neck) @ frame.up >= 0]
                 how += " above its neck (it holds shoulders too)"
+        skull_points = without_protrusions(points, frame)
+        depth = shell_depth(skull_points, frame) if hair_parts else None
+        if depth is not None:  # a face without the back of its skull: the hair that covers the skull outlines it
+            try:
+                hair_sphere, dropped, hair_how = _fit_to_hair(character, hair_parts, frame)
+            except (DetectionError, ParameterError):  # hair with no extent to fit (a mesh asked for as hair)
+                hair_sphere = None
+            half_width = 0.5 * float(np.ptp(skull_points @ frame.side))
+            # ... where the hair's sphere is the face's size (tails or a bun beside it make the hair's larger, eyes
+            # and a mouth called the face are far smaller): then it is the skull's; else the face's bounds are kept
+            low, high = SHELL_WIDTH[0] * half_width, SHELL_WIDTH[1] * half_width
+            if hair_sphere is not None and low <= hair_sphere.radius <= high:
+                return hair_sphere, dropped, (
+                    f"{how}, which is {depth:.2f} as deep as it is wide (a face without the back of the head): "
+                    f"{hair_how.split('; ', 1)[-1]}"), skull_points
         how += " (horizontal half-extent as radius, top of the head minus one radius as centre)"
-        return (*fit_sphere_to_head(points, frame), how, without_protrusions(points, frame))
+        return (*fit_sphere_to_head(points, frame), how, skull_points)
 
     sphere, dropped, method, head_points = skull_in(frame)
     # the convention's frame, unless the body below the head and the open face say otherwise

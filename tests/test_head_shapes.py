@@ -387,3 +387,32 @@ def test_a_mask_or_glasses_named_after_the_face_is_not_the_face():
     fit = detect_and_fit(character)
     assert "Face_Mask" not in fit.head_parts
     assert "worn on the head or face ('mask')" in next(c.reason for c in fit.candidates if c.part == "Face_Mask")
+
+
+def _face_shell(character, fit, behind: float):
+    """``character`` with its head mesh cut to a face shell: the faces in front of ``behind`` radii (along B) of the
+    fitted centre and below the hairline (0.4 radii over it): the skull the hair covers is not modelled."""
+    c, r = fit.sphere.center, fit.sphere.radius
+    head = character.part("Head")
+    rel = head.rest[head.faces].mean(axis=1) - c
+    keep = (rel @ fit.frame.forward > behind * r) & (rel @ fit.frame.up < 0.4 * r)
+    character.parts[character.parts.index(head)] = head.subset(keep, "Head", head.path)
+    return character
+
+
+@pytest.mark.parametrize("behind", [0.0, 0.2])
+@pytest.mark.parametrize("rigged", [False, True])
+def test_a_face_without_the_back_of_its_skull_is_not_taken_for_a_whole_head(behind, rigged):
+    """A head mesh modelled as a face shell (the hair covers where the skull would be) put the sphere's centre
+    0.27-0.38 radii forward (rigged: validate passed it) or 0.7-1.8 radii off (static); the hair outlines the
+    skull there."""
+    from kirikomi_assets.io import load
+
+    from .conftest import FIXTURES
+
+    source = (lambda: load(FIXTURES / "variants" / "animated.glb")) if rigged else generate_demo
+    plain = detect_and_fit(source())
+    fit = detect_and_fit(_face_shell(source(), plain, behind))
+    assert "as deep as it is wide" in fit.method
+    assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=0.05), fit.method
+    assert np.linalg.norm(fit.sphere.center - plain.sphere.center) / plain.sphere.radius < 0.1, fit.method

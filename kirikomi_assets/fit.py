@@ -786,14 +786,27 @@ def _skin_above_joint(character: Character, hair_parts: list[MeshPart], frame: H
     return np.concatenate(points), names, base
 
 
-def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFrame) -> tuple[Sphere, int, str]:
+#: how many times :func:`_fit_to_hair` leaves out hair sticking out round its sphere's axis and fits again
+TAIL_PASSES = 3
+
+
+def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
+                 without_tails: bool = False) -> tuple[Sphere, int, str]:
     """The sphere of the hair above the head's base (:func:`head_base`; else the upper half of the hair): the
-    skull's place."""
+    skull's place. ``without_tails`` fits it once more without the hair sticking out round the first sphere's
+    axis (:func:`hair_protrusions`: twin tails or buns beside the head)."""
     pts = _points(hair_parts)
     ref, base = head_base(character, hair_parts, frame)
     height = (pts - (ref if ref is not None else median(pts, axis=0))) @ frame.up
     above = pts[height >= 0]
-    sphere, dropped = fit_sphere_to_head(above if len(above) >= 4 else pts, frame)
+    above = above if len(above) >= 4 else pts
+    sphere, dropped = fit_sphere_to_head(above, frame)
+    for _ in range(TAIL_PASSES if without_tails else 0):  # a tail pulls the first sphere towards it: look again
+        out = hair_protrusions(above, sphere, frame)
+        if not out.any() or (~out).sum() < 4:
+            break
+        above = above[~out]
+        sphere, dropped = fit_sphere_to_head(above, frame)
     how = (f"no head mesh; fitted to the hair above {base}" if ref is not None
            else "no head mesh, joint or neck; fitted to the upper half of the hair")
     return sphere, dropped, how
@@ -1065,7 +1078,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         depth = shell_depth(skull_points, frame) if hair_parts else None
         if depth is not None:  # a face without the back of its skull: the hair that covers the skull outlines it
             try:
-                hair_sphere, dropped, hair_how = _fit_to_hair(character, hair_parts, frame)
+                hair_sphere, dropped, hair_how = _fit_to_hair(character, hair_parts, frame, without_tails=True)
             except (DetectionError, ParameterError):  # hair with no extent to fit (a mesh asked for as hair)
                 hair_sphere = None
             half_width = 0.5 * float(np.ptp(skull_points @ frame.side))

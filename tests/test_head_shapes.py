@@ -400,19 +400,27 @@ def _face_shell(character, fit, behind: float):
     return character
 
 
+@pytest.mark.parametrize("tails", [False, True])
 @pytest.mark.parametrize("behind", [0.0, 0.2])
 @pytest.mark.parametrize("rigged", [False, True])
-def test_a_face_without_the_back_of_its_skull_is_not_taken_for_a_whole_head(behind, rigged):
+def test_a_face_without_the_back_of_its_skull_is_not_taken_for_a_whole_head(behind, rigged, tails):
     """A head mesh modelled as a face shell (the hair covers where the skull would be) put the sphere's centre
-    0.27-0.38 radii forward (rigged: validate passed it) or 0.7-1.8 radii off (static); the hair outlines the
-    skull there."""
+    0.27-0.38 radii forward (rigged: validate passed it) or 0.6-1.8 radii off (static); the hair outlines the
+    skull there, twin tails beside it left out."""
+    from kirikomi_assets.character import MeshPart
     from kirikomi_assets.io import load
 
     from .conftest import FIXTURES
 
     source = (lambda: load(FIXTURES / "variants" / "animated.glb")) if rigged else generate_demo
     plain = detect_and_fit(source())
-    fit = detect_and_fit(_face_shell(source(), plain, behind))
+    character = _face_shell(source(), plain, behind)
+    c, r = plain.sphere.center, plain.sphere.radius
+    for s in (-1, 1) if tails else ():
+        v, f = _ellipsoid(c + [s * 2.0 * r, -0.8 * r, -0.2 * r], [0.45 * r, 1.8 * r, 0.45 * r], 20)
+        character.parts.append(MeshPart(name=f"Hair_Tail_{s}", path=f"/Tail{s}", vertices=v, faces=f,
+                                        material=character.part("Hair").material))
+    fit = detect_and_fit(character)
     assert "as deep as it is wide" in fit.method
     assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=0.05), fit.method
     assert np.linalg.norm(fit.sphere.center - plain.sphere.center) / plain.sphere.radius < 0.1, fit.method

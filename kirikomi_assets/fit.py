@@ -793,8 +793,8 @@ TAIL_PASSES = 3
 def _fit_to_hair(character: Character, hair_parts: list[MeshPart], frame: HeadFrame,
                  without_tails: bool = False) -> tuple[Sphere, int, str]:
     """The sphere of the hair above the head's base (:func:`head_base`; else the upper half of the hair): the
-    skull's place. ``without_tails`` fits it once more without the hair sticking out round the first sphere's
-    axis (:func:`hair_protrusions`: twin tails or buns beside the head)."""
+    skull's place. ``without_tails`` fits it again (up to :data:`TAIL_PASSES` times) without the hair sticking out
+    round the last sphere's axis (:func:`hair_protrusions`: twin tails beside the head)."""
     pts = _points(hair_parts)
     ref, base = head_base(character, hair_parts, frame)
     height = (pts - (ref if ref is not None else median(pts, axis=0))) @ frame.up

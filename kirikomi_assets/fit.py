@@ -1094,7 +1094,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 
     sphere, dropped, method, head_points = skull_in(frame)
     # the convention's frame, unless the body below the head and the open face say otherwise
-    own_skin = {p.name for p in head_parts} | {c.part for c in candidates if c.role == "face"}
+    own_skin = head_skin([p.name for p in head_parts], candidates)
     checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts}, own_skin)
                            if head_frame == "auto" else (frame, ""))
     if frame_note:
@@ -1215,6 +1215,14 @@ def surface_points(part: MeshPart) -> np.ndarray:
     return np.concatenate([part.used_vertices, part.rest[part.faces].mean(axis=1)])
 
 
+def head_skin(head_names: list[str], candidates: list[Candidate]) -> set[str]:
+    """The meshes whose skin is the head's own, which shows where the face looks (:func:`frame_against_geometry`):
+    ``head_names``, or where none are given (a layer stores none) the meshes the candidates call head, and the
+    meshes they call face."""
+    return (set(head_names) or {c.part for c in candidates if c.role == "head"}) | {
+        c.part for c in candidates if c.role == "face"}
+
+
 def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Sphere, hair_names: set[str],
                            skin_names: set[str] | None = None) -> tuple[HeadFrame, str]:
     """:func:`~kirikomi_assets.orientation.checked_frame` for ``character`` with the parts ``hair_names`` as
@@ -1232,7 +1240,7 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
     tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
     centroids = tri.mean(axis=1)
     head = [p for p in others if p.name in (skin_names or ())]
-    skin = (np.concatenate([*(p.used_vertices for p in head), *(p.rest[p.faces].mean(axis=1) for p in head)]) if head
+    skin = (np.concatenate([surface_points(p) for p in head]) if head
             else np.concatenate([*(p.used_vertices for p in others), centroids]))
     skin = skin[np.all(np.isfinite(skin), axis=1)]
     hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]

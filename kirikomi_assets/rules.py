@@ -279,13 +279,10 @@ class SetupSane(Rule):
                 out.append(self.finding(f"{what} lies {distance:.2f} radii from the sphere's centre ({above:+.2f} "
                                         "along A); the head sits on it, about one radius below a sphere on the head",
                                         prim=prim, value=distance, threshold=t["max_joint_distance"]))
-        from .fit import NameDetector, frame_against_geometry
+        from .fit import NameDetector, frame_against_geometry, head_skin
 
-        # the head's own skin as the fit read it: its head parts (the name detector's where a layer stores none)
-        # and the face meshes
-        named = NameDetector().classify(ctx.character)
-        own_skin = (set(s.head_parts) or {c.part for c in named if c.role == "head"}) | {
-            c.part for c in named if c.role == "face"}
+        # the head's own skin as the fit read it (the name detector's head meshes where a layer stores none)
+        own_skin = head_skin(s.head_parts, NameDetector().classify(ctx.character))
         _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair}, own_skin)
         if why:
             out.append(self.finding(f"the head frame (up {np.round(s.frame.up, 3).tolist()}, front "

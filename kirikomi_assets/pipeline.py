@@ -27,7 +27,7 @@ from .highlight import HighlightParams
 from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
 from .parameters import AUTO
 from .render.camera import THESIS_VIEWS, Camera, named_camera
-from .render.images import contact_sheet, write_exr, write_png, write_rgb8_png
+from .render.images import contact_sheet, write_exr, write_pixels_png, write_png
 from .render.renderer import RenderOptions, RenderResult, render_view
 from .render.scene import RenderScene, side_by_side
 from .setup import HighlightSetup
@@ -350,7 +350,7 @@ def write_view_images(results: list[RenderResult], out_dir: Path, *, exr: bool =
 
     def write(job: tuple[RenderResult, str]) -> tuple[Path, Path | None]:
         r, stem = job
-        png = write_rgb8_png(out_dir / "previews" / f"{stem}.png", r.rgb8)
+        png = write_pixels_png(out_dir / "previews" / f"{stem}.png", r.rgb8)
         return png, (write_exr(out_dir / "previews" / f"{stem}.exr", r.color, r.highlight) if exr else None)
 
     # zlib and numpy release the GIL: the encodes run side by side (5 previews: ~1.8x on 2 cores)
@@ -368,7 +368,7 @@ def write_contact_sheet(views: list[tuple[str, np.ndarray]], out_dir: Path, titl
     (tiles of 256 px when the views are larger); returns its path relative to ``out_dir``."""
     sheet = contact_sheet(views, title=title, columns=min(5, len(views)),
                           tile=256 if views[0][1].shape[1] > 256 else None)
-    return str(write_rgb8_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
+    return str(write_pixels_png(out_dir / "contact_sheet.png", sheet).relative_to(out_dir))
 
 
 def write_previews(results: list[RenderResult], out_dir: Path, *, exr: bool = False, title: str = "") -> dict:

@@ -246,8 +246,3 @@ def contact_sheet(images: list[tuple[str, np.ndarray]], columns: int | None = No
         sheet.paste(img, (x, y + label_h))
         draw.text((x + 2, y + 1), label, fill=(235, 235, 240), font=font)
     return np.asarray(sheet)
-
-
-def write_rgb8_png(path: str | os.PathLike, rgb8: np.ndarray) -> Path:
-    """Write (H, W, 3) uint8 sRGB (a preview, a contact sheet) as a marked PNG."""
-    return write_pixels_png(path, rgb8)

@@ -59,8 +59,8 @@ def keep_freed_memory() -> bool:
     By default glibc maps every allocation over 128 KiB (raised as they are freed) straight from the kernel and
     unmaps it when freed, and gives each thread a heap of its own, so the image-sized temporaries of a render
     keep costing fresh pages, a page fault each on first touch (~3 us on a virtual machine): ``kirikomi process``
-    of the demo took ~41k faults, ~20k of them rendering its five previews; tuned, ~30k and ~11k (its memory at
-    the end 190 instead of 225 MiB). Elsewhere (macOS, Windows, musl) nothing changes.
+    of the demo took ~41k faults, ~20k of them rendering its five previews; tuned, ~25k and ~11k (its memory at
+    the end 188 instead of 217 MiB). Elsewhere (macOS, Windows, musl) nothing changes.
     """
     import sys
 
@@ -74,4 +74,5 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):  # not glibc (musl has no mallopt)
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return all(mallopt(param, value) == 1 for param, value in ALLOCATOR_SETTINGS.items())
+    applied = [mallopt(param, value) == 1 for param, value in ALLOCATOR_SETTINGS.items()]  # each, whatever fails
+    return all(applied)

@@ -177,7 +177,7 @@ def _json_mark(data: bytes) -> bool:
 
 
 def _png_mark(f) -> bool:
-    """A ``tEXt`` chunk ``Software`` holding the mark, before the image data (where Pillow writes it)."""
+    """A ``tEXt`` chunk ``Software`` holding the mark, before the image data (where encode_png and Pillow write it)."""
     f.seek(8)
     while True:
         header = f.read(8)

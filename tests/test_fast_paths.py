@@ -98,6 +98,80 @@ def test_ray_culling_on_or_off_gives_the_same_picture(demo_setup, monkeypatch, c
     assert rgb8_difference(fast, slow).max() <= 1 and np.array_equal(fast.hair, slow.hair)
 
 
+def _all_rays_traced(fb):
+    d = fb.get("rays")
+    return fb.scene.visibility.first_hits(np.broadcast_to(fb.eye.astype(np.float32), d.shape), d)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), spread=st.floats(0.05, 3.0), distance=st.floats(0.2, 4.0),
+       yaw=st.floats(-180, 180), pitch=st.floats(-80, 80))
+def test_the_numpy_passes_trace_only_the_projected_rectangle_and_hit_what_every_ray_hits(seed, spread, distance,
+                                                                                          yaw, pitch):
+    """Random triangles seen from anywhere (in front, around, behind the eye, crossing its plane): the hits
+    of the rectangle-culled trace are every ray's hits, bit for bit, misses included."""
+    from kirikomi_assets.render.buffers import FrameBuffers
+    from kirikomi_assets.render.camera import Camera
+    from kirikomi_assets.render.scene import Hits, PixelGrid
+
+    rng = np.random.default_rng(seed)
+    vertices = (rng.normal(size=(30, 3)) * spread).astype(np.float32)
+    faces = rng.integers(0, 30, size=(12, 3)).astype(np.int32)
+
+    class Scene:  # the two fields the pass reads, and a real embree BVH
+        offset = np.zeros(3)
+
+    from kirikomi_assets.render.scene import EmbreeVisibility
+    scene = Scene()
+    scene.vertices, scene.faces = vertices, faces
+    scene.visibility = EmbreeVisibility(vertices, faces)
+    a, b = np.radians(yaw), np.radians(pitch)
+    eye = distance * np.array([np.cos(b) * np.sin(a), np.sin(b), np.cos(b) * np.cos(a)])
+    cam = Camera(eye=eye, target=np.zeros(3) + rng.normal(size=3) * 0.5, up=np.array([0.0, 1.0, 0.0]), fov_y=50.0)
+    fb = FrameBuffers.__new__(FrameBuffers)
+    fb.scene, fb.width, fb.height, fb.eye = scene, 41, 29, cam.eye.copy()
+    fb.grid = PixelGrid.of(cam, np.zeros(3), 41, 29)
+    fb.passes_run, fb.allowed, fb._cache = [], None, {}
+    culled = fb.get("hits")
+    full = _all_rays_traced(fb)
+    assert isinstance(culled, Hits)
+    for name in ("face", "u", "v", "t"):
+        assert np.array_equal(getattr(culled, name), getattr(full, name)), name
+    rectangle = fb.grid.covered_rectangle(vertices, faces)
+    if rectangle is not None:
+        r0, r1, c0, c1 = rectangle
+        hit = (full.face >= 0).reshape(29, 41)
+        rows, cols = np.nonzero(hit)
+        assert np.all((rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)), "a hit outside the rectangle"
+
+
+def test_the_rectangle_of_a_view_is_the_characters_and_none_when_a_triangle_crosses_the_eye(demo_setup):
+    from kirikomi_assets.render.scene import PixelGrid
+
+    character, setup = demo_setup
+    scene = RenderScene(character, setup)
+    cam = named_camera("front", setup.frame, setup.sphere)
+    grid = PixelGrid.of(cam, scene.offset, 200, 200)
+    r0, r1, c0, c1 = grid.covered_rectangle(scene.vertices, scene.faces)
+    assert 0 < (r1 - r0) * (c1 - c0) < 0.8 * 200 * 200, "the demo's front view leaves a margin around the bust"
+    fb = FrameBuffers(scene, setup, cam, 200, 200)
+    traced = []
+    fb.scene = copy.copy(scene)
+    fb.scene.visibility = copy.copy(scene.visibility)
+    fb.scene.visibility.first_hits = lambda o, d: traced.append(len(d)) or scene.visibility.first_hits(o, d)
+    hit = (fb.get("hits").face >= 0).reshape(200, 200)
+    assert traced == [(r1 - r0) * (c1 - c0)], "only the rectangle's rays are traced"
+    rows, cols = np.nonzero(hit)
+    assert r0 <= rows.min() and rows.max() < r1 and c0 <= cols.min() and cols.max() < c1
+    assert rows.min() - r0 <= 2, "the rectangle starts at the crown (hidden triangles may widen it elsewhere)"
+    # a triangle across the eye's plane projects without bounds: every ray is traced
+    eye = grid.eye.astype(np.float32)
+    across = np.array([eye + grid.forward, eye - grid.forward, eye + grid.right], dtype=np.float32)
+    assert grid.covered_rectangle(across, np.array([[0, 1, 2]])) is None
+    behind = np.array([eye - grid.forward, eye - 2 * grid.forward, eye - grid.forward + grid.up], dtype=np.float32)
+    assert grid.covered_rectangle(behind, np.array([[0, 1, 2]])) == (0, 0, 0, 0)
+
+
 def test_compiled_kernel_draws_a_baked_band_like_the_numpy_passes(demo_setup):
     character, setup = demo_setup
     cam = named_camera("diagonal", setup.frame, setup.sphere)

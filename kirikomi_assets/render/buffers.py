@@ -17,7 +17,7 @@ import numpy as np
 
 from ..setup import HighlightSetup
 from .camera import Camera
-from .scene import PixelGrid, RenderScene
+from .scene import Hits, PixelGrid, RenderScene
 
 
 class FrameBuffers:
@@ -91,11 +91,28 @@ def _rays(fb: FrameBuffers) -> np.ndarray:
 
 
 def _hits(fb: FrameBuffers):
+    """First hits of every pixel's ray; only the rays in the scene's projected rectangle are traced (the
+    others cannot hit: a miss costs embree a third of a hit, and the character fills about half of a view's
+    rectangle), the rest get embree's miss values (face -1, u = v = 0, t = 1e37)."""
     d = fb.get("rays")
-    if not hasattr(fb.scene.visibility, "first_hits"):  # a backend that makes its own pixel rays (a rasteriser)
-        return fb.scene.visibility.view_hits(fb.grid, 0, fb.height)[1]
-    origins = np.broadcast_to(fb.eye.astype(np.float32), d.shape)
-    return fb.scene.visibility.first_hits(origins, d)
+    scene = fb.scene
+    if not hasattr(scene.visibility, "first_hits"):  # a backend that makes its own pixel rays (a rasteriser)
+        return scene.visibility.view_hits(fb.grid, 0, fb.height)[1]
+    rectangle = fb.grid.covered_rectangle(scene.vertices, scene.faces)
+    eye = fb.eye.astype(np.float32)
+    if rectangle is None or rectangle == (0, fb.height, 0, fb.width):
+        return scene.visibility.first_hits(np.broadcast_to(eye, d.shape), d)
+    r0, r1, c0, c1 = rectangle
+    n = fb.width * fb.height
+    hits = Hits(face=np.full(n, -1, np.int32), u=np.zeros(n, np.float32), v=np.zeros(n, np.float32),
+                t=np.full(n, np.float32(1e37)))
+    if r0 < r1:
+        inside = np.ascontiguousarray(d.reshape(fb.height, fb.width, 3)[r0:r1, c0:c1].reshape(-1, 3))
+        traced = scene.visibility.first_hits(np.broadcast_to(eye, inside.shape), inside)
+        for name in ("face", "u", "v", "t"):
+            getattr(hits, name).reshape(fb.height, fb.width)[r0:r1, c0:c1] = \
+                getattr(traced, name).reshape(r1 - r0, c1 - c0)
+    return hits
 
 
 def _pixels(fb: FrameBuffers) -> dict[str, np.ndarray]:

@@ -69,6 +69,38 @@ class PixelGrid:
                    right=camera.right.astype(np.float32), up=camera.true_up.astype(np.float32),
                    tan_x=np.float32(tan * (width / height)), tan_y=np.float32(tan), width=width, height=height)
 
+    def covered_rectangle(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[int, int, int, int] | None:
+        """The pixel rectangle outside which no ray of this grid can hit the triangles, as (row0, row1, col0,
+        col1) (half-open; empty when nothing is in view), or None when some triangle crosses the eye's plane
+        (its projection is unbounded: every ray must be traced).
+
+        Args:
+            vertices: shape (V, 3), float32, head-relative; faces: shape (F, 3), int.
+        A triangle wholly in front of the eye projects inside the triangle of its projected corners, so the
+        projected corners' bounds, one pixel wider for rounding, hold every pixel centre whose ray can hit it
+        (the rule of ``kernels.covered_tiles``, for one rectangle instead of tiles, in numpy).
+        """
+        axes = np.stack([self.forward, self.right, self.up]).astype(np.float64)
+        rel = (vertices - self.eye) @ axes.T  # (V, 3): depth along forward, then across and up
+        depth = rel[:, 0]
+        if depth.min() <= 0:  # some corner at or behind the eye: keep only triangles wholly in front
+            behind = depth[faces] <= 0
+            if np.any(behind.any(axis=1) & ~behind.all(axis=1)):
+                return None
+            used = faces[~behind.any(axis=1)].ravel()
+            if len(used) == 0:
+                return 0, 0, 0, 0
+            rel, depth = rel[used], depth[used]
+        cols = ((rel[:, 1] / (depth * float(self.tan_x)) + 1.0) * 0.5 * self.width - 0.5)
+        rows = ((1.0 - rel[:, 2] / (depth * float(self.tan_y))) * 0.5 * self.height - 0.5)
+        col0 = min(max(math.floor(cols.min() - 1.0), 0), self.width)
+        col1 = min(max(math.ceil(cols.max() + 1.0) + 1, 0), self.width)
+        row0 = min(max(math.floor(rows.min() - 1.0), 0), self.height)
+        row1 = min(max(math.ceil(rows.max() + 1.0) + 1, 0), self.height)
+        if col0 >= col1 or row0 >= row1:
+            return 0, 0, 0, 0
+        return row0, row1, col0, col1
+
 
 _WORKERS = max(1, min(4, os.cpu_count() or 1))
 #: the fewest rays worth a thread of their own: a validator's 192^2 view (37k rays) stays on one (splitting it

@@ -26,6 +26,7 @@ renderer composited) and its G-buffer, in pixels:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Mapping
@@ -361,12 +362,16 @@ class ShadedViews(Mapping):
         return len(self._cameras)
 
 
+def _built_in_effects_only(setup) -> bool:
+    from .render.renderer import FUSED_EFFECTS, enabled_effects
+
+    return all(type(e) in FUSED_EFFECTS for e in enabled_effects(setup.params.effects))
+
+
 def _without_surface(setup):
     """``setup`` rendering only what the measures read: its effects without the built-in surface shading, when
     every effect is a built-in one (none of which reads the shaded colours); else ``setup`` itself (a third-party
     effect may read them: the band it draws then depends on the shading)."""
-    import dataclasses
-
     from .render.effects import BaseShading
     from .render.renderer import FUSED_EFFECTS, enabled_effects
 
@@ -396,10 +401,14 @@ def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | Non
     options = RenderOptions(width=size, height=size)
     cameras = {name: orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name) for name, yaw, pitch in views}
     measured = setup if shaded else _without_surface(setup)
+    # the measures read the band and its place on the sphere (and a pixel around them): without pictures to
+    # keep, and with only built-in effects (which draw the band where the sphere is), the sweep traces only the
+    # rays near the sphere (~20 % fewer, and fewer hit pixels to shade)
+    measuring = dataclasses.replace(options, near_sphere=not shaded and _built_in_effects_only(setup))
 
     def one(view: tuple[str, float, float]):
         name, yaw, pitch = view
-        result = render_view(scene, measured, cameras[name], options, keep_buffers=True)
+        result = render_view(scene, measured, cameras[name], measuring, keep_buffers=True)
         return measure_view(result, measured, not_hair, name, yaw, pitch, names), result.color
 
     done = list(side_by_side(one, views))  # two at a time where there is a second core, in order

@@ -103,7 +103,7 @@ def _all_rays_traced(fb):
     return fb.scene.visibility.first_hits(np.broadcast_to(fb.eye.astype(np.float32), d.shape), d)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**32 - 1), spread=st.floats(0.05, 3.0), distance=st.floats(0.2, 4.0),
        yaw=st.floats(-180, 180), pitch=st.floats(-80, 80))
 def test_the_numpy_passes_trace_only_the_projected_rectangle_and_hit_what_every_ray_hits(seed, spread, distance,
@@ -143,6 +143,23 @@ def test_the_numpy_passes_trace_only_the_projected_rectangle_and_hit_what_every_
         hit = (full.face >= 0).reshape(29, 41)
         rows, cols = np.nonzero(hit)
         assert np.all((rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)), "a hit outside the rectangle"
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(yaw=st.floats(-180, 180), pitch=st.floats(-85, 85), distance=st.floats(1.05, 30.0), size=st.integers(9, 80),
+       fov=st.floats(5.0, 120.0))
+def test_every_ray_that_meets_the_sphere_is_near_it(demo_setup, yaw, pitch, distance, size, fov):
+    from kirikomi_assets.render.buffers import intersect_sphere, sphere_cone
+
+    character, setup = demo_setup
+    scene = RenderScene(character, setup)
+    cam = orbit_camera(setup.frame, setup.sphere, yaw, pitch, distance=distance * setup.sphere.radius)
+    cam = dataclasses.replace(cam, fov_y=fov)
+    fb = FrameBuffers(scene, setup, cam, size, size + 3)
+    hit, _ = intersect_sphere(cam.eye - setup.sphere.center, fb.get("rays"), setup.sphere.radius)
+    near = sphere_cone(fb, 0.25)  # a quarter pixel for rounding at the silhouette
+    assert not np.any(hit & ~near), "a ray on the sphere was left out"
+    assert np.all(sphere_cone(fb, 2.0) >= near)
 
 
 def test_the_rectangle_of_a_view_is_the_characters_and_none_when_a_triangle_crosses_the_eye(demo_setup):

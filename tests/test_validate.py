@@ -277,6 +277,30 @@ def test_sweep_without_surface_shading_measures_the_same_and_renders_a_picture_w
     assert list(lazy_images._done) == ["side"]  # only the view looked at
 
 
+def test_a_sweep_without_pictures_traces_only_rays_near_the_sphere_and_measures_the_same(demo_setup, monkeypatch):
+    """The measures read the band, its place on the sphere and a pixel around them: tracing only the rays near
+    the sphere (RenderOptions.near_sphere) gives every measure of the default sweep, with fewer rays."""
+    from kirikomi_assets.render.scene import EmbreeVisibility
+    from kirikomi_assets.validate import DEFAULT_SWEEP, _sweep_views
+
+    character, setup = demo_setup
+    views = _sweep_views(setup, DEFAULT_SWEEP)
+    traced = []
+    original = EmbreeVisibility.first_hits
+
+    def counted(self, origins, directions, threads=None):
+        traced.append(len(directions))
+        return original(self, origins, directions, threads)
+
+    monkeypatch.setattr(EmbreeVisibility, "first_hits", counted)
+    every_ray = measure_sweep(character, setup, views, 72)[0]
+    all_rays, traced[:] = sum(traced), []
+    near = measure_sweep(character, setup, views, 72, shaded=False)[0]
+    assert near == every_ray
+    assert sum(traced) < 0.9 * all_rays, "the rays far from the sphere should not be traced"
+    assert any(m.band_pixels > 50 for m in near), "a sweep without a band proves nothing"
+
+
 def test_a_third_party_effect_keeps_the_sweep_shaded_and_images_look_up_without_rendering(demo_setup):
     """An effect kirikomi does not know may read the shaded colours (a band fading on dark surfaces): its setup
     is measured as drawn, shading and all. Membership and the sweep size need no picture."""

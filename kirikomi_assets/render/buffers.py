@@ -90,28 +90,53 @@ def _rays(fb: FrameBuffers) -> np.ndarray:
     return d.reshape(-1, 3)
 
 
+def sphere_cone(fb: FrameBuffers, margin: float) -> np.ndarray:
+    """The pixels whose rays pass within ``margin`` pixels (at the image centre, where pixels subtend the widest
+    angle) of the highlight sphere's silhouette or inside it: shape (N,), bool. Every ray that meets the sphere
+    is among them."""
+    rel = fb.camera.eye - fb.setup.sphere.center
+    distance = float(np.linalg.norm(rel))
+    grid = fb.grid
+    pixel = 2.0 * max(float(grid.tan_x) / fb.width, float(grid.tan_y) / fb.height)  # radians, at the centre
+    half_angle = np.arcsin(min(1.0, fb.setup.sphere.radius / distance)) + margin * pixel
+    if half_angle >= np.pi:
+        return np.ones(fb.width * fb.height, dtype=bool)
+    return fb.get("rays") @ (-rel / distance).astype(np.float32) >= np.float32(np.cos(half_angle))
+
+
 def _hits(fb: FrameBuffers):
     """First hits of every pixel's ray; only the rays in the scene's projected rectangle are traced (the
     others cannot hit: a miss costs embree a third of a hit, and the character fills about half of a view's
-    rectangle), the rest get embree's miss values (face -1, u = v = 0, t = 1e37)."""
+    rectangle), and with ``fb.sphere_margin`` (pixels) only those near the sphere (:func:`sphere_cone`). The
+    rest get embree's miss values (face -1, u = v = 0, t = 1e37)."""
     d = fb.get("rays")
     scene = fb.scene
     if not hasattr(scene.visibility, "first_hits"):  # a backend that makes its own pixel rays (a rasteriser)
         return scene.visibility.view_hits(fb.grid, 0, fb.height)[1]
     rectangle = fb.grid.covered_rectangle(scene.vertices, scene.faces)
     eye = fb.eye.astype(np.float32)
-    if rectangle is None or rectangle == (0, fb.height, 0, fb.width):
+    margin = getattr(fb, "sphere_margin", None)
+    if margin is None and (rectangle is None or rectangle == (0, fb.height, 0, fb.width)):
         return scene.visibility.first_hits(np.broadcast_to(eye, d.shape), d)
-    r0, r1, c0, c1 = rectangle
     n = fb.width * fb.height
     hits = Hits(face=np.full(n, -1, np.int32), u=np.zeros(n, np.float32), v=np.zeros(n, np.float32),
                 t=np.full(n, np.float32(1e37)))
-    if r0 < r1:
+    r0, r1, c0, c1 = rectangle if rectangle is not None else (0, fb.height, 0, fb.width)
+    if r0 >= r1:
+        return hits
+    if margin is None:
         inside = np.ascontiguousarray(d.reshape(fb.height, fb.width, 3)[r0:r1, c0:c1].reshape(-1, 3))
         traced = scene.visibility.first_hits(np.broadcast_to(eye, inside.shape), inside)
         for name in ("face", "u", "v", "t"):
             getattr(hits, name).reshape(fb.height, fb.width)[r0:r1, c0:c1] = \
                 getattr(traced, name).reshape(r1 - r0, c1 - c0)
+        return hits
+    near = sphere_cone(fb, margin).reshape(fb.height, fb.width)
+    near[:r0], near[r1:], near[:, :c0], near[:, c1:] = False, False, False, False
+    at = np.flatnonzero(near)
+    traced = scene.visibility.first_hits(np.broadcast_to(eye, (len(at), 3)), d[at])
+    for name in ("face", "u", "v", "t"):
+        getattr(hits, name)[at] = getattr(traced, name)
     return hits
 
 

@@ -40,6 +40,9 @@ class RenderOptions:
             what loading numba costs; a short command never loads it).
         backend: primary visibility for scenes built from these options (``pipeline.render_views``):
             ``auto`` (embree where installed, else the rasteriser), ``embree`` or ``raster``.
+        near_sphere: trace only the rays that pass within two pixels of the highlight sphere: all that the
+            band and its place on the sphere need (what a validator measures, :mod:`..validate`); the rest of
+            the view shows the background. Off for pictures. The compiled kernel traces every ray anyway.
     """
 
     width: int = 512
@@ -49,6 +52,7 @@ class RenderOptions:
     background: tuple[float, float, float] = BACKGROUND
     fused: bool | None = None
     backend: str = "auto"
+    near_sphere: bool = False
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -288,6 +292,8 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     w, h = options.width * s, options.height * s
     fb = FrameBuffers(scene, setup, camera, w, h)
     fb.band_edge = options.band_edge
+    if options.near_sphere:  # two output pixels: a band pixel's neighbours, which its edge measures read
+        fb.sphere_margin = 2.0 * s
     effects = enabled_effects(setup.params.effects)
     provided = {e.provides for e in effects}
     effects = [e for e in effects if e.modifies is None or e.modifies in provided]

@@ -280,6 +280,7 @@ def test_sweep_without_surface_shading_measures_the_same_and_renders_a_picture_w
 def test_a_sweep_without_pictures_traces_only_rays_near_the_sphere_and_measures_the_same(demo_setup, monkeypatch):
     """The measures read the band, its place on the sphere and a pixel around them: tracing only the rays near
     the sphere (RenderOptions.near_sphere) gives every measure of the default sweep, with fewer rays."""
+    from kirikomi_assets.render import renderer
     from kirikomi_assets.render.scene import EmbreeVisibility
     from kirikomi_assets.validate import DEFAULT_SWEEP, _sweep_views
 
@@ -293,6 +294,8 @@ def test_a_sweep_without_pictures_traces_only_rays_near_the_sphere_and_measures_
         return original(self, origins, directions, threads)
 
     monkeypatch.setattr(EmbreeVisibility, "first_hits", counted)
+    # the numpy passes (a process that loaded the compiled kernel renders with it, which traces every ray)
+    monkeypatch.setattr(renderer, "kernels_for", lambda fused: None)
     every_ray = measure_sweep(character, setup, views, 72)[0]
     all_rays, traced[:] = sum(traced), []
     near = measure_sweep(character, setup, views, 72, shaded=False)[0]

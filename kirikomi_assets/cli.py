@@ -1115,6 +1115,10 @@ def _run(args) -> int:
     except KeyboardInterrupt:
         print("kirikomi: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the machine refused (a full disk, a folder made read-only meanwhile): no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"kirikomi {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

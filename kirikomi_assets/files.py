@@ -73,6 +73,22 @@ def _same_file(a: Path, b: Path) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
+def check_writable(path: str | os.PathLike, what: str = "output") -> None:
+    """Refuse an output ``path`` whose folder cannot be written (a read-only file system, no permission):
+    before the work, not at its end. The nearest existing folder above ``path`` is the one asked."""
+    folder = Path(os.path.abspath(path)).parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if os.access(folder, os.W_OK | os.X_OK):
+        return
+    try:
+        read_only = bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        read_only = False
+    reason = "it is on a read-only file system" if read_only else "no permission to write there"
+    raise InputError(f"{what} '{path}': cannot write in '{folder}' ({reason}); write elsewhere")
+
+
 def _make_parent(path: Path, what: str) -> None:
     """Create the folders above ``path``, refusing a path that runs through a file."""
     for parent in reversed(path.parents):
@@ -152,6 +168,7 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
             raise InputError(f"{what} '{final}' is a {names.get(existing, existing)} kirikomi wrote, and this "
                              f"writes a {names.get(kind, kind)}: a file is replaced only by one of its kind; "
                              "write elsewhere")
+    check_writable(final, what)
     _make_parent(final, what)
     return final
 
@@ -324,7 +341,10 @@ class OutputLock:
             return self
         _make_parent(self.path, "output")
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            except OSError as exc:
+                raise InputError(f"{self.target}: cannot write beside it to lock it ({exc.strerror})") from exc
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -404,6 +424,7 @@ def check_output_dir(out_dir: str | os.PathLike, inputs: Iterable[str | os.PathL
     if final.is_dir() and any(final.iterdir()) and not _is_ours(final):
         raise InputError(f"-o '{final}' is a folder kirikomi did not write (it has no {MANIFEST}); kirikomi "
                          f"replaces its output folder whole, so give a new or empty folder")
+    check_writable(final, "-o")  # the output is staged beside it and renamed into place
     return final
 
 
@@ -423,6 +444,7 @@ def check_batch_dir(out_dir: str | os.PathLike) -> Path:
         raise InputError(f"-o '{final}' is a folder kirikomi did not write (it has no {BATCH_MARKER}); a batch "
                          f"writes batch.json, batch.html, .batch/ and a folder per asset into OUT, so give a new or "
                          f"empty folder")
+    check_writable(final / BATCH_MARKER if final.is_dir() else final, "-o")
     return final
 
 

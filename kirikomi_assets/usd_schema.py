@@ -23,41 +23,12 @@ from .errors import InputError, ParameterError
 from .files import atomic_path
 from .parameters import PARAMETERS, HighlightParams
 from .setup import HairTarget, HeadFrame, HighlightSetup, Sphere
+from .usd_plugin import register_schema, schema_dir  # noqa: F401  (re-exported: the schema's API)
 
 HIGHLIGHT_API = "KirikomiHighlightAPI"
 HAIR_API = "KirikomiHairAPI"
 NS = "kirikomi:"
 GENERATED_UV_PRIMVAR = "kirikomi:st"
-
-_registered = False
-
-
-def schema_dir() -> Path:
-    """The folder holding ``plugInfo.json`` and ``generatedSchema.usda``."""
-    from .package_files import schema_folder
-
-    return schema_folder()
-
-
-def register_schema() -> None:
-    """Register the schema plugin with USD before any stage opens (idempotent): now when ``pxr.Usd`` is
-    imported already, else just before it is (so a command that opens no stage never imports ``pxr``)."""
-    from .import_hooks import call_on_import
-    from .usd_validators import register_when_imported
-
-    call_on_import("pxr.Usd", _register_plugins, before=True)
-    register_when_imported()
-
-
-def _register_plugins() -> None:
-    global _registered
-    if _registered:
-        return
-    from pxr import Plug
-
-    Plug.Registry().RegisterPlugins(str(schema_dir()))
-    _registered = True
-
 
 #: the band parameters stored on KirikomiHighlightAPI, from the one parameter table
 PARAMETER_ATTRIBUTES = tuple(NS + p.name for p in PARAMETERS)

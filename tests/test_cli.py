@@ -358,3 +358,53 @@ def test_the_command_line_keeps_image_sized_arrays_on_the_reused_heap(monkeypatc
     with pytest.raises(SystemExit):
         main(["--version"])
     assert calls == [1]
+
+
+@pytest.mark.parametrize("command", [["process", "-o", "{ro}/out"], ["demo", "-o", "{ro}/demo.glb"],
+                                     ["validate", str(FIXTURES / "demo_small.glb"), "--json", "{ro}/report.json"],
+                                     ["batch", str(FIXTURES / "demo_small.glb"), "-o", "{ro}/farm"]])
+def test_an_output_on_a_read_only_folder_is_refused_before_the_work(tmp_path, monkeypatch, capsys, command):
+    """A read-only file system (or no permission) is named at once, with exit 2, not as a traceback at the end."""
+    import os
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if os.path.abspath(p) == str(ro)
+                        else real_access(p, mode, **kw))
+    argv = [a.format(ro=ro) for a in command]
+    assert main([*argv, "-q"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write in '{ro}'" in err and "Traceback" not in err, err
+    assert list(ro.iterdir()) == []
+
+
+def test_the_machine_refusing_a_write_midway_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    from kirikomi_assets import pipeline
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(tmp_path / "out" / "summary.json"))
+
+    monkeypatch.setattr(pipeline, "write_previews", full_disk)
+    assert main(["process", "-o", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().endswith("summary.json: No space left on device") and "Traceback" not in err, err
+    assert not (tmp_path / "out").exists(), "nothing half-written"
+
+
+def test_the_package_and_the_command_line_import_without_numpy_so_an_early_interrupt_is_reported():
+    """The console script imports kirikomi_assets.cli before main() runs: nothing heavy may load there, or an
+    interrupt in those first tenths of a second ends in a traceback instead of 'kirikomi: interrupted'."""
+    code = ("import sys, kirikomi_assets, kirikomi_assets.cli; heavy = [m for m in ('numpy', 'PIL', 'pxr') "
+            "if m in sys.modules]; print(heavy); from kirikomi_assets import HighlightParams, view_terms; "
+            "print(HighlightParams().width > 0, callable(view_terms))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == "[]", out
+    assert out[1] == "True True"
+    # an interrupt while a command imports numpy is the command's: one line, exit 130
+    code = ("import builtins, sys\nreal = builtins.__import__\n"
+            "def hook(name, *a, **k):\n    if name == 'numpy':\n        raise KeyboardInterrupt\n"
+            "    return real(name, *a, **k)\n"
+            "builtins.__import__ = hook\nfrom kirikomi_assets.cli import main\nsys.exit(main(['inspect', 'x.glb']))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 130 and done.stderr.strip() == "kirikomi: interrupted", done.stderr

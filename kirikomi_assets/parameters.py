@@ -102,6 +102,9 @@ class ParameterSpec:
         items = (value,) if isinstance(value, str) else tuple(value) if isinstance(value, (list, tuple)) else None
         if items is None or not all(isinstance(v, str) and v for v in items):
             raise ParameterError(f"{label} must list names, got {value!r}")
+        twice = sorted({v for v in items if items.count(v) > 1})
+        if twice:  # the JSON Schemas say uniqueItems: refused here, before anything is rendered or written
+            raise ParameterError(f"{label} lists {', '.join(repr(v) for v in twice)} more than once; name each once")
         return items
 
     def clamp(self, value: Any) -> Any:
@@ -123,7 +126,7 @@ class ParameterSpec:
         if self.kind == "choice":
             return value if value in self.choices else None
         try:
-            return tuple(str(v) for v in value)
+            return tuple(dict.fromkeys(str(v) for v in value))  # a name stored twice counts once
         except TypeError:
             return None
 

@@ -60,6 +60,13 @@ class FitOptions:
     def __post_init__(self) -> None:
         if self.head_frame not in ("auto", "convention"):
             raise ParameterError(f"head frame must be auto or convention, got {self.head_frame!r}")
+        both = [n for n in self.hair if n in self.exclude] + ([self.head] if self.head in self.exclude else [])
+        if both:
+            raise ParameterError(f"mesh {', '.join(repr(n) for n in dict.fromkeys(both))} is both named (--hair/"
+                                 "--head) and excluded (--exclude); give it one role")
+        if self.head is not None and self.head in self.hair:
+            raise ParameterError(f"mesh '{self.head}' is named both the head (--head) and hair (--hair); give it one "
+                                 "role")
 
 
 def load_character(asset: str | os.PathLike | None, demo: DemoOptions | None = None,

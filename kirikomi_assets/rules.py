@@ -29,6 +29,11 @@ def _what_hides(v, params, size: int) -> str:
         params: the setup's :class:`~kirikomi_assets.highlight.HighlightParams`.
         size: the check's image height in pixels (a band thinner than a pixel there draws no band pixel).
     """
+    from .render.renderer import enabled_effects
+
+    if not any(e.provides == "highlight" for e in enabled_effects(params.effects)):
+        return (f"no effect draws the band (effects = [{', '.join(params.effects)}]): add 'highlight' (or "
+                "'baked' with a bake)")
     if params.opacity <= 1e-6:
         return "opacity is 0: the band is drawn fully transparent"
     if v.band_place_pixels == 0:

@@ -95,3 +95,22 @@ def test_tolerant_values_bring_every_stored_value_into_range_or_drop_it():
     assert got["width"] == 0.0 and got["cut"] == 2.0 and "profile_length" not in got
     assert got["color"] == (1.0, 0.5, 0.0) and "width_mode" not in got and got["effects"] == ("base",)
     HighlightParams.from_dict(got)  # always valid
+
+
+def test_an_effect_named_twice_is_refused_and_a_stored_one_counts_once():
+    """The JSON Schemas say uniqueItems: the library refuses what they refuse, before anything is written (a
+    glTF export found it only at its end, naming a staging folder)."""
+    from kirikomi_assets.parameters import BY_NAME
+
+    with pytest.raises(ParameterError, match="'mask' more than once"):
+        HighlightParams(effects=("mask", "highlight", "mask"))
+    assert BY_NAME["effects"].clamp(["base", "mask", "mask"]) == ("base", "mask")
+
+
+@pytest.mark.parametrize("given", [{"hair": ("Hair",), "exclude": ("Hair",)}, {"head": "Head", "exclude": ("Head",)},
+                                   {"head": "Head", "hair": ("Head",)}])
+def test_a_mesh_given_two_roles_is_refused(given):
+    from kirikomi_assets.pipeline import FitOptions
+
+    with pytest.raises(ParameterError, match="one role"):
+        FitOptions(**given)

@@ -369,3 +369,17 @@ def test_warnings_from_worker_processes_are_shown_as_kirikomi_shows_its_own(tmp_
     assert done.returncode in (0, 1), done.stderr
     assert "kirikomi validate: warning: " in done.stderr and "hair_in_face.glb" in done.stderr
     assert "KirikomiWarning" not in done.stderr and ".py:" not in done.stderr
+
+
+def test_a_setup_with_no_effect_drawing_the_band_is_told_so(demo_setup):
+    import dataclasses
+
+    from kirikomi_assets.rules import _what_hides
+    from kirikomi_assets.validation_api import ViewMeasure
+
+    v = ViewMeasure(name="front", yaw=0, pitch=0, band_pixels=0, length=0, position=None, curvature=None,
+                    roughness=None, off_hair=0, on_black=0, columns=0, band_place_pixels=500, covered_by=[],
+                    covered_share=0.0)
+    params = dataclasses.replace(demo_setup[1].params, effects=("base", "mask"))
+    assert _what_hides(v, params, 128).startswith("no effect draws the band (effects = [base, mask])")
+    assert "no effect" not in _what_hides(v, demo_setup[1].params, 128)

@@ -351,8 +351,12 @@ def fit_sphere_to_head(points: np.ndarray, frame: HeadFrame) -> tuple[Sphere, in
     top = hi[1]
     # the crown is on the head's axis: horns or ears modelled into the head mesh rise off it, and would lift the
     # sphere (by 0.35 radii before this): the top near the axis is taken when it is clearly lower
+    # ... but only a crown counts: on a face without the back of the head the axis runs behind the face, where
+    # the only points may be the chin's or the neck's underside (which put the sphere on the chest): a crown lies in
+    # the upper half of the head
     axial = (q[:, 0] - mid[0]) ** 2 + (q[:, 2] - mid[2]) ** 2 <= (AXIS_REACH * radius) ** 2
-    if axial.sum() >= 3 and hi[1] - q[axial, 1].max() > PROTRUSION * radius:
+    if axial.sum() >= 3 and hi[1] - q[axial, 1].max() > PROTRUSION * radius and \
+            q[axial, 1].max() >= mid[1]:
         top = float(q[axial, 1].max())
     local = np.array([mid[0], top - radius, mid[2]])
     center = centre + local @ basis

@@ -231,7 +231,12 @@ def check_placement(character: Character, setup: HighlightSetup, auto_place: boo
     """:func:`~kirikomi_assets.placement.band_placement` of the setup as rendered (posed at the character's
     time); a hidden band is a warning, or with ``auto_place`` its proposal becomes the setup's parameters."""
     from .placement import band_placement, placed_params
+    from .rules import sphere_problems
 
+    # the gate's own checks of the sphere (validate's setup-sane), said here before anything is written
+    for message, _, _ in sphere_problems(character, setup):
+        _warn(f"the sphere looks wrong: {message}; look at the previews, or name the head and hair (--head, "
+              "--hair) or give the sphere (--sphere X,Y,Z,R)")
     placement = band_placement(character, render_setup(character, setup))
     if placement["hidden"]:
         if auto_place and placement["proposal"]:

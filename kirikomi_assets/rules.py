@@ -224,6 +224,57 @@ def _skeleton_head_joint(character):
     return None
 
 
+def sphere_problems(character, setup, t: dict | None = None) -> list[tuple[str, float | None, float | None]]:
+    """What is wrong with a setup's sphere against the character's hair and head joint (or neck), as (message,
+    value, threshold) triples: ``setup-sane``'s geometric checks (thresholds ``t``, default the rule's), which
+    ``kirikomi process`` and ``fit`` also warn with (a few ms: no rendering)."""
+    t = {**SetupSane.thresholds, **(t or {})}
+    s = setup
+    out: list[tuple[str, float | None, float | None]] = []
+    pts = np.concatenate([character.part(h.part).used_vertices for h in s.hair])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    if np.any(s.sphere.center < lo) or np.any(s.sphere.center > hi):
+        out.append((f"sphere centre {np.round(s.sphere.center, 4).tolist()} lies outside the hair's bounds "
+                    f"{np.round(lo, 4).tolist()}..{np.round(hi, 4).tolist()}", None, None))
+    half = 0.5 * float(max(hi[i] - lo[i] for i in range(3) if abs(s.frame.up[i]) < 0.9))
+    ratio = s.sphere.radius / half if half > 0 else float("inf")
+    if ratio > t["max_radius_ratio"]:
+        out.append((f"sphere radius is {ratio:.2f} x the hair's horizontal half-size", ratio, t["max_radius_ratio"]))
+    # too small or off the head: the scalp hair lies on a sphere fitted to head and hair (the nearest 5 % of
+    # its surface at 0.9-1.0 radii on every fixture and the shared characters); twin tails or a ponytail beside
+    # the head, which the hair's bounds include, cannot make a correct sphere look small
+    gap = _nearest_hair(character, [h.part for h in s.hair], s.sphere.center) / s.sphere.radius
+    if gap > t["max_hair_gap"]:
+        out.append((f"the nearest 5 % of the hair's surface lie {gap:.2f} radii from the sphere's centre: a sphere "
+                    "far smaller than the head, or off it (fitted to the eyes?), shows the band nowhere near the "
+                    "hair's surface", gap, t["max_hair_gap"]))
+    # the hair's side-to-side half-width where the head is (within one radius of the centre's height):
+    # hanging hair and buns cannot hide a sphere fitted to a hat
+    near = pts[np.abs((pts - s.sphere.center) @ s.frame.up) <= s.sphere.radius]
+    if len(near) >= 4:
+        lateral = 0.5 * float(np.ptp(near @ s.frame.side))
+        lateral_ratio = s.sphere.radius / lateral if lateral > 0 else float("inf")
+        if lateral_ratio > t["max_lateral_ratio"]:
+            out.append((f"sphere radius {s.sphere.radius:.4g} is {lateral_ratio:.2f} x the hair's half-width at the "
+                        "head: a sphere far larger than the hair (fitted to headwear?) puts the band above or "
+                        "around it", lateral_ratio, t["max_lateral_ratio"]))
+    joint = _skeleton_head_joint(character)
+    what = f"the head joint '{character.head_hint.joint_name}'"
+    if joint is None and character.head_hint.joint_position is None:  # no joint: the body's neck, if any
+        from .fit import head_base
+
+        joint, base = head_base(character, [character.part(h.part) for h in s.hair], s.frame)
+        what = f"{base} (where the body narrows below the head)"
+    if joint is not None:
+        rel = (joint - s.sphere.center) / s.sphere.radius
+        distance, above = float(np.linalg.norm(rel)), float(rel @ s.frame.up)
+        if distance > t["max_joint_distance"] or above > t["max_joint_above"]:
+            out.append((f"{what} lies {distance:.2f} radii from the sphere's centre ({above:+.2f} along A); the "
+                        "head sits on it, about one radius below a sphere on the head", distance,
+                        t["max_joint_distance"]))
+    return out
+
+
 class SetupSane(Rule):
     id = "setup-sane"
     description = ("the setup itself is sane: sphere inside the head and hair, on the head joint or the neck (the "
@@ -236,54 +287,10 @@ class SetupSane(Rule):
                   "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
     def check(self, ctx, t):
-        out = []
-        s = ctx.setup
         prim = ctx.raw_attributes.get("_prim", "")
-        pts = np.concatenate([ctx.character.part(h.part).used_vertices for h in s.hair])
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        if np.any(s.sphere.center < lo) or np.any(s.sphere.center > hi):
-            out.append(self.finding(f"sphere centre {np.round(s.sphere.center, 4).tolist()} lies outside the hair's "
-                                    f"bounds {np.round(lo, 4).tolist()}..{np.round(hi, 4).tolist()}", prim=prim))
-        half = 0.5 * float(max(hi[i] - lo[i] for i in range(3) if abs(s.frame.up[i]) < 0.9))
-        ratio = s.sphere.radius / half if half > 0 else float("inf")
-        if ratio > t["max_radius_ratio"]:
-            out.append(self.finding(f"sphere radius is {ratio:.2f} x the hair's horizontal half-size", prim=prim,
-                                    value=ratio, threshold=t["max_radius_ratio"]))
-        # too small or off the head: the scalp hair lies on a sphere fitted to head and hair (the nearest 5 % of
-        # its surface at 0.9-1.0 radii on every fixture and the shared characters); twin tails or a ponytail beside
-        # the head, which the hair's bounds include, cannot make a correct sphere look small
-        gap = _nearest_hair(ctx.character, [h.part for h in s.hair], s.sphere.center) / s.sphere.radius
-        if gap > t["max_hair_gap"]:
-            out.append(self.finding(f"the nearest 5 % of the hair's surface lie {gap:.2f} radii from the sphere's "
-                                    "centre: a sphere "
-                                    "far smaller than the head, or off it (fitted to the eyes?), shows the band "
-                                    "nowhere near the hair's surface", prim=prim, value=gap,
-                                    threshold=t["max_hair_gap"]))
-        # the hair's side-to-side half-width where the head is (within one radius of the centre's height):
-        # hanging hair and buns cannot hide a sphere fitted to a hat
-        near = pts[np.abs((pts - s.sphere.center) @ s.frame.up) <= s.sphere.radius]
-        if len(near) >= 4:
-            lateral = 0.5 * float(np.ptp(near @ s.frame.side))
-            lateral_ratio = s.sphere.radius / lateral if lateral > 0 else float("inf")
-            if lateral_ratio > t["max_lateral_ratio"]:
-                out.append(self.finding(f"sphere radius {s.sphere.radius:.4g} is {lateral_ratio:.2f} x the hair's "
-                                        "half-width at the head: a sphere far larger than the hair (fitted to "
-                                        "headwear?) puts the band above or around it", prim=prim,
-                                        value=lateral_ratio, threshold=t["max_lateral_ratio"]))
-        joint = _skeleton_head_joint(ctx.character)
-        what = f"the head joint '{ctx.character.head_hint.joint_name}'"
-        if joint is None and ctx.character.head_hint.joint_position is None:  # no joint: the body's neck, if any
-            from .fit import head_base
-
-            joint, base = head_base(ctx.character, [ctx.character.part(h.part) for h in s.hair], s.frame)
-            what = f"{base} (where the body narrows below the head)"
-        if joint is not None:
-            rel = (joint - s.sphere.center) / s.sphere.radius
-            distance, above = float(np.linalg.norm(rel)), float(rel @ s.frame.up)
-            if distance > t["max_joint_distance"] or above > t["max_joint_above"]:
-                out.append(self.finding(f"{what} lies {distance:.2f} radii from the sphere's centre ({above:+.2f} "
-                                        "along A); the head sits on it, about one radius below a sphere on the head",
-                                        prim=prim, value=distance, threshold=t["max_joint_distance"]))
+        out = [self.finding(message, prim=prim, value=value, threshold=threshold)
+               for message, value, threshold in sphere_problems(ctx.character, ctx.setup, t)]
+        s = ctx.setup
         from .fit import NameDetector, frame_against_geometry, head_skin
 
         # the head's own skin as the fit read it (the name detector's head meshes where a layer stores none)

@@ -408,3 +408,14 @@ def test_the_package_and_the_command_line_import_without_numpy_so_an_early_inter
             "builtins.__import__ = hook\nfrom kirikomi_assets.cli import main\nsys.exit(main(['inspect', 'x.glb']))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 130 and done.stderr.strip() == "kirikomi: interrupted", done.stderr
+
+
+def test_process_warns_when_the_sphere_fails_the_gates_own_checks(tmp_path, capsys):
+    """validate's setup-sane sphere checks run in process too (a few ms), so a sphere off the head is said at
+    once, not only at the gate."""
+    assert main(["process", str(FIXTURES / "demo_small.glb"), "-o", str(tmp_path / "off"), "--sphere", "0,0.8,0,0.1",
+                 "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the sphere looks wrong: sphere centre [0.0, 0.8, 0.0] lies outside the hair's bounds" in err
+    assert main(["process", str(FIXTURES / "demo_small.glb"), "-o", str(tmp_path / "ok"), "-q"]) == 0
+    assert "looks wrong" not in capsys.readouterr().err

@@ -136,6 +136,25 @@ def test_godette_hair_found_inside_shared_meshes_and_band_on_hair(tmp_path):
     assert len(summary["hair"]) == 2
 
 
+def test_godette_with_one_hair_part_named_or_as_converted_geometry_keeps_the_sphere_on_her_head(tmp_path):
+    """A face mesh without the back of the head, whose vertical axis only the chin's underside reaches: naming one
+    of her two hair parts (--hair Face_hair), or her converted geometry.usdc (no joints), put the sphere on her
+    chest (centre 0.8, below the head joint) when the axis's top was taken for the crown."""
+    path = shared_asset("godette_lowpoly.vrm")
+    auto = detect_and_fit(load(path))
+    c = load(path)
+    joint = c.head_hint.joint_position
+    one = detect_and_fit(c, hair=["Face_hair"])
+    assert one.hair_parts == ["Face_hair"]
+    assert one.sphere.center[1] > joint[1] and np.linalg.norm(one.sphere.center - auto.sphere.center) < \
+        0.5 * auto.sphere.radius
+    process(path, tmp_path / "o", ProcessOptions(render=RenderOptions(width=32, height=32),
+                                                 views=ViewSpec(names=("front",))))
+    converted = detect_and_fit(load(tmp_path / "o" / "geometry.usdc"))
+    assert converted.sphere.center[1] > joint[1]
+    assert np.linalg.norm(converted.sphere.center - auto.sphere.center) < 0.5 * auto.sphere.radius
+
+
 def test_cesium_man_without_hair_exits_2(tmp_path):
     from kirikomi_assets.cli import main
 

@@ -419,3 +419,16 @@ def test_process_warns_when_the_sphere_fails_the_gates_own_checks(tmp_path, caps
     assert "warning: the sphere looks wrong: sphere centre [0.0, 0.8, 0.0] lies outside the hair's bounds" in err
     assert main(["process", str(FIXTURES / "demo_small.glb"), "-o", str(tmp_path / "ok"), "-q"]) == 0
     assert "looks wrong" not in capsys.readouterr().err
+
+
+def test_processing_a_kirikomi_layer_says_when_its_stored_sphere_is_not_kept(tmp_path, capsys):
+    """A layer given to process is fitted anew like any asset; a stored sphere the new fit does not keep (one set
+    by hand, or a converted geometry that fits differently) is named with the --sphere that keeps it."""
+    assert main(["process", "-o", str(tmp_path / "a"), "--sphere", "0,1.53,0,0.14", "-q"]) == 0
+    capsys.readouterr()
+    assert main(["process", str(tmp_path / "a" / "kirikomi.usda"), "-o", str(tmp_path / "b"), "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "holds a kirikomi setup whose sphere" in err and "--sphere 0,1.53,0,0.14" in err, err
+    assert main(["process", str(tmp_path / "a" / "kirikomi.usda"), "-o", str(tmp_path / "c"), "--sphere",
+                 "0,1.53,0,0.14", "-q"]) == 0
+    assert "holds a kirikomi setup" not in capsys.readouterr().err

@@ -89,9 +89,10 @@ class SideShorterThanFront(Rule):
             return [self.finding("no band from the front to compare the side with", ["front"], severity="info")]
         ratio = side.length / front.length
         if ratio > t["max_ratio"]:
+            # width_mode changes the back half of the turn (eq. 2.9), not the side: the one knob is r
             return [self.finding(f"side band is {ratio:.2f} of the front's length; the thesis shortens it to "
-                                 "about half (lower profile_length r, or use width_mode=paper)", ["front", "side"],
-                                 _hair_prims(ctx), ratio, t["max_ratio"])]
+                                 f"about half (lower profile_length r, now {ctx.setup.params.profile_length:g})",
+                                 ["front", "side"], _hair_prims(ctx), ratio, t["max_ratio"])]
         return [self.finding(f"side/front band length ratio {ratio:.2f}", ["front", "side"], value=ratio,
                              threshold=t["max_ratio"], severity="info")]
 

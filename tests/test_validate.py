@@ -383,3 +383,25 @@ def test_a_setup_with_no_effect_drawing_the_band_is_told_so(demo_setup):
     params = dataclasses.replace(demo_setup[1].params, effects=("base", "mask"))
     assert _what_hides(v, params, 128).startswith("no effect draws the band (effects = [base, mask])")
     assert "no effect" not in _what_hides(v, demo_setup[1].params, 128)
+
+
+def test_the_side_length_advice_offers_only_what_would_change(demo_setup):
+    """It advised width_mode=paper, the default, to setups already using it: width_mode changes the back half
+    of the turn, never the side, so only profile_length is offered."""
+    import dataclasses
+
+    from kirikomi_assets.rules import SideShorterThanFront
+    from kirikomi_assets.validation_api import SweepContext, ViewMeasure
+
+    def view(yaw, length):
+        return ViewMeasure(name=f"v{yaw}", yaw=yaw, pitch=0.0, band_pixels=500, length=length, position=0.5,
+                           curvature=0.0, roughness=0.1, off_hair=0, on_black=0, columns=40, band_place_pixels=600)
+
+    character, setup = demo_setup
+    for mode in ("paper", "mirrored"):
+        s = dataclasses.replace(setup, params=dataclasses.replace(setup.params, width_mode=mode))
+        ctx = SweepContext(path="x", character=character, setup=s, detected_hair=[], views=[view(0.0, 1.0),
+                           view(90.0, 0.95)], images={}, raw_attributes={}, is_layer=False)
+        [finding] = SideShorterThanFront().check(ctx, SideShorterThanFront.thresholds)
+        assert "lower profile_length r, now 0.5" in finding.message
+        assert "width_mode" not in finding.message, finding.message

@@ -459,8 +459,9 @@ def cmd_validate(args) -> int:
     for r in results:
         errors = sum(f["severity"] == "error" for f in r["findings"])
         warnings = sum(f["severity"] == "warning" for f in r["findings"])
-        if r["error"]:  # it could not be checked: no findings to count, only why
-            print(f"{r['status']:<9} {r['path']}  {r['error']}")
+        if r["error"]:  # it could not be checked: no findings to count, only why (the path said once)
+            why = r["error"].removeprefix(f"{r['path']}: ")
+            print(f"{r['status']:<9} {r['path']}  {why}")
         else:
             print(f"{r['status']:<9} {r['path']}  ({errors} errors, {warnings} warnings)")
         for f in r["findings"]:

@@ -191,6 +191,7 @@ def test_validate_does_not_suggest_an_option_it_lacks(tmp_path, capsys):
     assert main(["validate", str(glb), "-q"]) == 2
     out = capsys.readouterr().out
     assert "found no hair" in out and "--hair" not in out
+    assert out.count(str(glb)) == 1, f"the path is said once: {out}"
     assert main(["fit", str(glb)]) == 2
     assert "name the hair meshes with --hair NAME" in capsys.readouterr().err
 

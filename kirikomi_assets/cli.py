@@ -939,8 +939,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             "Run one unit of a plan written by kirikomi batch --plan, on any machine that sees OUT and the assets at "
             "the paths of the plan. Exit codes: 0 the unit ran and recorded its result (an asset's own error is in "
             "its record and in batch.json), 2 a dependency has not run or the plan is unreadable, other: retry it. "
-            "The 'report' unit writes OUT/batch.json and OUT/batch.html and exits 1 when any asset has findings or "
-            "errors.", cmd_batch_unit, "kirikomi batch-unit plan.json hero/prepare")
+            "The 'report' unit runs at any time: it writes OUT/batch.json and OUT/batch.html of what has run so far "
+            "(a unit without a record yet is an error there: 'did not run') and exits 1 when any asset has findings "
+            "or errors.", cmd_batch_unit, "kirikomi batch-unit plan.json hero/prepare")
     p.add_argument("plan", help="the plan (JSON) written by kirikomi batch --plan")
     p.add_argument("unit", help="a unit id from the plan's tasks, or 'report'")
 

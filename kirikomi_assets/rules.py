@@ -100,7 +100,10 @@ class SideShorterThanFront(Rule):
 class ArcsFlipWithPitch(Rule):
     id = "arcs-flip-with-pitch"
     description = "the band's arc curves opposite ways for face-up and face-down views (fit of its centre line)"
-    thresholds = {"min_curvature": 0.02}
+    #: ``min_shown``: the share of the band's place on the sphere that must show on visible hair for its arc to be
+    #: judged: a few pixels of it at the silhouette or under the fringe give any curvature (on the shared VRM
+    #: 8-35 pixels of 60-170 face-up: the rule failed or passed with the width)
+    thresholds = {"min_curvature": 0.02, "min_shown": 0.25}
 
     def check(self, ctx, t):
         up, down = ctx.view(0.0, -30.0), ctx.view(0.0, 30.0)
@@ -108,6 +111,12 @@ class ArcsFlipWithPitch(Rule):
             missing = [v.name for v in (up, down) if v.curvature is None]
             return [self.finding(f"too little band to fit its centre line in {', '.join(missing)}", missing,
                                  severity="info")]
+        hidden = [(v.name, v.band_pixels, v.band_place_pixels) for v in (up, down)
+                  if v.band_pixels < t["min_shown"] * max(v.band_place_pixels, 1)]
+        if hidden:
+            return [self.finding("too little of the band shows to judge its arc in " + ", ".join(
+                f"{name} ({shown} of its {place} pixels on visible hair)" for name, shown, place in hidden),
+                [name for name, _, _ in hidden], severity="info")]
         ok = up.curvature > t["min_curvature"] and down.curvature < -t["min_curvature"]
         if not ok:
             return [self.finding(f"face-up arc curvature {up.curvature:+.3f} and face-down {down.curvature:+.3f} "

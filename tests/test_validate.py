@@ -405,3 +405,29 @@ def test_the_side_length_advice_offers_only_what_would_change(demo_setup):
         [finding] = SideShorterThanFront().check(ctx, SideShorterThanFront.thresholds)
         assert "lower profile_length r, now 0.5" in finding.message
         assert "width_mode" not in finding.message, finding.message
+
+
+def test_an_arc_is_judged_only_where_enough_of_the_band_shows(demo_setup):
+    """A few band pixels at the silhouette or under the fringe give any curvature: the shared VRM failed or passed
+    arcs-flip-with-pitch with the width (8-35 of 60-170 place pixels face-up). Such a view is an info."""
+    from kirikomi_assets.rules import ArcsFlipWithPitch
+    from kirikomi_assets.validation_api import SweepContext, ViewMeasure
+
+    def view(name, pitch, curvature, shown, place):
+        return ViewMeasure(name=name, yaw=0.0, pitch=pitch, band_pixels=shown, length=0.5, position=0.5,
+                           curvature=curvature, roughness=0.1, off_hair=0, on_black=0, columns=20,
+                           band_place_pixels=place)
+
+    character, setup = demo_setup
+    rule, t = ArcsFlipWithPitch(), ArcsFlipWithPitch.thresholds
+
+    def check(up, down):
+        ctx = SweepContext(path="x", character=character, setup=setup, detected_hair=[], views=[up, down],
+                           images={}, raw_attributes={}, is_layer=False)
+        return rule.check(ctx, t)
+
+    [hidden] = check(view("face_up", -30.0, 0.0, 17, 104), view("face_down", 30.0, 0.08, 300, 700))
+    assert hidden.severity == "info" and "face_up (17 of its 104 pixels" in hidden.message
+    [wrong] = check(view("face_up", -30.0, -0.2, 80, 104), view("face_down", 30.0, 0.08, 300, 700))
+    assert wrong.severity == "default" and "do not flip" in wrong.message
+    assert check(view("face_up", -30.0, 0.2, 80, 104), view("face_down", 30.0, -0.2, 300, 700)) == []

@@ -1473,3 +1473,65 @@ def test_a_folders_kirikomi_marker_is_never_a_commands_output(tmp_path):
     code, _, err = cli("validate", DEMO, "--json", out / ".kirikomi-output.json", "--size", "16", "--sweep", "yaw=0")
     refused(code, err, "marker of a folder kirikomi writes")
     assert (out / ".kirikomi-output.json").read_bytes() == before
+
+
+def _clips(asset: str) -> str:
+    """A Hair prim's value clips metadata naming ``asset`` (USD text: one entry per line)."""
+    return ("        clips = {\n            dictionary default = {\n"
+            f"                asset[] assetPaths = [{asset}]\n"
+            '                string primPath = "/Clip"\n'
+            "                double2[] active = [(0, 0)]\n                double2[] times = [(0, 0)]\n"
+            "            }\n        }\n")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "deep"])
+@pytest.mark.parametrize("arc", ["format-args", "clips", "legacy-clips"])
+def test_usd_arcs_the_dependency_list_misses_are_checked_before_usd_opens_them(tmp_path, kind, arc):
+    """A sublayer named with ':SDF_FORMAT_ARGS:' did not resolve as written, and value clips are no composition
+    dependency: both slipped past the checks, and a FIFO hung every command, a 60,000-deep layer crashed it."""
+    special = tmp_path / "in" / "special.usda"
+    special.parent.mkdir()
+    if kind == "fifo":
+        os.mkfifo(special)
+    elif kind == "dev-zero":
+        special.symlink_to("/dev/zero")
+    else:
+        special.write_text("#usda 1.0\n" + 'def "a" {' * 3000 + "}" * 3000 + "\n")
+    text = DEMO_USDA.read_text()
+    if arc == "format-args":
+        text = text.replace('defaultPrim = "Character"',
+                            'defaultPrim = "Character"\n    subLayers = [@./special.usda:SDF_FORMAT_ARGS:a=b@]')
+    elif arc == "clips":
+        text = text.replace('def Mesh "Hair" (', 'def Mesh "Hair" (\n' + _clips("@./special.usda@"))
+    else:
+        text = text.replace('def Mesh "Hair" (', 'def Mesh "Hair" (\n        asset[] clipAssetPaths = '
+                            '[@./special.usda@]\n        string clipPrimPath = "/Clip"\n'
+                            '        double2[] clipActive = [(0, 0)]')
+    (tmp_path / "in" / "asset.usda").write_text(text)
+    code, _, err = cli("inspect", tmp_path / "in" / "asset.usda", "--json", timeout=20)
+    refused(code, err, "special.usda")
+
+
+def test_value_clips_from_regular_files_still_compose_and_templates_are_refused(tmp_path):
+    (tmp_path / "clip.usda").write_text('#usda 1.0\ndef "Clip" { }\n')
+    text = DEMO_USDA.read_text().replace('def Mesh "Hair" (', 'def Mesh "Hair" (\n' + _clips("@./clip.usda@"))
+    (tmp_path / "asset.usda").write_text(text)
+    code, out, err = cli("inspect", tmp_path / "asset.usda", "--json")
+    assert code == 0, err
+    (tmp_path / "templated.usda").write_text(text.replace(
+        "asset[] assetPaths = [@./clip.usda@]", "asset templateAssetPath = @./clip.###.usda@"))
+    code, _, err = cli("inspect", tmp_path / "templated.usda", "--json")
+    refused(code, err, "template")
+
+
+def test_an_unclosed_usd_comment_or_string_runs_to_the_end_of_the_file():
+    """Each unclosed '/*' rescanned the rest of the file: 400 KB of them took 197 s before the refusal. An unclosed
+    opener now ends the scan in one match (what USD's parser would refuse anyway)."""
+    from kirikomi_assets.io.usd import _USDA_SKIP, usda_nesting
+
+    for rest in (b"/* " * 40000, b'""" ' + b"{ " * 40000, b"''' " + b"{ " * 40000, b"@@@ " + b"{ " * 40000):
+        data = b"#usda 1.0\n{\n" + rest
+        first = _USDA_SKIP.search(data, 10)  # after the "#usda 1.0" line, itself a comment to USD's scan
+        assert first.start() == 12 and first.end() == len(data), rest[:4]
+        assert usda_nesting(data) == 1
+    assert usda_nesting(b"#usda 1.0\n{ /* closed */ { } }") == 2

@@ -90,8 +90,11 @@ def _tf_message(exc: Exception) -> str:
 #: text parser and its spec traversals recurse once per level on the C++ stack, and a file nested ~20,000 deep
 #: (a few hundred KB) crashes the process (a segfault, no message); characters nest a few dozen deep
 MAX_NESTING = 2000
-_USDA_SKIP = re.compile(rb'"""(?:\\.|[^\\])*?"""|\'\'\'(?:\\.|[^\\])*?\'\'\'|"(?:\\.|[^"\\\n])*"|'
-                        rb"'(?:\\.|[^'\\\n])*'|@@@.*?@@@|@[^@\n]*@|#[^\n]*|//[^\n]*|/\*.*?\*/", re.S)
+#: what hides braces in USD text: strings, asset paths, comments. An unclosed one runs to the end of the file
+#: (``\Z``), so the scan is linear: without that, each unclosed opener rescanned the rest (a 400 KB file of
+#: ``/*`` took 197 s); USD's parser refuses such a file anyway
+_USDA_SKIP = re.compile(rb'"""(?:\\.|[^\\])*?(?:"""|\Z)|\'\'\'(?:\\.|[^\\])*?(?:\'\'\'|\Z)|"(?:\\.|[^"\\\n])*"|'
+                        rb"'(?:\\.|[^'\\\n])*'|@@@.*?(?:@@@|\Z)|@[^@\n]*@|#[^\n]*|//[^\n]*|/\*.*?(?:\*/|\Z)", re.S)
 
 
 def usda_nesting(data: bytes) -> int:
@@ -131,19 +134,50 @@ def _nesting_problem(file: str, where: str) -> str:
     return ""
 
 
-def _prim_nesting(layer) -> int:
-    """The deepest prim nesting of an opened layer, walked without recursion (variants included)."""
-    deepest, stack = 0, [(layer.pseudoRoot, 0)]
+def _prim_walk(layer) -> tuple[int, list[tuple[str, str]]]:
+    """The deepest prim nesting of an opened layer (variants included), walked without recursion, and the files
+    its value clips name, as (asset path, what) pairs: USD opens those too, but they are not composition
+    dependencies, so the checks before USD opens anything must find them here."""
+    deepest, stack, clips = 0, [(layer.pseudoRoot, 0)], []
     while stack:
         spec, depth = stack.pop()
         if depth > deepest:
             deepest = depth
             if deepest > MAX_NESTING:
-                return deepest
+                return deepest, clips
+        if depth:
+            clips += _clip_files(spec, layer)
         stack.extend((child, depth + 1) for child in spec.nameChildren)
         for variant_set in spec.variantSets.values():
             stack.extend((v.primSpec, depth + 1) for v in variant_set.variants.values())
-    return deepest
+    return deepest, clips
+
+
+def _clip_files(spec, layer) -> list[tuple[str, str]]:
+    """The files a prim spec's value clips name (the ``clips`` dictionary's clip sets, and the older
+    ``clipAssetPaths`` / ``clipManifestAssetPath`` fields). A clip template (files named by a pattern over
+    time) cannot be checked file by file before USD expands it: it is refused."""
+    sets = []
+    if spec.HasInfo("clips"):
+        sets += [(str(name), dict(clip_set)) for name, clip_set in dict(spec.GetInfo("clips")).items()
+                 if hasattr(clip_set, "items")]
+    legacy = {field: spec.GetInfo(key) for key, field in (("clipAssetPaths", "assetPaths"),
+                                                         ("clipManifestAssetPath", "manifestAssetPath"),
+                                                         ("clipTemplateAssetPath", "templateAssetPath"))
+              if spec.HasInfo(key)}
+    if legacy:
+        sets.append(("(clip fields)", legacy))
+    out = []
+    for name, clip_set in sets:
+        if clip_set.get("templateAssetPath"):
+            raise InputError(f"{layer.identifier}: the value clips '{name}' of {spec.path} name their files by a "
+                             "template, which kirikomi cannot check before USD opens them; list them as assetPaths")
+        assets = list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]
+        for asset in assets:
+            text = getattr(asset, "path", asset)
+            if isinstance(text, str) and text:
+                out.append((text, f"value clip of {spec.path}"))
+    return out
 
 
 def composed_layer_files(path: str | os.PathLike) -> list:
@@ -165,7 +199,8 @@ def composed_layer_files(path: str | os.PathLike) -> list:
         if name in seen:
             continue
         seen.add(name)
-        problem = "" if is_package_relative(name) else _nesting_problem(name, name)
+        file = Sdf.Layer.SplitIdentifier(name)[0]  # the file itself, without its :SDF_FORMAT_ARGS:
+        problem = "" if is_package_relative(file) else _nesting_problem(file, name)
         if problem:
             raise InputError(problem)
         try:
@@ -174,16 +209,19 @@ def composed_layer_files(path: str | os.PathLike) -> list:
             raise InputError(f"{name}: not a readable USD layer ({_tf_message(exc)})") from exc
         if layer is None:
             continue  # unresolvable: the composition errors name it if the stage needs it
-        if _prim_nesting(layer) > MAX_NESTING:  # a binary layer, or text inside a .usdz
+        deepest, clips = _prim_walk(layer)
+        if deepest > MAX_NESTING:  # a binary layer, or text inside a .usdz
             raise InputError(f"{name}: its prims nest over {MAX_NESTING} levels deep; USD's spec traversals "
                              "recurse once per level and would crash on it")
         layers.append(layer)
-        for dep in layer.GetCompositionAssetDependencies():
-            resolved = resolver.Resolve(layer.ComputeAbsolutePath(dep)).GetPathString()
+        for dep, what in [*((d, "composed layer") for d in layer.GetCompositionAssetDependencies()), *clips]:
+            # USD opens 'file:SDF_FORMAT_ARGS:k=v' as the file with arguments: the file is what is checked
+            dep_file, arguments = Sdf.Layer.SplitIdentifier(dep)
+            resolved = resolver.Resolve(layer.ComputeAbsolutePath(dep_file)).GetPathString()
             if not resolved or is_package_relative(resolved):  # missing, or inside a .usdz already checked
                 continue
-            read_head(resolved, 1, f"{layer.identifier}: composed layer @{dep}@")
-            stack.append(resolved)
+            read_head(resolved, 1, f"{layer.identifier}: {what} @{dep}@")
+            stack.append(Sdf.Layer.CreateIdentifier(resolved, arguments) if arguments else resolved)
     return layers
 
 

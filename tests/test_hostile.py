@@ -1535,3 +1535,64 @@ def test_an_unclosed_usd_comment_or_string_runs_to_the_end_of_the_file():
         assert first.start() == 12 and first.end() == len(data), rest[:4]
         assert usda_nesting(data) == 1
     assert usda_nesting(b"#usda 1.0\n{ /* closed */ { } }") == 2
+
+
+def _broken_png() -> bytes:
+    """A 64 x 64 PNG whose IDAT length field is halved: Pillow identifies it, then raises SyntaxError on load."""
+    data = bytearray(png_bytes(64, 64))
+    at = data.index(b"IDAT") - 4
+    (length,) = struct.unpack_from(">I", data, at)
+    struct.pack_into(">I", data, at, length // 2)
+    return bytes(data)
+
+
+def test_a_broken_texture_costs_the_preview_its_colours_and_a_broken_mask_is_one_line(tmp_path):
+    """Pillow raises SyntaxError, NotImplementedError or AttributeError on some broken files: those were
+    tracebacks (exit 1) where OSError was a warning or a one-line error."""
+    folder = tmp_path / "in"
+    folder.mkdir()
+    (folder / "hair.png").write_bytes(_broken_png())
+    asset = _textured_gltf(folder, "hair.png")
+    code, _, err = cli("process", asset, "-o", tmp_path / "out", "-q")
+    assert code == 0 and "Traceback" not in err and "not an image the preview can decode" in err, err
+    (tmp_path / "mask.png").write_bytes(_broken_png())
+    code, _, err = cli("process", DEMO, "-o", tmp_path / "out2", "--mask", tmp_path / "mask.png", "-q")
+    refused(code, err, "mask.png", "not a readable image")
+
+
+def test_one_image_on_many_materials_is_decoded_once_and_written_once(tmp_path):
+    """3,000 materials on one texture decoded it 3,000 times (13 GB) and wrote 3,000 PNGs (118 s)."""
+    from kirikomi_assets.io import load
+    from kirikomi_assets.render import images
+
+    doc, blob = read_glb(DEMO)
+    doc["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(png_bytes(64, 64)).decode()}]
+    doc["textures"] = [{"source": 0}]
+    doc["materials"] += [{"name": f"extra{k}", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}
+                         for k in range(40)]
+    doc["materials"][2]["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0}
+    asset = write_glb(tmp_path / "in" / "asset.glb", doc, blob)
+    calls = []
+    real = images.decode_texture
+    images.decode_texture = lambda *a, **k: calls.append(1) or real(*a, **k)
+    try:
+        character = load(asset)
+    finally:
+        images.decode_texture = real
+    assert len(calls) == 1
+    textured = [m.texture for m in character.materials if m.texture is not None]
+    assert len(textured) == 41 and all(t is textured[0] for t in textured)
+    code, _, err = cli("process", asset, "-o", tmp_path / "out", "-q")
+    assert code == 0, err
+    assert len(list((tmp_path / "out" / "textures").iterdir())) == 1
+
+
+def test_more_meshes_than_the_renderer_indexes_is_one_line(monkeypatch, demo_setup):
+    """50,000 nodes of a one-triangle mesh overflowed the renderer's int16 part index (a traceback)."""
+    from kirikomi_assets.errors import InputError
+    from kirikomi_assets.render import scene
+
+    character, setup = demo_setup
+    monkeypatch.setattr(scene, "MAX_PARTS", len([p for p in character.parts if len(p.faces)]) - 1)
+    with pytest.raises(InputError, match="meshes with triangles; the renderer draws at most"):
+        scene.RenderScene(character, setup)

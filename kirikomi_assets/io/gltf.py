@@ -139,6 +139,8 @@ class GltfDocument:
         self.warnings: list[str] = []
         self._buffers: dict[int, bytes | bytearray] = {}
         self._views: dict[int, tuple[int, int, int, int | None]] = {}
+        #: base colour textures decoded so far, by image index (None: undecodable, warned once)
+        self.decoded_images: dict[int, np.ndarray | None] = {}
         asset = doc.get("asset")
         if not isinstance(asset, dict):
             raise InputError(f"{self.path}: asset is missing or not an object (every glTF has asset.version)")
@@ -726,16 +728,20 @@ def _decode_texture(data: GltfDocument, texture_info: dict, where: str) -> np.nd
     source = data.ref(texture, "source", "images", f"textures[{index}]")
     if source is None:
         return None
+    if source in data.decoded_images:  # one decode per image, however many materials use it (a file of 3,000
+        return data.decoded_images[source]  # materials on one texture decoded it 3,000 times: 13 GB)
     raw = data.image_bytes(source)
     image = image_problem(raw)
+    decoded = None
     if image:
         data.warnings.append(f"images[{source}] ({_image_name(data, source)}): {image}; the preview shows the "
                              f"material's colour instead")
-        return None
-    decoded = decode_texture(raw)
-    if decoded is None:
-        data.warnings.append(f"images[{source}] ({_image_name(data, source)}) is not an image the preview can "
-                             f"decode; the preview shows the material's colour instead")
+    else:
+        decoded = decode_texture(raw)
+        if decoded is None:
+            data.warnings.append(f"images[{source}] ({_image_name(data, source)}) is not an image the preview can "
+                                 f"decode; the preview shows the material's colour instead")
+    data.decoded_images[source] = decoded
     return decoded
 
 

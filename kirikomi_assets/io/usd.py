@@ -300,7 +300,7 @@ def _values(value, dtype, columns: int | None, where: str) -> np.ndarray:
     return out
 
 
-def _material_color(material, warnings: list[str]) -> tuple[tuple[float, float, float],
+def _material_color(material, warnings: list[str], decoded: dict | None = None) -> tuple[tuple[float, float, float],
                                                                                np.ndarray | None]:
     """(diffuse colour, diffuse texture (H, W, 3) float32 linear or None) of a UsdPreviewSurface material."""
     _, _, _, UsdShade = _pxr()
@@ -330,12 +330,12 @@ def _material_color(material, warnings: list[str]) -> tuple[tuple[float, float, 
             for src in sources:
                 tex = UsdShade.Shader(src.source.GetPrim())
                 if tex and tex.GetIdAttr().Get() == "UsdUVTexture":
-                    texture = _read_texture(tex, warnings)
+                    texture = _read_texture(tex, warnings, decoded)
                     color = rgb(tex.GetInput("scale"), (1.0, 1.0, 1.0))
     return color, texture
 
 
-def _read_texture(shader, warnings: list[str]) -> np.ndarray | None:
+def _read_texture(shader, warnings: list[str], decoded: dict | None = None) -> np.ndarray | None:
     """The image of a UsdUVTexture, linear float32, at most 1024 px; None (with a warning) when it cannot be
     found, decoded or read where it lies (:func:`checked_asset_file`)."""
     from ..render.images import decode_texture
@@ -354,15 +354,21 @@ def _read_texture(shader, warnings: list[str]) -> np.ndarray | None:
     except InputError as exc:  # outside the folders it may be read from: never read, the colour stands in
         warnings.append(f"{exc}; the preview shows the material's colour")
         return None
+    space = shader.GetInput("sourceColorSpace")
+    srgb = not (space and space.Get() == "raw")
+    if decoded is not None and (resolved, srgb) in decoded:  # one decode per file, however many materials use it
+        return decoded[(resolved, srgb)]
     data = read_asset_bytes(resolved, f"{where} @{asset.path}@", MAX_RESOURCE_BYTES)
     problem = image_problem(data)
+    texture = None
     if problem:
         warnings.append(f"{where} @{asset.path}@ {problem}; the preview shows the material's colour")
-        return None
-    space = shader.GetInput("sourceColorSpace")
-    texture = decode_texture(data, srgb=not (space and space.Get() == "raw"))
-    if texture is None:
-        warnings.append(f"{where} @{asset.path}@ is not an image the preview can decode")
+    else:
+        texture = decode_texture(data, srgb=srgb)
+        if texture is None:
+            warnings.append(f"{where} @{asset.path}@ is not an image the preview can decode")
+    if decoded is not None:
+        decoded[(resolved, srgb)] = texture
     return texture
 
 
@@ -439,6 +445,7 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     code = Usd.TimeCode(time) if time is not None else Usd.TimeCode.Default()
     materials: list[Material] = []
     material_index: dict[str, int] = {}
+    decoded_textures: dict = {}  # by (resolved file, sRGB): one decode per file
     parts: list[MeshPart] = []
     head_hint = HeadHint(up=world_up.copy(), forward=forward)
 
@@ -549,7 +556,7 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             key = str(mat_prim.GetPath())
             if key not in material_index:
                 material_index[key] = len(materials)
-                color, texture = _material_color(mat_prim, warnings)
+                color, texture = _material_color(mat_prim, warnings, decoded_textures)
                 materials.append(Material(mat_prim.GetPath().name, color, texture))
             return material_index[key]
 
@@ -835,6 +842,7 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
         _prim(layer, mat_scope, "Scope")
         material_paths: list[str] = []
         texture_names: set[str] = set()
+        texture_of: dict[int, str] = {}  # id of a decoded texture -> its file
         for k, mat in enumerate(character.materials):
             mpath = f"{mat_scope}/{prim_name(mat.name)}"
             if mpath in material_paths:
@@ -842,14 +850,16 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
             material = _prim(layer, mpath, "Material")
             surface = _shader(layer, f"{mpath}/PreviewSurface", "UsdPreviewSurface")
             if mat.texture is not None:
-                name = file_stem(mpath.rsplit("/", 1)[-1], f"material{k}")
-                while name in texture_names:
-                    name += f"_{k}"
-                texture_names.add(name)
-                rel = f"{TEXTURE_FOLDER}/{name}.png"
-                texture_file = _write_texture(mat.texture, path.parent / rel)
-                if written is not None:
-                    written.append(texture_file)
+                rel = texture_of.get(id(mat.texture))
+                if rel is None:  # materials sharing one image share its file (not one file per material)
+                    name = file_stem(mpath.rsplit("/", 1)[-1], f"material{k}")
+                    while name in texture_names:
+                        name += f"_{k}"
+                    texture_names.add(name)
+                    rel = texture_of[id(mat.texture)] = f"{TEXTURE_FOLDER}/{name}.png"
+                    texture_file = _write_texture(mat.texture, path.parent / rel)
+                    if written is not None:
+                        written.append(texture_file)
                 _textured_surface(layer, mpath, surface, mat, "./" + rel)
             else:
                 sdf_attribute(surface, "inputs:diffuseColor", "Color3f", Gf.Vec3f(*mat.base_color))

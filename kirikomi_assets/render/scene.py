@@ -110,6 +110,8 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
+#: the most meshes a render scene holds (its per-face part index is int16); characters have a few dozen
+MAX_PARTS = 32767
 #: the visibility structures of the last scenes built, oldest first (see :func:`visibility_for`)
 _VISIBILITY: list = []
 #: how many are kept: one, the character being worked on (a long-lived worker holds no more than its last BVH)
@@ -325,8 +327,12 @@ class RenderScene:
         verts, faces, face_part, normals, uvs, tex_uvs = [], [], [], [], [], []
         colors, is_hair, slot, tex_index = [], [], [], []
         textures: list[np.ndarray] = []
-        texture_of_material: dict[int, int] = {}
+        texture_of_material: dict[int, int] = {}  # id of a decoded texture -> its slot
         base = 0
+        drawn = sum(1 for part in character.parts if len(part.faces))
+        if drawn > MAX_PARTS:  # per-face part indices are int16 (the kernels' cached signatures)
+            raise InputError(f"{character.source}: {drawn} meshes with triangles; the renderer draws at most "
+                             f"{MAX_PARTS} (merge meshes that share a material)")
         for part in character.parts:
             if len(part.faces) == 0:
                 continue
@@ -343,7 +349,8 @@ class RenderScene:
             colors.append(material.base_color if material else (0.8, 0.8, 0.8))
             t = -1
             if material is not None and material.texture is not None and part.uvs is not None:
-                t = texture_of_material.setdefault(part.material, len(textures))
+                # by the image itself: materials sharing one decoded texture share its slot (and its packing)
+                t = texture_of_material.setdefault(id(material.texture), len(textures))
                 if t == len(textures):
                     textures.append(material.texture)
             tex_index.append(t)

@@ -1596,3 +1596,30 @@ def test_more_meshes_than_the_renderer_indexes_is_one_line(monkeypatch, demo_set
     monkeypatch.setattr(scene, "MAX_PARTS", len([p for p in character.parts if len(p.faces)]) - 1)
     with pytest.raises(InputError, match="meshes with triangles; the renderer draws at most"):
         scene.RenderScene(character, setup)
+
+
+def test_primitives_sharing_one_vertex_accessor_count_all_of_it_in_the_memory_budget(tmp_path, monkeypatch):
+    """Each primitive keeps every vertex of its accessor: 1,500 primitives on one 1.4M-vertex accessor (195 KB)
+    filled 13 GB, since the budget counted only triangles."""
+    from kirikomi_assets.errors import KirikomiError
+    from kirikomi_assets.io import load
+
+    doc, blob = read_glb(DEMO)
+    hair = doc["meshes"][2]["primitives"][0]
+    # one triangle each, on all of the hair's vertices
+    offset = len(blob) + (-len(blob)) % 4
+    blob = blob + b"\0" * (offset - len(blob)) + struct.pack("<3H2x", 0, 1, 2)
+    doc["buffers"][0]["byteLength"] = len(blob)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": offset, "byteLength": 6})
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5123, "count": 3,
+                             "type": "SCALAR"})
+    one = {"attributes": {"POSITION": hair["attributes"]["POSITION"]}, "indices": len(doc["accessors"]) - 1}
+    doc["meshes"].append({"name": "copies", "primitives": [dict(one) for _ in range(400)]})
+    doc["nodes"].append({"name": "copies", "mesh": len(doc["meshes"]) - 1})
+    doc["scenes"][doc.get("scene", 0)]["nodes"].append(len(doc["nodes"]) - 1)
+    asset = write_glb(tmp_path / "asset.glb", doc, blob)
+    vertices = doc["accessors"][hair["attributes"]["POSITION"]]["count"]
+    # a budget the character and 400 triangles fit in, but not 400 x the hair's vertices
+    monkeypatch.setenv("KIRIKOMI_MEMORY_GIB", str(200 * vertices * 256 / 1024**3))
+    with pytest.raises(KirikomiError, match="vertices so far"):
+        load(asset)

@@ -47,6 +47,9 @@ MAX_NODE_DEPTH = 1000
 #: bytes a loaded triangle costs until the pipeline's end (parts, masks, scene, glTF copy), measured on a hair
 #: instanced 100 times (1.5M triangles: 0.8 GB peak), with a margin; instanced meshes count once per node
 BYTES_PER_TRIANGLE = 640
+#: ... and a loaded vertex (positions, normals, UVs, rest pose and their copies, float64): 1,500 primitives
+#: sharing one 1.4M-vertex accessor (a 195 KB file) filled 13 GB before this counted them
+BYTES_PER_VERTEX = 256
 #: the most values of an accessor without a bufferView (zeros, perhaps with a sparse block): nothing in
 #: the file bounds its size, so a lower cap keeps a lying count from allocating gigabytes
 MAX_ZERO_ACCESSOR_VALUES = 2**22
@@ -919,7 +922,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         j.parent = joint_index.get(p, -1)
 
     parts: list[MeshPart] = []
-    triangles = 0
+    triangles = vertices = 0
     for idx in sorted(world):
         node = data.item("nodes", idx)
         mesh_index = data.ref(node, "mesh", "meshes", f"nodes[{idx}]")
@@ -944,8 +947,11 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
                 continue
             local, local_n, uv, faces = geometry
             triangles += len(faces)
-            check_memory(triangles * BYTES_PER_TRIANGLE, f"{data.path}: {triangles:,} triangles so far "
-                         f"(at nodes[{idx}], meshes[{mesh_index}]; a mesh instanced by several nodes counts for each)",
+            vertices += len(local)  # each primitive keeps all of its accessor's vertices, whatever it indexes
+            check_memory(triangles * BYTES_PER_TRIANGLE + vertices * BYTES_PER_VERTEX,
+                         f"{data.path}: {triangles:,} triangles and {vertices:,} vertices so far (at nodes[{idx}], "
+                         f"meshes[{mesh_index}]; a mesh instanced by several nodes counts for each, and primitives "
+                         "sharing one vertex accessor each count all of it)",
                          "simplify the asset or load fewer instances")
             material = data.ref(prim, "material", "materials", where)
             attrs = prim["attributes"]

@@ -1045,7 +1045,8 @@ def _accepts(parser: argparse.ArgumentParser, option: str) -> bool:
 #: ``\uNNNN``: names come from assets, and a raw CR, NUL, escape sequence or right-to-left override in a mesh
 #: name would rewrite the terminal line or what a log shows
 _UNPRINTABLE = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x09), *range(0x0b, 0x20), 0x7f, *range(0x80, 0xa0)]}
-_UNPRINTABLE.update({c: f"\\u{c:04x}" for c in [*range(0x202a, 0x202f), *range(0x2066, 0x206a), 0x200e, 0x200f]})
+_UNPRINTABLE.update({c: f"\\u{c:04x}" for c in [*range(0x202a, 0x202f), *range(0x2066, 0x206a), 0x200e, 0x200f,
+                                                   0x2028, 0x2029, *range(0xd800, 0xe000)]})  # and lone surrogates
 
 
 class _Escaping:

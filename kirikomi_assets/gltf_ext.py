@@ -61,7 +61,12 @@ def read_accessor(doc: dict, blob: bytes | bytearray, index: int, where: str = "
 
 
 def write_container(path: str | os.PathLike, doc: dict, blob: bytes) -> Path:
-    out = pack_glb(json.dumps(doc, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode("utf-8"), blob)
+    text = json.dumps(doc, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+    try:
+        encoded = text.encode("utf-8")
+    except UnicodeEncodeError:  # a lone surrogate from the source: kept as the JSON escape it came as
+        encoded = json.dumps(doc, separators=(",", ":"), ensure_ascii=True, allow_nan=False).encode("ascii")
+    out = pack_glb(encoded, blob)
     with atomic_path(path) as tmp:
         tmp.write_bytes(out)
     return Path(path)

@@ -980,7 +980,7 @@ def test_a_node_tree_nested_too_deep_is_refused(tmp_path):
 def test_more_triangles_than_the_memory_budget_holds_are_refused_while_reading(tmp_path, monkeypatch):
     monkeypatch.setenv("KIRIKOMI_MEMORY_GIB", "0.001")
     code, _, err = cli("inspect", DEMO)
-    refused(code, err, "demo_small.glb", "triangles so far", "KIRIKOMI_MEMORY_GIB")
+    refused(code, err, "demo_small.glb", "triangles and", "KIRIKOMI_MEMORY_GIB")
 
 
 def _textured_usda(folder: Path, texture: str) -> Path:
@@ -1623,3 +1623,25 @@ def test_primitives_sharing_one_vertex_accessor_count_all_of_it_in_the_memory_bu
     monkeypatch.setenv("KIRIKOMI_MEMORY_GIB", str(200 * vertices * 256 / 1024**3))
     with pytest.raises(KirikomiError, match="vertices so far"):
         load(asset)
+
+
+def test_names_with_line_breaks_or_lone_surrogates_print_on_one_line_and_write(tmp_path):
+    """A node named 'Body\\nkirikomi inspect: error: FORGED' printed a line of its own; a lone surrogate in a
+    name was a UnicodeEncodeError in inspect and in the glTF copy."""
+    doc, blob = read_glb(DEMO)
+    doc["nodes"][3]["name"] = "Body\nkirikomi inspect: error: FORGED LINE\n"
+    doc["meshes"][3]["name"] = "Body\u2028x"
+    doc["materials"][2]["name"] = "Hair\ud800"
+    text = json.dumps(doc)  # ASCII JSON: the surrogate as the escape \ud800, as a hostile file has it
+    assert "\\ud800" in text
+    asset = tmp_path / "in" / "asset.glb"
+    asset.parent.mkdir()
+    asset.write_bytes(glb_bytes(doc, blob, json_bytes=text.encode("ascii")))
+    code, out, err = cli("inspect", asset)
+    assert code == 0 and "Traceback" not in err, err
+    assert not any(line.startswith("kirikomi inspect: error: FORGED") for line in out.splitlines()), out
+    assert "Body\\x0akirikomi inspect: error: FORGED LINE\\x0a" in out
+    code, _, err = cli("process", asset, "-o", tmp_path / "out", "-q")
+    assert code == 0 and "Traceback" not in err, err
+    copy = read_glb(tmp_path / "out" / "asset_kirikomi.glb")[0]
+    assert copy["materials"][2]["name"] == "Hair\ufffd"

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 from pathlib import Path
 
@@ -87,11 +88,42 @@ def _parse_json(data: bytes, where: str):
     except UnicodeDecodeError as exc:
         raise InputError(f"{where}: the glTF JSON is not UTF-8 ({exc.reason} at byte {exc.start})") from exc
     try:
-        return json.loads(text, parse_constant=refuse_constant, parse_float=finite_float)
+        doc = json.loads(text, parse_constant=refuse_constant, parse_float=finite_float)
     except RecursionError as exc:
         raise InputError(f"{where}: the glTF JSON is nested too deeply to read") from exc
     except ValueError as exc:
         raise InputError(f"{where}: not valid glTF JSON ({exc})") from exc
+    if _ODD_ESCAPES.search(text):  # only such a file is walked: a string that cannot be printed or written as is
+        _clean_strings(doc)
+    return doc
+
+
+#: JSON escapes of what a name must not hold: line breaks and other control characters (which would forge lines
+#: of kirikomi's own output), and UTF-16 surrogates (lone ones cannot be encoded as UTF-8 at all)
+_ODD_ESCAPES = re.compile(r"\\[nrbf]|\\u(?:00[01][0-9a-fA-F]|007[fF]|[dD][89a-fA-F][0-9a-fA-F]{2}|202[89])")
+_CONTROL = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x09), *range(0x0a, 0x20), 0x7f]}
+_CONTROL |= {0x2028: "\\u2028", 0x2029: "\\u2029"}
+
+
+def _clean_strings(doc) -> None:
+    """Make every string of a parsed glTF document printable and encodable, in place: a lone surrogate becomes
+    U+FFFD; a control character or line separator in a name (any string but a ``uri``) its escape, as text."""
+    stack = [doc]
+    while stack:
+        item = stack.pop()
+        pairs = item.items() if isinstance(item, dict) else enumerate(item) if isinstance(item, list) else ()
+        for key, value in list(pairs):
+            if isinstance(value, (dict, list)):
+                stack.append(value)
+            elif isinstance(value, str):
+                clean = value.encode("utf-16", "surrogatepass").decode("utf-16", "replace")
+                if key != "uri":
+                    clean = clean.translate(_CONTROL)
+                if clean != value:
+                    item[key] = clean
+        if isinstance(item, dict) and any(isinstance(k, str) and k.translate(_CONTROL) != k for k in item):
+            for k in [k for k in item if isinstance(k, str)]:
+                item[k.encode("utf-16", "surrogatepass").decode("utf-16", "replace").translate(_CONTROL)] = item.pop(k)
 
 
 def parse_glb(raw: bytes, where: str) -> tuple[bytes, bytes | None]:

@@ -1645,3 +1645,29 @@ def test_names_with_line_breaks_or_lone_surrogates_print_on_one_line_and_write(t
     assert code == 0 and "Traceback" not in err, err
     copy = read_glb(tmp_path / "out" / "asset_kirikomi.glb")[0]
     assert copy["materials"][2]["name"] == "Hair\ufffd"
+
+
+def test_the_glb_copy_stores_a_file_once_and_names_each_image_by_its_bytes(tmp_path):
+    """1,500 buffers (or images) naming one 8 MB file were copied 1,500 times into the output GLB (a MemoryError
+    at 12 GB); a WebP or KTX2 image without a mimeType was labelled PNG (two glTF-Validator errors)."""
+    folder = tmp_path / "in"
+    folder.mkdir()
+    doc, blob = read_glb(DEMO)
+    (folder / "big.bin").write_bytes(os.urandom(1 << 20))
+    webp = b"RIFF" + struct.pack("<I", 26) + b"WEBPVP8 " + b"\0" * 18
+    (folder / "hair.webp").write_bytes(webp)
+    (folder / "noise.png").write_bytes(png_bytes(8, 8))
+    doc["images"] = [{"uri": "hair.webp"}] + [{"uri": "noise.png"} for _ in range(30)]
+    doc["textures"] = [{"source": 0, "extensions": {"EXT_texture_webp": {"source": 0}}}]
+    doc.setdefault("extensionsUsed", []).append("EXT_texture_webp")
+    asset = write_gltf(folder, doc, blob)
+    written = json.loads(asset.read_text())
+    written["buffers"] += [{"uri": "big.bin", "byteLength": 1 << 20} for _ in range(50)]  # unused, one file
+    asset.write_text(json.dumps(written))
+    code, _, err = cli("process", asset, "-o", tmp_path / "out", "-q")
+    assert code == 0, err
+    out_doc, out_blob = read_glb(tmp_path / "out" / "asset_kirikomi.glb")
+    assert len(out_blob) < len(blob) + (1 << 20) + 256 * 1024, "big.bin once, noise.png once"
+    assert out_doc["images"][0]["mimeType"] == "image/webp"
+    noise = out_doc["images"][1:31]
+    assert {i["mimeType"] for i in noise} == {"image/png"} and len({i["bufferView"] for i in noise}) == 1

@@ -439,9 +439,33 @@ class GltfDocument:
         The output GLB is written elsewhere, so nothing may refer to files beside the source any more.
         """
         doc = json.loads(json.dumps(self.doc))
+        # buffers and images naming one file are stored once (a file of 1,500 buffers on one 8 MB .bin asked for
+        # 12 GB), and the whole must fit a GLB (a 32-bit length) and the memory budget before anything is copied
+        buffers, images = self.array("buffers"), self.array("images")
+        first_of: dict[tuple, int] = {}
+        planned = 0
+        for k, buffer in enumerate(buffers):
+            key = ("buffer", buffer.get("uri")) if isinstance(buffer.get("uri"), str) else ("buffer", k)
+            if first_of.setdefault(key, k) == k:
+                planned += self.integer(self.item("buffers", k), "byteLength", f"buffers[{k}]", lo=1) + 16
+        external = [k for k in range(len(images)) if self.item("images", k).get("bufferView") is None
+                    and isinstance(self.item("images", k).get("uri"), str)]
+        for k in external:
+            uri = self.item("images", k)["uri"]
+            if first_of.setdefault(("image", uri), k) == k and not uri.startswith("data:"):
+                planned += _file_size(self.path.parent, uri)
+        if planned > MAX_GLB_BYTES:
+            raise InputError(f"{self.path}: its buffers and images would make a glTF binary of {planned / 1024**3:.1f} "
+                             f"GiB, more than a GLB holds (4 GiB)")
+        check_memory(planned, f"{self.path}: the glTF copy's buffers and images ({planned:,} bytes)",
+                     "remove the unused buffers and images from the asset")
         blob = bytearray()
-        starts = []
-        for k, _ in enumerate(self.array("buffers")):
+        starts: list[int] = []
+        for k, buffer in enumerate(buffers):
+            key = ("buffer", buffer.get("uri")) if isinstance(buffer.get("uri"), str) else ("buffer", k)
+            if first_of[key] != k:
+                starts.append(starts[first_of[key]])
+                continue
             blob.extend(b"\0" * (-len(blob) % 16))
             starts.append(len(blob))
             length = self.integer(self.item("buffers", k), "byteLength", f"buffers[{k}]", lo=1)
@@ -452,14 +476,42 @@ class GltfDocument:
             view["byteOffset"] = offset + starts[buffer]
             view["buffer"] = 0
         doc["buffers"] = [{"byteLength": len(blob)}] if blob else []
-        for k in range(len(self.array("images"))):
+        stored: dict[str, tuple[int, str]] = {}  # uri -> (its bufferView, its bytes' MIME type)
+        for k in external:
             image = doc["images"][k]
-            if self.item("images", k).get("bufferView") is None and image.get("uri") is not None:
+            uri = image.pop("uri")
+            if uri not in stored:
                 data = self.image_bytes(k)
-                image.pop("uri")
-                image["bufferView"] = append_view(doc, blob, data)
-                image.setdefault("mimeType", "image/jpeg" if data[:2] == b"\xff\xd8" else "image/png")
+                stored[uri] = append_view(doc, blob, data), image_mime_type(data)
+            image["bufferView"], mime = stored[uri]
+            image.setdefault("mimeType", mime)
         return doc, blob
+
+
+#: a GLB's header holds its total length in 32 bits
+MAX_GLB_BYTES = 2**32 - 1
+
+
+def image_mime_type(data: bytes) -> str:
+    """The MIME type glTF names for an image's bytes, by their signature (a URI image may omit it; a bufferView
+    image must have it): PNG, JPEG, WebP (EXT_texture_webp), KTX2 (KHR_texture_basisu); PNG when unknown."""
+    if data[:2] == b"\xff\xd8":
+        return "image/jpeg"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "image/webp"
+    if data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n":
+        return "image/ktx2"
+    return "image/png"
+
+
+def _file_size(folder: Path, uri: str) -> int:
+    """The size of the file a relative URI names (0 where it cannot be found: reading it names the problem)."""
+    from urllib.parse import unquote
+
+    try:
+        return (folder / unquote(uri)).stat().st_size
+    except (OSError, ValueError):
+        return 0
 
 
 def pack_glb(json_bytes: bytes, blob: bytes | bytearray = b"") -> bytes:

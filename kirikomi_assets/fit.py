@@ -1189,25 +1189,39 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 def apart(parts: list[MeshPart]) -> list[list[str]]:
     """The names of ``parts`` in groups that lie apart: parts whose bounds, each grown by a quarter of the
     larger one's diagonal, do not touch are in different groups (one group for the pieces of one head or one
-    head of hair; two for two characters side by side)."""
-    boxes = [(p.used_vertices.min(axis=0), p.used_vertices.max(axis=0)) for p in parts if len(p.faces)]
-    names = [p.name for p in parts if len(p.faces)]
-    group = list(range(len(boxes)))
+    head of hair; two for two characters side by side).
 
-    def root(k: int) -> int:
-        while group[k] != k:
-            k = group[k]
-        return k
-
-    for i in range(len(boxes)):
-        for j in range(i + 1, len(boxes)):
-            (lo_i, hi_i), (lo_j, hi_j) = boxes[i], boxes[j]
-            grow = 0.25 * max(float(np.linalg.norm(hi_i - lo_i)), float(np.linalg.norm(hi_j - lo_j)))
-            if np.all(lo_i - grow <= hi_j) and np.all(lo_j - grow <= hi_i):
-                group[root(i)] = root(j)
+    All pairs at once, in row blocks, and the groups by propagating the smallest index over touching pairs
+    (with pointer jumping): thousands of parts (a layer referencing one mesh 2,000 times) took minutes pair by
+    pair in Python.
+    """
+    kept = [p for p in parts if len(p.faces)]
+    names = [p.name for p in kept]
+    if not kept:
+        return []
+    lo = np.array([p.used_vertices.min(axis=0) for p in kept])
+    hi = np.array([p.used_vertices.max(axis=0) for p in kept])
+    diagonal = np.linalg.norm(hi - lo, axis=1)
+    n = len(kept)
+    label = np.arange(n)
+    block = max(1, 4_000_000 // max(n, 1))
+    while True:
+        smallest = label.copy()
+        for r0 in range(0, n, block):
+            r1 = min(n, r0 + block)
+            grow = 0.25 * np.maximum(diagonal[r0:r1, None], diagonal[None, :])  # (b, n)
+            touch = np.all((lo[r0:r1, None, :] - grow[..., None] <= hi[None, :, :])
+                           & (lo[None, :, :] - grow[..., None] <= hi[r0:r1, None, :]), axis=2)
+            smallest[r0:r1] = np.where(touch, label[None, :], n).min(axis=1)
+        smallest = np.minimum(smallest, label)
+        np.minimum.at(smallest, label, smallest)  # a group's root takes its members' smallest
+        smallest = smallest[smallest]  # pointer jumping
+        if np.array_equal(smallest, label):
+            break
+        label = smallest
     out: dict[int, list[str]] = {}
     for k, name in enumerate(names):
-        out.setdefault(root(k), []).append(name)
+        out.setdefault(int(label[k]), []).append(name)
     return list(out.values())
 
 

@@ -23,6 +23,14 @@ SWEEP_BYTES_PER_PIXEL = 12
 DEFAULT_BUDGET_GIB = 8.0
 
 
+#: bytes a loaded triangle costs until the pipeline's end (parts, masks, scene, glTF copy), measured on a hair
+#: instanced 100 times (1.5M triangles: 0.8 GB peak), with a margin; instanced meshes count once per node
+#: (the glTF and USD readers count what they load against the budget)
+BYTES_PER_TRIANGLE = 640
+#: ... and a loaded vertex (positions, normals, UVs, rest pose and their copies, float64): 1,500 primitives
+#: sharing one 1.4M-vertex accessor (a 195 KB file) filled 13 GB before this counted them
+BYTES_PER_VERTEX = 256
+
 def memory_budget() -> int:
     """Bytes one step may plan to use: ``KIRIKOMI_MEMORY_GIB`` (a positive number of GiB) or 8 GiB."""
     text = os.environ.get("KIRIKOMI_MEMORY_GIB", "")

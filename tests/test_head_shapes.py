@@ -424,3 +424,41 @@ def test_a_face_without_the_back_of_its_skull_is_not_taken_for_a_whole_head(behi
     assert "as deep as it is wide" in fit.method
     assert fit.sphere.radius == pytest.approx(plain.sphere.radius, rel=0.05), fit.method
     assert np.linalg.norm(fit.sphere.center - plain.sphere.center) / plain.sphere.radius < 0.1, fit.method
+
+
+def _apart_pair_by_pair(parts):
+    """The grouping as first written, one pair at a time: the reference for :func:`fit.apart`."""
+    boxes = [(p.used_vertices.min(axis=0), p.used_vertices.max(axis=0)) for p in parts if len(p.faces)]
+    names = [p.name for p in parts if len(p.faces)]
+    group = list(range(len(boxes)))
+
+    def root(k):
+        while group[k] != k:
+            k = group[k]
+        return k
+
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            (lo_i, hi_i), (lo_j, hi_j) = boxes[i], boxes[j]
+            grow = 0.25 * max(float(np.linalg.norm(hi_i - lo_i)), float(np.linalg.norm(hi_j - lo_j)))
+            if np.all(lo_i - grow <= hi_j) and np.all(lo_j - grow <= hi_i):
+                group[root(i)] = root(j)
+    out = {}
+    for k, name in enumerate(names):
+        out.setdefault(root(k), []).append(name)
+    return sorted(sorted(g) for g in out.values())
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31), count=st.integers(1, 40), spread=st.floats(0.5, 20.0))
+def test_apart_groups_touching_parts_as_pair_by_pair_did(seed, count, spread):
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.fit import apart
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for k in range(count):
+        centre, size = rng.uniform(-spread, spread, 3), rng.uniform(0.05, 2.0, 3)
+        vertices = centre + (rng.random((4, 3)) - 0.5) * size
+        parts.append(MeshPart(name=f"p{k}", path=f"/p{k}", vertices=vertices, faces=np.array([[0, 1, 2], [0, 2, 3]])))
+    assert sorted(sorted(g) for g in apart(parts)) == _apart_pair_by_pair(parts)

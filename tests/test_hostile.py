@@ -1671,3 +1671,54 @@ def test_the_glb_copy_stores_a_file_once_and_names_each_image_by_its_bytes(tmp_p
     assert out_doc["images"][0]["mimeType"] == "image/webp"
     noise = out_doc["images"][1:31]
     assert {i["mimeType"] for i in noise} == {"image/png"} and len({i["bufferView"] for i in noise}) == 1
+
+
+def _overlapping_usdz(path: Path, copies: int) -> Path:
+    """A .usdz of the demo layer whose central directory lists its one member ``copies`` times (every entry at
+    the same local header): a zip reader that reads each entry reads the member ``copies`` times."""
+    import io
+    import zipfile
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as package:
+        package.writestr("root.usda", DEMO_USDA.read_bytes())
+    data = buffer.getvalue()
+    eocd = data.rindex(b"PK\x05\x06")
+    cd_size, cd_offset = struct.unpack_from("<II", data, eocd + 12)
+    central = data[cd_offset:cd_offset + cd_size]
+    tail = bytearray(data[eocd:eocd + 22])
+    struct.pack_into("<HHII", tail, 8, copies, copies, cd_size * copies, cd_offset)
+    path.write_bytes(data[:cd_offset] + central * copies + bytes(tail))
+    return path
+
+
+def test_a_usdz_whose_entries_all_point_at_one_member_reads_it_once(tmp_path, monkeypatch):
+    """2,000 central-directory entries on one 10 MB member made the nesting check read 20 GB (a MemoryError)."""
+    import zipfile
+
+    package = _overlapping_usdz(tmp_path / "overlap.usdz", 300)
+    assert len(zipfile.ZipFile(package).infolist()) == 300
+    reads = []
+    real = zipfile.ZipFile.read
+    monkeypatch.setattr(zipfile.ZipFile, "read", lambda self, name, pwd=None: reads.append(1) or real(self, name, pwd))
+    from kirikomi_assets.io.usd import _nesting_problem
+
+    assert _nesting_problem(str(package), str(package)) == ""
+    assert len(reads) == 1
+
+
+def test_usd_composition_that_multiplies_meshes_counts_against_the_memory_budget(tmp_path, monkeypatch):
+    """A 470 KB layer of 2,000 internal references to one mesh loaded 2,000 meshes (2.3 GB, minutes; 8,000 ran
+    past 15 minutes): the USD reader now counts the composed triangles and points as the glTF reader does."""
+    from kirikomi_assets.errors import KirikomiError
+    from kirikomi_assets.io import load
+
+    copies = "".join(f'    def "Copy{k}" (\n        references = </Character/Hair>\n    )\n    {{\n    }}\n'
+                     for k in range(30))
+    text = DEMO_USDA.read_text()
+    at = text.rindex("}")  # inside the root prim's block, as its last children
+    (tmp_path / "copies.usda").write_text(text[:at] + copies + text[at:])
+    assert len(load(tmp_path / "copies.usda").parts) > 30
+    monkeypatch.setenv("KIRIKOMI_MEMORY_GIB", "0.02")
+    with pytest.raises(KirikomiError, match="points so far"):
+        load(tmp_path / "copies.usda")

@@ -31,7 +31,7 @@ import numpy as np
 from ..character import Character, HeadHint, Joint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
-from ..limits import check_memory
+from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name
 from .resources import MAX_RESOURCE_BYTES, image_problem, read_regular_file, read_uri
 
@@ -45,12 +45,6 @@ GLB_JSON, GLB_BIN = 0x4E4F534A, 0x004E4942
 MAX_ACCESSOR_VALUES = 2**27
 #: the deepest node nesting read (each node keeps its path: depth x nodes of text)
 MAX_NODE_DEPTH = 1000
-#: bytes a loaded triangle costs until the pipeline's end (parts, masks, scene, glTF copy), measured on a hair
-#: instanced 100 times (1.5M triangles: 0.8 GB peak), with a margin; instanced meshes count once per node
-BYTES_PER_TRIANGLE = 640
-#: ... and a loaded vertex (positions, normals, UVs, rest pose and their copies, float64): 1,500 primitives
-#: sharing one 1.4M-vertex accessor (a 195 KB file) filled 13 GB before this counted them
-BYTES_PER_VERTEX = 256
 #: the most values of an accessor without a bufferView (zeros, perhaps with a sparse block): nothing in
 #: the file bounds its size, so a lower cap keeps a lying count from allocating gigabytes
 MAX_ZERO_ACCESSOR_VALUES = 2**22

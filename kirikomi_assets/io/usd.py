@@ -117,10 +117,21 @@ def _nesting_problem(file: str, where: str) -> str:
         import io
         import zipfile
 
+        raw = read_regular_file(file, where, limit=MAX_RESOURCE_BYTES)
         try:
-            with zipfile.ZipFile(io.BytesIO(read_regular_file(file, where, limit=MAX_RESOURCE_BYTES))) as package:
-                texts = [package.read(i) for i in package.infolist()
-                         if i.compress_type == zipfile.ZIP_STORED and i.filename.lower().endswith((".usda", ".usd"))]
+            with zipfile.ZipFile(io.BytesIO(raw)) as package:
+                # each stored entry once: a central directory whose thousands of entries all point at one 10 MB
+                # member asked for 20 GB; all of them together can hold no more than the package itself
+                entries, read = {}, 0
+                for i in package.infolist():
+                    if i.compress_type == zipfile.ZIP_STORED and i.filename.lower().endswith((".usda", ".usd")) \
+                            and i.header_offset not in entries:
+                        read += i.file_size
+                        if read > len(raw):
+                            raise InputError(f"{where}: its zip entries overlap (they hold more than the package's "
+                                             f"{len(raw):,} bytes): not a package USD writes")
+                        entries[i.header_offset] = i
+                texts = [package.read(i) for i in entries.values()]
         except (zipfile.BadZipFile, OSError, ValueError):
             return ""  # not a package USD opens either: its own error names it
         depth = max((usda_nesting(t) for t in texts if t.startswith(b"#usda")), default=0)
@@ -450,6 +461,9 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     head_hint = HeadHint(up=world_up.copy(), forward=forward)
 
     skel = _SkelInfo(stage, code)
+    from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
+
+    loaded_triangles = loaded_points = 0
     for prim in stage.Traverse():  # parents first: a prim's depth is checked before any query of its ancestors
         # references compose depth across prims of layers that are each shallow: USD's own transform and
         # visibility queries recurse up the composed path
@@ -482,6 +496,14 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         tris, corners, polygon_of_tri = _triangulate(counts_np, np.asarray(indices))
         if len(tris) and (tris.max() >= len(pts) or tris.min() < 0):
             raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexIndices outside its {len(pts)} points")
+        # the glTF reader's budget: composition multiplies meshes (a 470 KB layer of 2,000 internal references
+        # to one mesh took 2.3 GB and minutes), so the composed triangles and points count
+        loaded_triangles += len(tris)
+        loaded_points += len(pts)
+        check_memory(loaded_triangles * BYTES_PER_TRIANGLE + loaded_points * BYTES_PER_VERTEX,
+                     f"{path}: {loaded_triangles:,} triangles and {loaded_points:,} points so far (at mesh "
+                     f"{prim.GetPath()}; a mesh referenced or instanced several times counts for each)",
+                     "simplify the asset or load fewer instances")
         if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
             tris = tris[:, ::-1]
             corners = corners[:, ::-1]

@@ -1288,17 +1288,25 @@ def test_a_layers_mask_path_never_becomes_an_output_path(tmp_path):
     assert "@masks/m.png@" in (out / "k2.usda").read_text()
 
 
+def _special_layer(path: Path, kind: str) -> Path:
+    """What a layer path may name that USD must never open: a FIFO, a device, a folder, or a text layer nested
+    3,000 deep (USD's parser recurses per level)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "dev-zero":
+        path.symlink_to("/dev/zero")
+    elif kind == "directory":
+        path.mkdir()
+    else:
+        path.write_text("#usda 1.0\n" + 'def "a" {' * 3000 + "}" * 3000 + "\n")
+    return path
+
+
 @pytest.mark.parametrize("kind", ["fifo", "dev-zero", "directory"])
 @pytest.mark.parametrize("arc", ["subLayers", "references", "payload"])
 def test_usd_composition_arcs_to_special_files_are_refused_without_hanging(tmp_path, kind, arc):
-    special = tmp_path / "in" / "special.usda"
-    special.parent.mkdir()
-    if kind == "fifo":
-        os.mkfifo(special)
-    elif kind == "dev-zero":
-        special.symlink_to("/dev/zero")
-    else:
-        special.mkdir()
+    _special_layer(tmp_path / "in" / "special.usda", kind)
     text = DEMO_USDA.read_text()
     if arc == "subLayers":
         text = text.replace('defaultPrim = "Character"',
@@ -1489,14 +1497,7 @@ def _clips(asset: str) -> str:
 def test_usd_arcs_the_dependency_list_misses_are_checked_before_usd_opens_them(tmp_path, kind, arc):
     """A sublayer named with ':SDF_FORMAT_ARGS:' did not resolve as written, and value clips are no composition
     dependency: both slipped past the checks, and a FIFO hung every command, a 60,000-deep layer crashed it."""
-    special = tmp_path / "in" / "special.usda"
-    special.parent.mkdir()
-    if kind == "fifo":
-        os.mkfifo(special)
-    elif kind == "dev-zero":
-        special.symlink_to("/dev/zero")
-    else:
-        special.write_text("#usda 1.0\n" + 'def "a" {' * 3000 + "}" * 3000 + "\n")
+    _special_layer(tmp_path / "in" / "special.usda", kind)
     text = DEMO_USDA.read_text()
     if arc == "format-args":
         text = text.replace('defaultPrim = "Character"',

@@ -1723,3 +1723,22 @@ def test_usd_composition_that_multiplies_meshes_counts_against_the_memory_budget
     monkeypatch.setenv("KIRIKOMI_MEMORY_GIB", "0.02")
     with pytest.raises(KirikomiError, match="points so far"):
         load(tmp_path / "copies.usda")
+
+
+def test_a_broken_layer_outside_the_assets_folder_is_not_quoted(tmp_path):
+    """USD's parse errors quote the file: a sublayer naming any file elsewhere made kirikomi print its lines."""
+    (tmp_path / "private").mkdir()
+    (tmp_path / "private" / "secret.usda").write_text("#usda 1.0\nSECRET-LINE {{{\n")
+    (tmp_path / "asset").mkdir()
+    text = DEMO_USDA.read_text().replace('defaultPrim = "Character"',
+                                         'defaultPrim = "Character"\n    subLayers = [@../private/secret.usda@]')
+    (tmp_path / "asset" / "a.usda").write_text(text)
+    code, out, err = cli("inspect", tmp_path / "asset" / "a.usda")
+    refused(code, err, "secret.usda", "not quoted")
+    assert "SECRET" not in err + out
+    # a broken layer beside the asset is its own: USD's message is kept
+    (tmp_path / "asset" / "mine.usda").write_text("#usda 1.0\nMINE-LINE {{{\n")
+    (tmp_path / "asset" / "b.usda").write_text(text.replace("../private/secret.usda", "./mine.usda"))
+    code, _, err = cli("inspect", tmp_path / "asset" / "b.usda")
+    refused(code, err, "mine.usda")
+    assert "not quoted" not in err

@@ -201,6 +201,7 @@ def composed_layer_files(path: str | os.PathLike) -> list:
     from .resources import is_package_relative, read_head
 
     read_head(path, 1)  # the root itself: a regular file
+    home = path.resolve().parent
     resolver = Ar.GetResolver()
     seen: set[str] = set()
     stack = [str(path.resolve())]
@@ -217,7 +218,11 @@ def composed_layer_files(path: str | os.PathLike) -> list:
         try:
             layer = Sdf.Layer.FindOrOpen(name)
         except Tf.ErrorException as exc:
-            raise InputError(f"{name}: not a readable USD layer ({_tf_message(exc)})") from exc
+            # USD's parse errors quote the file: a layer outside the asset's folder (any file a sublayer names)
+            # is not quoted, so that an asset cannot make kirikomi print what another file holds
+            inside = is_package_relative(file) or Path(file).resolve().is_relative_to(home)
+            why = _tf_message(exc) if inside else "it lies outside the asset's folder, so its content is not quoted"
+            raise InputError(f"{name}: not a readable USD layer ({why})") from exc
         if layer is None:
             continue  # unresolvable: the composition errors name it if the stage needs it
         deepest, clips = _prim_walk(layer)

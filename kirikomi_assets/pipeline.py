@@ -658,10 +658,16 @@ def _warn_refit_of_a_layer(asset, setup: HighlightSetup) -> None:
     from .usd_schema import NS, find_highlight_prim
 
     prim = find_highlight_prim(stage)
-    center, radius = prim.GetAttribute(NS + "sphere:center").Get(), prim.GetAttribute(NS + "sphere:radius").Get()
-    if center is None or radius is None or not radius > 0:
+    attributes = [prim.GetAttribute(NS + name) for name in ("sphere:center", "sphere:radius")]
+    if not all(a and a.HasAuthoredValue() for a in attributes):  # the schema's fallbacks are no stored sphere
         return
-    stored = np.asarray(list(center), dtype=np.float64)
+    try:
+        stored = np.asarray(list(attributes[0].Get()), dtype=np.float64).reshape(3)
+        radius = float(attributes[1].Get())
+    except (TypeError, ValueError):  # a value of the wrong type: read_setup and validate name it
+        return
+    if not (np.all(np.isfinite(stored)) and radius > 0):
+        return
     moved = float(np.linalg.norm(stored - setup.sphere.center)) / float(radius)
     if moved > 0.05 or abs(setup.sphere.radius / float(radius) - 1.0) > 0.05:
         c = ",".join(f"{v:.6g}" for v in stored)

@@ -362,10 +362,12 @@ class ShadedViews(Mapping):
         return len(self._cameras)
 
 
-def _built_in_effects_only(setup) -> bool:
+def _band_on_the_sphere_only(setup) -> bool:
+    """Whether every effect is a built-in one and the band is the sphere's own (not a baked texture's)."""
     from .render.renderer import FUSED_EFFECTS, enabled_effects
 
-    return all(type(e) in FUSED_EFFECTS for e in enabled_effects(setup.params.effects))
+    effects = enabled_effects(setup.params.effects)
+    return all(type(e) in FUSED_EFFECTS for e in effects) and "baked" not in {e.name for e in effects}
 
 
 def _without_surface(setup):
@@ -402,9 +404,10 @@ def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | Non
     cameras = {name: orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name) for name, yaw, pitch in views}
     measured = setup if shaded else _without_surface(setup)
     # the measures read the band and its place on the sphere (and a pixel around them): without pictures to
-    # keep, and with only built-in effects (which draw the band where the sphere is), the sweep traces only the
+    # keep, and with only built-in effects that draw the band where the sphere is (a baked band is mapped by its
+    # texture onto hair the sphere may not cover), the sweep traces only the
     # rays near the sphere (~20 % fewer, and fewer hit pixels to shade)
-    measuring = dataclasses.replace(options, near_sphere=not shaded and _built_in_effects_only(setup))
+    measuring = dataclasses.replace(options, near_sphere=not shaded and _band_on_the_sphere_only(setup))
 
     def one(view: tuple[str, float, float]):
         name, yaw, pitch = view

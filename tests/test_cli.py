@@ -433,3 +433,19 @@ def test_processing_a_kirikomi_layer_says_when_its_stored_sphere_is_not_kept(tmp
     assert main(["process", str(tmp_path / "a" / "kirikomi.usda"), "-o", str(tmp_path / "c"), "--sphere",
                  "0,1.53,0,0.14", "-q"]) == 0
     assert "holds a kirikomi setup" not in capsys.readouterr().err
+
+
+def test_the_refit_warning_reads_only_a_stored_sphere_of_the_right_type(tmp_path, capsys):
+    """A layer without sphere attributes (the schema's fallbacks are no stored sphere) warned to keep centre
+    (0, 0, 0) radius 1; a centre of the wrong type was a traceback (review)."""
+    assert main(["process", "-o", str(tmp_path / "a"), "-q"]) == 0
+    layer = (tmp_path / "a" / "kirikomi.usda").read_text()
+    lines = layer.splitlines(keepends=True)
+    (tmp_path / "a" / "nosphere.usda").write_text("".join(x for x in lines if "kirikomi:sphere:" not in x))
+    (tmp_path / "a" / "badtype.usda").write_text("".join(
+        "        double kirikomi:sphere:center = 3\n" if "kirikomi:sphere:center" in x else x for x in lines))
+    capsys.readouterr()
+    for name in ("nosphere", "badtype"):
+        code = main(["process", str(tmp_path / "a" / f"{name}.usda"), "-o", str(tmp_path / name), "-q"])
+        err = capsys.readouterr().err
+        assert code in (0, 2) and "Traceback" not in err and "holds a kirikomi setup" not in err, (name, err)

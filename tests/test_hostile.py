@@ -1742,3 +1742,33 @@ def test_a_broken_layer_outside_the_assets_folder_is_not_quoted(tmp_path):
     code, _, err = cli("inspect", tmp_path / "asset" / "b.usda")
     refused(code, err, "mine.usda")
     assert "not quoted" not in err
+
+
+def test_buffers_naming_one_file_with_different_lengths_keep_their_own_bytes(tmp_path):
+    """The copy stored a file once per name, cut to the first buffer's length: a longer second buffer's views
+    then pointed past the end of the binary chunk (review of the dedupe)."""
+    from kirikomi_assets.io.gltf import GltfDocument
+
+    (tmp_path / "a.bin").write_bytes(bytes(range(200)))
+    doc = {"asset": {"version": "2.0"}, "buffers": [{"uri": "a.bin", "byteLength": 12},
+                                                    {"uri": "a.bin", "byteLength": 200}],
+           "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 12},
+                           {"buffer": 1, "byteOffset": 100, "byteLength": 12}]}
+    source = GltfDocument(tmp_path / "x.gltf", doc)
+    packed, blob = source.packed()
+    for k in range(2):
+        view = packed["bufferViews"][k]
+        start = view["byteOffset"]
+        assert bytes(blob[start:start + view["byteLength"]]) == bytes(range(100 * k, 100 * k + 12))
+
+
+def test_memory_running_out_while_decoding_is_not_an_unreadable_image(monkeypatch):
+    from kirikomi_assets.io import resources
+    from kirikomi_assets.render.images import decode_texture
+
+    def out_of_memory(raw):
+        raise MemoryError
+
+    monkeypatch.setattr(resources, "open_image", out_of_memory)
+    with pytest.raises(MemoryError):
+        decode_texture(png_bytes())

@@ -431,3 +431,16 @@ def test_an_arc_is_judged_only_where_enough_of_the_band_shows(demo_setup):
     [wrong] = check(view("face_up", -30.0, -0.2, 80, 104), view("face_down", 30.0, 0.08, 300, 700))
     assert wrong.severity == "default" and "do not flip" in wrong.message
     assert check(view("face_up", -30.0, 0.2, 80, 104), view("face_down", 30.0, -0.2, 300, 700)) == []
+
+
+def test_a_baked_band_is_measured_with_every_ray(demo_setup):
+    """A baked band is mapped onto the hair by its texture, not evaluated on the sphere: tracing only the rays
+    near the sphere changed its measures (review)."""
+    import dataclasses
+
+    from kirikomi_assets.validate import _band_on_the_sphere_only
+
+    character, setup = demo_setup
+    assert _band_on_the_sphere_only(setup)
+    baked = dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=("base", "baked", "mask")))
+    assert not _band_on_the_sphere_only(baked)

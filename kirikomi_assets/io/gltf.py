@@ -110,14 +110,18 @@ def _clean_strings(doc) -> None:
             if isinstance(value, (dict, list)):
                 stack.append(value)
             elif isinstance(value, str):
-                clean = value.encode("utf-16", "surrogatepass").decode("utf-16", "replace")
-                if key != "uri":
-                    clean = clean.translate(_CONTROL)
+                clean = _clean_string(value, uri=key == "uri")
                 if clean != value:
                     item[key] = clean
-        if isinstance(item, dict) and any(isinstance(k, str) and k.translate(_CONTROL) != k for k in item):
-            for k in [k for k in item if isinstance(k, str)]:
-                item[k.encode("utf-16", "surrogatepass").decode("utf-16", "replace").translate(_CONTROL)] = item.pop(k)
+        if isinstance(item, dict) and any(_clean_string(k) != k for k in item):
+            for k in list(item):
+                item[_clean_string(k)] = item.pop(k)
+
+
+def _clean_string(text: str, uri: bool = False) -> str:
+    """``text`` with lone surrogates as U+FFFD and (but in a URI) control characters as their escapes."""
+    clean = text.encode("utf-16", "surrogatepass").decode("utf-16", "replace")
+    return clean if uri else clean.translate(_CONTROL)
 
 
 def parse_glb(raw: bytes, where: str) -> tuple[bytes, bytes | None]:
@@ -438,9 +442,12 @@ class GltfDocument:
         buffers, images = self.array("buffers"), self.array("images")
         first_of: dict[tuple, int] = {}
         planned = 0
+        def buffer_key(k: int, buffer: dict) -> tuple:  # one file cut to one length is one stored buffer
+            uri = buffer.get("uri")
+            return ("buffer", uri, buffer.get("byteLength")) if isinstance(uri, str) else ("buffer", k)
+
         for k, buffer in enumerate(buffers):
-            key = ("buffer", buffer.get("uri")) if isinstance(buffer.get("uri"), str) else ("buffer", k)
-            if first_of.setdefault(key, k) == k:
+            if first_of.setdefault(buffer_key(k, buffer), k) == k:
                 planned += self.integer(self.item("buffers", k), "byteLength", f"buffers[{k}]", lo=1) + 16
         external = [k for k in range(len(images)) if self.item("images", k).get("bufferView") is None
                     and isinstance(self.item("images", k).get("uri"), str)]
@@ -456,7 +463,7 @@ class GltfDocument:
         blob = bytearray()
         starts: list[int] = []
         for k, buffer in enumerate(buffers):
-            key = ("buffer", buffer.get("uri")) if isinstance(buffer.get("uri"), str) else ("buffer", k)
+            key = buffer_key(k, buffer)
             if first_of[key] != k:
                 starts.append(starts[first_of[key]])
                 continue

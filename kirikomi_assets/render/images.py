@@ -176,6 +176,8 @@ def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
     except Image.UnidentifiedImageError as exc:  # its message names the in-memory buffer, not the file
         raise InputError(f"{path}: not an image kirikomi reads (PNG, JPEG, TIFF, BMP ...); a file of another "
                          f"kind renamed?") from exc
+    except MemoryError:
+        raise
     except Exception as exc:  # noqa: BLE001 - Pillow's decoders raise SyntaxError, NotImplementedError ... on junk
         raise InputError(f"{path}: not a readable image ({type(exc).__name__}: {exc})") from exc
 
@@ -193,6 +195,8 @@ def decode_texture(data: bytes, max_size: int = 1024, srgb: bool = True) -> np.n
             if max(img.size) > max_size:
                 img.thumbnail((max_size, max_size))
             values = np.asarray(img, dtype=np.float32) / 255.0
+    except MemoryError:
+        raise
     except Exception:  # noqa: BLE001 - Pillow's decoders raise SyntaxError, NotImplementedError ... on junk
         return None  # an unreadable texture only costs the preview its colours
     return srgb_to_linear(values).astype(np.float32) if srgb else values

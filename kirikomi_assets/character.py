@@ -211,6 +211,8 @@ class Character:
         time: the time (seconds) the geometry was evaluated at, or None for the rest pose.
         usd_root: the prim path a USD layer should reference (USD sources), or "".
         warnings: things a user should know that did not stop the load (the CLI prints them).
+        stored_sphere: the sphere a kirikomi layer stores, as (centre, shape (3,), float64, world space; radius),
+            read with its stage (authored, well-formed values only); None for any other asset.
     """
 
     source: str
@@ -224,6 +226,7 @@ class Character:
     warnings: list[str] = field(default_factory=list)
     joints: list[Joint] = field(default_factory=list)
     time: float | None = None
+    stored_sphere: tuple[np.ndarray, float] | None = None
 
     def material_name(self, part: MeshPart) -> str:
         return self.materials[part.material].name if 0 <= part.material < len(self.materials) else ""

@@ -31,6 +31,7 @@ BYTES_PER_TRIANGLE = 640
 #: sharing one 1.4M-vertex accessor (a 195 KB file) filled 13 GB before this counted them
 BYTES_PER_VERTEX = 256
 
+
 def memory_budget() -> int:
     """Bytes one step may plan to use: ``KIRIKOMI_MEMORY_GIB`` (a positive number of GiB) or 8 GiB."""
     text = os.environ.get("KIRIKOMI_MEMORY_GIB", "")

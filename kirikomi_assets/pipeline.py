@@ -640,40 +640,27 @@ def prepare_asset(asset: str | os.PathLike | None, options: ProcessOptions | Non
     progress("finding head and hair, fitting the sphere, building masks", 1, 5)
     fit, setup = build_setup(character, params, options.fit, options.mask)
     timings["fit_and_masks"] = time.perf_counter() - t
-    if character.format == "usd" and options.fit.sphere is None:
-        _warn_refit_of_a_layer(asset, setup)
+    if options.fit.sphere is None:
+        _warn_refit_of_a_layer(character, setup)
     posed = render_setup(character, setup)
     cameras = options.views.resolve(posed)
     return PreparedAsset(asset=None if asset is None else str(asset), character=character, fit=fit, setup=setup,
                          posed=posed, cameras=cameras, timings=timings)
 
 
-def _warn_refit_of_a_layer(asset, setup: HighlightSetup) -> None:
-    """A kirikomi layer given to ``process`` is fitted anew, like any asset (its stored sphere is not read):
-    where the new sphere differs from the stored one, say so and how to keep it (a converted geometry has no
-    joints and may fit differently; a studio-tuned sphere would be lost)."""
-    stage = kirikomi_layer_stage(asset)
-    if stage is None:
+def _warn_refit_of_a_layer(character: Character, setup: HighlightSetup) -> None:
+    """A kirikomi layer given to ``process`` is fitted anew, like any asset: where the new sphere differs from the
+    one it stores (``Character.stored_sphere``, read with its stage), say so and how to keep it (a converted
+    geometry has no joints and may fit differently; a studio-tuned sphere would be lost)."""
+    if character.stored_sphere is None:
         return
-    from .usd_schema import NS, find_highlight_prim
-
-    prim = find_highlight_prim(stage)
-    attributes = [prim.GetAttribute(NS + name) for name in ("sphere:center", "sphere:radius")]
-    if not all(a and a.HasAuthoredValue() for a in attributes):  # the schema's fallbacks are no stored sphere
-        return
-    try:
-        stored = np.asarray(list(attributes[0].Get()), dtype=np.float64).reshape(3)
-        radius = float(attributes[1].Get())
-    except (TypeError, ValueError):  # a value of the wrong type: read_setup and validate name it
-        return
-    if not (np.all(np.isfinite(stored)) and radius > 0):
-        return
-    moved = float(np.linalg.norm(stored - setup.sphere.center)) / float(radius)
-    if moved > 0.05 or abs(setup.sphere.radius / float(radius) - 1.0) > 0.05:
+    stored, radius = character.stored_sphere
+    moved = float(np.linalg.norm(stored - setup.sphere.center)) / radius
+    if moved > 0.05 or abs(setup.sphere.radius / radius - 1.0) > 0.05:
         c = ",".join(f"{v:.6g}" for v in stored)
-        _warn(f"{asset} holds a kirikomi setup whose sphere (centre {np.round(stored, 4).tolist()}, radius "
-              f"{float(radius):.4g}) this fit does not keep: process fits the geometry anew ({moved:.2f} radii "
-              f"away); to keep the stored sphere pass --sphere {c},{float(radius):.6g}, or process the source asset")
+        _warn(f"{character.source} holds a kirikomi setup whose sphere (centre {np.round(stored, 4).tolist()}, "
+              f"radius {radius:.4g}) this fit does not keep: process fits the geometry anew ({moved:.2f} radii "
+              f"away); to keep the stored sphere pass --sphere {c},{radius:.6g}, or process the source asset")
 
 
 def write_setup_files(prepared: PreparedAsset, out_dir: Path, layer_name: str = "kirikomi.usda",

@@ -266,6 +266,19 @@ def _numbers(prim, name: str, count: int) -> np.ndarray:
     return out
 
 
+def stored_sphere(prim) -> tuple[np.ndarray, float] | None:
+    """The sphere the highlight ``prim`` stores, (centre (3,) float64, radius), where both are authored and
+    well-formed; None otherwise (the schema's fallbacks are no stored sphere; :func:`read_setup` names a bad one)."""
+    attributes = [prim.GetAttribute(NS + name) for name in ("sphere:center", "sphere:radius")]
+    if not all(a and a.HasAuthoredValue() for a in attributes):
+        return None
+    try:
+        center, radius = _numbers(prim, "sphere:center", 3), float(_numbers(prim, "sphere:radius", 1)[0])
+    except InputError:
+        return None
+    return (center, radius) if radius > 0 else None
+
+
 def find_highlight_prim(stage):
     for prim in stage.Traverse():
         if prim.HasAPI(HIGHLIGHT_API):

@@ -17,6 +17,7 @@ import numpy as np
 from ..character import Character, HeadHint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
+from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name, prim_name
 from .resources import package_file
 
@@ -466,8 +467,9 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     head_hint = HeadHint(up=world_up.copy(), forward=forward)
 
     skel = _SkelInfo(stage, code)
-    from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
+    from ..usd_schema import HIGHLIGHT_API, stored_sphere
 
+    highlight = None  # a kirikomi layer's highlight prim, found on the way (find_highlight_prim's first)
     loaded_triangles = loaded_points = 0
     for prim in stage.Traverse():  # parents first: a prim's depth is checked before any query of its ancestors
         # references compose depth across prims of layers that are each shallow: USD's own transform and
@@ -475,6 +477,8 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         if prim.GetPath().pathElementCount > MAX_NESTING:
             raise InputError(f"{path}: its composed prims nest over {MAX_NESTING} levels deep; USD's transform "
                              "queries recurse once per level and would crash on it")
+        if highlight is None and prim.HasAPI(HIGHLIGHT_API):
+            highlight = prim
         if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
             continue
         if not prim.IsA(UsdGeom.Mesh):
@@ -646,7 +650,7 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         root = str(roots[0].GetPath()) if roots else ""
     return Character(source=str(path), format="usd", parts=parts, materials=materials, world_up=world_up,
                      meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds, joints=skel.joints,
-                     warnings=warnings)
+                     warnings=warnings, stored_sphere=stored_sphere(highlight) if highlight is not None else None)
 
 
 class _SkelInfo:

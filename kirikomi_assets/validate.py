@@ -362,12 +362,19 @@ class ShadedViews(Mapping):
         return len(self._cameras)
 
 
-def _band_on_the_sphere_only(setup) -> bool:
-    """Whether every effect is a built-in one and the band is the sphere's own (not a baked texture's)."""
+def _built_in_effects(setup) -> list | None:
+    """The setup's enabled effects when every one is built in (kirikomi knows what each reads and draws), else
+    None (a third-party effect may read the shaded colours, or draw anywhere)."""
     from .render.renderer import FUSED_EFFECTS, enabled_effects
 
     effects = enabled_effects(setup.params.effects)
-    return all(type(e) in FUSED_EFFECTS for e in effects) and "baked" not in {e.name for e in effects}
+    return effects if all(type(e) in FUSED_EFFECTS for e in effects) else None
+
+
+def _band_on_the_sphere_only(setup) -> bool:
+    """Whether every effect is a built-in one and the band is the sphere's own (not a baked texture's)."""
+    effects = _built_in_effects(setup)
+    return effects is not None and "baked" not in {e.name for e in effects}
 
 
 def _without_surface(setup):
@@ -375,10 +382,9 @@ def _without_surface(setup):
     every effect is a built-in one (none of which reads the shaded colours); else ``setup`` itself (a third-party
     effect may read them: the band it draws then depends on the shading)."""
     from .render.effects import BaseShading
-    from .render.renderer import FUSED_EFFECTS, enabled_effects
 
-    effects = enabled_effects(setup.params.effects)
-    if not any(type(e) is BaseShading for e in effects) or not all(type(e) in FUSED_EFFECTS for e in effects):
+    effects = _built_in_effects(setup)
+    if effects is None or not any(type(e) is BaseShading for e in effects):
         return setup
     names = tuple(e.name for e in effects if type(e) is not BaseShading)
     return dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=names))
@@ -403,10 +409,9 @@ def measure_sweep(character, setup, views, size: int, not_hair: np.ndarray | Non
     options = RenderOptions(width=size, height=size)
     cameras = {name: orbit_camera(setup.frame, setup.sphere, yaw, pitch, name=name) for name, yaw, pitch in views}
     measured = setup if shaded else _without_surface(setup)
-    # the measures read the band and its place on the sphere (and a pixel around them): without pictures to
-    # keep, and with only built-in effects that draw the band where the sphere is (a baked band is mapped by its
-    # texture onto hair the sphere may not cover), the sweep traces only the
-    # rays near the sphere (~20 % fewer, and fewer hit pixels to shade)
+    # the measures read the band and its place on the sphere (and a pixel around them): without pictures to keep,
+    # and with only built-in effects drawing the band where the sphere is (a baked band is mapped by its texture
+    # onto hair the sphere may not cover), the sweep traces only the rays near the sphere (fewer hit pixels)
     measuring = dataclasses.replace(options, near_sphere=not shaded and _band_on_the_sphere_only(setup))
 
     def one(view: tuple[str, float, float]):

@@ -440,15 +440,16 @@ class GltfDocument:
         # buffers and images naming one file are stored once (a file of 1,500 buffers on one 8 MB .bin asked for
         # 12 GB), and the whole must fit a GLB (a 32-bit length) and the memory budget before anything is copied
         buffers, images = self.array("buffers"), self.array("images")
+        lengths = [self.integer(self.item("buffers", k), "byteLength", f"buffers[{k}]", lo=1)
+                   for k in range(len(buffers))]
+        # one file cut to one length is one stored buffer (a buffer without a URI is its own)
+        keys = [("buffer", b["uri"], lengths[k]) if isinstance(b.get("uri"), str) else ("buffer", k)
+                for k, b in enumerate(buffers)]
         first_of: dict[tuple, int] = {}
         planned = 0
-        def buffer_key(k: int, buffer: dict) -> tuple:  # one file cut to one length is one stored buffer
-            uri = buffer.get("uri")
-            return ("buffer", uri, buffer.get("byteLength")) if isinstance(uri, str) else ("buffer", k)
-
-        for k, buffer in enumerate(buffers):
-            if first_of.setdefault(buffer_key(k, buffer), k) == k:
-                planned += self.integer(self.item("buffers", k), "byteLength", f"buffers[{k}]", lo=1) + 16
+        for k, key in enumerate(keys):
+            if first_of.setdefault(key, k) == k:
+                planned += lengths[k] + 16
         external = [k for k in range(len(images)) if self.item("images", k).get("bufferView") is None
                     and isinstance(self.item("images", k).get("uri"), str)]
         for k in external:
@@ -462,15 +463,13 @@ class GltfDocument:
                      "remove the unused buffers and images from the asset")
         blob = bytearray()
         starts: list[int] = []
-        for k, buffer in enumerate(buffers):
-            key = buffer_key(k, buffer)
+        for k, key in enumerate(keys):
             if first_of[key] != k:
                 starts.append(starts[first_of[key]])
                 continue
             blob.extend(b"\0" * (-len(blob) % 16))
             starts.append(len(blob))
-            length = self.integer(self.item("buffers", k), "byteLength", f"buffers[{k}]", lo=1)
-            blob.extend(self.buffer(k)[:length])
+            blob.extend(self.buffer(k)[:lengths[k]])
         views = doc.get("bufferViews", [])
         for k, view in enumerate(views):
             buffer, offset, length, _ = self.view(k, f"bufferViews[{k}]")

@@ -78,6 +78,9 @@ HAIR_SHARE = 0.8
 #: that has a cut at least NECK_RATIO times as wide above it (the head) and below it (the shoulders)
 NECK_SLICES = 150
 NECK_RATIO = 1.5
+#: cuts at most this much wider than the narrowest are the neck too: of a straight (cylinder) neck, whose cuts
+#: are all as narrow, the top one is where the head sits (not whichever rounding makes the narrowest)
+NECK_TIE = 0.05
 NECK_TRIANGLES = 200_000
 NECK_REACH = 3.0
 
@@ -656,7 +659,9 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf,
     The body's surface is cut by :data:`NECK_SLICES` horizontal planes; each cut's width along the side axis
     comes from where the triangles' edges cross the plane (exact whatever the tessellation: sparse rings of
     vertices do not leave a slice looking narrow). The neck is the narrowest cut with a cut
-    :data:`NECK_RATIO` times wider above it (the head) and one below it (the shoulders).
+    :data:`NECK_RATIO` times wider above it (the head) and one below it (the shoulders), or the highest of the
+    cuts above it that are as narrow (within :data:`NECK_TIE`): the top of a straight neck. The cut above a
+    neck's is not empty (the neck goes on into the head).
 
     Args:
         triangles: shape (T, 3, 3), float64, world space: what is not hair (the body with its head).
@@ -703,11 +708,19 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf,
     width[lo + (np.arange(NECK_SLICES) + 0.5) * step > highest] = 0.0  # what is held above the head is no head
     wider_above = np.append(np.maximum.accumulate(width[::-1])[::-1][1:], 0.0)  # cuts are numbered upwards
     wider_below = np.insert(np.maximum.accumulate(width)[:-1], 0, 0.0)
-    neck = (width > 0) & (wider_above >= NECK_RATIO * width) & (wider_below >= NECK_RATIO * width)
+    # a neck goes on up into the head: the top of a piece modelled apart (a torso's domed top below a gap, where
+    # the head is modelled into the hair) narrows too, with nothing on it
+    goes_on = np.append(width[1:] > 0, False)
+    neck = (width > 0) & goes_on & (wider_above >= NECK_RATIO * width) & (wider_below >= NECK_RATIO * width)
     neck &= lo + (np.arange(NECK_SLICES) + 0.5) * step >= lowest
     if not neck.any():
         return None
-    k = np.flatnonzero(neck)[np.argmin(width[neck])]
+    k = int(np.flatnonzero(neck)[np.argmin(width[neck])])
+    # up the run of cuts as narrow as it (to NECK_TIE): the head sits on the top of the neck, and a straight
+    # neck's cuts differ by rounding only (its narrowest would be anywhere between the shoulders and the chin)
+    narrow = neck & (width <= (1.0 + NECK_TIE) * width[k])
+    while k + 1 < NECK_SLICES and narrow[k + 1]:
+        k += 1
     return at[cut == k].mean(axis=0)
 
 

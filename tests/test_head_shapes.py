@@ -462,3 +462,64 @@ def test_apart_groups_touching_parts_as_pair_by_pair_did(seed, count, spread):
         vertices = centre + (rng.random((4, 3)) - 0.5) * size
         parts.append(MeshPart(name=f"p{k}", path=f"/p{k}", vertices=vertices, faces=np.array([[0, 1, 2], [0, 2, 3]])))
     assert sorted(sorted(g) for g in apart(parts)) == _apart_pair_by_pair(parts)
+
+
+def _cylinder(bottom: float, top: float, radius: float, sections: int = 24) -> np.ndarray:
+    """An open vertical cylinder about the y axis: triangles (T, 3, 3)."""
+    a = np.linspace(0, 2 * np.pi, sections, endpoint=False)
+    ring = np.stack([np.cos(a) * radius, np.zeros(sections), np.sin(a) * radius], axis=1)
+    lo, hi = ring + [0, bottom, 0], ring + [0, top, 0]
+    nxt = np.roll(np.arange(sections), -1)
+    return np.concatenate([np.stack([lo, lo[nxt], hi[nxt]], axis=1), np.stack([lo, hi[nxt], hi], axis=1)])
+
+
+@pytest.mark.parametrize("length", [0.04, 0.07, 0.1, 0.13, 0.16])
+def test_a_straight_neck_is_found_at_its_top_whatever_its_length(length):
+    """A cylinder neck's cuts are all as narrow: the narrowest by rounding was anywhere from the shoulders to the
+    chin (1.3 to 1.7 radii below the sphere's centre for lengths 0.75 to 1.0 radii, not growing with them), and
+    a correct setup failed the gate's 1.6. The neck is now the top of that run, just under the head."""
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    head, head_f = _ellipsoid((0, 1.5, 0), (0.1, 0.12, 0.1), 24)  # its underside at 1.38
+    torso, torso_f = _ellipsoid((0, 1.38 - length - 0.18, 0), (0.18, 0.2, 0.1), 24)
+    triangles = np.concatenate([head[head_f], _cylinder(1.38 - length - 0.04, 1.45, 0.04), torso[torso_f]])
+    point = neck_point(triangles, HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0])))
+    assert point is not None and abs(point[1] - 1.385) < 0.015, point
+
+
+def test_a_torso_modelled_apart_with_a_domed_top_is_no_neck():
+    """The head modelled into the hair mesh (so not among the body's parts), a straight neck and a torso below a
+    gap: the torso's dome narrows to its top with wider cuts above (the eyes) and below, and was taken for the
+    neck, so the eyes and the neck were 'the skin above the neck' and the sphere was fitted to them (0.7x the
+    head, on the face). A neck goes on up into the head: there is none here, and the hair is fitted."""
+    from kirikomi_assets.character import Character, HeadHint, Material, MeshPart
+    from kirikomi_assets.fit import neck_point
+    from kirikomi_assets.setup import HeadFrame
+
+    frame = HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    torso, torso_f = _ellipsoid((0, 1.05, 0), (0.15, 0.2, 0.09), 24)  # its dome's top at 1.25, under a gap
+    neck = _cylinder(1.26, 1.47, 0.038)
+    eyes = [_ellipsoid((s * 0.038, 1.495, 0.098), (0.013, 0.021, 0.006), 8) for s in (-1, 1)]
+    body = np.concatenate([torso[torso_f], neck])
+    assert neck_point(np.concatenate([body, *(v[f] for v, f in eyes)]), frame) is None
+
+    skull, skull_f = _ellipsoid((0, 1.5, 0), (0.1, 0.112, 0.102), 24)
+    shell, shell_f = _ellipsoid((0, 1.51, 0), (0.11, 0.123, 0.114), 24)
+    keep = shell[shell_f].mean(axis=1)
+    keep = (keep[:, 1] > 1.47) | (keep[:, 2] < 0.0)  # a shell over the crown and the back: the face left open
+    hair_v = np.concatenate([skull, shell])
+    hair_f = np.concatenate([skull_f, shell_f[keep] + len(skull)])
+    body_v = body.reshape(-1, 3)
+    eyes_v = np.concatenate([v for v, _ in eyes])
+    eyes_f = np.concatenate([eyes[0][1], eyes[1][1] + len(eyes[0][0])])
+    character = Character(source="fused.glb", format="gltf", materials=[Material("Hair"), Material("Eye"),
+                                                                        Material("Cloth")],
+                          parts=[MeshPart("Head", "/Head", hair_v, hair_f, material=0),
+                                 MeshPart("Eyes", "/Eyes", eyes_v, eyes_f, material=1),
+                                 MeshPart("Body", "/Body", body_v, np.arange(len(body_v)).reshape(-1, 3), material=2)],
+                          head_hint=HeadHint())
+    fit = detect_and_fit(character)
+    assert fit.hair_parts == ["Head"] and "skin above" not in fit.method, fit.method
+    assert abs(fit.sphere.center[1] - 1.51) < 0.02 and abs(fit.sphere.radius / 0.11 - 1) < 0.1, fit.sphere
+

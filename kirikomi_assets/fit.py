@@ -642,6 +642,34 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
     return tri[pick].mean(axis=1), weight
 
 
+#: parts touch (:func:`attached_parts`) within this share of the hair's width: a head resting on its neck
+#: with a small gap, shoes on legs
+TOUCH_MARGIN = 0.1
+#: more parts than this are all taken as attached (the pairwise test would cost more than it decides)
+ATTACH_MAX_PARTS = 4000
+
+
+def attached_parts(parts: list[MeshPart], lo: np.ndarray, hi: np.ndarray, margin: float) -> list[MeshPart]:
+    """The parts whose bounds touch the box ``lo``..``hi`` (shape (3,), world space), or touch a part that does,
+    and so on, to within ``margin`` (world units): one character's own body where a file holds several side by
+    side, whose other bodies would pull "down" sideways and widen every cut through its neck. Parts are taken
+    by their bounds (a floor under everyone joins them all again); all of them past :data:`ATTACH_MAX_PARTS`."""
+    if len(parts) > ATTACH_MAX_PARTS or not parts:
+        return list(parts)
+    boxes = np.array([[p.used_vertices.min(axis=0), p.used_vertices.max(axis=0)] if len(p.faces)
+                      else [np.full(3, np.inf), np.full(3, -np.inf)] for p in parts])  # (P, 2, 3)
+    with np.errstate(invalid="ignore"):
+        boxes[~np.isfinite(boxes).all(axis=(1, 2))] = [np.full(3, -np.inf), np.full(3, np.inf)]  # flung: anywhere
+    reached = np.zeros(len(parts), dtype=bool)
+    front_lo, front_hi = np.asarray(lo, dtype=np.float64)[None], np.asarray(hi, dtype=np.float64)[None]
+    while len(front_lo):
+        touch = np.all((boxes[None, :, 0] <= front_hi[:, None] + margin)
+                       & (boxes[None, :, 1] >= front_lo[:, None] - margin), axis=2).any(axis=0) & ~reached
+        reached |= touch
+        front_lo, front_hi = boxes[touch, 0], boxes[touch, 1]
+    return [p for p, r in zip(parts, reached, strict=True) if r]
+
+
 def _triangles(parts: list[MeshPart]) -> np.ndarray:
     """Rest-pose triangles of ``parts``, shape (T, 3, 3), world space."""
     return np.concatenate([p.rest[p.faces] for p in parts]) if parts else np.zeros((0, 3, 3))
@@ -752,8 +780,12 @@ def _body_parts(character: Character, hair_parts: list[MeshPart], frame: HeadFra
     """The parts that are not hair and not ``exclude`` (headwear), but for an excluded part that stands taller
     than BODY_HEIGHT hair widths: that is the body (raised arms lie over the hair like a hat), not a hat."""
     hair_names = {p.name for p in hair_parts}
-    return [p for p in character.parts if p.name not in hair_names and len(p.faces) and (
+    parts = [p for p in character.parts if p.name not in hair_names and len(p.faces) and (
         p.name not in exclude or float(np.ptp(p.used_vertices @ frame.up)) > BODY_HEIGHT * hair_width)]
+    hair = _points(hair_parts)
+    if not len(hair):
+        return parts
+    return attached_parts(parts, hair.min(axis=0), hair.max(axis=0), TOUCH_MARGIN * hair_width)
 
 
 def _too_small_for_a_skull(character: Character, face_parts: list[MeshPart], hair_parts: list[MeshPart],
@@ -1265,8 +1297,13 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
     from .orientation import BODY_DISTANCE, checked_frame
 
     hair = [surface_points(p) for p in character.parts if p.name in hair_names]
-    others = [p for p in character.parts if p.name not in hair_names and len(p.faces)]
     hair_pts = np.concatenate(hair) if hair else np.zeros((0, 3))
+    # this head's own body: another character beside it is no body below it, nor skin round it
+    reach = np.stack([sphere.center - sphere.radius, sphere.center + sphere.radius])
+    if len(hair_pts) and np.isfinite(hair_pts).all():
+        reach = np.stack([np.minimum(reach[0], hair_pts.min(axis=0)), np.maximum(reach[1], hair_pts.max(axis=0))])
+    others = attached_parts([p for p in character.parts if p.name not in hair_names and len(p.faces)],
+                            reach[0], reach[1], TOUCH_MARGIN * 2.0 * sphere.radius)
     # every other part's triangles, gathered once: their centroids sample the skin and weigh the body
     tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
     centroids = tri.mean(axis=1)

@@ -523,3 +523,34 @@ def test_a_torso_modelled_apart_with_a_domed_top_is_no_neck():
     assert fit.hair_parts == ["Head"] and "skin above" not in fit.method, fit.method
     assert abs(fit.sphere.center[1] - 1.51) < 0.02 and abs(fit.sphere.radius / 0.11 - 1) < 0.1, fit.sphere
 
+
+def test_two_characters_side_by_side_with_the_head_named_keep_the_frame_and_neck_of_that_head():
+    """With --head and --hair naming one of two characters standing a metre apart, the other's body and head
+    pulled 'down' sideways (the head frame was turned 90 degrees: every preview from the side, the band on
+    the front covered) and widened every cut through the neck (the gate's neck 4.9 radii off). Only the parts
+    that touch the named head's, or touch those, are its body."""
+    import warnings
+
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.errors import KirikomiWarning
+    from kirikomi_assets.fit import head_base
+    from kirikomi_assets.parameters import HighlightParams
+    from kirikomi_assets.pipeline import FitOptions, build_setup
+    from kirikomi_assets.rules import sphere_problems
+
+    character = _merged_body(generate_demo(DemoOptions(faces=6000)))
+    alone = detect_and_fit(_merged_body(generate_demo(DemoOptions(faces=6000))), head="Body", hair=["Hair"])
+    twin = generate_demo(DemoOptions(faces=6000, seed=1))
+    for part in twin.parts:
+        character.parts.append(MeshPart(name=f"{part.name}_2", path=f"{part.path}_2", faces=part.faces, uvs=part.uvs,
+                                        vertices=part.vertices + [1.0, 0, 0], material=part.material))
+    fit = detect_and_fit(character, head="Body", hair=["Hair"])
+    assert np.allclose(fit.frame.up, [0, 1, 0]) and np.allclose(fit.frame.forward, [0, 0, 1]), fit.frame_note
+    assert np.allclose(fit.sphere.center, alone.sphere.center, atol=1e-3), (fit.sphere, alone.sphere)
+    neck, what = head_base(character, [character.part("Hair")], fit.frame)
+    assert what == "the neck" and abs(neck[0]) < 0.02, neck
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", KirikomiWarning)
+        fitted, setup = build_setup(character, HighlightParams(), FitOptions(head="Body", hair=("Hair",)))
+    assert sphere_problems(character, setup) == [] and not caught, [str(w.message) for w in caught]
+    assert fitted.placement["visible_fraction"] > 0.5, fitted.placement

@@ -656,15 +656,24 @@ def attached_parts(parts: list[MeshPart], lo: np.ndarray, hi: np.ndarray, margin
     by their bounds (a floor under everyone joins them all again); all of them past :data:`ATTACH_MAX_PARTS`."""
     if len(parts) > ATTACH_MAX_PARTS or not parts:
         return list(parts)
-    boxes = np.array([[p.used_vertices.min(axis=0), p.used_vertices.max(axis=0)] if len(p.faces)
-                      else [np.full(3, np.inf), np.full(3, -np.inf)] for p in parts])  # (P, 2, 3)
+    def box(part: MeshPart) -> list[np.ndarray]:
+        if not len(part.faces):
+            return [np.full(3, np.inf), np.full(3, -np.inf)]  # touches nothing
+        used = part.used_vertices
+        return [used.min(axis=0), used.max(axis=0)]
+
+    boxes = np.array([box(p) for p in parts])  # (P, 2, 3)
     with np.errstate(invalid="ignore"):
         boxes[~np.isfinite(boxes).all(axis=(1, 2))] = [np.full(3, -np.inf), np.full(3, np.inf)]  # flung: anywhere
     reached = np.zeros(len(parts), dtype=bool)
     front_lo, front_hi = np.asarray(lo, dtype=np.float64)[None], np.asarray(hi, dtype=np.float64)[None]
     while len(front_lo):
-        touch = np.all((boxes[None, :, 0] <= front_hi[:, None] + margin)
-                       & (boxes[None, :, 1] >= front_lo[:, None] - margin), axis=2).any(axis=0) & ~reached
+        touch = np.zeros(len(parts), dtype=bool)
+        for k in range(0, len(front_lo), 256):  # (256, P, 3) comparisons at a time: bounded memory
+            lo_k, hi_k = front_lo[k:k + 256, None], front_hi[k:k + 256, None]
+            touch |= np.all((boxes[None, :, 0] <= hi_k + margin) & (boxes[None, :, 1] >= lo_k - margin),
+                            axis=2).any(axis=0)
+        touch &= ~reached
         reached |= touch
         front_lo, front_hi = boxes[touch, 0], boxes[touch, 1]
     return [p for p, r in zip(parts, reached, strict=True) if r]

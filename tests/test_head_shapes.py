@@ -554,3 +554,31 @@ def test_two_characters_side_by_side_with_the_head_named_keep_the_frame_and_neck
         fitted, setup = build_setup(character, HighlightParams(), FitOptions(head="Body", hair=("Hair",)))
     assert sphere_problems(character, setup) == [] and not caught, [str(w.message) for w in caught]
     assert fitted.placement["visible_fraction"] > 0.5, fitted.placement
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), count=st.integers(1, 300), spread=st.floats(0.1, 3.0))
+def test_attached_parts_are_the_flood_fill_of_touching_boxes(seed, count, spread):
+    """attached_parts (its frontier in chunks of 256 parts) against a plain breadth-first fill, box by box."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.fit import attached_parts
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for k in range(count):
+        v = rng.uniform(-spread, spread, 3) + rng.uniform(-0.05, 0.05, (3, 3))
+        parts.append(MeshPart(f"p{k}", f"/p{k}", v, np.array([[0, 1, 2]])))
+    lo, hi, margin = np.full(3, -0.1), np.full(3, 0.1), 0.02
+    boxes = [(p.vertices.min(axis=0), p.vertices.max(axis=0)) for p in parts]
+
+    def touch(a, b):
+        return bool(np.all(a[0] <= b[1] + margin) and np.all(a[1] >= b[0] - margin))
+
+    reached, queue = set(), [(lo, hi)]
+    while queue:
+        b = queue.pop()
+        for k, a in enumerate(boxes):
+            if k not in reached and touch(a, b):
+                reached.add(k)
+                queue.append(a)
+    assert [p.name for p in attached_parts(parts, lo, hi, margin)] == [f"p{k}" for k in sorted(reached)]

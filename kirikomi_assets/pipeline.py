@@ -245,6 +245,11 @@ def check_placement(character: Character, setup: HighlightSetup, auto_place: boo
             placement["message"] += " (applied: --auto-place)"
         else:
             _warn(placement["message"] + "; --auto-place applies them")
+    elif not placement["best_pixels"] and setup.params.width > 0 and setup.params.opacity > 0:
+        # nothing to propose (a band asked for, not one set to nothing): the hair hides from the front, or the
+        # head frame is wrong
+        _warn(placement["message"] + ": the front view shows no hair the band can be on; look at the previews "
+              "(a wrong head frame: --head-frame convention)")
     return placement
 
 

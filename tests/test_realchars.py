@@ -184,6 +184,25 @@ def test_a_band_off_the_hair_is_named_so_and_moved_onto_it():
     assert placement["proposal"]["shown_pixels"] >= 0.9 * placement["best_pixels"]
 
 
+def test_a_front_view_that_shows_no_hair_is_warned_about():
+    """No offset puts the band on visible hair from the front (a shield over the whole head, or a head frame
+    turned so that the front view sees the body): band_placement said so in summary.json only, and the run
+    went on silently with a band no front view shows."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+
+    c = generate_demo(DemoOptions(faces=4000))
+    lo, hi = c.part("Hair").used_vertices.min(axis=0), c.part("Hair").used_vertices.max(axis=0)
+    x0, y0, x1, y1, z = lo[0] - 0.05, lo[1] - 0.05, hi[0] + 0.05, hi[1] + 0.05, hi[2] + 0.05
+    shield = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]])
+    c.parts.append(MeshPart("Shield", "/Shield", shield, np.array([[0, 1, 2], [0, 2, 3]]), material=0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit, _ = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
+    assert fit.placement["best_pixels"] == 0 and not fit.placement["hidden"]
+    assert any("the front view shows no hair the band can be on" in str(w.message) for w in caught)
+
+
 def test_a_visible_band_is_left_where_it_is():
     c = load(FIXTURES / "demo_small.glb")
     fit, setup = build_setup(c, HighlightParams(), FitOptions(auto_place=True), SMALL_MASKS)

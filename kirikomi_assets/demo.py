@@ -39,6 +39,8 @@ class DemoOptions:
     def __post_init__(self) -> None:
         from .errors import ParameterError
 
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:  # numpy's seeds
+            raise ParameterError(f"demo option 'seed' must be a whole number >= 0, got {self.seed!r}")
         if not isinstance(self.faces, int) or not 500 <= self.faces <= MAX_DEMO_FACES:
             raise ParameterError(f"demo option 'faces' must be a whole number in [500, {MAX_DEMO_FACES}], "
                                  f"got {self.faces!r}")

@@ -1062,6 +1062,8 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                 c.taken, c.reason = False, f"{c.reason}; not among --hair"
     else:
         hair_parts = [by_name[c.part] for c in candidates if c.role == "hair" and c.taken]
+    if not candidates:  # nothing to name with --hair either
+        raise DetectionError(f"{character.source}: the file holds no meshes (no triangles to find hair on)")
     if not hair_parts:
         raise DetectionError(f"{character.source}: found no hair (meshes: " + ", ".join(c.part for c in candidates)
                              + ")", cli_hint=("--hair", "name the hair meshes with --hair NAME"))

@@ -222,6 +222,10 @@ def load_config(path: str | os.PathLike) -> dict:
     return config
 
 
+#: the keys of a validate config (:func:`check_config`)
+CONFIG_KEYS = ("rules", "sweep")
+
+
 def check_config(config, where: str = "config") -> None:
     """Refuse a config that is not ``{"rules": {ID: {"severity": S, "thresholds": {NAME: number}}},
     "sweep": ["yaw=A:B:S", ...]}`` (every part optional), naming the part that is wrong."""
@@ -235,6 +239,11 @@ def check_config(config, where: str = "config") -> None:
 
     if not isinstance(config, dict):
         raise fail("the config", f"must be a JSON object, got {type(config).__name__}")
+    # a misspelt key would be ignored, and the gate would run without the settings it names ("$schema" and
+    # "_comment"-style keys are the usual notes)
+    for key in config:
+        if key not in CONFIG_KEYS and not str(key).startswith(("$", "_")):
+            raise fail(f"'{key}'", f"is not a config key; keys: {', '.join(CONFIG_KEYS)} (notes: '_' or '$' first)")
     rules = config.get("rules", {})
     if not isinstance(rules, dict):
         raise fail("'rules'", "must be an object of rule id -> settings")
@@ -244,6 +253,9 @@ def check_config(config, where: str = "config") -> None:
             raise fail(f"rules.{rule_id}", f"is not a rule; rules: {', '.join(known)}")
         if not isinstance(entry, dict):
             raise fail(f"rules.{rule_id}", "must be an object with 'severity' and/or 'thresholds'")
+        for key in entry:
+            if key not in ("severity", "thresholds") and not str(key).startswith(("$", "_")):
+                raise fail(f"rules.{rule_id}.{key}", "is not a rule setting; settings: severity, thresholds")
         if "severity" in entry and entry["severity"] not in SEVERITIES:
             raise fail(f"rules.{rule_id}.severity", f"must be one of {', '.join(SEVERITIES)}")
         thresholds = entry.get("thresholds", {})

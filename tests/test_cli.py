@@ -111,6 +111,26 @@ def test_bad_input_exits_2_with_a_clear_message_and_writes_nothing(tmp_path, arg
     assert not list(tmp_path.iterdir()), "no staging leftovers either"
 
 
+def test_a_negative_demo_seed_is_refused_by_name(tmp_path):
+    """numpy refuses negative seeds: a traceback and exit 1 before."""
+    result = run("demo", "-o", tmp_path / "d.glb", "--seed", "-1")
+    assert result.returncode == 2 and "demo option 'seed'" in result.stderr and "Traceback" not in result.stderr
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_file_without_meshes_says_so(tmp_path):
+    """A scene of empty nodes said 'found no hair (meshes: )' and proposed --hair, which has nothing to name."""
+    import struct
+
+    doc = json.dumps({"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "nodes": [{"name": "Empty"}],
+                      "scene": 0}).encode()
+    doc += b" " * (-len(doc) % 4)
+    glb = tmp_path / "empty.glb"
+    glb.write_bytes(struct.pack("<III", 0x46546C67, 2, 20 + len(doc)) + struct.pack("<II", len(doc), 0x4E4F534A) + doc)
+    result = run("fit", glb)
+    assert result.returncode == 2 and "holds no meshes" in result.stderr and "--hair" not in result.stderr
+
+
 def test_renamed_file_is_read_by_its_content(tmp_path):
     renamed = tmp_path / "really_a_glb.usda"
     shutil.copy(FIXTURES / "demo_small.glb", renamed)

@@ -1141,9 +1141,10 @@ def test_bad_parameter_files_are_refused(tmp_path, params):
     '{"rules": {"edges-smooth": {"thresholds": {"max_roughness_px": "x"}}}}',
     '{"rules": {"edges-smooth": {"thresholds": {"max_roughness_px": NaN}}}}',
     '{"rules": {"edges-smooth": {"thresholds": []}}}', '{"sweep": "yaw=0:90:45"}', '{"sweep": [1, 2]}',
-    '{"sweep": []}', '"text"', "[" * 50000 + "]" * 50000,
+    '{"sweep": []}', '"text"', "[" * 50000 + "]" * 50000, '{"rulez": {"edges-smooth": {"severity": "error"}}}',
+    '{"rules": {"edges-smooth": {"severty": "error"}}}',
 ], ids=["list", "rules-list", "rule-list", "severity-int", "threshold-string", "threshold-nan", "thresholds-list",
-        "sweep-string", "sweep-numbers", "sweep-empty", "string", "deep"])
+        "sweep-string", "sweep-numbers", "sweep-empty", "string", "deep", "misspelt-key", "misspelt-setting"])
 def test_bad_validate_configs_are_refused(tmp_path, config):
     f = tmp_path / "c.json"
     f.write_text(config)

@@ -205,7 +205,8 @@ def test_list_rules_and_config_overrides(tmp_path):
                  "position-within-limits", "band-on-hair-and-mask", "smooth-across-views", "setup-sane"):
         assert rule in r.stdout
     config = tmp_path / "studio.json"
-    config.write_text(json.dumps({"rules": {"edges-smooth": {"severity": "warning",
+    config.write_text(json.dumps({"$schema": "studio-config", "_comment": "notes are allowed",
+                                  "rules": {"edges-smooth": {"severity": "warning", "_why": "painted bands",
                                                              "thresholds": {"max_roughness_px": 5.0}}}}))
     bad = VALIDATION / "bad" / "painted_band.usda"
     assert run(bad, "-q").returncode == 1

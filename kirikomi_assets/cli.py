@@ -1092,10 +1092,36 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = show
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Escaping(sys.stdout), _Escaping(sys.stderr)
+    previous = _stop_on_sigterm()
     try:
         return _run(args)
     finally:
         sys.stdout, sys.stderr = streams
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what a farm, CI or ``timeout`` sends to cancel a job), raised where Ctrl+C would be: the same
+    clean stop (staging folders and the lock removed, nothing half-written), exit 143."""
+
+
+def _stop_on_sigterm():
+    """Make SIGTERM stop this run as Ctrl+C does (:class:`Terminated`); returns the handler it replaced, or
+    None where it left SIGTERM alone (off the main thread, or a handler someone else installed)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return None
+
+    def stop(signum, frame):
+        raise Terminated()
+
+    return signal.signal(signal.SIGTERM, stop)
 
 
 def _run(args) -> int:
@@ -1115,7 +1141,10 @@ def _run(args) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, Terminated):
+            print("kirikomi: terminated (SIGTERM)", file=sys.stderr)
+            return 143
         print("kirikomi: interrupted", file=sys.stderr)
         return 130
     except OSError as exc:  # the machine refused (a full disk, a folder made read-only meanwhile): no traceback

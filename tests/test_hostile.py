@@ -1773,3 +1773,19 @@ def test_memory_running_out_while_decoding_is_not_an_unreadable_image(monkeypatc
     monkeypatch.setattr(resources, "open_image", out_of_memory)
     with pytest.raises(MemoryError):
         decode_texture(png_bytes())
+
+
+def test_sigterm_stops_a_run_as_ctrl_c_does(tmp_path):
+    """SIGTERM (what a farm, CI or timeout sends to cancel a job) killed the process outright: its staging
+    folder and lock file stayed beside OUT, with no word. It now stops the run the way Ctrl+C does."""
+    out = tmp_path / "out"
+    script = (f"import os, signal, sys; sys.argv = ['kirikomi', 'process', {str(DEMO)!r}, '-o', {str(out)!r}, "
+              f"'--size', '16', '--views', 'front', '--mask-size', '32', '-q']\n"
+              "import kirikomi_assets.pipeline as p\n"
+              "real = p.write_previews\n"
+              "def term(*a, **k):\n    real(*a, **k); os.kill(os.getpid(), signal.SIGTERM)\n"
+              "p.write_previews = term\n"
+              "from kirikomi_assets.cli import main; sys.exit(main(sys.argv[1:]))\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 143 and r.stderr.strip() == "kirikomi: terminated (SIGTERM)", r.stderr
+    assert not list(tmp_path.iterdir()), "no OUT, staging folder or lock file"

@@ -530,3 +530,48 @@ def test_a_cache_folder_chosen_through_the_api_reaches_the_workers_but_a_plan_ma
     assert again.process.mask.cache_dir == str(tmp_path / "cache") and again.process.layer_name == "キャラ setup.usda"
     with pytest.raises(ParameterError, match="cache_dir"):
         BatchSettings.from_json(settings.to_json(), from_plan=True)
+
+
+def test_ctrl_c_stops_a_local_batch_in_one_line(tmp_path):
+    """Ctrl+C reaches the whole process group: every Dask worker printed its KeyboardInterrupt traceback (and
+    distributed logged an error of its own teardown) around 'kirikomi: interrupted'. The workers start with
+    SIGINT ignored (this process stops them), and the teardown's logged errors are dropped once stopped."""
+    import signal
+    import time
+
+    env = {**os.environ, "KIRIKOMI_CACHE": str(tmp_path / "cache")}
+    run = subprocess.Popen([sys.executable, "-m", "kirikomi_assets.cli", "batch", str(FIXTURES / "demo_small.glb"),
+                            "-o", str(tmp_path / "out"), "--workers", "2", "--steps", "process,validate,bake",
+                            "--size", "64"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
+                           start_new_session=True)
+    try:
+        first = run.stderr.readline()
+        assert "units of 1 asset" in first, first
+        time.sleep(1.0)  # the workers are on their units
+        os.killpg(run.pid, signal.SIGINT)  # as a terminal's Ctrl+C: the command and every worker
+        rest = run.stderr.read()
+        assert run.wait(timeout=120) == 130
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    assert "Traceback" not in rest and "ERROR" not in rest, rest
+    assert rest.strip().splitlines()[-1] == "kirikomi: interrupted", rest
+
+
+def test_a_scheduler_that_does_not_answer_leaves_no_new_folder(tmp_path, monkeypatch):
+    """--scheduler naming nothing that answers is refused after its timeout; the OUT it had made (a marker and
+    an input cache) stayed behind. An OUT that was there before is kept."""
+    from kirikomi_assets.batch import runner
+
+    def unreachable(options):
+        raise runner.SchedulerUnreachable("cannot reach the Dask scheduler at tcp://127.0.0.1:1 (refused)")
+
+    monkeypatch.setattr(runner, "start_client", unreachable)
+    options = runner.BatchOptions(scheduler="tcp://127.0.0.1:1")
+    with pytest.raises(runner.SchedulerUnreachable):
+        run_batch([str(FIXTURES / "demo_small.glb")], tmp_path / "new", options=options)
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "old").mkdir()
+    with pytest.raises(runner.SchedulerUnreachable):
+        run_batch([str(FIXTURES / "demo_small.glb")], tmp_path / "old", options=options)
+    assert (tmp_path / "old").is_dir()

@@ -287,6 +287,73 @@ def _dask():
     return dask, distributed
 
 
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c():
+    """SIGINT ignored while the local workers start, so that they inherit it: Ctrl+C reaches the whole process
+    group, and each worker printed its KeyboardInterrupt traceback while this process stopped them anyway (it
+    closes the cluster on the way out). Off the main thread nothing changes."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _quiet_when_stopped():
+    """While the batch runs on Dask: once Ctrl+C or SIGTERM stops it, Dask's own logged errors of the teardown
+    (a cancelled wait that fails inside distributed's ``sync``) are dropped; the user asked it to stop, and
+    the command says it was interrupted in one line."""
+    import logging
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    stopping = threading.Event()
+
+    class Drop(logging.Filter):
+        def filter(self, record: logging.LogRecord) -> bool:
+            return not stopping.is_set()
+
+    def wrap(previous):
+        def handler(signum, frame):
+            stopping.set()
+            if callable(previous):
+                previous(signum, frame)
+            elif previous == signal.SIG_DFL:  # what the default would do, after the flag
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
+        return handler
+
+    loggers = [logging.getLogger(n) for n in ("tornado.application", "asyncio")]
+    drop = Drop()
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig, handler in previous.items():
+        if handler != signal.SIG_IGN:
+            signal.signal(sig, wrap(handler))
+    for logger in loggers:
+        logger.addFilter(drop)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for logger in loggers:
+            logger.removeFilter(drop)
+
+
+class SchedulerUnreachable(InputError):
+    """``--scheduler`` names no scheduler that answers: nothing was run."""
+
+
 def start_client(options: BatchOptions):
     """A Dask client: on a new LocalCluster, or connected to ``options.scheduler``. Returns (client, cluster,
     description, dashboard link or None, a note when there is no dashboard)."""
@@ -297,10 +364,13 @@ def start_client(options: BatchOptions):
     note = "" if has_bokeh else "no Dask dashboard: it needs bokeh (pip install bokeh)"
     if options.scheduler == "local":
         workers = options.workers or os.cpu_count() or 1
-        with dask.config.set({"distributed.scheduler.allowed-failures": options.retries}):
+        with dask.config.set({"distributed.scheduler.allowed-failures": options.retries}), _workers_ignore_ctrl_c():
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                dashboard_address=":0",  # a free port: no clash with other clusters
-                                               silence_logs=logging.ERROR)
+                                               # a unit's failure comes back through its future and is reported
+                                               # per asset; the workers' own errors are Dask's plumbing (their
+                                               # heartbeats failing as a stopped batch closes the scheduler)
+                                               silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster)
         description = f"local ({workers} worker process{'' if workers == 1 else 'es'})"
     else:
@@ -308,7 +378,7 @@ def start_client(options: BatchOptions):
         try:
             client = distributed.Client(options.scheduler, timeout="10s")
         except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError(f"cannot reach the Dask scheduler at {options.scheduler} ({exc})") from exc
+            raise SchedulerUnreachable(f"cannot reach the Dask scheduler at {options.scheduler} ({exc})") from exc
         description = f"{options.scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
     link = None
     if has_bokeh or cluster is None:
@@ -358,9 +428,15 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
         from ..validate import check_options
 
         check_options(settings.validation.options())
+    fresh = not out.exists()
     _make_store(out)
-    with batch_lock(out):
-        return _run_locked(inputs, out, settings, options, client, events, t0, started, skipped)
+    try:
+        with batch_lock(out):
+            return _run_locked(inputs, out, settings, options, client, events, t0, started, skipped)
+    except SchedulerUnreachable:
+        if fresh:  # the folder this run made holds only its marker and an input cache: no stray OUT is left
+            shutil.rmtree(out, ignore_errors=True)
+        raise
 
 
 def _run_locked(inputs, out, settings, options, client, events, t0, started, skipped) -> BatchResult:
@@ -398,7 +474,8 @@ def _run_locked(inputs, out, settings, options, client, events, t0, started, ski
         events({"kind": "start", "units": len(pending), "cached": len(records), "assets": assets_total,
                 "scheduler": scheduler, "dashboard": link, "note": note})
         try:
-            _run_on_dask(client, plan, pending, records, settings, options, assets_total, events, t0)
+            with _quiet_when_stopped():
+                _run_on_dask(client, plan, pending, records, settings, options, assets_total, events, t0)
         finally:
             if own is not None:
                 own[0].close()

@@ -642,9 +642,9 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
     return tri[pick].mean(axis=1), weight
 
 
-#: parts touch (:func:`attached_parts`) within this share of the hair's width: a head resting on its neck
-#: with a small gap, shoes on legs
-TOUCH_MARGIN = 0.1
+#: parts touch (:func:`attached_parts`) within this share of the hair's width: a chibi's head floating over its
+#: body (a tenth of the hair's width apart), shoes on legs; another character stands farther off
+TOUCH_MARGIN = 0.5
 #: more parts than this are all taken as attached (the pairwise test would cost more than it decides)
 ATTACH_MAX_PARTS = 4000
 
@@ -653,30 +653,44 @@ def attached_parts(parts: list[MeshPart], lo: np.ndarray, hi: np.ndarray, margin
     """The parts whose bounds touch the box ``lo``..``hi`` (shape (3,), world space), or touch a part that does,
     and so on, to within ``margin`` (world units): one character's own body where a file holds several side by
     side, whose other bodies would pull "down" sideways and widen every cut through its neck. Parts are taken
-    by their bounds (a floor under everyone joins them all again); all of them past :data:`ATTACH_MAX_PARTS`."""
+    by their bounds (a floor under everyone joins them all again; a part with a vertex flung off to infinity
+    touches everything, one without triangles nothing); all of them past :data:`ATTACH_MAX_PARTS`."""
     if len(parts) > ATTACH_MAX_PARTS or not parts:
         return list(parts)
-    def box(part: MeshPart) -> list[np.ndarray]:
-        if not len(part.faces):
-            return [np.full(3, np.inf), np.full(3, -np.inf)]  # touches nothing
-        used = part.used_vertices
-        return [used.min(axis=0), used.max(axis=0)]
-
-    boxes = np.array([box(p) for p in parts])  # (P, 2, 3)
+    kept = [p for p in parts if len(p.faces)]
+    boxes = np.array([[p.used_vertices.min(axis=0), p.used_vertices.max(axis=0)] for p in kept]
+                     + [[np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)]])  # (P + 1, 2, 3)
     with np.errstate(invalid="ignore"):
-        boxes[~np.isfinite(boxes).all(axis=(1, 2))] = [np.full(3, -np.inf), np.full(3, np.inf)]  # flung: anywhere
-    reached = np.zeros(len(parts), dtype=bool)
-    front_lo, front_hi = np.asarray(lo, dtype=np.float64)[None], np.asarray(hi, dtype=np.float64)[None]
-    while len(front_lo):
-        touch = np.zeros(len(parts), dtype=bool)
-        for k in range(0, len(front_lo), 256):  # (256, P, 3) comparisons at a time: bounded memory
-            lo_k, hi_k = front_lo[k:k + 256, None], front_hi[k:k + 256, None]
-            touch |= np.all((boxes[None, :, 0] <= hi_k + margin) & (boxes[None, :, 1] >= lo_k - margin),
-                            axis=2).any(axis=0)
-        touch &= ~reached
-        reached |= touch
-        front_lo, front_hi = boxes[touch, 0], boxes[touch, 1]
-    return [p for p, r in zip(parts, reached, strict=True) if r]
+        flung = ~np.isfinite(boxes).all(axis=(1, 2))
+    boxes[flung] = [np.full(3, -np.inf), np.full(3, np.inf)]  # a NaN compares false: anywhere, not nowhere
+    label = touching_groups(boxes[:, 0], boxes[:, 1], lambda r0, r1: np.full((r1 - r0, len(boxes)), margin))
+    return [p for p, group in zip(kept, label[:-1], strict=True) if group == label[-1]]
+
+
+def touching_groups(lo: np.ndarray, hi: np.ndarray, grow) -> np.ndarray:
+    """Group labels (N,) of boxes ``lo``..``hi`` (N, 3) that touch, directly or through others, when the pair of
+    box i and j is grown by ``grow(r0, r1)[i - r0, j]`` (a (r1 - r0, N) margin for the rows r0..r1).
+
+    All pairs at once, in row blocks, and the groups by propagating the smallest index over touching pairs
+    (with pointer jumping): thousands of parts (a layer referencing one mesh 2,000 times) took minutes pair by
+    pair in Python."""
+    n = len(lo)
+    label = np.arange(n)
+    block = max(1, 4_000_000 // max(n, 1))
+    while True:
+        smallest = label.copy()
+        for r0 in range(0, n, block):
+            r1 = min(n, r0 + block)
+            margin = grow(r0, r1)  # (b, n)
+            touch = np.all((lo[r0:r1, None, :] - margin[..., None] <= hi[None, :, :])
+                           & (lo[None, :, :] - margin[..., None] <= hi[r0:r1, None, :]), axis=2)
+            smallest[r0:r1] = np.where(touch, label[None, :], n).min(axis=1)
+        smallest = np.minimum(smallest, label)
+        np.minimum.at(smallest, label, smallest)  # a group's root takes its members' smallest
+        smallest = smallest[smallest]  # pointer jumping
+        if np.array_equal(smallest, label):
+            return label
+        label = smallest
 
 
 def _triangles(parts: list[MeshPart]) -> np.ndarray:
@@ -696,9 +710,9 @@ def neck_point(triangles: np.ndarray, frame: HeadFrame, lowest: float = -np.inf,
     The body's surface is cut by :data:`NECK_SLICES` horizontal planes; each cut's width along the side axis
     comes from where the triangles' edges cross the plane (exact whatever the tessellation: sparse rings of
     vertices do not leave a slice looking narrow). The neck is the narrowest cut with a cut
-    :data:`NECK_RATIO` times wider above it (the head) and one below it (the shoulders), or the highest of the
-    cuts above it that are as narrow (within :data:`NECK_TIE`): the top of a straight neck. The cut above a
-    neck's is not empty (the neck goes on into the head).
+    :data:`NECK_RATIO` times wider above it (the head) and one below it (the shoulders), moved up the unbroken
+    run of cuts above it that are as narrow (within :data:`NECK_TIE`): the top of a straight neck. The cut above
+    a neck's is not empty (the neck goes on into the head).
 
     Args:
         triangles: shape (T, 3, 3), float64, world space: what is not hair (the body with its head).
@@ -792,7 +806,8 @@ def _body_parts(character: Character, hair_parts: list[MeshPart], frame: HeadFra
     parts = [p for p in character.parts if p.name not in hair_names and len(p.faces) and (
         p.name not in exclude or float(np.ptp(p.used_vertices @ frame.up)) > BODY_HEIGHT * hair_width)]
     hair = _points(hair_parts)
-    if not len(hair):
+    hair = hair[np.all(np.isfinite(hair), axis=1)]
+    if not len(hair) or not np.isfinite(hair_width):
         return parts
     return attached_parts(parts, hair.min(axis=0), hair.max(axis=0), TOUCH_MARGIN * hair_width)
 
@@ -1247,9 +1262,7 @@ def apart(parts: list[MeshPart]) -> list[list[str]]:
     larger one's diagonal, do not touch are in different groups (one group for the pieces of one head or one
     head of hair; two for two characters side by side).
 
-    All pairs at once, in row blocks, and the groups by propagating the smallest index over touching pairs
-    (with pointer jumping): thousands of parts (a layer referencing one mesh 2,000 times) took minutes pair by
-    pair in Python.
+    The pairs are tested at once (:func:`touching_groups`).
     """
     kept = [p for p in parts if len(p.faces)]
     names = [p.name for p in kept]
@@ -1258,23 +1271,7 @@ def apart(parts: list[MeshPart]) -> list[list[str]]:
     lo = np.array([p.used_vertices.min(axis=0) for p in kept])
     hi = np.array([p.used_vertices.max(axis=0) for p in kept])
     diagonal = np.linalg.norm(hi - lo, axis=1)
-    n = len(kept)
-    label = np.arange(n)
-    block = max(1, 4_000_000 // max(n, 1))
-    while True:
-        smallest = label.copy()
-        for r0 in range(0, n, block):
-            r1 = min(n, r0 + block)
-            grow = 0.25 * np.maximum(diagonal[r0:r1, None], diagonal[None, :])  # (b, n)
-            touch = np.all((lo[r0:r1, None, :] - grow[..., None] <= hi[None, :, :])
-                           & (lo[None, :, :] - grow[..., None] <= hi[r0:r1, None, :]), axis=2)
-            smallest[r0:r1] = np.where(touch, label[None, :], n).min(axis=1)
-        smallest = np.minimum(smallest, label)
-        np.minimum.at(smallest, label, smallest)  # a group's root takes its members' smallest
-        smallest = smallest[smallest]  # pointer jumping
-        if np.array_equal(smallest, label):
-            break
-        label = smallest
+    label = touching_groups(lo, hi, lambda r0, r1: 0.25 * np.maximum(diagonal[r0:r1, None], diagonal[None, :]))
     out: dict[int, list[str]] = {}
     for k, name in enumerate(names):
         out.setdefault(int(label[k]), []).append(name)

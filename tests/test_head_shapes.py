@@ -567,12 +567,23 @@ def test_attached_parts_are_the_flood_fill_of_touching_boxes(seed, count, spread
     parts = []
     for k in range(count):
         v = rng.uniform(-spread, spread, 3) + rng.uniform(-0.05, 0.05, (3, 3))
+        if k % 17 == 5:  # a part without triangles touches nothing
+            parts.append(MeshPart(f"p{k}", f"/p{k}", v, np.zeros((0, 3), dtype=np.int64)))
+            continue
+        if k % 29 == 7:  # a vertex flung off to infinity (or NaN): anywhere, so it touches everything
+            v[1, k % 3] = np.inf if k % 2 else np.nan
         parts.append(MeshPart(f"p{k}", f"/p{k}", v, np.array([[0, 1, 2]])))
     lo, hi, margin = np.full(3, -0.1), np.full(3, 0.1), 0.02
-    boxes = [(p.vertices.min(axis=0), p.vertices.max(axis=0)) for p in parts]
+
+    def box(p):
+        if not np.isfinite(p.vertices).all():
+            return np.full(3, -np.inf), np.full(3, np.inf)
+        return p.vertices.min(axis=0), p.vertices.max(axis=0)
+
+    boxes = [box(p) if len(p.faces) else None for p in parts]
 
     def touch(a, b):
-        return bool(np.all(a[0] <= b[1] + margin) and np.all(a[1] >= b[0] - margin))
+        return a is not None and bool(np.all(a[0] <= b[1] + margin) and np.all(a[1] >= b[0] - margin))
 
     reached, queue = set(), [(lo, hi)]
     while queue:
@@ -582,3 +593,25 @@ def test_attached_parts_are_the_flood_fill_of_touching_boxes(seed, count, spread
                 reached.add(k)
                 queue.append(a)
     assert [p.name for p in attached_parts(parts, lo, hi, margin)] == [f"p{k}" for k in sorted(reached)]
+
+
+def test_a_chibi_head_floating_over_its_body_keeps_its_neck_and_its_frame_lying_down():
+    """A head modelled apart from the body with a gap (a chibi's, a tenth of the hair's width) is still the body's:
+    with parts joined only within a tenth of the hair's width its body was 'another character', so it had no
+    neck for the gate and, lying down, no body below the head to correct the frame."""
+    from kirikomi_assets.fit import head_base
+
+    character = generate_demo(DemoOptions(faces=6000, long_hair=False))
+    character.head_hint.joint_position = None  # no joint: the neck tells where the head sits
+    hair = character.part("Hair")
+    width = float(np.ptp(hair.vertices[:, 0]))
+    lift = float(character.part("Body").vertices[:, 1].max() - character.part("Head").vertices[:, 1].min())
+    for name in ("Head", "Face", "Hair"):  # the head and its short hair float 0.15 hair widths over the neck
+        character.part(name).vertices = character.part(name).vertices + [0, lift + 0.15 * width, 0]
+    fit = detect_and_fit(character)
+    assert head_base(character, [hair], fit.frame)[1] == "the neck"
+    turn = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # +Y up -> +Z up: lying on its back
+    for part in character.parts:
+        part.vertices = part.vertices @ turn.T
+    fit = detect_and_fit(character)
+    assert np.allclose(fit.frame.up, [0, 0, 1]), fit.frame_note

@@ -575,3 +575,17 @@ def test_a_scheduler_that_does_not_answer_leaves_no_new_folder(tmp_path, monkeyp
     with pytest.raises(runner.SchedulerUnreachable):
         run_batch([str(FIXTURES / "demo_small.glb")], tmp_path / "old", options=options)
     assert (tmp_path / "old").is_dir()
+
+
+def test_a_scheduler_connection_that_fails_is_refused_as_unreachable(monkeypatch):
+    """start_client turns the client's connection errors (refused, timed out, a bad address) into the one error
+    run_batch cleans a fresh OUT after."""
+    from kirikomi_assets.batch import runner
+
+    for error in (OSError("refused"), TimeoutError("timed out"), ValueError("bad address")):
+        def failing(*args, error=error, **kwargs):
+            raise error
+
+        monkeypatch.setattr(distributed, "Client", failing)
+        with pytest.raises(runner.SchedulerUnreachable, match="cannot reach the Dask scheduler at tcp://x:1"):
+            runner.start_client(runner.BatchOptions(scheduler="tcp://x:1"))

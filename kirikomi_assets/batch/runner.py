@@ -288,24 +288,6 @@ def _dask():
 
 
 @contextlib.contextmanager
-def _workers_ignore_ctrl_c():
-    """SIGINT ignored while the local workers start, so that they inherit it: Ctrl+C reaches the whole process
-    group, and each worker printed its KeyboardInterrupt traceback while this process stopped them anyway (it
-    closes the cluster on the way out). Off the main thread nothing changes."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-@contextlib.contextmanager
 def _quiet_when_stopped():
     """While the batch runs on Dask: once Ctrl+C or SIGTERM stops it, Dask's own logged errors of the teardown
     (a cancelled wait that fails inside distributed's ``sync``) are dropped; the user asked it to stop, and
@@ -336,6 +318,7 @@ def _quiet_when_stopped():
     loggers = [logging.getLogger(n) for n in ("tornado.application", "asyncio")]
     drop = Drop()
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: handler for sig, handler in previous.items() if handler is not None}  # None: not Python's
     for sig, handler in previous.items():
         if handler != signal.SIG_IGN:
             signal.signal(sig, wrap(handler))
@@ -364,9 +347,10 @@ def start_client(options: BatchOptions):
     note = "" if has_bokeh else "no Dask dashboard: it needs bokeh (pip install bokeh)"
     if options.scheduler == "local":
         workers = options.workers or os.cpu_count() or 1
-        with dask.config.set({"distributed.scheduler.allowed-failures": options.retries}), _workers_ignore_ctrl_c():
+        with dask.config.set({"distributed.scheduler.allowed-failures": options.retries}):
             cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                dashboard_address=":0",  # a free port: no clash with other clusters
+                                               preload=["kirikomi_assets.batch.worker_setup"],  # Ctrl+C is ours
                                                # a unit's failure comes back through its future and is reported
                                                # per asset; the workers' own errors are Dask's plumbing (their
                                                # heartbeats failing as a stopped batch closes the scheduler)
@@ -430,13 +414,13 @@ def run_batch(paths: list[str], out: str | os.PathLike, settings: BatchSettings 
         check_options(settings.validation.options())
     fresh = not out.exists()
     _make_store(out)
-    try:
-        with batch_lock(out):
+    with batch_lock(out):
+        try:
             return _run_locked(inputs, out, settings, options, client, events, t0, started, skipped)
-    except SchedulerUnreachable:
-        if fresh:  # the folder this run made holds only its marker and an input cache: no stray OUT is left
-            shutil.rmtree(out, ignore_errors=True)
-        raise
+        except SchedulerUnreachable:
+            if fresh:  # the folder this run made holds only its marker and an input cache: no stray OUT is left
+                shutil.rmtree(out, ignore_errors=True)  # under the lock: no other batch has taken it meanwhile
+            raise
 
 
 def _run_locked(inputs, out, settings, options, client, events, t0, started, skipped) -> BatchResult:

@@ -599,8 +599,9 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
             raise ParameterError(f"--jobs {jobs} checks assets in new processes, and a plugin registered in this "
                                  f"one cannot be sent to them ({exc}); register it through an entry point, or "
                                  f"use one job") from exc
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=plugins.install, initargs=(extra,)) as pool:
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=plugins.install, initargs=(extra,))
+        try:
             futures = {pool.submit(_worker, (f, options)): f for f in files}
             for k, fut in enumerate(as_completed(futures)):
                 f = futures[fut]
@@ -613,6 +614,13 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
                     warnings.warn(message, category, stacklevel=2)
                 if progress:
                     progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
+        except BaseException:  # Ctrl+C, SIGTERM, an error: stop now, not after every queued file
+            workers = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
+            pool.shutdown(wait=False, cancel_futures=True)
+            for worker in workers:
+                worker.terminate()
+            raise
+        pool.shutdown()
     return [results[f] for f in files]
 
 

@@ -1789,3 +1789,30 @@ def test_sigterm_stops_a_run_as_ctrl_c_does(tmp_path):
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert r.returncode == 143 and r.stderr.strip() == "kirikomi: terminated (SIGTERM)", r.stderr
     assert not list(tmp_path.iterdir()), "no OUT, staging folder or lock file"
+
+
+def test_sigterm_stops_a_parallel_validation_without_finishing_the_queue(tmp_path):
+    """validate --jobs 2 under SIGTERM left the pool's 'with' block, which waits for every queued file: 9 s for
+    twelve small files, a farm's grace period for a folder. The queue is cancelled and the workers stopped."""
+    import signal
+    import time
+
+    for k in range(40):  # a queue of ~15 s of work on two workers
+        shutil.copy(DEMO, tmp_path / f"a{k}.glb")
+    run = subprocess.Popen([sys.executable, "-m", "kirikomi_assets.cli", "validate", str(tmp_path), "--jobs", "2",
+                            "--size", "96"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+                           env={**os.environ, "KIRIKOMI_CACHE": str(tmp_path / "cache")})
+    try:
+        while "validated" not in run.stderr.readline():
+            pass
+        run.send_signal(signal.SIGTERM)
+        sent = time.monotonic()
+        rest = run.stderr.read()
+        assert run.wait(timeout=120) == 143
+        waited = time.monotonic() - sent
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert rest.strip().splitlines()[-1] == "kirikomi: terminated (SIGTERM)", rest
+    # a stop, not the rest of the queue worked through first (a bound 40x what it takes, not a benchmark)
+    assert waited < 8.0, waited

@@ -931,19 +931,30 @@ def find_headwear(character: Character, parts: list[MeshPart], hair_parts: list[
     return out
 
 
-def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame) -> dict[str, tuple[np.ndarray, str]]:
+def _pieces_of(part: MeshPart, pieces: dict | None) -> np.ndarray:
+    """:func:`welded_components` of ``part``, from ``pieces`` (by ``id(part)``) when known there, kept there."""
+    if pieces is None:
+        return welded_components(part)
+    if id(part) not in pieces:
+        pieces[id(part)] = (part, welded_components(part))  # the part too: its id stays its own while kept
+    return pieces[id(part)][1]
+
+
+def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame,
+                  pieces: dict | None = None) -> dict[str, tuple[np.ndarray, str]]:
     """Pieces of hair meshes that are eyebrows, lashes or the like by their geometry (:data:`FACIAL_AREA` ...):
     part name -> ((F,) bool, the triangles of those pieces; why).
 
     Args:
         sphere: the sphere fitted to head and scalp hair (world space).
+        pieces: :func:`welded_components` of parts already known, by ``id(part)`` (filled in here).
     """
     total = sum(_area(p) for p in hair_parts)
     out = {}
     for part in hair_parts:
         if len(part.faces) == 0:
             continue
-        labels = welded_components(part)
+        labels = _pieces_of(part, pieces)
         k = int(labels.max()) + 1
         tri = (part.rest[part.faces] - sphere.center) / sphere.radius  # (F, 3, 3), sphere-relative, radii
         area = triangle_areas(tri)
@@ -963,12 +974,76 @@ def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame) 
         drop = facial[labels]
         biggest = int(np.flatnonzero(facial)[np.argmax(piece_area[facial])])
         count = int(facial.sum())
-        pieces = f"{count} small piece{'s' if count > 1 else ''}"
+        what = f"{count} small piece{'s' if count > 1 else ''}"
         share = piece_area[biggest] * scale2 / total
-        out[part.name] = (drop, f"{pieces} ({share:.1%} of the hair's area) on the face: "
+        out[part.name] = (drop, f"{what} ({share:.1%} of the hair's area) on the face: "
                                 f"top {top[biggest]:.2f} radii over the sphere's centre (below the scalp, "
                                 f"{FACIAL_TOP}), facing forward {forward[biggest]:.2f}, on the face's surface "
                                 f"({reach[biggest]:.2f} radii out): eyebrows or lashes, not hair")
+    return out
+
+
+#: a hair-named part, or a piece of one, is headwear (a hat or a halo that shares the hair's material, or is
+#: modelled into its mesh) when its top rises HAT_RISE head radii above the head's top, it is at least HAT_AREA
+#: of the rest of the hair's area (an ahoge, a single upright strand, is far smaller) and COVERS_HAIR of it lies
+#: over the rest (segments to the head's centre cross that hair): hair tops out 0.1-0.5 radii over the skull,
+#: cat ears ~0.7, a bun as big as the head's radius on top 1.1; a witch's hat's brim ~1.8 and its crown ~2.3, a
+#: halo ~1.7. A low hat (a cap, a beret) is left to its name (hat, cap, boushi ...)
+HAT_RISE = 1.4
+HAT_AREA = 0.08
+
+
+def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame,
+                    pieces: dict | None = None) -> dict[str, tuple[np.ndarray, str]]:
+    """Hair-named parts, and pieces of them (welded components), that are headwear by their geometry
+    (:data:`HAT_RISE`, :data:`HAT_AREA`, :data:`COVERS_HAIR`): part name -> ((F,) bool, the triangles of those
+    pieces; why). A whole part may be all headwear (a hat with the hair's material).
+
+    Args:
+        sphere: the head's sphere (world space), before it is grown to the hair: the unit and the centre that
+            the "lies over the hair" segments run to.
+        pieces: :func:`welded_components` of parts already known, by ``id(part)`` (filled in here).
+    """
+    parts = [p for p in hair_parts if len(p.faces)]
+    if not parts:
+        return {}
+    labels = [_pieces_of(p, pieces) for p in parts]
+    tops, areas, owner = [], [], []
+    for k, (part, lab) in enumerate(zip(parts, labels, strict=True)):
+        count = int(lab.max()) + 1
+        tri = part.rest[part.faces]
+        order = np.argsort(lab, kind="stable")
+        starts = np.searchsorted(lab[order], np.arange(count))
+        tops.append(np.maximum.reduceat((tri @ frame.up).max(axis=1)[order], starts))
+        areas.append(np.bincount(lab, weights=triangle_areas(tri), minlength=count))
+        owner.append(np.full(count, k))
+    top, area, owner = np.concatenate(tops), np.concatenate(areas), np.concatenate(owner)
+    if len(top) < 2:
+        return {}
+    # over the head's top, not the other pieces': a hat's brim and crown are pieces of their own
+    rise = (top - (float(sphere.center @ frame.up) + sphere.radius)) / sphere.radius
+    share = area / np.maximum(area.sum() - area, 1e-300)
+    candidates = np.flatnonzero((rise >= HAT_RISE) & (share >= HAT_AREA))
+    out: dict[str, tuple[np.ndarray, str]] = {}
+    offsets = np.cumsum([0] + [int(lab.max()) + 1 for lab in labels])
+    all_tri = [p.rest[p.faces] for p in parts]
+    for g in candidates:
+        k = int(owner[g])
+        part, piece = parts[k], labels[k] == g - offsets[k]
+        rest_tri = np.concatenate([all_tri[j] for j in range(len(parts)) if j != k] + [all_tri[k][~piece]])
+        points, weight = _samples(part, part.faces[piece])
+        above = (points - sphere.center) @ frame.up > 0  # headwear sits on the head
+        crosses = np.zeros(len(points), dtype=bool)
+        crosses[above] = segments_cross(points[above], np.broadcast_to(sphere.center, (int(above.sum()), 3)),
+                                        rest_tri)
+        covers = float(weight[crosses].sum() / max(weight.sum(), 1e-300))
+        if covers < COVERS_HAIR:
+            continue
+        drop = out.get(part.name, (np.zeros(len(part.faces), dtype=bool), ""))[0] | piece
+        what = "it" if drop.all() else f"a piece of it ({int(drop.sum())} triangles)"
+        out[part.name] = (drop, f"{what} rises {rise[g]:.2f} head radii above the head and lies over {covers:.0%} "
+                                f"of the rest of the hair ({share[g]:.0%} of its area): headwear (a hat, a halo), "
+                                "not hair")
     return out
 
 
@@ -1025,6 +1100,29 @@ def _move_faces(src: MeshPart, dst: MeshPart, take: np.ndarray) -> MeshPart:
     rest = src.subset(~take, src.name, src.path)
     rest.usd_path, rest.usd_mesh_path, rest.split_reason = src.usd_path, src.usd_mesh_path, src.split_reason
     return rest
+
+
+def _split_off(character: Character, candidates: list[Candidate], hair_parts: list[MeshPart], name: str,
+               drop: np.ndarray, why: str, role: str) -> tuple[list[MeshPart], str]:
+    """Take the triangles ``drop`` (F,) of hair part ``name`` out of the hair (the whole part, or a new part
+    ``<name>_headwear`` or ``<name>_not_hair`` split off it, by ``role``, which its candidate gets); returns the
+    new hair parts and the name of what is no longer hair."""
+    part = next(p for p in hair_parts if p.name == name)
+    c = next(c for c in candidates if c.part == name)
+    if drop.all():
+        c.role, c.taken, c.reason = role, False, f"{c.reason}; but its geometry says {why}"
+        return [p for p in hair_parts if p is not part], name
+    kept = part.subset(~drop, part.name, part.path)
+    kept.usd_path, kept.usd_mesh_path, kept.split_reason = part.usd_path, part.usd_mesh_path, part.split_reason
+    tag = "headwear" if role == "headwear" else "not_hair"
+    off_name = f"{part.name}_{tag}"
+    while any(p.name == off_name for p in character.parts):
+        off_name += "_"
+    off = part.subset(drop, off_name, f"{part.path}#{tag}")
+    _replace_part(character, part, [kept, off])
+    c.reason = f"{c.reason}; without {int(drop.sum())} triangles split off as '{off.name}': {why}"
+    candidates.append(Candidate(off.name, role, False, f"split off '{name}': {why}"))
+    return [kept if p is part else p for p in hair_parts], off.name
 
 
 def _replace_part(character: Character, old: MeshPart, new: list[MeshPart]) -> None:
@@ -1211,22 +1309,17 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                             "into a mesh or material of its own")
                 hair_parts = [p for p in hair_parts if p is not part]
                 changed = True
-        for name, (drop, why) in facial_pieces(hair_parts, sphere, frame).items():
-            part = by_name[name]
-            c = next(c for c in candidates if c.part == name)
-            if drop.all():
-                c.role, c.taken, c.reason = "other", False, f"{c.reason}; but its geometry says {why}"
-                hair_parts = [p for p in hair_parts if p is not part]
-            else:
-                kept = part.subset(~drop, part.name, part.path)
-                kept.usd_path, kept.usd_mesh_path, kept.split_reason = part.usd_path, part.usd_mesh_path, \
-                    part.split_reason
-                off = part.subset(drop, f"{part.name}_not_hair", f"{part.path}#not_hair")
-                _replace_part(character, part, [kept, off])
-                hair_parts = [kept if p is part else p for p in hair_parts]
-                c.reason = f"{c.reason}; without {int(drop.sum())} triangles split off as '{off.name}': {why}"
-                candidates.append(Candidate(off.name, "other", False, f"split off '{name}': {why}"))
-            changed = True
+        # a hat or halo with the hair's material, or modelled into its mesh, over the head's own sphere; then
+        # eyebrows and lashes on the sphere of head and hair (without the hat)
+        pieces = {}  # welded pieces of each hair part, computed once for both
+        for role in ("headwear", "other"):  # each on the hair the step before left
+            found = (headwear_pieces(hair_parts, skull, frame, pieces) if role == "headwear"
+                     else facial_pieces(hair_parts, sphere, frame, pieces))
+            for name, (drop, why) in found.items():
+                hair_parts, off = _split_off(character, candidates, hair_parts, name, drop, why, role)
+                if role == "headwear":
+                    occluders.append({"part": off, "reason": why})
+                changed = True
         for name, mesh in split_from.items():
             hair_part = next((p for p in hair_parts if p.name == name), None)
             rest = next((p for p in character.parts if p.path == mesh and p is not hair_part), None)

@@ -21,6 +21,11 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
                   "clip", "pin", "hairpin", "hairclip", "ribbon", "bow", "scarf", "veil",
                   "band", "hairband", "headband", "tie", "hairtie", "scrunchie", "comb", "kanzashi", "flower",
                   "flowers", "ornament", "ornaments", "accessory", "accessories", "acc", "jewel", "bead", "beads",
+                  "beanie", "bonnet", "beret", "turban", "bandana", "circlet", "diadem", "halo", "earring", "earrings",
+                  "headphone", "headphones", "headset", "earphone", "earphones", "earmuff", "earmuffs",
+                  # the same in romaji and kana: hat, helmet, hairband, beard, headphones
+                  "boushi", "kabuto", "kachusha", "katyusha", "hige", "髭", "ヒゲ", "ひげ",
+                  "ヘッドホン", "ヘッドフォン",
                   "飾", "饰", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
                   "skirt", "dress", "shirt", "coat", "jacket", "sleeve", "sleeves", "cape", "cloak", "collar",
                   "shawl", "服", "スカート"}

@@ -328,13 +328,19 @@ def prepare(path: str, options: ValidateOptions):
 def not_hair_faces(character, setup) -> tuple[np.ndarray, dict[str, str]]:
     """Per face of the render scene (parts with triangles, in order), whether it is not hair by its geometry:
     every non-hair part, and the pieces of the setup's hair parts that :func:`~kirikomi_assets.fit.facial_pieces`
-    calls eyebrows or lashes on the setup's own sphere. Names are not asked. Returns ((F_scene,) bool;
-    hair part -> why, for the parts with such pieces)."""
-    from .fit import facial_pieces
+    calls eyebrows or lashes, or :func:`~kirikomi_assets.fit.headwear_pieces` a hat or a halo, on the setup's
+    own sphere. Names are not asked. Returns ((F_scene,) bool; hair part -> why, for the parts with such
+    pieces)."""
+    from .fit import facial_pieces, headwear_pieces
 
     hair = {h.part for h in setup.hair}
     parts = [p for p in character.parts if len(p.faces)]
-    facial = facial_pieces([p for p in parts if p.name in hair], setup.sphere, setup.frame)
+    hair_parts, pieces = [p for p in parts if p.name in hair], {}
+    facial = facial_pieces(hair_parts, setup.sphere, setup.frame, pieces)
+    for name, (drop, why) in headwear_pieces(hair_parts, setup.sphere, setup.frame, pieces).items():
+        if name in facial:
+            drop, why = drop | facial[name][0], f"{facial[name][1]}; {why}"
+        facial[name] = (drop, why)
     out = []
     for part in parts:
         if part.name not in hair:

@@ -4,6 +4,8 @@ off the head as tails or a ponytail; and what validate says of such setups."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -593,6 +595,101 @@ def test_attached_parts_are_the_flood_fill_of_touching_boxes(seed, count, spread
                 reached.add(k)
                 queue.append(a)
     assert [p.name for p in attached_parts(parts, lo, hi, margin)] == [f"p{k}" for k in sorted(reached)]
+
+
+def _cone(base, radius: float, height: float, n: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.stack([np.cos(a) * radius, np.zeros(n), np.sin(a) * radius], axis=1) + base
+    return np.vstack([ring, base + [0, height, 0]]), np.array([[k, n, (k + 1) % n] for k in range(n)])
+
+
+def _ring(centre, inner: float, outer: float, n: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    unit = np.stack([np.cos(a), np.zeros(n), np.sin(a)], axis=1)
+    k, j = np.arange(n), (np.arange(n) + 1) % n
+    return (np.vstack([centre + unit * inner, centre + unit * outer]),
+            np.concatenate([np.stack([k, j, n + j], axis=1), np.stack([k, n + j, n + k], axis=1)]))
+
+
+def _with_headwear(kind: str):
+    """The demo with a witch's hat (a cone and a brim) or a halo in the hair's own material, as a mesh of its own
+    named for nothing ('Mesh_07') or modelled into the hair mesh; and the demo's own sphere."""
+    from kirikomi_assets.character import MeshPart
+
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere
+    character = generate_demo(DemoOptions(faces=6000))
+    hair = character.part("Hair")
+    c, r, top = plain.center, plain.radius, float(hair.vertices[:, 1].max())
+    if kind == "halo":
+        v, f = _ring(np.array([c[0], top + 1.5 * r, c[2]]), 0.45 * r, 0.95 * r)
+    else:  # the brim's inner edge is the crown's base: one piece
+        brim_v, brim_f = _ring(np.array([c[0], top - 0.1 * r, c[2]]), 0.9 * r, 2.0 * r)
+        cone_v, cone_f = _cone(np.array([c[0], top - 0.1 * r, c[2]]), 0.9 * r, 2.2 * r)
+        v = np.vstack([brim_v, cone_v[-1:]])  # the cone's ring is the brim's inner ring
+        f = np.vstack([brim_f, np.where(cone_f == 32, len(brim_v), cone_f)])
+    if kind == "hat in the hair mesh":
+        start = len(hair.vertices)
+        hair.vertices = np.vstack([hair.vertices, v])
+        hair.uvs = np.vstack([hair.uvs, np.full((len(v), 2), 0.99)])
+        hair.faces = np.vstack([hair.faces, f + start])
+    else:
+        character.parts.append(MeshPart("Mesh_07", "/Mesh_07", v, f, material=hair.material))
+    return character, plain
+
+
+@pytest.mark.parametrize("kind", ["hat", "hat in the hair mesh", "halo"])
+def test_a_hat_or_halo_in_the_hair_material_is_headwear_not_hair(kind):
+    """A hat or a halo sharing the hair's material ('Hair') was hair by its name: the band was drawn on it, the
+    sphere grew to it (a trial's witch hat, headphones and hairband: radius x1.14) and validate passed. Headwear
+    rises a head radius or more over the head and lies over the rest of the hair: it is left out of the hair
+    (split off when it is modelled into the hair mesh) and reported as covering it."""
+    character, plain = _with_headwear(kind)
+    fit = detect_and_fit(character)
+    assert np.allclose(fit.sphere.center, plain.center, atol=0.02 * plain.radius), (fit.sphere, plain)
+    assert abs(fit.sphere.radius / plain.radius - 1) < 0.02, fit.method
+    if kind == "hat in the hair mesh":
+        assert fit.hair_parts == ["Hair"] and "Hair_headwear" in {o["part"] for o in fit.occluders}
+        assert len(character.part("Hair_headwear").faces) == 96 and len(character.part("Hair").faces) == len(
+            generate_demo(DemoOptions(faces=6000)).part("Hair").faces)
+    else:
+        assert fit.hair_parts == ["Hair"] and "Mesh_07" in {o["part"] for o in fit.occluders}
+        assert next(c for c in fit.candidates if c.part == "Mesh_07").role == "headwear"
+
+
+def test_an_ahoge_rising_over_the_head_stays_hair():
+    """A single upright strand (ahoge) rises as high as a hat's crown but is a sliver of the hair's area."""
+    character = generate_demo(DemoOptions(faces=6000))
+    hair = character.part("Hair")
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere
+    top = hair.vertices[np.argmax(hair.vertices[:, 1])]
+    ys = np.linspace(-0.1, 1.6, 9) * plain.radius
+    strand = np.concatenate([np.stack([top + [-0.01 * plain.radius, y, 0], top + [0.01 * plain.radius, y, 0]])
+                             for y in ys])
+    start = len(hair.vertices)
+    faces = [[start + 2 * k, start + 2 * k + 1, start + 2 * k + 3] for k in range(len(ys) - 1)] + [
+        [start + 2 * k, start + 2 * k + 3, start + 2 * k + 2] for k in range(len(ys) - 1)]
+    hair.vertices = np.vstack([hair.vertices, strand])
+    hair.uvs = np.vstack([hair.uvs, np.full((len(strand), 2), 0.99)])
+    hair.faces = np.vstack([hair.faces, faces])
+    fit = detect_and_fit(character)
+    assert fit.hair_parts == ["Hair"] and fit.occluders == [] and "headwear" not in fit.method
+
+
+def test_validate_flags_a_band_on_a_hat_named_as_hair(tmp_path):
+    """The gate missed a band drawn on a hat that the setup took for hair (here forced with --hair): the pieces of
+    the setup's hair that are headwear by their geometry count as off the hair, as eyebrows do."""
+    from kirikomi_assets.cli import main
+    from kirikomi_assets.io.gltf import write_glb
+
+    character, _ = _with_headwear("hat")
+    asset = write_glb(character, tmp_path / "hat.glb")
+    assert main(["process", str(asset), "-o", str(tmp_path / "o"), "--hair", "Hair", "--hair", "Mesh_07",
+                 "--size", "96", "--mask-size", "256", "-q"]) == 0
+    report = tmp_path / "v.json"
+    assert main(["validate", str(tmp_path / "o" / "kirikomi.usda"), "--size", "96", "-q", "--json", str(report)]) == 1
+    findings = json.loads(report.read_text())["assets"][0]["findings"]
+    on_hat = [f for f in findings if f["rule"] == "band-on-hair-and-mask"]
+    assert on_hat and "'Mesh_07'" in on_hat[0]["message"] and "headwear" in on_hat[0]["message"], findings
 
 
 def test_a_chibi_head_floating_over_its_body_keeps_its_neck_and_its_frame_lying_down():

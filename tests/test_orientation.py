@@ -147,6 +147,16 @@ def test_what_is_worn_in_the_hair_or_a_fringe_on_clothes_is_not_hair(name):
     assert not words & HAIR_WORDS or words & NOT_HAIR_WORDS, name
 
 
+@pytest.mark.parametrize("mesh, material", [("Headphones", "Hair_Black"), ("Kachusha", "Hair_Mat"),
+                                            ("Boushi", "Hair_Mat"), ("Kabuto", "kami"), ("Hige", "Hair_Mat"),
+                                            ("Halo", "Hair_Mat"), ("Beanie", "HairMat"), ("ヘッドホン", "髪")])
+def test_headwear_and_beards_in_the_hair_material_are_not_hair_by_their_mesh_names(mesh, material):
+    """A trial's headphones, hairband (kachusha), hat (boushi) and beard (hige) in the hair's material were hair by
+    the material's name: the band was drawn on them."""
+    words = set(name_words(mesh)) | set(name_words(material))
+    assert words & HAIR_WORDS and words & NOT_HAIR_WORDS, (mesh, material)
+
+
 def test_an_ornament_named_after_the_head_is_not_the_head():
     character = generate_demo()
     from kirikomi_assets.character import MeshPart

@@ -642,6 +642,11 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
     return tri[pick].mean(axis=1), weight
 
 
+#: the open face looking more than this many degrees (and less than 90: front or back is the frame check's call,
+#: and a bowing head's nape reads as a face at the back) away from the head frame's front is warned about: a head
+#: turned in its rest pose. Faces read 0-10 degrees off on 300 fixture and trial characters, bowing ones up to
+#: 31; a head turned 45 degrees 43
+FACE_TURN = 35.0
 #: parts touch (:func:`attached_parts`) within this share of the hair's width: a chibi's head floating over its
 #: body (a tenth of the hair's width apart), shoes on legs; another character stands farther off
 TOUCH_MARGIN = 0.5
@@ -1268,8 +1273,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     sphere, dropped, method, head_points = skull_in(frame)
     # the convention's frame, unless the body below the head and the open face say otherwise
     own_skin = head_skin([p.name for p in head_parts], candidates)
-    checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts}, own_skin)
-                           if head_frame == "auto" else (frame, ""))
+    facing: dict = {}
+    checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts}, own_skin,
+                                                  facing) if head_frame == "auto" else (frame, ""))
     if frame_note:
         frame = checked
         sphere, dropped, method, head_points = skull_in(frame)  # the skin above the joint picked along the new up
@@ -1339,6 +1345,11 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
             sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
             method = f"{fitted_to_head}; {how}"
     warnings = []
+    if FACE_TURN < facing.get("face_turn", 0.0) < 90.0:
+        warnings.append(f"the face looks {facing['face_turn']:.0f} degrees away from the head frame's front "
+                        f"{np.round(frame.forward, 3).tolist()}: a head turned in the file's rest pose "
+                        "(the frame keeps to the world's axes), so the thesis views do not see it from the front; "
+                        "give the views with --camera, or turn the head in the file")
     groups = apart(head_parts if len(head_parts) > 1 else hair_parts)
     if len(groups) > 1:
         warnings.append("the " + ("head" if len(head_parts) > 1 else "hair") + " meshes lie in " + str(len(groups))
@@ -1388,7 +1399,7 @@ def head_skin(head_names: list[str], candidates: list[Candidate]) -> set[str]:
 
 
 def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Sphere, hair_names: set[str],
-                           skin_names: set[str] | None = None) -> tuple[HeadFrame, str]:
+                           skin_names: set[str] | None = None, report: dict | None = None) -> tuple[HeadFrame, str]:
     """:func:`~kirikomi_assets.orientation.checked_frame` for ``character`` with the parts ``hair_names`` as
     its hair: the head frame the geometry supports, and why it differs from ``frame`` ("" when it does not).
 
@@ -1425,7 +1436,7 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
         distance = np.linalg.norm(centroids - sphere.center, axis=1)
         kept = distance <= STRAY_FACTOR * median(distance)
         centroids, areas = centroids[kept], np.minimum(areas[kept], 5.0 * median(areas[kept]))
-    return checked_frame(frame, sphere.center, sphere.radius, hair_pts, skin, centroids, areas)
+    return checked_frame(frame, sphere.center, sphere.radius, hair_pts, skin, centroids, areas, report)
 
 
 

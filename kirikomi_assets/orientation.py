@@ -103,13 +103,17 @@ def face_direction(center: np.ndarray, radius: float, hair: np.ndarray, skin: np
 
 
 def checked_frame(frame: HeadFrame, center: np.ndarray, radius: float, hair: np.ndarray, skin: np.ndarray,
-                  others: np.ndarray, weights: np.ndarray | None = None) -> tuple[HeadFrame, str]:
+                  others: np.ndarray, weights: np.ndarray | None = None,
+                  report: dict | None = None) -> tuple[HeadFrame, str]:
     """``frame`` (the convention's) with up and front replaced where the geometry clearly contradicts them.
 
     Args:
         center, radius: the head; hair, skin: see :func:`face_direction`; others, weights: see :func:`body_down`.
     Returns:
         (frame, why): ``why`` is "" when the frame stands, else one sentence of what changed and why.
+        ``report`` (a dict, when given) gets ``face_turn``: the degrees between the open face's direction and
+        the frame's front when the face shows clearly (a head turned in its rest pose: the frame keeps to
+        world axes), else nothing.
 
     The body is weighed by surface area, so an accessory counts its size, not its vertex count; one as large
     as the body beside it (wide wings at head height) can still turn up: ``--frame convention`` keeps the
@@ -145,6 +149,9 @@ def checked_frame(frame: HeadFrame, center: np.ndarray, radius: float, hair: np.
             notes.append(f"front {_axis_name(forward)} -> {_axis_name(best)}: the face (the head's skin not covered "
                          f"by hair) looks along {_axis_name(best)}")
             forward = best
+    if report is not None and count >= MIN_FACE_BINS and float(np.linalg.norm(face)) >= MIN_FACE_SIGNAL:
+        cosine = float(face @ forward) / (float(np.linalg.norm(face)) * float(np.linalg.norm(forward)))
+        report["face_turn"] = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
     if not notes:
         return frame, ""
     return HeadFrame(up=up, forward=forward), "; ".join(notes)

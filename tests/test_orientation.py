@@ -321,3 +321,20 @@ def test_a_head_turned_round_and_leaning_back_still_gets_its_front_from_the_face
     lean_back = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # +Y tips to +Z
     fit = detect_and_fit(_rotated(generate_demo(), lean_back @ TURN_Y_180))
     assert np.allclose(fit.frame.forward, [0, 0, -1]), fit.frame_note
+
+
+@pytest.mark.parametrize("turn, warned", [(0, False), (20, False), (45, True), (-45, True)])
+def test_a_head_turned_in_its_rest_pose_is_warned_about(turn, warned):
+    """The frame keeps to the world's axes: a head modelled turned 45 degrees got the body's front, the 'front'
+    preview showed three quarters of the face, and nothing said so. The open face's direction is measured
+    against the frame's front."""
+    character = generate_demo(DemoOptions(faces=6000))
+    centre = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere.center
+    a = np.radians(turn)
+    rotation = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    for name in ("Head", "Face", "Hair"):
+        part = character.part(name)
+        part.vertices = (part.vertices - centre) @ rotation.T + centre
+    fit = detect_and_fit(character)
+    said = [w for w in fit.warnings if "degrees away from the head frame's front" in w]
+    assert bool(said) == warned, (turn, fit.warnings)

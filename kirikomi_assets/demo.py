@@ -37,13 +37,26 @@ class DemoOptions:
     long_hair: bool = True
 
     def __post_init__(self) -> None:
+        import operator
+
         from .errors import ParameterError
 
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:  # numpy's seeds
+        def whole(value) -> int | None:  # an int or a numpy integer (a seed from np.arange), never a bool
+            if isinstance(value, bool | np.bool_):
+                return None
+            try:
+                return operator.index(value)
+            except TypeError:
+                return None
+
+        seed, faces = whole(self.seed), whole(self.faces)
+        if seed is None or seed < 0:  # numpy's seeds
             raise ParameterError(f"demo option 'seed' must be a whole number >= 0, got {self.seed!r}")
-        if not isinstance(self.faces, int) or not 500 <= self.faces <= MAX_DEMO_FACES:
+        if faces is None or not 500 <= faces <= MAX_DEMO_FACES:
             raise ParameterError(f"demo option 'faces' must be a whole number in [500, {MAX_DEMO_FACES}], "
                                  f"got {self.faces!r}")
+        object.__setattr__(self, "seed", seed)  # plain ints from here on (frozen: set through object)
+        object.__setattr__(self, "faces", faces)
 
 
 #: the largest demo character (the benches go to a million triangles)

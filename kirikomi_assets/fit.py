@@ -37,10 +37,10 @@ from .naming import (
     HAIR_WORDS,
     HEAD_OR_HAIR_WORDS,
     HEAD_WORDS,
-    NOT_HAIR_WORDS,
     ORNAMENT_WORDS,
     SKIN_WORDS,
     name_words,
+    not_hair_words,
 )
 from .setup import HeadFrame, Sphere
 
@@ -104,7 +104,8 @@ class NameDetector:
         out, words_of = [], []
         for part in character.parts:
             material = character.material_name(part)
-            words = set(name_words(part.name)) | set(name_words(part.mesh_name)) | set(name_words(material))
+            names = [set(name_words(part.name)), set(name_words(part.mesh_name)), set(name_words(material))]
+            words = set().union(*names)
             words_of.append(words)
             if part.split_reason:
                 out.append(Candidate(part.name, "hair", True, part.split_reason))
@@ -112,7 +113,7 @@ class NameDetector:
             label = (f"mesh '{part.name}'" + (f" (glTF mesh '{part.mesh_name}')" if part.mesh_name else "")
                      + (f" / material '{material}'" if material else ""))
             hair = words & HAIR_WORDS
-            blocked = words & NOT_HAIR_WORDS
+            blocked = not_hair_words(*names)
             if hair and blocked:
                 out.append(Candidate(part.name, "other", False,
                                      f"{label}: has hair word '{sorted(hair)[0]}' but also '{sorted(blocked)[0]}' "
@@ -144,9 +145,9 @@ def hair_joints(character: Character) -> dict[int, str]:
     for k, j in enumerate(character.joints):
         words = set(name_words(j.name))
         group_words = set(name_words(j.spring_group))
-        if words & HAIR_WORDS and not words & NOT_HAIR_WORDS:
+        if words & HAIR_WORDS and not not_hair_words(words):
             out[k] = f"joint '{j.name}'"
-        elif group_words & HAIR_WORDS and not group_words & NOT_HAIR_WORDS:
+        elif group_words & HAIR_WORDS and not not_hair_words(group_words):
             out[k] = f"spring-bone group '{j.spring_group}'"
     # children of hair joints are hair too (bone chains: HairBall_L -> HairBall_L_End)
     changed = True
@@ -265,7 +266,7 @@ def _joints_following_head(character: Character) -> np.ndarray | None:
         up = k
         while up != -1 and up != head:
             up = character.joints[up].parent
-        out[k] = up == head and not (set(name_words(j.name)) & NOT_HAIR_WORDS)
+        out[k] = up == head and not not_hair_words(set(name_words(j.name)))
     return out
 
 
@@ -645,8 +646,8 @@ def _samples(part: MeshPart, faces: np.ndarray | None = None) -> tuple[np.ndarra
 #: the open face looking more than this many degrees (and less than 90: front or back is the frame check's call,
 #: and a bowing head's nape reads as a face at the back) away from the head frame's front is warned about: a head
 #: turned in its rest pose. Faces read 0-10 degrees off on 300 fixture and trial characters, bowing ones up to
-#: 31; a head turned 45 degrees 43
-FACE_TURN = 35.0
+#: 31, a side-swept fringe over one eye and cheek 32-38; a head turned 45 degrees 43
+FACE_TURN = 40.0
 #: parts touch (:func:`attached_parts`) within this share of the hair's width: a chibi's head floating over its
 #: body (a tenth of the hair's width apart), shoes on legs; another character stands farther off
 TOUCH_MARGIN = 0.5
@@ -794,7 +795,12 @@ def head_base(character: Character, hair_parts: list[MeshPart], frame: HeadFrame
     # the head is about as tall as it is wide, and no wider than the hair on it: the neck lies within
     # NECK_REACH hair widths below the hair's top
     top, width = float((hair @ frame.up).max()), float(np.ptp(hair @ frame.side))
-    body = _body_parts(character, hair_parts, frame, exclude, width)
+    # the neck lies below the head: a part wholly in the head's upper half is not the body, and a hat or a bun's
+    # ornament narrowing over the crown (split off the hair, or not named) read as a neck a radius above the head
+    body = [p for p in _body_parts(character, hair_parts, frame, exclude, width)
+            if float((p.used_vertices @ frame.up).min()) < top - 0.5 * width]
+    if not body:
+        return None, ""
     triangles = _triangles(body)
     point = neck_point(triangles, frame, lowest=top - NECK_REACH * width, highest=top)
     if point is None or top <= point @ frame.up or float(np.nanmin(triangles.reshape(-1, 3) @ frame.up)) > (
@@ -989,13 +995,18 @@ def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame,
 
 
 #: a hair-named part, or a piece of one, is headwear (a hat or a halo that shares the hair's material, or is
-#: modelled into its mesh) when its top rises HAT_RISE head radii above the head's top, it is at least HAT_AREA
-#: of the rest of the hair's area (an ahoge, a single upright strand, is far smaller) and COVERS_HAIR of it lies
-#: over the rest (segments to the head's centre cross that hair): hair tops out 0.1-0.5 radii over the skull,
-#: cat ears ~0.7, a bun as big as the head's radius on top 1.1; a witch's hat's brim ~1.8 and its crown ~2.3, a
-#: halo ~1.7. A low hat (a cap, a beret) is left to its name (hat, cap, boushi ...)
+#: modelled into its mesh) when its top rises HAT_RISE head radii above the head's top, its area higher than
+#: HAT_HIGH radii over the head's top is at least HAT_AREA of the rest of the hair's area (an ahoge, a single
+#: upright strand, is far smaller, also welded into the scalp shell), it spans HAT_SPAN head radii across both
+#: horizontal axes (a hat goes over the head, as wide as the hair: 2 radii and more; a halo 2.2; a bun or a
+#: topknot is narrower: a bun of 0.8 head radii spans 1.8, spikes and animal ears made of hair ~1) and COVERS_HAIR
+#: of it lies over the rest (segments to the head's centre cross that hair): hair tops out 0.1-0.5 radii over the
+#: skull, cat ears ~0.7, a bun as big as the head's radius on top 1.1; a witch's hat's brim ~1.8 and its crown
+#: ~2.3, a halo ~1.7. A low hat (a cap, a beret) is left to its name (hat, boushi ...)
 HAT_RISE = 1.4
 HAT_AREA = 0.08
+HAT_HIGH = 0.5
+HAT_SPAN = 1.9
 
 
 def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame,
@@ -1013,22 +1024,32 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
     if not parts:
         return {}
     labels = [_pieces_of(p, pieces) for p in parts]
-    tops, areas, owner = [], [], []
+    head_top = float(sphere.center @ frame.up) + sphere.radius
+    across = np.stack([frame.forward, np.cross(frame.up, frame.forward)])  # the two horizontal axes
+    tops, areas, high_areas, spans, owner = [], [], [], [], []
     for k, (part, lab) in enumerate(zip(parts, labels, strict=True)):
         count = int(lab.max()) + 1
         tri = part.rest[part.faces]
         order = np.argsort(lab, kind="stable")
         starts = np.searchsorted(lab[order], np.arange(count))
-        tops.append(np.maximum.reduceat((tri @ frame.up).max(axis=1)[order], starts))
-        areas.append(np.bincount(lab, weights=triangle_areas(tri), minlength=count))
+        height = tri @ frame.up  # (F, 3)
+        tops.append(np.maximum.reduceat(height.max(axis=1)[order], starts))
+        area = triangle_areas(tri)
+        areas.append(np.bincount(lab, weights=area, minlength=count))
+        high = height.mean(axis=1) >= head_top + HAT_HIGH * sphere.radius
+        high_areas.append(np.bincount(lab, weights=area * high, minlength=count))
+        flat = (tri.reshape(-1, 3) @ across.T).reshape(len(tri), 3, 2)[order]
+        spans.append((np.maximum.reduceat(flat.max(axis=1), starts) - np.minimum.reduceat(flat.min(axis=1), starts))
+                     .min(axis=1))
         owner.append(np.full(count, k))
     top, area, owner = np.concatenate(tops), np.concatenate(areas), np.concatenate(owner)
+    high_area, span = np.concatenate(high_areas), np.concatenate(spans) / sphere.radius
     if len(top) < 2:
         return {}
     # over the head's top, not the other pieces': a hat's brim and crown are pieces of their own
-    rise = (top - (float(sphere.center @ frame.up) + sphere.radius)) / sphere.radius
-    share = area / np.maximum(area.sum() - area, 1e-300)
-    candidates = np.flatnonzero((rise >= HAT_RISE) & (share >= HAT_AREA))
+    rise = (top - head_top) / sphere.radius
+    share = high_area / np.maximum(area.sum() - area, 1e-300)
+    candidates = np.flatnonzero((rise >= HAT_RISE) & (share >= HAT_AREA) & (span >= HAT_SPAN))
     out: dict[str, tuple[np.ndarray, str]] = {}
     offsets = np.cumsum([0] + [int(lab.max()) + 1 for lab in labels])
     all_tri = [p.rest[p.faces] for p in parts]
@@ -1183,8 +1204,10 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     if not candidates:  # nothing to name with --hair either
         raise DetectionError(f"{character.source}: the file holds no meshes (no triangles to find hair on)")
     if not hair_parts:
+        named = [c.reason for c in candidates if "has hair word" in c.reason or c.reason.endswith("no triangles")]
         raise DetectionError(f"{character.source}: found no hair (meshes: " + ", ".join(c.part for c in candidates)
-                             + ")", cli_hint=("--hair", "name the hair meshes with --hair NAME"))
+                             + ")" + ("; named like hair but not taken: " + "; ".join(named) if named else ""),
+                             cli_hint=("--hair", "name the hair meshes with --hair NAME"))
 
     frame = HeadFrame(up=character.head_hint.up, forward=character.head_hint.forward)
     occluders: list[dict] = []
@@ -1347,9 +1370,10 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     warnings = []
     if FACE_TURN < facing.get("face_turn", 0.0) < 90.0:
         warnings.append(f"the face looks {facing['face_turn']:.0f} degrees away from the head frame's front "
-                        f"{np.round(frame.forward, 3).tolist()}: a head turned in the file's rest pose "
-                        "(the frame keeps to the world's axes), so the thesis views do not see it from the front; "
-                        "give the views with --camera, or turn the head in the file")
+                        f"{np.round(frame.forward, 3).tolist()} (its skin not covered by hair, on average): a head "
+                        "turned in the file's rest pose (the frame keeps to the world's axes), so the thesis views do "
+                        "not see it from the front, or hair over one side of the face; if the previews show the head "
+                        "turned, give the views with --camera or turn the head in the file")
     groups = apart(head_parts if len(head_parts) > 1 else hair_parts)
     if len(groups) > 1:
         warnings.append("the " + ("head" if len(head_parts) > 1 else "hair") + " meshes lie in " + str(len(groups))

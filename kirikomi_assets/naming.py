@@ -29,6 +29,22 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
                   "飾", "饰", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
                   "skirt", "dress", "shirt", "coat", "jacket", "sleeve", "sleeves", "cape", "cloak", "collar",
                   "shawl", "服", "スカート"}
+#: head coverings that are also hair: a "Hair_Cap" or "HairCap" is the scalp shell of hair-card and marketplace
+#: hair, a "Hair_Crown" the top of the head, a "hair helmet" game art's solid base under the cards. With a hair
+#: word in one name they stay hair; a real cap or helmet in the hair's name rises off the skull, and the geometric
+#: headwear test (``fit.headwear_pieces``) cuts it out
+HAIR_SHELL_WORDS = {"cap", "crown", "helmet"}
+
+
+def not_hair_words(*names: set[str]) -> set[str]:
+    """The words that make a part something other than hair, from the words of each of its names (mesh, glTF
+    mesh, material; see :func:`name_words`): :data:`NOT_HAIR_WORDS`, but for :data:`HAIR_SHELL_WORDS` in a name
+    that also holds a hair word ("Hair_Cap" is hair; a mesh "Cap" in the material "Hair" is a cap)."""
+    out: set[str] = set()
+    for words in names:
+        blocked = words & NOT_HAIR_WORDS
+        out |= blocked - HAIR_SHELL_WORDS if words & HAIR_WORDS else blocked
+    return out
 #: words that make a head- or face-named part something worn on it, not the head (头饰, Head_Ornament, Face_Mask)
 ORNAMENT_WORDS = {"饰", "飾", "ornament", "ornaments", "accessory", "accessories", "acc", "mask", "masks", "glasses",
                   "goggles", "megane", "visor", "マスク", "メガネ", "眼鏡", "面具", "口罩", "마스크", "안경"}

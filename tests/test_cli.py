@@ -111,6 +111,16 @@ def test_bad_input_exits_2_with_a_clear_message_and_writes_nothing(tmp_path, arg
     assert not list(tmp_path.iterdir()), "no staging leftovers either"
 
 
+def test_numpy_integer_seeds_and_sizes_are_taken():
+    """A script looping over np.arange(n) seeds was refused after the seed check came in (review)."""
+    import numpy as np
+
+    from kirikomi_assets.demo import DemoOptions
+
+    options = DemoOptions(seed=np.int64(3), faces=np.int32(6000))
+    assert (options.seed, options.faces) == (3, 6000) and type(options.seed) is int
+
+
 def test_a_negative_demo_seed_is_refused_by_name(tmp_path):
     """numpy refuses negative seeds: a traceback and exit 1 before."""
     result = run("demo", "-o", tmp_path / "d.glb", "--seed", "-1")

@@ -712,3 +712,67 @@ def test_a_chibi_head_floating_over_its_body_keeps_its_neck_and_its_frame_lying_
         part.vertices = part.vertices @ turn.T
     fit = detect_and_fit(character)
     assert np.allclose(fit.frame.up, [0, 0, 1]), fit.frame_note
+
+
+def _uv_sphere(centre, radius: float, rows: int = 10, cols: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    lat = np.linspace(np.pi / 2, -np.pi / 2, rows + 1)[1:-1]
+    lon = np.linspace(0, 2 * np.pi, cols, endpoint=False)
+    ring = np.stack([np.cos(lat)[:, None] * np.sin(lon), np.sin(lat)[:, None] * np.ones(cols),
+                     np.cos(lat)[:, None] * np.cos(lon)], axis=-1).reshape(-1, 3)
+    v = np.vstack([[0, 1, 0], ring, [0, -1, 0]]) * radius + centre
+    k = np.arange(cols)
+    faces = [np.stack([np.zeros(cols, int), 1 + k, 1 + (k + 1) % cols], axis=1)]
+    for i in range(rows - 2):
+        a, b = 1 + i * cols + k, 1 + i * cols + (k + 1) % cols
+        faces += [np.stack([a, a + cols, b + cols], axis=1), np.stack([a, b + cols, b], axis=1)]
+    last = 1 + (rows - 2) * cols
+    faces.append(np.stack([last + k, np.full(cols, len(v) - 1), last + (k + 1) % cols], axis=1))
+    return v, np.concatenate(faces)
+
+
+@pytest.mark.parametrize("kind", ["bun", "topknot", "ahoge welded into the scalp"])
+def test_a_bun_a_topknot_or_a_welded_ahoge_stays_hair(kind):
+    """Headwear by geometry also took a big bun (0.75 head radii, on the crown), a tall topknot and a whole scalp
+    shell with an ahoge welded into it for hats: only their tops and areas were weighed. A hat goes over the head
+    (it spans the hair's width), and its area, not one strand's, rises high."""
+    character = generate_demo(DemoOptions(faces=6000))
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere
+    hair = character.part("Hair")
+    c, r, top = plain.center, plain.radius, float(hair.vertices[:, 1].max())
+    if kind == "ahoge welded into the scalp":
+        crown = int(np.argmax(hair.vertices[:, 1]))
+        ys = np.linspace(0.15, 1.6, 8) * r
+        strip = np.array([hair.vertices[crown] + [s * 0.06 * r, y, 0.3 * y] for y in ys for s in (-1, 1)])
+        n = len(hair.vertices)  # the strip's first vertex; the crown's index stays the crown's after the shift
+        faces = [[crown, n, n + 1]] + [f for k in range(len(ys) - 1) for f in (
+            [n + 2 * k, n + 2 * k + 2, n + 2 * k + 3], [n + 2 * k, n + 2 * k + 3, n + 2 * k + 1])]
+        v, f = strip, np.array(faces) - n
+    else:
+        radius = 0.75 * r if kind == "bun" else 0.38 * r
+        v, f = _uv_sphere(np.array([c[0], top + 0.8 * radius, c[2] - 0.2 * r]), radius)
+        if kind == "topknot":
+            v[:, 1] = top + 0.6 * r + (v[:, 1] - v[:, 1].mean()) * 2.4
+    start = len(hair.vertices)
+    hair.vertices = np.vstack([hair.vertices, v])
+    hair.uvs = np.vstack([hair.uvs, np.full((len(v), 2), 0.99)])
+    hair.faces = np.vstack([hair.faces, f + start])
+    fit = detect_and_fit(character)
+    assert fit.hair_parts == ["Hair"] and fit.occluders == [] and "headwear" not in fit.method, fit.occluders
+    assert len(character.part("Hair").faces) == len(hair.faces)
+
+
+def test_a_hat_in_the_hair_material_passes_the_gate(tmp_path):
+    """With the hat left out of the hair, the neck search still counted it as body: where the brim narrows to the
+    crown read as a neck 0.9 radii above the sphere's centre, and setup-sane failed a correct setup."""
+    from kirikomi_assets.cli import main
+    from kirikomi_assets.io.gltf import write_glb
+
+    for kind in ("hat", "hat in the hair mesh"):
+        character, _ = _with_headwear(kind)
+        character.head_hint.joint_position = None
+        asset = write_glb(character, tmp_path / f"{kind}.glb")
+        out = tmp_path / kind
+        assert main(["process", str(asset), "-o", str(out), "--size", "96", "--mask-size", "256", "-q"]) == 0
+        report = tmp_path / f"{kind}.json"
+        code = main(["validate", str(out / "kirikomi.usda"), "--size", "96", "-q", "--json", str(report)])
+        assert code == 0, json.loads(report.read_text())["assets"][0]["findings"]

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from kirikomi_assets.demo import DemoOptions, generate_demo
 from kirikomi_assets.errors import DetectionError
 from kirikomi_assets.fit import detect_and_fit
-from kirikomi_assets.naming import HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words
+from kirikomi_assets.naming import HAIR_WORDS, HEAD_WORDS, NOT_HAIR_WORDS, name_words, not_hair_words
 from kirikomi_assets.orientation import body_down, face_direction
 
 from .conftest import ROOT
@@ -155,6 +155,28 @@ def test_headwear_and_beards_in_the_hair_material_are_not_hair_by_their_mesh_nam
     the material's name: the band was drawn on them."""
     words = set(name_words(mesh)) | set(name_words(material))
     assert words & HAIR_WORDS and words & NOT_HAIR_WORDS, (mesh, material)
+
+
+@pytest.mark.parametrize("mesh, material, hair", [
+    ("Hair_Cap", "Hair_Mat", True), ("HairCap", "", True), ("hair_cap_geo", "", True), ("Kami_Cap", "", True),
+    ("Hair_Crown", "", True), ("Hair_Helmet", "", True), ("Hair_Bangs", "HairCap_Mat", True),
+    ("Cap", "Hair_Mat", False), ("Baseball_Cap", "Hair", False), ("Helmet", "kami", False), ("Crown", "Hair", False)])
+def test_a_hair_cap_is_hair_and_a_cap_in_the_hair_material_is_not(mesh, material, hair):
+    """'Hair_Cap' (the scalp shell of hair-card and marketplace hair), 'Hair_Crown' and a 'hair helmet' were thrown
+    out as headwear by their names, and a material 'HairCap_Mat' threw out every mesh using it ('found no hair').
+    A covering word beside a hair word in one name is hair; in another name it still says headwear."""
+    names = [set(name_words(mesh)), set(name_words(material))]
+    assert bool(set().union(*names) & HAIR_WORDS and not not_hair_words(*names)) == hair, (mesh, material)
+
+
+def test_a_material_named_hair_cap_keeps_its_meshes_hair():
+    import dataclasses
+
+    character = generate_demo(DemoOptions(faces=6000))
+    hair = character.part("Hair")
+    character.materials[hair.material] = dataclasses.replace(character.materials[hair.material], name="HairCap_Mat")
+    fit = detect_and_fit(character)
+    assert "Hair" in fit.hair_parts
 
 
 def test_an_ornament_named_after_the_head_is_not_the_head():

@@ -715,6 +715,7 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
     import dataclasses
 
     from .bake import bake_view, write_rgba_png
+    from .band_color import hair_color
     from .highlight import HighlightParams
     from .io.usd import assign_usd_paths, write_usd_geometry
     from .masks import MaskOptions
@@ -803,6 +804,8 @@ def write_validation_fixtures(out: str | Path) -> list[Path]:
         layer("bad/mask_effect_off.usda", mask="Hair_mask_cap_black.png", effects=("base", "highlight")),
         layer("bad/band_on_eyebrows.usda", targets=with_brows.hair),  # band-on-hair-and-mask, by geometry
         layer("bad/sphere_too_large.usda", sphere=big),  # setup-sane: far wider than the hair
+        # band-contrast: the band in the hair's own colour (near-white hair's automatic band is as close)
+        layer("bad/band_like_hair.usda", color=tuple(float(c) for c in hair_color(character, setup.hair)[0])),
     ]
     # a value out of range, as a hand edit in a DCC would leave it (the library would refuse to write it)
     from pxr import Sdf

@@ -39,7 +39,8 @@ BUILTIN: dict[str, dict[str, str]] = {
               "band-on-hair-and-mask": "kirikomi_assets.rules:BandOnHairAndMask",
               "edges-smooth": "kirikomi_assets.rules:EdgesSmooth",
               "smooth-across-views": "kirikomi_assets.rules:SmoothAcrossViews",
-              "setup-sane": "kirikomi_assets.rules:SetupSane"},
+              "setup-sane": "kirikomi_assets.rules:SetupSane",
+              "band-contrast": "kirikomi_assets.rules:BandShowsOverHair"},
 }
 
 

@@ -165,6 +165,38 @@ class BandOnHairAndMask(Rule):
                         "pixels): is the mask effect off?", t["max_fraction"], prim))
 
 
+class BandShowsOverHair(Rule):
+    id = "band-contrast"
+    description = ("the band differs from the hair under it enough to be seen: the composite over the hair's "
+                   "colour (its base colour and texture under the mask) against the hair, sRGB, strongest channel")
+    #: 8-bit sRGB steps; the automatic colour on near-white hair gives 3-4, on mid-blue hair ~45, black hair ~110
+    thresholds = {"min_difference": 12.0}
+
+    def check(self, ctx, t):
+        from .band_color import hair_color
+        from .render.renderer import enabled_effects
+        from .srgb import linear_to_srgb
+
+        params = ctx.setup.params
+        if isinstance(params.color, str) or params.opacity <= 1e-6 or not ctx.setup.hair or not any(
+                e.provides == "highlight" for e in enabled_effects(params.effects)):
+            return []  # no band to see: band-visible-front-back says why
+        hair, _ = hair_color(ctx.character, ctx.setup.hair)
+        band = np.asarray(params.color, dtype=np.float64)
+        over = hair + (band - hair) * float(params.opacity)  # the composite's lerp in linear light
+        difference = 255.0 * float(np.abs(linear_to_srgb(over) - linear_to_srgb(hair)).max())
+        if difference >= t["min_difference"]:
+            return []
+
+        def as8(linear) -> str:
+            return ",".join(str(int(round(255 * float(c)))) for c in linear_to_srgb(np.clip(linear, 0, 1)))
+
+        return [self.finding(f"the band (sRGB {as8(band)} at opacity {params.opacity:g}) lays sRGB {as8(over)} over "
+                             f"the hair's {as8(hair)}: {difference:.0f}/255 at most, too close to be seen; set a "
+                             "colour that stands out from the hair (--set color=#RRGGBB)", prim=_hair_prims(ctx),
+                             value=round(difference, 2), threshold=t["min_difference"])]
+
+
 class EdgesSmooth(Rule):
     id = "edges-smooth"
     description = "the band's edges are smooth curves in screen space, not saw-toothed (the thesis's claim)"

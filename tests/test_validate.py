@@ -445,3 +445,23 @@ def test_a_baked_band_is_measured_with_every_ray(demo_setup):
     assert _band_on_the_sphere_only(setup)
     baked = dataclasses.replace(setup, params=dataclasses.replace(setup.params, effects=("base", "baked", "mask")))
     assert not _band_on_the_sphere_only(baked)
+
+
+def test_a_band_that_cannot_be_seen_on_near_white_hair_fails_the_gate(tmp_path):
+    """process warned that the automatic band on platinum hair differs from it by 4/255, and validate passed it
+    (also with --strict): the gate never looked at the colours."""
+    import dataclasses
+
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(faces=6000))
+    hair = character.part("Hair")
+    character.materials[hair.material] = dataclasses.replace(character.materials[hair.material],
+                                                             base_color=(0.93, 0.93, 0.95), texture=None)
+    asset = write_glb(character, tmp_path / "platinum.glb")
+    report = tmp_path / "r.json"
+    r = run(asset, "--size", "64", "-q", "--json", report)
+    found = [f for f in json.loads(report.read_text())["assets"][0]["findings"] if f["rule"] == "band-contrast"]
+    assert r.returncode == 1 and found and found[0]["value"] < 12, found
+    assert run(asset, "--size", "64", "-q", "--set", "color=#ffd27f").returncode == 0

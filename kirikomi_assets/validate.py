@@ -484,15 +484,29 @@ def validate_setup(character, setup, options: ValidateOptions | None = None, *, 
 
 def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = None) -> dict:
     """Validate one asset or layer; returns a JSON-able result (never raises for a bad asset)."""
+    import warnings
+
     options = options or ValidateOptions()
     path = str(path)
-    try:
-        character, setup, raw, is_layer = prepare(path, options)
-        return validate_setup(character, setup, options, path=path, raw_attributes=raw, is_layer=is_layer)
-    except KirikomiError as exc:
-        return _error_result(path, str(exc))
-    except Exception as exc:  # noqa: BLE001 - a bug or a library failure is this asset's error, not the run's end
-        return _error_result(path, f"could not be checked: {type(exc).__name__}: {exc}")
+    # what loading and fitting warn about goes into the report too, and names the asset: in a folder's run
+    # "the band at offset 0.45 shows on only 19 % ..." said nothing of which file it was
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            character, setup, raw, is_layer = prepare(path, options)
+            result = validate_setup(character, setup, options, path=path, raw_attributes=raw, is_layer=is_layer)
+        except KirikomiError as exc:
+            result = _error_result(path, str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bug or a library failure is this asset's error, not the run's end
+            result = _error_result(path, f"could not be checked: {type(exc).__name__}: {exc}")
+    said = {}
+    for w in caught:
+        text = str(w.message)
+        said.setdefault(text if text.startswith(path) else f"{path}: {text}", w.category)
+    result["warnings"] = list(said)
+    for text, category in said.items():
+        warnings.warn(text, category if issubclass(category, Warning) else UserWarning, stacklevel=2)
+    return result
 
 
 def _error_result(path: str, message: str) -> dict:

@@ -464,4 +464,8 @@ def test_a_band_that_cannot_be_seen_on_near_white_hair_fails_the_gate(tmp_path):
     r = run(asset, "--size", "64", "-q", "--json", report)
     found = [f for f in json.loads(report.read_text())["assets"][0]["findings"] if f["rule"] == "band-contrast"]
     assert r.returncode == 1 and found and found[0]["value"] < 12, found
+    # what the fit warned goes into the report, naming the asset (a folder's run said not which file it was)
+    said = json.loads(report.read_text())["assets"][0]["warnings"]
+    assert any(w.startswith(str(asset)) and "hardly shows" in w for w in said), said
+    assert f"warning: {asset}: " in r.stderr
     assert run(asset, "--size", "64", "-q", "--set", "color=#ffd27f").returncode == 0

@@ -460,6 +460,39 @@ def hair_protrusions(points: np.ndarray, skull: Sphere, frame: HeadFrame) -> np.
     return _sticking_out(horizontal, HAIR_LATERAL, sideways_only=False)
 
 
+#: scalp hair lies within this many skull radii of the skull's centre
+SCALP_REACH = 1.3
+#: a welded piece of hair with more than this share of its area beyond SCALP_REACH, most of that above the skull's
+#: top, stands up off the head: an ahoge, a topknot, a bun, spikes, ears made of hair. Its root within the scalp's
+#: reach is not the scalp: an ahoge's lifted the sphere 0.23 radii and put the band on the crown
+UPRIGHT_SHARE = 0.5
+
+
+def _upright_pieces(part: MeshPart, skull: Sphere, frame: HeadFrame) -> np.ndarray | None:
+    """(V,) bool: the vertices of ``part`` in welded pieces that stand up off the head (:data:`UPRIGHT_SHARE`),
+    or None when there are none. Hair hanging down (long hair, tails) is not upright."""
+    if len(part.faces) == 0:
+        return None
+    tri = part.rest[part.faces]
+    rel = tri.mean(axis=1) - skull.center
+    area = triangle_areas(tri)
+    outside = np.linalg.norm(rel, axis=1) > SCALP_REACH * skull.radius
+    above = outside & (rel @ frame.up > skull.radius)
+    if not above.any():
+        return None
+    labels = welded_components(part)
+    count = int(labels.max()) + 1
+    total = np.bincount(labels, weights=area, minlength=count)
+    beyond = np.bincount(labels, weights=area * outside, minlength=count)
+    high = np.bincount(labels, weights=area * above, minlength=count)
+    upright = (beyond > UPRIGHT_SHARE * total) & (high > 0.5 * beyond)
+    if not upright.any():
+        return None
+    out = np.zeros(len(part.rest), dtype=bool)
+    out[part.faces[upright[labels]].reshape(-1)] = True
+    return out
+
+
 def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:
     """Hair vertices that lie on the skull (the scalp), shape (N, 3), world space, rest pose.
 
@@ -476,7 +509,10 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
         used = distinct_indices(part.faces, len(part.rest))
         pts = part.rest[used]
         rel = pts - skull.center
-        near = np.linalg.norm(rel, axis=1) <= 1.3 * skull.radius
+        near = np.linalg.norm(rel, axis=1) <= SCALP_REACH * skull.radius
+        upright = _upright_pieces(part, skull, frame)
+        if upright is not None:  # their roots on the crown are not the scalp's surface
+            near &= ~upright[used]
         if part.skin_joints is not None and under_head is not None:
             dom = part.skin_joints[used, part.skin_weights[used].argmax(axis=1)]
             near |= under_head[dom] & ~hair_joint[dom]

@@ -673,6 +673,9 @@ def test_an_ahoge_rising_over_the_head_stays_hair():
     hair.faces = np.vstack([hair.faces, faces])
     fit = detect_and_fit(character)
     assert fit.hair_parts == ["Hair"] and fit.occluders == [] and "headwear" not in fit.method
+    # nor does it lift the sphere: its root on the crown lay within the scalp's reach and raised the top (a trial's
+    # ahoge: 0.23 radii, the band on the crown)
+    assert np.linalg.norm(fit.sphere.center - plain.center) < 0.02 * plain.radius, (fit.sphere, plain)
 
 
 def test_validate_flags_a_band_on_a_hat_named_as_hair(tmp_path):
@@ -759,6 +762,8 @@ def test_a_bun_a_topknot_or_a_welded_ahoge_stays_hair(kind):
     fit = detect_and_fit(character)
     assert fit.hair_parts == ["Hair"] and fit.occluders == [] and "headwear" not in fit.method, fit.occluders
     assert len(character.part("Hair").faces) == len(hair.faces)
+    if kind != "ahoge welded into the scalp":  # a piece standing up off the head: its root is not the scalp
+        assert np.linalg.norm(fit.sphere.center - plain.center) < 0.02 * r, (fit.sphere, plain)
 
 
 def test_a_hat_in_the_hair_material_passes_the_gate(tmp_path):

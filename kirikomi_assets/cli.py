@@ -1092,15 +1092,39 @@ def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = show
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Escaping(sys.stdout), _Escaping(sys.stderr)
+    notices = _show_notices(getattr(args, "quiet", False))
     previous = _stop_on_sigterm()
     try:
         return _run(args)
     finally:
+        import logging
+
+        logging.getLogger("kirikomi_assets").removeHandler(notices)
         sys.stdout, sys.stderr = streams
         if previous is not None:
             import signal
 
             signal.signal(signal.SIGTERM, previous)
+
+
+def _show_notices(quiet: bool):
+    """Print the library's notices (``logging`` INFO of ``kirikomi_assets``: a step that will take long) as
+    progress lines; returns the handler, to be removed after the run."""
+    import logging
+
+    start = time.perf_counter()
+
+    class Notices(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            if not quiet:
+                print(f"[{time.perf_counter() - start:6.2f}s] {record.getMessage()}", file=sys.stderr, flush=True)
+
+    logger = logging.getLogger("kirikomi_assets")
+    handler = Notices(logging.INFO)
+    logger.addHandler(handler)
+    if logger.level == logging.NOTSET or logger.level > logging.INFO:
+        logger.setLevel(logging.INFO)
+    return handler
 
 
 class Terminated(KeyboardInterrupt):

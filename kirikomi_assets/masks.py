@@ -147,11 +147,11 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
                 return data["vmapping"], data["faces"], data["uvs"]
         except (OSError, ValueError, KeyError):
             pass  # a damaged cache entry is recomputed
-    try:
-        import xatlas
-    except ImportError as exc:
-        raise DependencyError("unwrapping hair UVs needs xatlas: pip install xatlas") from exc
-    vmapping, indices, uvs = xatlas.parametrize(part.rest.astype(np.float32), part.faces.astype(np.uint32))
+    import importlib.util
+
+    if importlib.util.find_spec("xatlas") is None:
+        raise DependencyError("unwrapping hair UVs needs xatlas: pip install xatlas")
+    vmapping, indices, uvs = _xatlas_in_child(part)
     vmapping = vmapping.astype(np.int64)
     faces = indices.astype(np.int64).reshape(-1, 3)
     uvs = uvs.astype(np.float64)
@@ -161,6 +161,49 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
         np.savez_compressed(tmp, vmapping=vmapping, faces=faces, uvs=uvs)
         os.replace(tmp, cache)
     return vmapping, faces, uvs
+
+
+#: unwraps of more triangles than this are announced (xatlas takes ~1 s per 10k triangles on a closed shell, and
+#: minutes on a million); the result is cached, so only the first run of a mesh waits
+ANNOUNCE_UNWRAP_FACES = 50_000
+#: the unwrap's child process: ``sys.executable`` with these arguments
+XATLAS_CHILD = ("-m", "kirikomi_assets.xatlas_child")
+
+
+def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``xatlas.parametrize`` of ``part``'s rest-pose mesh, run in a process of its own
+    (:mod:`kirikomi_assets.xatlas_child`): a crash of the native code is this mesh's error, not the command's end,
+    and Ctrl+C or SIGTERM stop the child at once. Returns xatlas's (vmapping, indices, uvs)."""
+    import io
+    import logging
+    import subprocess
+    import sys
+
+    from .errors import InputError
+
+    faces = len(part.faces)
+    if faces > ANNOUNCE_UNWRAP_FACES:
+        logging.getLogger("kirikomi_assets").info(
+            "unwrapping hair mesh '%s' (%s triangles) with xatlas: a first run of a mesh this large takes minutes; "
+            "the result is cached for the next", part.name, f"{faces:,}")
+    payload = io.BytesIO()
+    np.savez(payload, vertices=part.rest.astype(np.float32), faces=part.faces.astype(np.uint32))
+    child = subprocess.Popen([sys.executable, *XATLAS_CHILD], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = child.communicate(payload.getvalue())
+    except BaseException:  # Ctrl+C, SIGTERM: the unwrap stops with the command
+        child.kill()
+        child.wait()
+        raise
+    if child.returncode != 0 or not out:
+        how = (f"crashed (signal {-child.returncode})" if child.returncode < 0
+               else "failed (" + (err.decode(errors="replace").strip().splitlines() or ["no output"])[-1] + ")")
+        raise InputError(f"hair mesh '{part.name}': xatlas {how} unwrapping its {faces:,} triangles, whose own UVs "
+                         "are unusable; give the hair UVs that do not overlap (unwrap it in the DCC), or name other "
+                         "hair meshes (--hair)")
+    with np.load(io.BytesIO(out)) as data:
+        return data["vmapping"], data["indices"], data["uvs"]
 
 
 def dilate(mask: np.ndarray, texels: int) -> np.ndarray:

@@ -216,6 +216,33 @@ def test_collapsed_uvs_are_unwrapped_and_cached(tmp_path):
     assert np.array_equal(t2.uvs, t.uvs)
 
 
+def test_the_unwrap_runs_in_a_child_process_with_xatlas_s_own_result(tmp_path):
+    """xatlas runs in a process of its own (masks.XATLAS_CHILD): the same arrays as calling it here."""
+    import xatlas
+
+    from kirikomi_assets.masks import _xatlas_in_child
+
+    part = load(FIXTURES / "demo_collapsed_uv.glb").part("Hair")
+    got = _xatlas_in_child(part)
+    want = xatlas.parametrize(part.rest.astype(np.float32), part.faces.astype(np.uint32))
+    assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))
+
+
+def test_a_crash_of_xatlas_is_a_clean_error_naming_the_mesh(tmp_path, monkeypatch, capsys):
+    """xatlas 0.0.11 segfaults on some meshes (an 82k-triangle icosphere): in the command's own process that killed
+    kirikomi with no message. The child's crash is one line naming the mesh, exit 2, nothing written."""
+    from kirikomi_assets import masks
+    from kirikomi_assets.cli import main
+
+    monkeypatch.setattr(masks, "XATLAS_CHILD", ("-c", "import os, signal; os.kill(os.getpid(), signal.SIGSEGV)"))
+    monkeypatch.setenv("KIRIKOMI_CACHE", str(tmp_path / "cache"))  # not unwrapped before: the child runs
+    out = tmp_path / "o"
+    code = main(["process", str(FIXTURES / "demo_collapsed_uv.glb"), "-o", str(out), "--size", "32", "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and "hair mesh 'Hair': xatlas crashed (signal 11)" in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
 def test_artist_mask_black_stays_black(tmp_path):
     from PIL import Image
 

@@ -1,0 +1,38 @@
+"""The xatlas unwrap in a process of its own (``python -m kirikomi_assets.xatlas_child``), run by
+:func:`kirikomi_assets.masks.unwrap_xatlas`.
+
+xatlas is native code that can crash on some meshes (an 82k-triangle icosphere segfaults xatlas 0.0.11) and runs
+for minutes on large ones without returning to Python: in the command's own process a crash killed it with no
+message, and Ctrl+C or SIGTERM waited for the unwrap to end. Here a crash is one failed child, and the parent stays
+free to stop it.
+
+Protocol: stdin is an ``.npz`` with ``vertices`` (V, 3) float32 and ``faces`` (F, 3) uint32; stdout gets an ``.npz``
+with ``vmapping`` (V',) uint32, ``indices`` (F * 3,) uint32 and ``uvs`` (V', 2) float32, xatlas's own outputs.
+Nothing else is written to stdout.
+"""
+
+from __future__ import annotations
+
+import io
+import signal
+import sys
+
+
+def main() -> int:
+    # Ctrl+C reaches the whole process group: the parent stops this child itself (no second traceback)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import numpy as np
+    import xatlas
+
+    with np.load(io.BytesIO(sys.stdin.buffer.read())) as data:
+        vertices, faces = data["vertices"], data["faces"]
+    vmapping, indices, uvs = xatlas.parametrize(vertices, faces)
+    out = io.BytesIO()
+    np.savez(out, vmapping=vmapping, indices=indices, uvs=uvs)
+    sys.stdout.buffer.write(out.getvalue())
+    sys.stdout.buffer.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

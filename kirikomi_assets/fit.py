@@ -1410,9 +1410,10 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                         "turned in the file's rest pose (the frame keeps to the world's axes), so the thesis views do "
                         "not see it from the front, or hair over one side of the face; if the previews show the head "
                         "turned, give the views with --camera or turn the head in the file")
-    groups = apart(head_parts if len(head_parts) > 1 else hair_parts)
+    # head and hair together: front and back hair that touch only through the head are one character's
+    groups = apart(list({id(p): p for p in head_parts + hair_parts}.values()))
     if len(groups) > 1:
-        warnings.append("the " + ("head" if len(head_parts) > 1 else "hair") + " meshes lie in " + str(len(groups))
+        warnings.append("the head and hair meshes lie in " + str(len(groups))
                         + " places apart (" + "; ".join(", ".join(f"'{n}'" for n in g) for g in groups)
                         + "): two characters in one file? kirikomi fits one head per file, here over all of them; "
                         "process each character on its own, or pick one with --head and --hair")

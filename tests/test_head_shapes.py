@@ -338,11 +338,30 @@ def test_two_characters_in_one_file_are_warned_about():
         character.parts.append(MeshPart(name=f"{part.name}_2", path=f"{part.path}_2", faces=part.faces, uvs=part.uvs,
                                         vertices=part.vertices + [1.2, 0, 0], material=part.material))
     fit = detect_and_fit(character)
-    assert len(fit.warnings) == 1 and "'Head'; 'Head_2'" in fit.warnings[0] and "two characters" in fit.warnings[0]
+    assert len(fit.warnings) == 1 and "two characters" in fit.warnings[0] and "'Head_2'" in fit.warnings[0]
+    assert "lie in 2 places apart" in fit.warnings[0]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", KirikomiWarning)
         build_setup(character, HighlightParams())
     assert any("two characters in one file" in str(w.message) for w in caught)
+
+
+def test_hair_pieces_that_touch_only_through_the_head_are_one_character():
+    """A fringe and a bun with the scalp between them left out were 'two characters in one file?': only the hair
+    meshes were compared with each other. The head joins them."""
+    from kirikomi_assets.character import MeshPart
+
+    character = generate_demo(DemoOptions(faces=6000))
+    hair = character.part("Hair")
+    sphere = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere
+    forward = (hair.vertices[hair.faces].mean(axis=1) - sphere.center) @ [0, 0, 1] / sphere.radius
+    character.parts.remove(hair)
+    for name, keep in (("Hair_Front", forward > 0.9), ("Hair_Back", forward < -0.9)):
+        character.parts.append(MeshPart(name=name, path=f"/Character/{name}", vertices=hair.vertices,
+                                        faces=hair.faces[keep], uvs=hair.uvs, material=hair.material))
+    fit = detect_and_fit(character)
+    assert sorted(fit.hair_parts) == ["Hair_Back", "Hair_Front"]
+    assert not [w for w in fit.warnings if "apart" in w], fit.warnings
 
 
 def test_a_head_mesh_exported_with_its_neck_and_shoulders_is_cut_at_its_neck():

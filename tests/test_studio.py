@@ -949,10 +949,12 @@ def test_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
 
 
 def test_save_never_replaces_the_folder_the_asset_lives_in(tmp_path):
-    """A layer an earlier Save wrote, tuned again with -o its own folder: Save would replace that folder whole
-    (the layer, its geometry and masks, the inputs of this very session). Refused when the session starts, so
-    no tuning is lost, and again at Save."""
+    """A layer tuned again with -o its own folder: Save would replace that folder whole (the layer, its geometry
+    and masks, the inputs of this very session). Refused when the session starts, so no tuning is lost, and
+    again at Save. (A layer the studio saved there, with its studio.json, opens its source instead: see
+    test_studio_usability.py.)"""
     from kirikomi_assets.errors import InputError
+    from kirikomi_assets.studio.session import SAVE_RECORD
 
     first = StudioSession(FIXTURES / "demo_small.glb", StudioOptions(out_dir=tmp_path / "tuned",
                                                                      mask=MaskOptions(size=64)))
@@ -960,6 +962,7 @@ def test_save_never_replaces_the_folder_the_asset_lives_in(tmp_path):
         first.save({"params": {"width": 0.2}})
     finally:
         first.close()
+    (tmp_path / "tuned" / SAVE_RECORD).unlink()  # a layer as process writes it: no record of a studio source
     layer = tmp_path / "tuned" / "kirikomi.usda"
     before = {p: p.read_bytes() for p in sorted((tmp_path / "tuned").rglob("*")) if p.is_file()}
     with pytest.raises(InputError, match="holds the input"):

@@ -6,7 +6,10 @@ Security (the issue's contract):
   (``?token=``), then in a cookie the page's response sets (``kirikomi_<port>``, HttpOnly, SameSite=Strict) so
   the page's scripts and model load, and in the ``X-Kirikomi-Token`` header of every API call; without it:
   403. POST requests need the header (a cookie alone is not enough, so another site cannot post for the
-  user), and the ``Host`` header must name this server (no DNS rebinding);
+  user), and the ``Host`` header must name this server (no DNS rebinding). A page opened by the cookie alone
+  (``http://127.0.0.1:PORT/`` again in the same browser) is redirected to its address with the token, so its
+  scripts have the token for their API calls; no other origin can read that address. A page refused answers a
+  short HTML hint (open the address the command printed), API calls a JSON error;
 * only the package's page files (``static/``, resolved inside it, no dot-files, no traversal) and this
   session's model are served; anything else is 404;
 * request bodies are JSON objects of at most :data:`MAX_BODY_BYTES`, checked against the parameter
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import html
 import json
 import re
 import secrets
@@ -27,7 +31,7 @@ from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from pathlib import Path
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, urlencode, urlsplit
 
 from ..errors import KirikomiError
 from .session import StudioSession
@@ -52,6 +56,12 @@ class RequestError(Exception):
         self.status = status
 
 
+class _Redirect(Exception):
+    def __init__(self, location: str):
+        super().__init__(location)
+        self.location = location
+
+
 def _static_file(relative: str) -> Path:
     """The page file at ``relative`` inside :data:`STATIC_ROOT`, or 404 (no traversal, no dot-files)."""
     parts = relative.split("/")
@@ -70,7 +80,8 @@ class StudioServer:
     Args:
         session: the loaded session.
         port: the port (0: any free one).
-        log: called with one line per request, or None for silence (the library never prints).
+        log: called with one line per failed request (4xx/5xx) and with the session's notices at start, or None
+            for silence (the library never prints).
     """
 
     def __init__(self, session: StudioSession, port: int = 0, log: Callable[[str], None] | None = None):
@@ -103,6 +114,9 @@ class StudioServer:
         """Serve in a background thread; returns self."""
         self._thread = threading.Thread(target=self.httpd.serve_forever, name="kirikomi-studio", daemon=True)
         self._thread.start()
+        if self.log is not None:
+            for notice in self.session.notices:
+                self.log(f"studio: {notice}")
         return self
 
     def stop(self) -> None:
@@ -129,6 +143,20 @@ class _Handler(BaseHTTPRequestHandler):
         if self.studio.log is not None:
             self.studio.log(f"{self.command} {self.path.split('?')[0]} {format % args}")
 
+    def log_request(self, code="-", size="-") -> None:
+        # a line per request buried the messages that matter: only refused or failed requests are logged
+        if isinstance(code, HTTPStatus):
+            code = code.value
+        if str(code).isdigit() and int(code) >= 400:
+            super().log_request(code, size)
+
+    def _cookie_ok(self) -> bool:
+        for item in self.headers.get("Cookie", "").split(";"):
+            name, _, value = item.strip().partition("=")
+            if name == self.studio.cookie_name:
+                return secrets.compare_digest(value, self.studio.token)
+        return False
+
     def _token_ok(self, query: dict, header_only: bool = False) -> bool:
         token = self.studio.token
         given = self.headers.get("X-Kirikomi-Token", "")
@@ -138,11 +166,7 @@ class _Handler(BaseHTTPRequestHandler):
             return False
         if "token" in query:
             return secrets.compare_digest(query["token"][0], token)
-        for item in self.headers.get("Cookie", "").split(";"):
-            name, _, value = item.strip().partition("=")
-            if name == self.studio.cookie_name:
-                return secrets.compare_digest(value, token)
-        return False
+        return self._cookie_ok()
 
     def _host_ok(self) -> bool:
         host = self.headers.get("Host", "")
@@ -167,7 +191,23 @@ class _Handler(BaseHTTPRequestHandler):
         self._send(status, json.dumps(data).encode("utf-8"), "application/json")
 
     def _error(self, status: HTTPStatus, message: str) -> None:
+        if self._is_page_load():
+            # a person looks at this answer, not a script: say what to do in words
+            address = f"http://{HOST}:{self.studio.port}/?token=…"
+            hint = (f"open the address <code>kirikomi studio</code> printed (<code>studio: {address}</code>, the "
+                    "first line of its output)" if status == HTTPStatus.FORBIDDEN else
+                    "the studio's page is at the address <code>kirikomi studio</code> printed")
+            body = (f"<!doctype html><meta charset=utf-8><title>kirikomi studio: {int(status)}</title>"
+                    f"<p>kirikomi studio: {html.escape(message)}.</p><p>{hint}.</p>\n").encode()
+            self._send(status, body, CONTENT_TYPES[".html"])
+            return
         self._json(status, {"error": message, "status": int(status)})
+
+    def _is_page_load(self) -> bool:
+        """A browser opening an address (not the page's scripts fetching): the page paths, or a navigation."""
+        path = urlsplit(self.path).path
+        return self.command in ("GET", "HEAD") and (
+            path in PAGES or self.headers.get("Sec-Fetch-Mode", "") == "navigate")
 
     def _guard(self, post: bool = False) -> tuple[str, dict]:
         url = urlsplit(self.path)
@@ -176,11 +216,18 @@ class _Handler(BaseHTTPRequestHandler):
             raise RequestError(HTTPStatus.FORBIDDEN, "wrong Host header for this studio")
         if not self._token_ok(query, header_only=post):
             raise RequestError(HTTPStatus.FORBIDDEN, "missing or wrong session token")
+        if url.path in PAGES and "token" not in query and not post:
+            # let in by the cookie alone: the page's scripts need the token in its address for their API calls
+            target = url.path + "?" + urlencode([("token", self.studio.token), *(
+                (k, v) for k, values in query.items() for v in values)])
+            raise _Redirect(target)
         return url.path, query
 
     def _handle(self, method: Callable[[], None]) -> None:
         try:
             method()
+        except _Redirect as exc:
+            self._send(HTTPStatus.SEE_OTHER, b"", "text/plain; charset=utf-8", {"Location": exc.location})
         except (RequestError, KirikomiError) as exc:
             # an unread or bad body may still sit in the socket: answer, then close the connection
             self.close_connection = True

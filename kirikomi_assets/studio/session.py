@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError, ParameterError
+from ..errors import DetectionError, InputError, ParameterError
 from ..files import check_output_dir
 from ..highlight import HighlightParams
 from ..masks import MaskOptions
@@ -34,6 +34,10 @@ from ..setup import HighlightSetup, Sphere
 
 #: what the validator's live checks sweep (its default) at a size that answers within seconds
 LIVE_CHECK_SIZE = 128
+#: what Save writes beside params.json: the source, the sphere and the hair marks, so a studio started later on
+#: the same OUT (or on OUT/kirikomi.usda) continues from that save instead of starting over and replacing it
+SAVE_RECORD = "studio.json"
+SAVE_KIND = "kirikomi studio save"
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,59 @@ def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
             isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value):
         raise ParameterError(f"{where} must be {length} finite numbers, got {value!r}")
     return np.asarray(value, dtype=np.float64)
+
+
+def _same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def read_save(out_dir: str | os.PathLike) -> dict | None:
+    """The studio save in ``out_dir`` ({"source", "params", "sphere", "hair", "exclude"}), or None when OUT holds
+    none (no studio.json, params.json and kirikomi.usda there). A damaged one is refused rather than replaced."""
+    out = Path(out_dir)
+    record, params_file = out / SAVE_RECORD, out / "params.json"
+    if not (record.is_file() and params_file.is_file() and (out / "kirikomi.usda").is_file()):
+        return None
+    try:
+        data = json.loads(record.read_text(encoding="utf-8"))
+        params = check_params_dict(json.loads(params_file.read_text(encoding="utf-8")), str(params_file))
+        if not isinstance(data, dict) or data.get("kind") != SAVE_KIND:
+            return None
+        sphere = data["sphere"]
+        radius = sphere["radius"]
+        if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not radius > 0:
+            raise ParameterError(f"sphere radius {radius!r} is not a positive number")
+        hair, exclude = data["hair"], data["exclude"]
+        if not isinstance(data["source"], str) or not all(isinstance(n, str) for n in [*hair, *exclude]):
+            raise ParameterError("source, hair and exclude must be text")
+        return {"source": data["source"], "params": params, "hair": list(hair), "exclude": list(exclude),
+                "sphere": Sphere(center=_vector(sphere["center"], "sphere.center"), radius=float(radius))}
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, ParameterError) as exc:
+        raise InputError(f"{record}: a studio save that cannot be read ({exc}); move {out} away or give another "
+                         f"-o") from exc
+
+
+def _save_bytes(out: Path) -> bytes | None:
+    try:
+        return (out / SAVE_RECORD).read_bytes() + (out / "params.json").read_bytes()
+    except OSError:
+        return None
+
+
+def _check_out_dir(out: str | os.PathLike, inputs: list[str]) -> None:
+    """check_output_dir, with what to do instead when OUT holds an input (a layer tuned again into its folder).
+    ``out`` as given (``-o ''`` is refused by name: a Path of it would be '.')."""
+    if not str(out):
+        check_output_dir(out, inputs)
+    out = Path(out)
+    real_out = Path(os.path.realpath(out))
+    for source in inputs:
+        if Path(os.path.realpath(source)).is_relative_to(real_out):
+            raise InputError(f"-o '{out}' holds the input '{source}': Save replaces {out} whole, so it would delete "
+                             f"what the studio reads. Give another folder (-o {out}_2); to continue a studio save "
+                             f"in {out}, open the asset it was made from with -o {out} (or {out}/kirikomi.usda "
+                             f"when {out}/{SAVE_RECORD} is there)")
+    check_output_dir(out, inputs)
 
 
 def _complete_converted_model(path: Path, character, setup: HighlightSetup) -> None:
@@ -116,20 +173,51 @@ class StudioSession:
 
     def __init__(self, asset: str | os.PathLike, options: StudioOptions | None = None):
         self.options = options or StudioOptions()
+        out = Path(self.options.out_dir)
         self.asset = Path(asset)
+        #: what the studio continues from or will replace, said once at start (stderr and the page's status line)
+        self.notices: list[str] = []
+        saved = read_save(out) if str(self.options.out_dir) else None
+        if saved is not None and self.asset.is_file() and _same_file(self.asset, out / "kirikomi.usda"):
+            # OUT/kirikomi.usda tuned again into OUT: Save replaces OUT whole, layer and geometry included, so
+            # the studio opens the source that save was made from and continues with the saved settings
+            source = Path(saved["source"])
+            if not source.is_file():
+                raise InputError(f"{self.asset} is a studio save of {source}, which is no longer there; open the "
+                                 f"layer with another -o (kirikomi studio {self.asset} -o {out}_2)")
+            self.notices.append(f"{self.asset} is the studio's save of {source}: opening {source}")
+            self.asset = source
         if not self.asset.is_file():
             raise InputError(f"{self.asset}: no such file")
         # Save replaces OUT whole: an OUT that holds an input (a layer tuned again into its own folder) is
         # refused now, before any tuning, and again at Save
         self.inputs = run_inputs(self.asset, self.options.mask, self.options.extra_inputs)
-        check_output_dir(self.options.out_dir, self.inputs)
+        _check_out_dir(self.options.out_dir, self.inputs)
+        fit_options, base_params = self.options.fit, None
+        if saved is not None:
+            if not _same_file(saved["source"], self.asset):
+                raise InputError(f"-o '{out}' holds a studio save of {saved['source']}, not of {self.asset}: Save "
+                                 f"would replace it. To continue that work: kirikomi studio {saved['source']} -o "
+                                 f"{out}; else give this one another -o")
+            if not fit_options.hair and not fit_options.exclude:
+                fit_options = replace(fit_options, hair=tuple(saved["hair"]), exclude=tuple(saved["exclude"]))
+            base_params = saved["params"]
+            self.notices.append(f"continuing the studio save in {out}/ (parameters, sphere, hair marks from "
+                                f"{SAVE_RECORD} and params.json); Save replaces it")
+        elif out.is_dir() and any(out.iterdir()):
+            self.notices.append(f"{out}/ already holds kirikomi output that is not a studio save; Save replaces it")
+        # the save this studio has seen in OUT (at start, then its own): one found there later is another's work
+        self._seen_save = _save_bytes(out)
         self._lock = threading.RLock()
-        self.character, self.setup, self.fit = load_setup(self.asset, None, self.options.overrides or None,
-                                                          self.options.fit, self.options.mask)
+        #: True while no part is hair (detection found none and none is marked): the band is off, Save refused
+        self.no_hair = False
+        self.character, self.setup, self.fit = self._load(fit_options, base_params)
         self.is_layer = self.fit is None
         self.fitted_sphere = self.setup.sphere
-        self.hair_override: tuple[str, ...] = tuple(self.options.fit.hair)
-        self.exclude_override: tuple[str, ...] = tuple(self.options.fit.exclude)
+        if saved is not None and fit_options.sphere is None:
+            self.setup = replace(self.setup, sphere=saved["sphere"])
+        self.hair_override: tuple[str, ...] = () if self.no_hair else tuple(fit_options.hair)
+        self.exclude_override: tuple[str, ...] = tuple(fit_options.exclude)
         self.version = 0
         self.model_bytes = b""
         self.model_name = ""
@@ -141,6 +229,38 @@ class StudioSession:
         except BaseException:
             self.close()
             raise
+
+    def _load(self, fit_options: FitOptions, base_params: dict | None):
+        """load_setup with the saved parameters under the command's own (``--set``/``--params`` win). Where
+        detection finds no hair and none is named, the studio still opens (it is where hair is marked): fitted
+        with every part standing in for the hair, the band off until parts are marked hair and refitted."""
+        overrides = self.options.overrides or None
+
+        def params_of(setup: HighlightSetup) -> HighlightSetup:
+            if base_params is None:
+                return setup
+            params = HighlightParams.from_dict(base_params, base=setup.params)
+            return replace(setup, params=HighlightParams.from_dict(overrides or {}, base=params))
+
+        self._fit_options = fit_options
+        try:
+            character, setup, fit = load_setup(self.asset, None, None if base_params else overrides, fit_options,
+                                               self.options.mask)
+        except DetectionError as exc:
+            if "found no hair" not in str(exc) or fit_options.hair:
+                raise
+            from ..pipeline import load_character
+
+            names = [p.name for p in load_character(self.asset).parts if p.name not in fit_options.exclude]
+            if not names:
+                raise
+            self._fit_options = replace(fit_options, hair=tuple(names))
+            character, setup, fit = load_setup(self.asset, None, None if base_params else overrides,
+                                               self._fit_options, self.options.mask)
+            self.no_hair = True
+            self.notices.append(f"{self.asset.name}: no hair found: click the hair parts (mark hair) and Refit; the "
+                                f"band is off until then (parts: {', '.join(names)})")
+        return character, params_of(setup), fit
 
     # ------------------------------------------------------------------------------------------------
     def close(self) -> None:
@@ -206,7 +326,7 @@ class StudioSession:
             raise ParameterError(f"pose: 'time' must be a finite number of seconds, got {time!r}")
         time = min(max(float(time), self.usd_animation["start"]), self.usd_animation["end"])
         with self._lock:
-            fit_options = replace(self.options.fit, hair=self.hair_override, exclude=self.exclude_override)
+            fit_options = self._fit_options  # what the rest pose was fitted with (a stand-in hair included)
             parts = self.character.parts
         # the asset at that time through the same steps, so parts split or unwrapped at rest are again
         character, setup, _ = load_setup(self.asset, None, None, fit_options, MaskOptions(size=16), time=time)
@@ -227,7 +347,7 @@ class StudioSession:
         """What the page starts from: the parameter table, the setup, the parts and their roles."""
         with self._lock:
             setup = self.setup
-            hair = {h.part for h in setup.hair}
+            hair = set() if self.no_hair else {h.part for h in setup.hair}
             parts = []
             for part in self.character.parts:
                 role = "hair" if part.name in hair else ("head" if part.name in setup.head_parts else "other")
@@ -257,6 +377,8 @@ class StudioSession:
                 "parts": parts,
                 "hair_override": list(self.hair_override),
                 "exclude_override": list(self.exclude_override),
+                "no_hair": self.no_hair,
+                "notices": list(self.notices),
                 "fit_method": self.fit.method if self.fit else "read from the layer",
                 "usd_animation": self.usd_animation,
                 # the named views as render.camera knows them (name -> [yaw, pitch] degrees in the head frame),
@@ -303,7 +425,8 @@ class StudioSession:
             fit_options = replace(self.options.fit, hair=tuple(hair), exclude=tuple(exclude), sphere=None)
             character = self._fresh_character()
             fit, setup = build_setup(character, self.setup.params, fit_options, self.options.mask)
-            self.character, self.setup, self.fit = character, setup, fit
+            self.character, self.setup, self.fit, self._fit_options = character, setup, fit, fit_options
+            self.no_hair = False
             self.fitted_sphere = setup.sphere
             self.hair_override, self.exclude_override = tuple(hair), tuple(exclude)
             self.version += 1
@@ -355,6 +478,7 @@ class StudioSession:
         """The validator's rules over its default sweep for these settings (in memory, nothing written)."""
         from ..validate import ValidateOptions, validate_setup
 
+        self._need_hair("checks")
         setup = self.settings_setup(settings)
         with self._lock:
             character = self.character
@@ -372,9 +496,15 @@ class StudioSession:
         renamed into place as ``process`` writes them. Returns the files written, relative to OUT."""
         from ..files import staged_directory, write_text_atomic
 
+        self._need_hair("Save")
         setup = self.settings_setup(settings)
         out = Path(self.options.out_dir)
         with self._lock:
+            found = _save_bytes(out)
+            if found is not None and found != self._seen_save:
+                raise InputError(f"{out}/ holds a studio save made since this studio started (another studio on "
+                                 f"the same -o?): Save would replace it. Keep yours with Parameters… (Copy "
+                                 f"parameters), or start kirikomi studio on {out} again to continue from that save")
             character = self.character
             with staged_directory(out, self.inputs) as stage:
                 files = attach(character, setup, stage / "kirikomi.usda")
@@ -384,4 +514,15 @@ class StudioSession:
                 check_params_dict(params, "params.json")  # what is written is valid against the schema
                 write_text_atomic(stage / "params.json", json.dumps(params, indent=2) + "\n")
                 files["params"] = "params.json"
+                record = {"kind": SAVE_KIND, "written_by": "kirikomi_assets studio",
+                          "source": os.path.realpath(self.asset),
+                          "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
+                          "hair": list(self.hair_override), "exclude": list(self.exclude_override)}
+                write_text_atomic(stage / SAVE_RECORD, json.dumps(record, indent=2) + "\n")
+                files["studio"] = SAVE_RECORD
+            self._seen_save = _save_bytes(out)
         return {"out_dir": str(out), "files": files}
+
+    def _need_hair(self, what: str) -> None:
+        if self.no_hair:
+            raise ParameterError(f"{what}: no hair chosen yet: click the hair parts (mark hair) and Refit")

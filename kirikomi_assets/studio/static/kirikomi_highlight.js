@@ -321,6 +321,8 @@ export class KirikomiHighlight {
     this.follow = follow || null;
     this.params = { ...extension.parameters };
     this.effects = [...(extension.effects || ['base', 'highlight', 'mask'])];
+    /** false: draw no band at all, whatever the effects (the studio before any hair is chosen) */
+    this.enabled = true;
     this.restSphere = { center: [...extension.sphere.center], radius: extension.sphere.radius };
     this.restFrame = headFrame(extension.head.up, extension.head.forward);
     this.worldUp = unit(extension.world_up || [0, 1, 0]);
@@ -406,7 +408,7 @@ export class KirikomiHighlight {
     u.kirikomiHalfWidth.value = this.params.width * 0.5;
     u.kirikomiColor.value.set(...this.params.color);
     u.kirikomiOpacity.value = this.params.opacity;
-    u.kirikomiEnabled.value = this.effects.includes('highlight') ? 1 : 0;
+    u.kirikomiEnabled.value = this.enabled !== false && this.effects.includes('highlight') ? 1 : 0;
     u.kirikomiUseMask.value = this.effects.includes('mask') ? 1 : 0;
     const light = unit(add(add(scale(cam.right, -0.45), scale(cam.up, 0.55)), scale(cam.forward, -0.70)));
     for (const m of this.materials) {

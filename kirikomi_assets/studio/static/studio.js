@@ -47,18 +47,34 @@ let sweepBox = null;
 let sphereOverlay = null;
 let overlayUntil = 0;
 let pickMode = '';
+// the hair and exclude marks Refit sends: the server's (--hair/--exclude, earlier refits) plus the clicks since,
+// kept whole, so every Refit sends every mark and none made before is dropped
 let marks = { hair: new Set(), exclude: new Set() };
+let serverGone = false;
+// what the address asked for that cannot be done: named, the defaults used instead, the page still usable
+const addressProblems = [];
 let checkTimer = null;
 let needsRender = true;
 let lastFrame = performance.now();
 
+const SERVER_GONE = 'the studio server is gone (kirikomi studio was stopped?): nothing can be checked or saved. '
+  + 'Your tuning is in the Parameters box: Copy parameters, save them as a file and pass it with --params FILE '
+  + '(the sphere with --sphere), or start kirikomi studio again';
 const api = async (path, body) => {
-  const response = await fetch(path, {
-    method: body === undefined ? 'GET' : 'POST',
-    headers: { 'X-Kirikomi-Token': TOKEN, ...(body === undefined ? {} : { 'Content-Type': 'application/json' }) },
-    body: body === undefined ? undefined : JSON.stringify(body),
-  });
-  const data = await response.json();
+  let response;
+  try {
+    response = await fetch(path, {
+      method: body === undefined ? 'GET' : 'POST',
+      headers: { 'X-Kirikomi-Token': TOKEN, ...(body === undefined ? {} : { 'Content-Type': 'application/json' }) },
+      body: body === undefined ? undefined : JSON.stringify(body),
+    });
+  } catch (error) {
+    // fetch rejects only when no answer came at all: the server is not there any more
+    if (settings) { serverGone = true; showExport(); setStatus(SERVER_GONE); }
+    throw new Error(SERVER_GONE);
+  }
+  let data;
+  try { data = await response.json(); } catch (error) { throw new Error(`${path}: the server answered ${response.status} without JSON`); }
   if (!response.ok) throw new Error(data.error || `${response.status}`);
   return data;
 };
@@ -188,6 +204,8 @@ async function installModel() {
   buildAnimationControls();
   band.setSphere(settings.sphere.center, settings.sphere.radius);
   band.setParams(settings.params, settings.params.effects);
+  // no hair chosen yet: the model's hair is a stand-in for the fit, so no band is drawn on it
+  band.enabled = !state.no_hair;
   buildSphereOverlay();
 }
 
@@ -199,6 +217,7 @@ function applySettings() {
   band.setSphere(settings.sphere.center, settings.sphere.radius);
   updateSphereOverlay();
   refreshControls();
+  refreshExport();
   requestRender();
 }
 
@@ -209,6 +228,7 @@ function commit() {
   history.push(clone(settings));
   future = [];
   updateUndoButtons();
+  refreshExport();
   scheduleCheck();
 }
 
@@ -235,6 +255,16 @@ function editsText(element) {
   return element.tagName === 'INPUT' && !['range', 'checkbox', 'radio', 'button', 'submit', 'reset', 'color', 'file', 'image'].includes(element.type);
 }
 
+/**
+ * Whether Ctrl+Z belongs to a field's own undo: while its text is being typed. Once Enter or leaving the field
+ * committed it (`data-committed`, cleared by the next keystroke), Ctrl+Z is the page's undo again.
+ */
+const fieldOwnsUndo = (element) => editsText(element) && element.dataset.committed !== '1';
+function trackCommitted(field) {
+  field.addEventListener('input', () => { delete field.dataset.committed; });
+  field.addEventListener('change', () => { field.dataset.committed = '1'; });
+}
+
 /** Whether the settings differ from what was last saved (or loaded, before any Save). */
 const unsaved = () => savedSettings !== null && JSON.stringify(settings) !== savedSettings;
 
@@ -252,6 +282,8 @@ const refreshers = new Map();
 function refreshControls() { for (const r of refreshers.values()) r(); }
 
 function decimals(step) { return Math.max(0, Math.ceil(-Math.log10(step))); }
+/** A value as the messages show it: at most 6 significant digits, a minus sign for negatives. */
+const fmt = (v) => String(Number(Number(v).toPrecision(6))).replace('-', '−');
 
 /**
  * A slider and a number field for one value. The slider's positions are whole steps from `origin` (default:
@@ -259,7 +291,10 @@ function decimals(step) { return Math.max(0, Math.ceil(-Math.log10(step))); }
  * on it and a step away and back returns to it exactly. With an origin the slider counts steps (its own min, max
  * and value are step counts); without, it holds the value itself.
  */
-function numberControl(parent, { id, label, symbol, help, min, max, step, origin, get, set, reset }) {
+function numberControl(parent, { id, label, symbol, help, min, max, step, origin, limits, rule, get, set, reset }) {
+  // the field takes `limits` ([lo, hi], null: unbounded; default the slider's range): the parameter's real range,
+  // which may be wider than the slider's; `rule(v)` -> [value, why] is a rule across values (j <= i)
+  const [lowest, highest] = limits || [min, max];
   const counted = origin !== undefined;
   const [lo, hi, by] = counted ? [Math.ceil((min - origin) / step - 1e-9), Math.floor((max - origin) / step + 1e-9), 1] : [min, max, step];
   const fromSlider = (position) => (counted ? origin + position * step : position);
@@ -270,19 +305,40 @@ function numberControl(parent, { id, label, symbol, help, min, max, step, origin
     + `<input type="range" id="${id}" min="${lo}" max="${hi}" step="${by}">`
     // the field's spinner steps on the slider's grid: its step base is min, else its value attribute
     + `<input type="number" id="${id}-value" ${counted ? `value="${origin}"` : `min="${min}" max="${max}"`} step="${step}">`
-    + `<button class="reset" title="reset to the default">↺</button><div class="help">${help}</div>`;
+    + `<button class="reset" title="reset to the default">↺</button><div class="help">${help}</div>`
+    + `<div class="field-error note bad" id="${id}-error" role="alert"></div>`;
   parent.appendChild(row);
   const slider = row.querySelector('input[type=range]');
   const field = row.querySelector('input[type=number]');
+  const error = row.querySelector('.field-error');
+  const say = (text) => { error.textContent = text; if (text) setStatus(text); field.toggleAttribute('aria-invalid', !!text); };
+  const ruled = (v) => (rule ? rule(v) : [v, '']);
   // the slider shows the nearest position; only the user's own move of it changes the value
   const show = () => { const v = get(); slider.value = toSlider(v); field.value = Number(v).toFixed(decimals(step)); };
-  slider.addEventListener('input', () => { const v = fromSlider(Number(slider.value)); set(v); field.value = v.toFixed(decimals(step)); requestRender(); });
-  slider.addEventListener('change', commit);
-  field.addEventListener('change', () => {
-    const v = Number(field.value);
-    if (Number.isFinite(v)) { set(Math.min(Math.max(v, min), max)); show(); requestRender(); commit(); }
+  slider.addEventListener('input', () => {
+    const [v, why] = ruled(fromSlider(Number(slider.value)));
+    set(v); say(why); field.value = v.toFixed(decimals(step)); requestRender();
   });
-  row.querySelector('.reset').addEventListener('click', () => { reset(); show(); requestRender(); commit(); });
+  slider.addEventListener('change', commit);
+  trackCommitted(field);
+  field.addEventListener('change', () => {
+    // an empty field (cleared, or text a number field cannot read) keeps the value: nothing was asked for
+    if (field.value.trim() === '' || !Number.isFinite(Number(field.value))) {
+      show();
+      say(`${label}${symbol ? ` ${symbol}` : ''}: the field was empty or not a number; kept ${fmt(get())}`);
+      return;
+    }
+    const typed = Number(field.value);
+    let v = typed;
+    let why = '';
+    if (lowest !== null && lowest !== undefined && v < lowest) { v = lowest; why = `${fmt(typed)} is below the minimum ${fmt(lowest)}`; }
+    if (highest !== null && highest !== undefined && v > highest) { v = highest; why = `${fmt(typed)} is above the maximum ${fmt(highest)}`; }
+    const [after, ruleWhy] = ruled(v);
+    if (ruleWhy) why = ruleWhy;
+    set(after); show(); requestRender(); commit();
+    say(why ? `${label}${symbol ? ` ${symbol}` : ''} set to ${fmt(after)}: ${why}` : '');
+  });
+  row.querySelector('.reset').addEventListener('click', () => { reset(); say(''); show(); requestRender(); commit(); });
   refreshers.set(id, show);
   show();
   return slider;
@@ -294,11 +350,13 @@ function buildParamControls() {
   for (const p of state.parameters) {
     if (p.kind === 'number') {
       const [lo, hi] = p.ui_range || [p.minimum, p.maximum];
+      const slider = lo !== p.minimum || hi !== p.maximum ? ` (the slider ${fmt(lo)}…${fmt(hi)}; type a value beyond it)` : '';
       numberControl(box, {
         id: `param-${p.name}`, label: p.name, symbol: p.symbol, min: lo, max: hi, step: p.ui_step,
-        help: `${p.help}${p.equation ? ` (eq ${p.equation})` : ''}; range ${p.minimum ?? '−∞'}…${p.maximum ?? '∞'}, default ${p.default}`,
+        limits: [p.minimum, p.maximum], rule: (v) => limitsRule(p.name, v),
+        help: `${p.help}${p.equation ? ` (eq ${p.equation})` : ''}; range ${p.minimum === null ? '−∞' : fmt(p.minimum)}…${p.maximum === null ? '∞' : fmt(p.maximum)}${slider}, default ${p.default}`,
         get: () => settings.params[p.name],
-        set: (v) => { settings.params[p.name] = limitsRule(p.name, v); band.setParams(settings.params); },
+        set: (v) => { settings.params[p.name] = v; band.setParams(settings.params); },
         reset: () => { settings.params[p.name] = p.default; band.setParams(settings.params); },
       });
     } else if (p.kind === 'choice') {
@@ -332,11 +390,12 @@ function buildParamControls() {
   }
 }
 
-/** The one rule across parameters (parameters._check_limits): j <= i, kept while dragging either. */
+/** The one rule across parameters (parameters._check_limits): j <= i, kept while dragging either: [value, why]. */
 function limitsRule(name, value) {
-  if (name === 'upper_limit') return Math.max(value, settings.params.lower_limit);
-  if (name === 'lower_limit') return Math.min(value, settings.params.upper_limit);
-  return value;
+  const { lower_limit: lower, upper_limit: upper } = settings.params;
+  if (name === 'upper_limit' && value < lower) return [lower, `upper_limit i must be ≥ lower_limit j (${fmt(lower)}); ${fmt(value)} is below it`];
+  if (name === 'lower_limit' && value > upper) return [upper, `lower_limit j must be ≤ upper_limit i (${fmt(upper)}); ${fmt(value)} is above it`];
+  return [value, ''];
 }
 
 // colour circle: hue and saturation on a disc, value on a slider, a hex field (sRGB); the band colour is linear
@@ -401,6 +460,7 @@ function buildColorControl(p) {
     show(false);
     requestRender();
   };
+  trackCommitted(hex);
   const hexError = box.querySelector('#color-hex-error');
   const show = (fromSettings = true) => {
     hexError.textContent = '';
@@ -466,14 +526,14 @@ function buildSphereControls() {
   };
   for (const [axis, symbol, help] of axes) {
     numberControl(box, {
-      id: `sphere-${axis}`, label: 'centre', symbol, help: `${help}, world units from the fitted centre`,
+      id: `sphere-${axis}`, label: 'centre', symbol, help: `${help}, world units from the fitted centre; range ${fmt(-r)}…${fmt(r)}`,
       min: -r, max: r, step, origin: 0, get: () => offset(axis),
       set: (v) => { setOffset(axis, v); showOverlayBriefly(); },
       reset: () => setOffset(axis, 0),
     });
   }
   numberControl(box, {
-    id: 'sphere-radius', label: 'radius', symbol: '', help: 'the highlight sphere\'s radius, world units of the asset',
+    id: 'sphere-radius', label: 'radius', symbol: '', help: `the highlight sphere's radius, world units of the asset; range ${fmt(r * 0.5)}…${fmt(r * 1.6)} (0.5–1.6 × the fitted radius; --sphere sets any)`,
     min: r * 0.5, max: r * 1.6, step, origin: r, get: () => settings.sphere.radius,
     set: (v) => { settings.sphere.radius = v; band.setSphere(settings.sphere.center, v); showOverlayBriefly(); },
     reset: () => { settings.sphere.radius = r; band.setSphere(settings.sphere.center, r); },
@@ -640,15 +700,24 @@ function setTime(t) {
 // ------------------------------------------------------------------------------------------------
 // parts: click to mark hair or excluded, then refit on the server
 // ------------------------------------------------------------------------------------------------
+/** The marks as the server holds them (its --hair/--exclude overrides): where every Refit starts from. */
+function marksFromState() { marks = { hair: new Set(state.hair_override), exclude: new Set(state.exclude_override) }; }
+
+const markOf = (sets, name) => (sets.exclude.has(name) ? 'excluded' : sets.hair.has(name) ? 'hair' : '');
+
+/** The part list: each part as the server uses it now, and where a mark not yet refitted will change it. */
 function buildParts() {
   const list = document.getElementById('parts');
   list.innerHTML = '';
+  const applied = { hair: new Set(state.hair_override), exclude: new Set(state.exclude_override) };
   for (const p of state.parts) {
     const li = document.createElement('li');
-    const role = marks.exclude.has(p.name) ? 'excluded' : (marks.hair.has(p.name) || p.role === 'hair' ? 'hair' : p.role);
-    li.className = role + (marks.hair.has(p.name) || marks.exclude.has(p.name) ? ' marked' : '');
+    const used = p.excluded ? 'excluded' : p.role;
+    const wanted = markOf(marks, p.name);
+    const pending = wanted !== markOf(applied, p.name);
+    li.className = pending ? `${wanted || 'unmarked'} marked` : used;
     li.dataset.part = p.name;
-    li.innerHTML = `<span>${esc(p.name)}</span><span class="note">${role} · ${p.triangles} tris</span>`;
+    li.innerHTML = `<span>${esc(p.name)}</span><span class="note">${used}${pending ? ` → ${wanted ? `marked ${wanted}` : 'unmarked'}, press Refit` : ''} · ${p.triangles} tris</span>`;
     li.title = 'click to cycle: marked hair / marked excluded / unmarked';
     li.addEventListener('click', () => {
       if (marks.hair.has(p.name)) { marks.hair.delete(p.name); marks.exclude.add(p.name); } else if (marks.exclude.has(p.name)) { marks.exclude.delete(p.name); } else { marks.hair.add(p.name); }
@@ -657,6 +726,22 @@ function buildParts() {
     list.appendChild(li);
   }
 }
+
+/** What Refit sends: every mark. Marking a part hair names the hair by hand (--hair); the first time, the hair
+ * found by detection stays hair with it (unless excluded), so marking one more strand does not drop the rest. */
+function refitSets() {
+  const exclude = [...marks.exclude];
+  if (!marks.hair.size) return { hair: [], exclude };
+  const detected = state.hair_override.length ? [] : state.parts.filter((p) => p.role === 'hair').map((p) => p.name);
+  return { hair: [...new Set([...detected, ...marks.hair])].filter((name) => !marks.exclude.has(name)), exclude };
+}
+
+const hairSummary = () => {
+  const hair = state.parts.filter((p) => p.role === 'hair').map((p) => p.name);
+  const excluded = state.parts.filter((p) => p.excluded).map((p) => p.name);
+  return (hair.length ? `${hair.join(', ')} as hair` : 'no hair')
+    + (excluded.length ? `; excluded: ${excluded.join(', ')}` : '');
+};
 
 const raycaster = new THREE.Raycaster();
 let downAt = null;
@@ -682,16 +767,17 @@ canvas.addEventListener('pointerup', async (e) => {
 async function refit() {
   setStatus('refitting…');
   try {
-    const hair = [...new Set([...state.parts.filter((p) => p.role === 'hair' && !marks.exclude.has(p.name)).map((p) => p.name), ...marks.hair])];
-    state = await api('/api/refit', { hair: marks.hair.size ? hair : [], exclude: [...marks.exclude] });
+    const handSet = JSON.stringify(settings.sphere) !== JSON.stringify(state.fitted_sphere);
+    state = await api('/api/refit', refitSets());
     settings.sphere = clone(state.sphere);
     await installModel();
     buildSphereControls();
-    marks = { hair: new Set(), exclude: new Set() };
+    marksFromState();
     buildParts();
     applySettings();
-    commit();
-    setStatus(`refitted: ${state.fit_method}`);
+    commit(); // one undo step: Undo puts the sphere back as it was (the hair and exclusions stay as refitted)
+    setStatus(`refitted: ${hairSummary()}; ${state.fit_method}`
+      + (handSet ? '. The sphere is the new fit: your radius and centre offsets were replaced (Undo puts them back; the hair and exclusions stay)' : ''));
   } catch (error) { setStatus(`refit: ${error.message}`); }
 }
 
@@ -716,7 +802,14 @@ async function runChecks() {
     box.innerHTML = `<div class="${esc(result.status)}">${esc(result.status)}</div>`
       + (result.failing_views.length ? `<div>failing views: ${result.failing_views.map((v) => `<button class="view-link" data-view="${esc(v)}">${esc(v)}</button>`).join(' ')}</div>` : '')
       + `<ul>${findings.map((f) => `<li class="${esc(f.severity)}"><b>${esc(f.rule)}</b>: ${esc(f.message)}</li>`).join('')}</ul>`;
-    for (const b of box.querySelectorAll('.view-link')) b.addEventListener('click', () => showNamedOrSweepView(b.dataset.view));
+    for (const b of box.querySelectorAll('.view-link')) {
+      b.addEventListener('click', () => {
+        if (sweepBox) sweepBox.checked = false;
+        showNamedOrSweepView(b.dataset.view);
+        for (const other of box.querySelectorAll('.view-link')) other.classList.toggle('active', other === b);
+        setStatus(`showing the failing view ${b.dataset.view}`);
+      });
+    }
   } catch (error) {
     if (serial === checkSerial) box.innerHTML = `<div class="error">could not check: ${esc(error.message)}</div>`;
   }
@@ -736,7 +829,7 @@ async function save() {
     const result = await api('/api/save', settings);
     savedSettings = sent;
     const f = result.files;
-    out.textContent = `wrote ${result.out_dir}: ${[f.layer, f.params, f.gltf, ...(f.masks || [])].filter(Boolean).join(', ')}`;
+    out.textContent = `wrote ${result.out_dir}: ${[f.layer, f.geometry, ...(f.textures || []), f.params, f.studio, f.gltf, ...(f.masks || [])].filter(Boolean).join(', ')}`;
   } catch (error) { out.textContent = `save failed: ${error.message}`; }
 }
 
@@ -800,43 +893,98 @@ window.kirikomi = {
 };
 
 // ------------------------------------------------------------------------------------------------
+// the tuning as the command line takes it: when the server is gone, this is how the work gets out
+// ------------------------------------------------------------------------------------------------
+const shellWord = (text) => (/^[\w.,:/+-]+$/.test(text) ? text : `'${String(text).replace(/'/g, "'\\''")}'`);
+function exportOptions() {
+  const s = settings.sphere;
+  return [`--sphere ${[...s.center, s.radius].map((v) => Number(v.toPrecision(9))).join(',')}`,
+    ...state.hair_override.map((h) => `--hair ${shellWord(h)}`), ...state.exclude_override.map((h) => `--exclude ${shellWord(h)}`)].join(' ');
+}
+function showExport() {
+  if (!SHOW_UI) return;
+  document.getElementById('export-box').hidden = false;
+  // exactly what --params FILE takes (valid against schemas/kirikomi_params.schema.json, as params.json is)
+  document.getElementById('export-text').value = JSON.stringify(settings.params, null, 2);
+  document.getElementById('export-options').textContent = `kirikomi process ${state.source} -o OUT --params FILE ${exportOptions()}`;
+}
+function refreshExport() { if (SHOW_UI && !document.getElementById('export-box').hidden) showExport(); }
+async function copyParameters() {
+  showExport();
+  const text = document.getElementById('export-text');
+  text.select();
+  try {
+    await navigator.clipboard.writeText(text.value);
+    setStatus('copied the parameters: save them as a file and pass it with --params FILE (the box shows the sphere as --sphere)');
+  } catch (error) {
+    setStatus('the browser did not let the page copy: the parameters are selected in the box, copy them with Ctrl+C');
+  }
+}
+
+// ------------------------------------------------------------------------------------------------
+/** The canvas size: size= if given, else what fits beside the panel and above the status line. */
+function fittingSize() {
+  const below = SHOW_UI ? statusLine.offsetHeight + 4 : 0;
+  return Math.max(256, Math.min(window.innerHeight - 16 - below, window.innerWidth - (SHOW_UI ? 400 : 16)));
+}
+
+/** Parse the address's set= items (as --set): typed by each parameter's kind, each checked by the server's schema
+ * on its own so one bad item names itself and the rest still apply. */
+async function addressSettings() {
+  const sets = {};
+  for (const item of query.getAll('set')) {
+    const at = item.indexOf('=');
+    if (at < 1) { addressProblems.push(`set=${item}: expects name=value`); continue; }
+    const key = item.slice(0, at).trim(); const value = item.slice(at + 1).trim();
+    const spec = state.parameters.find((p) => p.name === key || p.symbol === key);
+    if (!spec) { addressProblems.push(`set=${item}: unknown parameter '${key}'`); continue; }
+    // as parameters.parse_set + parse_color: numbers, comma lists; a colour 'r,g,b' is linear, '#rrggbb' sRGB
+    let typed = value;
+    if (spec.kind === 'number') {
+      typed = value === '' ? NaN : Number(value);
+      if (!Number.isFinite(typed)) { addressProblems.push(`set=${item}: ${spec.name} takes a number, got '${value}'`); continue; }
+    } else if (spec.kind === 'names') typed = value.split(',').map((s) => s.trim()).filter(Boolean);
+    else if (spec.kind === 'color' && value !== 'auto' && !value.startsWith('#')) typed = value.split(',').map(Number);
+    try {
+      await api('/api/check', { params: { [key]: typed } });
+      sets[key] = typed;
+    } catch (error) { addressProblems.push(`set=${item}: ${error.message.replace(/^check 'params': /, '')}`); }
+  }
+  if (!Object.keys(sets).length) return;
+  try {
+    settings.params = (await api('/api/check', { params: sets })).params;
+  } catch (error) { addressProblems.push(`set=: ${error.message.replace(/^check 'params': /, '')}`); }
+}
+
 async function start() {
   if (!SHOW_UI) document.body.classList.add('canvas-only');
   else document.getElementById('panel').hidden = false;
   state = await api('/api/state');
   settings = { params: clone(state.params), sphere: clone(state.sphere) };
-  // set=name=value (repeatable, as --set), typed by the parameter's kind, checked by the server's schema
-  const sets = {};
-  for (const item of query.getAll('set')) {
-    const at = item.indexOf('=');
-    if (at < 1) throw new Error(`set= expects name=value, got '${item}'`);
-    const key = item.slice(0, at).trim(); const value = item.slice(at + 1).trim();
-    const name = state.parameters.find((p) => p.name === key || p.symbol === key);
-    if (!name) throw new Error(`set=: unknown parameter '${key}'`);
-    // as parameters.parse_set + parse_color: numbers, comma lists; a colour 'r,g,b' is linear, '#rrggbb' sRGB
-    if (name.kind === 'number') sets[key] = Number(value);
-    else if (name.kind === 'names') sets[key] = value.split(',').map((s) => s.trim()).filter(Boolean);
-    else if (name.kind === 'color' && value !== 'auto' && !value.startsWith('#')) sets[key] = value.split(',').map(Number);
-    else sets[key] = value;
-  }
-  if (Object.keys(sets).length) {
-    const checked = await api('/api/check', { params: sets });
-    settings.params = checked.params;
-  }
-  // the stage holds the canvas and, below it, the status line
-  const below = SHOW_UI ? statusLine.offsetHeight + 4 : 0;
-  let size = Math.max(256, Math.min(window.innerHeight - 16 - below, window.innerWidth - (SHOW_UI ? 400 : 16)));
+  marksFromState();
+  await addressSettings();
+  let size = fittingSize();
   if (query.has('size')) {
-    size = Number(query.get('size'));
+    const asked = Number(query.get('size'));
     // the reference renderer's limits (RenderOptions)
-    if (!Number.isInteger(size) || size < 8 || size > 8192) throw new Error(`size=${query.get('size')}: must be an integer in [8, 8192]`);
+    if (!Number.isInteger(asked) || asked < 8 || asked > 8192) addressProblems.push(`size=${query.get('size')}: must be an integer in [8, 8192]`);
+    else size = asked;
   }
   renderer.setSize(size, size, true);
   camera.aspect = 1;
   await installModel();
-  if (query.get('time')) await setTime(Number(query.get('time')));
-  if (query.get('camera')) applyCamera(parseCamera(query.get('camera')));
-  else showView(query.get('view') || 'front');
+  if (query.get('time')) {
+    const t = Number(query.get('time'));
+    if (Number.isFinite(t)) await setTime(t);
+    else addressProblems.push(`time=${query.get('time')}: must be a number of seconds`);
+  }
+  let placed = false;
+  if (query.get('camera')) {
+    try { applyCamera(parseCamera(query.get('camera'))); placed = true; } catch (error) { addressProblems.push(`camera=${query.get('camera')}: ${error.message}`); }
+  } else if (query.get('view')) {
+    try { showView(query.get('view')); placed = true; } catch (error) { addressProblems.push(`view=${query.get('view')}: ${error.message}`); }
+  }
+  if (!placed) showView('front');
   if (SHOW_UI) {
     document.getElementById('source').innerHTML = `<span class="mono">${esc(state.source)}</span> <span class="note">[${esc(state.format)}] → Save writes ${esc(state.out_dir)}/</span>`;
     buildParamControls();
@@ -856,13 +1004,18 @@ async function start() {
     document.getElementById('undo').addEventListener('click', undo);
     document.getElementById('redo').addEventListener('click', redo);
     document.getElementById('save').addEventListener('click', save);
+    document.getElementById('export').addEventListener('click', () => {
+      const box = document.getElementById('export-box');
+      if (box.hidden) showExport(); else box.hidden = true;
+    });
+    document.getElementById('copy-params').addEventListener('click', copyParameters);
     document.getElementById('check').addEventListener('click', runChecks);
     document.getElementById('refit').addEventListener('click', refit);
     document.getElementById('play').addEventListener('click', (e) => { playing = !playing; e.target.textContent = playing ? 'Pause' : 'Play'; });
     document.getElementById('time').addEventListener('input', (e) => setTime(Number(e.target.value)));
     for (const r of document.querySelectorAll('input[name=pick]')) r.addEventListener('change', () => { if (r.checked) pickMode = r.value; });
     window.addEventListener('keydown', (e) => {
-      if (!(e.ctrlKey || e.metaKey) || e.altKey || editsText(e.target)) return; // a text field keeps its own undo
+      if (!(e.ctrlKey || e.metaKey) || e.altKey || fieldOwnsUndo(e.target)) return; // typing keeps the field's own undo
       if (e.key.toLowerCase() === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); }
       if (e.key.toLowerCase() === 'y') { e.preventDefault(); redo(); }
     });
@@ -873,13 +1026,32 @@ async function start() {
       e.returnValue = '';
     });
   }
+  if (!query.has('size') || addressProblems.some((p) => p.startsWith('size='))) {
+    // no size asked: the canvas follows the window
+    window.addEventListener('resize', () => {
+      const next = fittingSize();
+      if (next !== renderer.domElement.width) { renderer.setSize(next, next, true); requestRender(); }
+    });
+  }
   history = [clone(settings)];
   savedSettings = JSON.stringify(settings);
   updateUndoButtons();
   refreshControls();
   draw();
   needsRender = false;
-  setStatus(`${state.source}: ${state.parts.filter((p) => p.role === 'hair').map((p) => p.name).join(', ')} as hair`);
+  const messages = [...state.notices];
+  if (!state.no_hair) messages.push(`${state.source}: ${hairSummary()}`); // else a notice says what to do
+  if (addressProblems.length) {
+    // named, and the defaults used instead, so the page is still usable; scripts see the error and never "ready"
+    const text = addressProblems.join('; ');
+    messages.unshift(`address: ${text} (the page uses the defaults for these)`);
+    if (SHOW_UI) document.getElementById('address-error').textContent = `The address asked for what cannot be done: ${text}. The page uses the defaults for these.`;
+    setStatus(messages.join('. '));
+    document.documentElement.dataset.kirikomiError = text;
+    requestAnimationFrame(frame);
+    return;
+  }
+  setStatus(messages.join('. '));
   requestAnimationFrame(() => {
     document.documentElement.dataset.kirikomiReady = '1';
     requestAnimationFrame(frame);
@@ -889,5 +1061,7 @@ async function start() {
 start().catch((error) => {
   setStatus(`error: ${error.message}`);
   document.documentElement.dataset.kirikomiError = error.message;
+  // nothing below can work without what failed: no control looks usable
+  for (const element of document.querySelectorAll('#panel button, #panel input, #panel select')) element.disabled = true;
   console.error(error);
 });

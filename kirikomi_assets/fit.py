@@ -1087,6 +1087,7 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
     share = high_area / np.maximum(area.sum() - area, 1e-300)
     candidates = np.flatnonzero((rise >= HAT_RISE) & (share >= HAT_AREA) & (span >= HAT_SPAN))
     out: dict[str, tuple[np.ndarray, str]] = {}
+    found: dict[str, list[tuple[float, float]]] = {}  # part -> (rise, cover) of each headwear piece in it
     offsets = np.cumsum([0] + [int(lab.max()) + 1 for lab in labels])
     all_tri = [p.rest[p.faces] for p in parts]
     for g in candidates:
@@ -1102,10 +1103,15 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
         if covers < COVERS_HAIR:
             continue
         drop = out.get(part.name, (np.zeros(len(part.faces), dtype=bool), ""))[0] | piece
-        what = "it" if drop.all() else f"a piece of it ({int(drop.sum())} triangles)"
-        out[part.name] = (drop, f"{what} rises {rise[g]:.2f} head radii above the head and lies over {covers:.0%} "
-                                f"of the rest of the hair ({share[g]:.0%} of its area): headwear (a hat, a halo), "
-                                "not hair")
+        found.setdefault(part.name, []).append((float(rise[g]), covers))
+        pieces_found = found[part.name]
+        what = ("it" if drop.all() else f"a piece of it ({int(drop.sum())} triangles)" if len(pieces_found) == 1
+                else f"{len(pieces_found)} pieces of it ({int(drop.sum())} triangles)")
+        out[part.name] = (drop, f"{what} rise{'s' if len(pieces_found) == 1 else ''} up to "
+                                f"{max(r for r, _ in pieces_found):.2f} head radii above the head and lie"
+                                f"{'s' if len(pieces_found) == 1 else ''} over at least "
+                                f"{min(c for _, c in pieces_found):.0%} of the rest of the hair: headwear (a hat, "
+                                "a halo), not hair")
     return out
 
 

@@ -1065,6 +1065,15 @@ class _Escaping:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:  # a signal after the run's own handling, while it restores the streams
+        print("kirikomi: terminated (SIGTERM)" if isinstance(exc, Terminated) else "kirikomi: interrupted",
+              file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
+
+
+def _main(argv: list[str] | None) -> int:
     from .limits import keep_freed_memory
 
     keep_freed_memory()

@@ -463,9 +463,10 @@ def hair_protrusions(points: np.ndarray, skull: Sphere, frame: HeadFrame) -> np.
 #: scalp hair lies within this many skull radii of the skull's centre
 SCALP_REACH = 1.3
 #: a welded piece of hair with more than this share of its area beyond SCALP_REACH, most of that above the skull's
-#: top, stands up off the head: an ahoge, a topknot, a bun, spikes, ears made of hair. Its root within the scalp's
-#: reach is not the scalp: an ahoge's lifted the sphere 0.23 radii and put the band on the crown
-UPRIGHT_SHARE = 0.5
+#: top, stands up off the head: an ahoge, a topknot, a bun, ears made of hair (their roots on the crown: 10-20 % of
+#: their area). Its root within the scalp's reach is not the scalp: an ahoge's lifted the sphere 0.23 radii and put
+#: the band on the crown. A lock of hair with a spike welded to it keeps half its area on the scalp: it stays
+UPRIGHT_SHARE = 0.75
 
 
 def _upright_pieces(part: MeshPart, skull: Sphere, frame: HeadFrame) -> np.ndarray | None:
@@ -1043,6 +1044,11 @@ HAT_RISE = 1.4
 HAT_AREA = 0.08
 HAT_HIGH = 0.5
 HAT_SPAN = 1.9
+#: ... or, narrower (a small top hat perched on the head), has HAT_BOXY of its area facing within HAT_FACE_ANGLE
+#: degrees of up or of level: a crown's sides and lid (~1.0), where a bun's round surface has ~0.2 and spikes or
+#: strands slant
+HAT_BOXY = 0.7
+HAT_FACE_ANGLE = 15.0
 
 
 def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame,
@@ -1062,7 +1068,7 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
     labels = [_pieces_of(p, pieces) for p in parts]
     head_top = float(sphere.center @ frame.up) + sphere.radius
     across = np.stack([frame.forward, np.cross(frame.up, frame.forward)])  # the two horizontal axes
-    tops, areas, high_areas, spans, owner = [], [], [], [], []
+    tops, areas, high_areas, spans, boxy_areas, owner = [], [], [], [], [], []
     for k, (part, lab) in enumerate(zip(parts, labels, strict=True)):
         count = int(lab.max()) + 1
         tri = part.rest[part.faces]
@@ -1074,18 +1080,26 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
         areas.append(np.bincount(lab, weights=area, minlength=count))
         high = height.mean(axis=1) >= head_top + HAT_HIGH * sphere.radius
         high_areas.append(np.bincount(lab, weights=area * high, minlength=count))
+        # faces level or upright (a top hat's crown and lid, a brim), which a bun's or a strand's round or slanted
+        # surface mostly is not
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            lean = np.abs(normal @ frame.up) / np.linalg.norm(normal, axis=1)
+        boxy = (lean >= np.cos(np.radians(HAT_FACE_ANGLE))) | (lean <= np.sin(np.radians(HAT_FACE_ANGLE)))
+        boxy_areas.append(np.bincount(lab, weights=area * boxy, minlength=count))
         flat = (tri.reshape(-1, 3) @ across.T).reshape(len(tri), 3, 2)[order]
         spans.append((np.maximum.reduceat(flat.max(axis=1), starts) - np.minimum.reduceat(flat.min(axis=1), starts))
                      .min(axis=1))
         owner.append(np.full(count, k))
     top, area, owner = np.concatenate(tops), np.concatenate(areas), np.concatenate(owner)
     high_area, span = np.concatenate(high_areas), np.concatenate(spans) / sphere.radius
+    boxy = np.concatenate(boxy_areas) / np.maximum(area, 1e-300)
     if len(top) < 2:
         return {}
     # over the head's top, not the other pieces': a hat's brim and crown are pieces of their own
     rise = (top - head_top) / sphere.radius
     share = high_area / np.maximum(area.sum() - area, 1e-300)
-    candidates = np.flatnonzero((rise >= HAT_RISE) & (share >= HAT_AREA) & (span >= HAT_SPAN))
+    candidates = np.flatnonzero((rise >= HAT_RISE) & (share >= HAT_AREA) & ((span >= HAT_SPAN) | (boxy >= HAT_BOXY)))
     out: dict[str, tuple[np.ndarray, str]] = {}
     found: dict[str, list[tuple[float, float]]] = {}  # part -> (rise, cover) of each headwear piece in it
     offsets = np.cumsum([0] + [int(lab.max()) + 1 for lab in labels])

@@ -800,3 +800,59 @@ def test_a_hat_in_the_hair_material_passes_the_gate(tmp_path):
         report = tmp_path / f"{kind}.json"
         code = main(["validate", str(out / "kirikomi.usda"), "--size", "96", "-q", "--json", str(report)])
         assert code == 0, json.loads(report.read_text())["assets"][0]["findings"]
+
+
+def _hat_crown(base, radius: float, height: float, n: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    unit = np.stack([np.cos(a), np.zeros(n), np.sin(a)], axis=1)
+    v = np.vstack([base + unit * radius, base + unit * radius + [0, height, 0], base + [0, height, 0]])
+    k, j = np.arange(n), (np.arange(n) + 1) % n
+    return v, np.concatenate([np.stack([k, j, n + j], 1), np.stack([k, n + j, n + k], 1),
+                              np.stack([n + k, n + j, np.full(n, 2 * n)], 1)])
+
+
+@pytest.mark.parametrize("crown", [0.5, 0.8])
+def test_a_small_top_hat_in_the_hair_mesh_is_headwear(crown):
+    """Headwear by geometry asked a hat to span the head: a small top hat perched on it (crown 0.5-0.8 head radii,
+    its brim a piece of its own) stayed hair and took the band (review). Its crown's faces are level or upright."""
+    character = generate_demo(DemoOptions(faces=6000))
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere
+    hair = character.part("Hair")
+    c, r, top = plain.center, plain.radius, float(hair.vertices[:, 1].max())
+    v, f = _hat_crown(np.array([c[0], top - 0.05 * r, c[2]]), crown * r, 1.6 * r)
+    start = len(hair.vertices)
+    hair.vertices = np.vstack([hair.vertices, v])
+    hair.uvs = np.vstack([hair.uvs, np.full((len(v), 2), 0.99)])
+    hair.faces = np.vstack([hair.faces, f + start])
+    fit = detect_and_fit(character)
+    assert "Hair_headwear" in {o["part"] for o in fit.occluders}, fit.occluders
+    assert len(character.part("Hair_headwear").faces) == len(f)
+
+
+def test_spikes_welded_into_the_locks_do_not_sink_the_sphere():
+    """Every lock with a spike welded to it counted as standing up off the head: its scalp was dropped and the
+    sphere sank 0.08 radii (review). A lock keeps half its area on the scalp."""
+    character = generate_demo(DemoOptions(faces=6000))
+    plain = detect_and_fit(generate_demo(DemoOptions(faces=6000))).sphere
+    hair = character.part("Hair")
+    c, r = plain.center, plain.radius
+    rel = hair.vertices - c
+    direction = rel / np.linalg.norm(rel, axis=1, keepdims=True)
+    picks = np.random.default_rng(0).choice(np.flatnonzero(direction[:, 1] > 0.35), 40, replace=False)
+    vertices, faces = [hair.vertices], [hair.faces]
+    start = len(hair.vertices)
+    for p in picks:
+        t1 = np.cross(direction[p], [0, 0, 1.0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(direction[p], t1)
+        ring = [hair.vertices[p] + 0.35 * r * (np.cos(a) * t1 + np.sin(a) * t2)
+                for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
+        vertices.append(np.array(ring + [hair.vertices[p] + 1.2 * r * (direction[p] + [0, 0.6, 0])]))
+        for i in range(6):  # a cone, welded to the lock by a fan from the lock's vertex
+            faces += [np.array([[start + i, start + (i + 1) % 6, start + 6]]),
+                      np.array([[p, start + (i + 1) % 6, start + i]])]
+        start += 7
+    hair.vertices, hair.faces = np.vstack(vertices), np.vstack(faces)
+    hair.uvs = np.vstack([hair.uvs, np.full((len(hair.vertices) - len(hair.uvs), 2), 0.5)])
+    fit = detect_and_fit(character)
+    assert np.linalg.norm(fit.sphere.center - c) < 0.05 * r, (fit.sphere, plain)

@@ -22,12 +22,16 @@ from .errors import KirikomiError, ParameterError
 EXIT_CODES = "exit codes: 0 ok, 1 findings (validate), 2 bad input or usage"
 
 
+#: when this command started (set by :func:`main`): progress lines and notices print seconds since then
+_STARTED: list[float] = []
+
+
 class _Progress:
     """One line per step on stderr; quiet with --quiet."""
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
-        self.start = time.perf_counter()
+        self.start = _STARTED[0] if _STARTED else time.perf_counter()  # the clock the notices print by too
 
     def __call__(self, message: str, step: int, total: int) -> None:
         if not self.quiet:
@@ -1106,9 +1110,7 @@ def _main(argv: list[str] | None) -> int:
     try:
         return _run(args)
     finally:
-        import logging
-
-        logging.getLogger("kirikomi_assets").removeHandler(notices)
+        _hide_notices(notices)
         sys.stdout, sys.stderr = streams
         if previous is not None:
             import signal
@@ -1122,6 +1124,7 @@ def _show_notices(quiet: bool):
     import logging
 
     start = time.perf_counter()
+    _STARTED[:] = [start]
 
     class Notices(logging.Handler):
         def emit(self, record: logging.LogRecord) -> None:
@@ -1130,10 +1133,21 @@ def _show_notices(quiet: bool):
 
     logger = logging.getLogger("kirikomi_assets")
     handler = Notices(logging.INFO)
+    handler.saved = (logger.level, logger.propagate)
     logger.addHandler(handler)
-    if logger.level == logging.NOTSET or logger.level > logging.INFO:
-        logger.setLevel(logging.INFO)
+    logger.setLevel(logging.INFO)
+    logger.propagate = False  # a host program's root handler must not print them again, nor ignore -q
     return handler
+
+
+def _hide_notices(handler) -> None:
+    """Undo :func:`_show_notices`: the logger as the run found it."""
+    import logging
+
+    logger = logging.getLogger("kirikomi_assets")
+    logger.removeHandler(handler)
+    logger.setLevel(handler.saved[0])
+    logger.propagate = handler.saved[1]
 
 
 class Terminated(KeyboardInterrupt):

@@ -12,6 +12,7 @@ replaced by an xatlas unwrap, cached on disk by mesh content.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -173,37 +174,85 @@ XATLAS_CHILD = ("-m", "kirikomi_assets.xatlas_child")
 def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``xatlas.parametrize`` of ``part``'s rest-pose mesh, run in a process of its own
     (:mod:`kirikomi_assets.xatlas_child`): a crash of the native code is this mesh's error, not the command's end,
-    and Ctrl+C or SIGTERM stop the child at once. Returns xatlas's (vmapping, indices, uvs)."""
+    and Ctrl+C or SIGTERM stop the child at once. Returns xatlas's (vmapping, indices, uvs).
+
+    Where no child can be started the same way (a frozen application, no ``sys.executable``, a child that
+    cannot import the package or xatlas), xatlas runs in this process, without the crash guard.
+    """
     import io
     import logging
     import subprocess
-    import sys
 
     from .errors import InputError
+    from .xatlas_child import XATLAS_FAILED
 
     faces = len(part.faces)
+    vertices32, faces32 = part.rest.astype(np.float32), part.faces.astype(np.uint32)
     if faces > ANNOUNCE_UNWRAP_FACES:
         logging.getLogger("kirikomi_assets").info(
-            "unwrapping hair mesh '%s' (%s triangles) with xatlas: a first run of a mesh this large takes minutes; "
-            "the result is cached for the next", part.name, f"{faces:,}")
+            "unwrapping hair mesh '%s' (%s triangles) with xatlas: a first unwrap of a mesh this large may take "
+            "minutes; the result is cached for the next run", part.name, f"{faces:,}")
+    if getattr(sys, "frozen", False) or not sys.executable:
+        return _xatlas_here(part, vertices32, faces32)
     payload = io.BytesIO()
-    np.savez(payload, vertices=part.rest.astype(np.float32), faces=part.faces.astype(np.uint32))
-    child = subprocess.Popen([sys.executable, *XATLAS_CHILD], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    np.savez(payload, vertices=vertices32, faces=faces32)
+    try:
+        child = subprocess.Popen([sys.executable, *_SAFE_PATH, *XATLAS_CHILD], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_child_environment())
+    except OSError:  # the interpreter cannot be started again (an embedded one)
+        return _xatlas_here(part, vertices32, faces32)
     try:
         out, err = child.communicate(payload.getvalue())
     except BaseException:  # Ctrl+C, SIGTERM: the unwrap stops with the command
         child.kill()
         child.wait()
         raise
-    if child.returncode != 0 or not out:
-        how = (f"crashed (signal {-child.returncode})" if child.returncode < 0
-               else "failed (" + (err.decode(errors="replace").strip().splitlines() or ["no output"])[-1] + ")")
+    code = child.returncode
+    last = (err.decode(errors="replace").strip().splitlines() or ["no output"])[-1]
+    crashed = code < 0 or code >= 0xC0000000  # a signal (POSIX) or an exception code (Windows: 0xC0000005)
+    refused = code == 3 and last.startswith(XATLAS_FAILED)
+    if (code != 0 and not crashed and not refused) or (code == 0 and not out):
+        return _xatlas_here(part, vertices32, faces32)  # the child could not run (its environment), not the mesh
+    if code != 0:
+        how = (f"crashed ({f'signal {-code}' if code < 0 else f'exit code {code:#x}'})" if crashed
+               else f"failed ({last[len(XATLAS_FAILED):]})")
         raise InputError(f"hair mesh '{part.name}': xatlas {how} unwrapping its {faces:,} triangles, whose own UVs "
                          "are unusable; give the hair UVs that do not overlap (unwrap it in the DCC), or name other "
                          "hair meshes (--hair)")
     with np.load(io.BytesIO(out)) as data:
         return data["vmapping"], data["indices"], data["uvs"]
+
+
+#: the child does not put its working folder first on its path (Python 3.11+): a stray 'xatlas.py' or
+#: 'kirikomi_assets/' in the folder a command runs in must not stand in for the installed ones
+_SAFE_PATH = ("-P",) if sys.version_info >= (3, 11) else ()
+
+
+def _child_environment() -> dict:
+    """This process's environment, with the folders this process imports kirikomi_assets and xatlas from first on
+    the child's PYTHONPATH (an install reachable only through ``sys.path`` works in the child too)."""
+    import importlib.util
+
+    here = Path(__file__).resolve().parents[1]
+    spec = importlib.util.find_spec("xatlas")
+    origin = Path(spec.origin).resolve().parent if spec is not None and spec.origin else None
+    folders = [str(here)] + ([str(origin.parent if origin.name == "xatlas" else origin)] if origin else [])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(folders + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return env
+
+
+def _xatlas_here(part: MeshPart, vertices32: np.ndarray, faces32: np.ndarray):
+    """xatlas in this process (no crash guard); its Python-level refusals name the mesh."""
+    import xatlas
+
+    from .errors import InputError
+
+    try:
+        return xatlas.parametrize(vertices32, faces32)
+    except (RuntimeError, ValueError) as exc:
+        raise InputError(f"hair mesh '{part.name}': xatlas failed unwrapping its {len(part.faces):,} triangles "
+                         f"({exc}); give the hair UVs that do not overlap, or name other hair meshes (--hair)") from exc
 
 
 def dilate(mask: np.ndarray, texels: int) -> np.ndarray:

@@ -8,7 +8,8 @@ free to stop it.
 
 Protocol: stdin is an ``.npz`` with ``vertices`` (V, 3) float32 and ``faces`` (F, 3) uint32; stdout gets an ``.npz``
 with ``vmapping`` (V',) uint32, ``indices`` (F * 3,) uint32 and ``uvs`` (V', 2) float32, xatlas's own outputs.
-Nothing else is written to stdout.
+Nothing else is written to stdout. Exit 3 with ``xatlas failed: ...`` on stderr: xatlas refused the mesh; any other
+failure is the child's environment (the parent then runs xatlas itself).
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from __future__ import annotations
 import io
 import signal
 import sys
+
+#: the first words of the child's last stderr line when xatlas itself refused the mesh (exit 3)
+XATLAS_FAILED = "xatlas failed: "
 
 
 def main() -> int:
@@ -26,7 +30,11 @@ def main() -> int:
 
     with np.load(io.BytesIO(sys.stdin.buffer.read())) as data:
         vertices, faces = data["vertices"], data["faces"]
-    vmapping, indices, uvs = xatlas.parametrize(vertices, faces)
+    try:
+        vmapping, indices, uvs = xatlas.parametrize(vertices, faces)
+    except Exception as exc:  # noqa: BLE001 - xatlas's own refusal, told apart from a child that could not run
+        print(f"{XATLAS_FAILED}{type(exc).__name__}: {exc}", file=sys.stderr)
+        return 3
     out = io.BytesIO()
     np.savez(out, vmapping=vmapping, indices=indices, uvs=uvs)
     sys.stdout.buffer.write(out.getvalue())

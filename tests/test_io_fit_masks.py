@@ -243,6 +243,44 @@ def test_a_crash_of_xatlas_is_a_clean_error_naming_the_mesh(tmp_path, monkeypatc
     assert not out.exists()
 
 
+@pytest.mark.parametrize("child, outcome", [
+    (("-c", "import sys; print('kirikomi: error: invalid choice', file=sys.stderr); sys.exit(2)"), "here"),
+    (("-c", "import sys; print('xatlas failed: RuntimeError: bad mesh', file=sys.stderr); sys.exit(3)"), "refused")])
+def test_a_child_that_cannot_run_unwraps_here_and_xatlas_s_refusal_names_the_mesh(child, outcome, monkeypatch):
+    """A frozen or embedded interpreter, or a child that cannot import the package, is not the mesh's fault: the
+    unwrap runs in this process (it blamed the hair's UVs, exit 2; review). xatlas's own refusal names the mesh."""
+    from kirikomi_assets import masks
+    from kirikomi_assets.errors import InputError
+
+    monkeypatch.setattr(masks, "XATLAS_CHILD", child)
+    part = load(FIXTURES / "demo_collapsed_uv.glb").part("Hair")
+    if outcome == "here":
+        assert masks._xatlas_in_child(part)[1].size == 3 * len(part.faces)
+    else:
+        with pytest.raises(InputError, match=r"hair mesh 'Hair': xatlas failed \(RuntimeError: bad mesh\)"):
+            masks._xatlas_in_child(part)
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_long_unwrap_is_announced_unless_quiet(quiet, tmp_path, monkeypatch, capsys):
+    """A trial's million-triangle hair sat on 'building masks' for 170 s without a word. The notice is a progress
+    line of the command (not -q), and a host program's root logging handler does not print it again."""
+    import logging
+
+    from kirikomi_assets import masks
+    from kirikomi_assets.cli import main
+
+    monkeypatch.setattr(masks, "ANNOUNCE_UNWRAP_FACES", 0)
+    monkeypatch.setenv("KIRIKOMI_CACHE", str(tmp_path / "cache"))
+    logger = logging.getLogger("kirikomi_assets")
+    before = (logger.level, logger.propagate, list(logger.handlers))
+    args = ["mask", str(FIXTURES / "demo_collapsed_uv.glb"), "-o", str(tmp_path / "m"), "--mask-size", "64"]
+    assert main(args + (["-q"] if quiet else [])) == 0
+    err = capsys.readouterr().err
+    assert ("unwrapping hair mesh 'Hair' (3,118 triangles) with xatlas" in err) != quiet, err
+    assert (logger.level, logger.propagate, list(logger.handlers)) == before
+
+
 def test_artist_mask_black_stays_black(tmp_path):
     from PIL import Image
 

@@ -179,6 +179,43 @@ def test_only_failed_requests_and_the_notices_are_logged(tmp_path):
 # ---------------------------------------------------------------------------------------------------
 # 3. a second studio on the same OUT continues the save; OUT/kirikomi.usda with -o OUT too
 # ---------------------------------------------------------------------------------------------------
+def test_a_save_moved_or_copied_with_its_asset_continues_there_and_stale_marks_are_dropped(tmp_path):
+    """studio.json kept the source's absolute path: a project folder moved elsewhere refused to start, a copy opened
+    the original's asset; a mesh renamed since the save stopped the studio ('no mesh named ...'). Review."""
+    import shutil
+
+    project = tmp_path / "project"
+    project.mkdir()
+    shutil.copy(DEMO, project / "char.glb")
+    first = studio(project / "char.glb", project / "tuned")
+    try:
+        first.refit([], ["Body"])
+        first.save({"params": {"width": 0.2}})
+    finally:
+        first.close()
+    record = json.loads((project / "tuned" / SAVE_RECORD).read_text())
+    assert record["source"] == "../char.glb"
+    copy = tmp_path / "copy"
+    shutil.copytree(project, copy)
+    shutil.move(project, tmp_path / "moved")
+    for folder in (tmp_path / "moved", copy):
+        for asset in (folder / "char.glb", folder / "tuned" / "kirikomi.usda"):
+            session = studio(asset, folder / "tuned")
+            try:
+                assert session.asset.resolve() == (folder / "char.glb").resolve(), (asset, session.asset)
+                assert session.state()["params"]["width"] == 0.2
+            finally:
+                session.close()
+    record["exclude"] = ["Body_renamed"]
+    (copy / "tuned" / SAVE_RECORD).write_text(json.dumps(record))
+    session = studio(copy / "char.glb", copy / "tuned")
+    try:
+        assert any("no longer has (Body_renamed)" in n for n in session.notices), session.notices
+        assert session.state()["exclude_override"] == []
+    finally:
+        session.close()
+
+
 def test_a_second_studio_on_the_same_out_continues_the_save(tmp_path):
     out = tmp_path / "tuned"
     first = studio(DEMO, out)
@@ -355,6 +392,38 @@ def test_a_character_without_detectable_hair_opens_with_no_hair_chosen(tmp_path)
         session.refit(["Hair"], [])
         assert not session.no_hair and session.state()["hair_override"] == ["Hair"]
         assert session.save({"params": {}})["files"]["layer"] == "kirikomi.usda"
+    finally:
+        session.close()
+
+
+def test_where_no_hair_is_found_the_stand_ins_are_parts_with_usable_uvs_and_nothing_is_unwrapped(tmp_path,
+                                                                                                   monkeypatch):
+    """Every part stood in for the hair, so a body with unusable UVs was unwrapped with xatlas (minutes on a real
+    one) for a band that is off (review). Parts whose own UVs take a mask stand in where there are any."""
+    import shutil
+
+    from kirikomi_assets import masks
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(faces=3000))
+    import dataclasses
+
+    for k, part in enumerate(character.parts):  # nothing named hair; only the old hair has UVs of its own
+        part.name = f"Object_{k}"
+    character.materials = [dataclasses.replace(m, name=f"Material_{k}") for k, m in enumerate(character.materials)]
+    asset = write_glb(character, tmp_path / "generic.glb")
+    shutil.rmtree(tmp_path / "cache", ignore_errors=True)
+    monkeypatch.setenv("KIRIKOMI_CACHE", str(tmp_path / "cache"))
+
+    def no_unwrap(*args, **kwargs):
+        raise AssertionError("no unwrap for stand-ins")
+
+    monkeypatch.setattr(masks, "unwrap_xatlas", no_unwrap)
+    session = studio(asset, tmp_path / "tuned")
+    try:
+        assert session.no_hair and [h.part for h in session.setup.hair] == ["Object_2"]
+        assert "Object_0" in session.notices[0] and "Object_3" in session.notices[0]
     finally:
         session.close()
 

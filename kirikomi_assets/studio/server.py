@@ -194,8 +194,8 @@ class _Handler(BaseHTTPRequestHandler):
         if self._is_page_load():
             # a person looks at this answer, not a script: say what to do in words
             address = f"http://{HOST}:{self.studio.port}/?token=…"
-            hint = (f"open the address <code>kirikomi studio</code> printed (<code>studio: {address}</code>, the "
-                    "first line of its output)" if status == HTTPStatus.FORBIDDEN else
+            hint = (f"open the address <code>kirikomi studio</code> printed (the line <code>studio: {address}</code>; "
+                    "the first line on its standard output)" if status == HTTPStatus.FORBIDDEN else
                     "the studio's page is at the address <code>kirikomi studio</code> printed")
             body = (f"<!doctype html><meta charset=utf-8><title>kirikomi studio: {int(status)}</title>"
                     f"<p>kirikomi studio: {html.escape(message)}.</p><p>{hint}.</p>\n").encode()

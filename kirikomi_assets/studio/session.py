@@ -92,11 +92,29 @@ def read_save(out_dir: str | os.PathLike) -> dict | None:
         hair, exclude = data["hair"], data["exclude"]
         if not isinstance(data["source"], str) or not all(isinstance(n, str) for n in [*hair, *exclude]):
             raise ParameterError("source, hair and exclude must be text")
-        return {"source": data["source"], "params": params, "hair": list(hair), "exclude": list(exclude),
+        source = data["source"]
+        beside = out / source  # relative to OUT (a save moved or copied with its asset), else as it was
+        if not Path(source).is_absolute() and beside.is_file():
+            source = os.path.normpath(beside)
+        elif isinstance(data.get("source_absolute"), str) and not Path(source).is_file():
+            source = data["source_absolute"]
+        return {"source": source, "params": params, "hair": list(hair), "exclude": list(exclude),
                 "sphere": Sphere(center=_vector(sphere["center"], "sphere.center"), radius=float(radius))}
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, ParameterError) as exc:
         raise InputError(f"{record}: a studio save that cannot be read ({exc}); move {out} away or give another "
                          f"-o") from exc
+
+
+#: the masks of the parts standing in for the hair where none is found (see StudioSession._load)
+STAND_IN_MASKS = MaskOptions(size=16, dilate=0)
+
+
+def _relative_to(path: str, folder: str) -> str:
+    """``path`` relative to ``folder`` where it can be (not across Windows drives), else as given."""
+    try:
+        return os.path.relpath(path, folder)
+    except ValueError:
+        return path
 
 
 def _save_bytes(out: Path) -> bytes | None:
@@ -199,8 +217,16 @@ class StudioSession:
                 raise InputError(f"-o '{out}' holds a studio save of {saved['source']}, not of {self.asset}: Save "
                                  f"would replace it. To continue that work: kirikomi studio {saved['source']} -o "
                                  f"{out}; else give this one another -o")
-            if not fit_options.hair and not fit_options.exclude:
-                fit_options = replace(fit_options, hair=tuple(saved["hair"]), exclude=tuple(saved["exclude"]))
+            if not fit_options.hair and not fit_options.exclude and (saved["hair"] or saved["exclude"]):
+                from ..pipeline import load_character
+
+                known = {p.name for p in load_character(self.asset).parts}
+                stale = [n for n in [*saved["hair"], *saved["exclude"]] if n not in known]
+                if stale:  # renamed or removed in the asset since the save: said, and left out
+                    self.notices.append(f"the save's marks name parts the asset no longer has ({', '.join(stale)}); "
+                                        "they are left out")
+                fit_options = replace(fit_options, hair=tuple(n for n in saved["hair"] if n in known),
+                                      exclude=tuple(n for n in saved["exclude"] if n in known))
             base_params = saved["params"]
             self.notices.append(f"continuing the studio save in {out}/ (parameters, sphere, hair marks from "
                                 f"{SAVE_RECORD} and params.json); Save replaces it")
@@ -249,17 +275,26 @@ class StudioSession:
         except DetectionError as exc:
             if "found no hair" not in str(exc) or fit_options.hair:
                 raise
+            import warnings
+
+            from ..masks import uv_problem
             from ..pipeline import load_character
 
-            names = [p.name for p in load_character(self.asset).parts if p.name not in fit_options.exclude]
-            if not names:
+            parts = [p for p in load_character(self.asset).parts if p.name not in fit_options.exclude and len(p.faces)]
+            if not parts:
                 raise
+            # the stand-ins only place the sphere and show the model: the parts whose own UVs take a mask where
+            # there are any (unwrapping a whole body took minutes, for a band that is off), token masks, and what
+            # their fit warns about (the band's place on a body) is not said
+            names = [p.name for p in parts if not uv_problem(p)] or [p.name for p in parts]
             self._fit_options = replace(fit_options, hair=tuple(names))
-            character, setup, fit = load_setup(self.asset, None, None if base_params else overrides,
-                                               self._fit_options, self.options.mask)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                character, setup, fit = load_setup(self.asset, None, None if base_params else overrides,
+                                                   self._fit_options, STAND_IN_MASKS)
             self.no_hair = True
             self.notices.append(f"{self.asset.name}: no hair found: click the hair parts (mark hair) and Refit; the "
-                                f"band is off until then (parts: {', '.join(names)})")
+                                f"band is off until then (parts: {', '.join(p.name for p in parts)})")
         return character, params_of(setup), fit
 
     # ------------------------------------------------------------------------------------------------
@@ -361,6 +396,7 @@ class StudioSession:
             return {
                 "version": self.version,
                 "source": self.asset.name,
+                "source_path": str(self.asset),  # as given on the command line (the page's command lines)
                 "format": self.character.format,
                 "is_layer": self.is_layer,
                 "out_dir": str(self.options.out_dir),
@@ -515,7 +551,9 @@ class StudioSession:
                 write_text_atomic(stage / "params.json", json.dumps(params, indent=2) + "\n")
                 files["params"] = "params.json"
                 record = {"kind": SAVE_KIND, "written_by": "kirikomi_assets studio",
-                          "source": os.path.realpath(self.asset),
+                          # beside OUT as the asset lies now (a project moved or copied whole keeps working)
+                          "source": _relative_to(os.path.realpath(self.asset), os.path.realpath(out)),
+                          "source_absolute": os.path.realpath(self.asset),
                           "sphere": {"center": setup.sphere.center.tolist(), "radius": setup.sphere.radius},
                           "hair": list(self.hair_override), "exclude": list(self.exclude_override)}
                 write_text_atomic(stage / SAVE_RECORD, json.dumps(record, indent=2) + "\n")

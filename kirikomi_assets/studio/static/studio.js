@@ -906,7 +906,7 @@ function showExport() {
   document.getElementById('export-box').hidden = false;
   // exactly what --params FILE takes (valid against schemas/kirikomi_params.schema.json, as params.json is)
   document.getElementById('export-text').value = JSON.stringify(settings.params, null, 2);
-  document.getElementById('export-options').textContent = `kirikomi process ${state.source} -o OUT --params FILE ${exportOptions()}`;
+  document.getElementById('export-options').textContent = `kirikomi process ${shellWord(state.source_path || state.source)} -o OUT --params FILE ${exportOptions()}`;
 }
 function refreshExport() { if (SHOW_UI && !document.getElementById('export-box').hidden) showExport(); }
 async function copyParameters() {

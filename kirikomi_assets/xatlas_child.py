@@ -25,6 +25,7 @@ XATLAS_FAILED = "xatlas failed: "
 def main() -> int:
     # Ctrl+C reaches the whole process group: the parent stops this child itself (no second traceback)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _end_with_parent()
     import numpy as np
     import xatlas
 
@@ -40,6 +41,22 @@ def main() -> int:
     sys.stdout.buffer.write(out.getvalue())
     sys.stdout.buffer.flush()
     return 0
+
+
+def _end_with_parent() -> None:
+    """On Linux, have the kernel kill this child when the thread that started it ends (a parent killed with
+    SIGKILL, an out-of-memory kill): a minutes-long unwrap must not outlive the command. Elsewhere: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import os
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent ended before the request was made
+        os._exit(1)
 
 
 if __name__ == "__main__":

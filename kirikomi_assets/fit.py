@@ -1405,6 +1405,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                 if role == "headwear":
                     occluders.append({"part": off, "reason": why})
                 changed = True
+            if role == "headwear" and found and len(head_points):  # the brows' sphere without the hat's brim
+                sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
+                method = f"{fitted_to_head}; {how}"
         for name, mesh in split_from.items():
             hair_part = next((p for p in hair_parts if p.name == name), None)
             rest = next((p for p in character.parts if p.path == mesh and p is not hair_part), None)

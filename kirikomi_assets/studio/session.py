@@ -536,13 +536,16 @@ class StudioSession:
         setup = self.settings_setup(settings)
         out = Path(self.options.out_dir)
         with self._lock:
-            found = _save_bytes(out)
-            if found is not None and found != self._seen_save:
-                raise InputError(f"{out}/ holds a studio save made since this studio started (another studio on "
-                                 f"the same -o?): Save would replace it. Keep yours with Parameters… (Copy "
-                                 f"parameters), or start kirikomi studio on {out} again to continue from that save")
             character = self.character
             with staged_directory(out, self.inputs) as stage:
+                # under OUT's lock, which staged_directory holds until it commits: no other studio's save can
+                # land between this look and the commit
+                found = _save_bytes(out)
+                if found is not None and found != self._seen_save:
+                    raise InputError(f"{out}/ holds a studio save made since this studio started (another studio "
+                                     f"on the same -o?): Save would replace it. Keep yours with Parameters… (Copy "
+                                     f"parameters), or start kirikomi studio on {out} again to continue from that "
+                                     "save")
                 files = attach(character, setup, stage / "kirikomi.usda")
                 if not self.converted:
                     files["gltf"] = attach_gltf(character, setup, stage)

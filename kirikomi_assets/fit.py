@@ -1230,6 +1230,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     Raises:
         DetectionError: no hair, or nothing to fit the sphere to.
     """
+    from .limits import check_part_count
+
+    check_part_count(len(character.parts), character.source)
     candidates = plugins.load("detectors", detector)().classify(character)
     known = {n for p in character.parts for n in (p.name, p.path, p.usd_path, p.mesh_name) if n}
     asks_for_split = bool(hair) and any(h not in known for h in hair)  # e.g. --hair Face_hair from inspect

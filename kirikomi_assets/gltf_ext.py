@@ -244,8 +244,12 @@ def _add_accessor(doc: dict, blob: bytearray, values: np.ndarray, like: dict | N
     if like and like.get("normalized"):
         acc["normalized"] = True
     if with_bounds:
-        acc["min"] = values.reshape(len(values), -1).min(axis=0).tolist()
-        acc["max"] = values.reshape(len(values), -1).max(axis=0).tolist()
+        rows = values.reshape(len(values), -1)
+        # the bounds of the finite rows: a source's vertex that no triangle uses may hold NaN (kept as it was),
+        # which JSON cannot hold
+        rows = rows[np.all(np.isfinite(rows), axis=1)] if rows.dtype.kind == "f" else rows
+        acc["min"] = rows.min(axis=0).tolist() if len(rows) else [0.0] * ncomp
+        acc["max"] = rows.max(axis=0).tolist() if len(rows) else [0.0] * ncomp
     doc["accessors"].append(acc)
     return len(doc["accessors"]) - 1
 

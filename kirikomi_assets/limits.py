@@ -32,6 +32,23 @@ BYTES_PER_TRIANGLE = 640
 BYTES_PER_VERTEX = 256
 
 
+#: the most meshes (parts) a character may have: detection's geometric checks compare parts pairwise and trace
+#: each part's samples against the hair, so 8,000 parts (2,000 references to one character in a 400 KB file)
+#: or 20,000 one-triangle nodes ran for hours; characters have tens to a few hundred, a scene of hair cards as
+#: nodes a few thousand
+MAX_MESH_PARTS = 4096
+
+
+def check_part_count(count: int, source: str) -> None:
+    """Refuse a character of more than :data:`MAX_MESH_PARTS` meshes, naming the file and the count."""
+    from .errors import InputError
+
+    if count > MAX_MESH_PARTS:
+        raise InputError(f"{source}: {count:,} meshes (after instancing and references), more than the "
+                         f"{MAX_MESH_PARTS:,} kirikomi checks a character with; merge the meshes (one per material), "
+                         "or split a scene of many characters into one file each")
+
+
 def memory_budget() -> int:
     """Bytes one step may plan to use: ``KIRIKOMI_MEMORY_GIB`` (a positive number of GiB) or 8 GiB."""
     text = os.environ.get("KIRIKOMI_MEMORY_GIB", "")

@@ -187,7 +187,7 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
     from .xatlas_child import XATLAS_FAILED
 
     faces = len(part.faces)
-    vertices32, faces32 = part.rest.astype(np.float32), part.faces.astype(np.uint32)
+    vertices32, faces32 = _xatlas_positions(part.rest), part.faces.astype(np.uint32)
     if faces > ANNOUNCE_UNWRAP_FACES:
         logging.getLogger("kirikomi_assets").info(
             "unwrapping hair mesh '%s' (%s triangles) with xatlas: a first unwrap of a mesh this large may take "
@@ -221,6 +221,28 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
                          "hair meshes (--hair)")
     with np.load(io.BytesIO(out)) as data:
         return data["vmapping"], data["indices"], data["uvs"]
+
+
+#: xatlas loops forever on coordinates of 1e15 and more (a hostile file's, or a far-off scene's): positions
+#: farther than this from the mesh's middle, or a mesh smaller than its inverse, are moved and scaled first
+XATLAS_SAFE_EXTENT = 1e4
+
+
+def _xatlas_positions(rest: np.ndarray) -> np.ndarray:
+    """(V, 3) float32 positions for xatlas: the mesh as it is where its size is ordinary (results unchanged), else
+    centred on its bounds' middle and scaled to a unit size (a parametrisation does not depend on where the mesh
+    lies or its scale; float32 keeps its detail then). Non-finite coordinates (vertices no triangle uses) are 0."""
+    points = np.asarray(rest, dtype=np.float64)
+    finite = np.all(np.isfinite(points), axis=1)
+    if not finite.any():
+        return np.zeros(points.shape, dtype=np.float32)
+    lo, hi = points[finite].min(axis=0), points[finite].max(axis=0)
+    size = float(np.max(hi - lo))
+    if finite.all() and np.max(np.abs(points)) <= XATLAS_SAFE_EXTENT and size >= 1.0 / XATLAS_SAFE_EXTENT:
+        return points.astype(np.float32)
+    out = np.zeros(points.shape, dtype=np.float64)
+    out[finite] = (points[finite] - 0.5 * (lo + hi)) / (size if size > 0 else 1.0)
+    return out.astype(np.float32)
 
 
 #: the child does not put its working folder first on its path (Python 3.11+): a stray 'xatlas.py' or

@@ -1816,3 +1816,113 @@ def test_sigterm_stops_a_parallel_validation_without_finishing_the_queue(tmp_pat
     assert rest.strip().splitlines()[-1] == "kirikomi: terminated (SIGTERM)", rest
     # a stop, not the rest of the queue worked through first (a bound 40x what it takes, not a benchmark)
     assert waited < 8.0, waited
+
+
+_SKEL = '''#usda 1.0
+def SkelRoot "C"
+{
+    def Skeleton "Skel"
+    {
+        uniform token[] joints = [JOINTS]
+        REST
+    }
+    def Mesh "Hair" (prepend apiSchemas = ["SkelBindingAPI"])
+    {
+        int[] faceVertexCounts = [3]
+        int[] faceVertexIndices = [0, 1, 2]
+        point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]
+        rel skel:skeleton = </C/Skel>
+    }
+}
+'''
+_IDENTITY = "((1,0,0,0),(0,1,0,0),(0,0,1,0),(0,0,0,1))"
+
+
+@pytest.mark.parametrize("joints, rest, named", [
+    ('"Root/Head"', f"uniform matrix4d[] restTransforms = [{_IDENTITY}]", "names a parent 'Root'"),
+    ('"Head"', "", "1 joints have 0 transforms"),
+    ('"Head", "Head"', f"uniform matrix4d[] restTransforms = [{_IDENTITY}, {_IDENTITY}]", "listed twice"),
+])
+def test_a_skeleton_with_joints_usd_cannot_order_is_named(tmp_path, joints, rest, named):
+    """A joint whose parent path is not among the joints, no restTransforms, a joint listed twice: a ValueError or
+    IndexError traceback from the skeleton reader (fuzzing)."""
+    path = tmp_path / "skel.usda"
+    path.write_text(_SKEL.replace("JOINTS", joints).replace("REST", rest))
+    code, _, err = cli("inspect", path, timeout=30)
+    refused(code, err, "skeleton /C/Skel", named)
+
+
+def test_a_zip_version_python_cannot_read_is_usd_s_to_refuse(tmp_path):
+    """A .usdz whose entry says it needs zip version 12.7 raised NotImplementedError from the nesting check."""
+    import io
+    import zipfile
+
+    raw = io.BytesIO()
+    with zipfile.ZipFile(raw, "w", zipfile.ZIP_STORED) as package:
+        package.writestr("a.usda", '#usda 1.0\ndef Mesh "M"\n{\n}\n')
+    data = bytearray(raw.getvalue())
+    data[4] = 127  # the local header's 'version needed to extract'
+    central = data.index(b"PK\x01\x02")
+    data[central + 6] = 127  # ... and the central directory's
+    path = tmp_path / "v.usdz"
+    path.write_bytes(bytes(data))
+    code, out, err = cli("inspect", path, timeout=30)
+    assert code in (0, 2) and "Traceback" not in err + out, err
+
+
+def test_a_nan_in_a_vertex_no_triangle_uses_does_not_stop_the_gltf_copy(tmp_path):
+    """The copy's POSITION bounds took NaN from a vertex no triangle uses: 'Out of range float values are not JSON
+    compliant', a traceback (fuzzing). The bounds are the finite rows'."""
+    import numpy as np
+
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb as write_character
+
+    character = generate_demo(DemoOptions(faces=3000))
+    hair = character.part("Hair")
+    hair.vertices = np.vstack([hair.vertices, [[np.nan, np.nan, np.nan]]])
+    hair.uvs = np.vstack([hair.uvs, [[0.0, 0.0]]])
+    hair.uvs[:, :] = 0.0  # unusable UVs: unwrapped, so the copy re-indexes the primitive
+    asset = write_character(character, tmp_path / "nan.glb")
+    code, _, err = cli("process", asset, "-o", tmp_path / "o", "--size", "32", "--mask-size", "64", timeout=120)
+    assert code == 0 and "Traceback" not in err, err
+    doc = read_glb(next((tmp_path / "o").glob("*_kirikomi.glb")))[0]
+    assert all(np.all(np.isfinite(a.get("min", [0]))) for a in doc["accessors"])
+
+
+def test_hair_far_out_or_huge_is_unwrapped_not_looped_on(tmp_path, monkeypatch):
+    """xatlas loops forever on coordinates of 1e15 and more: a 1.6 KB file with hair of radius 1e20 and no UVs hung
+    'process' (fuzzing). Such a mesh is centred and scaled before the unwrap; an ordinary one goes as it is."""
+    import numpy as np
+
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb as write_character
+    from kirikomi_assets.masks import _xatlas_positions
+
+    ordinary = generate_demo(DemoOptions(faces=3000)).part("Hair").rest
+    assert np.array_equal(_xatlas_positions(ordinary), ordinary.astype(np.float32))
+    character = generate_demo(DemoOptions(faces=3000))
+    for part in character.parts:
+        part.vertices = part.vertices * 1e18
+    character.part("Hair").uvs = None
+    asset = write_character(character, tmp_path / "huge.glb")
+    monkeypatch.setenv("KIRIKOMI_CACHE", str(tmp_path / "cache"))  # not unwrapped before
+    code, _, err = cli("process", asset, "-o", tmp_path / "o", *SMALL, timeout=120)
+    assert code == 0, err
+
+
+def test_a_character_of_thousands_of_meshes_is_refused_by_its_count():
+    """2,000 references to one character (8,004 meshes, a 400 KB file) or 20,000 one-triangle nodes ran detection
+    for hours: its checks compare parts pairwise (fuzzing). More than MAX_MESH_PARTS is one line naming the count."""
+    import numpy as np
+
+    from kirikomi_assets.character import Character, MeshPart
+    from kirikomi_assets.errors import InputError
+    from kirikomi_assets.fit import detect_and_fit
+    from kirikomi_assets.limits import MAX_MESH_PARTS
+
+    triangle = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    parts = [MeshPart(f"Hair_{k}", f"/Hair_{k}", triangle + [k, 0, 0], np.array([[0, 1, 2]]))
+             for k in range(MAX_MESH_PARTS + 1)]
+    with pytest.raises(InputError, match=f"{MAX_MESH_PARTS + 1:,} meshes"):
+        detect_and_fit(Character(source="many.glb", format="gltf", parts=parts, materials=[]))

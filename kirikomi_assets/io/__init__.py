@@ -61,13 +61,17 @@ def input_files(path: str | os.PathLike) -> list[str]:
     files = [str(path)]
     name = identify(path)
     if name == "usd":
-        from pxr import UsdUtils
+        from pxr import Tf, UsdUtils
 
+        from ..errors import InputError
         from .resources import package_file
-        from .usd import composed_layer_files
+        from .usd import composed_layer_files, tf_message
 
         composed_layer_files(path)  # a FIFO or device named as a layer would hang USD: refused first
-        layers, assets, _ = UsdUtils.ComputeAllDependencies(str(path))
+        try:
+            layers, assets, _ = UsdUtils.ComputeAllDependencies(str(path))
+        except Tf.ErrorException as exc:  # a value USD unpacks only now (a corrupt crate value)
+            raise InputError(f"{path}: USD cannot list the files it composes ({tf_message(exc)})") from exc
         files += [package_file(layer.realPath) for layer in layers if layer.realPath]
         files += [package_file(asset) for asset in assets]
     elif name == "gltf":

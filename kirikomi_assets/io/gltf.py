@@ -1199,8 +1199,10 @@ def write_glb(character: Character, path: str | os.PathLike, extras: dict | None
         acc = pygltflib.Accessor(bufferView=len(buffer_views) - 1, componentType=ctype,
                                  count=int(array.shape[0]), type=atype)
         if with_bounds:
-            acc.min = array.reshape(len(array), -1).min(axis=0).tolist()
-            acc.max = array.reshape(len(array), -1).max(axis=0).tolist()
+            rows = array.reshape(len(array), -1)
+            rows = rows[np.all(np.isfinite(rows), axis=1)]  # a vertex no triangle uses may hold NaN: JSON cannot
+            acc.min = rows.min(axis=0).tolist() if len(rows) else [0.0] * rows.shape[1]
+            acc.max = rows.max(axis=0).tolist() if len(rows) else [0.0] * rows.shape[1]
         accessors.append(acc)
         return len(accessors) - 1
 

@@ -68,7 +68,7 @@ def open_stage(path: str | os.PathLike, load_all: bool = True):
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all else Usd.Stage.LoadNone)
     except Tf.ErrorException as exc:
-        raise InputError(f"{path}: not a readable USD file ({_tf_message(exc)})") from exc
+        raise InputError(f"{path}: not a readable USD file ({tf_message(exc)})") from exc
     if stage is None:
         raise InputError(f"{path}: not a readable USD file")
     errors = [str(e).strip() for e in stage.GetCompositionErrors()]
@@ -79,10 +79,14 @@ def open_stage(path: str | os.PathLike, load_all: bool = True):
     return stage
 
 
-def _tf_message(exc: Exception) -> str:
+def tf_message(exc: Exception) -> str:
     """The first diagnostic of a ``Tf.ErrorException`` without USD's C++ function and source location."""
-    messages = re.findall(r"Error in '[^']*'[^:]*: '(.*?)'\s*(?=\n\s*Error in|$)", str(exc), flags=re.S)
-    text = messages[0] if messages else str(exc)
+    try:
+        raw = str(exc)
+    except UnicodeDecodeError:  # USD's message quotes bytes of the file that are not UTF-8
+        raw = "USD's message about it is not text"
+    messages = re.findall(r"Error in '[^']*'[^:]*: '(.*?)'\s*(?=\n\s*Error in|$)", raw, flags=re.S)
+    text = messages[0] if messages else raw
     text = re.sub(r"pxrInternal_v[0-9_]+__pxrReserved__::", "", " ".join(text.split()))
     return text[:400] or type(exc).__name__
 
@@ -133,7 +137,7 @@ def _nesting_problem(file: str, where: str) -> str:
                                              f"{len(raw):,} bytes): not a package USD writes")
                         entries[i.header_offset] = i
                 texts = [package.read(i) for i in entries.values()]
-        except (zipfile.BadZipFile, OSError, ValueError):
+        except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError):  # NotImplementedError: a zip version
             return ""  # not a package USD opens either: its own error names it
         depth = max((usda_nesting(t) for t in texts if t.startswith(b"#usda")), default=0)
     elif head == b"#usda":
@@ -222,7 +226,7 @@ def composed_layer_files(path: str | os.PathLike) -> list:
             # USD's parse errors quote the file: a layer outside the asset's folder (any file a sublayer names)
             # is not quoted, so that an asset cannot make kirikomi print what another file holds
             inside = is_package_relative(file) or Path(file).resolve().is_relative_to(home)
-            why = _tf_message(exc) if inside else "it lies outside the asset's folder, so its content is not quoted"
+            why = tf_message(exc) if inside else "it lies outside the asset's folder, so its content is not quoted"
             raise InputError(f"{name}: not a readable USD layer ({why})") from exc
         if layer is None:
             continue  # unresolvable: the composition errors name it if the stage needs it
@@ -437,7 +441,7 @@ def read_usd(path: str | os.PathLike, time: float | None = None, stage=None) -> 
     try:
         return _read_stage(stage, path, time)
     except Tf.ErrorException as exc:  # USD refusing data it cannot evaluate (skinning, xforms ...)
-        raise InputError(f"{path}: USD cannot evaluate the stage ({_tf_message(exc)})") from exc
+        raise InputError(f"{path}: USD cannot evaluate the stage ({tf_message(exc)})") from exc
 
 
 def _read_stage(stage, path: Path, time: float | None) -> Character:
@@ -687,8 +691,19 @@ class _SkelInfo:
                 skel_posed = np.asarray(xf_posed.GetLocalToWorldTransform(skel_prim), dtype=np.float64)
                 rest_joint = np.asarray(query.ComputeJointWorldTransforms(xf_rest))  # time from the cache
                 posed_joint = np.asarray(query.ComputeJointWorldTransforms(xf_posed))
+                where = f"skeleton {skel_prim.GetPath()}"
+                if len(rest_joint) != len(order) or len(posed_joint) != len(order):
+                    raise InputError(f"{where}: its {len(order)} joints have {len(rest_joint)} transforms "
+                                     "(restTransforms or bindTransforms missing or of another length)")
+                index = {name: k for k, name in enumerate(order)}
+                if len(index) != len(order):
+                    raise InputError(f"{where}: a joint is listed twice in its joints")
                 for k, name in enumerate(order):
-                    parent = order.index(name.rsplit("/", 1)[0]) + offset if "/" in name else -1
+                    up = name.rsplit("/", 1)[0] if "/" in name else None
+                    if up is not None and up not in index:
+                        raise InputError(f"{where}: joint '{name}' names a parent '{up}' that is not among its joints "
+                                         "(UsdSkel joint paths list every ancestor)")
+                    parent = index[up] + offset if up is not None else -1
                     # row-vector (USD) world matrices -> column convention
                     self.joints.append(Joint(name=name.rsplit("/", 1)[-1], node=-1, parent=parent,
                                              rest=rest_joint[k].T.copy(), posed=posed_joint[k].T.copy()))
@@ -906,7 +921,8 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
             sdf_attribute(mesh, "faceVertexIndices", "IntArray",
                           Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
             sdf_attribute(mesh, "subdivisionScheme", "Token", "none", uniform=True)
-            lo, hi = part.rest.min(axis=0), part.rest.max(axis=0)
+            finite = part.rest[np.all(np.isfinite(part.rest), axis=1)]  # an unused vertex may hold NaN
+            lo, hi = (finite.min(axis=0), finite.max(axis=0)) if len(finite) else (np.zeros(3), np.zeros(3))
             sdf_attribute(mesh, "extent", "Float3Array",
                           Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
             normals = sdf_attribute(mesh, "normals", "Normal3fArray",

@@ -5,6 +5,7 @@ that has stopped, a character without detectable hair, bad page addresses, the r
 from __future__ import annotations
 
 import json
+import re
 import signal
 import urllib.parse
 from pathlib import Path
@@ -370,6 +371,8 @@ def test_when_the_server_is_gone_the_page_says_so_and_gives_the_parameters(chrom
         assert "--sphere " in page.inner_text("#export-options")
         page.click("#copy-params")
         assert "parameters" in status(page)
+        page.click("#export")  # the button hid the box the page had opened (re-trial): it refreshes it now
+        assert page.is_visible("#export-text")
         page.close()
     finally:
         if proc.poll() is None:
@@ -454,12 +457,18 @@ def test_the_page_draws_no_band_until_hair_is_marked_and_refitted(chromium, tmp_
     ("camera=eye=0,0", "camera=eye=0,0: camera eye='0,0' is not x,y,z"),
     ("set=width=abc", "set=width=abc: width takes a number, got 'abc'"),
     ("set=width=-1&set=offset=0.1", "set=width=-1: "),
+    # an empty canvas with 'ready' and no word (re-trial), and an upside-down view the command line refuses
+    ("camera=eye=0,1.5,0.8+target=0,1.5,0+fov=abc",
+     "camera=eye=0,1.5,0.8 target=0,1.5,0 fov=abc: camera fov='abc' must lie in [1, 170] degrees"),
+    ("camera=eye=0,1.5,0.8+target=0,1.5,0+fov=999",
+     "camera=eye=0,1.5,0.8 target=0,1.5,0 fov=999: camera fov='999' must lie in [1, 170] degrees"),
+    ("camera=eye=0,1.5,0+target=0,1.5,0", "camera=eye=0,1.5,0 target=0,1.5,0: camera eye= and target= are one point"),
 ])
 def test_a_bad_address_is_named_and_the_page_stays_usable(chromium, demo_server, query, message):
     _, server = demo_server
     page = chromium.new_page()
     page.goto(f"{server.url}&size=96&{query}")
-    with pytest.raises(RuntimeError, match="the studio page failed: " + message.replace("(", r"\(")):
+    with pytest.raises(RuntimeError, match="the studio page failed: " + re.escape(message)):
         browser.wait_ready(page)
     assert message in status(page) and "defaults" in status(page)
     assert message in page.inner_text("#address-error")

@@ -123,11 +123,18 @@ function parseCamera(text) {
       out[key] = v;
     } else if (key === 'fov') {
       out.fov = Number(value);
+      // Camera's own checks (render/camera.py): fov in [1, 170] degrees
+      if (!Number.isFinite(out.fov) || out.fov < 1 || out.fov > 170) throw new Error(`camera fov='${value}' must lie in [1, 170] degrees`);
     } else if (key !== 'name') {
       throw new Error(`camera takes eye=, target=, up=, fov=; got '${item}'`);
     }
   }
   if (!out.eye || !out.target) throw new Error('camera needs eye=x,y,z and target=x,y,z');
+  const look = out.eye.map((e, k) => out.target[k] - e);
+  const length = Math.hypot(...look);
+  if (!(length > 0)) throw new Error('camera eye= and target= are one point: it looks nowhere');
+  const cross = [look[1] * out.up[2] - look[2] * out.up[1], look[2] * out.up[0] - look[0] * out.up[2], look[0] * out.up[1] - look[1] * out.up[0]];
+  if (!(Math.hypot(...cross) > 1e-9 * length * Math.hypot(...out.up))) throw new Error('camera up= lies along the line of sight');
   return out;
 }
 
@@ -1006,7 +1013,8 @@ async function start() {
     document.getElementById('save').addEventListener('click', save);
     document.getElementById('export').addEventListener('click', () => {
       const box = document.getElementById('export-box');
-      if (box.hidden) showExport(); else box.hidden = true;
+      // once the server is gone the box is the way the work gets out: the button refreshes it, never hides it
+      if (box.hidden || serverGone) showExport(); else box.hidden = true;
     });
     document.getElementById('copy-params').addEventListener('click', copyParameters);
     document.getElementById('check').addEventListener('click', runChecks);

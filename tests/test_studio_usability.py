@@ -440,8 +440,11 @@ def test_the_page_draws_no_band_until_hair_is_marked_and_refitted(chromium, tmp_
             page = open_page(chromium, server, probe)
             assert "no hair found: click the hair parts" in status(page)
             assert not probe_pixels(browser.canvas_pixels(page)).any()
+            page.click("#check")
+            page.wait_for_function("() => document.getElementById('checks').innerText.includes('no hair chosen')")
             click_part(page, "Hair", 2)  # excluded on the command line -> marked hair
             assert refit(page).startswith("refitted: Hair as hair")
+            assert "no hair chosen" not in page.inner_text("#checks")  # stale after the refit (re-trial)
             page.evaluate("() => window.kirikomi.draw()")
             assert probe_pixels(browser.canvas_pixels(page)).sum() > 20
             page.close()

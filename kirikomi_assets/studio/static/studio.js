@@ -783,6 +783,12 @@ async function refit() {
     buildParts();
     applySettings();
     commit(); // one undo step: Undo puts the sphere back as it was (the hair and exclusions stay as refitted)
+    // the checks shown were of the setup before the refit ('no hair chosen yet' stayed after one): redone
+    if (SHOW_UI) {
+      ++checkSerial;
+      document.getElementById('checks').innerHTML = '<span class="note">the hair changed: check again</span>';
+      scheduleCheck();
+    }
     setStatus(`refitted: ${hairSummary()}; ${state.fit_method}`
       + (handSet ? '. The sphere is the new fit: your radius and centre offsets were replaced (Undo puts them back; the hair and exclusions stay)' : ''));
   } catch (error) { setStatus(`refit: ${error.message}`); }

@@ -144,8 +144,11 @@ def checked_frame(frame: HeadFrame, center: np.ndarray, radius: float, hair: np.
         lean = np.zeros(3) if down is None else down - (down @ up) * up
         towards_body = float(np.linalg.norm(lean)) > np.sin(np.radians(MIN_LEAN)) and float(
             best @ lean / np.linalg.norm(lean)) > 0.5 and best_weight < CLEAR_FACE
+        # ... nor turned while the old front still shows face itself: skin bared at one side (a head rolled 30
+        # degrees lifts its hair off one temple: +X 0.63, the face's own +Z 0.41) is not a face looking that way;
+        # a front that shows none (a character modelled facing +X: 0.0) or the back of the head is turned
         if (count >= MIN_FACE_BINS and best_weight >= MIN_FACE_SIGNAL and best_weight - front_weight >= MIN_FACE_SIGNAL
-                and float(best @ front) < 0.9 and not towards_body):
+                and float(best @ front) < 0.9 and not towards_body and front_weight < MIN_FACE_SIGNAL):
             notes.append(f"front {_axis_name(forward)} -> {_axis_name(best)}: the face (the head's skin not covered "
                          f"by hair) looks along {_axis_name(best)}")
             forward = best

@@ -360,3 +360,26 @@ def test_a_head_turned_in_its_rest_pose_is_warned_about(turn, warned):
     fit = detect_and_fit(character)
     said = [w for w in fit.warnings if "degrees away from the head frame's front" in w]
     assert bool(said) == warned, (turn, fit.warnings)
+
+
+def test_a_head_rolled_sideways_keeps_its_front():
+    """A head rolled 30 degrees (tilted to a shoulder) lifts its hair off one temple: the skin bared there outweighed
+    the face (+X 0.63 against the face's own +Z 0.41), the front turned to +X and every thesis view was taken from
+    the side (a trial's; validate passed). The front turns only where the old one shows no face."""
+    from kirikomi_assets.orientation import checked_frame
+    from kirikomi_assets.setup import HeadFrame
+
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    azimuth, elevation = np.degrees(np.arctan2(d[:, 0], d[:, 2])), np.degrees(np.arcsin(d[:, 1]))
+    face = (np.abs(azimuth) < 35) & (elevation > -30) & (elevation < 35)
+    temple = (np.abs(azimuth - 90) < 50) & (elevation > -30) & (elevation < 45)  # the side the hair lifted off
+    skin, hair = d * 1.0, (d * 1.1)[~(face | temple)]
+    body = np.array([[0.0, -3.0 - k * 0.1, 0.0] for k in range(50)])  # below the head: up stays +Y
+    frame = HeadFrame(up=np.array([0.0, 1.0, 0.0]), forward=np.array([0.0, 0.0, 1.0]))
+    checked, why = checked_frame(frame, np.zeros(3), 1.0, hair, skin, body)
+    assert np.allclose(checked.forward, [0, 0, 1]), why
+    # a face that shows nowhere at the old front (a character modelled facing +X) still turns it
+    turned, why = checked_frame(frame, np.zeros(3), 1.0, (d * 1.1)[~temple], skin, body)
+    assert np.allclose(turned.forward, [1, 0, 0]), why

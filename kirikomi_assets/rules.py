@@ -346,7 +346,12 @@ class SetupSane(Rule):
         for h in s.hair:
             fraction = float(np.mean(h.mask > 0))
             if fraction < t["min_mask_fraction"]:
-                out.append(self.finding(f"mask '{h.mask_file}' of {h.usd_path or h.part} is empty", prim=h.usd_path,
+                lit = int(np.count_nonzero(h.mask > 0))
+                what = ("is empty (no texel lets the band show)" if lit == 0 else
+                        f"lets the band show on {lit} texels, {fraction:.3%} of it (at least "
+                        f"{t['min_mask_fraction']:.1%}): the hair's UVs use a sliver of the texture, so the mask is "
+                        "that coarse on the hair; give the hair UVs that fill more of it, or --unwrap always")
+                out.append(self.finding(f"mask '{h.mask_file}' of {h.usd_path or h.part} {what}", prim=h.usd_path,
                                         value=fraction, threshold=t["min_mask_fraction"]))
         if ctx.is_layer:
             from .parameters import PARAMETERS, HighlightParams

@@ -469,3 +469,21 @@ def test_a_band_that_cannot_be_seen_on_near_white_hair_fails_the_gate(tmp_path):
     assert any(w.startswith(str(asset)) and "hardly shows" in w for w in said), said
     assert f"warning: {asset}: " in r.stderr
     assert run(asset, "--size", "64", "-q", "--set", "color=#ffd27f").returncode == 0
+
+
+def test_hair_uvs_in_a_sliver_of_the_texture_are_said_by_process_and_named_by_the_gate(tmp_path, capsys):
+    """Hair UVs packed into 2 % of the texture: process said nothing, and validate called the mask (708 texels
+    that let the band show) 'empty' (a trial's)."""
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(faces=6000))
+    character.part("Hair").uvs = character.part("Hair").uvs * 0.02
+    asset = write_glb(character, tmp_path / "corner.glb")
+    assert main(["process", str(asset), "-o", str(tmp_path / "o"), "--size", "64", "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "use a sliver of the texture" in err, err
+    report = tmp_path / "r.json"
+    assert run(tmp_path / "o" / "kirikomi.usda", "--size", "64", "-q", "--json", report).returncode == 1
+    messages = [f["message"] for f in json.loads(report.read_text())["assets"][0]["findings"]]
+    assert any("lets the band show on" in m and "is empty" not in m for m in messages), messages

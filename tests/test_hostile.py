@@ -1926,3 +1926,27 @@ def test_a_character_of_thousands_of_meshes_is_refused_by_its_count():
              for k in range(MAX_MESH_PARTS + 1)]
     with pytest.raises(InputError, match=f"{MAX_MESH_PARTS + 1:,} meshes"):
         detect_and_fit(Character(source="many.glb", format="gltf", parts=parts, materials=[]))
+
+
+@pytest.mark.parametrize("white", [False, True])
+def test_vertex_colours_that_change_the_look_are_said_to_be_unread(tmp_path, white):
+    """Red COLOR_0 hair on a white material previewed white, with a white automatic band, and the contrast warning
+    blamed the colour (a trial's). Vertex colours are not read: one warning names the accessor; white ones change
+    nothing and are not mentioned."""
+    import numpy as np
+
+    doc, blob = read_glb(DEMO)
+    primitive = doc["meshes"][0]["primitives"][0]
+    count = doc["accessors"][primitive["attributes"]["POSITION"]]["count"]
+    colours = np.tile(np.float32([1, 1, 1, 1] if white else [0.8, 0.1, 0.1, 1]), (count, 1))
+    offset = (len(blob) + 3) // 4 * 4
+    blob = blob + b"\0" * (offset - len(blob)) + colours.tobytes()
+    doc["buffers"][0]["byteLength"] = len(blob)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": offset, "byteLength": colours.nbytes})
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126, "count": count,
+                             "type": "VEC4"})
+    primitive["attributes"]["COLOR_0"] = len(doc["accessors"]) - 1
+    asset = write_glb(tmp_path / "coloured.glb", doc, blob)
+    code, _, err = cli("inspect", asset, timeout=60)
+    assert code == 0, err
+    assert ("meshes[0].primitives[0].attributes.COLOR_0: its vertex colours are not read" in err) != white, err

@@ -930,6 +930,13 @@ def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, pr
 
     normals = attribute("NORMAL", ("VEC3",))
     uv = attribute("TEXCOORD_0", ("VEC2",))
+    if isinstance(attrs, dict) and "COLOR_0" in attrs:
+        colours = attribute("COLOR_0", ("VEC3", "VEC4"))
+        rgb = None if colours is None else np.asarray(colours, dtype=np.float64)[:, :3]
+        if rgb is not None and len(rgb) and float(np.abs(rgb - 1.0).max()) > 0.02:  # white ones change nothing
+            data.warnings.append(f"{where}.attributes.COLOR_0: its vertex colours are not read; the previews and the "
+                                 "automatic band colour take its material's base colour and texture only (set the "
+                                 "band's colour with --set color=#RRGGBB)")
     index = data.ref(prim, "indices", "accessors", where)
     if index is None:
         faces = np.arange(n, dtype=np.int64)

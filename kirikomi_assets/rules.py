@@ -63,7 +63,9 @@ class BandVisibleFrontBack(Rule):
     id = "band-visible-front-back"
     description = ("the band is visible from the front and from the back (the thesis's longest views); when it is "
                    "not, the finding names what hides it: an occluding part, or the band lying off the hair")
-    thresholds = {"min_band_fraction": 0.0005}
+    #: min_shown: the least share of the band's place that shows from the front before a warning (process's
+    #: placement check warns below the same share, placement.MIN_SHOWN, and proposes an offset)
+    thresholds = {"min_band_fraction": 0.0005, "min_shown": 0.35}
 
     def check(self, ctx, t):
         out = []
@@ -75,6 +77,13 @@ class BandVisibleFrontBack(Rule):
                 why = _what_hides(v, ctx.setup.params, height)
                 out.append(self.finding(f"no band visible from the {name} ({v.band_pixels} pixels): {why}",
                                         [v.name], _hair_prims(ctx), fraction, t["min_band_fraction"]))
+            elif name == "front" and v.band_place_pixels and 1.0 - v.covered_share < t["min_shown"]:
+                # a band that shows, but on a sliver of its place: what process warned about, passed in silence
+                hidden = ", ".join(f"'{c['part']}' ({c['kind']}, {c['share']:.0%})" for c in v.covered_by[:3])
+                out.append(self.finding(
+                    f"the band shows on only {1.0 - v.covered_share:.0%} of its place from the front (hidden by "
+                    f"{hidden}); kirikomi fit proposes an offset and limits that show it (--auto-place)", [v.name],
+                    _hair_prims(ctx), round(1.0 - v.covered_share, 4), t["min_shown"], severity="warning"))
         return out
 
 

@@ -487,3 +487,17 @@ def test_hair_uvs_in_a_sliver_of_the_texture_are_said_by_process_and_named_by_th
     assert run(tmp_path / "o" / "kirikomi.usda", "--size", "64", "-q", "--json", report).returncode == 1
     messages = [f["message"] for f in json.loads(report.read_text())["assets"][0]["findings"]]
     assert any("lets the band show on" in m and "is empty" not in m for m in messages), messages
+
+
+def test_a_band_that_shows_on_a_sliver_of_its_place_is_a_warning(tmp_path):
+    """process warned 'the band at offset ... shows on only 19 % of its place' and validate passed it with no
+    word (a trial's strand-ribbon hair); the gate warns below the same share, naming what hides the rest."""
+    report = tmp_path / "r.json"
+    low = ("--set", "offset=0.05", "--set", "lower_limit=0.0", "--set", "upper_limit=0.1")
+    only = ("--rules", "band-visible-front-back")
+    r = run(FIXTURES / "demo_small.glb", "--size", "96", "-q", *low, *only, "--json", report)
+    found = [f for f in json.loads(report.read_text())["assets"][0]["findings"]
+             if f["rule"] == "band-visible-front-back" and f["severity"] == "warning"]
+    assert found and found[0]["value"] < 0.35 and "hidden by 'Head'" in found[0]["message"], found
+    assert r.returncode == 0
+    assert run(FIXTURES / "demo_small.glb", "--size", "96", "-q", "--strict", *low, *only).returncode == 1

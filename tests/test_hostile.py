@@ -1950,3 +1950,18 @@ def test_vertex_colours_that_change_the_look_are_said_to_be_unread(tmp_path, whi
     code, _, err = cli("inspect", asset, timeout=60)
     assert code == 0, err
     assert ("meshes[0].primitives[0].attributes.COLOR_0: its vertex colours are not read" in err) != white, err
+
+
+def test_meshes_under_an_instanceable_prim_are_said_to_be_unread(tmp_path):
+    """Hair referenced under an instanceable prim was never seen ('found no hair') and nothing said why (a trial's):
+    Traverse() does not enter instance prototypes. It is said, naming the prim and what to do."""
+    mesh = ('int[] faceVertexCounts = [3]\n int[] faceVertexIndices = [0, 1, 2]\n'
+            ' point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]')
+    path = tmp_path / "instanced.usda"
+    path.write_text(f'#usda 1.0\n(\n    defaultPrim = "Character"\n)\ndef Xform "Character"\n{{\n'
+                    f'    def Mesh "Head"\n    {{\n {mesh}\n    }}\n'
+                    f'    def Xform "HairInst" (\n        instanceable = true\n        prepend references = </Proto>\n'
+                    f'    )\n    {{\n    }}\n}}\n'
+                    f'class Xform "Proto"\n{{\n    def Mesh "Hair"\n    {{\n {mesh}\n    }}\n}}\n')
+    code, _, err = cli("inspect", path, timeout=30)
+    assert code == 0 and "1 mesh under the instanceable prim /Character/HairInst is not read" in err, err

@@ -483,6 +483,13 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
                              "queries recurse once per level and would crash on it")
         if highlight is None and prim.HasAPI(HIGHLIGHT_API):
             highlight = prim
+        if prim.IsInstance():  # its meshes live in a prototype that Traverse() does not enter
+            prototype = prim.GetPrototype()
+            meshes = sum(1 for p in Usd.PrimRange(prototype) if p.IsA(UsdGeom.Mesh)) if prototype else 0
+            if meshes:
+                warnings.append(f"{path}: {meshes} mesh{'es' if meshes > 1 else ''} under the instanceable prim "
+                                f"{prim.GetPath()} {'are' if meshes > 1 else 'is'} not read (instanced geometry); "
+                                "author instanceable = false on it for kirikomi to see them (hair there is not found)")
         if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
             continue
         if not prim.IsA(UsdGeom.Mesh):

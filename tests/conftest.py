@@ -43,3 +43,15 @@ def demo_setup(demo_character):
 def band_pixels(color: np.ndarray) -> np.ndarray:
     """(H, W) bool: pixels showing the pure-green probe band. ``color`` is (3, H, W) linear."""
     return (color[1] > 0.85) & (color[0] < 0.15) & (color[2] < 0.15)
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    """A headless Chromium context for the studio's page tests (skips where there is none), one per module."""
+    from kirikomi_assets.studio import browser
+
+    missing = browser.missing()
+    if missing:
+        pytest.skip(f"no headless browser here: {missing}")
+    with browser.browser_context() as context:
+        yield context

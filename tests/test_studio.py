@@ -119,12 +119,6 @@ def tilted_hair_in_face_glb(path: Path) -> tuple[Path, np.ndarray]:
     return write_glb(character, path), turn[:3, :3]
 
 
-@pytest.fixture(scope="module")
-def chromium():
-    if NO_BROWSER:
-        pytest.skip(f"no headless browser here: {NO_BROWSER}")
-    with browser.browser_context() as context:
-        yield context
 
 
 @pytest.fixture(scope="module")

@@ -23,19 +23,9 @@ from kirikomi_assets.studio.server import StudioServer
 from kirikomi_assets.studio.session import SAVE_RECORD, StudioOptions, StudioSession
 
 from .conftest import FIXTURES, PROBE
-from .test_studio import _request, _studio_process
+from .test_studio import _request, _studio_process, needs_browser
 
-NO_BROWSER = browser.missing()
-needs_browser = pytest.mark.skipif(bool(NO_BROWSER), reason=f"no headless browser here: {NO_BROWSER}")
 DEMO = FIXTURES / "demo_small.glb"
-
-
-@pytest.fixture(scope="module")
-def chromium():
-    if NO_BROWSER:
-        pytest.skip(f"no headless browser here: {NO_BROWSER}")
-    with browser.browser_context() as context:
-        yield context
 
 
 def studio(path: Path, out: Path, **options) -> StudioSession:

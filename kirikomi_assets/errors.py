@@ -35,6 +35,11 @@ class DetectionError(KirikomiError):
     """The head or the hair could not be found on a character."""
 
 
+class NoHairError(DetectionError):
+    """No part of a character is hair (by its names, the options and its geometry): what the studio opens anyway,
+    for the hair to be marked by hand."""
+
+
 class DependencyError(KirikomiError):
     """An optional dependency needed for the requested work is not installed."""
 

@@ -66,7 +66,8 @@ def _publish_mode(path: Path, directory: bool = False) -> None:
     os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
-def _same_file(a: Path, b: Path) -> bool:
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether ``a`` and ``b`` name one file (by inode where both exist, else by their resolved paths)."""
     try:
         return os.path.samefile(a, b)
     except OSError:
@@ -149,7 +150,7 @@ def check_output_file(path: str | os.PathLike, inputs: Iterable[str | os.PathLik
     if final.exists() and not final.is_file():
         raise InputError(f"{what} '{final}' exists and is not a regular file")
     for source in inputs:
-        if source and final.exists() and _same_file(final, Path(source)):
+        if source and final.exists() and same_file(final, Path(source)):
             raise InputError(f"{what} '{final}' is the input '{source}': inputs are never modified; write "
                              f"elsewhere")
         # 'sub/../X.usda' names the input though 'sub' does not exist yet (so exists() is False)

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import plugins
 from .character import Character, MeshPart
-from .errors import DetectionError, ParameterError
+from .errors import DetectionError, NoHairError, ParameterError
 from .geometry import distinct_indices, median, sample_nearest, triangle_areas
 from .naming import (
     FACE_WORDS,
@@ -1264,7 +1264,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
         raise DetectionError(f"{character.source}: the file holds no meshes (no triangles to find hair on)")
     if not hair_parts:
         named = [c.reason for c in candidates if "has hair word" in c.reason or c.reason.endswith("no triangles")]
-        raise DetectionError(f"{character.source}: found no hair (meshes: " + ", ".join(c.part for c in candidates)
+        raise NoHairError(f"{character.source}: found no hair (meshes: " + ", ".join(c.part for c in candidates)
                              + ")" + ("; named like hair but not taken: " + "; ".join(named) if named else ""),
                              cli_hint=("--hair", "name the hair meshes with --hair NAME"))
 
@@ -1423,7 +1423,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                 c.reason = f"{c.reason}, {why}"
                 changed = True
         if not hair_parts:
-            raise DetectionError(f"{character.source}: found no hair: the meshes named like hair are "
+            raise NoHairError(f"{character.source}: found no hair: the meshes named like hair are "
                                  + "; ".join(f"'{c.part}' ({c.reason})" for c in candidates if "geometry" in c.reason),
                                  cli_hint=("--hair", "name the hair meshes with --hair NAME"))
         if changed and len(head_points):

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DetectionError, InputError, ParameterError
-from ..files import check_output_dir
+from ..errors import InputError, NoHairError, ParameterError
+from ..files import check_output_dir, same_file
 from ..highlight import HighlightParams
 from ..masks import MaskOptions
 from ..parameters import AUTO_COLOR_FALLBACK, check_params_dict, table
@@ -67,10 +67,6 @@ def _vector(value: Any, where: str, length: int = 3) -> np.ndarray:
             isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value):
         raise ParameterError(f"{where} must be {length} finite numbers, got {value!r}")
     return np.asarray(value, dtype=np.float64)
-
-
-def _same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
-    return os.path.realpath(a) == os.path.realpath(b)
 
 
 def read_save(out_dir: str | os.PathLike) -> dict | None:
@@ -196,7 +192,7 @@ class StudioSession:
         #: what the studio continues from or will replace, said once at start (stderr and the page's status line)
         self.notices: list[str] = []
         saved = read_save(out) if str(self.options.out_dir) else None
-        if saved is not None and self.asset.is_file() and _same_file(self.asset, out / "kirikomi.usda"):
+        if saved is not None and self.asset.is_file() and same_file(self.asset, out / "kirikomi.usda"):
             # OUT/kirikomi.usda tuned again into OUT: Save replaces OUT whole, layer and geometry included, so
             # the studio opens the source that save was made from and continues with the saved settings
             source = Path(saved["source"])
@@ -213,7 +209,7 @@ class StudioSession:
         _check_out_dir(self.options.out_dir, self.inputs)
         fit_options, base_params = self.options.fit, None
         if saved is not None:
-            if not _same_file(saved["source"], self.asset):
+            if not same_file(saved["source"], self.asset):
                 raise InputError(f"-o '{out}' holds a studio save of {saved['source']}, not of {self.asset}: Save "
                                  f"would replace it. To continue that work: kirikomi studio {saved['source']} -o "
                                  f"{out}; else give this one another -o")
@@ -272,8 +268,8 @@ class StudioSession:
         try:
             character, setup, fit = load_setup(self.asset, None, None if base_params else overrides, fit_options,
                                                self.options.mask)
-        except DetectionError as exc:
-            if "found no hair" not in str(exc) or fit_options.hair:
+        except NoHairError:
+            if fit_options.hair:
                 raise
             import warnings
 

@@ -39,6 +39,18 @@ def median(values: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     return out if out.ndim else float(out)
 
 
+def finite_bounds(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi), each shape (C,), of the rows of ``values`` (N, C) (or (N, ...), flattened per row) whose values
+    are all finite: a vertex no triangle uses may hold NaN, which bounds (a glTF accessor's min/max, a USD extent)
+    cannot. Zeros where no row is finite."""
+    rows = values.reshape(len(values), -1)
+    if rows.dtype.kind == "f":
+        rows = rows[np.all(np.isfinite(rows), axis=1)]
+    if not len(rows):
+        return np.zeros(rows.shape[1], dtype=rows.dtype), np.zeros(rows.shape[1], dtype=rows.dtype)
+    return rows.min(axis=0), rows.max(axis=0)
+
+
 def triangle_areas(triangles: np.ndarray) -> np.ndarray:
     """Areas of triangles, shape (T,), float64, from their corners ``triangles`` (T, 3, 3) in any one space."""
     return 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)

@@ -25,6 +25,7 @@ import numpy as np
 
 from .errors import InputError
 from .files import atomic_path
+from .geometry import finite_bounds
 from .io.gltf import COMPONENT_DTYPES, GltfDocument, append_view, pack_glb, triangle_list
 
 EXTENSION = "KIRIKOMI_hair_highlight"
@@ -244,12 +245,8 @@ def _add_accessor(doc: dict, blob: bytearray, values: np.ndarray, like: dict | N
     if like and like.get("normalized"):
         acc["normalized"] = True
     if with_bounds:
-        rows = values.reshape(len(values), -1)
-        # the bounds of the finite rows: a source's vertex that no triangle uses may hold NaN (kept as it was),
-        # which JSON cannot hold
-        rows = rows[np.all(np.isfinite(rows), axis=1)] if rows.dtype.kind == "f" else rows
-        acc["min"] = rows.min(axis=0).tolist() if len(rows) else [0.0] * ncomp
-        acc["max"] = rows.max(axis=0).tolist() if len(rows) else [0.0] * ncomp
+        lo, hi = finite_bounds(values)  # a source's unused vertex may hold NaN (kept as it was): JSON cannot
+        acc["min"], acc["max"] = lo.tolist(), hi.tolist()
     doc["accessors"].append(acc)
     return len(doc["accessors"]) - 1
 

@@ -31,6 +31,7 @@ import numpy as np
 from ..character import Character, HeadHint, Joint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
+from ..geometry import finite_bounds
 from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name
 from .resources import MAX_RESOURCE_BYTES, image_problem, read_regular_file, read_uri
@@ -1206,10 +1207,8 @@ def write_glb(character: Character, path: str | os.PathLike, extras: dict | None
         acc = pygltflib.Accessor(bufferView=len(buffer_views) - 1, componentType=ctype,
                                  count=int(array.shape[0]), type=atype)
         if with_bounds:
-            rows = array.reshape(len(array), -1)
-            rows = rows[np.all(np.isfinite(rows), axis=1)]  # a vertex no triangle uses may hold NaN: JSON cannot
-            acc.min = rows.min(axis=0).tolist() if len(rows) else [0.0] * rows.shape[1]
-            acc.max = rows.max(axis=0).tolist() if len(rows) else [0.0] * rows.shape[1]
+            lo, hi = finite_bounds(array)  # a vertex no triangle uses may hold NaN: JSON cannot
+            acc.min, acc.max = lo.tolist(), hi.tolist()
         accessors.append(acc)
         return len(accessors) - 1
 

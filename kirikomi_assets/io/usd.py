@@ -17,6 +17,7 @@ import numpy as np
 from ..character import Character, HeadHint, Material, MeshPart
 from ..errors import InputError
 from ..files import atomic_path
+from ..geometry import finite_bounds
 from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name, prim_name
 from .resources import package_file
@@ -928,8 +929,7 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
             sdf_attribute(mesh, "faceVertexIndices", "IntArray",
                           Vt.IntArray.FromNumpy(part.faces.reshape(-1).astype(np.int32)))
             sdf_attribute(mesh, "subdivisionScheme", "Token", "none", uniform=True)
-            finite = part.rest[np.all(np.isfinite(part.rest), axis=1)]  # an unused vertex may hold NaN
-            lo, hi = (finite.min(axis=0), finite.max(axis=0)) if len(finite) else (np.zeros(3), np.zeros(3))
+            lo, hi = finite_bounds(part.rest)  # an unused vertex may hold NaN
             sdf_attribute(mesh, "extent", "Float3Array",
                           Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
             normals = sdf_attribute(mesh, "normals", "Normal3fArray",

@@ -66,21 +66,29 @@ MIN_AUTO_CONTRAST = 24 / 255
 COLOR_FACES = 1 << 16
 
 
+def srgb_difference(a_linear, b_linear) -> float:
+    """The largest difference of two colours (shape (3,), linear RGB in [0, 1]) in any sRGB channel, in 0..1."""
+    a = linear_to_srgb(np.asarray(a_linear, dtype=np.float64).reshape(3))
+    b = linear_to_srgb(np.asarray(b_linear, dtype=np.float64).reshape(3))
+    return float(np.abs(a - b).max())
+
+
+def srgb8(linear) -> str:
+    """A colour (shape (3,), linear RGB) as ``r,g,b`` 8-bit sRGB, for messages."""
+    srgb = linear_to_srgb(np.clip(np.asarray(linear, dtype=np.float64).reshape(3), 0.0, 1.0))
+    return ",".join(str(int(round(float(c) * 255))) for c in srgb)
+
+
 def contrast_problem(hair_linear, band_linear) -> str:
     """Why an auto band colour will hardly show on its hair ("" when it shows).
 
     Args:
         hair_linear, band_linear: shape (3,), linear RGB in [0, 1].
     """
-    hair = linear_to_srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
-    band = linear_to_srgb(np.asarray(band_linear, dtype=np.float64).reshape(3))
-    difference = float(np.abs(band - hair).max())
+    difference = srgb_difference(band_linear, hair_linear)
     if difference >= MIN_AUTO_CONTRAST:
         return ""
-    def as8(srgb) -> str:
-        return ",".join(str(int(round(c * 255))) for c in srgb)
-
-    return (f"the automatic band colour (sRGB {as8(band)}) differs from the hair's ({as8(hair)}) by "
+    return (f"the automatic band colour (sRGB {srgb8(band_linear)}) differs from the hair's ({srgb8(hair_linear)}) by "
             f"{difference * 255:.0f}/255 at most: on hair this light the band hardly shows; set a colour by hand "
             f"(--set color=#RRGGBB)")
 

@@ -164,6 +164,9 @@ def unwrap_xatlas(part: MeshPart, cache_dir: str | os.PathLike | None = None) ->
     return vmapping, faces, uvs
 
 
+#: the least share of a hair mask's texels that let the band show: a mask lit less is a sliver of the texture (or
+#: empty); process warns and validate's setup-sane (``min_mask_fraction``) fails it
+MIN_LIT_SHARE = 0.001
 #: unwraps of more triangles than this are announced (xatlas takes ~1 s per 10k triangles on a closed shell, and
 #: minutes on a million); the result is cached, so only the first run of a mesh waits
 ANNOUNCE_UNWRAP_FACES = 50_000

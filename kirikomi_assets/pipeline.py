@@ -24,7 +24,7 @@ from .errors import InputError, KirikomiWarning, ParameterError
 from .fit import FitResult, detect_and_fit
 from .geometry import distinct_indices
 from .highlight import HighlightParams
-from .masks import MaskOptions, generated_face_varying_uvs, prepare_hair_targets
+from .masks import MIN_LIT_SHARE, MaskOptions, generated_face_varying_uvs, prepare_hair_targets
 from .parameters import AUTO
 from .render.camera import THESIS_VIEWS, Camera, named_camera
 from .render.images import contact_sheet, write_exr, write_pixels_png, write_png
@@ -217,15 +217,12 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
         _warn(f"{character.source}: the head frame is taken from the geometry, not the file's convention: "
               f"{fit.frame_note}")
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
-    from .rules import SetupSane
-
-    least = SetupSane.thresholds["min_mask_fraction"]
     for target in {t.mask_file: t for t in hair}.values():  # what validate's setup-sane fails, said here first
         lit = float(np.mean(target.mask > 0))
-        if 0 < lit < least:
+        if 0 < lit < MIN_LIT_SHARE:
             _warn(f"{character.source}: the hair mask {target.mask_file} lets the band show on {lit:.3%} of its texels "
-                  f"(validate asks at least {least:.1%}): the hair's UVs use a sliver of the texture; give them more "
-                  "of it, or --unwrap always")
+                  f"(validate asks at least {MIN_LIT_SHARE:.1%}): the hair's UVs use a sliver of the texture; give "
+                  "them more of it, or --unwrap always")
     auto_color, note = auto_band_color(character, hair)
     fit.band_color = note if params.color == AUTO else {"auto": False, "color": list(params.color)}
     if params.color == AUTO and note["problem"]:

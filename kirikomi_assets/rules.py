@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import ParameterError
+from .masks import MIN_LIT_SHARE
 from .validation_api import Rule, SweepContext, worst
 
 
@@ -182,9 +183,8 @@ class BandShowsOverHair(Rule):
     thresholds = {"min_difference": 12.0}
 
     def check(self, ctx, t):
-        from .band_color import hair_color
+        from .band_color import hair_color, srgb8, srgb_difference
         from .render.renderer import enabled_effects
-        from .srgb import linear_to_srgb
 
         params = ctx.setup.params
         if isinstance(params.color, str) or params.opacity <= 1e-6 or not ctx.setup.hair or not any(
@@ -193,16 +193,12 @@ class BandShowsOverHair(Rule):
         hair, _ = hair_color(ctx.character, ctx.setup.hair)
         band = np.asarray(params.color, dtype=np.float64)
         over = hair + (band - hair) * float(params.opacity)  # the composite's lerp in linear light
-        difference = 255.0 * float(np.abs(linear_to_srgb(over) - linear_to_srgb(hair)).max())
+        difference = 255.0 * srgb_difference(over, hair)
         if difference >= t["min_difference"]:
             return []
-
-        def as8(linear) -> str:
-            return ",".join(str(int(round(255 * float(c)))) for c in linear_to_srgb(np.clip(linear, 0, 1)))
-
-        return [self.finding(f"the band (sRGB {as8(band)} at opacity {params.opacity:g}) lays sRGB {as8(over)} over "
-                             f"the hair's {as8(hair)}: {difference:.0f}/255 at most, too close to be seen; set a "
-                             "colour that stands out from the hair (--set color=#RRGGBB)", prim=_hair_prims(ctx),
+        return [self.finding(f"the band (sRGB {srgb8(band)} at opacity {params.opacity:g}) lays sRGB {srgb8(over)} "
+                             f"over the hair's {srgb8(hair)}: {difference:.0f}/255 at most, too close to be seen; set "
+                             "a colour that stands out from the hair (--set color=#RRGGBB)", prim=_hair_prims(ctx),
                              value=round(difference, 2), threshold=t["min_difference"])]
 
 
@@ -334,7 +330,7 @@ class SetupSane(Rule):
                    "empty, schema attributes present and in range")
     retired_thresholds = {"min_radius_ratio": "the radius against the whole hair's bounds, which twin tails "
                                               "widen; replaced by max_hair_gap"}
-    thresholds = {"max_hair_gap": 1.5, "max_radius_ratio": 2.5, "min_mask_fraction": 0.001,
+    thresholds = {"max_hair_gap": 1.5, "max_radius_ratio": 2.5, "min_mask_fraction": MIN_LIT_SHARE,
                   "max_lateral_ratio": 1.4, "max_joint_distance": 1.6, "max_joint_above": 0.25}
 
     def check(self, ctx, t):

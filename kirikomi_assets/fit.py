@@ -469,9 +469,10 @@ SCALP_REACH = 1.3
 UPRIGHT_SHARE = 0.75
 
 
-def _upright_pieces(part: MeshPart, skull: Sphere, frame: HeadFrame) -> np.ndarray | None:
+def _upright_pieces(part: MeshPart, skull: Sphere, frame: HeadFrame, pieces: dict | None = None) -> np.ndarray | None:
     """(V,) bool: the vertices of ``part`` in welded pieces that stand up off the head (:data:`UPRIGHT_SHARE`),
-    or None when there are none. Hair hanging down (long hair, tails) is not upright."""
+    or None when there are none. Hair hanging down (long hair, tails) is not upright. ``pieces``: see
+    :func:`headwear_pieces`."""
     if len(part.faces) == 0:
         return None
     tri = part.rest[part.faces]
@@ -481,7 +482,7 @@ def _upright_pieces(part: MeshPart, skull: Sphere, frame: HeadFrame) -> np.ndarr
     above = outside & (rel @ frame.up > skull.radius)
     if not above.any():
         return None
-    labels = welded_components(part)
+    labels = _pieces_of(part, pieces)
     count = int(labels.max()) + 1
     total = np.bincount(labels, weights=area, minlength=count)
     beyond = np.bincount(labels, weights=area * outside, minlength=count)
@@ -494,7 +495,8 @@ def _upright_pieces(part: MeshPart, skull: Sphere, frame: HeadFrame) -> np.ndarr
     return out
 
 
-def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame) -> np.ndarray:
+def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere, frame: HeadFrame,
+                 pieces: dict | None = None) -> np.ndarray:
     """Hair vertices that lie on the skull (the scalp), shape (N, 3), world space, rest pose.
 
     The vertices not more than half a radius below the skull's centre that lie within 1.3 skull radii of it
@@ -511,7 +513,7 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
         pts = part.rest[used]
         rel = pts - skull.center
         near = np.linalg.norm(rel, axis=1) <= SCALP_REACH * skull.radius
-        upright = _upright_pieces(part, skull, frame)
+        upright = _upright_pieces(part, skull, frame, pieces)
         if upright is not None:  # their roots on the crown are not the scalp's surface
             near &= ~upright[used]
         if part.skin_joints is not None and under_head is not None:
@@ -522,14 +524,15 @@ def scalp_points(character: Character, hair_parts: list[MeshPart], skull: Sphere
 
 
 def refine_with_hair(character: Character, skull: Sphere, head_points: np.ndarray, hair_parts: list[MeshPart],
-                     frame: HeadFrame) -> tuple[Sphere, str]:
+                     frame: HeadFrame, pieces: dict | None = None) -> tuple[Sphere, str]:
     """Refit the sphere to the head together with the scalp hair it wears, so the band reaches the hair's
     silhouette (the thesis sizes the sphere like the head as drawn, hair included).
 
     The union of the head vertices and :func:`scalp_points` goes through :func:`fit_sphere_to_head`;
-    the result is taken when it is at least the skull's size and at most 2.5 times it.
+    the result is taken when it is at least the skull's size and at most 2.5 times it. ``pieces``: see
+    :func:`headwear_pieces` (a fit refines up to three times over mostly the same hair parts).
     """
-    scalp = scalp_points(character, hair_parts, skull, frame)
+    scalp = scalp_points(character, hair_parts, skull, frame, pieces)
     if len(scalp) < 4:
         return skull, "no scalp hair to refine with"
     scalp = scalp[~hair_protrusions(scalp, skull, frame)]
@@ -980,12 +983,15 @@ def find_headwear(character: Character, parts: list[MeshPart], hair_parts: list[
 
 
 def _pieces_of(part: MeshPart, pieces: dict | None) -> np.ndarray:
-    """:func:`welded_components` of ``part``, from ``pieces`` (by ``id(part)``) when known there, kept there."""
+    """:func:`welded_components` of ``part``, from ``pieces`` (by ``id(part)``) when known there for its present
+    faces, kept there. The part is kept too (its id stays its own while kept), and its faces array: strands moved
+    into a hair part (:func:`_move_faces`) give it a new one, whose pieces are found again."""
     if pieces is None:
         return welded_components(part)
-    if id(part) not in pieces:
-        pieces[id(part)] = (part, welded_components(part))  # the part too: its id stays its own while kept
-    return pieces[id(part)][1]
+    entry = pieces.get(id(part))
+    if entry is None or entry[1] is not part.faces:
+        entry = pieces[id(part)] = (part, part.faces, welded_components(part))
+    return entry[2]
 
 
 def facial_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame,
@@ -1368,9 +1374,10 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     if dropped:
         method += f"; ignored {dropped} stray vertices"
     skull = sphere
+    pieces: dict = {}  # welded pieces of each hair part, found once for every refinement and geometric check
     fitted_to_head = method  # the refinement's own text holds "; ", so it is replaced whole, not split off
     if len(head_points):
-        sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
+        sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame, pieces)
         method = f"{fitted_to_head}; {how}"
 
     if not hair:  # geometry checks what the names (and skin weights) proposed
@@ -1399,7 +1406,6 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                 changed = True
         # a hat or halo with the hair's material, or modelled into its mesh, over the head's own sphere; then
         # eyebrows and lashes on the sphere of head and hair (without the hat)
-        pieces = {}  # welded pieces of each hair part, computed once for both
         for role in ("headwear", "other"):  # each on the hair the step before left
             found = (headwear_pieces(hair_parts, skull, frame, pieces) if role == "headwear"
                      else facial_pieces(hair_parts, sphere, frame, pieces))
@@ -1409,7 +1415,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                     occluders.append({"part": off, "reason": why})
                 changed = True
             if role == "headwear" and found and len(head_points):  # the brows' sphere without the hat's brim
-                sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
+                sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame, pieces)
                 method = f"{fitted_to_head}; {how}"
         for name, mesh in split_from.items():
             hair_part = next((p for p in hair_parts if p.name == name), None)
@@ -1427,7 +1433,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                                  + "; ".join(f"'{c.part}' ({c.reason})" for c in candidates if "geometry" in c.reason),
                                  cli_hint=("--hair", "name the hair meshes with --hair NAME"))
         if changed and len(head_points):
-            sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame)
+            sphere, how = refine_with_hair(character, skull, head_points, hair_parts, frame, pieces)
             method = f"{fitted_to_head}; {how}"
     warnings = []
     if FACE_TURN < facing.get("face_turn", 0.0) < 90.0:

@@ -1082,15 +1082,16 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
         starts = np.searchsorted(lab[order], np.arange(count))
         height = tri @ frame.up  # (F, 3)
         tops.append(np.maximum.reduceat(height.max(axis=1)[order], starts))
-        area = triangle_areas(tri)
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), twice the area long
+        length = np.linalg.norm(normal, axis=1)
+        area = 0.5 * length  # = triangle_areas(tri)
         areas.append(np.bincount(lab, weights=area, minlength=count))
         high = height.mean(axis=1) >= head_top + HAT_HIGH * sphere.radius
         high_areas.append(np.bincount(lab, weights=area * high, minlength=count))
         # faces level or upright (a top hat's crown and lid, a brim), which a bun's or a strand's round or slanted
         # surface mostly is not
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         with np.errstate(invalid="ignore", divide="ignore"):
-            lean = np.abs(normal @ frame.up) / np.linalg.norm(normal, axis=1)
+            lean = np.abs(normal @ frame.up) / length
         boxy = (lean >= np.cos(np.radians(HAT_FACE_ANGLE))) | (lean <= np.sin(np.radians(HAT_FACE_ANGLE)))
         boxy_areas.append(np.bincount(lab, weights=area * boxy, minlength=count))
         flat = (tri.reshape(-1, 3) @ across.T).reshape(len(tri), 3, 2)[order]

@@ -186,7 +186,6 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
     import logging
     import subprocess
 
-    from .errors import InputError
     from .xatlas_child import XATLAS_FAILED
 
     faces = len(part.faces)
@@ -217,11 +216,8 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
     if (code != 0 and not crashed and not refused) or (code == 0 and not out):
         return _xatlas_here(part, vertices32, faces32)  # the child could not run (its environment), not the mesh
     if code != 0:
-        how = (f"crashed ({f'signal {-code}' if code < 0 else f'exit code {code:#x}'})" if crashed
-               else f"failed ({last[len(XATLAS_FAILED):]})")
-        raise InputError(f"hair mesh '{part.name}': xatlas {how} unwrapping its {faces:,} triangles, whose own UVs "
-                         "are unusable; give the hair UVs that do not overlap (unwrap it in the DCC), or name other "
-                         "hair meshes (--hair)")
+        raise _unwrap_failed(part, f"crashed ({f'signal {-code}' if code < 0 else f'exit code {code:#x}'})"
+                             if crashed else f"failed ({last[len(XATLAS_FAILED):]})")
     with np.load(io.BytesIO(out)) as data:
         return data["vmapping"], data["indices"], data["uvs"]
 
@@ -271,13 +267,19 @@ def _xatlas_here(part: MeshPart, vertices32: np.ndarray, faces32: np.ndarray):
     """xatlas in this process (no crash guard); its Python-level refusals name the mesh."""
     import xatlas
 
-    from .errors import InputError
-
     try:
         return xatlas.parametrize(vertices32, faces32)
     except (RuntimeError, ValueError) as exc:
-        raise InputError(f"hair mesh '{part.name}': xatlas failed unwrapping its {len(part.faces):,} triangles "
-                         f"({exc}); give the hair UVs that do not overlap, or name other hair meshes (--hair)") from exc
+        raise _unwrap_failed(part, f"failed ({type(exc).__name__}: {exc})") from exc
+
+
+def _unwrap_failed(part: MeshPart, how: str):
+    """The error of an unwrap of ``part`` that xatlas ``how`` ("crashed (signal 11)", "failed (...)")."""
+    from .errors import InputError
+
+    return InputError(f"hair mesh '{part.name}': xatlas {how} unwrapping its {len(part.faces):,} triangles, whose "
+                      "own UVs are unusable; give the hair UVs that do not overlap (unwrap it in the DCC), or name "
+                      "other hair meshes (--hair)")
 
 
 def dilate(mask: np.ndarray, texels: int) -> np.ndarray:

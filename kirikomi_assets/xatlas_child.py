@@ -7,7 +7,7 @@ message, and Ctrl+C or SIGTERM waited for the unwrap to end. Here a crash is one
 free to stop it.
 
 Protocol: stdin is an ``.npz`` with ``vertices`` (V, 3) float32 and ``faces`` (F, 3) uint32; stdout gets an ``.npz``
-with ``vmapping`` (V',) uint32, ``indices`` (F * 3,) uint32 and ``uvs`` (V', 2) float32, xatlas's own outputs.
+with ``vmapping`` (V',) uint32, ``indices`` (F, 3) uint32 and ``uvs`` (V', 2) float32, xatlas's own outputs.
 Nothing else is written to stdout. Exit 3 with ``xatlas failed: ...`` on stderr: xatlas refused the mesh; any other
 failure is the child's environment (the parent then runs xatlas itself).
 """

@@ -984,3 +984,28 @@ def test_a_session_that_cannot_start_leaves_no_work_folder(tmp_path, monkeypatch
         StudioSession(FIXTURES / "demo_small.glb", StudioOptions(out_dir=tmp_path / "tuned",
                                                                  fit=FitOptions(hair=("no_such_part",))))
     assert list((tmp_path / "tmp").iterdir()) == []
+
+
+CHECK_AND_SAVE = """
+import sys
+from kirikomi_assets.studio.session import StudioOptions, StudioSession
+session = StudioSession(sys.argv[1], StudioOptions(out_dir=sys.argv[2], live_check_size=48))
+started = {m for m in sys.modules if m.startswith("pxr")}
+state = session.state()
+settings = {"params": state["params"], "sphere": state["sphere"]}
+session.validate(settings)
+session.save(settings)
+session.close()
+print("late:", sorted({m for m in sys.modules if m.startswith("pxr")} - started))
+"""
+
+
+@pytest.mark.parametrize("asset", ["demo_small.glb", "demo_small.usda"])
+def test_a_studio_loads_every_pxr_library_before_its_server_threads_run(tmp_path, asset):
+    """The server checks (numpy, on one thread) while it saves (on another): a pxr library loaded for the first
+    time by that save could hang both for ever (see io.usd.load_usd_writers). The session loads them at start."""
+    r = subprocess.run([sys.executable, "-c", CHECK_AND_SAVE, str(FIXTURES / asset), str(tmp_path / "tuned")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "late: []" in r.stdout, r.stdout
+    assert (tmp_path / "tuned" / "kirikomi.usda").is_file()

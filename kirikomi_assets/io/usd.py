@@ -26,6 +26,22 @@ from .resources import package_file
 HAIR_SUBSET_FAMILY = "kirikomi:hair"
 
 
+def load_usd_writers() -> None:
+    """Load the pxr libraries the layer and geometry writers use, and USD's file formats, on this thread.
+
+    Call it before other threads can run numpy beside a first USD write (the studio's server checks on one
+    request thread while it saves on another). The first import of a pxr library runs its initialisers inside
+    the dynamic loader, under the loader's lock, and they let go of the GIL and take it back; numpy, eliding a
+    temporary on a thread it has not seen before, asks the loader who called it (``dladdr``) while holding the
+    GIL. Each then waits for the other for ever (seen: previews rendered on threads beside a first layer write
+    hung in their first view). Once loaded, the writers take the loader's lock no more.
+    """
+    from pxr import Gf, Sdf, Vt  # noqa: F401  (Gf and Vt: the values the writers author)
+
+    for suffix in (".usda", ".usdc"):  # the file-format plugins, which load on a format's first use
+        Sdf.Layer.CreateAnonymous(suffix)
+
+
 def _pxr():
     from pxr import Sdf, Usd, UsdGeom, UsdShade
 

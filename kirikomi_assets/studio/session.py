@@ -248,6 +248,9 @@ class StudioSession:
         try:
             self._build_model()
             self.usd_animation = self._usd_time_range()
+            from ..io.usd import load_usd_writers
+
+            load_usd_writers()  # now, before the server's threads: a first Save beside a live check could hang
         except BaseException:
             self.close()
             raise

@@ -20,6 +20,10 @@ from pathlib import Path
 from .errors import KirikomiError, ParameterError
 
 EXIT_CODES = "exit codes: 0 ok, 1 findings (validate), 2 bad input or usage"
+INSPECT_EXIT_CODES = ("exit codes: 0 ok, 1 detection fails (the listing shows what was seen and, under 'problem', "
+                      "why), 2 bad input or usage")
+JSON_ERRORS = ("With --json an error is JSON on stdout too: {\"source\": ASSET, \"error\": MESSAGE, "
+               "\"exit_code\": CODE}, with the message on stderr as always.")
 
 
 #: when this command started (set by :func:`main`): progress lines and notices print seconds since then
@@ -237,7 +241,7 @@ def cmd_inspect(args) -> int:
     info = inspect_character(load_character(args.asset), detector=args.detector)
     if args.json:
         print(json.dumps(info, indent=2))
-        return 0
+        return 1 if info["problem"] else 0  # listed, but fit and process would fail on it: a script can tell
     lo, hi = info["bounds"]["min"], info["bounds"]["max"]
     print(f"{info['source']}  [{info['format']}]  up {info['units']['world_up']}  "
           f"{info['units']['meters_per_unit']} m/unit")
@@ -255,7 +259,7 @@ def cmd_inspect(args) -> int:
         print(f"      {m['reason']}")
     if info["problem"]:
         print(f"problem: {info['problem']}")
-    return 0
+    return 1 if info["problem"] else 0
 
 
 def cmd_fit(args) -> int:
@@ -771,7 +775,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.command_parsers = {}  # the sub-commands' parsers built, by name (main() tells one what it was given)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    def add(name, help_text, description, func, example, params=False, parent=sub):
+    def add(name, help_text, description, func, example, params=False, parent=sub, exit_codes=EXIT_CODES):
         if isinstance(parent, _NoOptions):
             return parent
         if only is not None and parent is sub and name != only:
@@ -779,7 +783,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             return _NoOptions()
         from .parameters import cli_help
 
-        epilog = f"example:\n  {example}\n\n" + (cli_help() + "\n" if params else "") + EXIT_CODES
+        epilog = f"example:\n  {example}\n\n" + (cli_help() + "\n" if params else "") + exit_codes
         p = parent.add_parser(name, help=help_text, description=description, epilog=epilog,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
         p.set_defaults(func=func, parser=p)
@@ -810,8 +814,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
     p = add("inspect", "list meshes, materials, UVs and detection candidates",
             "Show what kirikomi sees in an asset: units, up axis, head joint, every mesh with its material, "
-            "UV state and the role detection gives it, with the reason.", cmd_inspect,
-            "kirikomi inspect character.vrm --json > seen.json")
+            "UV state and the role detection gives it, with the reason. Where detection fails, the meshes are "
+            "listed by their names alone, 'problem' says why, and the exit code is 1. " + JSON_ERRORS, cmd_inspect,
+            "kirikomi inspect character.vrm --json > seen.json", exit_codes=INSPECT_EXIT_CODES)
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--detector", default="names", metavar="NAME", help="head/hair detector plugin (names)")
@@ -821,7 +826,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             "and why (names propose, geometry checks: headwear, eyebrows, strands), what lies over the hair, and "
             "whether the band shows on visible hair from the front, with an offset and limits that put it there "
             "when it does not (--auto-place uses them). The sphere is in the asset's own world coordinates and "
-            "units.", cmd_fit,
+            "units. " + JSON_ERRORS, cmd_fit,
             "kirikomi fit character.glb --hair Hair_front --hair Hair_back --exclude Eyebrows")
     p.add_argument("asset")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -1171,6 +1176,14 @@ def _stop_on_sigterm():
     return signal.signal(signal.SIGTERM, stop)
 
 
+def _json_error(args, message: str, code: int) -> int:
+    """A command whose ``--json`` prints its answer on stdout prints its error there too, as JSON (a script
+    that parses stdout gets an object, not nothing); returns ``code``."""
+    if getattr(args, "json", None) is True:
+        print(json.dumps({"source": getattr(args, "asset", None), "error": message, "exit_code": code}, indent=2))
+    return code
+
+
 def _run(args) -> int:
     try:
         return int(args.func(args) or 0)
@@ -1180,7 +1193,7 @@ def _run(args) -> int:
         if hint and _accepts(args.parser, hint[0]):
             message += f"; {hint[1]}"
         print(f"kirikomi {args.command}: error: {message}", file=sys.stderr)
-        return exc.exit_code
+        return _json_error(args, message, exc.exit_code)
     except BrokenPipeError:
         # the reader went away (``kirikomi fit --json | head``): stop quietly, as Unix tools do
         import os
@@ -1197,7 +1210,7 @@ def _run(args) -> int:
     except OSError as exc:  # the machine refused (a full disk, a folder made read-only meanwhile): no traceback
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"kirikomi {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return _json_error(args, f"{where}{exc.strerror or exc}", 2)
 
 
 if __name__ == "__main__":

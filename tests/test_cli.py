@@ -167,6 +167,32 @@ def test_no_hair_exits_2(tmp_path):
     assert r.returncode == 2 and "found no hair" in r.stderr
 
 
+def test_inspect_lists_an_asset_detection_fails_on_and_exits_1_fit_json_prints_the_error(tmp_path):
+    """inspect exited 0 where fit and process fail (a CI script could not tell), and fit --json printed nothing
+    on stdout on an error (a script parsing it got no object)."""
+    from kirikomi_assets.demo import generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    c = generate_demo()
+    c.parts = [p for p in c.parts if p.name != "Hair"]
+    bald = write_glb(c, tmp_path / "bald.glb")
+    r = run("inspect", bald)
+    assert r.returncode == 1 and "problem: " in r.stdout and "found no hair" in r.stdout, r
+    r = run("inspect", bald, "--json")
+    assert r.returncode == 1 and "found no hair" in json.loads(r.stdout)["problem"]
+    r = run("inspect", FIXTURES / "demo_small.glb", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["problem"] == ""
+    for command, asset, wanted in (("fit", bald, "found no hair"), ("inspect", FIXTURES / "bad" / "truncated.glb", "")):
+        r = run(command, asset, "--json")
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        answer = json.loads(r.stdout)
+        assert answer["source"] == str(asset) and answer["exit_code"] == 2 and wanted in answer["error"], answer
+        assert answer["error"] in r.stderr, "the same message on stderr"
+    r = run("fit", bald)
+    assert r.returncode == 2 and r.stdout == "", "no JSON without --json"
+    assert "1 detection fails" in help_text("inspect") and '"error": MESSAGE' in help_text("fit")
+
+
 def test_sphere_set_by_hand(tmp_path):
     out = tmp_path / "o"
     r = run("process", FIXTURES / "demo_small.glb", "-o", out, "--size", "32", "--views", "front", "-q",

@@ -142,7 +142,7 @@ def _checked_run(tmp_path: Path, folder: Path, args: list, timeout: float, tally
         code, _, err = cli(*args, timeout=timeout)
     except Hang as exc:
         raise AssertionError(f"hang: {exc}") from None
-    assert code in (0, 2), f"exit {code}: {err[-600:]}"
+    assert code in ((0, 1, 2) if args[0] == "inspect" else (0, 2)), f"exit {code}: {err[-600:]}"  # inspect: 1 = no hair
     assert "Traceback" not in err
     assert snapshot(folder) == before, "the input folder changed"
     written = [p for p in tmp_path.rglob("*") if not p.is_relative_to(folder) and not p.is_relative_to(tmp_path / "o")

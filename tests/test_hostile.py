@@ -264,7 +264,7 @@ def test_malformed_vrm_extensions_are_ignored_or_refused_cleanly(tmp_path, vrm):
     doc["extensions"] = vrm
     path = write_glb(tmp_path / "in" / "v.vrm", doc, blob)
     code, _, err = cli("inspect", path, "--json")
-    assert code in (0, 2), err
+    assert code in (0, 1, 2), err  # 1: listed, and detection fails (without the groups that named the hair)
 
 
 @pytest.mark.parametrize("vrm, says", [
@@ -277,7 +277,7 @@ def test_a_vrm_humanoid_of_the_wrong_shape_is_warned_about_not_silently_ignored(
     doc, blob = read_glb(VRM0)
     doc["extensions"] = vrm
     code, _, err = cli("inspect", write_glb(tmp_path / "in" / "v.vrm", doc, blob))
-    assert code == 0, err
+    assert code in (0, 1), err  # 1: listed, and detection fails without the spring-bone groups
     assert "warning" in err and says in err and "head bone is ignored" in err, err
 
 
@@ -1964,4 +1964,4 @@ def test_meshes_under_an_instanceable_prim_are_said_to_be_unread(tmp_path):
                     f'    )\n    {{\n    }}\n}}\n'
                     f'class Xform "Proto"\n{{\n    def Mesh "Hair"\n    {{\n {mesh}\n    }}\n}}\n')
     code, _, err = cli("inspect", path, timeout=30)
-    assert code == 0 and "1 mesh under the instanceable prim /Character/HairInst is not read" in err, err
+    assert code == 1 and "1 mesh under the instanceable prim /Character/HairInst is not read" in err, err

@@ -34,6 +34,22 @@ class Material:
     texture: np.ndarray | None = None
 
 
+def tinted(materials: list[Material], index: int | None, tint, unbound_name: str = "vertex colours") -> int:
+    """The index in ``materials`` of material ``index`` with its base colour multiplied by ``tint`` (shape (3,),
+    linear RGB: a mesh's mean vertex colour), appended once per material and tint. The name stays the
+    material's, which detection reads. Without a material (None or -1) the colour is ``tint`` itself (glTF's
+    default material is white; USD's displayColor is the colour), named ``unbound_name``."""
+    base = materials[index] if index is not None and 0 <= index < len(materials) else None
+    colour = tuple(float(c) * float(t) for c, t in
+                   zip(base.base_color if base else (1.0, 1.0, 1.0), np.asarray(tint).reshape(3), strict=True))
+    wanted = Material(base.name if base else unbound_name, colour, base.texture if base else None)
+    for k, m in enumerate(materials):
+        if m.name == wanted.name and m.texture is wanted.texture and np.allclose(m.base_color, colour, atol=1e-6):
+            return k
+    materials.append(wanted)
+    return len(materials) - 1
+
+
 @dataclass
 class Joint:
     """A skeleton joint (glTF skin joint / node, VRM bone).

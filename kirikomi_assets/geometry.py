@@ -56,6 +56,27 @@ def triangle_areas(triangles: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]), axis=1)
 
 
+def area_weighted_mean(vertices: np.ndarray, faces: np.ndarray, per_triangle: np.ndarray) -> np.ndarray | None:
+    """Mean of a per-triangle value weighted by the triangles' areas, shape (C,), float64, or None when the
+    triangles have no area or a value is not finite.
+
+    Args:
+        vertices: shape (V, 3), float, any one space; faces: shape (F, 3), int; per_triangle: shape (F, C).
+    """
+    if not len(faces):
+        return None
+    area = triangle_areas(vertices[faces].astype(np.float64))
+    total = float(area.sum())
+    if not (np.isfinite(total) and total > 0 and np.all(np.isfinite(per_triangle))):
+        return None
+    return (np.asarray(per_triangle, dtype=np.float64) * area[:, None]).sum(axis=0) / total
+
+
+def surface_mean(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray) -> np.ndarray | None:
+    """:func:`area_weighted_mean` of a per-vertex value ``values`` (V, C), each triangle taking its corners' mean."""
+    return area_weighted_mean(vertices, faces, values[faces].mean(axis=1)) if len(faces) else None
+
+
 def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
     h, w = image.shape[:2]

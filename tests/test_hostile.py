@@ -1928,28 +1928,50 @@ def test_a_character_of_thousands_of_meshes_is_refused_by_its_count():
         detect_and_fit(Character(source="many.glb", format="gltf", parts=parts, materials=[]))
 
 
-@pytest.mark.parametrize("white", [False, True])
-def test_vertex_colours_that_change_the_look_are_said_to_be_unread(tmp_path, white):
-    """Red COLOR_0 hair on a white material previewed white, with a white automatic band, and the contrast warning
-    blamed the colour (a trial's). Vertex colours are not read: one warning names the accessor; white ones change
-    nothing and are not mentioned."""
+@pytest.mark.parametrize("colours", ["red", "gradient", "white"])
+def test_vertex_colours_tint_the_preview_and_the_automatic_band(tmp_path, colours):
+    """Red COLOR_0 hair on a white material previewed white, with a near-white automatic band that hardly showed
+    (a trial's). glTF multiplies the base colour by COLOR_0: the mesh now previews with its mean vertex colour
+    times the base colour and the band is made from that; colours that vary (a gradient, which previews flat)
+    are said once; white ones change nothing."""
     import numpy as np
 
+    from kirikomi_assets.band_color import hair_color
+    from kirikomi_assets.pipeline import load_setup
+
     doc, blob = read_glb(DEMO)
-    primitive = doc["meshes"][0]["primitives"][0]
+    mesh = next(k for k, m in enumerate(doc["meshes"]) if m["name"] == "Hair")
+    primitive = doc["meshes"][mesh]["primitives"][0]
+    doc["materials"][primitive["material"]]["pbrMetallicRoughness"]["baseColorFactor"] = [1, 1, 1, 1]
     count = doc["accessors"][primitive["attributes"]["POSITION"]]["count"]
-    colours = np.tile(np.float32([1, 1, 1, 1] if white else [0.8, 0.1, 0.1, 1]), (count, 1))
+    rgba = np.tile(np.float32([1, 1, 1, 1] if colours == "white" else [0.8, 0.1, 0.1, 1]), (count, 1))
+    if colours == "gradient":  # half the vertices darker: the mean lies between
+        rgba[::2, :3] *= 0.5
     offset = (len(blob) + 3) // 4 * 4
-    blob = blob + b"\0" * (offset - len(blob)) + colours.tobytes()
+    blob = blob + b"\0" * (offset - len(blob)) + rgba.tobytes()
     doc["buffers"][0]["byteLength"] = len(blob)
-    doc["bufferViews"].append({"buffer": 0, "byteOffset": offset, "byteLength": colours.nbytes})
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": offset, "byteLength": rgba.nbytes})
     doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126, "count": count,
                              "type": "VEC4"})
     primitive["attributes"]["COLOR_0"] = len(doc["accessors"]) - 1
     asset = write_glb(tmp_path / "coloured.glb", doc, blob)
     code, _, err = cli("inspect", asset, timeout=60)
     assert code == 0, err
-    assert ("meshes[0].primitives[0].attributes.COLOR_0: its vertex colours are not read" in err) != white, err
+    said = f"1 primitive carries vertex colours that vary (attributes.COLOR_0), each read as its mean over the " \
+           f"surface times its material's base colour (meshes[{mesh}].primitives[0] sRGB "
+    assert (said in err) == (colours == "gradient"), err
+    character, setup, _ = load_setup(asset, None)
+    hair = character.part("Hair")
+    assert character.material_name(hair) == "Hair", "detection reads the material's own name"
+    seen = np.asarray(character.materials[hair.material].base_color)
+    if colours == "gradient":
+        assert np.all((seen > [0.4, 0.05, 0.05] - np.float64(1e-6)) & (seen < [0.8, 0.1, 0.1])), seen
+    else:
+        assert np.allclose(seen, (1.0, 1.0, 1.0) if colours == "white" else (0.8, 0.1, 0.1), atol=1e-6)
+    assert np.allclose(hair_color(character, setup.hair)[0], seen, atol=1e-3)
+    code, _, err = cli("process", asset, "-o", tmp_path / "out", *SMALL, timeout=120)
+    # white hair's band hardly shows (and is said); a red one's does
+    assert code == 0 and ("hardly shows" in err) == (colours == "white"), err
 
 
 def test_meshes_under_an_instanceable_prim_are_said_to_be_unread(tmp_path):

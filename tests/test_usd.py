@@ -241,3 +241,54 @@ def test_a_layer_shades_as_its_glTF_source(tmp_path):
         (result,) = render_views(character, setup, options.views.resolve(setup), options.render)
         pictures.append(result.color)
     assert np.abs(pictures[0] - pictures[1]).max() < 1 / 255
+
+
+@pytest.mark.parametrize("interpolation", ["constant", "uniform", "vertex", "faceVarying", "gradient"])
+def test_display_color_of_a_mesh_without_a_material_is_its_colour(tmp_path, interpolation):
+    """USD meshes without a material (quick DCC and procedural exports) show primvars:displayColor; kirikomi read
+    them as light grey, so dark red hair got a near-white band that hardly showed. The displayColor's mean over
+    the surface is the mesh's colour now; one that varies is said (a gradient previews flat). A mesh with a
+    material keeps the material's colour."""
+    import warnings
+
+    from pxr import Gf, Sdf, UsdGeom, UsdShade
+
+    from kirikomi_assets.band_color import hair_color
+
+    path = tmp_path / "coloured.usda"
+    Usd.Stage.Open(str(FIXTURES / "demo_small.usda")).Export(str(path))
+    stage = Usd.Stage.Open(str(path))
+    red = np.array([0.6, 0.05, 0.05])
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh) or prim.GetName() not in ("Hair", "Head"):
+            continue
+        if prim.GetName() == "Hair":
+            UsdShade.MaterialBindingAPI(prim).UnbindAllBindings()
+        mesh = UsdGeom.Mesh(prim)
+        kind = "vertex" if interpolation == "gradient" else interpolation
+        count = {"constant": 1, "vertex": len(mesh.GetPointsAttr().Get()),
+                 "uniform": len(mesh.GetFaceVertexCountsAttr().Get()),
+                 "faceVarying": len(mesh.GetFaceVertexIndicesAttr().Get())}[kind]
+        values = np.tile(red, (count, 1))
+        if interpolation == "gradient":
+            values[::2] *= 0.5
+        primvar = UsdGeom.PrimvarsAPI(prim).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray, kind)
+        primvar.Set([Gf.Vec3f(*map(float, v)) for v in values])
+    stage.Save()
+    with warnings.catch_warnings(record=True):
+        character, setup, _ = load_setup(path, None)
+    hair, head = character.part("Hair"), character.part("Head")
+    seen = np.asarray(character.materials[hair.material].base_color)
+    if interpolation == "gradient":
+        assert np.all((seen > 0.5 * red - 1e-6) & (seen < red)), seen
+    else:
+        assert np.allclose(seen, red, atol=1e-6), seen
+    assert character.material_name(hair) == "displayColor"
+    assert np.allclose(hair_color(character, setup.hair)[0], seen, atol=1e-3)
+    assert character.material_name(head) != "displayColor", "a bound material wins over displayColor"
+    said = [w for w in character.warnings if "displayColor" in w]
+    if interpolation == "gradient":
+        assert len(said) == 1 and "1 mesh without a material shows a primvars:displayColor that varies" in said[0] \
+            and "/Character/Hair sRGB " in said[0], said
+    else:
+        assert said == [], said

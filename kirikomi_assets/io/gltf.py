@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..character import Character, HeadHint, Joint, Material, MeshPart
+from ..character import Character, HeadHint, Joint, Material, MeshPart, tinted
 from ..errors import InputError
 from ..files import atomic_path
-from ..geometry import finite_bounds
+from ..geometry import distinct_indices, finite_bounds, surface_mean
 from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name
 from .resources import MAX_RESOURCE_BYTES, image_problem, read_regular_file, read_uri
@@ -931,13 +931,7 @@ def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, pr
 
     normals = attribute("NORMAL", ("VEC3",))
     uv = attribute("TEXCOORD_0", ("VEC2",))
-    if isinstance(attrs, dict) and "COLOR_0" in attrs:
-        colours = attribute("COLOR_0", ("VEC3", "VEC4"))
-        rgb = None if colours is None else np.asarray(colours, dtype=np.float64)[:, :3]
-        if rgb is not None and len(rgb) and float(np.abs(rgb - 1.0).max()) > 0.02:  # white ones change nothing
-            data.warnings.append(f"{where}.attributes.COLOR_0: its vertex colours are not read; the previews and the "
-                                 "automatic band colour take its material's base colour and texture only (set the "
-                                 "band's colour with --set color=#RRGGBB)")
+    colours = attribute("COLOR_0", ("VEC3", "VEC4")) if isinstance(attrs, dict) and "COLOR_0" in attrs else None
     index = data.ref(prim, "indices", "accessors", where)
     if index is None:
         faces = np.arange(n, dtype=np.int64)
@@ -946,7 +940,16 @@ def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, pr
         if faces.max(initial=0) >= n:
             raise data.fail(f"{where}.indices", f"names vertex {int(faces.max())}; the primitive has {n} "
                                                 f"(attributes.POSITION)")
-    return local, normals, uv, triangle_list(faces, mode)
+    triangles = triangle_list(faces, mode)
+    tint, varies = None, False
+    if colours is not None:
+        rgb = np.asarray(colours, dtype=np.float64)[:, :3]
+        tint = surface_mean(local, triangles, rgb)
+        if tint is not None and float(np.abs(tint - 1.0).max()) <= 0.02:  # white ones change nothing
+            tint = None
+        elif tint is not None:  # a gradient or patches: the flat mean is worth a word
+            varies = float(np.abs(rgb[distinct_indices(triangles, len(rgb))] - tint).max()) > 0.02
+    return local, normals, uv, triangles, tint, varies
 
 
 def _skin_data(data: GltfDocument, skin_index: int, world: dict, posed: dict):
@@ -1014,6 +1017,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
         j.parent = joint_index.get(p, -1)
 
     parts: list[MeshPart] = []
+    vertex_coloured: list[tuple[str, np.ndarray]] = []  # (primitive, its mean COLOR_0)
     triangles = vertices = 0
     for idx in sorted(world):
         node = data.item("nodes", idx)
@@ -1037,7 +1041,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
             geometry = _primitive_geometry(data, mesh_index, pi, prim, mode)
             if geometry is None:
                 continue
-            local, local_n, uv, faces = geometry
+            local, local_n, uv, faces, tint, tint_varies = geometry
             triangles += len(faces)
             vertices += len(local)  # each primitive keeps all of its accessor's vertices, whatever it indexes
             check_memory(triangles * BYTES_PER_TRIANGLE + vertices * BYTES_PER_VERTEX,
@@ -1046,6 +1050,10 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
                          "sharing one vertex accessor each count all of it)",
                          "simplify the asset or load fewer instances")
             material = data.ref(prim, "material", "materials", where)
+            if tint is not None:  # glTF multiplies the base colour by COLOR_0 (3.9.2): the mesh previews as tinted
+                material = tinted(materials, material, tint)
+                if tint_varies:
+                    vertex_coloured.append((where, tint))
             attrs = prim["attributes"]
             skin_joints = skin_weights = None
             if skin is not None and "JOINTS_0" in attrs and "WEIGHTS_0" in attrs:
@@ -1093,6 +1101,15 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
                                   rest_vertices=rest, skin_joints=skin_joints, skin_weights=skin_weights,
                                   gltf_primitive=(mesh_index, pi)))
 
+    if vertex_coloured:
+        from ..band_color import srgb8
+
+        shown = "; ".join(f"{w} sRGB {srgb8(t)}" for w, t in vertex_coloured[:3])
+        more = f" and {len(vertex_coloured) - 3} more" if len(vertex_coloured) > 3 else ""
+        carry = "primitives carry" if len(vertex_coloured) > 1 else "primitive carries"
+        data.warnings.append(f"{len(vertex_coloured)} {carry} vertex colours that vary (attributes.COLOR_0), each "
+                             f"read as its mean over the surface times its material's base colour ({shown}{more}): "
+                             "a gradient previews flat, and the automatic band colour follows the mean")
     flavour, head_node = _vrm_info(data)
     hint = HeadHint(forward=np.array([0.0, 0.0, -1.0 if flavour == "vrm0" else 1.0]))
     head_node, reason = _head_joint(data, world, head_node, flavour)

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..character import Character, HeadHint, Material, MeshPart
+from ..character import Character, HeadHint, Material, MeshPart, tinted
 from ..errors import InputError
 from ..files import atomic_path
-from ..geometry import finite_bounds
+from ..geometry import area_weighted_mean, finite_bounds
 from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name, prim_name
 from .resources import package_file
@@ -410,6 +410,46 @@ def _read_texture(shader, warnings: list[str], decoded: dict | None = None) -> n
     return texture
 
 
+def _display_colour(prim, points: np.ndarray, tris: np.ndarray, corners: np.ndarray, polygon_of_tri: np.ndarray,
+                    n_faces: int, n_corners: int, warnings: list[str], where: str) -> tuple[np.ndarray, bool] | None:
+    """The mesh's ``primvars:displayColor`` as (its area-weighted mean, shape (3,), linear RGB; whether it varies
+    over the mesh), or None (none authored, white, or of a size its interpolation does not match: then said).
+
+    Args:
+        points: shape (V, 3), the mesh's points (any one space); tris, corners: shape (F, 3), the triangles'
+            point and face-vertex indices; polygon_of_tri: shape (F,), each triangle's polygon.
+    """
+    from pxr import UsdGeom
+
+    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor")
+    if not primvar or not primvar.HasValue() or not len(tris):
+        return None
+    try:
+        values = _values(primvar.ComputeFlattened(), np.float64, 3, f"{where} primvars:displayColor")
+    except InputError as exc:
+        warnings.append(f"{exc}; the display colour is ignored")
+        return None
+    interpolation = primvar.GetInterpolation()
+    per_triangle = None
+    if interpolation == UsdGeom.Tokens.constant and len(values) >= 1:
+        per_triangle = np.broadcast_to(values[0], (len(tris), 3))
+    elif interpolation == UsdGeom.Tokens.uniform and len(values) == n_faces:
+        per_triangle = values[polygon_of_tri]
+    elif interpolation in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(values) == len(points):
+        per_triangle = values[tris].mean(axis=1)
+    elif interpolation == UsdGeom.Tokens.faceVarying and len(values) == n_corners:
+        per_triangle = values[corners].mean(axis=1)
+    if per_triangle is None:
+        warnings.append(f"{where} primvars:displayColor: {len(values)} values do not fit its '{interpolation}' "
+                        "interpolation; the display colour is ignored")
+        return None
+    mean = area_weighted_mean(points, tris, per_triangle)
+    if mean is None or float(np.abs(mean - 1.0).max()) <= 0.02:  # white changes nothing
+        return None
+    # varying (a gradient, patches): the flat mean the previews show is worth a word
+    return mean, float(np.abs(per_triangle - mean).max()) > 0.02
+
+
 def _authored_normals(mesh, prim, n_points: int, n_corners: int, where: str,
                       warnings: list[str]) -> tuple[np.ndarray, str] | None:
     """The mesh's authored normals (``primvars:normals`` over ``normals``, as USD ranks them) in its local
@@ -491,6 +531,7 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     from ..usd_schema import HIGHLIGHT_API, stored_sphere
 
     highlight = None  # a kirikomi layer's highlight prim, found on the way (find_highlight_prim's first)
+    display_coloured: list[tuple[str, np.ndarray]] = []  # (mesh without a material, its mean varying displayColor)
     loaded_triangles = loaded_points = 0
     for prim in stage.Traverse():  # parents first: a prim's depth is checked before any query of its ancestors
         # references compose depth across prims of layers that are each shallow: USD's own transform and
@@ -533,6 +574,8 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
         tris, corners, polygon_of_tri = _triangulate(counts_np, np.asarray(indices))
         if len(tris) and (tris.max() >= len(pts) or tris.min() < 0):
             raise InputError(f"{path}: mesh {prim.GetPath()} has faceVertexIndices outside its {len(pts)} points")
+        display_colour = _display_colour(prim, pts, tris, corners, polygon_of_tri, len(counts_np), len(indices),
+                                         warnings, where)
         # the glTF reader's budget: composition multiplies meshes (a 470 KB layer of 2,000 internal references
         # to one mesh took 2.3 GB and minutes), so the composed triangles and points count
         loaded_triangles += len(tris)
@@ -619,8 +662,14 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
                 materials.append(Material(mat_prim.GetPath().name, color, texture))
             return material_index[key]
 
+        bound = material_of(prim)
+        if bound < 0 and display_colour is not None and not UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
+            # no material: displayColor is the colour renderers show (a gradient, read as its mean)
+            bound = tinted(materials, None, display_colour[0], "displayColor")
+            if display_colour[1]:
+                display_coloured.append((str(prim.GetPath()), display_colour[0]))
         whole = MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
-                         normals=normals, material=material_of(prim), usd_path=str(prim.GetPath()),
+                         normals=normals, material=bound, usd_path=str(prim.GetPath()),
                          corner_index=corners, corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
                          skin_joints=skin_joints, skin_weights=skin_weights, polygons=polygon_of_tri)
         material_subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
@@ -654,6 +703,15 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             rest_part.usd_mesh_path = ""
             parts.append(rest_part)
 
+    if display_coloured:
+        from ..band_color import srgb8
+
+        shown = "; ".join(f"{p} sRGB {srgb8(c)}" for p, c in display_coloured[:3])
+        more = f" and {len(display_coloured) - 3} more" if len(display_coloured) > 3 else ""
+        warnings.append(f"{path}: {len(display_coloured)} mesh{'es' if len(display_coloured) > 1 else ''} without a "
+                        f"material {'show' if len(display_coloured) > 1 else 'shows'} a primvars:displayColor that "
+                        f"varies, read as its mean over the surface ({shown}{more}): a gradient previews flat, and "
+                        "the automatic band colour follows the mean")
     head = next((k for k, j in enumerate(skel.joints) if is_head_joint_name(j.name)), None)
     if head is not None:
         j = skel.joints[head]

@@ -290,11 +290,12 @@ def check_geometry(character: Character) -> Character:
 
     kept = []
     seen: dict[str, int] = {}
+    renamed: list[str] = []
     for part in character.parts:
         if part.name in seen:  # glTF node names may repeat; detection and overrides go by name
             seen[part.name] += 1
             new = f"{part.name}_{seen[part.name]}"
-            character.warnings.append(f"mesh name '{part.name}' is used twice; the second is called '{new}'")
+            renamed.append(f"'{new}' ({part.path})")
             part.name = new
         seen.setdefault(part.name, 1)
         used = part.used_vertices
@@ -326,5 +327,10 @@ def check_geometry(character: Character) -> Character:
             character.warnings.append(f"mesh '{part.path}': no triangles, skipped")
             continue
         kept.append(part)
+    if renamed:  # one line for all (two characters of one rig repeat every name)
+        more = f" and {len(renamed) - 4} more" if len(renamed) > 4 else ""
+        character.warnings.append(f"{len(renamed)} mesh name{'s are' if len(renamed) > 1 else ' is'} used again, "
+                                  f"renamed with a number: {', '.join(renamed[:4])}{more} (--hair and --head take "
+                                  "these names)")
     character.parts = kept
     return character

@@ -478,11 +478,31 @@ def cmd_validate(args) -> int:
                 print(f"    {f['severity']:<7} {f['rule']}: {f['message']}{views}")
     for item in skipped:
         print(f"{'skipped':<9} {item['path']}  ({item['reason']})")
+    _note_options_of_process(args.parser, results)
     s = report["summary"]
     if len(results) > 1 or skipped:
         print(f"{s['assets']} assets: {s['passed']} passed, {s['warnings']} with warnings, {s['failed']} failed, "
               f"{s['errors']} could not be checked" + (f"; {s['skipped']} skipped" if skipped else ""))
     return exit_code(results, args.strict)
+
+
+def _note_options_of_process(parser: argparse.ArgumentParser, results: list[dict]) -> None:
+    """Where the report's messages (the fit's, shared with process) advise options that validate does not take
+    (--head, --hair, --sphere ...), say once how to use them: the setup is made by process, then validated."""
+    import re
+
+    texts = [r.get("error") or "" for r in results] + [w for r in results for w in r.get("warnings", [])]
+    texts += [f["message"] for r in results for f in r["findings"]]
+    advised = dict.fromkeys(o for t in texts for o in re.findall(r"(?<![\w-])--[a-z][a-z-]+", t))
+    foreign = [o for o in advised if not _accepts(parser, o)]
+    if not foreign:
+        return
+    process = build_parser(only="process").command_parsers["process"]
+    theirs = [o for o in foreign if _accepts(process, o)]
+    if theirs:
+        print(f"note: {', '.join(theirs)} {'are options' if len(theirs) > 1 else 'is an option'} of kirikomi "
+              "process, not of validate: run kirikomi process ASSET -o OUT with them, then kirikomi validate "
+              "OUT/kirikomi.usda (the setup it wrote)")
 
 
 def _count(n: int, noun: str) -> str:

@@ -693,6 +693,9 @@ FACE_TURN = 40.0
 TOUCH_MARGIN = 0.5
 #: more parts than this are all taken as attached (the pairwise test would cost more than it decides)
 ATTACH_MAX_PARTS = 4000
+#: a mesh named head this many radii or more from the sphere's centre is another character's
+#: (:func:`other_heads`): a head is about 2 radii across, and characters side by side stand farther apart
+OTHER_HEAD_APART = 3.0
 
 
 def attached_parts(parts: list[MeshPart], lo: np.ndarray, hi: np.ndarray, margin: float) -> list[MeshPart]:
@@ -1364,7 +1367,7 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     own_skin = head_skin([p.name for p in head_parts], candidates)
     facing: dict = {}
     checked, frame_note = (frame_against_geometry(character, frame, sphere, {p.name for p in hair_parts}, own_skin,
-                                                  facing) if head_frame == "auto" else (frame, ""))
+                                                  facing, candidates) if head_frame == "auto" else (frame, ""))
     if frame_note:
         frame = checked
         sphere, dropped, method, head_points = skull_in(frame)  # the skin above the joint picked along the new up
@@ -1492,14 +1495,40 @@ def head_skin(head_names: list[str], candidates: list[Candidate]) -> set[str]:
         c.part for c in candidates if c.role == "face"}
 
 
+def other_heads(character: Character, candidates: list[Candidate] | None, own: set[str], sphere: Sphere) -> np.ndarray:
+    """Centres (K, 3), world space, of the meshes the candidates call head that are not ``own`` and lie more
+    than :data:`OTHER_HEAD_APART` radii from ``sphere``'s centre: the heads of other characters in the file."""
+    names = {c.part for c in candidates or () if c.role == "head"} - own
+    centres = []
+    for part in character.parts:
+        if part.name in names and len(part.faces):
+            pts = part.used_vertices
+            centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+            apart = np.linalg.norm(centre - sphere.center) > OTHER_HEAD_APART * sphere.radius
+            if np.all(np.isfinite(centre)) and apart:
+                centres.append(centre)
+    return np.array(centres).reshape(-1, 3)
+
+
+def nearer_this_head(points: np.ndarray, centre: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """(N,) bool: ``points`` (N, 3) no farther from ``centre`` (3,) than from every one of ``others`` (K, 3)."""
+    if not len(others) or not len(points):
+        return np.ones(len(points), dtype=bool)
+    own = np.linalg.norm(points - centre, axis=1)
+    nearest_other = np.min(np.linalg.norm(points[:, None, :] - others[None, :, :], axis=2), axis=1)
+    return own <= nearest_other
+
+
 def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Sphere, hair_names: set[str],
-                           skin_names: set[str] | None = None, report: dict | None = None) -> tuple[HeadFrame, str]:
+                           skin_names: set[str] | None = None, report: dict | None = None,
+                           candidates: list[Candidate] | None = None) -> tuple[HeadFrame, str]:
     """:func:`~kirikomi_assets.orientation.checked_frame` for ``character`` with the parts ``hair_names`` as
     its hair: the head frame the geometry supports, and why it differs from ``frame`` ("" when it does not).
 
     ``skin_names``: the head's own parts (head and face meshes), whose skin shows where the face is; None or
     none of them present: every part that is not hair (a bowing body's nape and neck then show skin at the
-    back of the head as well)."""
+    back of the head as well). ``candidates``: the detector's view of the meshes; where it names other heads
+    (other characters), surfaces nearer one of them than this head are theirs, not this body."""
     from .orientation import BODY_DISTANCE, checked_frame
 
     hair = [surface_points(p) for p in character.parts if p.name in hair_names]
@@ -1512,10 +1541,17 @@ def frame_against_geometry(character: Character, frame: HeadFrame, sphere: Spher
                             reach[0], reach[1], TOUCH_MARGIN * 2.0 * sphere.radius)
     # every other part's triangles, gathered once: their centroids sample the skin and weigh the body
     tri = np.concatenate([p.rest[p.faces] for p in others]) if others else np.zeros((0, 3, 3))
+    heads = other_heads(character, candidates, skin_names or set(), sphere)
+    if len(heads):  # characters hand in hand touch: their bodies join this one's, and "down" turns sideways
+        with np.errstate(invalid="ignore", over="ignore"):
+            tri = tri[nearer_this_head(tri.mean(axis=1), sphere.center, heads)]
     centroids = tri.mean(axis=1)
     head = [p for p in others if p.name in (skin_names or ())]
     skin = (np.concatenate([surface_points(p) for p in head]) if head
             else np.concatenate([*(p.used_vertices for p in others), centroids]))
+    if not head and len(heads):
+        with np.errstate(invalid="ignore", over="ignore"):
+            skin = skin[nearer_this_head(skin, sphere.center, heads)]
     skin = skin[np.all(np.isfinite(skin), axis=1)]
     hair_pts = hair_pts[np.all(np.isfinite(hair_pts), axis=1)]
     # the body by its surface: triangle centroids weighted by area (a densely meshed accessory counts its size)

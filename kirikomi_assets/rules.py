@@ -341,8 +341,10 @@ class SetupSane(Rule):
         from .fit import NameDetector, frame_against_geometry, head_skin
 
         # the head's own skin as the fit read it (the name detector's head meshes where a layer stores none)
-        own_skin = head_skin(s.head_parts, NameDetector().classify(ctx.character))
-        _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair}, own_skin)
+        candidates = NameDetector().classify(ctx.character)
+        own_skin = head_skin(s.head_parts, candidates)
+        _, why = frame_against_geometry(ctx.character, s.frame, s.sphere, {h.part for h in s.hair}, own_skin,
+                                        candidates=candidates)
         if why:
             out.append(self.finding(f"the head frame (up {np.round(s.frame.up, 3).tolist()}, front "
                                     f"{np.round(s.frame.forward, 3).tolist()}) contradicts the geometry: {why}; every "

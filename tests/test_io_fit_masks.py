@@ -320,3 +320,17 @@ def test_a_mesh_node_named_head_is_not_a_head_joint():
     assert any(p.name == "Head" for p in unrigged.parts) and unrigged.head_hint.joint_position is None
     rigged = load(FIXTURES / "variants" / "animated.glb")
     assert rigged.head_hint.joint_name == "Head" and rigged.head_hint.joint_position is not None
+
+
+def test_repeated_mesh_names_are_renamed_and_said_once():
+    """Two characters of one rig repeat every mesh name: four warnings a command said the same thing."""
+    from kirikomi_assets.character import Character, check_geometry
+
+    parts = [*generate_demo().parts, *generate_demo().parts]
+    for k, part in enumerate(parts):
+        part.path = f"/{'Alice' if k < len(parts) // 2 else 'Bob'}/{part.name}"
+    character = check_geometry(Character(source="two.usda", format="usd", parts=parts, materials=[]))
+    names = [p.name for p in character.parts]
+    assert len(set(names)) == len(names) and "Hair_2" in names
+    said = [w for w in character.warnings if "used again" in w]
+    assert len(said) == 1 and "'Hair_2' (/Bob/Hair)" in said[0], character.warnings

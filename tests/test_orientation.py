@@ -383,3 +383,38 @@ def test_a_head_rolled_sideways_keeps_its_front():
     # a face that shows nowhere at the old front (a character modelled facing +X) still turns it
     turned, why = checked_frame(frame, np.zeros(3), 1.0, (d * 1.1)[~temple], skin, body)
     assert np.allclose(turned.forward, [1, 0, 0]), why
+
+
+@pytest.mark.parametrize("apart", [0.4, 0.9])
+@pytest.mark.parametrize("ground", [False, True])
+def test_the_character_picked_from_two_side_by_side_keeps_its_up(tmp_path, apart, ground):
+    """Two characters shoulder to shoulder (or on one ground): picking one with --head and --hair turned its
+    up sideways, the other's body being taken for part of its own, and validate then failed the right frame
+    (a trial's). Surfaces nearer another head (a mesh named head, apart from this one) are that character's."""
+    from kirikomi_assets.character import Character, MeshPart
+    from kirikomi_assets.fit import NameDetector, frame_against_geometry, head_skin
+    from kirikomi_assets.io.gltf import write_glb
+
+    first, second = generate_demo(), generate_demo()
+    for part in first.parts:
+        part.vertices = part.vertices - [apart / 2, 0.0, 0.0]
+    for part in second.parts:
+        part.vertices = part.vertices + [apart / 2, 0.0, 0.0]
+        part.name = f"Bob_{part.name}"
+    parts = first.parts + second.parts
+    if ground:
+        corners = np.array([[-2.0, 0.0, -1.0], [2.0, 0.0, -1.0], [2.0, 0.0, 1.0], [-2.0, 0.0, 1.0]])
+        parts.append(MeshPart("Ground", "/Ground", corners, np.array([[0, 2, 1], [0, 3, 2]])))
+    character = Character(source="two.glb", format="gltf", parts=parts, materials=first.materials)
+    for head, hair, x in (("Head", "Hair", -apart / 2), ("Bob_Head", "Bob_Hair", apart / 2)):
+        fit = detect_and_fit(character, head=head, hair=[hair])
+        assert np.allclose(fit.frame.up, [0, 1, 0]) and np.allclose(fit.frame.forward, [0, 0, 1]), fit.method
+        assert abs(fit.sphere.center[0] - x) < 0.02
+        candidates = NameDetector().classify(character)  # as validate's setup-sane reads a stored setup
+        _, why = frame_against_geometry(character, fit.frame, fit.sphere, {hair}, head_skin([head], candidates),
+                                        candidates=candidates)
+        assert why == "", why
+    glb = write_glb(character, tmp_path / "two.glb")
+    out = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "validate", str(glb), "--size", "64", "-q"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert "note: --head, --hair" in out.stdout and "run kirikomi process ASSET -o OUT with them" in out.stdout, out

@@ -33,6 +33,9 @@ from .highlight import band_inside, view_terms_for
 MIN_SHOWN = 0.35
 #: offsets tried by the proposal, in A.N
 STEP = 0.025
+#: the lowest offset tried (A.N): a kirikomi lies on the upper half of the head; below the sphere's equator
+#: the band would sit by the eyes or the chin (a helmet's hanging locks were proposed at -0.65)
+LOWEST_OFFSET = 0.0
 #: the front view's size for the check, pixels
 SIZE = 128
 
@@ -158,7 +161,7 @@ def band_placement(character, setup, size: int = SIZE) -> dict:
     shown = band & view["hair"]
     total = int(band.sum())
     fraction = float(shown.sum() / total) if total else 0.0
-    tries = np.arange(-0.95, 0.95 + 1e-9, STEP)
+    tries = np.arange(LOWEST_OFFSET, 0.95 + 1e-9, STEP)
     amount = _band_amounts(view, setup, tries)
     best_amount = int(amount.max())
     hidden = best_amount > 0 and shown.sum() < MIN_SHOWN * best_amount
@@ -167,8 +170,10 @@ def band_placement(character, setup, size: int = SIZE) -> dict:
                  "hidden_by": [], "proposal": None, "applied": False}
     out["hidden_by"] = cover_of(view, band)
     if not hidden:
+        covered = ", ".join(f"'{h['part']}' ({h['kind']}, {h['share']:.0%})" for h in out["hidden_by"][:3])
         out["message"] = (f"the band shows on visible hair from the front ({fraction:.0%} of its place)"
-                          if best_amount else "no offset shows the band on visible hair from the front")
+                          if best_amount else "no offset on the upper half of the head shows the band on visible hair "
+                          f"from the front{f' (its place: {covered})' if covered else ''}")
         return out
     what = ", ".join(f"'{h['part']}' ({h['kind']}, {h['share']:.0%})" for h in out["hidden_by"][:3])
     out["message"] = (f"the band at offset {params.offset:g} shows on only {fraction:.0%} of its place on visible hair "

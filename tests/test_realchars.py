@@ -200,7 +200,32 @@ def test_a_front_view_that_shows_no_hair_is_warned_about():
         warnings.simplefilter("always")
         fit, _ = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
     assert fit.placement["best_pixels"] == 0 and not fit.placement["hidden"]
-    assert any("the front view shows no hair the band can be on" in str(w.message) for w in caught)
+    assert any("'Shield' covers the hair where a band goes; if that is the design, no band shows"
+               in str(w.message) for w in caught), [str(w.message) for w in caught]
+
+
+def test_no_band_is_proposed_below_the_heads_equator():
+    """A helmet over the upper head leaves only locks hanging by the chin: the proposal put the band there
+    (offset -0.65, a trial's), which no artist would call a kirikomi. Offsets below the sphere's equator
+    (A.N < 0) are not tried: nothing is proposed, and the warning names what covers the band's place."""
+    from kirikomi_assets.character import MeshPart
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+
+    c = generate_demo(DemoOptions(faces=4000))
+    plain, _ = build_setup(generate_demo(DemoOptions(faces=4000)), HighlightParams(), mask_options=SMALL_MASKS)
+    lo, hi = c.part("Hair").used_vertices.min(axis=0), c.part("Hair").used_vertices.max(axis=0)
+    centre = plain.sphere.center
+    x0, x1, y0, y1, z = lo[0] - 0.05, hi[0] + 0.05, centre[1] - 0.02, hi[1] + 0.05, hi[2] + 0.05
+    visor = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]])
+    c.parts.append(MeshPart("Visor", "/Visor", visor, np.array([[0, 1, 2], [0, 2, 3]]), material=0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit, _ = build_setup(c, HighlightParams(), mask_options=SMALL_MASKS)
+    placement = fit.placement
+    assert placement["proposal"] is None and placement["best_pixels"] == 0, placement
+    assert placement["message"].startswith("no offset on the upper half of the head shows the band"), placement
+    assert "'Visor' (occluder" in placement["message"]
+    assert any("'Visor' covers the hair where a band goes" in str(w.message) for w in caught)
 
 
 def test_a_visible_band_is_left_where_it_is():

@@ -462,6 +462,9 @@ def hair_protrusions(points: np.ndarray, skull: Sphere, frame: HeadFrame) -> np.
 
 #: scalp hair lies within this many skull radii of the skull's centre
 SCALP_REACH = 1.3
+#: hair with no scalp (standing off the skull all round: an afro) is fitted by its volume when that sphere's
+#: centre lies within this share of its radius from the skull's
+VOLUME_OFFSET = 0.5
 #: a welded piece of hair with more than this share of its area beyond SCALP_REACH, most of that above the skull's
 #: top, stands up off the head: an ahoge, a topknot, a bun, ears made of hair (their roots on the crown: 10-20 % of
 #: their area). Its root within the scalp's reach is not the scalp: an ahoge's lifted the sphere 0.23 radii and put
@@ -534,13 +537,33 @@ def refine_with_hair(character: Character, skull: Sphere, head_points: np.ndarra
     """
     scalp = scalp_points(character, hair_parts, skull, frame, pieces)
     if len(scalp) < 4:
-        return skull, "no scalp hair to refine with"
+        volume = _hair_volume(character, skull, hair_parts, frame)
+        return volume if volume is not None else (skull, "no scalp hair to refine with")
     scalp = scalp[~hair_protrusions(scalp, skull, frame)]
     sphere, _ = fit_sphere_to_head(np.concatenate([head_points, scalp]), frame)
     ratio = sphere.radius / skull.radius
     if not 1.0 <= ratio <= 2.5:
         return skull, f"kept the head's sphere (with the scalp hair it would be x{ratio:.2f})"
     return sphere, f"grown to head + scalp hair ({len(scalp)} hair vertices; radius x{ratio:.2f} of the head's)"
+
+
+def _hair_volume(character: Character, skull: Sphere, hair_parts: list[MeshPart],
+                 frame: HeadFrame) -> tuple[Sphere, str] | None:
+    """Hair that stands off the skull all round it (an afro, a big volume: no vertex near enough to be scalp)
+    is the head as drawn: the sphere of the hair above the head's base (:func:`_fit_to_hair`, tails left out)
+    when it holds the skull: centred within :data:`VOLUME_OFFSET` of its radius from the skull's centre, the
+    skull's top inside it, 1-2.5 times the skull's radius. None otherwise (a bald head's ponytail)."""
+    try:
+        sphere, _, _ = _fit_to_hair(character, hair_parts, frame, without_tails=True)
+    except (DetectionError, ParameterError):
+        return None
+    ratio = sphere.radius / skull.radius
+    offset = float(np.linalg.norm(sphere.center - skull.center))
+    skull_top = float((skull.center - sphere.center) @ frame.up) + skull.radius
+    if not (1.0 <= ratio <= 2.5 and offset <= VOLUME_OFFSET * sphere.radius and skull_top <= sphere.radius):
+        return None
+    return sphere, (f"no scalp hair on the skull: the hair stands off it all round, so fitted to the hair's volume "
+                    f"(radius x{ratio:.2f} of the head's)")
 
 
 def _points(parts: list[MeshPart]) -> np.ndarray:

@@ -856,3 +856,42 @@ def test_spikes_welded_into_the_locks_do_not_sink_the_sphere():
     hair.uvs = np.vstack([hair.uvs, np.full((len(hair.vertices) - len(hair.uvs), 2), 0.5)])
     fit = detect_and_fit(character)
     assert np.linalg.norm(fit.sphere.center - c) < 0.05 * r, (fit.sphere, plain)
+
+
+def _shell(centre, radius, keep) -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere shell (vertices (V, 3), faces (F, 3)) around ``centre``, with the faces ``keep`` accepts."""
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    vertices = np.asarray(ball.vertices) + centre
+    faces = np.asarray(ball.faces)
+    rel = vertices[faces].mean(axis=1) - centre
+    return vertices, faces[keep(rel / radius)]
+
+
+@pytest.mark.parametrize("size", [1.4, 1.8, 2.1])
+def test_hair_standing_off_the_skull_all_round_is_the_head_as_drawn(size):
+    """An afro: no hair vertex lies near enough the skull to be scalp, so the sphere stayed the skull's (radius
+    0.10 inside hair of 0.19; the band a sliver at one side, and validate failed the setup it made). Hair that
+    holds the skull all round sizes the sphere by its volume; a bald head's ponytail behind it does not."""
+
+    c = generate_demo(DemoOptions(long_hair=False))
+    skull = detect_and_fit(generate_demo(DemoOptions(long_hair=False))).sphere
+    centre = skull.center + [0.0, 0.1 * skull.radius, 0.0]
+    # open at the face (forward, below the brows) and at the neck
+    vertices, faces = _shell(centre, size * skull.radius,
+                             lambda d: ~(((d[:, 2] > 0.2) & (d[:, 1] < 0.35)) | (d[:, 1] < -0.55)))
+    c.part("Hair").vertices, c.part("Hair").faces = vertices, faces
+    c.part("Hair").uvs = c.part("Hair").normals = None
+    fit = detect_and_fit(c)
+    assert "fitted to the hair's volume" in fit.method, fit.method
+    assert 0.8 * size < fit.sphere.radius / skull.radius < 1.1 * size
+    assert np.linalg.norm(fit.sphere.center - centre) < 0.35 * size * skull.radius
+
+    bald = generate_demo(DemoOptions(long_hair=False))
+    tail_centre = skull.center + [0.0, -0.2 * skull.radius, -2.0 * skull.radius]
+    vertices, faces = _shell(tail_centre, 0.5 * skull.radius, lambda d: np.ones(len(d), dtype=bool))
+    bald.part("Hair").vertices, bald.part("Hair").faces = vertices, faces
+    bald.part("Hair").uvs = bald.part("Hair").normals = None
+    fit = detect_and_fit(bald)
+    assert fit.method.endswith("no scalp hair to refine with") and fit.sphere.radius < skull.radius, fit.method

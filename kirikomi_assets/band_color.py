@@ -10,7 +10,9 @@ picks it from the hair:
    triangle's rest-pose area times the hair mask at that point, so texels the mask paints black (no band)
    do not colour the band;
 2. **band colour**: ``c`` in sRGB, as hue / saturation / value (HSV), made lighter and slightly less
-   saturated, ``v' = v + LIGHTEN (1 - v)``, ``s' = DESATURATE s``, hue kept, back to linear RGB.
+   saturated, ``v' = v + LIGHTEN (1 - v)``, ``s' = DESATURATE s``, hue kept, back to linear RGB; light hair
+   (``v`` over ``LIGHT_FROM``) loses saturation faster (``s'`` down to ``(1 - LIGHT_FADE) DESATURATE s`` at white),
+   since its value has little left to gain.
 
 With ``LIGHTEN = 0.65`` and ``DESATURATE = 0.75`` dark-blue hair (sRGB 89, 111, 173) gets a light blue
 band (144, 166, 226), brown hair (97, 63, 39) a tan one (200, 147, 110), black hair (25, 25, 29) a light
@@ -39,9 +41,21 @@ LIGHTEN = AUTO_LIGHTEN
 #: s' = DESATURATE * s, in sRGB HSV
 DESATURATE = AUTO_DESATURATE
 
+#: hair lighter than this sRGB HSV value (blond, pink, light blue) loses saturation faster, down to
+#: (1 - LIGHT_FADE) of DESATURATE at white: blond hair (225, 194, 108) got a band (246, 220, 150) that hardly
+#: showed, 9 L* lighter; now a pale cream (244, 227, 179)
+LIGHT_FROM = 0.75
+LIGHT_FADE = 0.6
+
 #: barycentric sample points per triangle (centroid, towards each corner, each edge midpoint)
 _SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3],
                      [0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]])
+
+
+def saturation_factor(value: float) -> float:
+    """``s' / s`` of the band for hair of sRGB HSV value ``value``: ``DESATURATE``, less for light hair, whose
+    value has little left to gain, so its band shows by being paler (towards white)."""
+    return DESATURATE * (1.0 - LIGHT_FADE * max(0.0, value - LIGHT_FROM) / (1.0 - LIGHT_FROM))
 
 
 def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
@@ -54,7 +68,7 @@ def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
     """
     r, g, b = linear_to_srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
     h, s, v = colorsys.rgb_to_hsv(float(r), float(g), float(b))
-    out = colorsys.hsv_to_rgb(h, DESATURATE * s, v + LIGHTEN * (1.0 - v))
+    out = colorsys.hsv_to_rgb(h, saturation_factor(v) * s, v + LIGHTEN * (1.0 - v))
     return tuple(float(c) for c in np.clip(srgb_to_linear(np.array(out)), 0.0, 1.0))  # type: ignore[return-value]
 
 
@@ -151,9 +165,12 @@ def auto_band_color(character, hair_targets) -> tuple[tuple[float, float, float]
     from and ``how``)."""
     hair, how = hair_color(character, hair_targets)
     color = band_color_from_hair(hair)
+    value = colorsys.rgb_to_hsv(*(float(c) for c in linear_to_srgb(np.asarray(hair, dtype=np.float64))))[2]
+    factor = saturation_factor(value)
     return color, {"auto": True, "color": list(color), "hair_color": [float(c) for c in hair],
                    "how": f"hair colour from the {how}; band: sRGB HSV value v + {LIGHTEN:g} (1 - v), "
-                          f"saturation x {DESATURATE:g}", "problem": contrast_problem(hair, color)}
+                          f"saturation x {factor:.3g}" + (" (light hair: paler)" if factor < DESATURATE else ""),
+                   "problem": contrast_problem(hair, color)}
 
 
 def resolve_band_color(params: HighlightParams, character, hair_targets) -> tuple[HighlightParams, dict]:

@@ -8,7 +8,15 @@ import copy
 import numpy as np
 import pytest
 
-from kirikomi_assets.band_color import DESATURATE, LIGHTEN, band_color_from_hair
+from kirikomi_assets.band_color import (
+    DESATURATE,
+    LIGHT_FADE,
+    LIGHT_FROM,
+    LIGHTEN,
+    band_color_from_hair,
+    saturation_factor,
+    srgb8,
+)
 from kirikomi_assets.highlight import HighlightParams
 from kirikomi_assets.masks import MaskOptions
 from kirikomi_assets.parameters import AUTO, AUTO_COLOR_FALLBACK, parse_color
@@ -29,7 +37,26 @@ def test_the_band_is_the_hair_colour_lighter_and_less_saturated(hair):
     h1, s1, v1 = _hsv(band_color_from_hair(hair))
     assert h1 == pytest.approx(h0, abs=2e-3) or s0 < 1e-3  # the hue is kept
     assert v1 == pytest.approx(v0 + LIGHTEN * (1 - v0), abs=2e-3) and v1 > v0
-    assert s1 == pytest.approx(DESATURATE * s0, abs=2e-3)
+    # light hair (the third: blond) loses saturation faster, so that its band shows
+    fade = 1.0 - LIGHT_FADE * max(0.0, v0 - LIGHT_FROM) / (1.0 - LIGHT_FROM)
+    assert s1 == pytest.approx(DESATURATE * fade * s0, abs=2e-3) and (fade < 1.0) == (v0 > LIGHT_FROM)
+    assert saturation_factor(v0) == pytest.approx(DESATURATE * fade)
+
+
+def test_a_light_hair_s_band_is_pale_enough_to_show():
+    """Blond hair (sRGB 225, 194, 108) got a band (246, 220, 150) that hardly showed in a trial's previews (its
+    CIE lightness 9 above the hair's); the band of light hair is paler now. Dark hair keeps its band."""
+    from kirikomi_assets.srgb import srgb_to_linear
+
+    def lightness(linear):  # CIE L* of the colour's luminance
+        y = float(np.dot([0.2126, 0.7152, 0.0722], linear))
+        return 116.0 * y ** (1 / 3) - 16.0 if y > 0.008856 else 903.3 * y
+
+    blond = srgb_to_linear(np.array([225, 194, 108]) / 255)
+    assert lightness(band_color_from_hair(blond)) - lightness(blond) > 11
+    assert srgb8(band_color_from_hair(blond)) == "244,227,179"
+    dark_blue = srgb_to_linear(np.array([89, 111, 173]) / 255)
+    assert srgb8(band_color_from_hair(dark_blue)) == "144,165,226"
 
 
 def test_auto_is_the_default_and_parses_everywhere():

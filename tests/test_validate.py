@@ -363,12 +363,12 @@ def test_edge_roughness_leaves_out_where_the_band_stops_at_the_hair_outline():
 
 def test_warnings_from_worker_processes_are_shown_as_kirikomi_shows_its_own(tmp_path):
     """With --jobs 2 a worker's warning was printed in Python's format, with a source line under it."""
-    for name in ("demo_small.glb", "variants/hair_in_face.glb"):
+    for name in ("demo_small.glb", "variants/cap_over_hair.glb"):  # the cap hides the band: a fit warning
         shutil.copy(FIXTURES / name, tmp_path / Path(name).name)
     done = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "validate", str(tmp_path), "--jobs", "2",
                            "--size", "32", "--sweep", "yaw=0", "-q"], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode in (0, 1), done.stderr
-    assert "kirikomi validate: warning: " in done.stderr and "hair_in_face.glb" in done.stderr
+    assert "kirikomi validate: warning: " in done.stderr and "cap_over_hair.glb" in done.stderr
     assert "KirikomiWarning" not in done.stderr and ".py:" not in done.stderr
 
 

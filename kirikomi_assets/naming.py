@@ -28,7 +28,10 @@ NOT_HAIR_WORDS = {"brow", "brows", "eyebrow", "eyebrows", "mayu", "lash", "lashe
                   "ヘッドホン", "ヘッドフォン",
                   "飾", "饰", "帽", "眉", "リボン", "ピン", "ゴム", "カチューシャ", "ヘアピン", "ヘアゴム",
                   "skirt", "dress", "shirt", "coat", "jacket", "sleeve", "sleeves", "cape", "cloak", "collar",
-                  "shawl", "服", "スカート"}
+                  "shawl", "服", "スカート",
+                  # horns and eyewear worn through or over the hair, often in the hair's material (a trial's horns)
+                  "horn", "horns", "antler", "antlers", "tsuno", "角", "ツノ", "つの", "glasses", "goggles", "visor",
+                  "megane", "眼鏡", "メガネ"}
 #: head coverings that are also hair: a "Hair_Cap" or "HairCap" is the scalp shell of hair-card and marketplace
 #: hair, a "Hair_Crown" the top of the head, a "hair helmet" game art's solid base under the cards. With a hair
 #: word in one name they stay hair; a real cap or helmet in the hair's name rises off the skull, and the geometric

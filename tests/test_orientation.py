@@ -149,7 +149,8 @@ def test_what_is_worn_in_the_hair_or_a_fringe_on_clothes_is_not_hair(name):
 
 @pytest.mark.parametrize("mesh, material", [("Headphones", "Hair_Black"), ("Kachusha", "Hair_Mat"),
                                             ("Boushi", "Hair_Mat"), ("Kabuto", "kami"), ("Hige", "Hair_Mat"),
-                                            ("Halo", "Hair_Mat"), ("Beanie", "HairMat"), ("ヘッドホン", "髪")])
+                                            ("Halo", "Hair_Mat"), ("Beanie", "HairMat"), ("ヘッドホン", "髪"),
+                                            ("Horns", "Hair"), ("Goggles", "Hair_Mat"), ("ツノ", "髪")])
 def test_headwear_and_beards_in_the_hair_material_are_not_hair_by_their_mesh_names(mesh, material):
     """A trial's headphones, hairband (kachusha), hat (boushi) and beard (hige) in the hair's material were hair by
     the material's name: the band was drawn on them."""

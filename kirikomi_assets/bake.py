@@ -105,15 +105,12 @@ def band_alpha_at_points(setup: HighlightSetup, camera: Camera, points: np.ndarr
         points: shape (n, 3), float64, world space; weights: shape (n,), float32 (mask x opacity);
         texels: shape (n,), int64, flat texel indices; out: shape (size * size,), float32.
     """
-    import time
-
     from .render.renderer import kernels_for, spent_in_numpy
 
     kernels = kernels_for(None)
     if kernels is None:
-        t0 = time.perf_counter()
         out[texels] = band_coverage_at_points(setup, camera, points) * weights
-        spent_in_numpy(time.perf_counter() - t0)
+        spent_in_numpy(len(texels))
         return
     terms = view_terms_for(setup, camera)
     band = np.array([*setup.frame.up, *terms.cut_direction, terms.f, terms.m + setup.params.cut,
@@ -646,7 +643,9 @@ def _bake_asset(asset, out_dir, options: BakeOptions, overrides, fit_options, ma
     from pathlib import Path
 
     from .pipeline import is_kirikomi_layer, load_setup, run_inputs
+    from .render.renderer import start_job
 
+    start_job()  # which texels take the compiled path depends on this bake alone (renderer.kernels_for)
     parse_view_set(options.views, distance=options.distance, fov_y=options.fov_y, sweep=options.sweep)
     progress("loading and preparing the setup", 0, 1)
     character, setup, _ = load_setup(asset, None, overrides, fit_options, mask_options, time=options.time)

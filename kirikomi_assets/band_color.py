@@ -15,8 +15,8 @@ picks it from the hair:
    since its value has little left to gain.
 
 With ``LIGHTEN = 0.65`` and ``DESATURATE = 0.75`` dark-blue hair (sRGB 89, 111, 173) gets a light blue
-band (144, 166, 226), brown hair (97, 63, 39) a tan one (200, 147, 110), black hair (25, 25, 29) a light
-grey one (161, 161, 176); HSV keeps the hue readable where lightening in HLS washes it out to grey
+band (144, 165, 226), brown hair (97, 63, 39) a tan one (200, 147, 110), black hair (25, 25, 29) a light
+grey one (158, 158, 176); HSV keeps the hue readable where lightening in HLS washes it out to grey
 (compared on the demo and the shared VRM at 0.5/0.8, 0.65/0.75 and 0.75/0.6: the first hardly shows on
 mid-blue hair, the last is nearly white). Near-white hair
 gets a near-white band that hardly shows: where the band differs from the hair by less than
@@ -42,7 +42,7 @@ LIGHTEN = AUTO_LIGHTEN
 DESATURATE = AUTO_DESATURATE
 
 #: hair lighter than this sRGB HSV value (blond, pink, light blue) loses saturation faster, down to
-#: (1 - LIGHT_FADE) of DESATURATE at white: blond hair (225, 194, 108) got a band (246, 220, 150) that hardly
+#: (1 - LIGHT_FADE) of DESATURATE at white: blond hair (225, 194, 108) got a band (244, 219, 149) that hardly
 #: showed, 9 L* lighter; now a pale cream (244, 227, 179)
 LIGHT_FROM = 0.75
 LIGHT_FADE = 0.6

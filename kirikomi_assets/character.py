@@ -330,7 +330,7 @@ def check_geometry(character: Character) -> Character:
     if renamed:  # one line for all (two characters of one rig repeat every name)
         more = f" and {len(renamed) - 4} more" if len(renamed) > 4 else ""
         character.warnings.append(f"{len(renamed)} mesh name{'s are' if len(renamed) > 1 else ' is'} used again, "
-                                  f"renamed with a number: {', '.join(renamed[:4])}{more} (--hair and --head take "
-                                  "these names)")
+                                  f"renamed with a number: {', '.join(renamed[:4])}{more} (a mesh asked for by name "
+                                  "goes by these)")
     character.parts = kept
     return character

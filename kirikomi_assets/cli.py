@@ -22,8 +22,8 @@ from .errors import KirikomiError, ParameterError
 EXIT_CODES = "exit codes: 0 ok, 1 findings (validate), 2 bad input or usage"
 INSPECT_EXIT_CODES = ("exit codes: 0 ok, 1 detection fails (the listing shows what was seen and, under 'problem', "
                       "why), 2 bad input or usage")
-JSON_ERRORS = ("With --json an error is JSON on stdout too: {\"source\": ASSET, \"error\": MESSAGE, "
-               "\"exit_code\": CODE}, with the message on stderr as always.")
+JSON_ERRORS = ("With --json an error in the run (not in the command line itself) is JSON on stdout too: {\"source\": "
+               "ASSET, \"error\": MESSAGE, \"exit_code\": CODE}, with the message on stderr as always.")
 
 
 #: when this command started (set by :func:`main`): progress lines and notices print seconds since then

@@ -465,6 +465,10 @@ SCALP_REACH = 1.3
 #: hair with no scalp (standing off the skull all round: an afro) is fitted by its volume when that sphere's
 #: centre lies within this share of its radius from the skull's
 VOLUME_OFFSET = 0.5
+#: ... its centre no more than this many skull radii below the skull's, and the hair's top at least this many
+#: skull radii over the skull's centre (it covers the crown: twin tails beside a bald head do not)
+VOLUME_BELOW = 0.25
+VOLUME_OVER = 1.3
 #: a welded piece of hair with more than this share of its area beyond SCALP_REACH, most of that above the skull's
 #: top, stands up off the head: an ahoge, a topknot, a bun, ears made of hair (their roots on the crown: 10-20 % of
 #: their area). Its root within the scalp's reach is not the scalp: an ahoge's lifted the sphere 0.23 radii and put
@@ -560,7 +564,11 @@ def _hair_volume(character: Character, skull: Sphere, hair_parts: list[MeshPart]
     ratio = sphere.radius / skull.radius
     offset = float(np.linalg.norm(sphere.center - skull.center))
     skull_top = float((skull.center - sphere.center) @ frame.up) + skull.radius
-    if not (1.0 <= ratio <= 2.5 and offset <= VOLUME_OFFSET * sphere.radius and skull_top <= sphere.radius):
+    below = float((skull.center - sphere.center) @ frame.up)  # > 0: the volume's centre lies below the skull's
+    hair_top = float(((_points(hair_parts) - skull.center) @ frame.up).max())
+    # it goes over the head (twin tails beside it alone reach no higher than the crown) and is centred on it
+    if not (1.0 <= ratio <= 2.5 and offset <= VOLUME_OFFSET * sphere.radius and skull_top <= sphere.radius
+            and below <= VOLUME_BELOW * skull.radius and hair_top >= skull.radius * VOLUME_OVER):
         return None
     return sphere, (f"no scalp hair on the skull: the hair stands off it all round, so fitted to the hair's volume "
                     f"(radius x{ratio:.2f} of the head's)")
@@ -719,6 +727,9 @@ ATTACH_MAX_PARTS = 4000
 #: a mesh named head this many radii or more from the sphere's centre is another character's
 #: (:func:`other_heads`): a head is about 2 radii across, and characters side by side stand farther apart
 OTHER_HEAD_APART = 3.0
+#: ... and is at most this many radii across (a head is about 2; a head mesh holding its neck and shoulders
+#: is more, and is this character's body)
+OTHER_HEAD_SIZE = 3.5
 
 
 def attached_parts(parts: list[MeshPart], lo: np.ndarray, hi: np.ndarray, margin: float) -> list[MeshPart]:
@@ -1519,16 +1530,22 @@ def head_skin(head_names: list[str], candidates: list[Candidate]) -> set[str]:
 
 
 def other_heads(character: Character, candidates: list[Candidate] | None, own: set[str], sphere: Sphere) -> np.ndarray:
-    """Centres (K, 3), world space, of the meshes the candidates call head that are not ``own`` and lie more
-    than :data:`OTHER_HEAD_APART` radii from ``sphere``'s centre: the heads of other characters in the file."""
+    """Centres (K, 3), world space, of the meshes the candidates call head that are not ``own`` and look like
+    another character's head: a head's size (at most :data:`OTHER_HEAD_SIZE` radii across: a head exported
+    with its neck and shoulders is this body), centred more than :data:`OTHER_HEAD_APART` radii from
+    ``sphere``'s centre and not reaching within one radius of it (a second mesh of this head)."""
     names = {c.part for c in candidates or () if c.role == "head"} - own
     centres = []
     for part in character.parts:
         if part.name in names and len(part.faces):
             pts = part.used_vertices
-            centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-            apart = np.linalg.norm(centre - sphere.center) > OTHER_HEAD_APART * sphere.radius
-            if np.all(np.isfinite(centre)) and apart:
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            centre = 0.5 * (lo + hi)
+            if not (np.all(np.isfinite(centre)) and float(np.max(hi - lo)) <= OTHER_HEAD_SIZE * sphere.radius):
+                continue
+            nearest = float(np.linalg.norm(pts - sphere.center, axis=1).min())
+            if np.linalg.norm(centre - sphere.center) > OTHER_HEAD_APART * sphere.radius and \
+                    nearest > 2.0 * sphere.radius:
                 centres.append(centre)
     return np.array(centres).reshape(-1, 3)
 

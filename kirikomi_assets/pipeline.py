@@ -717,6 +717,9 @@ def process(asset: str | os.PathLike | None, out_dir: str | os.PathLike, options
 
 def _process(asset, out_dir, options: ProcessOptions, overrides, progress: Progress, extra_inputs) -> dict:
     from .files import staged_directory, write_text_atomic
+    from .render.renderer import start_job
+
+    start_job()  # the same bytes on a re-run, also after other assets in this interpreter (renderer.kernels_for)
 
     prepared = prepare_asset(asset, options, overrides, progress)  # refusals happen before anything is written
     timings = dict(prepared.timings)

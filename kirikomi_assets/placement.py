@@ -163,7 +163,8 @@ def band_placement(character, setup, size: int = SIZE) -> dict:
     fraction = float(shown.sum() / total) if total else 0.0
     tries = np.arange(LOWEST_OFFSET, 0.95 + 1e-9, STEP)
     amount = _band_amounts(view, setup, tries)
-    best_amount = int(amount.max())
+    # the offset set by hand counts too, also below the tried range (an artist's band by the chin is theirs)
+    best_amount = max(int(amount.max()), int(shown.sum()))
     hidden = best_amount > 0 and shown.sum() < MIN_SHOWN * best_amount
     out: dict = {"view": "front", "offset": params.offset, "band_pixels": total, "shown_pixels": int(shown.sum()),
                  "best_pixels": best_amount, "visible_fraction": round(fraction, 4), "hidden": bool(hidden),

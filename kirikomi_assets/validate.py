@@ -486,8 +486,11 @@ def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = No
     """Validate one asset or layer; returns a JSON-able result (never raises for a bad asset)."""
     import warnings
 
+    from .render.renderer import start_job
+
     options = options or ValidateOptions()
     path = str(path)
+    start_job()  # which views take the compiled path depends on this asset alone (a --jobs worker did others)
     # what loading and fitting warn about goes into the report too, and names the asset: in a folder's run
     # "the band at offset 0.45 shows on only 19 % ..." said nothing of which file it was
     with warnings.catch_warnings(record=True) as caught:

@@ -895,3 +895,13 @@ def test_hair_standing_off_the_skull_all_round_is_the_head_as_drawn(size):
     bald.part("Hair").uvs = bald.part("Hair").normals = None
     fit = detect_and_fit(bald)
     assert fit.method.endswith("no scalp hair to refine with") and fit.sphere.radius < skull.radius, fit.method
+
+    import trimesh  # twin tails beside a bald head, no higher than its crown (a review's): no volume either
+
+    tails = [trimesh.creation.cylinder(radius=0.3 * skull.radius, height=2.0 * skull.radius) for _ in range(2)]
+    for tail, side in zip(tails, (-1.6, 1.6), strict=True):
+        tail.apply_translation(skull.center + [side * skull.radius, 0.0, 0.0])
+    both = trimesh.util.concatenate(tails)
+    bald.part("Hair").vertices, bald.part("Hair").faces = np.asarray(both.vertices), np.asarray(both.faces)
+    fit = detect_and_fit(bald)
+    assert "hair's volume" not in fit.method, fit.method

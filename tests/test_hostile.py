@@ -1928,7 +1928,7 @@ def test_a_character_of_thousands_of_meshes_is_refused_by_its_count():
         detect_and_fit(Character(source="many.glb", format="gltf", parts=parts, materials=[]))
 
 
-@pytest.mark.parametrize("colours", ["red", "gradient", "white"])
+@pytest.mark.parametrize("colours", ["red", "gradient", "white", "hdr"])
 def test_vertex_colours_tint_the_preview_and_the_automatic_band(tmp_path, colours):
     """Red COLOR_0 hair on a white material previewed white, with a near-white automatic band that hardly showed
     (a trial's). glTF multiplies the base colour by COLOR_0: the mesh now previews with its mean vertex colour
@@ -1944,7 +1944,9 @@ def test_vertex_colours_tint_the_preview_and_the_automatic_band(tmp_path, colour
     primitive = doc["meshes"][mesh]["primitives"][0]
     doc["materials"][primitive["material"]]["pbrMetallicRoughness"]["baseColorFactor"] = [1, 1, 1, 1]
     count = doc["accessors"][primitive["attributes"]["POSITION"]]["count"]
-    rgba = np.tile(np.float32([1, 1, 1, 1] if colours == "white" else [0.8, 0.1, 0.1, 1]), (count, 1))
+    # hdr: values past 1 (or an integer accessor not marked normalized) are clipped, as a colour is 0..1
+    rgba = np.tile(np.float32({"white": [1, 1, 1, 1], "hdr": [204, 0.1, 0.1, 1]}.get(colours, [0.8, 0.1, 0.1, 1])),
+                   (count, 1))
     if colours == "gradient":  # half the vertices darker: the mean lies between
         rgba[::2, :3] *= 0.5
     offset = (len(blob) + 3) // 4 * 4
@@ -1967,7 +1969,8 @@ def test_vertex_colours_tint_the_preview_and_the_automatic_band(tmp_path, colour
     if colours == "gradient":
         assert np.all((seen > [0.4, 0.05, 0.05] - np.float64(1e-6)) & (seen < [0.8, 0.1, 0.1])), seen
     else:
-        assert np.allclose(seen, (1.0, 1.0, 1.0) if colours == "white" else (0.8, 0.1, 0.1), atol=1e-6)
+        expected = {"white": (1.0, 1.0, 1.0), "hdr": (1.0, 0.1, 0.1)}.get(colours, (0.8, 0.1, 0.1))
+        assert np.allclose(seen, expected, atol=1e-6)
     assert np.allclose(hair_color(character, setup.hair)[0], seen, atol=1e-3)
     code, _, err = cli("process", asset, "-o", tmp_path / "out", *SMALL, timeout=120)
     # white hair's band hardly shows (and is said); a red one's does

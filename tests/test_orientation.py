@@ -419,3 +419,23 @@ def test_the_character_picked_from_two_side_by_side_keeps_its_up(tmp_path, apart
     out = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "validate", str(glb), "--size", "64", "-q"],
                          capture_output=True, text=True, cwd=ROOT)
     assert "note: --head, --hair" in out.stdout and "run kirikomi process ASSET -o OUT with them" in out.stdout, out
+
+
+def test_a_head_mesh_holding_the_neck_and_shoulders_is_not_another_character():
+    """A mesh named for the head that holds the neck and shoulders (a bust's 'Head_Neck') counted as another
+    character's head when it was not taken (--head Head): the body then belonged to it, and a lying character's
+    frame was no longer turned (a review's). Only a head-sized mesh apart from this head is another's."""
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # lying along -Z, face up +Y
+
+    def lying(rename: bool):
+        c = generate_demo(DemoOptions(faces=6000))
+        for part in c.parts:
+            part.vertices = part.vertices @ turn.T
+            if rename and part.name == "Body":
+                part.name = "Head_Neck"
+        return c
+
+    plain = detect_and_fit(lying(False), head="Head", hair=["Hair"])
+    renamed = detect_and_fit(lying(True), head="Head", hair=["Hair"])
+    assert plain.frame_note, "the lying character's frame is turned"
+    assert np.allclose(renamed.frame.up, plain.frame.up) and np.allclose(renamed.frame.forward, plain.frame.forward)

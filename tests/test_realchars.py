@@ -226,6 +226,11 @@ def test_no_band_is_proposed_below_the_heads_equator():
     assert placement["message"].startswith("no offset on the upper half of the head shows the band"), placement
     assert "'Visor' (occluder" in placement["message"]
     assert any("'Visor' covers the hair where a band goes" in str(w.message) for w in caught)
+    # an offset set by hand below the equator, on the hanging locks, is the artist's: it shows, and is kept
+    fit, _ = build_setup(c, HighlightParams(offset=-0.575, lower_limit=-0.9, upper_limit=-0.3),
+                         mask_options=SMALL_MASKS)
+    assert fit.placement["shown_pixels"] > 0 and not fit.placement["hidden"], fit.placement
+    assert fit.placement["message"].startswith("the band shows on visible hair"), fit.placement["message"]
 
 
 def test_a_visible_band_is_left_where_it_is():

@@ -286,6 +286,18 @@ def test_display_color_of_a_mesh_without_a_material_is_its_colour(tmp_path, inte
     assert character.material_name(hair) == "displayColor"
     assert np.allclose(hair_color(character, setup.hair)[0], seen, atol=1e-3)
     assert character.material_name(head) != "displayColor", "a bound material wins over displayColor"
+    if interpolation == "constant":  # faces of the hair that a material subset does not bind show it too
+        hair_prim = stage.GetPrimAtPath("/Character/Hair")
+        UsdShade.MaterialBindingAPI.Apply(hair_prim)
+        tips = UsdGeom.Subset.CreateGeomSubset(UsdGeom.Imageable(hair_prim), "Tips", UsdGeom.Tokens.face,
+                                               list(range(10)), UsdShade.Tokens.materialBind)
+        material = UsdShade.Material.Define(stage, "/Character/Materials/TipsMat")
+        UsdShade.MaterialBindingAPI.Apply(tips.GetPrim()).Bind(material)
+        stage.Save()
+        with warnings.catch_warnings(record=True):
+            character = load_setup(path, None)[0]
+        rest = next(p for p in character.parts if p.name == "Hair")
+        assert np.allclose(character.materials[rest.material].base_color, red, atol=1e-6)
     said = [w for w in character.warnings if "displayColor" in w]
     if interpolation == "gradient":
         assert len(said) == 1 and "1 mesh without a material shows a primvars:displayColor that varies" in said[0] \

@@ -384,6 +384,9 @@ def execute(unit: dict, settings: dict | BatchSettings, *deps: dict) -> dict:
         if record is not None:
             record = {**record, "status": record.get("status") if record.get("status") == "error" else "cached"}
         else:
+            from ..render.renderer import start_job
+
+            start_job()  # its outputs depend on the unit alone, not on what this worker ran before
             try:
                 record = {**RUNNERS[unit["kind"]](unit, inp, settings, list(deps)), "status": "done"}
             except KirikomiError as exc:

@@ -943,7 +943,9 @@ def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, pr
     triangles = triangle_list(faces, mode)
     tint, varies = None, False
     if colours is not None:
-        rgb = np.asarray(colours, dtype=np.float64)[:, :3]
+        # clipped: a colour is 0..1 (an integer accessor not marked normalized, or HDR floats, would tint the
+        # material past white)
+        rgb = np.clip(np.asarray(colours, dtype=np.float64)[:, :3], 0.0, 1.0)
         tint = surface_mean(local, triangles, rgb)
         if tint is not None and float(np.abs(tint - 1.0).max()) <= 0.02:  # white ones change nothing
             tint = None

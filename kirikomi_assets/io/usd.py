@@ -429,6 +429,7 @@ def _display_colour(prim, points: np.ndarray, tris: np.ndarray, corners: np.ndar
     except InputError as exc:
         warnings.append(f"{exc}; the display colour is ignored")
         return None
+    values = np.clip(values, 0.0, 1.0)  # a colour is 0..1: HDR or negative values would tint past white
     interpolation = primvar.GetInterpolation()
     per_triangle = None
     if interpolation == UsdGeom.Tokens.constant and len(values) >= 1:
@@ -701,6 +702,10 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             rest_part = whole.subset(~claimed, prim.GetName(), str(prim.GetPath()))
             rest_part.usd_path = str(prim.GetPath())
             rest_part.usd_mesh_path = ""
+            if rest_part.material < 0 and display_colour is not None:  # faces no subset binds show displayColor
+                rest_part.material = tinted(materials, None, display_colour[0], "displayColor")
+                if display_colour[1]:
+                    display_coloured.append((str(prim.GetPath()), display_colour[0]))
             parts.append(rest_part)
 
     if display_coloured:

@@ -36,8 +36,8 @@ class RenderOptions:
         background: linear RGB.
         fused: render the built-in effects with the compiled per-pixel kernel (the same picture as the
             numpy passes, within rounding): True always, False never (the generic numpy passes), None when
-            it pays (:func:`kernels_for`: once loaded, or once the numpy passes have cost this process about
-            what loading numba costs; a short command never loads it).
+            it pays (:func:`kernels_for`: once the numpy passes have shaded, in this job, about what loading
+            numba costs; a short command never loads it).
         backend: primary visibility for scenes built from these options (``pipeline.render_views``):
             ``auto`` (embree where installed, else the rasteriser), ``embree`` or ``raster``.
         near_sphere: trace only the rays that pass within two pixels of the highlight sphere: all that the
@@ -135,32 +135,38 @@ def fusable(effects) -> bool:
     return None not in names and not ("highlight" in names and "baked" in names)
 
 
-#: seconds of numpy passes (after visibility) after which loading the compiled kernels pays for itself:
-#: about what importing numba and loading the cached kernels costs (0.4-0.7 s measured on the 2-core machine)
-KERNEL_BREAK_EVEN_S = 0.5
-_NUMPY_SECONDS = [0.0]
+#: pixels (or texels) the numpy passes shade, in one job, after which loading the compiled kernels pays for
+#: itself: about what importing numba and loading the cached kernels costs (0.4-0.7 s on the 2-core machine),
+#: at the passes' ~55 ns a pixel (a 512^2 view's effects and composite: ~14 ms)
+KERNEL_BREAK_EVEN_PIXELS = 8_000_000
+_NUMPY_PIXELS = [0]
 
 
 def kernels_for(fused: bool | None):
     """The kernels module when the compiled path should run, else None (see ``RenderOptions.fused``).
 
-    A rule of ski rental: until the numpy passes have cost :data:`KERNEL_BREAK_EVEN_S`, numba's import is not
-    worth it; after that the kernels are loaded, so a long run pays at most about twice the best choice, and
-    a short command (a preview, a validation sweep of small images) never imports numba at all.
+    A rule of ski rental: until the numpy passes have shaded :data:`KERNEL_BREAK_EVEN_PIXELS` in this job,
+    numba's import is not worth it; after that the kernels are loaded, so a long run pays at most about twice
+    the best choice, and a short command (a preview, a validation sweep of small images) never imports numba.
+    The count is of work, not of seconds, and starts again with each job (:func:`start_job`): which views take
+    which path (their pictures agree within 1/255, not bit for bit) depends only on the job, not on the
+    machine's speed or on what a long-lived worker did before, so a re-run writes the same bytes.
     """
-    import sys
-
     if fused is False:
         return None
-    if fused is True or "kirikomi_assets.render.kernels" in sys.modules or \
-            _NUMPY_SECONDS[0] >= KERNEL_BREAK_EVEN_S:
+    if fused is True or _NUMPY_PIXELS[0] >= KERNEL_BREAK_EVEN_PIXELS:
         return compiled_kernels()
     return None
 
 
-def spent_in_numpy(seconds: float) -> None:
-    """Count time the numpy passes took where the kernels would have run (see :func:`kernels_for`)."""
-    _NUMPY_SECONDS[0] += seconds
+def spent_in_numpy(pixels: int) -> None:
+    """Count pixels (or texels) the numpy passes shaded where the kernels would have run (:func:`kernels_for`)."""
+    _NUMPY_PIXELS[0] += int(pixels)
+
+
+def start_job() -> None:
+    """Begin counting anew (:func:`kernels_for`): at the start of each asset a command or a batch unit works on."""
+    _NUMPY_PIXELS[0] = 0
 
 
 def compiled_kernels():
@@ -332,7 +338,7 @@ def render_view(scene: RenderScene, setup: HighlightSetup, camera: Camera,
     hair = _downsample(hair.reshape(h, w), s)
     timings["composite"] = time.perf_counter() - t0
     if fused:
-        spent_in_numpy(timings["effects"] + timings["composite"])
+        spent_in_numpy(w * h)
     result = RenderResult(camera=camera, color=np.ascontiguousarray(color), highlight=alpha, hair=hair,
                           passes_run=list(fb.passes_run), effects_run=[e.name for e in effects], timings=timings,
                           view_terms=getattr(fb, "view_terms", None))

@@ -520,7 +520,8 @@ def walk_paths(paths: list[str]) -> tuple[list[str], list[dict]]:
     """PATHs -> (the files to check, the files found in folders and not checked on their own).
 
     Files named are checked as given. Folders are expanded recursively to every file a registered loader reads,
-    sorted, except the files a kirikomi layer among the PATHs composes
+    sorted, but for hidden files and folders (a name starting with '.': a batch's store, .git) and the files a
+    kirikomi layer among the PATHs composes
     (:func:`~kirikomi_assets.pipeline.composed_by_layers`: the layer's converted geometry; a kirikomi layer,
     such as a bake layer's base, is always checked on its own):
     those are checked as parts of that layer's stage. Each skipped file is ``{"path", "composed_by", "reason"}``.
@@ -532,8 +533,10 @@ def walk_paths(paths: list[str]) -> tuple[list[str], list[dict]]:
         path = Path(p)
         if path.is_dir():
             suffixes = asset_suffixes()  # every loader's, third-party ones too: only a folder needs them
-            # everything named like an asset that is not a folder: a FIFO or a dangling link gets its own error
-            found += sorted((str(f), True) for f in path.rglob("*") if f.suffix.lower() in suffixes and not f.is_dir())
+            # everything named like an asset that is not a folder: a FIFO or a dangling link gets its own error;
+            # hidden files and folders are not (a batch's .batch store and staging folders, .git), as batch does
+            found += sorted((str(f), True) for f in path.rglob("*") if f.suffix.lower() in suffixes and not f.is_dir()
+                            and not any(part.startswith(".") for part in f.relative_to(path).parts))
         else:
             found.append((str(path), False))
     composed: dict[str, str] = {}

@@ -589,3 +589,24 @@ def test_a_scheduler_connection_that_fails_is_refused_as_unreachable(monkeypatch
         monkeypatch.setattr(distributed, "Client", failing)
         with pytest.raises(runner.SchedulerUnreachable, match="cannot reach the Dask scheduler at tcp://x:1"):
             runner.start_client(runner.BatchOptions(scheduler="tcp://x:1"))
+
+
+def test_a_plan_unit_refuses_an_asset_that_changed_since_the_plan(tmp_path, capsys):
+    """A farm queues a plan for hours; an asset re-exported meanwhile was processed and stored under the old
+    content's key, then served as 'cached' for the old file once it came back (a trial's). The unit now refuses
+    it and says to write the plan again; nothing is stored."""
+    folder, out, plan_file = tmp_path / "in", tmp_path / "out", tmp_path / "plan.json"
+    folder.mkdir()
+    asset = folder / "hero.glb"
+    shutil.copy(FIXTURES / "demo_small.glb", asset)
+    assert main(["batch", str(folder), "-o", str(out), "--plan", str(plan_file), "--views", "front",
+                 *CLI_SMALL]) == 0
+    plan = json.loads(plan_file.read_text())
+    shutil.copy(FIXTURES / "variants" / "cap_over_hair.glb", asset)  # re-exported while queued
+    assert main(["batch-unit", str(plan_file), "hero/prepare"]) == 2
+    err = capsys.readouterr().err
+    assert "changed since the plan" in err and "write the plan again" in err, err
+    records = out / ".batch" / "hero" / "records"
+    assert not records.exists() or not list(records.iterdir()), "nothing stored"
+    shutil.copy(FIXTURES / "demo_small.glb", asset)  # back as planned: the unit runs
+    assert main(["batch-unit", str(plan_file), plan["tasks"][0]["id"]]) == 0

@@ -187,3 +187,21 @@ def test_a_self_contained_layer_under_a_bake_is_still_checked_on_its_own(outs, t
     files, skipped = walk_paths([str(folder)])
     assert str(folder / "flat.usda") in files and str(folder / "baked" / "kirikomi_bake.usda") in files, files
     assert skipped == []
+
+
+def test_a_folder_walk_leaves_hidden_folders_out(tmp_path):
+    """validate of a folder holding a batch's OUT went into its hidden .batch store: 76 'assets', exit 2 (a
+    trial's). Hidden files and folders are left out, as batch leaves them; a file named is still checked."""
+    import shutil
+
+    from kirikomi_assets.validate import walk_paths
+
+    from .conftest import FIXTURES
+
+    (tmp_path / ".batch" / "hero").mkdir(parents=True)
+    shutil.copy(FIXTURES / "demo_small.glb", tmp_path / "hero.glb")
+    shutil.copy(FIXTURES / "demo_small.glb", tmp_path / ".batch" / "hero" / "stored.glb")
+    shutil.copy(FIXTURES / "demo_small.glb", tmp_path / ".hidden.glb")
+    files, skipped = walk_paths([str(tmp_path)])
+    assert files == [str(tmp_path / "hero.glb")] and skipped == []
+    assert walk_paths([str(tmp_path / ".hidden.glb")])[0] == [str(tmp_path / ".hidden.glb")]

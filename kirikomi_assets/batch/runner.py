@@ -135,7 +135,7 @@ def plan_units(inputs: list[BatchInput], settings: BatchSettings, out: Path, cac
             continue
         assets.append({"input": inp.to_json(), "problem": ""})
         base = {"name": inp.name, "out": str(out), "input": inp.to_json(),
-                "keys": {"setup": keys["setup"], "rest": keys["rest"]}}
+                "keys": {"setup": keys["setup"], "rest": keys["rest"], "asset": keys["asset"]}}
 
         def unit(kind: str, key: str, deps: list[dict], base=base, **extra) -> dict:
             u = {**base, "id": f"{base['name']}/{kind}", "kind": kind, "key": key,
@@ -585,6 +585,7 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         write_report(out, report)
         return exit_code(report)
     unit = tasks[unit_id]["unit"]
+    _check_unchanged(plan_path, unit)
     deps = []
     for dep in unit["deps"]:
         rec = _load_record(out, tasks[dep]["unit"])
@@ -594,6 +595,25 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         deps.append(rec)
     execute(unit, settings, *deps)
     return 0
+
+
+def _check_unchanged(plan_path, unit: dict) -> None:
+    """Refuse a plan's unit whose asset (or a file it references) changed since the plan was made: its results
+    would be stored under the plan's key, the old content's, and served as cached for that content later."""
+    from .settings import asset_digest
+
+    planned = unit.get("keys", {}).get("asset")
+    if not planned:  # a plan written before the keys held the asset's own
+        return
+    asset = BatchInput.from_json(unit["input"]).asset
+    try:
+        now = asset_digest(asset)
+    except OSError as exc:
+        raise InputError(f"{asset}: cannot be read for unit {unit['id']} ({exc.strerror or exc})") from exc
+    if now != planned:
+        raise InputError(f"{asset} changed since the plan {plan_path} was made (it or a file it references): unit "
+                         f"{unit['id']} would store results under the old content's key; write the plan again "
+                         "(kirikomi batch ... --plan), which keeps the units done for the unchanged assets")
 
 
 def _check_plan_out(plan_path, out: Path, units: list[dict], plan_assets: list[dict]) -> None:

@@ -544,10 +544,14 @@ class _BatchProgress:
         elif kind == "skipped":
             print(f"[batch] skipped {event['path']}: {event['reason']}".translate(_UNPRINTABLE), file=self.stream,
                   flush=True)
-        elif kind == "asset" and not self.tty:
-            why = f"  {event['message']}" if event["message"] else ""
-            print(f"[batch] {event['name']}: {event['status']}{why}".translate(_UNPRINTABLE), file=self.stream,
-                  flush=True)
+        elif kind == "asset":
+            for warning in event.get("warnings", []):  # on a terminal too: the bar does not show them
+                print(f"{chr(10) if self.tty else ''}[batch] {event['name']}: warning: {warning}".translate(
+                    _UNPRINTABLE), file=self.stream, flush=True)
+            if not self.tty:
+                why = f"  {event['message']}" if event["message"] else ""
+                print(f"[batch] {event['name']}: {event['status']}{why}".translate(_UNPRINTABLE), file=self.stream,
+                      flush=True)
 
 
 def _batch_settings(args):

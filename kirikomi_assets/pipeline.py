@@ -254,7 +254,8 @@ def check_placement(character: Character, setup: HighlightSetup, auto_place: boo
     elif not placement["best_pixels"] and setup.params.width > 0 and setup.params.opacity > 0:
         # nothing to propose (a band asked for, not one set to nothing): the hair hides from the front (under
         # a helmet), or the head frame is wrong
-        covering = [h["part"] for h in placement["hidden_by"] if h["kind"] == "occluder" and h["share"] >= 0.5]
+        covering = [h["part"] for h in placement["hidden_by"] if h["kind"] == "occluder" and h["share"] >= 0.5
+                    and h["part"] not in setup.head_parts]  # the head itself: a bald crown, not headwear
         _warn(placement["message"] + (
             f": '{covering[0]}' covers the hair where a band goes; if that is the design, no band shows (--set "
             "opacity=0 says so in the setup)"

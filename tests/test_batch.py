@@ -610,3 +610,30 @@ def test_a_plan_unit_refuses_an_asset_that_changed_since_the_plan(tmp_path, caps
     assert not records.exists() or not list(records.iterdir()), "nothing stored"
     shutil.copy(FIXTURES / "demo_small.glb", asset)  # back as planned: the unit runs
     assert main(["batch-unit", str(plan_file), plan["tasks"][0]["id"]]) == 0
+
+
+def test_what_an_asset_warns_about_is_in_its_batch_entry_and_the_log(tmp_path, capsys):
+    """A farm trial's batch said 'ok' for a capped character whose band no view shows: the fit's warning went to a
+    worker's stderr in Python's format, naming no asset, and batch.json had none. Each unit's warnings are in its
+    record, the asset's entry lists them (schema), and the log says them with the asset's name."""
+    out, plan_file = tmp_path / "out", tmp_path / "plan.json"
+    asset = FIXTURES / "variants" / "cap_over_hair.glb"
+    assert main(["batch", str(asset), "-o", str(out), "--plan", str(plan_file), "--views", "front",
+                 *CLI_SMALL]) == 0
+    plan = json.loads(plan_file.read_text())
+    for t in plan["tasks"]:
+        assert main(["batch-unit", str(plan_file), t["id"]]) in (0, 1)
+    capsys.readouterr()
+    report = json.loads((out / "batch.json").read_text())
+    jsonschema.validate(report, SCHEMA)
+    (entry,) = report["assets"]
+    assert any("Cap" in w and "--auto-place" in w for w in entry["warnings"]), entry
+    import io
+
+    from kirikomi_assets.cli import _BatchProgress
+
+    log = io.StringIO()
+    _BatchProgress(False, stream=log)({"kind": "asset", "name": "cap", "status": "ok", "message": "",
+                                       "warnings": entry["warnings"]})
+    lines = log.getvalue().splitlines()
+    assert lines[0].startswith("[batch] cap: warning: ") and lines[-1] == "[batch] cap: ok", lines

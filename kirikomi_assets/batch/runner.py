@@ -182,6 +182,9 @@ def _entry(asset: dict, units: list[dict], records: dict[str, dict], settings: B
     workers = [r.get("worker", "") for _, r in recs if r["status"] == "done" and r.get("worker")]
     entry["worker"] = workers[0] if workers else ""
     errors = [r for _, r in recs if r["status"] == "error"]
+    said = list(dict.fromkeys(w for _, r in recs for w in r.get("warned", []) if isinstance(w, str)))
+    if said:
+        entry["warnings"] = said
     validation = next((r for u, r in recs if u["kind"] == "validate" and "validation" in r), None)
     if validation:
         entry["validation"] = {k: validation[k] for k in ("validation", "errors", "warnings", "findings")}
@@ -510,7 +513,8 @@ def _run_on_dask(client, plan, pending, records, settings, options, assets_total
             assets_done += 1
             asset = next(a for a in plan["assets"] if a["input"]["name"] == unit["name"])
             entry = _entry(asset, [u for u in plan["units"] if u["name"] == unit["name"]], records, settings)
-            events({"kind": "asset", "name": unit["name"], "status": entry["status"], "message": entry["message"]})
+            events({"kind": "asset", "name": unit["name"], "status": entry["status"], "message": entry["message"],
+                    "warnings": entry.get("warnings", [])})
         events({"kind": "unit", "done": done, "total": len(pending), "assets_done": assets_done,
                 "assets_total": assets_total, "elapsed": time.perf_counter() - t0, "unit": unit["id"],
                 "status": rec["status"]})

@@ -387,8 +387,15 @@ def execute(unit: dict, settings: dict | BatchSettings, *deps: dict) -> dict:
             from ..render.renderer import start_job
 
             start_job()  # its outputs depend on the unit alone, not on what this worker ran before
+            import warnings
+
+            # what loading, fitting and rendering warn about goes into the record, and so into batch.json (a
+            # worker's stderr printed them in Python's own format, naming no asset, and the report had none)
+            caught: list = []
             try:
-                record = {**RUNNERS[unit["kind"]](unit, inp, settings, list(deps)), "status": "done"}
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    record = {**RUNNERS[unit["kind"]](unit, inp, settings, list(deps)), "status": "done"}
             except KirikomiError as exc:
                 message = str(exc)
                 if exc.cli_hint:
@@ -396,6 +403,9 @@ def execute(unit: dict, settings: dict | BatchSettings, *deps: dict) -> dict:
                 record = {"status": "error", "message": message}
                 if not isinstance(exc, DependencyError):  # installing the dependency may mend it: not kept
                     _write_json(_error_path(unit), {"message": message})
+            said = list(dict.fromkeys(" ".join(str(w.message).split()) for w in caught))
+            if said:  # (a validate unit's "warnings" is its count of warning findings)
+                record["warned"] = said
     # CPU seconds of the whole worker process (the renderer's threads included): unlike wall seconds, what
     # other work on a shared machine takes does not show in them
     record.update(unit=unit["id"], kind=unit["kind"], key=unit["key"], seconds=time.perf_counter() - t,

@@ -585,8 +585,10 @@ def write_bake_layer(path, base_layer, index: dict, setup: HighlightSetup):
         attr("bake:distance", "Double", float(views[0]["distance"]), uniform=True)
         attr("bake:fov", "Double", float(views[0]["fov_y"]), uniform=True)
         attr("bake:index", "Asset", Sdf.AssetPath("./bake/index.json"))
+    from .io.usd import export_layer
+
     with atomic_path(path) as tmp:
-        layer.Export(str(tmp))
+        export_layer(layer, tmp, path)
     return path
 
 

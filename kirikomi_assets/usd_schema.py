@@ -164,9 +164,10 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
                                Vt.Vec2fArray.FromNumpy(st))
             pv.SetInfo("interpolation", "faceVarying")
 
+    from .io.usd import export_layer
+
     with atomic_path(out) as tmp:
-        if not layer.Export(str(tmp)):
-            raise InputError(f"{out}: USD could not write the layer")
+        export_layer(layer, tmp, out)
     return out
 
 

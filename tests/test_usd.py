@@ -304,3 +304,18 @@ def test_display_color_of_a_mesh_without_a_material_is_its_colour(tmp_path, inte
             and "/Character/Hair sRGB " in said[0], said
     else:
         assert said == [], said
+
+
+def test_a_layer_usd_cannot_write_is_one_oserror_naming_the_output(tmp_path):
+    """A full disk made USD raise its whole C++ diagnostic dump, and a batch unit's message ran to thousands of
+    characters (a farm trial's). A failed write is an OSError naming the output with USD's first message."""
+    from pxr import Sdf
+
+    from kirikomi_assets.io.usd import export_layer
+
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(OSError) as caught:
+        export_layer(Sdf.Layer.CreateAnonymous(".usdc"), tmp_path / "a_file" / "x.usdc", tmp_path / "geometry.usdc")
+    assert caught.value.filename == str(tmp_path / "geometry.usdc")
+    assert caught.value.strerror.startswith("USD could not write it (Could not create directory")
+    assert "Error in" not in caught.value.strerror and len(caught.value.strerror) < 500

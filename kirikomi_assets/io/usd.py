@@ -8,6 +8,7 @@ interpolation; face-varying UVs unweld the vertices) and converts ``st`` (v up) 
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 from pathlib import Path
@@ -94,6 +95,20 @@ def open_stage(path: str | os.PathLike, load_all: bool = True):
         raise InputError(f"{path}: the stage does not compose: {'; '.join(errors[:3])}{more}")
     del layers
     return stage
+
+
+def export_layer(layer, tmp: str | os.PathLike, target: str | os.PathLike) -> None:
+    """``layer.Export(tmp)`` (``tmp``: the temporary file of ``target``, see ``files.atomic_path``), a failure
+    being an ``OSError`` naming ``target`` with USD's first message: a full disk made USD raise its whole C++
+    diagnostic dump (65 'Error in ...' fragments in one batch unit's message)."""
+    from pxr import Tf
+
+    try:
+        written = layer.Export(str(tmp))
+    except Tf.ErrorException as exc:
+        raise OSError(errno.EIO, f"USD could not write it ({tf_message(exc)})", str(target)) from None
+    if not written:
+        raise OSError(errno.EIO, "USD could not write it", str(target))
 
 
 def tf_message(exc: Exception) -> str:
@@ -1023,5 +1038,5 @@ def write_usd_geometry(character: Character, path: str | os.PathLike,
                 binding = Sdf.RelationshipSpec(mesh, "material:binding", custom=False)
                 binding.targetPathList.explicitItems.append(Sdf.Path(material_paths[part.material]))
         layer.documentation = GEOMETRY_DOCUMENTATION  # the mark that lets a re-run replace it
-        layer.Export(str(tmp))
+        export_layer(layer, tmp, path)
     return path

@@ -36,6 +36,7 @@ import json
 import os
 import shutil
 import socket
+import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -308,9 +309,16 @@ def _quiet_when_stopped():
         def filter(self, record: logging.LogRecord) -> bool:
             return not stopping.is_set()
 
+    def stop() -> None:
+        stopping.set()
+        # Dask's scheduler logs its closing comms at CRITICAL (33 tracebacks on one Ctrl+C), and a cluster
+        # stopped while starting fails in its exit handlers: the user asked it to stop
+        logging.disable(logging.CRITICAL)
+        sys.unraisablehook = lambda unraisable: None
+
     def wrap(previous):
         def handler(signum, frame):
-            stopping.set()
+            stop()
             if callable(previous):
                 previous(signum, frame)
             elif previous == signal.SIG_DFL:  # what the default would do, after the flag
@@ -334,6 +342,41 @@ def _quiet_when_stopped():
             signal.signal(sig, handler)
         for logger in loggers:
             logger.removeFilter(drop)
+        if stopping.is_set():
+            logging.disable(logging.NOTSET)  # the command's own messages after it (not Dask's: it is closed)
+
+
+@contextlib.contextmanager
+def _interrupts_held():
+    """Ctrl+C and SIGTERM wait while the local cluster starts, then take effect (its worker processes were
+    spawned meanwhile).
+
+    Ctrl+C reaches the whole process group: workers still importing Dask, before their preload ignores it,
+    each printed a KeyboardInterrupt traceback, and the command, stopped half-way through starting the
+    cluster, printed Dask's own from its exit handlers (a trial: up to 50 tracebacks in the first 2-4 s).
+    SIGINT is blocked (a blocked mask is what a spawned process inherits, so the workers start with it
+    blocked, and their preload then ignores it); SIGTERM is noted and re-sent. Once the cluster is up the
+    signal is delivered here, and the batch stops the way it always does."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    noted: list[int] = []
+    previous_term = signal.getsignal(signal.SIGTERM)
+    held_term = previous_term not in (None, signal.SIG_IGN)
+    if held_term:
+        signal.signal(signal.SIGTERM, lambda signum, frame: noted.append(signum))
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        if held_term:
+            signal.signal(signal.SIGTERM, previous_term)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # a pending Ctrl+C is raised now
+        if noted:
+            os.kill(os.getpid(), signal.SIGTERM)  # to the handler the command had (or the default)
 
 
 class SchedulerUnreachable(InputError):
@@ -359,6 +402,10 @@ def start_client(options: BatchOptions):
                                                # heartbeats failing as a stopped batch closes the scheduler)
                                                silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster)
+            try:  # all registered before a held Ctrl+C closes them: one closed while registering printed tracebacks
+                client.wait_for_workers(workers, timeout=60)
+            except TimeoutError:  # a slow machine: the scheduler hands out work as they come
+                pass
         description = f"local ({workers} worker process{'' if workers == 1 else 'es'})"
     else:
         cluster = None
@@ -452,22 +499,22 @@ def _run_locked(inputs, out, settings, options, client, events, t0, started, ski
     assets_total = len(names_with_work)
     scheduler, own = "none (nothing to run)", None
     if pending:
-        own_cluster = None
-        if client is None:
-            client, own_cluster, scheduler, link, note = start_client(options)
-            own = (client, own_cluster)
-        else:
-            scheduler, link, note = f"{client.scheduler.address} (given client)", None, ""
-        events({"kind": "start", "units": len(pending), "cached": len(records), "assets": assets_total,
-                "scheduler": scheduler, "dashboard": link, "note": note})
-        try:
-            with _quiet_when_stopped():
+        with _quiet_when_stopped():  # the cluster's teardown included: its errors come as it closes
+            try:
+                if client is None:
+                    with _interrupts_held():
+                        client, own_cluster, scheduler, link, note = start_client(options)
+                        own = (client, own_cluster)
+                else:
+                    scheduler, link, note = f"{client.scheduler.address} (given client)", None, ""
+                events({"kind": "start", "units": len(pending), "cached": len(records), "assets": assets_total,
+                        "scheduler": scheduler, "dashboard": link, "note": note})
                 _run_on_dask(client, plan, pending, records, settings, options, assets_total, events, t0)
-        finally:
-            if own is not None:
-                own[0].close()
-                if own[1] is not None:
-                    own[1].close()
+            finally:
+                if own is not None:
+                    own[0].close()
+                    if own[1] is not None:
+                        own[1].close()
     else:
         events({"kind": "start", "units": 0, "cached": len(records), "assets": 0, "scheduler": scheduler,
                 "dashboard": None, "note": ""})

@@ -454,16 +454,17 @@ def cmd_validate(args) -> int:
         if report_file is not None:
             check_output_file(report_file, inputs, what="report", kind=kind)
     results = validate_paths(files, options, jobs=args.jobs, progress=_Progress(args.quiet))
-    report = report_json(results, skipped)
+    problem = "" if results else f"no assets found in {', '.join(args.paths)}"
+    report = report_json(results, skipped, args.strict, problem)
     # the report is always written (CI reads it), also when nothing could be checked
     if args.json:
-        write_json_report(args.json, results, skipped)
+        write_json_report(args.json, results, skipped, args.strict, problem)
     if args.html:
         from .report import write_html_report
 
         write_html_report(args.html, results, report)
     if not results:
-        raise KirikomiError(f"no assets found in {', '.join(args.paths)}")
+        raise KirikomiError(problem)
     for r in results:
         errors = sum(f["severity"] == "error" for f in r["findings"])
         warnings = sum(f["severity"] == "warning" for f in r["findings"])

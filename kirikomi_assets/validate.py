@@ -677,14 +677,21 @@ def exit_code(results: list[dict], strict: bool) -> int:
     return 0
 
 
-def report_json(results: list[dict], skipped: list[dict] | None = None) -> dict:
+def report_json(results: list[dict], skipped: list[dict] | None = None, strict: bool | None = False,
+                problem: str = "") -> dict:
     """The JSON report (``schemas/kirikomi_validation.schema.json``); ``skipped``: the files a folder held that
-    were not checked on their own (:func:`walk_paths`)."""
+    were not checked on their own (:func:`walk_paths`). It says which gate ran (``strict``) and the exit code
+    the command gives (``exit_code``; 2 with ``problem`` when nothing could be checked), so a CI script that
+    reads only the report decides as the command does; ``strict=None`` leaves both out (a batch's per-asset
+    report, cached whichever gate later reads it)."""
     from . import __version__
 
     assets = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
     counts = {s: sum(1 for r in results for f in r["findings"] if f["severity"] == s) for s in SEVERITIES}
-    return {"version": 1, "tool": f"kirikomi_assets {__version__}", "assets": assets, "skipped": list(skipped or []),
+    gate = {} if strict is None else {"strict": bool(strict), "exit_code": 2 if problem or not results
+                                      else exit_code(results, strict)}
+    return {"version": 1, "tool": f"kirikomi_assets {__version__}", **gate,
+            **({"problem": problem} if problem else {}), "assets": assets, "skipped": list(skipped or []),
             "summary": {"assets": len(results), "passed": sum(r["status"] == "passed" for r in results),
                         "warnings": sum(r["status"] == "warnings" for r in results),
                         "failed": sum(r["status"] == "failed" for r in results),
@@ -692,7 +699,8 @@ def report_json(results: list[dict], skipped: list[dict] | None = None) -> dict:
                         "findings": counts}}
 
 
-def write_json_report(path: str, results: list[dict], skipped: list[dict] | None = None) -> None:
+def write_json_report(path: str, results: list[dict], skipped: list[dict] | None = None,
+                      strict: bool | None = False, problem: str = "") -> None:
     from .files import write_text_atomic
 
-    write_text_atomic(path, json.dumps(report_json(results, skipped), indent=2) + "\n")
+    write_text_atomic(path, json.dumps(report_json(results, skipped, strict, problem), indent=2) + "\n")

@@ -501,3 +501,28 @@ def test_a_band_that_shows_on_a_sliver_of_its_place_is_a_warning(tmp_path):
     assert found and found[0]["value"] < 0.35 and "hidden by 'Head'" in found[0]["message"], found
     assert r.returncode == 0
     assert run(FIXTURES / "demo_small.glb", "--size", "96", "-q", "--strict", *low, *only).returncode == 1
+
+
+def test_the_json_report_says_which_gate_ran_and_its_exit_code(tmp_path):
+    """A CI script reading only the report could not tell a --strict run from a plain one, and a folder with no
+    assets (exit 2) wrote a report that looked clean (a farm trial's)."""
+    import json
+
+    from kirikomi_assets.cli import main
+
+    (tmp_path / "empty").mkdir()
+    assert main(["validate", str(tmp_path / "empty"), "--json", str(tmp_path / "e.json"), "-q"]) == 2
+    empty = json.loads((tmp_path / "e.json").read_text())
+    assert empty["exit_code"] == 2 and empty["problem"].startswith("no assets found in")
+    cap = str(FIXTURES / "variants" / "cap_over_hair.glb")  # warnings only
+    args = ["validate", cap, "--size", "48", "--sweep", "yaw=0", "-q"]
+    plain = main([*args, "--json", str(tmp_path / "p.json")])
+    strict = main([*args, "--strict", "--json", str(tmp_path / "s.json")])
+    reports = [json.loads((tmp_path / f"{k}.json").read_text()) for k in "ps"]
+    assert [r["strict"] for r in reports] == [False, True]
+    assert [r["exit_code"] for r in reports] == [plain, strict] and strict == 1
+    schema = json.loads((ROOT / "schemas" / "kirikomi_validation.schema.json").read_text())
+    import jsonschema
+
+    for report in (empty, *reports):
+        jsonschema.validate(report, schema)

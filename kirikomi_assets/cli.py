@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import KirikomiError, ParameterError
+from .errors import KirikomiError, KirikomiWarning, ParameterError
 
 EXIT_CODES = "exit codes: 0 ok, 1 findings (validate), 2 bad input or usage"
 INSPECT_EXIT_CODES = ("exit codes: 0 ok, 1 detection fails (the listing shows what was seen and, under 'problem', "
@@ -569,10 +569,36 @@ def _batch_settings(args):
                          validation=validation, bake=bake, chunk=args.chunk)
 
 
+#: batch options that do something only with a step or a mode: (options, what they need, is it there)
+_BATCH_NEEDS = (
+    (("--validate-sweep", "--validate-size", "--rules", "--config", "--strict"), "without the validate step "
+     "(--steps ...,validate)", lambda a, steps: "validate" in steps),
+    (("--bake-views", "--bake-sweep", "--bake-size"), "without the bake step (--steps ...,bake)",
+     lambda a, steps: "bake" in steps),
+    (("--plan-command",), "without --plan", lambda a, steps: a.plan is not None),
+    (("--scheduler", "--workers", "--retries"), "with --plan (the farm runs its units)",
+     lambda a, steps: a.plan is None),
+)
+
+
+def _warn_unused_batch_options(args, steps) -> None:
+    """Say which options given on the command line do nothing in this run (a farm engineer's --strict without
+    the validate step had silently gated nothing)."""
+    import warnings
+
+    given = {w.split("=", 1)[0] for w in getattr(args.parser, "given", ()) if w.startswith("--")}
+    for options, needs, present in _BATCH_NEEDS:
+        unused = [o for o in options if o in given]
+        if unused and not present(args, steps):
+            warnings.warn(f"{', '.join(unused)} {'do' if len(unused) > 1 else 'does'} nothing {needs}",
+                          KirikomiWarning, stacklevel=2)
+
+
 def cmd_batch(args) -> int:
     from .batch import BatchOptions, run_batch, write_plan
 
     settings = _batch_settings(args)
+    _warn_unused_batch_options(args, settings.steps)
     out = Path(args.output)
     if args.plan is not None:  # --plan '' is refused, not taken for no plan
         import shlex

@@ -637,3 +637,15 @@ def test_what_an_asset_warns_about_is_in_its_batch_entry_and_the_log(tmp_path, c
                                        "warnings": entry["warnings"]})
     lines = log.getvalue().splitlines()
     assert lines[0].startswith("[batch] cap: warning: ") and lines[-1] == "[batch] cap: ok", lines
+
+
+def test_options_that_do_nothing_in_the_run_are_said_to(tmp_path):
+    """--strict without the validate step gated nothing, silently, and --workers with --plan ran nothing (a farm
+    trial's)."""
+    r = subprocess.run([sys.executable, "-m", "kirikomi_assets.cli", "batch", str(FIXTURES / "demo_small.glb"), "-o",
+                        str(tmp_path / "out"), "--plan", str(tmp_path / "plan.json"), "--strict", "--workers", "2",
+                        "--views", "front", "-q"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "--strict does nothing without the validate step" in r.stderr
+    assert "--workers does nothing with --plan" in r.stderr
+    assert "--bake" not in r.stderr and "--plan-command" not in r.stderr

@@ -621,10 +621,14 @@ def test_what_an_asset_warns_about_is_in_its_batch_entry_and_the_log(tmp_path, c
     assert main(["batch", str(asset), "-o", str(out), "--plan", str(plan_file), "--views", "front",
                  *CLI_SMALL]) == 0
     plan = json.loads(plan_file.read_text())
+    units = [t for t in plan["tasks"] if t["id"] != "report"]
+    assert main(["batch-unit", str(plan_file), "report"]) == 1  # nothing has run yet
+    assert json.loads((out / "batch.json").read_text())["summary"]["units_run"] == 0
     for t in plan["tasks"]:
         assert main(["batch-unit", str(plan_file), t["id"]]) in (0, 1)
     capsys.readouterr()
     report = json.loads((out / "batch.json").read_text())
+    assert report["summary"]["units_run"] == len(units), "the units that ran, not the plan's count"
     jsonschema.validate(report, SCHEMA)
     (entry,) = report["assets"]
     assert any("Cap" in w and "--auto-place" in w for w in entry["warnings"]), entry

@@ -632,7 +632,8 @@ def run_plan_unit(plan_path: str | os.PathLike, unit_id: str) -> int:
         report = build_report({"assets": plan["assets"], "units": units}, records, settings,
                               scheduler="plan " + str(plan_path), seconds=0.0,
                               started=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                              submitted=len(units), skipped=plan.get("skipped", []))
+                              # the units that have run (a record), not the plan's count: one a farm lost shows
+                              submitted=len(records), skipped=plan.get("skipped", []))
         write_report(out, report)
         return exit_code(report)
     unit = tasks[unit_id]["unit"]

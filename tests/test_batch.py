@@ -374,6 +374,11 @@ def test_inputs_folders_manifests_and_unique_names(tmp_path):
     (tmp_path / "chars" / "notes.txt").write_text("not an asset")
     found = collect_inputs([str(tmp_path / "chars")], exclude=tmp_path / "chars" / "out")
     assert sorted(i.name for i in found) == ["v1_hero", "v2_hero"]
+    # the same stem as a .glb and a .usda in one folder: named by their kind, which says which is which
+    shutil.copy(FIXTURES / "demo_small.usda", tmp_path / "chars" / "v1" / "hero.usda")
+    found = collect_inputs([str(tmp_path / "chars")], exclude=tmp_path / "chars" / "out")
+    assert sorted(i.name for i in found) == ["v1_hero_glb", "v1_hero_usda", "v2_hero"]
+    (tmp_path / "chars" / "v1" / "hero.usda").unlink()
 
     manifest = tmp_path / "m.json"
     manifest.write_text(json.dumps({"assets": ["chars/v1/hero.glb", {"asset": "chars/v1/hero.glb", "name": "loud",

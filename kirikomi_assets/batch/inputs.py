@@ -216,8 +216,13 @@ def unique_names(items: list[BatchInput]) -> list[BatchInput]:
             seen.setdefault(named[k].name.lower(), []).append(k)
         for same in seen.values():
             if len(same) > 1:
-                for k in same:
-                    named[k] = replace(named[k], name=f"{named[k].name}-{_short_hash(named[k])}")
+                kinds = [Path(named[k].asset).suffix.lower().lstrip(".") for k in same]
+                by_kind = len(set(kinds)) == len(same) and all(kinds)
+                for k, kind in zip(same, kinds, strict=True):
+                    # hero.glb and hero.usda side by side: named by their kind (hero_glb), which says which is
+                    # which; only files of one kind (or one file under overrides) get a hash
+                    tail = f"_{file_stem(kind, '')}" if by_kind else f"-{_short_hash(named[k])}"
+                    named[k] = replace(named[k], name=f"{named[k].name}{tail}")
     return named
 
 

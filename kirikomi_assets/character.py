@@ -229,6 +229,9 @@ class Character:
         warnings: things a user should know that did not stop the load (the CLI prints them).
         stored_sphere: the sphere a kirikomi layer stores, as (centre, shape (3,), float64, world space; radius),
             read with its stage (authored, well-formed values only); None for any other asset.
+        usd_instances: USD prim paths of the instanceable prims whose meshes were read (through their instance
+            proxies): a layer applying kirikomi's schema to hair under one de-instances it (``instanceable =
+            false``), as opinions under an instance are not composed.
     """
 
     source: str
@@ -243,6 +246,7 @@ class Character:
     joints: list[Joint] = field(default_factory=list)
     time: float | None = None
     stored_sphere: tuple[np.ndarray, float] | None = None
+    usd_instances: list[str] = field(default_factory=list)
 
     def material_name(self, part: MeshPart) -> str:
         return self.materials[part.material].name if 0 <= part.material < len(self.materials) else ""

@@ -454,9 +454,11 @@ def attach(character: Character, setup: HighlightSetup, layer_path: Path, home: 
                               character.part(h.part).usd_mesh_path or h.usd_path)
                  for h in setup.hair if h.uv_source == "xatlas"}
     up_axis = "Z" if abs(setup.world_up[2]) > 0.5 else "Y"
+    hair_paths = [p for h in setup.hair for p in (h.usd_path, character.part(h.part).usd_mesh_path) if p]
+    deinstance = tuple(i for i in character.usd_instances if any(p.startswith(i + "/") for p in hair_paths))
     write_parameter_layer(layer_path, setup, geometry=geometry, geometry_root=geometry_root,
                           layer_root=geometry_root, up_axis=up_axis, meters_per_unit=character.meters_per_unit,
-                          generated_uvs=generated, home=home, new_subsets=new_subsets)
+                          generated_uvs=generated, home=home, new_subsets=new_subsets, deinstance=deinstance)
     files["layer"] = str(layer_path.relative_to(out_dir))
     return files
 

@@ -77,7 +77,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
                           geometry_root: str, layer_root: str, up_axis: str, meters_per_unit: float,
                           generated_uvs: dict[str, tuple[np.ndarray, int]] | None = None,
                           home: str | os.PathLike | None = None,
-                          new_subsets: dict[str, tuple[str, np.ndarray]] | None = None) -> Path:
+                          new_subsets: dict[str, tuple[str, np.ndarray]] | None = None,
+                          deinstance: tuple[str, ...] = ()) -> Path:
     """Write the kirikomi parameter layer (usda or usdc by extension), atomically.
 
     Args:
@@ -96,6 +97,8 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
             is referenced relative to ``home``; one inside it moves with the layer.
         new_subsets: hair usd_path -> (its mesh's path, polygon indices (P,) int): hair split out of a shared
             mesh, authored here as a face ``GeomSubset`` of family ``kirikomi:hair`` under the mesh.
+        deinstance: instanceable prims of the geometry that hold hair: authored ``instanceable = false`` here,
+            as USD composes no opinion under an instance (the hair's schema and UVs would be dropped).
     """
     from pxr import Gf, Sdf, Vt
 
@@ -137,6 +140,9 @@ def write_parameter_layer(path: str | os.PathLike, setup: HighlightSetup, *, geo
     rel = Sdf.RelationshipSpec(root, NS + "hair", custom=False)
     for hair in setup.hair:
         rel.targetPathList.Append(Sdf.Path(rerooted(hair.usd_path)))
+    for instance in deinstance:
+        spec = layer.GetPrimAtPath(rerooted(instance)) or Sdf.CreatePrimInLayer(layer, rerooted(instance))
+        spec.SetInfo("instanceable", False)
 
     for hair in setup.hair:
         spec = Sdf.CreatePrimInLayer(layer, rerooted(hair.usd_path))

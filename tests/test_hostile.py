@@ -1977,16 +1977,53 @@ def test_vertex_colours_tint_the_preview_and_the_automatic_band(tmp_path, colour
     assert code == 0 and ("hardly shows" in err) == (colours == "white"), err
 
 
-def test_meshes_under_an_instanceable_prim_are_said_to_be_unread(tmp_path):
-    """Hair referenced under an instanceable prim was never seen ('found no hair') and nothing said why (a trial's):
-    Traverse() does not enter instance prototypes. It is said, naming the prim and what to do."""
-    mesh = ('int[] faceVertexCounts = [3]\n int[] faceVertexIndices = [0, 1, 2]\n'
-            ' point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]')
-    path = tmp_path / "instanced.usda"
-    path.write_text(f'#usda 1.0\n(\n    defaultPrim = "Character"\n)\ndef Xform "Character"\n{{\n'
-                    f'    def Mesh "Head"\n    {{\n {mesh}\n    }}\n'
-                    f'    def Xform "HairInst" (\n        instanceable = true\n        prepend references = </Proto>\n'
-                    f'    )\n    {{\n    }}\n}}\n'
-                    f'class Xform "Proto"\n{{\n    def Mesh "Hair"\n    {{\n {mesh}\n    }}\n}}\n')
-    code, _, err = cli("inspect", path, timeout=30)
-    assert code == 1 and "1 mesh under the instanceable prim /Character/HairInst is not read" in err, err
+def test_hair_under_an_instanceable_prim_is_read_and_its_layer_de_instances_it(tmp_path):
+    """Hair referenced as an instanceable asset was never seen ('found no hair'; a trial's): Traverse() does not
+    enter instance prototypes. It is read through its instance proxies, and the layer authors instanceable =
+    false on the instance (USD composes no opinion under one), so the hair's schema applies and validate passes."""
+    from pxr import Sdf, Usd
+
+    source = Sdf.Layer.FindOrOpen(str(DEMO_USDA))
+    path = tmp_path / "in" / "instanced.usda"
+    path.parent.mkdir()
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.TransferContent(source)
+    Sdf.PrimSpec(layer, "HairProto", Sdf.SpecifierClass, "Xform")
+    Sdf.CopySpec(layer, "/Character/Hair", layer, "/HairProto/Hair")
+    del layer.GetPrimAtPath("/Character").nameChildren["Hair"]
+    instance = Sdf.PrimSpec(layer.GetPrimAtPath("/Character"), "HairInst", Sdf.SpecifierDef, "Xform")
+    instance.SetInfo("instanceable", True)
+    instance.referenceList.Prepend(Sdf.Reference(primPath="/HairProto"))
+    layer.Save()
+    assert Usd.Stage.Open(str(path)).GetPrimAtPath("/Character/HairInst").IsInstance()
+    before = snapshot(tmp_path / "in")
+    code, out, err = cli("fit", path, timeout=60)
+    assert code == 0 and "hair:   Hair" in out, err
+    code, _, err = cli("process", path, "-o", tmp_path / "out", *SMALL, timeout=120)
+    assert code == 0, err
+    written = Usd.Stage.Open(str(tmp_path / "out" / "kirikomi.usda"))
+    assert not written.GetPrimAtPath("/Character/HairInst").IsInstance()
+    assert written.GetPrimAtPath("/Character/HairInst/Hair").HasAPI("KirikomiHairAPI")
+    code, out, err = cli("validate", tmp_path / "out" / "kirikomi.usda", timeout=120)
+    assert code == 0 and "passed" in out, out + err
+    assert snapshot(tmp_path / "in") == before, "the source is not modified"
+
+
+def test_a_set_of_many_instanced_props_still_loads(tmp_path):
+    """Reading meshes through instance proxies must not turn a dressed set (thousands of instanced props) into
+    a refusal for too many meshes: past the first 256 instanceable prims, they are not read, and it is said."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "set.usda"))
+    layer.TransferContent(Sdf.Layer.FindOrOpen(str(DEMO_USDA)))
+    proto = Sdf.PrimSpec(layer, "Pebble", Sdf.SpecifierClass, "Xform")
+    Sdf.CopySpec(layer, "/Character/Body", layer, "/Pebble/Stone")
+    assert proto.nameChildren["Stone"]
+    for k in range(300):
+        prop = Sdf.PrimSpec(layer.GetPrimAtPath("/Character"), f"Pebble_{k}", Sdf.SpecifierDef, "Xform")
+        prop.SetInfo("instanceable", True)
+        prop.referenceList.Prepend(Sdf.Reference(primPath="/Pebble"))
+    layer.Save()
+    code, out, err = cli("fit", tmp_path / "set.usda", timeout=120)
+    assert code == 0 and "hair:   Hair" in out, err
+    assert "44 instanceable prims past the first 256 are not read" in err, err

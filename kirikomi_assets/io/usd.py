@@ -127,6 +127,9 @@ def tf_message(exc: Exception) -> str:
 #: text parser and its spec traversals recurse once per level on the C++ stack, and a file nested ~20,000 deep
 #: (a few hundred KB) crashes the process (a segfault, no message); characters nest a few dozen deep
 MAX_NESTING = 2000
+#: instanceable prims whose meshes are read (through their instance proxies); a character holds a few (a hair
+#: asset, mirrored pigtails), a dressed set thousands of props, which would only fill the mesh budget
+MAX_READ_INSTANCES = 256
 #: what hides braces in USD text: strings, asset paths, comments. An unclosed one runs to the end of the file
 #: (``\Z``), so the scan is linear: without that, each unclosed opener rescanned the rest (a 400 KB file of
 #: ``/*`` took 197 s); USD's parser refuses such a file anyway
@@ -549,7 +552,11 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     highlight = None  # a kirikomi layer's highlight prim, found on the way (find_highlight_prim's first)
     display_coloured: list[tuple[str, np.ndarray]] = []  # (mesh without a material, its mean varying displayColor)
     loaded_triangles = loaded_points = 0
-    for prim in stage.Traverse():  # parents first: a prim's depth is checked before any query of its ancestors
+    instances: list[str] = []  # instanceable prims whose meshes are read through their instance proxies
+    unread: list[str] = []  # those past MAX_READ_INSTANCES, whose meshes are not
+    # instance proxies too: hair referenced as an instanceable asset lives in a prototype Traverse() skips
+    prims = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
+    for prim in prims:  # parents first: a prim's depth is checked before any query of its ancestors
         # references compose depth across prims of layers that are each shallow: USD's own transform and
         # visibility queries recurse up the composed path
         if prim.GetPath().pathElementCount > MAX_NESTING:
@@ -557,13 +564,12 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
                              "queries recurse once per level and would crash on it")
         if highlight is None and prim.HasAPI(HIGHLIGHT_API):
             highlight = prim
-        if prim.IsInstance():  # its meshes live in a prototype that Traverse() does not enter
-            prototype = prim.GetPrototype()
-            meshes = sum(1 for p in Usd.PrimRange(prototype) if p.IsA(UsdGeom.Mesh)) if prototype else 0
-            if meshes:
-                warnings.append(f"{path}: {meshes} mesh{'es' if meshes > 1 else ''} under the instanceable prim "
-                                f"{prim.GetPath()} {'are' if meshes > 1 else 'is'} not read (instanced geometry); "
-                                "author instanceable = false on it for kirikomi to see them (hair there is not found)")
+        if prim.IsInstance():
+            if len(instances) >= MAX_READ_INSTANCES:  # a set dressed with instanced props: the character's
+                unread.append(str(prim.GetPath()))  # own instances come first in a file that holds one
+                prims.PruneChildren()
+                continue
+            instances.append(str(prim.GetPath()))
         if prim.IsA(UsdGeom.Imageable) and UsdGeom.Imageable(prim).ComputeVisibility() == UsdGeom.Tokens.invisible:
             continue
         if not prim.IsA(UsdGeom.Mesh):
@@ -754,9 +760,14 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
     if not root:
         roots = [p for p in stage.GetPseudoRoot().GetChildren() if p.IsDefined()]
         root = str(roots[0].GetPath()) if roots else ""
+    if unread:
+        warnings.append(f"{path}: {len(unread)} instanceable prims past the first {MAX_READ_INSTANCES} are not read "
+                        f"(from {unread[0]}); hair under them is not found")
+    read_under = [i for i in instances if any(p.path.startswith(i + "/") for p in parts)]
     return Character(source=str(path), format="usd", parts=parts, materials=materials, world_up=world_up,
                      meters_per_unit=mpu, head_hint=head_hint, usd_root=root, time=seconds, joints=skel.joints,
-                     warnings=warnings, stored_sphere=stored_sphere(highlight) if highlight is not None else None)
+                     warnings=warnings, stored_sphere=stored_sphere(highlight) if highlight is not None else None,
+                     usd_instances=read_under)
 
 
 class _SkelInfo:

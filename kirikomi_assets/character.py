@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ParameterError
-from .geometry import distinct_indices
+from .geometry import area_weighted_mean, distinct_indices
 
 
 @dataclass
@@ -32,6 +32,37 @@ class Material:
     name: str
     base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
     texture: np.ndarray | None = None
+
+
+#: a vertex colour within this of white (every channel, linear) changes nothing; one whose colours spread
+#: farther than this from their mean over a mesh previews visibly flat as that mean (worth a word)
+TINT_TOLERANCE = 0.02
+
+
+def mean_tint(vertices: np.ndarray, faces: np.ndarray, per_triangle: np.ndarray,
+              spread: np.ndarray | None = None) -> tuple[np.ndarray, bool] | None:
+    """A mesh's vertex colour as the previews take it: (its area-weighted mean, shape (3,), linear RGB clipped to
+    0..1; whether the colours vary over the mesh), or None when it is white (or the mesh has no area).
+
+    Args:
+        vertices: shape (V, 3), any one space; faces: shape (F, 3); per_triangle: shape (F, 3), each triangle's
+            colour; spread: the colours whose distance from the mean says whether they vary (default
+            ``per_triangle``; glTF's per-vertex ones).
+    """
+    per_triangle = np.clip(per_triangle, 0.0, 1.0)  # a colour is 0..1: HDR or un-normalized values tint past white
+    mean = area_weighted_mean(vertices, faces, per_triangle)
+    if mean is None or float(np.abs(mean - 1.0).max()) <= TINT_TOLERANCE:
+        return None
+    samples = per_triangle if spread is None else np.clip(spread, 0.0, 1.0)
+    return mean, float(np.abs(samples - mean).max()) > TINT_TOLERANCE
+
+
+def tint_summary(tints: list[tuple[str, np.ndarray]]) -> str:
+    """``where sRGB r,g,b; ...`` of the first three (where, mean colour) pairs, and how many more, for a warning."""
+    from .band_color import srgb8
+
+    more = f" and {len(tints) - 3} more" if len(tints) > 3 else ""
+    return "; ".join(f"{where} sRGB {srgb8(colour)}" for where, colour in tints[:3]) + more
 
 
 def tinted(materials: list[Material], index: int | None, tint, unbound_name: str = "vertex colours") -> int:

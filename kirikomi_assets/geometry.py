@@ -72,11 +72,6 @@ def area_weighted_mean(vertices: np.ndarray, faces: np.ndarray, per_triangle: np
     return (np.asarray(per_triangle, dtype=np.float64) * area[:, None]).sum(axis=0) / total
 
 
-def surface_mean(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray) -> np.ndarray | None:
-    """:func:`area_weighted_mean` of a per-vertex value ``values`` (V, C), each triangle taking its corners' mean."""
-    return area_weighted_mean(vertices, faces, values[faces].mean(axis=1)) if len(faces) else None
-
-
 def sample_nearest(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Nearest-texel lookup with repeat wrap. image (H, W[, C]); uv (2, n) image convention -> (n[, C])."""
     h, w = image.shape[:2]

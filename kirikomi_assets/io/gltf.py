@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..character import Character, HeadHint, Joint, Material, MeshPart, tinted
+from ..character import Character, HeadHint, Joint, Material, MeshPart, mean_tint, tint_summary, tinted
 from ..errors import InputError
 from ..files import atomic_path
-from ..geometry import distinct_indices, finite_bounds, surface_mean
+from ..geometry import distinct_indices, finite_bounds
 from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name
 from .resources import MAX_RESOURCE_BYTES, image_problem, read_regular_file, read_uri
@@ -941,17 +941,12 @@ def _primitive_geometry(data: GltfDocument, mesh_index: int, prim_index: int, pr
             raise data.fail(f"{where}.indices", f"names vertex {int(faces.max())}; the primitive has {n} "
                                                 f"(attributes.POSITION)")
     triangles = triangle_list(faces, mode)
-    tint, varies = None, False
-    if colours is not None:
-        # clipped: a colour is 0..1 (an integer accessor not marked normalized, or HDR floats, would tint the
-        # material past white)
-        rgb = np.clip(np.asarray(colours, dtype=np.float64)[:, :3], 0.0, 1.0)
-        tint = surface_mean(local, triangles, rgb)
-        if tint is not None and float(np.abs(tint - 1.0).max()) <= 0.02:  # white ones change nothing
-            tint = None
-        elif tint is not None:  # a gradient or patches: the flat mean is worth a word
-            varies = float(np.abs(rgb[distinct_indices(triangles, len(rgb))] - tint).max()) > 0.02
-    return local, normals, uv, triangles, tint, varies
+    tint = None
+    if colours is not None and len(triangles):
+        rgb = np.asarray(colours, dtype=np.float64)[:, :3]
+        tint = mean_tint(local, triangles, rgb[triangles].mean(axis=1),
+                         spread=rgb[distinct_indices(triangles, len(rgb))])
+    return local, normals, uv, triangles, tint
 
 
 def _skin_data(data: GltfDocument, skin_index: int, world: dict, posed: dict):
@@ -1043,7 +1038,7 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
             geometry = _primitive_geometry(data, mesh_index, pi, prim, mode)
             if geometry is None:
                 continue
-            local, local_n, uv, faces, tint, tint_varies = geometry
+            local, local_n, uv, faces, tint = geometry
             triangles += len(faces)
             vertices += len(local)  # each primitive keeps all of its accessor's vertices, whatever it indexes
             check_memory(triangles * BYTES_PER_TRIANGLE + vertices * BYTES_PER_VERTEX,
@@ -1053,9 +1048,9 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
                          "simplify the asset or load fewer instances")
             material = data.ref(prim, "material", "materials", where)
             if tint is not None:  # glTF multiplies the base colour by COLOR_0 (3.9.2): the mesh previews as tinted
-                material = tinted(materials, material, tint)
-                if tint_varies:
-                    vertex_coloured.append((where, tint))
+                material = tinted(materials, material, tint[0])
+                if tint[1]:
+                    vertex_coloured.append((where, tint[0]))
             attrs = prim["attributes"]
             skin_joints = skin_weights = None
             if skin is not None and "JOINTS_0" in attrs and "WEIGHTS_0" in attrs:
@@ -1104,14 +1099,11 @@ def read_gltf(path: str | os.PathLike, time: float | None = None, animation: int
                                   gltf_primitive=(mesh_index, pi)))
 
     if vertex_coloured:
-        from ..band_color import srgb8
-
-        shown = "; ".join(f"{w} sRGB {srgb8(t)}" for w, t in vertex_coloured[:3])
-        more = f" and {len(vertex_coloured) - 3} more" if len(vertex_coloured) > 3 else ""
         carry = "primitives carry" if len(vertex_coloured) > 1 else "primitive carries"
         data.warnings.append(f"{len(vertex_coloured)} {carry} vertex colours that vary (attributes.COLOR_0), each "
-                             f"read as its mean over the surface times its material's base colour ({shown}{more}): "
-                             "a gradient previews flat, and the automatic band colour follows the mean")
+                             "read as its mean over the surface times its material's base colour "
+                             f"({tint_summary(vertex_coloured)}): a gradient previews flat, and the automatic band "
+                             "colour follows the mean")
     flavour, head_node = _vrm_info(data)
     hint = HeadHint(forward=np.array([0.0, 0.0, -1.0 if flavour == "vrm0" else 1.0]))
     head_node, reason = _head_joint(data, world, head_node, flavour)

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..character import Character, HeadHint, Material, MeshPart, tinted
+from ..character import Character, HeadHint, Material, MeshPart, mean_tint, tint_summary, tinted
 from ..errors import InputError
 from ..files import atomic_path
-from ..geometry import area_weighted_mean, finite_bounds
+from ..geometry import finite_bounds
 from ..limits import BYTES_PER_TRIANGLE, BYTES_PER_VERTEX, check_memory
 from ..naming import is_head_joint_name, prim_name
 from .resources import package_file
@@ -431,7 +431,8 @@ def _read_texture(shader, warnings: list[str], decoded: dict | None = None) -> n
 def _display_colour(prim, points: np.ndarray, tris: np.ndarray, corners: np.ndarray, polygon_of_tri: np.ndarray,
                     n_faces: int, n_corners: int, warnings: list[str], where: str) -> tuple[np.ndarray, bool] | None:
     """The mesh's ``primvars:displayColor`` as (its area-weighted mean, shape (3,), linear RGB; whether it varies
-    over the mesh), or None (none authored, white, or of a size its interpolation does not match: then said).
+    over the mesh; ``character.mean_tint``), or None (none authored, white, or of a size its interpolation does
+    not match: then said).
 
     Args:
         points: shape (V, 3), the mesh's points (any one space); tris, corners: shape (F, 3), the triangles'
@@ -447,7 +448,6 @@ def _display_colour(prim, points: np.ndarray, tris: np.ndarray, corners: np.ndar
     except InputError as exc:
         warnings.append(f"{exc}; the display colour is ignored")
         return None
-    values = np.clip(values, 0.0, 1.0)  # a colour is 0..1: HDR or negative values would tint past white
     interpolation = primvar.GetInterpolation()
     per_triangle = None
     if interpolation == UsdGeom.Tokens.constant and len(values) >= 1:
@@ -462,11 +462,7 @@ def _display_colour(prim, points: np.ndarray, tris: np.ndarray, corners: np.ndar
         warnings.append(f"{where} primvars:displayColor: {len(values)} values do not fit its '{interpolation}' "
                         "interpolation; the display colour is ignored")
         return None
-    mean = area_weighted_mean(points, tris, per_triangle)
-    if mean is None or float(np.abs(mean - 1.0).max()) <= 0.02:  # white changes nothing
-        return None
-    # varying (a gradient, patches): the flat mean the previews show is worth a word
-    return mean, float(np.abs(per_triangle - mean).max()) > 0.02
+    return mean_tint(points, tris, per_triangle)
 
 
 def _authored_normals(mesh, prim, n_points: int, n_corners: int, where: str,
@@ -684,17 +680,23 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
                 materials.append(Material(mat_prim.GetPath().name, color, texture))
             return material_index[key]
 
+        whole_path = str(prim.GetPath())
+
+        def shown_colour(material: int, colour=display_colour, mesh=whole_path) -> int:
+            """``material``, or where there is none the mesh's displayColor (what renderers show then)."""
+            if material >= 0 or colour is None:
+                return material
+            if colour[1]:
+                display_coloured.append((mesh, colour[0]))
+            return tinted(materials, None, colour[0], "displayColor")
+
+        material_subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
         bound = material_of(prim)
-        if bound < 0 and display_colour is not None and not UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
-            # no material: displayColor is the colour renderers show (a gradient, read as its mean)
-            bound = tinted(materials, None, display_colour[0], "displayColor")
-            if display_colour[1]:
-                display_coloured.append((str(prim.GetPath()), display_colour[0]))
         whole = MeshPart(name=prim.GetName(), path=str(prim.GetPath()), vertices=pts, faces=tris, uvs=uvs,
-                         normals=normals, material=bound, usd_path=str(prim.GetPath()),
+                         normals=normals, material=bound if material_subsets else shown_colour(bound),
+                         usd_path=str(prim.GetPath()),
                          corner_index=corners, corner_count=len(indices), extra_uvs=per_vertex, rest_vertices=rest,
                          skin_joints=skin_joints, skin_weights=skin_weights, polygons=polygon_of_tri)
-        material_subsets = UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()
         # hair a kirikomi layer split out of this mesh (found inside a shared mesh by skin weights or geometry)
         hair_subsets = [g for g in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Imageable(prim))
                         if g.GetFamilyNameAttr().Get() == HAIR_SUBSET_FAMILY]
@@ -723,21 +725,14 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             rest_part = whole.subset(~claimed, prim.GetName(), str(prim.GetPath()))
             rest_part.usd_path = str(prim.GetPath())
             rest_part.usd_mesh_path = ""
-            if rest_part.material < 0 and display_colour is not None:  # faces no subset binds show displayColor
-                rest_part.material = tinted(materials, None, display_colour[0], "displayColor")
-                if display_colour[1]:
-                    display_coloured.append((str(prim.GetPath()), display_colour[0]))
+            rest_part.material = shown_colour(rest_part.material)  # faces no subset binds show displayColor
             parts.append(rest_part)
 
     if display_coloured:
-        from ..band_color import srgb8
-
-        shown = "; ".join(f"{p} sRGB {srgb8(c)}" for p, c in display_coloured[:3])
-        more = f" and {len(display_coloured) - 3} more" if len(display_coloured) > 3 else ""
         warnings.append(f"{path}: {len(display_coloured)} mesh{'es' if len(display_coloured) > 1 else ''} without a "
                         f"material {'show' if len(display_coloured) > 1 else 'shows'} a primvars:displayColor that "
-                        f"varies, read as its mean over the surface ({shown}{more}): a gradient previews flat, and "
-                        "the automatic band colour follows the mean")
+                        f"varies, read as its mean over the surface ({tint_summary(display_coloured)}): a gradient "
+                        "previews flat, and the automatic band colour follows the mean")
     head = next((k for k, j in enumerate(skel.joints) if is_head_joint_name(j.name)), None)
     if head is not None:
         j = skel.joints[head]

@@ -555,19 +555,20 @@ def _hair_volume(character: Character, skull: Sphere, hair_parts: list[MeshPart]
                  frame: HeadFrame) -> tuple[Sphere, str] | None:
     """Hair that stands off the skull all round it (an afro, a big volume: no vertex near enough to be scalp)
     is the head as drawn: the sphere of the hair above the head's base (:func:`_fit_to_hair`, tails left out)
-    when it holds the skull: centred within :data:`VOLUME_OFFSET` of its radius from the skull's centre, the
-    skull's top inside it, 1-2.5 times the skull's radius. None otherwise (a bald head's ponytail)."""
+    when it holds the skull: centred within :data:`VOLUME_OFFSET` of its radius from the skull's centre and no
+    more than :data:`VOLUME_BELOW` below it, the skull's top inside it, the hair reaching :data:`VOLUME_OVER`
+    over the skull's centre, 1-2.5 times the skull's radius. None otherwise (a bald head's ponytail, twin tails)."""
     try:
         sphere, _, _ = _fit_to_hair(character, hair_parts, frame, without_tails=True)
     except (DetectionError, ParameterError):
         return None
     ratio = sphere.radius / skull.radius
     offset = float(np.linalg.norm(sphere.center - skull.center))
-    skull_top = float((skull.center - sphere.center) @ frame.up) + skull.radius
     below = float((skull.center - sphere.center) @ frame.up)  # > 0: the volume's centre lies below the skull's
     hair_top = float(((_points(hair_parts) - skull.center) @ frame.up).max())
-    # it goes over the head (twin tails beside it alone reach no higher than the crown) and is centred on it
-    if not (1.0 <= ratio <= 2.5 and offset <= VOLUME_OFFSET * sphere.radius and skull_top <= sphere.radius
+    # it holds the skull's top, goes over the head (twin tails beside it reach no higher than the crown) and
+    # is centred on it
+    if not (1.0 <= ratio <= 2.5 and offset <= VOLUME_OFFSET * sphere.radius and below + skull.radius <= sphere.radius
             and below <= VOLUME_BELOW * skull.radius and hair_top >= skull.radius * VOLUME_OVER):
         return None
     return sphere, (f"no scalp hair on the skull: the hair stands off it all round, so fitted to the hair's volume "
@@ -1111,26 +1112,27 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
     labels = [_pieces_of(p, pieces) for p in parts]
     head_top = float(sphere.center @ frame.up) + sphere.radius
     across = np.stack([frame.forward, np.cross(frame.up, frame.forward)])  # the two horizontal axes
-    tops, areas, high_areas, spans, boxy_areas, owner = [], [], [], [], [], []
+    tops, areas, high_areas, spans, boxy_areas, owner, all_tri = [], [], [], [], [], [], []
     for k, (part, lab) in enumerate(zip(parts, labels, strict=True)):
         count = int(lab.max()) + 1
         tri = part.rest[part.faces]
+        all_tri.append(tri)  # again below: the rest of the hair a candidate piece lies over
         order = np.argsort(lab, kind="stable")
         starts = np.searchsorted(lab[order], np.arange(count))
         height = tri @ frame.up  # (F, 3)
         tops.append(np.maximum.reduceat(height.max(axis=1)[order], starts))
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), twice the area long
         length = np.linalg.norm(normal, axis=1)
-        area = 0.5 * length  # = triangle_areas(tri)
-        areas.append(np.bincount(lab, weights=area, minlength=count))
+        tri_area = 0.5 * length  # = triangle_areas(tri)
+        areas.append(np.bincount(lab, weights=tri_area, minlength=count))
         high = height.mean(axis=1) >= head_top + HAT_HIGH * sphere.radius
-        high_areas.append(np.bincount(lab, weights=area * high, minlength=count))
+        high_areas.append(np.bincount(lab, weights=tri_area * high, minlength=count))
         # faces level or upright (a top hat's crown and lid, a brim), which a bun's or a strand's round or slanted
         # surface mostly is not
         with np.errstate(invalid="ignore", divide="ignore"):
             lean = np.abs(normal @ frame.up) / length
         boxy = (lean >= np.cos(np.radians(HAT_FACE_ANGLE))) | (lean <= np.sin(np.radians(HAT_FACE_ANGLE)))
-        boxy_areas.append(np.bincount(lab, weights=area * boxy, minlength=count))
+        boxy_areas.append(np.bincount(lab, weights=tri_area * boxy, minlength=count))
         flat = (tri.reshape(-1, 3) @ across.T).reshape(len(tri), 3, 2)[order]
         spans.append((np.maximum.reduceat(flat.max(axis=1), starts) - np.minimum.reduceat(flat.min(axis=1), starts))
                      .min(axis=1))
@@ -1147,7 +1149,6 @@ def headwear_pieces(hair_parts: list[MeshPart], sphere: Sphere, frame: HeadFrame
     out: dict[str, tuple[np.ndarray, str]] = {}
     found: dict[str, list[tuple[float, float]]] = {}  # part -> (rise, cover) of each headwear piece in it
     offsets = np.cumsum([0] + [int(lab.max()) + 1 for lab in labels])
-    all_tri = [p.rest[p.faces] for p in parts]
     for g in candidates:
         k = int(owner[g])
         part, piece = parts[k], labels[k] == g - offsets[k]
@@ -1533,7 +1534,7 @@ def other_heads(character: Character, candidates: list[Candidate] | None, own: s
     """Centres (K, 3), world space, of the meshes the candidates call head that are not ``own`` and look like
     another character's head: a head's size (at most :data:`OTHER_HEAD_SIZE` radii across: a head exported
     with its neck and shoulders is this body), centred more than :data:`OTHER_HEAD_APART` radii from
-    ``sphere``'s centre and not reaching within one radius of it (a second mesh of this head)."""
+    ``sphere``'s centre and with no vertex within 2 radii of it (a second mesh of this head)."""
     names = {c.part for c in candidates or () if c.role == "head"} - own
     centres = []
     for part in character.parts:

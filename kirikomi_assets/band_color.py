@@ -52,6 +52,12 @@ _SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3
                      [0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]])
 
 
+def _hsv(linear) -> tuple[float, float, float]:
+    """A colour (shape (3,), linear RGB) as sRGB hue, saturation, value, each in 0..1."""
+    r, g, b = linear_to_srgb(np.asarray(linear, dtype=np.float64).reshape(3))
+    return colorsys.rgb_to_hsv(float(r), float(g), float(b))
+
+
 def saturation_factor(value: float) -> float:
     """``s' / s`` of the band for hair of sRGB HSV value ``value``: ``DESATURATE``, less for light hair, whose
     value has little left to gain, so its band shows by being paler (towards white)."""
@@ -66,8 +72,7 @@ def band_color_from_hair(hair_linear) -> tuple[float, float, float]:
     Returns:
         linear RGB in [0, 1].
     """
-    r, g, b = linear_to_srgb(np.asarray(hair_linear, dtype=np.float64).reshape(3))
-    h, s, v = colorsys.rgb_to_hsv(float(r), float(g), float(b))
+    h, s, v = _hsv(hair_linear)
     out = colorsys.hsv_to_rgb(h, saturation_factor(v) * s, v + LIGHTEN * (1.0 - v))
     return tuple(float(c) for c in np.clip(srgb_to_linear(np.array(out)), 0.0, 1.0))  # type: ignore[return-value]
 
@@ -165,8 +170,7 @@ def auto_band_color(character, hair_targets) -> tuple[tuple[float, float, float]
     from and ``how``)."""
     hair, how = hair_color(character, hair_targets)
     color = band_color_from_hair(hair)
-    value = colorsys.rgb_to_hsv(*(float(c) for c in linear_to_srgb(np.asarray(hair, dtype=np.float64))))[2]
-    factor = saturation_factor(value)
+    factor = saturation_factor(_hsv(hair)[2])
     return color, {"auto": True, "color": list(color), "hair_color": [float(c) for c in hair],
                    "how": f"hair colour from the {how}; band: sRGB HSV value v + {LIGHTEN:g} (1 - v), "
                           f"saturation x {factor:.3g}" + (" (light hair: paler)" if factor < DESATURATE else ""),

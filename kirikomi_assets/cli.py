@@ -239,9 +239,10 @@ def cmd_inspect(args) -> int:
     from .pipeline import inspect_character, load_character
 
     info = inspect_character(load_character(args.asset), detector=args.detector)
+    code = 1 if info["problem"] else 0  # listed, but fit and process would fail on it: a script can tell
     if args.json:
         print(json.dumps(info, indent=2))
-        return 1 if info["problem"] else 0  # listed, but fit and process would fail on it: a script can tell
+        return code
     lo, hi = info["bounds"]["min"], info["bounds"]["max"]
     print(f"{info['source']}  [{info['format']}]  up {info['units']['world_up']}  "
           f"{info['units']['meters_per_unit']} m/unit")
@@ -259,7 +260,7 @@ def cmd_inspect(args) -> int:
         print(f"      {m['reason']}")
     if info["problem"]:
         print(f"problem: {info['problem']}")
-    return 1 if info["problem"] else 0
+    return code
 
 
 def cmd_fit(args) -> int:
@@ -458,7 +459,7 @@ def cmd_validate(args) -> int:
     report = report_json(results, skipped, args.strict, problem)
     # the report is always written (CI reads it), also when nothing could be checked
     if args.json:
-        write_json_report(args.json, results, skipped, args.strict, problem)
+        write_json_report(args.json, report)
     if args.html:
         from .report import write_html_report
 

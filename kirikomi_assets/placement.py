@@ -88,6 +88,11 @@ def pixel_cover(fb, setup, part_names: list[str]) -> dict:
             "terms": view_terms_for(setup, fb.camera), "params": setup.params}
 
 
+def cover_text(cover: list[dict]) -> str:
+    """The first three entries of a :func:`cover_of` list, as a message names them ("" for none)."""
+    return ", ".join(f"'{c['part']}' ({c['kind']}, {c['share']:.0%})" for c in cover[:3])
+
+
 def cover_of(view: dict, place: np.ndarray, total: int | None = None) -> list[dict]:
     """What covers the band's place where it does not show on visible hair, largest first:
     ``[{"part", "kind": "occluder" | "off the hair" | "black mask", "share"}]`` (share of ``total``, default the
@@ -170,13 +175,12 @@ def band_placement(character, setup, size: int = SIZE) -> dict:
                  "best_pixels": best_amount, "visible_fraction": round(fraction, 4), "hidden": bool(hidden),
                  "hidden_by": [], "proposal": None, "applied": False}
     out["hidden_by"] = cover_of(view, band)
+    what = cover_text(out["hidden_by"])
     if not hidden:
-        covered = ", ".join(f"'{h['part']}' ({h['kind']}, {h['share']:.0%})" for h in out["hidden_by"][:3])
         out["message"] = (f"the band shows on visible hair from the front ({fraction:.0%} of its place)"
                           if best_amount else "no offset on the upper half of the head shows the band on visible hair "
-                          f"from the front{f' (its place: {covered})' if covered else ''}")
+                          f"from the front{f' (its place: {what})' if what else ''}")
         return out
-    what = ", ".join(f"'{h['part']}' ({h['kind']}, {h['share']:.0%})" for h in out["hidden_by"][:3])
     out["message"] = (f"the band at offset {params.offset:g} shows on only {fraction:.0%} of its place on visible hair "
                       f"from the front ({int(shown.sum())} pixels where another offset shows {best_amount}); hidden by "
                       f"{what or 'nothing it could land on'}")

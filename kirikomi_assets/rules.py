@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .masks import MIN_LIT_SHARE
+from .placement import MIN_SHOWN, cover_text
 from .validation_api import Rule, SweepContext, worst
 
 
@@ -65,8 +66,8 @@ class BandVisibleFrontBack(Rule):
     description = ("the band is visible from the front and from the back (the thesis's longest views); when it is "
                    "not, the finding names what hides it: an occluding part, or the band lying off the hair")
     #: min_shown: the least share of the band's place that shows from the front before a warning (process's
-    #: placement check warns below the same share, placement.MIN_SHOWN, and proposes an offset)
-    thresholds = {"min_band_fraction": 0.0005, "min_shown": 0.35}
+    #: placement check warns below the same share, and proposes an offset)
+    thresholds = {"min_band_fraction": 0.0005, "min_shown": MIN_SHOWN}
 
     def check(self, ctx, t):
         out = []
@@ -80,11 +81,11 @@ class BandVisibleFrontBack(Rule):
                                         [v.name], _hair_prims(ctx), fraction, t["min_band_fraction"]))
             elif name == "front" and v.band_place_pixels and 1.0 - v.covered_share < t["min_shown"]:
                 # a band that shows, but on a sliver of its place: what process warned about, passed in silence
-                hidden = ", ".join(f"'{c['part']}' ({c['kind']}, {c['share']:.0%})" for c in v.covered_by[:3])
                 out.append(self.finding(
                     f"the band shows on only {1.0 - v.covered_share:.0%} of its place from the front (hidden by "
-                    f"{hidden}); kirikomi fit proposes an offset and limits that show it (--auto-place)", [v.name],
-                    _hair_prims(ctx), round(1.0 - v.covered_share, 4), t["min_shown"], severity="warning"))
+                    f"{cover_text(v.covered_by)}); kirikomi fit proposes an offset and limits that show it "
+                    "(--auto-place)", [v.name], _hair_prims(ctx), round(1.0 - v.covered_share, 4), t["min_shown"],
+                    severity="warning"))
         return out
 
 

@@ -699,8 +699,8 @@ def report_json(results: list[dict], skipped: list[dict] | None = None, strict: 
                         "findings": counts}}
 
 
-def write_json_report(path: str, results: list[dict], skipped: list[dict] | None = None,
-                      strict: bool | None = False, problem: str = "") -> None:
+def write_json_report(path: str, report: dict) -> None:
+    """Write a :func:`report_json` report (the same one the HTML report and the exit code come from)."""
     from .files import write_text_atomic
 
-    write_text_atomic(path, json.dumps(report_json(results, skipped, strict, problem), indent=2) + "\n")
+    write_text_atomic(path, json.dumps(report, indent=2) + "\n")

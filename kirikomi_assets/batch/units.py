@@ -256,7 +256,7 @@ def _run_validate(unit: dict, inp: BatchInput, settings: BatchSettings, deps: li
     report = report_json([result], strict=None)  # the gate is batch.json's: a --strict re-run reads this cached
     folder = f"validate-{unit['key']}"
     with _staged_store(unit["out"], inp.name, folder) as stage:
-        write_json_report(str(stage / "validation.json"), [result], strict=None)  # as validate --json writes it
+        write_json_report(str(stage / "validation.json"), report)  # as kirikomi validate --json writes it
         write_html_report(str(stage / "validation.html"), [result], report)
         counted = {s: sum(f["severity"] == s for f in result["findings"]) for s in ("error", "warning")}
         record = {"store": folder, "files": ["validation.json", "validation.html"],

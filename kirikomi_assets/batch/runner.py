@@ -293,9 +293,10 @@ def _dask():
 
 @contextlib.contextmanager
 def _quiet_when_stopped():
-    """While the batch runs on Dask: once Ctrl+C or SIGTERM stops it, Dask's own logged errors of the teardown
-    (a cancelled wait that fails inside distributed's ``sync``) are dropped; the user asked it to stop, and
-    the command says it was interrupted in one line."""
+    """While the batch runs on Dask, its cluster's teardown included: once Ctrl+C or SIGTERM stops it, Dask's
+    own logged errors (its scheduler logs each closing comm at CRITICAL: 33 tracebacks on one Ctrl+C; a
+    cancelled wait failing inside distributed's ``sync``) and unraisable errors are dropped until the block
+    ends; the user asked it to stop, and the command says it was interrupted in one line."""
     import logging
     import signal
     import threading
@@ -304,21 +305,14 @@ def _quiet_when_stopped():
         yield
         return
     stopping = threading.Event()
-
-    class Drop(logging.Filter):
-        def filter(self, record: logging.LogRecord) -> bool:
-            return not stopping.is_set()
-
-    def stop() -> None:
-        stopping.set()
-        # Dask's scheduler logs its closing comms at CRITICAL (33 tracebacks on one Ctrl+C), and a cluster
-        # stopped while starting fails in its exit handlers: the user asked it to stop
-        logging.disable(logging.CRITICAL)
-        sys.unraisablehook = lambda unraisable: None
+    unraisable_hook = sys.unraisablehook
 
     def wrap(previous):
         def handler(signum, frame):
-            stop()
+            if not stopping.is_set():
+                stopping.set()
+                logging.disable(logging.CRITICAL)
+                sys.unraisablehook = lambda unraisable: None
             if callable(previous):
                 previous(signum, frame)
             elif previous == signal.SIG_DFL:  # what the default would do, after the flag
@@ -326,24 +320,19 @@ def _quiet_when_stopped():
                 os.kill(os.getpid(), signum)
         return handler
 
-    loggers = [logging.getLogger(n) for n in ("tornado.application", "asyncio")]
-    drop = Drop()
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     previous = {sig: handler for sig, handler in previous.items() if handler is not None}  # None: not Python's
     for sig, handler in previous.items():
         if handler != signal.SIG_IGN:
             signal.signal(sig, wrap(handler))
-    for logger in loggers:
-        logger.addFilter(drop)
     try:
         yield
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        for logger in loggers:
-            logger.removeFilter(drop)
-        if stopping.is_set():
-            logging.disable(logging.NOTSET)  # the command's own messages after it (not Dask's: it is closed)
+        if stopping.is_set():  # the command's own messages after it (not Dask's: it is closed)
+            logging.disable(logging.NOTSET)
+            sys.unraisablehook = unraisable_hook
 
 
 @contextlib.contextmanager

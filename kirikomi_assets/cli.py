@@ -1162,12 +1162,13 @@ def _main(argv: list[str] | None) -> int:
     warnings.showwarning = show
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Escaping(sys.stdout), _Escaping(sys.stderr)
-    notices = _show_notices(getattr(args, "quiet", False))
+    from .notices import listening
+
     previous = _stop_on_sigterm()
     try:
-        return _run(args)
+        with listening(_notice_printer(getattr(args, "quiet", False))):
+            return _run(args)
     finally:
-        _hide_notices(notices)
         sys.stdout, sys.stderr = streams
         if previous is not None:
             import signal
@@ -1175,36 +1176,18 @@ def _main(argv: list[str] | None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
-def _show_notices(quiet: bool):
-    """Print the library's notices (``logging`` INFO of ``kirikomi_assets``: a step that will take long) as
-    progress lines; returns the handler, to be removed after the run."""
-    import logging
-
+def _notice_printer(quiet: bool):
+    """What prints the library's notices (:mod:`kirikomi_assets.notices`: a step that will take long) as progress
+    lines, unless ``quiet``. They reach it instead of the ``kirikomi_assets`` logger, so a host program's root
+    handler does not print them again (nor ignore -q)."""
     start = time.perf_counter()
     _STARTED[:] = [start]
 
-    class Notices(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            if not quiet:
-                print(f"[{time.perf_counter() - start:6.2f}s] {record.getMessage()}", file=sys.stderr, flush=True)
+    def show(message: str) -> None:
+        if not quiet:
+            print(f"[{time.perf_counter() - start:6.2f}s] {message}", file=sys.stderr, flush=True)
 
-    logger = logging.getLogger("kirikomi_assets")
-    handler = Notices(logging.INFO)
-    handler.saved = (logger.level, logger.propagate)
-    logger.addHandler(handler)
-    logger.setLevel(logging.INFO)
-    logger.propagate = False  # a host program's root handler must not print them again, nor ignore -q
-    return handler
-
-
-def _hide_notices(handler) -> None:
-    """Undo :func:`_show_notices`: the logger as the run found it."""
-    import logging
-
-    logger = logging.getLogger("kirikomi_assets")
-    logger.removeHandler(handler)
-    logger.setLevel(handler.saved[0])
-    logger.propagate = handler.saved[1]
+    return show
 
 
 class Terminated(KeyboardInterrupt):

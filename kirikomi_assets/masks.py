@@ -183,17 +183,16 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
     cannot import the package or xatlas), xatlas runs in this process, without the crash guard.
     """
     import io
-    import logging
     import subprocess
 
+    from .notices import notice
     from .xatlas_child import XATLAS_FAILED
 
     faces = len(part.faces)
     vertices32, faces32 = _xatlas_positions(part.rest), part.faces.astype(np.uint32)
     if faces > ANNOUNCE_UNWRAP_FACES:
-        logging.getLogger("kirikomi_assets").info(
-            "unwrapping hair mesh '%s' (%s triangles) with xatlas: a first unwrap of a mesh this large may take "
-            "minutes; the result is cached for the next run", part.name, f"{faces:,}")
+        notice(f"unwrapping hair mesh '{part.name}' ({faces:,} triangles) with xatlas: a first unwrap of a mesh this "
+               "large may take minutes; the result is cached for the next run")
     if getattr(sys, "frozen", False) or not sys.executable:
         return _xatlas_here(part, vertices32, faces32)
     payload = io.BytesIO()

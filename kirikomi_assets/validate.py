@@ -563,26 +563,15 @@ def expand_paths(paths: list[str]) -> list[str]:
 def _worker(args):
     """One asset in a worker process: its result, and the warnings it raised for the parent to show as its own
     (a spawned worker would print them in Python's format, with a source line)."""
-    import logging
     import warnings
+
+    from .notices import listening
 
     path, options = args
     notices: list[str] = []  # the library's progress notices (a long unwrap), shown by the parent
-
-    class Keep(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            notices.append(record.getMessage())
-
-    logger = logging.getLogger("kirikomi_assets")
-    keep = Keep(logging.INFO)
-    logger.addHandler(keep)
-    logger.setLevel(logging.INFO)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            result = validate_asset(path, options)
-    finally:
-        logger.removeHandler(keep)
+    with listening(notices.append), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = validate_asset(path, options)
     return result, [(str(w.message), w.category if issubclass(w.category, Warning) else UserWarning)
                     for w in caught], notices
 
@@ -622,13 +611,13 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
             if progress:
                 progress(f"validated {f}: {results[f]['status']}", k + 1, len(files))
     else:
-        import logging
         import multiprocessing
         import pickle
         import warnings
         from concurrent.futures import ProcessPoolExecutor, as_completed  # 10 ms: only where a pool runs
 
         from . import plugins
+        from .notices import notice
 
         # spawned, not forked: a fork copies this process's thread pools (embree's) without their threads, and
         # a copied lock another thread held at the fork never opens. The plugins registered in this process go
@@ -651,8 +640,8 @@ def validate_paths(paths: list[str], options: ValidateOptions, jobs: int = 1, pr
                     results[f], raised, notices = fut.result()
                 except Exception as exc:  # noqa: BLE001 - the worker died (killed, out of memory, a crash)
                     results[f] = _error_result(f, f"could not be checked: its worker process failed ({exc!r})")
-                for notice in notices:  # as they are in one process (they come once the asset is done)
-                    logging.getLogger("kirikomi_assets").info("%s: %s", f, notice)
+                for said in notices:  # as they are in one process (they come once the asset is done)
+                    notice(f"{f}: {said}")
                 for message, category in raised:  # outside the try: '-W error' must not look like a dead worker
                     warnings.warn(message, category, stacklevel=2)
                 if progress:

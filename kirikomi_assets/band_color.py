@@ -141,17 +141,19 @@ def hair_color(character, hair_targets) -> tuple[np.ndarray, str]:
             faces, area = faces[pick], area[pick]
             area = area * (whole_area / max(area.sum(), 1e-300))
         textured = material is not None and material.texture is not None and part.uvs is not None
-        if textured:
-            uv = np.einsum("sk,fkc->fsc", _SAMPLES, part.uvs[faces]).reshape(-1, 2)  # (F*7, 2) image UV
-            colour = sample_nearest(material.texture, uv.T).astype(np.float64) * base
-        else:
-            colour = np.broadcast_to(base, (len(faces) * len(_SAMPLES), 3))
         mask_uv = np.einsum("sk,fkc->fsc", _SAMPLES, target.uvs[faces]).reshape(-1, 2)
         allowed = np.clip(sample_nearest(target.mask, mask_uv.T).astype(np.float64), 0.0, 1.0)
         w = np.repeat(area / len(_SAMPLES), len(_SAMPLES))
-        total += (colour * (w * allowed)[:, None]).sum(axis=0)
-        weight_sum += float((w * allowed).sum())
-        fallback += (colour * w[:, None]).sum(axis=0)
+        weight = float((w * allowed).sum())
+        if textured:
+            uv = np.einsum("sk,fkc->fsc", _SAMPLES, part.uvs[faces]).reshape(-1, 2)  # (F*7, 2) image UV
+            colour = sample_nearest(material.texture, uv.T).astype(np.float64) * base
+            total += (colour * (w * allowed)[:, None]).sum(axis=0)
+            fallback += (colour * w[:, None]).sum(axis=0)
+        else:  # one colour: its weighted sums are the colour times the weights' (no (F*7, 3) products)
+            total += base * weight
+            fallback += base * float(w.sum())
+        weight_sum += weight
         fallback_sum += float(w.sum())
         name = material.name if material else "(none)"
         sources.append(f"{'texture of' if textured else 'base colour of'} material '{name}'")

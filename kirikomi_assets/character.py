@@ -202,7 +202,21 @@ class MeshPart:
                         polygons=None if self.polygons is None else self.polygons[face_mask])
 
     def vertex_normals(self) -> np.ndarray:
-        """Unit vertex normals, shape (V, 3), float64, world space (area-weighted when not given)."""
+        """Unit vertex normals, shape (V, 3), float64, world space (area-weighted when not given); read-only.
+
+        Kept with the part for the arrays it was computed from (``process`` asks for them three times: the
+        placement's scene, the previews' scene and the USD writer); new vertices, faces or normals compute anew.
+        """
+        key = (self.vertices, self.faces, self.normals)
+        kept = self.__dict__.get("_vertex_normals")
+        if kept is not None and all(a is b for a, b in zip(kept[0], key, strict=True)):
+            return kept[1]
+        normals = self._computed_normals()
+        normals.flags.writeable = False
+        self.__dict__["_vertex_normals"] = (key, normals)
+        return normals
+
+    def _computed_normals(self) -> np.ndarray:
         if self.normals is not None and len(self.normals) == len(self.vertices):
             n = self.normals.copy()
         else:

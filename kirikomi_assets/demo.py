@@ -136,9 +136,10 @@ def _hair_cap(rng, rows: int, cols: int):
     return v, f, uv
 
 
-def _surface_point(lon: float, lat: float, lift: float) -> np.ndarray:
-    d = np.array([math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)])
-    return HEAD_CENTER + d * HEAD_RADII * lift
+def _surface_points(lon: np.ndarray, lat: np.ndarray, lift: np.ndarray) -> np.ndarray:
+    """Points at (lon, lat) on the head's ellipsoid scaled by ``lift``: arrays of shape (N,) -> (N, 3)."""
+    d = np.stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)], axis=1)
+    return HEAD_CENTER + d * HEAD_RADII * lift[:, None]
 
 
 def _clump(rng, lon0: float, lat0: float, length: float, width: float, hang: float,
@@ -151,20 +152,18 @@ def _clump(rng, lon0: float, lat0: float, length: float, width: float, hang: flo
     twist = rng.uniform(-0.25, 0.25)
     t = np.linspace(0, 1, rows + 1)
     lat_end = lat0 - length
-    centers = []
-    outward = []
-    for tt in t:
-        lat = lat0 + (lat_end - lat0) * min(tt / 0.7, 1.0) if hang > 0 else lat0 + (lat_end - lat0) * tt
-        lon = lon0 + twist * tt
-        p = _surface_point(lon, lat, 1.09 + 0.02 * math.sin(tt * math.pi))
-        if hang > 0 and tt > 0.7:
-            p = p + np.array([0.0, -hang * (tt - 0.7) / 0.3, 0.0])
-        centers.append(p)
-        o = p - HEAD_CENTER
-        o[1] *= 0.3
-        outward.append(o / np.linalg.norm(o))
-    centers = np.array(centers)
-    outward = np.array(outward)
+    # the path's angles per row in scalar math, the points from them in one numpy pass
+    sweep = [min(tt / 0.7, 1.0) if hang > 0 else tt for tt in t.tolist()]
+    lat = np.array([lat0 + (lat_end - lat0) * f for f in sweep])
+    lon = np.array([lon0 + twist * tt for tt in t.tolist()])
+    lift = np.array([1.09 + 0.02 * math.sin(tt * math.pi) for tt in t.tolist()])
+    centers = _surface_points(lon, lat, lift)
+    if hang > 0:
+        below = t > 0.7
+        centers[below, 1] -= hang * (t[below] - 0.7) / 0.3
+    outward = centers - HEAD_CENTER
+    outward[:, 1] *= 0.3
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
     tangent = np.gradient(centers, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     side = np.cross(tangent, outward)

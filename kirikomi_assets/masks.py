@@ -401,12 +401,12 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
     # material and mesh names come from the asset: each group gets its own safe, distinct file name
     stems = unique_file_stems([_material_key(name) + suffix for name, suffix in groups], "hair")
     for (_, members), key in zip(groups.items(), stems, strict=True):
-        mask = np.zeros((options.size, options.size), np.float32)
+        mask = None
         for t in members:
             raster = coverage.get(t.part) if t.uv_source == "source" else None
             if raster is None:
                 raster = rasterize_uv_triangles(t.uvs, character.part(t.part).faces, options.size)
-            mask = np.maximum(mask, raster)
+            mask = raster if mask is None else np.maximum(mask, raster)
         mask = dilate(mask, options.dilate)
         painted = artist_masks.get(members[0].material) or artist_masks.get("*")
         if painted:

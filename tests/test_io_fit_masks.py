@@ -281,6 +281,49 @@ def test_a_long_unwrap_is_announced_unless_quiet(quiet, tmp_path, monkeypatch, c
     assert (logger.level, logger.propagate, list(logger.handlers)) == before
 
 
+def test_a_library_notice_without_a_listener_goes_to_the_logger():
+    """A host program that calls the library (not the command line) gets the notices through logging, as before
+    the command line stopped importing logging for them; a listener takes them instead while it listens."""
+    import logging
+
+    from kirikomi_assets.notices import listening, notice
+
+    got: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            got.append(record.getMessage())
+
+    logger = logging.getLogger("kirikomi_assets")
+    keep, level = Keep(logging.INFO), logger.level
+    logger.addHandler(keep)
+    logger.setLevel(logging.INFO)
+    try:
+        notice("a long step: 50% here")
+        heard: list[str] = []
+        with listening(heard.append):
+            notice("heard, not logged")
+        notice("logged again")
+    finally:
+        logger.removeHandler(keep)
+        logger.setLevel(level)
+    assert got == ["a long step: 50% here", "logged again"] and heard == ["heard, not logged"]
+
+
+def test_vertex_normals_are_kept_for_the_arrays_they_came_from():
+    """Computed once per geometry (the placement's scene, the previews' scene and the USD writer ask), read-only so
+    no caller changes the kept copy, and computed anew when the part gets new vertices or faces (an unwrap)."""
+    part = generate_demo(DemoOptions(faces=2000)).part("Hair")
+    first = part.vertex_normals()
+    assert part.vertex_normals() is first and not first.flags.writeable
+    assert np.allclose(np.linalg.norm(first, axis=1), 1.0)
+    part.vertices = part.vertices * [1.0, 2.0, 1.0]  # stretched: other normals
+    stretched = part.vertex_normals()
+    assert stretched is not first and not np.allclose(stretched, first)
+    part.faces = part.faces[:, ::-1].copy()  # winding flipped: normals turn round
+    assert np.allclose(part.vertex_normals(), -stretched)
+
+
 def test_artist_mask_black_stays_black(tmp_path):
     from PIL import Image
 

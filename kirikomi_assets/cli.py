@@ -266,13 +266,14 @@ def cmd_inspect(args) -> int:
 def cmd_fit(args) -> int:
     from .fit import detect_and_fit
     from .highlight import HighlightParams
-    from .pipeline import apply_sphere_override, fit_placement, load_character
+    from .pipeline import apply_sphere_override, fit_placement, load_character, warn_of_fit
 
     character = load_character(args.asset)
     options = _fit_options(args)
     fit = detect_and_fit(character, head=options.head, hair=list(options.hair) or None,
                          exclude=list(options.exclude), detector=options.detector, head_frame=options.head_frame)
     apply_sphere_override(fit, options.sphere)
+    warn_of_fit(character, fit)
     fit_placement(character, fit, HighlightParams(), options.auto_place)
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))

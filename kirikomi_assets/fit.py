@@ -318,6 +318,8 @@ class FitResult:
         }
         if self.frame_note:
             out["frame_from_geometry"] = self.frame_note
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
         if self.placement:
             out["placement"] = self.placement
         return out
@@ -1481,6 +1483,9 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
                         "turned in the file's rest pose (the frame keeps to the world's axes), so the thesis views do "
                         "not see it from the front, or hair over one side of the face; if the previews show the head "
                         "turned, give the views with --camera or turn the head in the file")
+    scale = scale_problem(sphere.radius, character.meters_per_unit, character.format)
+    if scale:
+        warnings.append(scale)
     # head and hair together: front and back hair that touch only through the head are one character's
     groups = apart(list({id(p): p for p in head_parts + hair_parts}.values()))
     if len(groups) > 1:
@@ -1491,6 +1496,32 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
     return FitResult(head_parts=[p.name for p in head_parts], hair_parts=[p.name for p in hair_parts],
                      sphere=sphere, frame=frame, method=method, candidates=candidates, dropped_vertices=dropped,
                      occluders=occluders, frame_note=frame_note, warnings=warnings)
+
+
+#: a head's sphere is about 0.1 m in radius (a person's, an anime character's, a chibi's a little more); outside
+#: these radii in metres the file's scale is most likely wrong: a glTF exported in centimetres or millimetres (glTF
+#: is in metres), a USD layer whose metersPerUnit does not say its unit. A giant or a figurine can be meant
+HEAD_RADIUS_M = 0.1
+PLAUSIBLE_HEAD_RADIUS_M = (0.015, 1.5)
+
+
+def scale_problem(radius: float, meters_per_unit: float, file_format: str = "") -> str:
+    """Why the head's sphere (``radius`` in the file's units, ``meters_per_unit`` of them) looks the wrong size
+    for a character's head, naming the likely scale factor; "" when it looks right (see
+    :data:`PLAUSIBLE_HEAD_RADIUS_M`). The setup works at any scale: this is for the engines and DCCs downstream."""
+    metres = radius * meters_per_unit
+    low, high = PLAUSIBLE_HEAD_RADIUS_M
+    if not low <= metres <= high:
+        factor = 10.0 ** round(np.log10(metres / HEAD_RADIUS_M))
+        unit = {100.0: "centimetres", 1000.0: "millimetres"}.get(factor)
+        how = (f"exported in {unit} while glTF is in metres?" if unit and file_format in ("gltf", "vrm0", "vrm1")
+               else f"metersPerUnit {meters_per_unit:g} does not say the file's unit?" if unit
+               else "a scale applied at export?")
+        size = f"{factor:g}x too large" if factor > 1 else f"{1 / factor:g}x too small"
+        return (f"the head's sphere has a radius of {metres:.3g} m ({radius:.4g} units of {meters_per_unit:g} m), "
+                f"where a character's head has about {HEAD_RADIUS_M:g} m: the file looks {size} ({how}); "
+                "kirikomi's setup works at any scale, but engines and DCCs will show the character at this size")
+    return ""
 
 
 def apart(parts: list[MeshPart]) -> list[list[str]]:

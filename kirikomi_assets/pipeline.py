@@ -203,6 +203,15 @@ def apply_sphere_override(fit: FitResult, sphere: tuple[float, float, float, flo
     return fit
 
 
+def warn_of_fit(character: Character, fit: FitResult) -> None:
+    """Warn of what the fit found that did not stop it (``FitResult.warnings``, a frame taken from the geometry)."""
+    for warning in fit.warnings:
+        _warn(f"{character.source}: {warning}")
+    if fit.frame_note:
+        _warn(f"{character.source}: the head frame is taken from the geometry, not the file's convention: "
+              f"{fit.frame_note}")
+
+
 def build_setup(character: Character, params: HighlightParams, fit_options: FitOptions | None = None,
                 mask_options: MaskOptions | None = None) -> tuple[FitResult, HighlightSetup]:
     """Fit the sphere, prepare hair UVs and masks: everything a render needs."""
@@ -211,11 +220,7 @@ def build_setup(character: Character, params: HighlightParams, fit_options: FitO
                          exclude=list(fit_options.exclude), detector=fit_options.detector,
                          head_frame=fit_options.head_frame)
     apply_sphere_override(fit, fit_options.sphere)
-    for warning in fit.warnings:
-        _warn(f"{character.source}: {warning}")
-    if fit.frame_note:
-        _warn(f"{character.source}: the head frame is taken from the geometry, not the file's convention: "
-              f"{fit.frame_note}")
+    warn_of_fit(character, fit)
     hair = prepare_hair_targets(character, fit.hair_parts, mask_options or MaskOptions())
     for target in {t.mask_file: t for t in hair}.values():  # what validate's setup-sane fails, said here first
         lit = float(np.mean(target.mask > 0))

@@ -193,6 +193,18 @@ def test_inspect_lists_an_asset_detection_fails_on_and_exits_1_fit_json_prints_t
     assert "1 detection fails" in help_text("inspect") and '"error": MESSAGE' in help_text("fit")
 
 
+def test_fit_says_what_the_fit_warned_of():
+    """``kirikomi fit`` kept the fit's warnings to itself (two characters in one file, a head 1000x too large)
+    while process printed them: it prints them too, and ``--json`` holds them."""
+    asset = FIXTURES / "variants" / "tall_23_units.glb"
+    r = run("fit", asset)
+    assert r.returncode == 0 and f"kirikomi fit: warning: {asset}: the head's sphere has a radius of 1.58 m" in r.stderr
+    r = run("fit", asset, "--json")
+    assert r.returncode == 0 and "10x too large" in json.loads(r.stdout)["warnings"][0]
+    r = run("fit", FIXTURES / "demo_small.glb", "--json")
+    assert r.returncode == 0 and "warnings" not in json.loads(r.stdout) and "warning" not in r.stderr, r.stderr
+
+
 def test_sphere_set_by_hand(tmp_path):
     out = tmp_path / "o"
     r = run("process", FIXTURES / "demo_small.glb", "-o", out, "--size", "32", "--views", "front", "-q",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 
 import numpy as np
 import pytest
@@ -322,6 +323,23 @@ def test_vertex_normals_are_kept_for_the_arrays_they_came_from():
     assert stretched is not first and not np.allclose(stretched, first)
     part.faces = part.faces[:, ::-1].copy()  # winding flipped: normals turn round
     assert np.allclose(part.vertex_normals(), -stretched)
+
+
+@pytest.mark.parametrize("radius, meters_per_unit, file_format, expected", [
+    (0.115, 1.0, "gltf", ""),  # the demo
+    (115.0, 0.001, "usd", ""),  # a USD layer in millimetres that says so
+    (119.0, 1.0, "vrm1", r"radius of 119 m .* 1000x too large \(exported in millimetres while glTF is in metres"),
+    (11.5, 1.0, "usd", r"100x too large \(metersPerUnit 1 does not say the file's unit"),
+    (0.007, 1.0, "gltf", r"0\.007 m .* 10x too small \(a scale applied at export"),
+    (0.5, 1.0, "gltf", ""),  # a chibi's big head, a mascot: left alone
+])
+def test_a_head_of_the_wrong_size_for_its_units_is_named(radius, meters_per_unit, file_format, expected):
+    """A trial's glTF in millimetres (a head 119 m across) went through without a word: the setup works at any scale,
+    but an engine shows that character 1000x too large."""
+    from kirikomi_assets.fit import scale_problem
+
+    problem = scale_problem(radius, meters_per_unit, file_format)
+    assert (re.search(expected, problem) is not None) if expected else problem == "", problem
 
 
 def test_artist_mask_black_stays_black(tmp_path):

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from kirikomi_assets.errors import DetectionError
+from kirikomi_assets.errors import DetectionError, KirikomiWarning
 from kirikomi_assets.fit import detect_and_fit
 from kirikomi_assets.io import load
 from kirikomi_assets.naming import is_head_joint_name
@@ -172,8 +172,9 @@ def test_a_character_23_units_tall_gets_the_same_picture(reference, tmp_path):
     assert fit.sphere.radius == pytest.approx(k * reference.sphere.radius, rel=2e-3)
     a = process(FIXTURES / "demo_small.glb", tmp_path / "a", ProcessOptions(
         render=RenderOptions(width=96, height=96), views=ViewSpec(names=("front", "side"))))
-    b = process(VARIANTS / "tall_23_units.glb", tmp_path / "b", ProcessOptions(
-        render=RenderOptions(width=96, height=96), views=ViewSpec(names=("front", "side"))))
+    with pytest.warns(KirikomiWarning, match=r"radius of 1\.58 m .* looks 10x too large"):  # a head 3 m across
+        b = process(VARIANTS / "tall_23_units.glb", tmp_path / "b", ProcessOptions(
+            render=RenderOptions(width=96, height=96), views=ViewSpec(names=("front", "side"))))
     from PIL import Image
 
     for rel_a, rel_b in zip(a["files"]["previews"], b["files"]["previews"], strict=True):

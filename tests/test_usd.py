@@ -319,3 +319,55 @@ def test_a_layer_usd_cannot_write_is_one_oserror_naming_the_output(tmp_path):
     assert caught.value.filename == str(tmp_path / "geometry.usdc")
     assert caught.value.strerror.startswith("USD could not write it (Could not create directory")
     assert "Error in" not in caught.value.strerror and len(caught.value.strerror) < 500
+
+
+MISSING_REFERENCE_USDA = '''#usda 1.0
+(
+    defaultPrim = "Character"
+)
+def Xform "Character" (
+    prepend references = @./missing_hair.usda@
+)
+{
+}
+'''
+
+UNAPPLIED_BINDING_USDA = '''#usda 1.0
+def Xform "Character"
+{
+    def Mesh "Hair"
+    {
+        int[] faceVertexCounts = [3]
+        int[] faceVertexIndices = [0, 1, 2]
+        point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]
+        rel material:binding = </Nowhere>
+    }
+}
+'''
+
+
+def test_usd_s_own_warnings_are_kirikomi_s_not_raw_lines_on_stderr(tmp_path, capfd):
+    """USD printed its warnings in its C++ format on stderr ('Warning: in _ReportErrors at line 3326 of stage.cpp
+    -- ...'), beside kirikomi's error saying the same thing, or with no file named. They are an error naming the
+    file (a reference that cannot be found) or one warning naming it (a binding without its applied API)."""
+    from pxr import Tf
+
+    from kirikomi_assets.errors import InputError, KirikomiWarning
+    from kirikomi_assets.io.usd import read_usd
+
+    if not hasattr(Tf, "DiagnosticTrap"):
+        pytest.skip("this usd-core has no Tf.DiagnosticTrap: USD prints its warnings itself")
+    missing = tmp_path / "missing_ref.usda"
+    missing.write_text(MISSING_REFERENCE_USDA)
+    with pytest.raises(InputError, match=r"missing_ref\.usda: the stage does not compose: Could not open asset "):
+        read_usd(missing)
+    bound = tmp_path / "bound.usda"
+    bound.write_text(UNAPPLIED_BINDING_USDA)
+    character = read_usd(bound)
+    assert any(w.startswith(f"{bound}: USD says: Found material bindings on prim at path (/Character/Hair) but "
+                            "MaterialBindingAPI is not applied") for w in character.warnings), character.warnings
+    assert "Warning: in" not in capfd.readouterr().err
+    from kirikomi_assets.pipeline import load_character
+
+    with pytest.warns(KirikomiWarning, match="USD says: Found material bindings"):
+        load_character(bound)

@@ -8,6 +8,7 @@ interpolation; face-varying UVs unweld the vertices) and converts ``st`` (v up) 
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
@@ -83,18 +84,57 @@ def open_stage(path: str | os.PathLike, load_all: bool = True):
 
     path = Path(path)
     layers = composed_layer_files(path)  # held open until the stage is, so USD reuses them
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all else Usd.Stage.LoadNone)
-    except Tf.ErrorException as exc:
-        raise InputError(f"{path}: not a readable USD file ({tf_message(exc)})") from exc
+    with _usd_diagnostics() as said:
+        try:
+            stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all else Usd.Stage.LoadNone)
+        except Tf.ErrorException as exc:
+            raise InputError(f"{path}: not a readable USD file ({tf_message(exc)})") from exc
     if stage is None:
         raise InputError(f"{path}: not a readable USD file")
     errors = [str(e).strip() for e in stage.GetCompositionErrors()]
     if errors:
         more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
         raise InputError(f"{path}: the stage does not compose: {'; '.join(errors[:3])}{more}")
+    if said:
+        import warnings
+
+        from ..errors import KirikomiWarning
+
+        warnings.warn(_usd_says(path, said), KirikomiWarning, stacklevel=2)
     del layers
     return stage
+
+
+def _usd_says(path: Path, said: list[str]) -> str:
+    """One warning line for USD's warnings about ``path`` (:func:`_usd_diagnostics`), the first three of them."""
+    more = f" (and {len(said) - 3} more)" if len(said) > 3 else ""
+    return f"{path}: USD says: {'; '.join(said[:3])}{more}"
+
+
+@contextlib.contextmanager
+def _usd_diagnostics():
+    """USD's warnings while the block runs, as a list of their texts (de-duplicated, without USD's C++ function,
+    source line and stage address), instead of USD printing them on stderr in its own format beside kirikomi's
+    messages (a missing reference gave a raw 'Warning: in _ReportErrors at line 3326 of stage.cpp' line and then
+    kirikomi's error saying the same). ``Tf.DiagnosticTrap`` catches them where usd-core has it (the installed
+    one does); an older usd-core without it prints them as before."""
+    from pxr import Tf
+
+    said: list[str] = []
+    trap = getattr(Tf, "DiagnosticTrap", None)
+    if trap is None:
+        yield said
+        return
+    with trap() as caught:
+        try:
+            yield said
+        finally:
+            for warning in caught.GetWarnings():
+                text = re.sub(r"\s*\((?:instantiating|recomposing) stage on stage @[^@]*@ <0x[0-9a-f]+>\)", "",
+                              " ".join(str(warning.commentary).split()))
+                if text and text not in said:
+                    said.append(text)
+            caught.ClearWarnings()  # taken: not posted again when the trap closes (errors still raise)
 
 
 def export_layer(layer, tmp: str | os.PathLike, target: str | os.PathLike) -> None:
@@ -510,10 +550,14 @@ def read_usd(path: str | os.PathLike, time: float | None = None, stage=None) -> 
 
     path = Path(path)
     stage = stage if stage is not None else open_stage(path)
-    try:
-        return _read_stage(stage, path, time)
-    except Tf.ErrorException as exc:  # USD refusing data it cannot evaluate (skinning, xforms ...)
-        raise InputError(f"{path}: USD cannot evaluate the stage ({tf_message(exc)})") from exc
+    with _usd_diagnostics() as said:  # what USD warns of while it evaluates (bindings without their API ...)
+        try:
+            character = _read_stage(stage, path, time)
+        except Tf.ErrorException as exc:  # USD refusing data it cannot evaluate (skinning, xforms ...)
+            raise InputError(f"{path}: USD cannot evaluate the stage ({tf_message(exc)})") from exc
+    if said:
+        character.warnings.append(_usd_says(path, said))
+    return character
 
 
 def _read_stage(stage, path: Path, time: float | None) -> Character:

@@ -21,7 +21,7 @@ from kirikomi_assets.masks import dilate, rasterize_uv_triangles
 from kirikomi_assets.render.buffers import FrameBuffers
 from kirikomi_assets.render.camera import named_camera, orbit_camera
 from kirikomi_assets.render.effects import Effect
-from kirikomi_assets.render.images import _rgb8_by_table, _to_rgb8_numpy, rgb8_tables, to_rgb8
+from kirikomi_assets.render.images import _to_rgb8_numpy, rgb8_tables, to_rgb8
 from kirikomi_assets.render.renderer import RenderOptions, render_view
 from kirikomi_assets.render.scene import RenderScene
 
@@ -280,25 +280,14 @@ def test_cli_renders_and_validates_with_the_rasteriser(tmp_path):
 
 def test_8bit_srgb_table_gives_the_transfer_function_s_codes():
     rng = np.random.default_rng(5)
-    thresholds, start = rgb8_tables()
+    thresholds, _ = rgb8_tables()
     values = np.concatenate([rng.random(200_000, dtype=np.float32), rng.random(50_000, dtype=np.float32) * 0.005,
                              thresholds, np.nextafter(thresholds, np.float32(0)), np.float32([0, 1, -0.5, 3]),
                              np.float32([0.0031308, 0.04045])])
     values = values[: len(values) // 3 * 3].reshape(3, 1, -1)
-    expected = _to_rgb8_numpy(values)
-    # the numpy look-up (before the kernels are loaded: a short command's previews) and the compiled one
-    assert np.array_equal(np.moveaxis(_rgb8_by_table(values, thresholds, start), 0, -1), expected)
-    from kirikomi_assets.render import kernels  # noqa: F401  (the compiled table path runs once they are loaded)
+    from kirikomi_assets.render import kernels  # noqa: F401  (the table path runs once the kernels are loaded)
 
-    assert np.array_equal(to_rgb8(values), expected)
-
-
-def test_8bit_srgb_tables_agree_off_the_unit_range():
-    """NaN, infinities and values outside [0, 1] give the compiled look-up's codes (0 for NaN and below, 255 above)
-    in the numpy one too."""
-    thresholds, start = rgb8_tables()
-    odd = np.float32([np.nan, -np.inf, np.inf, -1e-30, 1 + 1e-6, 1e30, -0.0]).reshape(1, 1, -1)
-    assert _rgb8_by_table(odd, thresholds, start).ravel().tolist() == [0, 0, 255, 0, 255, 255, 0]
+    assert np.array_equal(to_rgb8(values), _to_rgb8_numpy(values))
 
 
 def test_mask_build_matches_pillow(demo_setup):

@@ -51,44 +51,19 @@ def rgb8_tables() -> tuple[np.ndarray, np.ndarray]:
 def to_rgb8(color: np.ndarray) -> np.ndarray:
     """(3, H, W) linear float -> (H, W, 3) uint8 sRGB (:func:`linear_to_srgb`, rounded).
 
-    float32 images (every render) are looked up in :func:`rgb8_tables`, which give the same codes as the transfer
-    function: through the compiled kernel where it is loaded (a tenth of the time), else in numpy (half of it:
-    ~2.5 vs 5 ms at 512^2, five previews and a contact sheet per ``process``). Other dtypes compute the function.
+    Where the compiled kernels are loaded (a view was rendered), a table look-up gives the same codes in a
+    tenth of the time; otherwise numpy computes the transfer function.
     """
     import sys
 
-    if color.dtype != np.float32 or color.ndim != 3:
-        return _to_rgb8_numpy(color)
-    thresholds, start = rgb8_tables()
-    out = np.empty((color.shape[1], color.shape[2], 3), dtype=np.uint8)
-    if "kirikomi_assets.render.kernels" in sys.modules:
+    if "kirikomi_assets.render.kernels" in sys.modules and color.dtype == np.float32 and color.ndim == 3:
         from .kernels import linear_to_rgb8
 
+        thresholds, start = rgb8_tables()
+        out = np.empty((color.shape[1], color.shape[2], 3), dtype=np.uint8)
         linear_to_rgb8(np.ascontiguousarray(color), thresholds, start, out)
         return out
-    code = _rgb8_by_table(color, thresholds, start)
-    for k in range(3):
-        out[..., k] = code[k]
-    return out
-
-
-_TABLE_STEPS: list = []
-
-
-def _rgb8_by_table(color: np.ndarray, thresholds: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """The codes of ``linear_to_rgb8`` (kernels) in numpy: shape of ``color``, uint8; NaN and c <= 0 give 0.
-
-    The code of ``i / 4096`` is the start; within a 1/4096 bin the code rises by at most the largest step between
-    neighbouring starts (one), so that many comparisons with the next threshold finish every value exactly."""
-    if not _TABLE_STEPS:
-        _TABLE_STEPS.append((np.append(thresholds, np.float32(np.inf)).astype(np.float32),
-                             int(np.diff(start.astype(np.int16)).max())))
-    above, steps = _TABLE_STEPS[0]
-    c = np.fmin(np.fmax(color, np.float32(0)), np.float32(1))  # fmax takes 0 over NaN
-    code = start.take((c * np.float32(4096)).astype(np.int16))  # a power of two: exact; truncated as the kernel does
-    for _ in range(steps):
-        code += (c >= above.take(code)).view(np.uint8)  # adding the bools as such takes numpy's slow casting loop
-    return code
+    return _to_rgb8_numpy(color)
 
 
 def _png_chunk(kind: bytes, body: bytes) -> bytes:

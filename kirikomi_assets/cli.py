@@ -1136,8 +1136,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from .limits import keep_freed_memory
+    from .limits import keep_freed_memory, one_blas_thread
 
+    one_blas_thread()  # before anything imports numpy
     keep_freed_memory()
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(only=argv[0] if argv and not argv[0].startswith("-") else None)

@@ -78,6 +78,28 @@ ALLOCATOR_SETTINGS = {_M_MMAP_THRESHOLD: 64 << 20, _M_TOP_PAD: 32 << 20, _M_TRIM
                       _M_ARENA_MAX: 1}
 
 
+#: the environment variable that sizes numpy's OpenBLAS thread pool, read once, when numpy loads it
+BLAS_THREADS_VARIABLE = "OPENBLAS_NUM_THREADS"
+
+
+def one_blas_thread() -> bool:
+    """Give numpy's OpenBLAS one thread, where numpy is not imported yet and the user has not sized it (the
+    ``kirikomi`` command line calls this first; a library leaves its host's BLAS alone). Returns whether it did.
+
+    OpenBLAS starts a thread per core, and after each product keeps them spinning for a while: kirikomi's products
+    are small (a scene's vertices times a 3x3 frame), and its own threads (two views side by side, ray bands on
+    the cores) then shared the two cores with spinning BLAS threads. At 320k triangles and 512^2 a view took 82 ms
+    of CPU for 41 ms instead of 47 for 25 (render/embree 1.40 -> 0.82), and ``process`` on the demo 14 % longer.
+    The variable is inherited by the processes a command starts (batch and validate workers, the xatlas child).
+    """
+    import sys
+
+    if "numpy" in sys.modules or os.environ.get(BLAS_THREADS_VARIABLE):
+        return False
+    os.environ[BLAS_THREADS_VARIABLE] = "1"
+    return True
+
+
 def keep_freed_memory() -> bool:
     """Tune glibc's allocator for a process of large, short-lived numpy arrays (the ``kirikomi`` command line
     calls this; a library never changes its host process's allocator). Returns whether it applied.

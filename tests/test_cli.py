@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -427,6 +428,33 @@ def test_the_command_line_keeps_image_sized_arrays_on_the_reused_heap(monkeypatc
     with pytest.raises(SystemExit):
         main(["--version"])
     assert calls == [1]
+
+
+_BLAS_THREADS = """
+import os, sys
+from kirikomi_assets import cli  # noqa: F401  (the command line's module must not load numpy: main sizes BLAS first)
+assert "numpy" not in sys.modules
+from kirikomi_assets.limits import one_blas_thread
+applied = one_blas_thread()
+import numpy as np
+np.ones((2000, 3)) @ np.ones((3, 3))  # a product of the size a scene's vertices times a frame is
+print(int(applied), os.environ.get("OPENBLAS_NUM_THREADS"), len(os.listdir("/proc/self/task")), int(one_blas_thread()))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="counts the process's threads in /proc")
+def test_the_command_line_gives_blas_one_thread_unless_the_user_sized_it():
+    """OpenBLAS's spinning threads shared the two cores with kirikomi's own (render/embree 1.40 -> 0.82 at 320k
+    triangles once gone): the command line sets OPENBLAS_NUM_THREADS=1 before numpy loads, so numpy starts no BLAS
+    thread; a value the user set is kept, and once numpy is loaded nothing changes."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    done = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1", "1", "1", "0"], done.stdout
+    done = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True,
+                          env={**env, "OPENBLAS_NUM_THREADS": "2"})
+    applied, value, threads, _ = done.stdout.split()
+    assert (applied, value) == ("0", "2") and int(threads) >= 1
 
 
 @pytest.mark.parametrize("command", [["process", "-o", "{ro}/out"], ["demo", "-o", "{ro}/demo.glb"],

@@ -206,6 +206,7 @@ class MeshPart:
 
         Kept with the part for the arrays it was computed from (``process`` asks for them three times: the
         placement's scene, the previews' scene and the USD writer); new vertices, faces or normals compute anew.
+        Give a part new arrays rather than changing its arrays in place, which the kept normals would not see.
         """
         key = (self.vertices, self.faces, self.normals)
         kept = self.__dict__.get("_vertex_normals")
@@ -215,6 +216,12 @@ class MeshPart:
         normals.flags.writeable = False
         self.__dict__["_vertex_normals"] = (key, normals)
         return normals
+
+    def __getstate__(self) -> dict:
+        """Pickles and copies leave the kept normals out (a copy computes its own, read-only again)."""
+        state = dict(self.__dict__)
+        state.pop("_vertex_normals", None)
+        return state
 
     def _computed_normals(self) -> np.ndarray:
         if self.normals is not None and len(self.normals) == len(self.vertices):

@@ -1503,25 +1503,32 @@ def detect_and_fit(character: Character, *, head: str | None = None, hair: list[
 #: is in metres), a USD layer whose metersPerUnit does not say its unit. A giant or a figurine can be meant
 HEAD_RADIUS_M = 0.1
 PLAUSIBLE_HEAD_RADIUS_M = (0.015, 1.5)
+_UNITS = {0.01: "centimetres", 0.001: "millimetres", 1.0: "metres"}
 
 
 def scale_problem(radius: float, meters_per_unit: float, file_format: str = "") -> str:
     """Why the head's sphere (``radius`` in the file's units, ``meters_per_unit`` of them) looks the wrong size
-    for a character's head, naming the likely scale factor; "" when it looks right (see
-    :data:`PLAUSIBLE_HEAD_RADIUS_M`). The setup works at any scale: this is for the engines and DCCs downstream."""
+    for a character's head, naming the likely scale factor and its cause for the format; "" when it looks right
+    (see :data:`PLAUSIBLE_HEAD_RADIUS_M`). The setup works at any scale: this is for the engines and DCCs
+    downstream."""
     metres = radius * meters_per_unit
     low, high = PLAUSIBLE_HEAD_RADIUS_M
-    if not low <= metres <= high:
-        factor = 10.0 ** round(np.log10(metres / HEAD_RADIUS_M))
-        unit = {100.0: "centimetres", 1000.0: "millimetres"}.get(factor)
-        how = (f"exported in {unit} while glTF is in metres?" if unit and file_format in ("gltf", "vrm0", "vrm1")
-               else f"metersPerUnit {meters_per_unit:g} does not say the file's unit?" if unit
-               else "a scale applied at export?")
-        size = f"{factor:g}x too large" if factor > 1 else f"{1 / factor:g}x too small"
-        return (f"the head's sphere has a radius of {metres:.3g} m ({radius:.4g} units of {meters_per_unit:g} m), "
-                f"where a character's head has about {HEAD_RADIUS_M:g} m: the file looks {size} ({how}); "
-                "kirikomi's setup works at any scale, but engines and DCCs will show the character at this size")
-    return ""
+    if not np.isfinite(metres) or metres <= 0 or low <= metres <= high:
+        return ""
+    factor = 10.0 ** round(float(np.log10(metres / HEAD_RADIUS_M)))
+    looks_in = _UNITS.get(round(meters_per_unit / factor, 6))  # the unit the geometry's numbers look like
+    if file_format in ("gltf", "vrm0", "vrm1") and looks_in in ("centimetres", "millimetres"):
+        how = f"exported in {looks_in} while glTF is in metres?"
+    elif file_format == "usd" and looks_in:
+        how = (f"the geometry looks like {looks_in}: metersPerUnit should be {meters_per_unit / factor:g}"
+               + (", and 0.01 is USD's value when the layer does not set it" if meters_per_unit == 0.01 else "")
+               + "?")
+    else:
+        how = "a scale applied at export?"
+    size = f"{factor:g}x too large" if factor > 1 else f"{1 / factor:g}x too small"
+    return (f"the head's sphere has a radius of {metres:.3g} m ({radius:.4g} units of {meters_per_unit:g} m), "
+            f"where a character's head has a radius of about {HEAD_RADIUS_M:g} m: the file looks {size} ({how}); "
+            "kirikomi's setup works at any scale, but engines and DCCs will show the character at this size")
 
 
 def apart(parts: list[MeshPart]) -> list[list[str]]:

@@ -80,6 +80,8 @@ ALLOCATOR_SETTINGS = {_M_MMAP_THRESHOLD: 64 << 20, _M_TOP_PAD: 32 << 20, _M_TRIM
 
 #: the environment variable that sizes numpy's OpenBLAS thread pool, read once, when numpy loads it
 BLAS_THREADS_VARIABLE = "OPENBLAS_NUM_THREADS"
+#: the variables OpenBLAS reads for its thread count: where the user set any of them, their choice stands
+BLAS_SIZING_VARIABLES = (BLAS_THREADS_VARIABLE, "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
 
 
 def one_blas_thread() -> bool:
@@ -90,11 +92,12 @@ def one_blas_thread() -> bool:
     are small (a scene's vertices times a 3x3 frame), and its own threads (two views side by side, ray bands on
     the cores) then shared the two cores with spinning BLAS threads. At 320k triangles and 512^2 a view took 82 ms
     of CPU for 41 ms instead of 47 for 25 (render/embree 1.40 -> 0.82), and ``process`` on the demo 14 % longer.
-    The variable is inherited by the processes a command starts (batch and validate workers, the xatlas child).
+    The variable is inherited by the processes a command starts on this machine (a local batch cluster's and
+    validate's workers, the xatlas child), not by workers of a remote scheduler.
     """
     import sys
 
-    if "numpy" in sys.modules or os.environ.get(BLAS_THREADS_VARIABLE):
+    if "numpy" in sys.modules or any(os.environ.get(name) for name in BLAS_SIZING_VARIABLES):
         return False
     os.environ[BLAS_THREADS_VARIABLE] = "1"
     return True

@@ -3,7 +3,8 @@
 :func:`notice` hands the text to the listeners installed with :func:`listening` (the command line prints them
 as progress lines, a validate worker keeps them for its parent); with none, to the ``kirikomi_assets`` logger at
 INFO, for a host program's own logging. ``logging`` is imported only then: a short command does not pay its
-import (~13 ms, 1.5 % of ``process`` on the demo) for notices it rarely has.
+import (~13 ms, 1.5 % of ``process`` on the demo) for notices it rarely has. A plugin's long step tells the user
+through :func:`notice` too: records it logs itself reach the logger, which the command line no longer prints.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def notice(message: str) -> None:
 
 @contextlib.contextmanager
 def listening(listener: Callable[[str], None]) -> Iterator[None]:
-    """Send this process's notices to ``listener`` (not to the logger) while the block runs."""
+    """Send this process's notices to ``listener`` (not to the logger) while the block runs; with several
+    installed, each gets every notice."""
     _LISTENERS.append(listener)
     try:
         yield

@@ -447,14 +447,19 @@ def test_the_command_line_gives_blas_one_thread_unless_the_user_sized_it():
     """OpenBLAS's spinning threads shared the two cores with kirikomi's own (render/embree 1.40 -> 0.82 at 320k
     triangles once gone): the command line sets OPENBLAS_NUM_THREADS=1 before numpy loads, so numpy starts no BLAS
     thread; a value the user set is kept, and once numpy is loaded nothing changes."""
-    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    from kirikomi_assets.limits import BLAS_SIZING_VARIABLES
+
+    env = {k: v for k, v in os.environ.items() if k not in BLAS_SIZING_VARIABLES}
     done = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["1", "1", "1", "0"], done.stdout
-    done = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True,
-                          env={**env, "OPENBLAS_NUM_THREADS": "2"})
-    applied, value, threads, _ = done.stdout.split()
-    assert (applied, value) == ("0", "2") and int(threads) >= 1
+    for name in BLAS_SIZING_VARIABLES:  # the user's own sizing, in any of the variables OpenBLAS reads, stands
+        done = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True,
+                              env={**env, name: "2"})
+        applied, value, threads, _ = done.stdout.split()
+        assert applied == "0" and value == ("2" if name == "OPENBLAS_NUM_THREADS" else "None"), (name, done.stdout)
+        if (os.cpu_count() or 1) >= 2:
+            assert threads == "2", f"{name}=2: OpenBLAS starts its second thread ({done.stdout})"
 
 
 @pytest.mark.parametrize("command", [["process", "-o", "{ro}/out"], ["demo", "-o", "{ro}/demo.glb"],

@@ -275,10 +275,25 @@ def test_a_long_unwrap_is_announced_unless_quiet(quiet, tmp_path, monkeypatch, c
     monkeypatch.setenv("KIRIKOMI_CACHE", str(tmp_path / "cache"))
     logger = logging.getLogger("kirikomi_assets")
     before = (logger.level, logger.propagate, list(logger.handlers))
-    args = ["mask", str(FIXTURES / "demo_collapsed_uv.glb"), "-o", str(tmp_path / "m"), "--mask-size", "64"]
-    assert main(args + (["-q"] if quiet else [])) == 0
+    host: list[str] = []
+
+    class Host(logging.Handler):  # a host program's root handler, at INFO
+        def emit(self, record: logging.LogRecord) -> None:
+            host.append(record.getMessage())
+
+    root, handler = logging.getLogger(), Host(logging.INFO)
+    root_level = root.level
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    try:
+        args = ["mask", str(FIXTURES / "demo_collapsed_uv.glb"), "-o", str(tmp_path / "m"), "--mask-size", "64"]
+        assert main(args + (["-q"] if quiet else [])) == 0
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(root_level)
     err = capsys.readouterr().err
     assert ("unwrapping hair mesh 'Hair' (3,118 triangles) with xatlas" in err) != quiet, err
+    assert not [m for m in host if "unwrapping" in m], host
     assert (logger.level, logger.propagate, list(logger.handlers)) == before
 
 
@@ -323,13 +338,22 @@ def test_vertex_normals_are_kept_for_the_arrays_they_came_from():
     assert stretched is not first and not np.allclose(stretched, first)
     part.faces = part.faces[:, ::-1].copy()  # winding flipped: normals turn round
     assert np.allclose(part.vertex_normals(), -stretched)
+    import pickle
+
+    for copied in (copy.deepcopy(part), pickle.loads(pickle.dumps(part))):  # a copy keeps no writeable normals
+        assert "_vertex_normals" not in copied.__dict__
+        assert not copied.vertex_normals().flags.writeable and np.allclose(copied.vertex_normals(), -stretched)
 
 
 @pytest.mark.parametrize("radius, meters_per_unit, file_format, expected", [
     (0.115, 1.0, "gltf", ""),  # the demo
     (115.0, 0.001, "usd", ""),  # a USD layer in millimetres that says so
     (119.0, 1.0, "vrm1", r"radius of 119 m .* 1000x too large \(exported in millimetres while glTF is in metres"),
-    (11.5, 1.0, "usd", r"100x too large \(metersPerUnit 1 does not say the file's unit"),
+    (11.5, 1.0, "usd", r"100x too large \(the geometry looks like centimetres: metersPerUnit should be 0\.01\?"),
+    (0.1, 0.01, "usd", r"100x too small \(the geometry looks like metres: metersPerUnit should be 1, and 0\.01 is "
+                       r"USD's value when the layer does not set it\?"),
+    (11.5, 1.0, "demo", r"100x too large \(a scale applied at export\?"),
+    (float("nan"), 1.0, "gltf", ""),
     (0.007, 1.0, "gltf", r"0\.007 m .* 10x too small \(a scale applied at export"),
     (0.5, 1.0, "gltf", ""),  # a chibi's big head, a mascot: left alone
 ])

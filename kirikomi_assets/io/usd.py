@@ -12,6 +12,7 @@ import contextlib
 import errno
 import os
 import re
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -95,14 +96,14 @@ def open_stage(path: str | os.PathLike, load_all: bool = True):
     if errors:
         more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
         raise InputError(f"{path}: the stage does not compose: {'; '.join(errors[:3])}{more}")
-    if said:
-        import warnings
-
-        from ..errors import KirikomiWarning
-
-        warnings.warn(_usd_says(path, said), KirikomiWarning, stacklevel=2)
+    if said:  # the character read from this stage says them (read_usd), once however often it was opened
+        _OPENING_WARNINGS[stage] = said
     del layers
     return stage
+
+
+#: USD's warnings while a stage opened (:func:`open_stage`), by stage, until :func:`read_usd` reads it
+_OPENING_WARNINGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _usd_says(path: Path, said: list[str]) -> str:
@@ -117,7 +118,8 @@ def _usd_diagnostics():
     source line and stage address), instead of USD printing them on stderr in its own format beside kirikomi's
     messages (a missing reference gave a raw 'Warning: in _ReportErrors at line 3326 of stage.cpp' line and then
     kirikomi's error saying the same). ``Tf.DiagnosticTrap`` catches them where usd-core has it (the installed
-    one does); an older usd-core without it prints them as before."""
+    one does), on this thread: USD's own worker threads, and an older usd-core without the trap, print theirs as
+    before. Where the block raises, they are left to USD to print, as it would have."""
     from pxr import Tf
 
     said: list[str] = []
@@ -126,15 +128,11 @@ def _usd_diagnostics():
         yield said
         return
     with trap() as caught:
-        try:
-            yield said
-        finally:
-            for warning in caught.GetWarnings():
-                text = re.sub(r"\s*\((?:instantiating|recomposing) stage on stage @[^@]*@ <0x[0-9a-f]+>\)", "",
-                              " ".join(str(warning.commentary).split()))
-                if text and text not in said:
-                    said.append(text)
-            caught.ClearWarnings()  # taken: not posted again when the trap closes (errors still raise)
+        yield said  # on an exception, the trap posts what it caught as USD would have (they may explain it)
+        texts = dict.fromkeys(re.sub(r"\s*\((?:instantiating|recomposing) stage on stage @[^@]*@ <0x[0-9a-f]+>\)",
+                                     "", " ".join(str(w.commentary).split())) for w in caught.GetWarnings())
+        said.extend(t for t in texts if t)
+        caught.ClearWarnings()  # taken: not posted again when the trap closes (errors still raise)
 
 
 def export_layer(layer, tmp: str | os.PathLike, target: str | os.PathLike) -> None:
@@ -555,8 +553,9 @@ def read_usd(path: str | os.PathLike, time: float | None = None, stage=None) -> 
             character = _read_stage(stage, path, time)
         except Tf.ErrorException as exc:  # USD refusing data it cannot evaluate (skinning, xforms ...)
             raise InputError(f"{path}: USD cannot evaluate the stage ({tf_message(exc)})") from exc
+    said = [*_OPENING_WARNINGS.pop(stage, []), *said]
     if said:
-        character.warnings.append(_usd_says(path, said))
+        character.warnings.append(_usd_says(path, list(dict.fromkeys(said))))
     return character
 
 

@@ -336,11 +336,27 @@ class Character:
 MAX_COORDINATE = 1e30
 
 
+def _drop_faces(part: MeshPart, drop: np.ndarray) -> None:
+    """Remove the triangles where ``drop`` (F,) bool is true, with what is kept per triangle."""
+    part.source_faces = part.triangle_ids()[~drop]
+    part.faces = part.faces[~drop]
+    if part.corner_index is not None:
+        part.corner_index = part.corner_index[~drop]
+    if part.polygons is not None:
+        part.polygons = part.polygons[~drop]
+
+
 def check_geometry(character: Character) -> Character:
-    """Refuse non-finite geometry, drop degenerate triangles and empty meshes with a warning.
+    """Drop triangles with non-finite corners, degenerate triangles and empty meshes, each with a warning; refuse
+    coordinates too far out to measure.
+
+    A vertex with a NaN or infinite position takes its triangles with it (an exporter's few broken vertices should
+    not cost the whole character; a trial's one stray NaN vertex, used by no triangle, had fit and process refuse
+    the file while inspect read it); the vertices no triangle uses then are set to 0, so that every later sum,
+    bound and vertex buffer stays finite.
 
     Raises:
-        InputError: a mesh has NaN or infinite vertex positions (named in the message).
+        InputError: a mesh has vertices beyond :data:`MAX_COORDINATE` (named in the message).
     """
     from .errors import InputError
 
@@ -354,11 +370,19 @@ def check_geometry(character: Character) -> Character:
             renamed.append(f"'{new}' ({part.path})")
             part.name = new
         seen.setdefault(part.name, 1)
+        broken = ~np.isfinite(part.vertices).all(axis=1)
+        if part.rest_vertices is not None:
+            broken |= ~np.isfinite(part.rest_vertices).all(axis=1)
+        if broken.any():
+            touching = broken[part.faces].any(axis=1) if len(part.faces) else np.zeros(0, dtype=bool)
+            if touching.any():
+                character.warnings.append(f"mesh '{part.path}': skipped {int(touching.sum())} triangles with NaN or "
+                                          f"infinite corner positions ({int(broken.sum())} such vertices)")
+                _drop_faces(part, touching)
+            part.vertices = np.where(broken[:, None], 0.0, part.vertices)  # new arrays: parts may share them
+            if part.rest_vertices is not None:
+                part.rest_vertices = np.where(broken[:, None], 0.0, part.rest_vertices)
         used = part.used_vertices
-        if not np.all(np.isfinite(used)):
-            bad = int((~np.isfinite(used).all(axis=1)).sum())
-            raise InputError(f"{character.source}: mesh '{part.path}' has {bad} vertices with NaN or infinite "
-                             "positions")
         if len(used) and float(np.abs(used).max()) > MAX_COORDINATE:
             raise InputError(f"{character.source}: mesh '{part.path}' has vertices {float(np.abs(used).max()):.3g} "
                              f"units from the origin, beyond the {MAX_COORDINATE:g} kirikomi can measure (a broken "
@@ -373,12 +397,7 @@ def check_geometry(character: Character) -> Character:
             degenerate = area2 <= (1e-12 * scale) ** 2
             if degenerate.any():
                 character.warnings.append(f"mesh '{part.path}': skipped {int(degenerate.sum())} zero-area triangles")
-                part.source_faces = part.triangle_ids()[~degenerate]
-                part.faces = part.faces[~degenerate]
-                if part.corner_index is not None:
-                    part.corner_index = part.corner_index[~degenerate]
-                if part.polygons is not None:
-                    part.polygons = part.polygons[~degenerate]
+                _drop_faces(part, degenerate)
         if len(part.faces) == 0:
             character.warnings.append(f"mesh '{part.path}': no triangles, skipped")
             continue

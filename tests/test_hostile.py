@@ -2027,3 +2027,34 @@ def test_a_set_of_many_instanced_props_still_loads(tmp_path):
     code, out, err = cli("fit", tmp_path / "set.usda", timeout=120)
     assert code == 0 and "hair:   Hair" in out, err
     assert "44 instanceable prims past the first 256 are not read" in err, err
+
+
+def test_triangles_with_nan_corners_are_skipped_and_every_command_agrees(tmp_path):
+    """A trial's stray NaN vertex, used by no triangle, had fit and process refuse the file while inspect read it;
+    NaN corners refused the whole character. Now the triangles with a NaN or infinite corner are skipped with a
+    warning naming the mesh, like zero-area ones, and every command reads the same character."""
+    import numpy as np
+
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb as write_character
+
+    character = generate_demo(DemoOptions(faces=3000))
+    hair = character.part("Hair")
+    n = len(hair.vertices)
+    hair.vertices = np.vstack([hair.vertices, [[np.nan, 1.5, 0.1], [np.inf, 1.6, 0.0], [np.nan, np.nan, np.nan]]])
+    hair.uvs = np.vstack([hair.uvs, np.full((3, 2), 0.5)])
+    hair.faces = np.vstack([hair.faces, [[n, 10, 11], [n + 1, 12, 13]]])  # the third NaN vertex: used by none
+    asset = write_character(character, tmp_path / "nan_corners.glb")
+    for command in ("inspect", "fit"):
+        code, out, err = cli(command, asset)
+        assert code == 0 and "skipped 2 triangles with NaN or infinite corner positions (3 such vertices)" in err, err
+    code, _, err = cli("process", asset, "-o", tmp_path / "o", "--size", "32", "--mask-size", "64", timeout=120)
+    assert code == 0 and "Traceback" not in err, err
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "geometry.usdc"))
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            assert np.all(np.isfinite(np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get()))), prim.GetPath()
+    code, _, err = cli("validate", tmp_path / "o" / "kirikomi.usda", "--size", "48")
+    assert code == 0, err

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -170,6 +171,9 @@ MIN_LIT_SHARE = 0.001
 #: unwraps of more triangles than this are announced (xatlas takes ~1 s per 10k triangles on a closed shell, and
 #: minutes on a million); the result is cached, so only the first run of a mesh waits
 ANNOUNCE_UNWRAP_FACES = 50_000
+#: seconds between the "still unwrapping" notices of an announced unwrap (a 530k-triangle hair took 265 s without
+#: a word after its first line)
+UNWRAP_HEARTBEAT_S = 30.0
 #: the unwrap's child process: ``sys.executable`` with these arguments
 XATLAS_CHILD = ("-m", "kirikomi_assets.xatlas_child")
 
@@ -202,8 +206,17 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_child_environment())
     except OSError:  # the interpreter cannot be started again (an embedded one)
         return _xatlas_here(part, vertices32, faces32)
+    started, data = time.perf_counter(), payload.getvalue()
     try:
-        out, err = child.communicate(payload.getvalue())
+        while True:  # an announced unwrap says every UNWRAP_HEARTBEAT_S that it is still at it
+            try:
+                wait = UNWRAP_HEARTBEAT_S if faces > ANNOUNCE_UNWRAP_FACES else None
+                out, err = child.communicate(data, timeout=wait)
+                break
+            except subprocess.TimeoutExpired:
+                data = None  # sent already: a retry only goes on reading
+                notice(f"still unwrapping hair mesh '{part.name}' with xatlas "
+                       f"({time.perf_counter() - started:.0f} s; xatlas reports no progress of its own)")
     except BaseException:  # Ctrl+C, SIGTERM: the unwrap stops with the command
         child.kill()
         child.wait()
@@ -335,6 +348,33 @@ def _material_key(name: str) -> str:
     return prim_name(name or "hair")
 
 
+def _unwrapped(character, part: MeshPart, reason: str, options: MaskOptions):
+    """``part`` re-meshed in place by an xatlas unwrap (its seams split vertices; the triangle order is kept, so
+    ``corner_index`` still maps to the source's corners), as the hair target of the new layout."""
+    from .setup import HairTarget
+
+    cache = options.cache_dir if options.cache_dir is not None else default_cache_dir()
+    vmapping, faces, uvs = unwrap_xatlas(part, cache)
+    if part.corner_index is None:  # glTF: the corners are the triangles, in order
+        part.corner_count = int(part.faces.size)
+        part.corner_index = np.arange(part.faces.size).reshape(-1, 3)
+    normals = part.vertex_normals()
+    part.vertices = part.vertices[vmapping]
+    part.normals = normals[vmapping]
+    if part.rest_vertices is not None:
+        part.rest_vertices = part.rest_vertices[vmapping]
+    if part.skin_joints is not None:
+        part.skin_joints, part.skin_weights = part.skin_joints[vmapping], part.skin_weights[vmapping]
+    part.unwrap_vmapping = vmapping  # the glTF writer re-indexes the source primitive with it
+    if part.uvs is not None:
+        part.uvs = part.uvs[vmapping]
+    part.extra_uvs = {k: v[vmapping] for k, v in part.extra_uvs.items()}
+    part.faces = faces
+    return HairTarget(part=part.name, usd_path=part.usd_path, material=character.material_name(part), uvs=uvs,
+                      uv_source="xatlas", mask=np.zeros((1, 1), np.float32),
+                      uv_reason=f"{reason}: unwrapped with xatlas")
+
+
 def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
                          artist_masks: dict[str, str] | None = None) -> list:
     """UV checks, unwraps where needed, and one mask per hair material (per part when unwrapped).
@@ -366,33 +406,30 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
                 coverage[name] = rasterize_uv_triangles(part.uvs, part.faces, options.size)
                 problem = _uv_overlap_problem(part, part.uvs, coverage[name])
         if options.unwrap == "always" or problem:
-            reason = problem or "unwrap forced (--unwrap always)"
             if options.unwrap == "never":
                 raise ParameterError(f"hair mesh '{part.name}': {problem}, and --unwrap never forbids fixing it")
-            cache = options.cache_dir if options.cache_dir is not None else default_cache_dir()
-            vmapping, faces, uvs = unwrap_xatlas(part, cache)
-            if part.corner_index is None:  # glTF: the corners are the triangles, in order
-                part.corner_count = int(part.faces.size)
-                part.corner_index = np.arange(part.faces.size).reshape(-1, 3)
-            normals = part.vertex_normals()
-            part.vertices = part.vertices[vmapping]
-            part.normals = normals[vmapping]
-            if part.rest_vertices is not None:
-                part.rest_vertices = part.rest_vertices[vmapping]
-            if part.skin_joints is not None:
-                part.skin_joints, part.skin_weights = part.skin_joints[vmapping], part.skin_weights[vmapping]
-            part.unwrap_vmapping = vmapping  # the glTF writer re-indexes the source primitive with it
-            if part.uvs is not None:
-                part.uvs = part.uvs[vmapping]
-            part.extra_uvs = {k: v[vmapping] for k, v in part.extra_uvs.items()}
-            part.faces = faces
-            targets.append(HairTarget(part=part.name, usd_path=part.usd_path, material=character.material_name(part),
-                                      uvs=uvs, uv_source="xatlas", mask=np.zeros((1, 1), np.float32),
-                                      uv_reason=f"{reason}: unwrapped with xatlas"))
+            targets.append(_unwrapped(character, part, problem or "unwrap forced (--unwrap always)", options))
         else:
             targets.append(HairTarget(part=part.name, usd_path=part.usd_path, material=character.material_name(part),
                                       uvs=part.uvs, uv_source="source", mask=np.zeros((1, 1), np.float32),
                                       uv_reason="the mesh's own UVs are usable"))
+    if options.unwrap == "auto":  # a material's hair on a sliver of its texture: too few texels for any band
+        by_material: dict[str, list[int]] = {}
+        for k, t in enumerate(targets):
+            if t.uv_source == "source" and not (artist_masks.get(t.material) or artist_masks.get("*")):
+                by_material.setdefault(t.material, []).append(k)
+        for members in by_material.values():
+            union = coverage[targets[members[0]].part]
+            for k in members[1:]:
+                union = np.maximum(union, coverage[targets[k].part])
+            if float(np.mean(union)) >= MIN_LIT_SHARE:  # the dilation only adds texels: no need to make it
+                continue
+            lit = float(np.mean(dilate(union, options.dilate) > 0))
+            if lit < MIN_LIT_SHARE:
+                for k in members:
+                    targets[k] = _unwrapped(character, character.part(targets[k].part),
+                                            f"the UVs cover {lit:.3%} of the texture's texels with the mask's "
+                                            f"dilation, a sliver (a mask needs {MIN_LIT_SHARE:.1%})", options)
 
     # one mask per material for parts on their own UVs (they share the texture); one per unwrapped part
     groups: dict[tuple[str, str], list] = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import re
 
@@ -297,6 +298,23 @@ def test_a_long_unwrap_is_announced_unless_quiet(quiet, tmp_path, monkeypatch, c
     assert (logger.level, logger.propagate, list(logger.handlers)) == before
 
 
+def test_a_long_unwrap_says_it_is_still_at_it(tmp_path, monkeypatch):
+    """A 530k-triangle hair sat for 265 s after 'unwrapping ... may take minutes' without another word: an announced
+    unwrap says every UNWRAP_HEARTBEAT_S that it is still going, and its result is the same."""
+    from kirikomi_assets import masks
+    from kirikomi_assets.notices import listening
+
+    monkeypatch.setattr(masks, "ANNOUNCE_UNWRAP_FACES", 0)
+    monkeypatch.setattr(masks, "UNWRAP_HEARTBEAT_S", 0.02)  # the child's start alone takes longer
+    part = load(FIXTURES / "demo_collapsed_uv.glb").part("Hair")
+    heard: list[str] = []
+    with listening(heard.append):
+        vmapping, indices, uvs = masks._xatlas_in_child(part)
+    assert heard[0].startswith("unwrapping hair mesh 'Hair' (3,118 triangles)"), heard
+    assert any(h.startswith("still unwrapping hair mesh 'Hair' with xatlas (") for h in heard[1:]), heard
+    assert indices.size == 3 * len(part.faces) and len(uvs) == len(vmapping)
+
+
 def test_a_library_notice_without_a_listener_goes_to_the_logger():
     """A host program that calls the library (not the command line) gets the notices through logging, as before
     the command line stopped importing logging for them; a listener takes them instead while it listens."""
@@ -364,6 +382,27 @@ def test_a_head_of_the_wrong_size_for_its_units_is_named(radius, meters_per_unit
 
     problem = scale_problem(radius, meters_per_unit, file_format)
     assert (re.search(expected, problem) is not None) if expected else problem == "", problem
+
+
+def test_hair_uvs_on_a_sliver_of_the_texture_are_unwrapped(tmp_path):
+    """A trial's hair UVs squeezed into a corner passed the UV checks: process warned and wrote a mask lit on 0.03 %
+    of its texels, which its own validate then failed (setup-sane). Under --unwrap auto a material's hair on a
+    sliver of its texture (under MIN_LIT_SHARE of the mask's texels, dilation included) is unwrapped instead."""
+    from kirikomi_assets.masks import MIN_LIT_SHARE
+
+    options = MaskOptions(size=1024, cache_dir=str(tmp_path / "cache"))
+    c = generate_demo(DemoOptions(faces=3000))
+    (usual,) = prepare_hair_targets(c, ["Hair"], options)
+    assert usual.uv_source == "source" and np.mean(usual.mask > 0) > MIN_LIT_SHARE
+    c = generate_demo(DemoOptions(faces=3000))
+    c.part("Hair").uvs = 0.3 + c.part("Hair").uvs * 0.01  # 10 texels across
+    (squeezed,) = prepare_hair_targets(c, ["Hair"], options)
+    assert squeezed.uv_source == "xatlas" and "a sliver" in squeezed.uv_reason, squeezed.uv_reason
+    assert np.mean(squeezed.mask > 0) > 100 * MIN_LIT_SHARE
+    c = generate_demo(DemoOptions(faces=3000))
+    c.part("Hair").uvs = 0.3 + c.part("Hair").uvs * 0.01
+    (kept,) = prepare_hair_targets(c, ["Hair"], dataclasses.replace(options, unwrap="never"))
+    assert kept.uv_source == "source", "--unwrap never keeps the file's UVs (process warns)"
 
 
 def test_artist_mask_black_stays_black(tmp_path):

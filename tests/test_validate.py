@@ -473,14 +473,18 @@ def test_a_band_that_cannot_be_seen_on_near_white_hair_fails_the_gate(tmp_path):
 
 def test_hair_uvs_in_a_sliver_of_the_texture_are_said_by_process_and_named_by_the_gate(tmp_path, capsys):
     """Hair UVs packed into 2 % of the texture: process said nothing, and validate called the mask (708 texels
-    that let the band show) 'empty' (a trial's)."""
+    that let the band show) 'empty' (a trial's). By default process now unwraps such UVs (and validate passes);
+    kept with --unwrap never, process warns and the gate names the sliver."""
     from kirikomi_assets.demo import DemoOptions, generate_demo
     from kirikomi_assets.io.gltf import write_glb
 
     character = generate_demo(DemoOptions(faces=6000))
     character.part("Hair").uvs = character.part("Hair").uvs * 0.02
     asset = write_glb(character, tmp_path / "corner.glb")
-    assert main(["process", str(asset), "-o", str(tmp_path / "o"), "--size", "64", "-q"]) == 0
+    assert main(["process", str(asset), "-o", str(tmp_path / "auto"), "--size", "64", "-q"]) == 0
+    assert "sliver" not in capsys.readouterr().err
+    assert run(tmp_path / "auto" / "kirikomi.usda", "--size", "64", "-q").returncode == 0
+    assert main(["process", str(asset), "-o", str(tmp_path / "o"), "--size", "64", "-q", "--unwrap", "never"]) == 0
     err = capsys.readouterr().err
     assert "warning:" in err and "use a sliver of the texture" in err, err
     report = tmp_path / "r.json"

@@ -61,6 +61,20 @@ def _what_hides(v, params, size: int) -> str:
     return "nothing covers its place, yet no band pixel is bright enough (opacity?)"
 
 
+def _placement_advice(ctx) -> str:
+    """What to do about a band that shows on little of its place from the front: the offset process's placement
+    check proposes where another one shows it on more hair, else say that none does (the advice to use
+    --auto-place, given to a setup made with it, sent a trial's capped character round in a circle)."""
+    from .placement import band_placement
+
+    placement = band_placement(ctx.character, ctx.setup)
+    if placement["hidden"] and placement["proposal"]:
+        return "kirikomi fit proposes an offset and limits that show it (--auto-place)"
+    return (f"no other offset shows it on more visible hair (here {placement['shown_pixels']} pixels of it in the "
+            f"front check, at the best offset {placement['best_pixels']}): what covers its place covers the others "
+            "too; if that is the design (a cap, a hood), the band shows where the hair does")
+
+
 class BandVisibleFrontBack(Rule):
     id = "band-visible-front-back"
     description = ("the band is visible from the front and from the back (the thesis's longest views); when it is "
@@ -83,9 +97,8 @@ class BandVisibleFrontBack(Rule):
                 # a band that shows, but on a sliver of its place: what process warned about, passed in silence
                 out.append(self.finding(
                     f"the band shows on only {1.0 - v.covered_share:.0%} of its place from the front (hidden by "
-                    f"{cover_text(v.covered_by)}); kirikomi fit proposes an offset and limits that show it "
-                    "(--auto-place)", [v.name], _hair_prims(ctx), round(1.0 - v.covered_share, 4), t["min_shown"],
-                    severity="warning"))
+                    f"{cover_text(v.covered_by)}); {_placement_advice(ctx)}", [v.name], _hair_prims(ctx),
+                    round(1.0 - v.covered_share, 4), t["min_shown"], severity="warning"))
         return out
 
 

@@ -530,3 +530,35 @@ def test_the_json_report_says_which_gate_ran_and_its_exit_code(tmp_path):
 
     for report in (empty, *reports):
         jsonschema.validate(report, schema)
+
+
+def test_a_band_already_at_its_best_offset_is_not_sent_back_to_auto_place(tmp_path, capsys):
+    """A trial's cap covering the hair down to the brows: after process --auto-place, validate warned that the band
+    shows on little of its place and advised --auto-place, the option that made the setup. Where no other offset
+    shows more of it, the warning says so instead."""
+    import numpy as np
+
+    from kirikomi_assets.character import Material, MeshPart
+    from kirikomi_assets.demo import HEAD_CENTER, HEAD_RADII, DemoOptions, _grid_faces, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(faces=6000))
+    lat, lon = np.radians(np.linspace(90, -30, 41)), np.linspace(0, 2 * np.pi, 65)
+    d = np.stack([np.cos(lat)[:, None] * np.sin(lon), np.sin(lat)[:, None] * np.ones_like(lon),
+                  np.cos(lat)[:, None] * np.cos(lon)], -1)
+    v = (d * HEAD_RADII.max() * 1.2 + HEAD_CENTER + [0, 0.012, 0]).reshape(-1, 3)
+    f = _grid_faces(len(lat) - 1, len(lon) - 1)
+    f = f[(v[f][:, :, 1] > HEAD_CENTER[1] + 0.02).all(axis=1)]  # a crown down to just above the brows
+    character.materials.append(Material("Felt", (0.1, 0.3, 0.1)))
+    character.parts.append(MeshPart("Mesh_012", "/Character/Mesh_012", v, f, material=len(character.materials) - 1))
+    asset = write_glb(character, tmp_path / "cap.glb")
+    out = tmp_path / "o"
+    assert main(["process", str(asset), "-o", str(out), "--size", "96", "-q", "--auto-place"]) == 0
+    capsys.readouterr()
+    report = tmp_path / "r.json"
+    run(out / "kirikomi.usda", "--size", "96", "-q", "--json", report)
+    messages = [f["message"] for f in json.loads(report.read_text())["assets"][0]["findings"]
+                if f["rule"] == "band-visible-front-back"]
+    shows_little = [m for m in messages if "of its place from the front" in m]
+    assert shows_little and all("--auto-place" not in m and "no other offset shows it on more" in m
+                                for m in shows_little), messages

@@ -574,7 +574,7 @@ def _hair_volume(character: Character, skull: Sphere, hair_parts: list[MeshPart]
             and below <= VOLUME_BELOW * skull.radius and hair_top >= skull.radius * VOLUME_OVER):
         return None
     return sphere, (f"no scalp hair on the skull: the hair stands off it all round, so fitted to the hair's volume "
-                    f"(radius x{ratio:.2f} of the head's)")
+                    f"(radius x{ratio:.2f} of the skull's fitted first)")
 
 
 def _points(parts: list[MeshPart]) -> np.ndarray:

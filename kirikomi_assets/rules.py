@@ -49,7 +49,11 @@ def _what_hides(v, params, size: int) -> str:
                 "it, or check at a larger --size")
     occluders = [c for c in cover if c["kind"] == "occluder"]
     if occluders and sum(c["share"] for c in occluders) >= 0.5 * sum(c["share"] for c in cover):
-        return "its place is covered by " + ", ".join(f"'{c['part']}' ({c['share']:.0%})" for c in occluders[:3])
+        text = "its place is covered by " + ", ".join(f"'{c['part']}' ({c['share']:.0%})" for c in occluders[:3])
+        if hidden >= 0.95:  # all of it: no offset shows a band there; headwear (a hood, a cap) may mean it so
+            text += ("; where that headwear hides the band by design, a studio config accepts it: --config with "
+                     '{"rules": {"band-visible-front-back": {"severity": "warning"}}}')
+        return text
     masked = [c for c in cover if c["kind"] == "black mask"]
     if masked and sum(c["share"] for c in masked) >= 0.5 * sum(c["share"] for c in cover):
         return "its place on the hair is black in the mask (" + ", ".join(f"'{c['part']}'" for c in masked) + ")"

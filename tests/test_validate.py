@@ -562,3 +562,24 @@ def test_a_band_already_at_its_best_offset_is_not_sent_back_to_auto_place(tmp_pa
     shows_little = [m for m in messages if "of its place from the front" in m]
     assert shows_little and all("--auto-place" not in m and "no other offset shows it on more" in m
                                 for m in shows_little), messages
+
+
+def test_headwear_hiding_the_band_from_the_back_says_how_a_studio_accepts_it(tmp_path):
+    """A hood (a trial's) or a cap covers all of the band's place from the back: no offset can show it, and the
+    error did not say what to do. It names the config that lowers the check to a warning, and that config passes."""
+    from kirikomi_assets.cli import main as kirikomi
+
+    from .conftest import FIXTURES
+
+    out = tmp_path / "o"
+    assert kirikomi(["process", str(FIXTURES / "variants" / "cap_over_hair.glb"), "-o", str(out), "--size", "96", "-q",
+                     "--auto-place"]) == 0
+    ran = run(out / "kirikomi.usda", "--size", "96")
+    assert ran.returncode == 1 and "no band visible from the back" in ran.stdout, ran.stdout
+    config_text = '{"rules": {"band-visible-front-back": {"severity": "warning"}}}'
+    assert config_text in ran.stdout, ran.stdout
+    config = tmp_path / "studio.json"
+    config.write_text(config_text)
+    accepted = run(out / "kirikomi.usda", "--size", "96", "--config", config)
+    assert accepted.returncode == 0 and "warning band-visible-front-back: no band visible from the back" in accepted.stdout, \
+        accepted.stdout

@@ -336,6 +336,11 @@ class Character:
 MAX_COORDINATE = 1e30
 
 
+def _cleared(rows: np.ndarray | None, broken: np.ndarray) -> np.ndarray | None:
+    """Per-vertex ``rows`` (V, C) with the ``broken`` (V,) rows set to 0, as a new array (None stays None)."""
+    return rows if rows is None or len(rows) != len(broken) else np.where(broken[:, None], 0.0, rows)
+
+
 def _drop_faces(part: MeshPart, drop: np.ndarray) -> None:
     """Remove the triangles where ``drop`` (F,) bool is true, with what is kept per triangle."""
     part.source_faces = part.triangle_ids()[~drop]
@@ -379,9 +384,11 @@ def check_geometry(character: Character) -> Character:
                 character.warnings.append(f"mesh '{part.path}': skipped {int(touching.sum())} triangles with NaN or "
                                           f"infinite corner positions ({int(broken.sum())} such vertices)")
                 _drop_faces(part, touching)
-            part.vertices = np.where(broken[:, None], 0.0, part.vertices)  # new arrays: parts may share them
-            if part.rest_vertices is not None:
-                part.rest_vertices = np.where(broken[:, None], 0.0, part.rest_vertices)
+            # new arrays (parts may share them), and the broken rows' UVs and normals with them: a broken vertex's
+            # NaN UV would otherwise cost the mesh all of its UVs below
+            part.vertices, part.rest_vertices = _cleared(part.vertices, broken), _cleared(part.rest_vertices, broken)
+            part.uvs, part.normals = _cleared(part.uvs, broken), _cleared(part.normals, broken)
+            part.extra_uvs = {name: _cleared(rows, broken) for name, rows in part.extra_uvs.items()}
         used = part.used_vertices
         if len(used) and float(np.abs(used).max()) > MAX_COORDINATE:
             raise InputError(f"{character.source}: mesh '{part.path}' has vertices {float(np.abs(used).max()):.3g} "

@@ -206,15 +206,23 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_child_environment())
     except OSError:  # the interpreter cannot be started again (an embedded one)
         return _xatlas_here(part, vertices32, faces32)
-    started, data = time.perf_counter(), payload.getvalue()
+    started = time.perf_counter()
     try:
+        # the whole payload first, and stdin closed: the child reads all of it before it writes anything, and a
+        # communicate() that timed out would not go on sending its input on a retry (the child would wait for
+        # the rest for ever)
+        try:
+            child.stdin.write(payload.getvalue())
+            child.stdin.close()
+        except BrokenPipeError:  # the child ended early: its exit code and stderr say why, below
+            pass
+        child.stdin = None
+        wait = UNWRAP_HEARTBEAT_S if faces > ANNOUNCE_UNWRAP_FACES else None
         while True:  # an announced unwrap says every UNWRAP_HEARTBEAT_S that it is still at it
             try:
-                wait = UNWRAP_HEARTBEAT_S if faces > ANNOUNCE_UNWRAP_FACES else None
-                out, err = child.communicate(data, timeout=wait)
+                out, err = child.communicate(timeout=wait)
                 break
             except subprocess.TimeoutExpired:
-                data = None  # sent already: a retry only goes on reading
                 notice(f"still unwrapping hair mesh '{part.name}' with xatlas "
                        f"({time.perf_counter() - started:.0f} s; xatlas reports no progress of its own)")
     except BaseException:  # Ctrl+C, SIGTERM: the unwrap stops with the command
@@ -403,8 +411,8 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
         if options.unwrap == "auto":
             problem = _uv_shape_problem(part, part.uvs)
             if not problem:
-                coverage[name] = rasterize_uv_triangles(part.uvs, part.faces, options.size)
-                problem = _uv_overlap_problem(part, part.uvs, coverage[name])
+                coverage[part.name] = rasterize_uv_triangles(part.uvs, part.faces, options.size)
+                problem = _uv_overlap_problem(part, part.uvs, coverage[part.name])
         if options.unwrap == "always" or problem:
             if options.unwrap == "never":
                 raise ParameterError(f"hair mesh '{part.name}': {problem}, and --unwrap never forbids fixing it")
@@ -419,17 +427,20 @@ def prepare_hair_targets(character, hair_parts: list[str], options: MaskOptions,
             if t.uv_source == "source" and not (artist_masks.get(t.material) or artist_masks.get("*")):
                 by_material.setdefault(t.material, []).append(k)
         for members in by_material.values():
-            union = coverage[targets[members[0]].part]
-            for k in members[1:]:
-                union = np.maximum(union, coverage[targets[k].part])
-            if float(np.mean(union)) >= MIN_LIT_SHARE:  # the dilation only adds texels: no need to make it
+            rasters = [coverage[targets[k].part] for k in members]
+            # one part's own share, then the union's, then with the dilation (each only adds texels): the usual
+            # hair stops at the first, one mean over its raster
+            if any(float(np.mean(r)) >= MIN_LIT_SHARE for r in rasters):
+                continue
+            union = rasters[0] if len(rasters) == 1 else np.maximum.reduce(rasters)
+            if float(np.mean(union)) >= MIN_LIT_SHARE:
                 continue
             lit = float(np.mean(dilate(union, options.dilate) > 0))
             if lit < MIN_LIT_SHARE:
+                why = (f"the UVs cover {lit:.3%} of the texture's texels with the mask's dilation, a sliver (a mask "
+                       f"needs {MIN_LIT_SHARE:.1%})" if lit > 0 else "the UVs cover no texel of the texture")
                 for k in members:
-                    targets[k] = _unwrapped(character, character.part(targets[k].part),
-                                            f"the UVs cover {lit:.3%} of the texture's texels with the mask's "
-                                            f"dilation, a sliver (a mask needs {MIN_LIT_SHARE:.1%})", options)
+                    targets[k] = _unwrapped(character, character.part(targets[k].part), why, options)
 
     # one mask per material for parts on their own UVs (they share the texture); one per unwrapped part
     groups: dict[tuple[str, str], list] = {}

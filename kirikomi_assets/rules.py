@@ -50,7 +50,7 @@ def _what_hides(v, params, size: int) -> str:
     occluders = [c for c in cover if c["kind"] == "occluder"]
     if occluders and sum(c["share"] for c in occluders) >= 0.5 * sum(c["share"] for c in cover):
         text = "its place is covered by " + ", ".join(f"'{c['part']}' ({c['share']:.0%})" for c in occluders[:3])
-        if hidden >= 0.95:  # all of it: no offset shows a band there; headwear (a hood, a cap) may mean it so
+        if sum(c["share"] for c in occluders) >= 0.95:  # all of it: no offset shows a band there; a hood may mean so
             text += ("; where that headwear hides the band by design, a studio config accepts it: --config with "
                      '{"rules": {"band-visible-front-back": {"severity": "warning"}}}')
         return text
@@ -67,14 +67,20 @@ def _what_hides(v, params, size: int) -> str:
 
 def _placement_advice(ctx) -> str:
     """What to do about a band that shows on little of its place from the front: the offset process's placement
-    check proposes where another one shows it on more hair, else say that none does (the advice to use
+    check proposes where another one shows it on much more hair, else say that none does (the advice to use
     --auto-place, given to a setup made with it, sent a trial's capped character round in a circle)."""
     from .placement import band_placement
 
-    placement = band_placement(ctx.character, ctx.setup)
-    if placement["hidden"] and placement["proposal"]:
-        return "kirikomi fit proposes an offset and limits that show it (--auto-place)"
-    return (f"no other offset shows it on more visible hair (here {placement['shown_pixels']} pixels of it in the "
+    general = "kirikomi fit proposes an offset and limits that show it (--auto-place)"
+    try:
+        placement = band_placement(ctx.character, ctx.setup)
+    except Exception:  # noqa: BLE001 - advice only: the finding stands without it
+        return general
+    proposal = placement["proposal"]
+    if placement["hidden"] and proposal:
+        return (f"offset {proposal['offset']:g} with limits [{proposal['lower_limit']:g}, "
+                f"{proposal['upper_limit']:g}] shows it on more visible hair (kirikomi fit; --auto-place applies it)")
+    return (f"no offset shows it on much more visible hair (here {placement['shown_pixels']} pixels of it in the "
             f"front check, at the best offset {placement['best_pixels']}): what covers its place covers the others "
             "too; if that is the design (a cap, a hood), the band shows where the hair does")
 

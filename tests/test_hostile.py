@@ -2042,14 +2042,16 @@ def test_triangles_with_nan_corners_are_skipped_and_every_command_agrees(tmp_pat
     hair = character.part("Hair")
     n = len(hair.vertices)
     hair.vertices = np.vstack([hair.vertices, [[np.nan, 1.5, 0.1], [np.inf, 1.6, 0.0], [np.nan, np.nan, np.nan]]])
-    hair.uvs = np.vstack([hair.uvs, np.full((3, 2), 0.5)])
+    hair.uvs = np.vstack([hair.uvs, np.full((3, 2), np.nan)])  # broken UVs too: not a reason to drop the others
     hair.faces = np.vstack([hair.faces, [[n, 10, 11], [n + 1, 12, 13]]])  # the third NaN vertex: used by none
     asset = write_character(character, tmp_path / "nan_corners.glb")
     for command in ("inspect", "fit"):
         code, out, err = cli(command, asset)
         assert code == 0 and "skipped 2 triangles with NaN or infinite corner positions (3 such vertices)" in err, err
     code, _, err = cli("process", asset, "-o", tmp_path / "o", "--size", "32", "--mask-size", "64", timeout=120)
-    assert code == 0 and "Traceback" not in err, err
+    assert code == 0 and "Traceback" not in err and "non-finite UVs" not in err, err
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert [h["uv_source"] for h in summary["hair"]] == ["source"], "the hair's own UVs kept, not unwrapped"
     from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(str(tmp_path / "o" / "geometry.usdc"))

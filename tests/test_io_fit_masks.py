@@ -306,11 +306,14 @@ def test_a_long_unwrap_says_it_is_still_at_it(tmp_path, monkeypatch):
 
     monkeypatch.setattr(masks, "ANNOUNCE_UNWRAP_FACES", 0)
     monkeypatch.setattr(masks, "UNWRAP_HEARTBEAT_S", 0.02)  # the child's start alone takes longer
-    part = load(FIXTURES / "demo_collapsed_uv.glb").part("Hair")
+    # a payload over a pipe's 64 KiB, still unread when the first wait ends: a retry of communicate() does not go
+    # on sending its input, and the child waited for the rest for ever
+    part = generate_demo(DemoOptions(faces=20000)).part("Hair")
+    assert 12 * (len(part.vertices) + len(part.faces)) > 4 * 65536
     heard: list[str] = []
     with listening(heard.append):
         vmapping, indices, uvs = masks._xatlas_in_child(part)
-    assert heard[0].startswith("unwrapping hair mesh 'Hair' (3,118 triangles)"), heard
+    assert heard[0].startswith(f"unwrapping hair mesh 'Hair' ({len(part.faces):,} triangles)"), heard
     assert any(h.startswith("still unwrapping hair mesh 'Hair' with xatlas (") for h in heard[1:]), heard
     assert indices.size == 3 * len(part.faces) and len(uvs) == len(vmapping)
 

@@ -239,7 +239,14 @@ def test_band_edge_exactly_at_a_pixel_centre_is_outside_for_the_hard_test():
 
 def test_bad_geometry_is_refused_or_skipped_with_a_warning():
     c = generate_demo(DemoOptions(faces=2000))
-    c.part("Body").vertices[0] = np.nan
+    c.part("Body").vertices[0] = np.nan  # its triangles are skipped, not the character
+    used = int((c.part("Body").faces == 0).any(axis=1).sum())
+    check_geometry(c)
+    assert any(f"skipped {used} triangles with NaN or infinite corner positions" in w and "Body" in w
+               for w in c.warnings), c.warnings
+    assert np.all(np.isfinite(c.part("Body").vertices))
+    c = generate_demo(DemoOptions(faces=2000))
+    c.part("Body").vertices[0] = 1e31  # too far out to measure: refused, naming the mesh
     with pytest.raises(InputError, match="Body"):
         check_geometry(c)
     c = generate_demo(DemoOptions(faces=2000))

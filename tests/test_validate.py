@@ -560,7 +560,7 @@ def test_a_band_already_at_its_best_offset_is_not_sent_back_to_auto_place(tmp_pa
     messages = [f["message"] for f in json.loads(report.read_text())["assets"][0]["findings"]
                 if f["rule"] == "band-visible-front-back"]
     shows_little = [m for m in messages if "of its place from the front" in m]
-    assert shows_little and all("--auto-place" not in m and "no other offset shows it on more" in m
+    assert shows_little and all("--auto-place" not in m and "no offset shows it on much more" in m
                                 for m in shows_little), messages
 
 
@@ -581,5 +581,5 @@ def test_headwear_hiding_the_band_from_the_back_says_how_a_studio_accepts_it(tmp
     config = tmp_path / "studio.json"
     config.write_text(config_text)
     accepted = run(out / "kirikomi.usda", "--size", "96", "--config", config)
-    assert accepted.returncode == 0 and "warning band-visible-front-back: no band visible from the back" in accepted.stdout, \
-        accepted.stdout
+    wanted = "warning band-visible-front-back: no band visible from the back"
+    assert accepted.returncode == 0 and wanted in accepted.stdout, accepted.stdout

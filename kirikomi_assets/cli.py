@@ -503,8 +503,9 @@ def _note_options_of_process(parser: argparse.ArgumentParser, results: list[dict
     process = build_parser(only="process").command_parsers["process"]
     theirs = [o for o in foreign if _accepts(process, o)]
     if theirs:
-        print(f"note: {', '.join(theirs)} {'are options' if len(theirs) > 1 else 'is an option'} of kirikomi "
-              "process, not of validate: run kirikomi process ASSET -o OUT with them, then kirikomi validate "
+        several = len(theirs) > 1
+        print(f"note: {', '.join(theirs)} {'are options' if several else 'is an option'} of kirikomi process, not of "
+              f"validate: run kirikomi process ASSET -o OUT with {'them' if several else 'it'}, then kirikomi validate "
               "OUT/kirikomi.usda (the setup it wrote)")
 
 

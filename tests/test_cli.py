@@ -249,6 +249,8 @@ def test_help_lists_only_options_the_command_takes_and_an_example():
 
 
 def test_validate_does_not_suggest_an_option_it_lacks(tmp_path, capsys):
+    """The fit's advice (--hair) is an option of process: validate says so in its note, as for the fit's warnings
+    (it had dropped the advice, leaving 'found no hair' with nothing to do)."""
     from kirikomi_assets.demo import DemoOptions, generate_demo
     from kirikomi_assets.io.gltf import write_glb
 
@@ -259,7 +261,7 @@ def test_validate_does_not_suggest_an_option_it_lacks(tmp_path, capsys):
     glb = write_glb(character, tmp_path / "nohair.glb")
     assert main(["validate", str(glb), "-q"]) == 2
     out = capsys.readouterr().out
-    assert "found no hair" in out and "--hair" not in out
+    assert "found no hair" in out and "note: --hair is an option of kirikomi process, not of validate" in out, out
     assert out.count(str(glb)) == 1, f"the path is said once: {out}"
     assert main(["fit", str(glb)]) == 2
     assert "name the hair meshes with --hair NAME" in capsys.readouterr().err

@@ -583,3 +583,22 @@ def test_headwear_hiding_the_band_from_the_back_says_how_a_studio_accepts_it(tmp
     accepted = run(out / "kirikomi.usda", "--size", "96", "--config", config)
     wanted = "warning band-visible-front-back: no band visible from the back"
     assert accepted.returncode == 0 and wanted in accepted.stdout, accepted.stdout
+
+
+def test_an_asset_whose_hair_is_not_found_gets_the_way_to_name_it(tmp_path):
+    """validate of a file whose meshes have no hair-like names said 'found no hair' and nothing else (a trial's):
+    the advice process gives (--hair) is in the result, and a note says to name the hair with process, then
+    validate what it wrote."""
+    from kirikomi_assets.demo import DemoOptions, generate_demo
+    from kirikomi_assets.io.gltf import write_glb
+
+    character = generate_demo(DemoOptions(faces=3000))
+    for k, part in enumerate(character.parts):
+        part.name = part.path = f"Object_{k}"
+    for material in character.materials:
+        material.name = "Material"
+    asset = write_glb(character, tmp_path / "neutral.glb")
+    ran = run(asset, "--size", "64")
+    assert ran.returncode == 2 and "found no hair" in ran.stdout and "name the hair meshes with --hair" in ran.stdout
+    assert "note: --hair is an option of kirikomi process, not of validate: run kirikomi process ASSET -o OUT with " \
+           "it, then kirikomi validate OUT/kirikomi.usda" in ran.stdout, ran.stdout

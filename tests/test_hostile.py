@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -2060,3 +2061,18 @@ def test_triangles_with_nan_corners_are_skipped_and_every_command_agrees(tmp_pat
             assert np.all(np.isfinite(np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get()))), prim.GetPath()
     code, _, err = cli("validate", tmp_path / "o" / "kirikomi.usda", "--size", "48")
     assert code == 0, err
+
+
+def test_nan_points_of_a_usd_mesh_skip_their_triangles_without_numpy_s_warning(tmp_path):
+    """A USD mesh's NaN and infinite points: their triangles are skipped (a polygon of four among them) with the
+    mesh named, and numpy's 'invalid value encountered in matmul' of the xform does not reach the user."""
+    asset = tmp_path / "nan_points.usda"
+    asset.write_text('#usda 1.0\n(\n    defaultPrim = "Character"\n    metersPerUnit = 1\n    upAxis = "Y"\n)\n'
+                     'def Xform "Character"\n{\n    def Mesh "Hair"\n    {\n'
+                     "        int[] faceVertexCounts = [3, 3, 4]\n"
+                     "        int[] faceVertexIndices = [0, 1, 2, 2, 1, 3, 0, 2, 4, 5]\n"
+                     "        point3f[] points = [(0, 1.5, 0), (0.1, 1.5, 0), (0, 1.6, 0.1), (0.1, 1.6, nan), "
+                     "(0.05, 1.55, 0.1), (inf, 0, 0)]\n    }\n}\n")
+    code, out, err = cli("inspect", asset)
+    assert code == 0 and "mesh '/Character/Hair': skipped 2 triangles with NaN or infinite corner positions" in err
+    assert "invalid value" not in err and re.search(r"Hair\s+2 tris", out), (out, err)  # of 4: 0-1-2 and 0-2-4 kept

@@ -661,7 +661,8 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             rest = pts @ m[:3, :3] + m[3, :3]
             pts = src @ mp[:3, :3] + mp[3, :3]
         else:
-            pts = pts @ m[:3, :3] + m[3, :3]
+            with np.errstate(invalid="ignore", over="ignore"):  # NaN or inf points: skipped with their triangles
+                pts = pts @ m[:3, :3] + m[3, :3]
         if skinned is None:
             skin_joints = skin_weights = None
         if np.linalg.det(m[:3, :3]) < 0:

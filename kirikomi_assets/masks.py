@@ -213,8 +213,11 @@ def _xatlas_in_child(part: MeshPart) -> tuple[np.ndarray, np.ndarray, np.ndarray
         # the rest for ever)
         try:
             child.stdin.write(payload.getvalue())
-            child.stdin.close()
         except BrokenPipeError:  # the child ended early: its exit code and stderr say why, below
+            pass
+        try:
+            child.stdin.close()
+        except BrokenPipeError:  # the unwritten rest cannot be flushed to a child that is gone
             pass
         child.stdin = None
         wait = UNWRAP_HEARTBEAT_S if faces > ANNOUNCE_UNWRAP_FACES else None

@@ -91,7 +91,8 @@ def one_blas_thread() -> bool:
     OpenBLAS starts a thread per core, and after each product keeps them spinning for a while: kirikomi's products
     are small (a scene's vertices times a 3x3 frame), and its own threads (two views side by side, ray bands on
     the cores) then shared the two cores with spinning BLAS threads. At 320k triangles and 512^2 a view took 82 ms
-    of CPU for 41 ms instead of 47 for 25 (render/embree 1.40 -> 0.82), and ``process`` on the demo 14 % longer.
+    of CPU for 41 ms instead of 47 for 25 (render/embree 1.40 -> 0.82); ``process`` on the demo 0.849 -> 0.733 s
+    in one ``bench startup`` run (5 % in a paired side-by-side one).
     The variable is inherited by the processes a command starts on this machine (a local batch cluster's and
     validate's workers, the xatlas child), not by workers of a remote scheduler.
     """

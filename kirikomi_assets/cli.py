@@ -1226,10 +1226,9 @@ def _run(args) -> int:
     try:
         return int(args.func(args) or 0)
     except KirikomiError as exc:
-        message = " ".join(str(exc).replace("\u2028", "\n").replace("\u2029", "\n").split("\n"))  # one line
         hint = getattr(exc, "cli_hint", None)
-        if hint and _accepts(args.parser, hint[0]):
-            message += f"; {hint[1]}"
+        text = exc.with_advice() if hint and _accepts(args.parser, hint[0]) else str(exc)
+        message = " ".join(text.replace("\u2028", "\n").replace("\u2029", "\n").split("\n"))  # one line
         print(f"kirikomi {args.command}: error: {message}", file=sys.stderr)
         return _json_error(args, message, exc.exit_code)
     except BrokenPipeError:

@@ -18,6 +18,11 @@ class KirikomiError(Exception):
         super().__init__(message)
         self.cli_hint = cli_hint
 
+    def with_advice(self) -> str:
+        """The message with the ``cli_hint`` advice appended ("...; name the hair meshes with --hair NAME"), for
+        a report or record that keeps it; the message alone where there is none."""
+        return f"{self}; {self.cli_hint[1]}" if self.cli_hint else str(self)
+
 
 class InputError(KirikomiError):
     """An input file is missing, unreadable, of an unknown format, or its content is unusable."""

@@ -499,8 +499,7 @@ def validate_asset(path: str | os.PathLike, options: ValidateOptions | None = No
             character, setup, raw, is_layer = prepare(path, options)
             result = validate_setup(character, setup, options, path=path, raw_attributes=raw, is_layer=is_layer)
         except KirikomiError as exc:  # with its advice (name the hair with --hair ...): the CLI says where it goes
-            hint = getattr(exc, "cli_hint", None)
-            result = _error_result(path, f"{exc}; {hint[1]}" if hint else str(exc))
+            result = _error_result(path, exc.with_advice())
         except Exception as exc:  # noqa: BLE001 - a bug or a library failure is this asset's error, not the run's end
             result = _error_result(path, f"could not be checked: {type(exc).__name__}: {exc}")
     said = {}

@@ -397,9 +397,7 @@ def execute(unit: dict, settings: dict | BatchSettings, *deps: dict) -> dict:
                     warnings.simplefilter("always")
                     record = {**RUNNERS[unit["kind"]](unit, inp, settings, list(deps)), "status": "done"}
             except KirikomiError as exc:
-                message = str(exc)
-                if exc.cli_hint:
-                    message += f"; {exc.cli_hint[1]}"
+                message = exc.with_advice()
                 record = {"status": "error", "message": message}
                 if not isinstance(exc, DependencyError):  # installing the dependency may mend it: not kept
                     _write_json(_error_path(unit), {"message": message})

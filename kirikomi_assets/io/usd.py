@@ -650,18 +650,18 @@ def _read_stage(stage, path: Path, time: float | None) -> Character:
             corners = corners[:, ::-1]
         m = np.asarray(cache.GetLocalToWorldTransform(prim), dtype=np.float64)  # row-vector convention
         rest = None
-        skinned = skel.skin(prim, points, time is not None)
-        if skinned is not None:
-            # UsdSkel: points are skinned in skeleton space, then placed by the skeleton's world transform
-            pts, rest, skin_joints, skin_weights = skinned
-        elif time is not None:
-            mp = np.asarray(posed_cache.GetLocalToWorldTransform(prim), dtype=np.float64)
-            src = np.asarray(posed_points if posed_points is not None and len(posed_points) == len(pts) else points,
-                             dtype=np.float64)
-            rest = pts @ m[:3, :3] + m[3, :3]
-            pts = src @ mp[:3, :3] + mp[3, :3]
-        else:
-            with np.errstate(invalid="ignore", over="ignore"):  # NaN or inf points: skipped with their triangles
+        with np.errstate(invalid="ignore", over="ignore"):  # NaN or inf points: skipped with their triangles later
+            skinned = skel.skin(prim, points, time is not None)
+            if skinned is not None:
+                # UsdSkel: points are skinned in skeleton space, then placed by the skeleton's world transform
+                pts, rest, skin_joints, skin_weights = skinned
+            elif time is not None:
+                mp = np.asarray(posed_cache.GetLocalToWorldTransform(prim), dtype=np.float64)
+                src = np.asarray(posed_points if posed_points is not None and len(posed_points) == len(pts)
+                                 else points, dtype=np.float64)
+                rest = pts @ m[:3, :3] + m[3, :3]
+                pts = src @ mp[:3, :3] + mp[3, :3]
+            else:
                 pts = pts @ m[:3, :3] + m[3, :3]
         if skinned is None:
             skin_joints = skin_weights = None

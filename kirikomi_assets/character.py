@@ -379,7 +379,7 @@ def check_geometry(character: Character) -> Character:
         if part.rest_vertices is not None:
             broken |= ~np.isfinite(part.rest_vertices).all(axis=1)
         if broken.any():
-            touching = broken[part.faces].any(axis=1) if len(part.faces) else np.zeros(0, dtype=bool)
+            touching = broken[part.faces].any(axis=1)  # (F,): no faces give an empty one
             if touching.any():
                 character.warnings.append(f"mesh '{part.path}': skipped {int(touching.sum())} triangles with NaN or "
                                           f"infinite corner positions ({int(broken.sum())} such vertices)")

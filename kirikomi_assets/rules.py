@@ -48,9 +48,10 @@ def _what_hides(v, params, size: int) -> str:
                 f"{size} pixels: the band is thinner than about a pixel here (width e = {params.width:g}); widen "
                 "it, or check at a larger --size")
     occluders = [c for c in cover if c["kind"] == "occluder"]
-    if occluders and sum(c["share"] for c in occluders) >= 0.5 * sum(c["share"] for c in cover):
+    occluded = sum(c["share"] for c in occluders)
+    if occluders and occluded >= 0.5 * sum(c["share"] for c in cover):
         text = "its place is covered by " + ", ".join(f"'{c['part']}' ({c['share']:.0%})" for c in occluders[:3])
-        if sum(c["share"] for c in occluders) >= 0.95:  # all of it: no offset shows a band there; a hood may mean so
+        if occluded >= 0.95:  # all of it: no offset shows a band there; a hood may mean so
             text += ("; where that headwear hides the band by design, a studio config accepts it: --config with "
                      '{"rules": {"band-visible-front-back": {"severity": "warning"}}}')
         return text

@@ -343,9 +343,10 @@ def _interrupts_held():
     Ctrl+C reaches the whole process group: workers still importing Dask, before their preload ignores it,
     each printed a KeyboardInterrupt traceback, and the command, stopped half-way through starting the
     cluster, printed Dask's own from its exit handlers (a trial: up to 50 tracebacks in the first 2-4 s).
-    SIGINT is blocked (a blocked mask is what a spawned process inherits, so the workers start with it
-    blocked, and their preload then ignores it); SIGTERM is noted and re-sent. Once the cluster is up the
-    signal is delivered here, and the batch stops the way it always does."""
+    SIGINT is blocked on this thread and SIGTERM is noted and re-sent: once the cluster is up the signal is
+    delivered here, and the batch stops the way it always does. The block does not reach the workers: Dask
+    spawns them from a thread of its own, started earlier, whose mask is its own, so a worker still importing
+    in the first seconds can print its KeyboardInterrupt traceback (1-4 lines seen in a trial)."""
     import signal
     import threading
 
